@@ -1,0 +1,173 @@
+"""One typed configuration for the whole pipeline.
+
+Every parameter of the method (blueprint: RoI, 3D peduncle box, filtering, clustering) lives here,
+with the study's values as defaults. Each block validates itself on creation, so a bad value fails
+before any work starts. A `PipelineConfig` can be loaded from TOML and overridden with
+``section.field=value`` strings (the command line's ``--set``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+DEFAULT_STORAGE = "storage"
+STORAGE_ENV = "PEDUNCLE_STORAGE"
+CULTIVARS = ("ducati", "mercuno")
+SITES = ("cleveland", "giru")
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Eye-in-hand RGB-D camera (RealSense D435-like colour intrinsics at 640x480)."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 615.0
+    fy: float = 615.0
+    cx: float = 320.0
+    cy: float = 240.0
+    min_depth_m: float = 0.105  # below this the stereo matcher returns nothing
+    max_depth_m: float = 3.0
+    # depth noise sigma = depth_noise_k * z^2 (stereo error grows with the square of range)
+    depth_noise_k: float = 0.004
+
+    def __post_init__(self) -> None:
+        for f in ("width", "height", "fx", "fy", "min_depth_m", "max_depth_m"):
+            _positive(f"camera.{f}", getattr(self, f))
+        if self.min_depth_m >= self.max_depth_m:
+            raise ValueError("camera.min_depth_m must be below camera.max_depth_m")
+        if self.depth_noise_k < 0:
+            raise ValueError("camera.depth_noise_k must be >= 0")
+
+    @property
+    def k(self) -> tuple[float, ...]:
+        """Row-major 3x3 intrinsic matrix, as CameraInfo.k."""
+        return (self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class RoiConfig:
+    """2D region of interest: same size as the pepper box, shifted up by half its height."""
+
+    shift_up_fraction: float = 0.5  # of the pepper box height
+    scale: float = 1.0  # RoI size relative to the pepper box
+
+    def __post_init__(self) -> None:
+        _positive("roi.scale", self.scale)
+
+
+@dataclass(frozen=True)
+class PeduncleBoxConfig:
+    """3D peduncle box above the detected pepper."""
+
+    h_offset_m: float = 0.050  # average peduncle length of the cultivars: box spans max_h +/- this
+
+    def __post_init__(self) -> None:
+        _positive("peduncle_box.h_offset_m", self.h_offset_m)
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Post-filter of the study (steps 1-5), shared by both detectors."""
+
+    threshold: float = 0.5
+    cluster_tolerance_m: float = 0.003
+    min_cluster_points: int = 5
+    max_cluster_points: int = 25_000
+    threshold_grid_size: int = 50  # thresholds for the PR curve after filtering
+
+    def __post_init__(self) -> None:
+        _positive("filter.cluster_tolerance_m", self.cluster_tolerance_m)
+        if not 1 <= self.min_cluster_points <= self.max_cluster_points:
+            raise ValueError("filter: need 1 <= min_cluster_points <= max_cluster_points")
+        if self.threshold_grid_size < 2:
+            raise ValueError("filter.threshold_grid_size must be >= 2")
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Reading recordings: topic names (None = default, then discovery by schema) and pairing."""
+
+    colour_topic: str | None = None
+    depth_topic: str | None = None
+    info_topic: str | None = None
+    pair_tolerance_ns: int = 20_000_000  # colour/depth stamps paired when within 20 ms
+
+    def __post_init__(self) -> None:
+        if self.pair_tolerance_ns < 0:
+            raise ValueError("ingest.pair_tolerance_ns must be >= 0")
+
+
+@dataclass(frozen=True)
+class AnnotationConfig:
+    """How an annotator's mask is drawn from the part labels (simulator) or polygons (import)."""
+
+    peduncle_margin_px: int = 3  # unlabelled ring around every peduncle
+
+    def __post_init__(self) -> None:
+        if self.peduncle_margin_px < 0:
+            raise ValueError("annotation.peduncle_margin_px must be >= 0")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    roi: RoiConfig = field(default_factory=RoiConfig)
+    peduncle_box: PeduncleBoxConfig = field(default_factory=PeduncleBoxConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    ingest: IngestConfig = field(default_factory=IngestConfig)
+    annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PipelineConfig:
+        kwargs = {}
+        known = {f.name: f for f in fields(cls)}
+        for section, values in data.items():
+            if section not in known:
+                raise ValueError(f"unknown config section {section!r} (known: {sorted(known)})")
+            block_cls = type(getattr(cls(), section))
+            block_fields = {f.name for f in fields(block_cls)}
+            unknown = set(values) - block_fields
+            if unknown:
+                raise ValueError(f"unknown field(s) in [{section}]: {sorted(unknown)}")
+            kwargs[section] = block_cls(**values)
+        return cls(**kwargs)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, overrides: list[str] | None = None) -> PipelineConfig:
+        data: dict[str, dict[str, Any]] = {}
+        if path is not None:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        for item in overrides or []:
+            key, sep, raw = item.partition("=")
+            section, dot, name = key.strip().partition(".")
+            if not sep or not dot:
+                raise ValueError(f"override {item!r} must look like section.field=value")
+            data.setdefault(section, {})[name] = _parse_value(raw.strip())
+        return cls.from_dict(data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _parse_value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw  # a bare string
+
+
+def storage_root(explicit: str | None = None) -> str:
+    """--storage, else $PEDUNCLE_STORAGE, else storage/."""
+    return explicit or os.environ.get(STORAGE_ENV) or DEFAULT_STORAGE

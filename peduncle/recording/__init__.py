@@ -1,0 +1,1 @@
+"""Field recordings: MCAP files of the robot's camera streams."""

@@ -1,0 +1,99 @@
+"""Cultivar and site parameter sets of the synthetic greenhouse (defaults in data/greenhouse.toml)."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def load_greenhouse(path: str | Path | None = None) -> dict[str, Any]:
+    if path is None:
+        text = resources.files("peduncle.data").joinpath("greenhouse.toml").read_text()
+    else:
+        text = Path(path).read_text()
+    data = tomllib.loads(text)
+    for key in ("cultivar", "site", "plant"):
+        if key not in data:
+            raise ValueError(f"greenhouse parameters {path or 'greenhouse.toml'}: missing [{key}]")
+    return data
+
+
+@cache
+def _default() -> dict[str, Any]:
+    return load_greenhouse()
+
+
+def cultivar_names() -> tuple[str, ...]:
+    return tuple(_default()["cultivar"])
+
+
+def site_names() -> tuple[str, ...]:
+    return tuple(_default()["site"])
+
+
+@dataclass(frozen=True)
+class ParamSet:
+    """A named parameter set with sampling helpers over its [low, high] ranges."""
+
+    name: str
+    values: dict[str, Any]
+
+    def uniform(self, rng: np.random.Generator, key: str) -> float:
+        lo, hi = self.values[key]
+        return float(rng.uniform(lo, hi))
+
+    def integer(self, rng: np.random.Generator, key: str) -> int:
+        lo, hi = self.values[key]
+        return int(rng.integers(lo, hi + 1))
+
+    def choice(self, rng: np.random.Generator, key: str) -> Any:
+        options = self.values[key]
+        return options[int(rng.integers(len(options)))]
+
+    def hsv(self, rng: np.random.Generator, key: str) -> np.ndarray:
+        """A colour drawn from an HSV range (hue may wrap through 0), returned as RGB in 0..1."""
+        (h0, s0, v0), (h1, s1, v1) = self.values[key]
+        if h1 < h0:
+            h1 += 360.0
+        h = rng.uniform(h0, h1) % 360.0
+        return hsv_to_rgb(np.array([h, rng.uniform(s0, s1), rng.uniform(v0, v1)]))
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+
+def cultivar(name: str, data: dict[str, Any] | None = None) -> ParamSet:
+    table = (data or _default())["cultivar"]
+    if name not in table:
+        raise ValueError(f"unknown cultivar {name!r} (known: {', '.join(table)})")
+    return ParamSet(name, table[name])
+
+
+def site(name: str, data: dict[str, Any] | None = None) -> ParamSet:
+    table = (data or _default())["site"]
+    if name not in table:
+        raise ValueError(f"unknown site {name!r} (known: {', '.join(table)})")
+    return ParamSet(name, table[name])
+
+
+def plant(data: dict[str, Any] | None = None) -> ParamSet:
+    return ParamSet("plant", (data or _default())["plant"])
+
+
+def hsv_to_rgb(hsv: np.ndarray) -> np.ndarray:
+    """HSV (H in degrees, S and V in 0..1) to RGB in 0..1; works on (..., 3) arrays."""
+    hsv = np.asarray(hsv, dtype=np.float64)
+    h, s, v = hsv[..., 0] / 60.0, hsv[..., 1], hsv[..., 2]
+    i = np.floor(h).astype(int) % 6
+    f = h - np.floor(h)
+    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    table = np.stack(
+        [np.stack(x, -1) for x in ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))]
+    )
+    return np.take_along_axis(table, i[None, ..., None].repeat(3, -1), 0)[0]

@@ -1,0 +1,178 @@
+"""Render a scene as the RGB-D camera sees it: ray casting (Open3D), shading, sensor models.
+
+Colour: Lambert + Blinn-Phong with cast shadows (shadow rays towards the sun), leaf translucency,
+sky ambient, auto exposure, white-balance error, vignetting, optical blur and sensor noise.
+Depth: exact ray depth with stereo-like noise growing with the square of range, spatially
+correlated, holes at depth edges (including the stereo occlusion band beside near objects), on
+dark and on specular spots, random dropouts, and quantisation to millimetres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from . import meshes as M
+from .scene import Scene
+
+INVALID = np.uint32(0xFFFFFFFF)
+STEREO_BASELINE_M = 0.05  # D435-like
+
+
+@dataclass
+class RenderedFrame:
+    colour: np.ndarray  # (H, W, 3) uint8 RGB
+    depth_mm: np.ndarray  # (H, W) uint16, 0 = missing
+    true_depth: np.ndarray  # (H, W) float32 metres along the optical axis, 0 = nothing hit
+    parts: np.ndarray  # (H, W) uint8 part labels (meshes.PART_NAMES)
+    instances: np.ndarray  # (H, W) uint16 instance ids, 0 = nothing
+    depth_sigma: np.ndarray  # (H, W) float32 the noise model's sigma (m) per pixel
+
+
+def pixel_rays(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame ray origins and directions, scaled so the hit distance is the z depth."""
+    k = scene.camera.intrinsics
+    u, v = np.meshgrid(np.arange(k.width, dtype=np.float64), np.arange(k.height, dtype=np.float64))
+    d_cam = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1)
+    d_world = d_cam @ scene.camera.rotation.T
+    return np.broadcast_to(scene.camera.position, d_world.shape), d_world
+
+
+def render(scene: Scene, rng: np.random.Generator) -> RenderedFrame:
+    k = scene.camera.intrinsics
+    h, w = k.height, k.width
+    mesh = scene.mesh
+    rc = o3d.t.geometry.RaycastingScene()
+    rc.add_triangles(o3d.core.Tensor(mesh["vertices"]), o3d.core.Tensor(mesh["triangles"].astype(np.uint32)))
+
+    origins, dirs = pixel_rays(scene)
+    rays = np.concatenate([origins, dirs], axis=-1).astype(np.float32).reshape(-1, 6)
+    hit = rc.cast_rays(o3d.core.Tensor(rays))
+    t = hit["t_hit"].numpy()
+    prim = hit["primitive_ids"].numpy()
+    valid = prim != INVALID
+    idx = np.flatnonzero(valid)
+    pid = prim[idx].astype(np.int64)
+    uv = hit["primitive_uvs"].numpy()[idx]
+    bary = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]]).astype(np.float32)
+    tri = mesh["triangles"][pid]
+
+    def interp(attr: np.ndarray) -> np.ndarray:
+        return np.einsum("nk,nkc->nc", bary, attr[tri])
+
+    view = dirs.reshape(-1, 3)[idx].astype(np.float32)
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    n = interp(mesh["vertex_normals"])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    n *= -np.sign(np.sum(n * view, axis=1, keepdims=True) + 1e-12)  # two-sided: face the camera
+    albedo = interp(mesh["albedo"]) ** 2.2  # to linear
+    mat = M.MATERIALS[mesh["material"][pid]]
+    points = rays[idx, :3] + t[idx, None] * rays[idx, 3:]
+
+    light = scene.light
+    sun = light.sun_dir.astype(np.float32)
+    ndl = n @ sun
+    # shadow rays leave from the side of the surface the sun is on
+    side = np.where(ndl >= 0, 1.0, -1.0)[:, None]
+    shadow_rays = np.concatenate([points + side * n * 1.5e-3, np.broadcast_to(sun, points.shape)], axis=1)
+    lit = ~rc.test_occlusions(o3d.core.Tensor(shadow_rays.astype(np.float32))).numpy()
+    diffuse = np.where(ndl > 0, ndl, -ndl * mat[:, 2]) * lit  # translucent leaves glow when back-lit
+    half = sun[None, :] - view
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    spec = mat[:, 0] * np.clip(np.sum(n * half, axis=1), 0, 1) ** mat[:, 1] * lit * (ndl > 0)
+    # canopy darkening: the deeper inside the foliage, the less sky it sees
+    sky_view = np.clip(0.55 + 0.45 * n[:, 2], 0.2, 1.0)
+    lin = albedo * (light.ambient_rgb[None, :] * sky_view[:, None] + light.sun_rgb[None, :] * diffuse[:, None])
+    lin += spec[:, None] * light.sun_rgb[None, :]
+
+    image = np.empty((h * w, 3), np.float32)
+    # sky / greenhouse roof where nothing is hit: brighter towards the top of the image
+    rows = np.repeat(np.linspace(1.25, 0.85, h), w)
+    image[:] = (light.sky_rgb[None, :] ** 2.2) * rows[:, None] * 1.6
+    image[idx] = lin
+    image = image.reshape(h, w, 3)
+
+    # auto exposure on the centre of the frame, then white balance error and vignetting
+    centre = image[h // 4 : 3 * h // 4, w // 4 : 3 * w // 4]
+    lum = float(np.mean(centre @ np.array([0.2126, 0.7152, 0.0722], np.float32)))
+    gain = scene.exposure * 0.2 / max(lum, 1e-4)
+    image *= np.clip(gain, 0.3, 8.0) * (1.0 + rng.normal(0, 0.035, 3)).astype(np.float32)
+    yy, xx = np.mgrid[0:h, 0:w]
+    r2 = ((xx - k.cx) / w) ** 2 + ((yy - k.cy) / h) ** 2
+    image *= (1.0 - 0.35 * r2)[..., None].astype(np.float32)
+    srgb = np.clip(image, 0, 1) ** (1 / 2.2)
+    srgb = cv2.GaussianBlur(srgb, (0, 0), 0.6)
+    noise = rng.normal(0, 1, srgb.shape).astype(np.float32) * (0.006 + 0.018 * np.sqrt(srgb))
+    colour = np.clip((srgb + noise) * 255 + 0.5, 0, 255).astype(np.uint8)
+
+    # ground-truth images
+    parts = np.zeros(h * w, np.uint8)
+    instances = np.zeros(h * w, np.uint16)
+    parts[idx] = mesh["part"][pid]
+    instances[idx] = mesh["instance"][pid]
+    true_depth = np.zeros(h * w, np.float32)
+    true_depth[idx] = t[idx]
+    true_depth = true_depth.reshape(h, w)
+
+    brightness = np.zeros(h * w, np.float32)
+    brightness[idx] = srgb.reshape(-1, 3)[idx].mean(axis=1)
+    specular = np.zeros(h * w, np.float32)
+    specular[idx] = spec * gain
+    depth_mm, sigma = depth_sensor(true_depth, brightness.reshape(h, w), specular.reshape(h, w), scene, rng)
+    return RenderedFrame(colour, depth_mm, true_depth, parts.reshape(h, w), instances.reshape(h, w), sigma)
+
+
+def depth_sensor(z: np.ndarray, brightness: np.ndarray, specular: np.ndarray, scene: Scene,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Stereo/structured-light depth from exact depth: noise, holes, quantisation (mm)."""
+    k = scene.camera.intrinsics
+    h, w = z.shape
+    hit = z > 0
+    sigma = (k.depth_noise_k * z**2).astype(np.float32)
+    white = rng.standard_normal((h, w)).astype(np.float32)
+    low = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 3.0) * 3.0
+    noisy = z + sigma * (0.6 * white + 0.8 * low)
+
+    missing = ~hit | (z < k.min_depth_m) | (z > k.max_depth_m)
+    # depth edges: a jump to a neighbour larger than a few mm per 10 cm of range
+    far = np.where(hit, z, 100.0)
+    jump = np.zeros_like(z)
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        shifted = np.roll(far, (dy, dx), axis=(0, 1))
+        jump = np.maximum(jump, np.abs(far - shifted))
+    edge = hit & (jump > 0.01 + 0.03 * z)
+    edge = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    missing |= edge & (rng.random((h, w)) < 0.75)
+    # stereo occlusion: background just left of a nearer surface is not seen by the second imager
+    occluded = np.zeros_like(hit)
+    for s in range(2, 26, 2):
+        nearer = np.roll(far, -s, axis=1)
+        band = k.fx * STEREO_BASELINE_M * (1.0 / np.maximum(nearer, 1e-3) - 1.0 / np.maximum(far, 1e-3))
+        occluded |= hit & (nearer < far - 0.02) & (s < band)
+    missing |= occluded & (rng.random((h, w)) < 0.85)
+    missing |= (brightness < 0.06) & (rng.random((h, w)) < 0.8)  # too dark to match
+    missing |= (specular > 0.4) & (rng.random((h, w)) < 0.7)  # glare
+    missing |= rng.random((h, w)) < 0.004
+    depth_mm = np.where(missing, 0, np.clip(np.round(noisy * 1000.0), 0, 65535)).astype(np.uint16)
+    return depth_mm, sigma
+
+
+def annotation_mask(parts: np.ndarray, instances: np.ndarray, target_peduncle: int, margin_px: int) -> np.ndarray:
+    """The mask an annotator draws: 1 target peduncle, 2 surely not peduncle, 0 unlabelled.
+
+    Unlabelled: every other peduncle (it may be a valid detection), and a thin ring around every
+    peduncle, where a hand-drawn outline is uncertain.
+    """
+    positive = instances == target_peduncle
+    any_peduncle = parts == M.PEDUNCLE
+    mask = np.full(parts.shape, 2, np.uint8)
+    if margin_px > 0:
+        size = 2 * margin_px + 1
+        ring = cv2.dilate(any_peduncle.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+        mask[ring.astype(bool)] = 0
+    mask[any_peduncle] = 0
+    mask[positive] = 1
+    return mask
