@@ -26,8 +26,13 @@ print(json.dumps(times))
 
 def _run(frames: int, one_core: bool) -> list[float]:
     pre = (lambda: os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})) if one_core else None
-    out = subprocess.run([sys.executable, "-c", _CHILD, str(frames)], check=True, capture_output=True,
-                         text=True, preexec_fn=pre)
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(frames)],
+        check=True,
+        capture_output=True,
+        text=True,
+        preexec_fn=pre,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -39,10 +44,19 @@ def run(quick: bool = False) -> list[Record]:
         times = sorted(_run(frames, one_core))
         med = times[len(times) // 2]
         per_core[one_core] = med
-        records.append(Record(
-            name=f"simulator.frame_{'1core' if one_core else 'allcores'}", figure=med, unit="s/frame",
-            spread=(times[-1] - times[0]) / med, runs=len(times),
-            notes={"frames_per_run": frames, "target_s_per_frame_1core": 0.5, "frames_per_s": 1 / med},
-        ))
+        records.append(
+            Record(
+                name=f"simulator.frame_{'1core' if one_core else 'allcores'}",
+                figure=med,
+                unit="s/frame",
+                spread=(times[-1] - times[0]) / med,
+                runs=len(times),
+                notes={
+                    "frames_per_run": frames,
+                    "target_s_per_frame_1core": 0.5,
+                    "frames_per_s": 1 / med,
+                },
+            )
+        )
     records[1].baseline, records[1].baseline_name = per_core[True], "1 core s/frame"
     return records

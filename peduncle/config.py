@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 DEFAULT_STORAGE = "storage"
 STORAGE_ENV = "PEDUNCLE_STORAGE"
@@ -144,7 +145,9 @@ class PipelineConfig:
         return cls(**kwargs)
 
     @classmethod
-    def load(cls, path: str | Path | None = None, overrides: list[str] | None = None) -> PipelineConfig:
+    def load(
+        cls, path: str | Path | None = None, overrides: list[str] | None = None
+    ) -> PipelineConfig:
         data: dict[str, dict[str, Any]] = {}
         if path is not None:
             with open(path, "rb") as fh:

@@ -38,4 +38,6 @@ def counts(predicted: np.ndarray, labels: np.ndarray) -> Counts:
     predicted = np.asarray(predicted, dtype=bool)
     labels = np.asarray(labels)
     pos, neg = labels == POSITIVE, labels == NEGATIVE
-    return Counts(int(np.sum(predicted & pos)), int(np.sum(predicted & neg)), int(np.sum(~predicted & pos)))
+    return Counts(
+        int(np.sum(predicted & pos)), int(np.sum(predicted & neg)), int(np.sum(~predicted & pos))
+    )

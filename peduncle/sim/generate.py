@@ -51,20 +51,31 @@ class SimFrame:
         }
 
 
-def simulate_frame(rng: np.random.Generator, cultivar: str, site: str, index: int = 0,
-                   camera: CameraConfig = CameraConfig(), annotation: AnnotationConfig = AnnotationConfig(),
-                   light=None) -> SimFrame:
+def simulate_frame(
+    rng: np.random.Generator,
+    cultivar: str,
+    site: str,
+    index: int = 0,
+    camera: CameraConfig = CameraConfig(),
+    annotation: AnnotationConfig = AnnotationConfig(),
+    light=None,
+) -> SimFrame:
     """Render one close-up of a target fruit; resample scenes where the fruit is barely visible."""
     cv, st, pl = P.cultivar(cultivar), P.site(site), P.plant()
     for _ in range(MAX_TRIES):
         scene = sample_scene(rng, cv, st, pl, camera, light)
         rendered = render(scene, rng)
         box = mask_box(rendered.instances == scene.target_fruit)
-        if box is not None and (rendered.instances == scene.target_fruit).sum() >= MIN_TARGET_PIXELS:
+        if (
+            box is not None
+            and (rendered.instances == scene.target_fruit).sum() >= MIN_TARGET_PIXELS
+        ):
             break
     else:
         raise RuntimeError(f"no visible target fruit after {MAX_TRIES} scenes ({cultivar}, {site})")
-    mask = annotation_mask(rendered.parts, rendered.instances, scene.target_peduncle, annotation.peduncle_margin_px)
+    mask = annotation_mask(
+        rendered.parts, rendered.instances, scene.target_peduncle, annotation.peduncle_margin_px
+    )
     return SimFrame(index, rendered, mask, scene, box)
 
 
@@ -74,9 +85,15 @@ def recording_rng(seed: int, cultivar: str, site: str, recording: int) -> np.ran
     return np.random.default_rng(np.random.SeedSequence(key))
 
 
-def simulate_recording(seed: int, cultivar: str, site: str, recording: int, frames: int,
-                       camera: CameraConfig = CameraConfig(),
-                       annotation: AnnotationConfig = AnnotationConfig()) -> Iterator[SimFrame]:
+def simulate_recording(
+    seed: int,
+    cultivar: str,
+    site: str,
+    recording: int,
+    frames: int,
+    camera: CameraConfig = CameraConfig(),
+    annotation: AnnotationConfig = AnnotationConfig(),
+) -> Iterator[SimFrame]:
     """Frames of one pass along a row: one fruit approached per frame, the sun drifting slowly."""
     rng = recording_rng(seed, cultivar, site, recording)
     light = sample_light(rng, P.site(site))

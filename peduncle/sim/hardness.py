@@ -26,8 +26,10 @@ def green_pixels(rgb: np.ndarray) -> np.ndarray:
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL).astype(np.float32)
     hue = hsv[..., 0] * (360.0 / 256.0)
     return (
-        (hue >= GREEN_HUE_DEG[0]) & (hue <= GREEN_HUE_DEG[1])
-        & (hsv[..., 1] >= GREEN_MIN_SATURATION * 255) & (hsv[..., 2] >= GREEN_MIN_VALUE * 255)
+        (hue >= GREEN_HUE_DEG[0])
+        & (hue <= GREEN_HUE_DEG[1])
+        & (hsv[..., 1] >= GREEN_MIN_SATURATION * 255)
+        & (hsv[..., 2] >= GREEN_MIN_VALUE * 255)
     )
 
 
@@ -37,7 +39,9 @@ RULES = {
 }
 
 
-def trivial_rule_counts(frames: Iterable[SimFrame], roi_cfg: RoiConfig = RoiConfig()) -> dict[str, Counts]:
+def trivial_rule_counts(
+    frames: Iterable[SimFrame], roi_cfg: RoiConfig = RoiConfig()
+) -> dict[str, Counts]:
     """Pooled pixel counts of each trivial rule inside each frame's target RoI."""
     total = {name: Counts(0, 0, 0) for name in RULES}
     for f in frames:

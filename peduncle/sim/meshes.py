@@ -53,7 +53,9 @@ def _perpendicular(v: np.ndarray) -> np.ndarray:
     return p / np.linalg.norm(p)
 
 
-def tube(centreline: np.ndarray, radius: np.ndarray | float, sides: int = 10) -> tuple[np.ndarray, np.ndarray]:
+def tube(
+    centreline: np.ndarray, radius: np.ndarray | float, sides: int = 10
+) -> tuple[np.ndarray, np.ndarray]:
     """Tube along a polyline, frames by parallel transport (no twist), open ends."""
     c = np.asarray(centreline, dtype=np.float64)
     n = len(c)
@@ -67,7 +69,10 @@ def tube(centreline: np.ndarray, radius: np.ndarray | float, sides: int = 10) ->
         normals[i] = m / np.linalg.norm(m)
     binormals = np.cross(tangents, normals)
     a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
-    ring = np.cos(a)[None, :, None] * normals[:, None, :] + np.sin(a)[None, :, None] * binormals[:, None, :]
+    ring = (
+        np.cos(a)[None, :, None] * normals[:, None, :]
+        + np.sin(a)[None, :, None] * binormals[:, None, :]
+    )
     verts = c[:, None, :] + r[:, None, None] * ring
     return verts.reshape(-1, 3), grid_triangles(n, sides, wrap=True)
 
@@ -97,7 +102,9 @@ class FruitShape:
     dimple: float  # depth of the hollow at the top where the peduncle emerges
 
 
-def fruit(shape: FruitShape, n_theta: int = 40, n_phi: int = 26) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fruit(
+    shape: FruitShape, n_theta: int = 40, n_phi: int = 26
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Blocky, lobed sweet-pepper fruit centred on the origin, axis +z.
 
     A superellipsoid of revolution (exponent `blockiness`) modulated by `lobes` ridges that fade
@@ -109,7 +116,9 @@ def fruit(shape: FruitShape, n_theta: int = 40, n_phi: int = 26) -> tuple[np.nda
     ph, th = np.meshgrid(phi, theta, indexing="ij")
     s, c = np.sin(ph), np.cos(ph)
     e = 2.0 / shape.blockiness
-    lobe = 1.0 + shape.lobe_depth * np.cos(shape.lobes * th + shape.phase) * (0.35 + 0.65 * (1 - c) / 2)
+    lobe = 1.0 + shape.lobe_depth * np.cos(shape.lobes * th + shape.phase) * (
+        0.35 + 0.65 * (1 - c) / 2
+    )
     taper = 1.0 - shape.taper * (1 - c) / 2
     rho = shape.radius * np.abs(s) ** e * lobe * taper
     z = 0.5 * shape.height * np.sign(c) * np.abs(c) ** e
@@ -123,7 +132,9 @@ def fruit_top(shape: FruitShape) -> np.ndarray:
     return np.array([0.0, 0.0, 0.5 * shape.height - shape.dimple])
 
 
-def leaf(length: float, width: float, droop: float, cup: float, n_u: int = 10, n_v: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def leaf(
+    length: float, width: float, droop: float, cup: float, n_u: int = 10, n_v: int = 5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ovate leaf blade in its local frame: petiole at the origin, midrib along +x, face +z.
 
     `droop` bends the blade down along its length, `cup` folds it along the midrib. Also returns
@@ -158,7 +169,14 @@ def rotation_from_z(axis: np.ndarray, spin: float = 0.0) -> np.ndarray:
 
 def rotation_xyz(yaw: float, pitch: float, roll: float) -> np.ndarray:
     """R = Rz(yaw) @ Ry(pitch) @ Rx(roll)."""
-    cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    cy, sy, cp, sp, cr, sr = (
+        np.cos(yaw),
+        np.sin(yaw),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(roll),
+        np.sin(roll),
+    )
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
@@ -183,8 +201,15 @@ class SceneMesh:
         self._next_instance += 1
         return i
 
-    def add(self, verts: np.ndarray, tris: np.ndarray, albedo: np.ndarray, part: int,
-            instance: int, material: int | np.ndarray) -> None:
+    def add(
+        self,
+        verts: np.ndarray,
+        tris: np.ndarray,
+        albedo: np.ndarray,
+        part: int,
+        instance: int,
+        material: int | np.ndarray,
+    ) -> None:
         verts = np.asarray(verts, dtype=np.float32)
         albedo = np.broadcast_to(np.asarray(albedo, dtype=np.float32), verts.shape)
         self.vertices.append(verts)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -10,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 
 
 def load_greenhouse(path: str | Path | None = None) -> dict[str, Any]:
@@ -94,6 +94,9 @@ def hsv_to_rgb(hsv: np.ndarray) -> np.ndarray:
     f = h - np.floor(h)
     p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
     table = np.stack(
-        [np.stack(x, -1) for x in ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))]
+        [
+            np.stack(x, -1)
+            for x in ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))
+        ]
     )
     return np.take_along_axis(table, i[None, ..., None].repeat(3, -1), 0)[0]

@@ -46,7 +46,9 @@ def render(scene: Scene, rng: np.random.Generator) -> RenderedFrame:
     h, w = k.height, k.width
     mesh = scene.mesh
     rc = o3d.t.geometry.RaycastingScene()
-    rc.add_triangles(o3d.core.Tensor(mesh["vertices"]), o3d.core.Tensor(mesh["triangles"].astype(np.uint32)))
+    rc.add_triangles(
+        o3d.core.Tensor(mesh["vertices"]), o3d.core.Tensor(mesh["triangles"].astype(np.uint32))
+    )
 
     origins, dirs = pixel_rays(scene)
     rays = np.concatenate([origins, dirs], axis=-1).astype(np.float32).reshape(-1, 6)
@@ -77,15 +79,21 @@ def render(scene: Scene, rng: np.random.Generator) -> RenderedFrame:
     ndl = n @ sun
     # shadow rays leave from the side of the surface the sun is on
     side = np.where(ndl >= 0, 1.0, -1.0)[:, None]
-    shadow_rays = np.concatenate([points + side * n * 1.5e-3, np.broadcast_to(sun, points.shape)], axis=1)
+    shadow_rays = np.concatenate(
+        [points + side * n * 1.5e-3, np.broadcast_to(sun, points.shape)], axis=1
+    )
     lit = ~rc.test_occlusions(o3d.core.Tensor(shadow_rays.astype(np.float32))).numpy()
-    diffuse = np.where(ndl > 0, ndl, -ndl * mat[:, 2]) * lit  # translucent leaves glow when back-lit
+    diffuse = (
+        np.where(ndl > 0, ndl, -ndl * mat[:, 2]) * lit
+    )  # translucent leaves glow when back-lit
     half = sun[None, :] - view
     half /= np.linalg.norm(half, axis=1, keepdims=True)
     spec = mat[:, 0] * np.clip(np.sum(n * half, axis=1), 0, 1) ** mat[:, 1] * lit * (ndl > 0)
     # canopy darkening: the deeper inside the foliage, the less sky it sees
     sky_view = np.clip(0.55 + 0.45 * n[:, 2], 0.2, 1.0)
-    lin = albedo * (light.ambient_rgb[None, :] * sky_view[:, None] + light.sun_rgb[None, :] * diffuse[:, None])
+    lin = albedo * (
+        light.ambient_rgb[None, :] * sky_view[:, None] + light.sun_rgb[None, :] * diffuse[:, None]
+    )
     lin += spec[:, None] * light.sun_rgb[None, :]
 
     image = np.empty((h * w, 3), np.float32)
@@ -121,12 +129,21 @@ def render(scene: Scene, rng: np.random.Generator) -> RenderedFrame:
     brightness[idx] = srgb.reshape(-1, 3)[idx].mean(axis=1)
     specular = np.zeros(h * w, np.float32)
     specular[idx] = spec * gain
-    depth_mm, sigma = depth_sensor(true_depth, brightness.reshape(h, w), specular.reshape(h, w), scene, rng)
-    return RenderedFrame(colour, depth_mm, true_depth, parts.reshape(h, w), instances.reshape(h, w), sigma)
+    depth_mm, sigma = depth_sensor(
+        true_depth, brightness.reshape(h, w), specular.reshape(h, w), scene, rng
+    )
+    return RenderedFrame(
+        colour, depth_mm, true_depth, parts.reshape(h, w), instances.reshape(h, w), sigma
+    )
 
 
-def depth_sensor(z: np.ndarray, brightness: np.ndarray, specular: np.ndarray, scene: Scene,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def depth_sensor(
+    z: np.ndarray,
+    brightness: np.ndarray,
+    specular: np.ndarray,
+    scene: Scene,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
     """Stereo/structured-light depth from exact depth: noise, holes, quantisation (mm)."""
     k = scene.camera.intrinsics
     h, w = z.shape
@@ -150,7 +167,11 @@ def depth_sensor(z: np.ndarray, brightness: np.ndarray, specular: np.ndarray, sc
     occluded = np.zeros_like(hit)
     for s in range(2, 26, 2):
         nearer = np.roll(far, -s, axis=1)
-        band = k.fx * STEREO_BASELINE_M * (1.0 / np.maximum(nearer, 1e-3) - 1.0 / np.maximum(far, 1e-3))
+        band = (
+            k.fx
+            * STEREO_BASELINE_M
+            * (1.0 / np.maximum(nearer, 1e-3) - 1.0 / np.maximum(far, 1e-3))
+        )
         occluded |= hit & (nearer < far - 0.02) & (s < band)
     missing |= occluded & (rng.random((h, w)) < 0.85)
     missing |= (brightness < 0.06) & (rng.random((h, w)) < 0.8)  # too dark to match
@@ -160,7 +181,9 @@ def depth_sensor(z: np.ndarray, brightness: np.ndarray, specular: np.ndarray, sc
     return depth_mm, sigma
 
 
-def annotation_mask(parts: np.ndarray, instances: np.ndarray, target_peduncle: int, margin_px: int) -> np.ndarray:
+def annotation_mask(
+    parts: np.ndarray, instances: np.ndarray, target_peduncle: int, margin_px: int
+) -> np.ndarray:
     """The mask an annotator draws: 1 target peduncle, 2 surely not peduncle, 0 unlabelled.
 
     Unlabelled: every other peduncle (it may be a valid detection), and a thin ring around every
@@ -171,7 +194,10 @@ def annotation_mask(parts: np.ndarray, instances: np.ndarray, target_peduncle: i
     mask = np.full(parts.shape, 2, np.uint8)
     if margin_px > 0:
         size = 2 * margin_px + 1
-        ring = cv2.dilate(any_peduncle.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+        ring = cv2.dilate(
+            any_peduncle.astype(np.uint8),
+            cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)),
+        )
         mask[ring.astype(bool)] = 0
     mask[any_peduncle] = 0
     mask[positive] = 1

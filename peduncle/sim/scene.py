@@ -60,20 +60,33 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _jitter_colours(rng: np.random.Generator, base: np.ndarray, n: int, amount: float) -> np.ndarray:
+def _jitter_colours(
+    rng: np.random.Generator, base: np.ndarray, n: int, amount: float
+) -> np.ndarray:
     """Per-vertex colour texture: multiplicative noise around a base colour."""
     noise = 1.0 + amount * rng.standard_normal((n, 1)) + 0.5 * amount * rng.standard_normal((n, 3))
     return np.clip(base[None, :] * noise, 0.0, 1.0)
 
 
 class SceneBuilder:
-    def __init__(self, rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, plant: ParamSet):
+    def __init__(
+        self, rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, plant: ParamSet
+    ):
         self.rng, self.cv, self.site, self.plant = rng, cultivar, site, plant
         self.mesh = M.SceneMesh()
 
     # ---- plant parts -------------------------------------------------------------------------
-    def add_tube(self, centre: np.ndarray, radius, colour_key: ParamSet, key: str, part: int,
-                 instance: int, material: int, sides: int = 10) -> None:
+    def add_tube(
+        self,
+        centre: np.ndarray,
+        radius,
+        colour_key: ParamSet,
+        key: str,
+        part: int,
+        instance: int,
+        material: int,
+        sides: int = 10,
+    ) -> None:
         verts, tris = M.tube(centre, radius, sides)
         base = colour_key.hsv(self.rng, key)
         # colour varies slowly along the tube (older tissue browner/darker) plus texture
@@ -82,12 +95,19 @@ class SceneBuilder:
         albedo = _jitter_colours(self.rng, base, len(verts), 0.06) * drift
         self.mesh.add(verts, tris, np.clip(albedo, 0, 1), part, instance, material)
 
-    def add_leaf(self, origin: np.ndarray, direction: np.ndarray, length: float | None = None,
-                 instance: int | None = None) -> None:
+    def add_leaf(
+        self,
+        origin: np.ndarray,
+        direction: np.ndarray,
+        length: float | None = None,
+        instance: int | None = None,
+    ) -> None:
         rng, pl = self.rng, self.plant
         length = length or pl.uniform(rng, "leaf_length")
         width = length * pl.uniform(rng, "leaf_width_ratio")
-        verts, tris, across = M.leaf(length, width, droop=rng.uniform(0.05, 0.45), cup=rng.uniform(-0.25, 0.35))
+        verts, tris, across = M.leaf(
+            length, width, droop=rng.uniform(0.05, 0.45), cup=rng.uniform(-0.25, 0.35)
+        )
         # orient: midrib along `direction`, blade face tilted randomly about it
         d = _unit(direction)
         side = np.cross(d, UP)
@@ -103,10 +123,18 @@ class SceneBuilder:
         albedo *= (1.0 + 0.25 * np.exp(-((across / 0.15) ** 2)))[:, None]  # lighter midrib
         if rng.random() < 0.25:  # a yellowing or spotted leaf
             albedo *= np.array([1.25, 1.1, 0.7])
-        self.mesh.add(verts, tris, np.clip(albedo, 0, 1), M.LEAF,
-                      instance or self.mesh.new_instance(), M.LEAF_SURFACE)
+        self.mesh.add(
+            verts,
+            tris,
+            np.clip(albedo, 0, 1),
+            M.LEAF,
+            instance or self.mesh.new_instance(),
+            M.LEAF_SURFACE,
+        )
 
-    def add_fruit(self, centre: np.ndarray, axis: np.ndarray, colour: str | None = None) -> tuple[int, M.FruitShape, np.ndarray, np.ndarray, str]:
+    def add_fruit(
+        self, centre: np.ndarray, axis: np.ndarray, colour: str | None = None
+    ) -> tuple[int, M.FruitShape, np.ndarray, np.ndarray, str]:
         """A fruit hanging with its top along `axis`; returns (instance, shape, top point, rotation, colour)."""
         rng, cv = self.rng, self.cv
         shape = M.FruitShape(
@@ -125,12 +153,16 @@ class SceneBuilder:
         if colour is None:
             mix = cv["colour_mix"]
             names = list(mix)
-            colour = names[int(rng.choice(len(names), p=np.array([mix[k] for k in names]) / sum(mix.values())))]
+            colour = names[
+                int(rng.choice(len(names), p=np.array([mix[k] for k in names]) / sum(mix.values())))
+            ]
         base = cv.hsv(rng, f"{colour}_hsv")
         albedo = _jitter_colours(rng, base, len(verts), 0.04)
         if colour == "turning":  # patches of green left on a ripening fruit
             green = cv.hsv(rng, "green_hsv")
-            blend = (np.sin(verts[:, 0] * 80 + rng.uniform(0, 6)) * np.cos(verts[:, 1] * 70) > 0.2)[:, None]
+            blend = (np.sin(verts[:, 0] * 80 + rng.uniform(0, 6)) * np.cos(verts[:, 1] * 70) > 0.2)[
+                :, None
+            ]
             albedo = np.where(blend, green, albedo)
         # calyx: a green star around the top hollow
         theta = np.arctan2(verts[:, 1], verts[:, 0])
@@ -144,8 +176,14 @@ class SceneBuilder:
         top = rot @ M.fruit_top(shape) + centre
         return inst, shape, top, rot, colour
 
-    def peduncle_curve(self, top: np.ndarray, fruit_axis: np.ndarray, shape: M.FruitShape,
-                       towards: np.ndarray, flat: bool) -> tuple[np.ndarray, float]:
+    def peduncle_curve(
+        self,
+        top: np.ndarray,
+        fruit_axis: np.ndarray,
+        shape: M.FruitShape,
+        towards: np.ndarray,
+        flat: bool,
+    ) -> tuple[np.ndarray, float]:
         """Curved peduncle centreline from the fruit top, of the cultivar's length."""
         rng, cv = self.rng, self.cv
         length = cv.uniform(rng, "peduncle_length")
@@ -161,13 +199,17 @@ class SceneBuilder:
 
         def controls(scale: float) -> np.ndarray:
             if flat:  # lies over the fruit's top first, then rises towards the branch
-                offsets = [horiz * 0.45 * scale + up * lift,
-                           (horiz * 0.8 + up * 0.15 + side * bow * 0.3) * scale + up * lift,
-                           (horiz * 0.95 + up * 0.55 + side * bow * 0.2) * scale]
+                offsets = [
+                    horiz * 0.45 * scale + up * lift,
+                    (horiz * 0.8 + up * 0.15 + side * bow * 0.3) * scale + up * lift,
+                    (horiz * 0.95 + up * 0.55 + side * bow * 0.2) * scale,
+                ]
             else:
-                offsets = [(up * 0.4 + side * bow * 0.5) * scale,
-                           (up * 0.75 + horiz * lean * 0.5 + side * bow * 0.6) * scale,
-                           (up * 0.9 + horiz * lean + side * bow * 0.2) * scale]
+                offsets = [
+                    (up * 0.4 + side * bow * 0.5) * scale,
+                    (up * 0.75 + horiz * lean * 0.5 + side * bow * 0.6) * scale,
+                    (up * 0.9 + horiz * lean + side * bow * 0.2) * scale,
+                ]
             return np.stack([start] + [start + o for o in offsets])
 
         scale = length
@@ -188,7 +230,9 @@ class SceneBuilder:
         self.add_tube(curve, r, self.cv, "peduncle_hsv", M.PEDUNCLE, inst, M.BARK)
         return inst
 
-    def add_branch(self, start: np.ndarray, end: np.ndarray, radius: float, extend: float = 0.0) -> np.ndarray:
+    def add_branch(
+        self, start: np.ndarray, end: np.ndarray, radius: float, extend: float = 0.0
+    ) -> np.ndarray:
         """A slightly sagging branch from `start` to `end`, optionally continuing past `end`."""
         d = end - start
         tip = end + _unit(d) * extend if extend > 0 else end
@@ -197,12 +241,20 @@ class SceneBuilder:
         # sag between the stem and `end` only, so the branch still passes through `end`
         t_end = np.linalg.norm(d) / max(np.linalg.norm(tip - start), 1e-9)
         line[:, 2] += self.rng.uniform(-0.03, 0.03) * np.sin(np.pi * np.clip(t[:, 0] / t_end, 0, 1))
-        self.add_tube(line, radius, self.plant, "stem_hsv", M.STEM, self.mesh.new_instance(), M.BARK, sides=8)
+        self.add_tube(
+            line, radius, self.plant, "stem_hsv", M.STEM, self.mesh.new_instance(), M.BARK, sides=8
+        )
         return tip
 
 
-def sample_scene(rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, plant: ParamSet,
-                 camera_cfg: CameraConfig, light_base: Light | None = None) -> Scene:
+def sample_scene(
+    rng: np.random.Generator,
+    cultivar: ParamSet,
+    site: ParamSet,
+    plant: ParamSet,
+    camera_cfg: CameraConfig,
+    light_base: Light | None = None,
+) -> Scene:
     """One scene: target fruit and peduncle, its plant, neighbours, occluders, background, camera."""
     b = SceneBuilder(rng, cultivar, site, plant)
     pl = plant
@@ -222,7 +274,9 @@ def sample_scene(rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, p
 
     # the main stem, gently leaning and wavy
     zs = np.linspace(-0.6, 0.6, 24)
-    wobble = rng.normal(0, 0.006, (2,)) * zs[:, None] * 8 + 0.004 * np.sin(zs[:, None] * rng.uniform(5, 12, 2))
+    wobble = rng.normal(0, 0.006, (2,)) * zs[:, None] * 8 + 0.004 * np.sin(
+        zs[:, None] * rng.uniform(5, 12, 2)
+    )
     stem_line = np.column_stack([stem_xy[0] + wobble[:, 0], stem_xy[1] + wobble[:, 1], zs])
     b.add_tube(stem_line, stem_r, pl, "stem_hsv", M.STEM, b.mesh.new_instance(), M.BARK, sides=12)
 
@@ -248,13 +302,17 @@ def sample_scene(rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, p
         out = np.array([np.cos(az), np.sin(az), rng.uniform(-0.2, 0.6)])
         origin = stem_at(z)
         if rng.random() < 0.4:
-            origin = b.add_branch(origin, origin + _unit(out) * rng.uniform(0.04, 0.15), branch_r * 0.8)
+            origin = b.add_branch(
+                origin, origin + _unit(out) * rng.uniform(0.04, 0.15), branch_r * 0.8
+            )
         b.add_leaf(origin, out + rng.normal(0, 0.3, 3))
 
     # neighbouring fruits, each with its own peduncle (unlabelled in annotations)
     for _ in range(pl.integer(rng, "neighbour_fruits")):
         for _try in range(6):
-            c = np.array([rng.uniform(-0.22, 0.22), rng.uniform(-0.05, 0.2), rng.uniform(-0.3, 0.3)])
+            c = np.array(
+                [rng.uniform(-0.22, 0.22), rng.uniform(-0.05, 0.2), rng.uniform(-0.3, 0.3)]
+            )
             if np.linalg.norm(c[[0, 2]]) > 0.11 + 2 * shape.radius * 0.5:
                 break
         axis = _unit(UP + rng.normal(0, 0.25, 3) * np.array([1, 1, 0]))
@@ -274,7 +332,10 @@ def sample_scene(rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, p
     right = _unit(np.cross(fwd, UP))
     down = np.cross(fwd, right)
     roll = np.radians(rng.uniform(-12, 12))
-    right, down = np.cos(roll) * right + np.sin(roll) * down, -np.sin(roll) * right + np.cos(roll) * down
+    right, down = (
+        np.cos(roll) * right + np.sin(roll) * down,
+        -np.sin(roll) * right + np.cos(roll) * down,
+    )
     camera = Camera(np.stack([right, down, fwd], axis=1), cam_pos, camera_cfg)
 
     # -- occluding leaves between the camera and the peduncle ("often occluding")
@@ -284,7 +345,11 @@ def sample_scene(rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, p
         frac = rng.uniform(0.15, 0.6)
         p = mid + (cam_pos - mid) * frac * 0.5
         lateral = right * rng.uniform(-0.05, 0.05) + UP * rng.uniform(-0.04, 0.05)
-        b.add_leaf(p + lateral - right * 0.05, right + rng.normal(0, 0.5, 3), length=pl.uniform(rng, "leaf_length") * 0.8)
+        b.add_leaf(
+            p + lateral - right * 0.05,
+            right + rng.normal(0, 0.5, 3),
+            length=pl.uniform(rng, "leaf_length") * 0.8,
+        )
 
     # -- background: the canopy behind the fruit fills the view (leaves placed along camera rays
     # beyond the plant), stems and fruit of the rows behind
@@ -293,15 +358,29 @@ def sample_scene(rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, p
     for _ in range(pl.integer(rng, "background_leaves")):
         px = np.array([rng.uniform(-0.1, 1.1) * k.width, rng.uniform(-0.1, 1.1) * k.height])
         ray = camera.rotation @ np.array([(px[0] - k.cx) / k.fx, (px[1] - k.cy) / k.fy, 1.0])
-        depth = dist + rng.choice([rng.uniform(0.08, 0.35), rng.uniform(0.35, row), rng.uniform(row, 2 * row)])
-        b.add_leaf(cam_pos + ray * depth, rng.normal(0, 1, 3) + np.array([0, 0, 0.3]),
-                   length=pl.uniform(rng, "leaf_length") * rng.uniform(0.8, 1.4))
+        depth = dist + rng.choice(
+            [rng.uniform(0.08, 0.35), rng.uniform(0.35, row), rng.uniform(row, 2 * row)]
+        )
+        b.add_leaf(
+            cam_pos + ray * depth,
+            rng.normal(0, 1, 3) + np.array([0, 0, 0.3]),
+            length=pl.uniform(rng, "leaf_length") * rng.uniform(0.8, 1.4),
+        )
     for _ in range(int(rng.integers(4, 9))):
         x = rng.uniform(-0.9, 0.9)
         y = rng.choice([0.25, row, row + 0.25]) + rng.uniform(-0.05, 0.05)
         line = np.column_stack([np.full(8, x), np.full(8, y), np.linspace(-1.0, 0.9, 8)])
         line[:, :2] += rng.normal(0, 0.01, (8, 2))
-        b.add_tube(line, pl.uniform(rng, "stem_radius"), pl, "stem_hsv", M.STEM, b.mesh.new_instance(), M.BARK, sides=8)
+        b.add_tube(
+            line,
+            pl.uniform(rng, "stem_radius"),
+            pl,
+            "stem_hsv",
+            M.STEM,
+            b.mesh.new_instance(),
+            M.BARK,
+            sides=8,
+        )
         if rng.random() < 0.5:
             fc = np.array([x + rng.uniform(-0.08, 0.08), y - 0.05, rng.uniform(-0.5, 0.5)])
             b.add_fruit(fc, _unit(UP + rng.normal(0, 0.2, 3)))
@@ -309,13 +388,20 @@ def sample_scene(rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, p
     for x in np.arange(-2.0, 2.01, 1.0) + rng.uniform(-0.5, 0.5):  # posts between rows
         line = np.array([[x, row / 2, -1.0], [x, row / 2, 1.5]])
         verts, tris = M.tube(line, 0.025, 8)
-        b.mesh.add(verts, tris, site.hsv(rng, "structure_hsv"), M.STRUCTURE, structure_inst, M.METAL)
+        b.mesh.add(
+            verts, tris, site.hsv(rng, "structure_hsv"), M.STRUCTURE, structure_inst, M.METAL
+        )
     for y in (-0.12, 0.12):  # heating pipes along the row, near the floor
         line = np.array([[-3.0, y, -0.85], [3.0, y, -0.85]])
         verts, tris = M.tube(line, 0.026, 10)
-        b.mesh.add(verts, tris, site.hsv(rng, "structure_hsv") * 1.1, M.STRUCTURE, structure_inst, M.METAL)
+        b.mesh.add(
+            verts, tris, site.hsv(rng, "structure_hsv") * 1.1, M.STRUCTURE, structure_inst, M.METAL
+        )
     if rng.random() < pl["wire_probability"]:  # the string the plant is trained on
-        line = np.array([stem_xy[0] + 0.012, stem_xy[1], -0.6]), np.array([stem_xy[0] + rng.uniform(-0.03, 0.03), stem_xy[1], 1.2])
+        line = (
+            np.array([stem_xy[0] + 0.012, stem_xy[1], -0.6]),
+            np.array([stem_xy[0] + rng.uniform(-0.03, 0.03), stem_xy[1], 1.2]),
+        )
         verts, tris = M.tube(np.stack(line), 0.0012, 6)
         b.mesh.add(verts, tris, np.array([0.85, 0.85, 0.8]), M.STRUCTURE, structure_inst, M.MATTE)
     floor = np.array([[-5, -5, -1.0], [5, -5, -1.0], [5, 8, -1.0], [-5, 8, -1.0]])
@@ -336,9 +422,19 @@ def sample_scene(rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, p
     i = int(np.searchsorted(s, s[-1] / 2))
     axis = _unit(curve[min(i + 1, len(curve) - 1)] - curve[max(i - 1, 0)])
     return Scene(
-        mesh=b.mesh.arrays(), camera=camera, light=light, target_fruit=target, target_peduncle=target_ped,
-        peduncle_centreline=curve, peduncle_radius=ped_radius, cut_point=curve[i], cut_axis=axis,
-        fruit_centre=np.zeros(3), fruit_top=top, fruit_colour=colour, peduncle_flat=flat,
+        mesh=b.mesh.arrays(),
+        camera=camera,
+        light=light,
+        target_fruit=target,
+        target_peduncle=target_ped,
+        peduncle_centreline=curve,
+        peduncle_radius=ped_radius,
+        cut_point=curve[i],
+        cut_axis=axis,
+        fruit_centre=np.zeros(3),
+        fruit_top=top,
+        fruit_colour=colour,
+        peduncle_flat=flat,
         exposure=float(rng.uniform(0.85, 1.2)),
     )
 

@@ -179,9 +179,16 @@ def _trip_start_ns(spec: TripSpec, recording: int) -> int:
     return int(day.timestamp()) * 1_000_000_000 + recording * 15 * 60 * 1_000_000_000
 
 
-def write_recording(out: Path, cultivar: str, site: str, index: int, spec: TripSpec,
-                    camera: CameraConfig = CameraConfig(), annotation: AnnotationConfig = AnnotationConfig(),
-                    on_frame: Callable[[SimFrame], None] | None = None) -> tuple[str, int]:
+def write_recording(
+    out: Path,
+    cultivar: str,
+    site: str,
+    index: int,
+    spec: TripSpec,
+    camera: CameraConfig = CameraConfig(),
+    annotation: AnnotationConfig = AnnotationConfig(),
+    on_frame: Callable[[SimFrame], None] | None = None,
+) -> tuple[str, int]:
     """Simulate and write one recording with its annotations and ground truth; returns (stem, frames)."""
     stem = recording_stem(cultivar, site, spec, index)
     timing = recording_rng(spec.seed, cultivar, site, 1000 + index)  # stamps: separate stream
@@ -191,34 +198,78 @@ def write_recording(out: Path, cultivar: str, site: str, index: int, spec: TripS
     with atomic_path(mcap_path) as tmp, open(tmp, "wb") as fh:
         writer = Ros2Writer(fh)
         schemas = {name: writer.register_msgdef(name, text) for name, text in MSGDEFS.items()}
-        writer.add_metadata("field_trip", {
-            "cultivar": cultivar, "site": site, "date": spec.date, "trip": spec.trip_name,
-            "robot": ROBOT, "recording": stem, "source": "peduncle synthetic greenhouse",
-            "seed": str(spec.seed),
-        })
-        for frame in simulate_recording(spec.seed, cultivar, site, index, spec.frames_per_recording, camera, annotation):
+        writer.add_metadata(
+            "field_trip",
+            {
+                "cultivar": cultivar,
+                "site": site,
+                "date": spec.date,
+                "trip": spec.trip_name,
+                "robot": ROBOT,
+                "recording": stem,
+                "source": "peduncle synthetic greenhouse",
+                "seed": str(spec.seed),
+            },
+        )
+        for frame in simulate_recording(
+            spec.seed, cultivar, site, index, spec.frames_per_recording, camera, annotation
+        ):
             ns += int(timing.uniform(0.25, 0.4) * 1e9)  # a camera at ~3 Hz
             depth_ns = ns + int(timing.integers(0, 3_000_000))  # depth is stamped a few ms apart
             latency = int(timing.integers(4_000_000, 15_000_000))
             r = frame.rendered
             if spec.colour == "jpeg":
-                ok, buf = cv2.imencode(".jpg", cv2.cvtColor(r.colour, cv2.COLOR_RGB2BGR),
-                                       [cv2.IMWRITE_JPEG_QUALITY, spec.jpeg_quality])
+                ok, buf = cv2.imencode(
+                    ".jpg",
+                    cv2.cvtColor(r.colour, cv2.COLOR_RGB2BGR),
+                    [cv2.IMWRITE_JPEG_QUALITY, spec.jpeg_quality],
+                )
                 msg = {"header": _header(ns), "format": "jpeg", "data": buf.tobytes()}
-                writer.write_message(COLOUR_COMPRESSED_TOPIC, schemas["sensor_msgs/msg/CompressedImage"], msg, ns + latency)
+                writer.write_message(
+                    COLOUR_COMPRESSED_TOPIC,
+                    schemas["sensor_msgs/msg/CompressedImage"],
+                    msg,
+                    ns + latency,
+                )
             else:
-                writer.write_message(COLOUR_TOPIC, schemas["sensor_msgs/msg/Image"], image_msg(r.colour, "rgb8", ns), ns + latency)
-            writer.write_message(DEPTH_TOPIC, schemas["sensor_msgs/msg/Image"], image_msg(r.depth_mm, "16UC1", depth_ns), depth_ns + latency + 1_000_000)
-            writer.write_message(INFO_TOPIC, schemas["sensor_msgs/msg/CameraInfo"], camera_info_msg(camera, ns), ns + latency)
+                writer.write_message(
+                    COLOUR_TOPIC,
+                    schemas["sensor_msgs/msg/Image"],
+                    image_msg(r.colour, "rgb8", ns),
+                    ns + latency,
+                )
+            writer.write_message(
+                DEPTH_TOPIC,
+                schemas["sensor_msgs/msg/Image"],
+                image_msg(r.depth_mm, "16UC1", depth_ns),
+                depth_ns + latency + 1_000_000,
+            )
+            writer.write_message(
+                INFO_TOPIC,
+                schemas["sensor_msgs/msg/CameraInfo"],
+                camera_info_msg(camera, ns),
+                ns + latency,
+            )
             cam = frame.scene.camera
-            writer.write_message(TF_TOPIC, schemas["tf2_msgs/msg/TFMessage"], tf_msg(cam.rotation, cam.position, ns), ns + latency)
+            writer.write_message(
+                TF_TOPIC,
+                schemas["tf2_msgs/msg/TFMessage"],
+                tf_msg(cam.rotation, cam.position, ns),
+                ns + latency,
+            )
 
             ann_path = out / "annotations" / stem / f"{ns}.png"
             with atomic_path(ann_path) as tmp_png:
                 tmp_png.write_bytes(png_bytes(frame.annotation))
             gt = frame.ground_truth()
-            gt.update(recording=stem, stamp_ns=ns, cultivar=cultivar, site=site,
-                      parts_png=png_bytes(r.parts), instances_png=png_bytes(r.instances))
+            gt.update(
+                recording=stem,
+                stamp_ns=ns,
+                cultivar=cultivar,
+                site=site,
+                parts_png=png_bytes(r.parts),
+                instances_png=png_bytes(r.instances),
+            )
             gt_rows.append(gt)
             if on_frame:
                 on_frame(frame)
@@ -228,9 +279,13 @@ def write_recording(out: Path, cultivar: str, site: str, index: int, spec: TripS
     return stem, len(gt_rows)
 
 
-def write_trip(out: str | Path, spec: TripSpec, camera: CameraConfig = CameraConfig(),
-               annotation: AnnotationConfig = AnnotationConfig(),
-               on_frame: Callable[[SimFrame], None] | None = None) -> TripSummary:
+def write_trip(
+    out: str | Path,
+    spec: TripSpec,
+    camera: CameraConfig = CameraConfig(),
+    annotation: AnnotationConfig = AnnotationConfig(),
+    on_frame: Callable[[SimFrame], None] | None = None,
+) -> TripSummary:
     """Simulate every recording of a trip: `spec.recordings` per cultivar, sites taken in turn."""
     out = Path(out)
     summary = TripSummary(out=str(out))
@@ -241,5 +296,9 @@ def write_trip(out: str | Path, spec: TripSpec, camera: CameraConfig = CameraCon
             summary.recordings.append(stem)
             summary.frames += n
     with atomic_path(out / "trip.json") as tmp:
-        tmp.write_text(json.dumps({"spec": asdict(spec), "camera": asdict(camera), **asdict(summary)}, indent=2))
+        tmp.write_text(
+            json.dumps(
+                {"spec": asdict(spec), "camera": asdict(camera), **asdict(summary)}, indent=2
+            )
+        )
     return summary

@@ -1,0 +1,47 @@
+import pytest
+
+from peduncle.config import FilterConfig, PeduncleBoxConfig, PipelineConfig, storage_root
+
+
+def test_defaults_are_the_papers_values():
+    cfg = PipelineConfig()
+    assert cfg.filter.cluster_tolerance_m == 0.003
+    assert (cfg.filter.min_cluster_points, cfg.filter.max_cluster_points) == (5, 25_000)
+    assert cfg.peduncle_box.h_offset_m == 0.050
+    assert cfg.roi.shift_up_fraction == 0.5
+    assert cfg.ingest.pair_tolerance_ns == 20_000_000
+
+
+def test_bad_values_fail_on_creation():
+    with pytest.raises(ValueError, match="cluster_tolerance"):
+        FilterConfig(cluster_tolerance_m=0)
+    with pytest.raises(ValueError, match="min_cluster_points"):
+        FilterConfig(min_cluster_points=10, max_cluster_points=5)
+    with pytest.raises(ValueError, match="h_offset"):
+        PeduncleBoxConfig(h_offset_m=-1)
+
+
+def test_load_toml_and_overrides(tmp_path):
+    path = tmp_path / "cfg.toml"
+    path.write_text("[filter]\nthreshold = 0.3\n[camera]\nwidth = 320\n")
+    cfg = PipelineConfig.load(path, ["filter.min_cluster_points=7", "ingest.colour_topic=/cam/rgb"])
+    assert cfg.filter.threshold == 0.3 and cfg.filter.min_cluster_points == 7
+    assert cfg.camera.width == 320 and cfg.ingest.colour_topic == "/cam/rgb"
+    assert PipelineConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_unknown_keys_are_errors(tmp_path):
+    with pytest.raises(ValueError, match="unknown config section"):
+        PipelineConfig.from_dict({"filtre": {}})
+    with pytest.raises(ValueError, match=r"unknown field.*treshold"):
+        PipelineConfig.load(None, ["filter.treshold=0.2"])
+    with pytest.raises(ValueError, match="section.field=value"):
+        PipelineConfig.load(None, ["threshold=0.2"])
+
+
+def test_storage_root(monkeypatch):
+    monkeypatch.delenv("PEDUNCLE_STORAGE", raising=False)
+    assert storage_root() == "storage"
+    monkeypatch.setenv("PEDUNCLE_STORAGE", "/data/p")
+    assert storage_root() == "/data/p"
+    assert storage_root("s3://bucket/x") == "s3://bucket/x"
