@@ -10,7 +10,12 @@ import numpy as np
 
 from peduncle.sim.generate import simulate_frame
 
-EXAMPLES = [(11, "ducati", "cleveland"), (12, "mercuno", "giru"), (13, "ducati", "giru"), (14, "mercuno", "cleveland")]
+EXAMPLES = [
+    (11, "ducati", "cleveland"),
+    (12, "mercuno", "giru"),
+    (13, "ducati", "giru"),
+    (14, "mercuno", "cleveland"),
+]
 
 
 def panel(frame) -> np.ndarray:
@@ -33,7 +38,11 @@ def main(out: str = "docs/img") -> None:
     for seed, cultivar, site in EXAMPLES:
         frame = simulate_frame(np.random.default_rng(seed), cultivar, site)
         path = Path(out) / f"sim_{cultivar}_{site}.png"
-        cv2.imwrite(str(path), cv2.cvtColor(panel(frame), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        cv2.imwrite(
+            str(path),
+            cv2.cvtColor(panel(frame), cv2.COLOR_RGB2BGR),
+            [cv2.IMWRITE_PNG_COMPRESSION, 9],
+        )
         print(path)
 
 

@@ -327,7 +327,8 @@ def sample_scene(
     az = np.radians(-90 + rng.uniform(-38, 38))
     el = np.radians(rng.uniform(-15, 20))
     look = np.array([0, 0, rng.uniform(0.0, 0.45) * shape.height]) + rng.normal(0, 0.012, 3)
-    cam_pos = look + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    # `dist` is from the fruit's centre; the camera aims a little above it, at `look`
+    cam_pos = dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     fwd = _unit(look - cam_pos)
     right = _unit(np.cross(fwd, UP))
     down = np.cross(fwd, right)

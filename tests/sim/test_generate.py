@@ -55,6 +55,14 @@ def test_frame_format(frames):
         assert set(np.unique(r.parts)) <= set(M.PART_NAMES)
 
 
+def test_camera_is_close_to_the_target_fruit(frames):
+    for f in frames:
+        assert 0.25 <= np.linalg.norm(f.scene.camera.position - f.scene.fruit_centre) <= 0.6
+        # the fruit is in front of the camera, near the image centre
+        centre = f.ground_truth()["fruit_centre"]
+        assert centre[2] > 0.2 and abs(centre[0] / centre[2]) < 0.3
+
+
 def test_target_peduncle_starts_at_fruit_top(frames):
     for f in frames:
         s = f.scene
