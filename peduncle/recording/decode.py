@@ -1,0 +1,334 @@
+"""Decoded camera messages -> plain values and arrays, whatever the message family.
+
+The MCAP decoders (``mcap-ros2-support`` for ROS 2 CDR, ``mcap-protobuf-support`` for protobuf,
+``json`` for JSON channels) turn bytes into message objects; this module reads the fields the
+ingest needs from any of them: ROS 2 ``sensor_msgs`` (attribute access), Foxglove protobuf
+(``timestamp.seconds/nanos``) and Foxglove JSON (dicts, ``timestamp.sec/nsec``, base64 data).
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+# schema name -> what it carries
+IMAGE_SCHEMAS = {"sensor_msgs/msg/Image", "sensor_msgs/Image", "foxglove.RawImage"}
+COMPRESSED_SCHEMAS = {
+    "sensor_msgs/msg/CompressedImage",
+    "sensor_msgs/CompressedImage",
+    "foxglove.CompressedImage",
+}
+CALIBRATION_SCHEMAS = {
+    "sensor_msgs/msg/CameraInfo",
+    "sensor_msgs/CameraInfo",
+    "foxglove.CameraCalibration",
+}
+TRANSFORM_SCHEMAS = {
+    "tf2_msgs/msg/TFMessage",
+    "tf2_msgs/TFMessage",
+    "foxglove.FrameTransform",
+    "foxglove.FrameTransforms",
+}
+
+# raw colour encodings: channels, and the cv2 conversion to the BGR (or grey) order PNG wants
+COLOUR_ENCODINGS: dict[str, tuple[int, int | None]] = {
+    "rgb8": (3, cv2.COLOR_RGB2BGR),
+    "bgr8": (3, None),
+    "rgba8": (4, cv2.COLOR_RGBA2BGR),
+    "bgra8": (4, cv2.COLOR_BGRA2BGR),
+    "mono8": (1, None),
+}
+# depth encodings: bytes per pixel
+DEPTH_ENCODINGS = {"16UC1": 2, "mono16": 2, "32FC1": 4}
+MAX_DEPTH_MM = 65535
+
+
+class FrameError(ValueError):
+    """One message or frame cannot be used; the reason says why."""
+
+
+def schema_role(schema_name: str | None) -> str | None:
+    if schema_name in IMAGE_SCHEMAS:
+        return "image"
+    if schema_name in COMPRESSED_SCHEMAS:
+        return "compressed"
+    if schema_name in CALIBRATION_SCHEMAS:
+        return "calibration"
+    if schema_name in TRANSFORM_SCHEMAS:
+        return "transform"
+    return None
+
+
+def _get(msg: Any, name: str, default: Any = None) -> Any:
+    if isinstance(msg, dict):
+        return msg.get(name, default)
+    return getattr(msg, name, default)
+
+
+def stamp_ns(t: Any) -> int:
+    """A time from ROS 2 (sec/nanosec), protobuf Timestamp (seconds/nanos) or Foxglove JSON
+    (sec/nsec)."""
+    if t is None:
+        raise FrameError("message has no timestamp")
+    for s, n in (("sec", "nanosec"), ("seconds", "nanos"), ("sec", "nsec")):
+        sec = _get(t, s)
+        if sec is not None:
+            nsec = _get(t, n)
+            if nsec is None and n != "nsec":
+                continue
+            return int(sec) * 1_000_000_000 + int(nsec or 0)
+    raise FrameError(f"unreadable timestamp {t!r}")
+
+
+def _header_stamp(msg: Any) -> tuple[int, str]:
+    header = _get(msg, "header")
+    if header is not None:  # ROS 2
+        return stamp_ns(_get(header, "stamp")), str(_get(header, "frame_id", "") or "")
+    return stamp_ns(_get(msg, "timestamp")), str(_get(msg, "frame_id", "") or "")
+
+
+def _bytes(data: Any) -> bytes:
+    if isinstance(data, str):  # Foxglove JSON: base64
+        try:
+            return base64.b64decode(data, validate=True)
+        except (ValueError, TypeError) as exc:
+            raise FrameError(f"image data is not valid base64: {exc}") from exc
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        return bytes(data) if not isinstance(data, bytes) else data
+    if isinstance(data, list):
+        return bytes(data)
+    if data is None:
+        return b""
+    raise FrameError(f"image data of unexpected type {type(data).__name__}")
+
+
+@dataclass
+class ImageMsg:
+    """A raw or compressed image message, not yet converted."""
+
+    stamp_ns: int
+    frame_id: str
+    compressed: bool
+    encoding: str  # raw: the pixel encoding; compressed: the format string
+    width: int = 0
+    height: int = 0
+    step: int = 0
+    bigendian: bool = False
+    data: bytes = b""
+
+    @property
+    def label(self) -> str:
+        if self.compressed:
+            return f"{self.encoding or '?'} compressed image"
+        return f"{self.width}x{self.height} {self.encoding}"
+
+
+def image_msg(msg: Any, compressed: bool) -> ImageMsg:
+    stamp, frame_id = _header_stamp(msg)
+    data = _bytes(_get(msg, "data"))
+    if compressed:
+        return ImageMsg(stamp, frame_id, True, str(_get(msg, "format", "") or ""), data=data)
+    return ImageMsg(
+        stamp,
+        frame_id,
+        False,
+        str(_get(msg, "encoding", "") or ""),
+        width=int(_get(msg, "width", 0) or 0),
+        height=int(_get(msg, "height", 0) or 0),
+        step=int(_get(msg, "step", 0) or 0),
+        bigendian=bool(_get(msg, "is_bigendian", 0) or 0),
+        data=data,
+    )
+
+
+def image_kind(img: ImageMsg) -> str:
+    """'colour' or 'depth' (or 'unknown') from an image's encoding or format."""
+    if img.compressed:
+        fmt = img.encoding.lower()
+        return "depth" if "depth" in fmt else "colour"
+    if img.encoding in COLOUR_ENCODINGS:
+        return "colour"
+    if img.encoding in DEPTH_ENCODINGS:
+        return "depth"
+    return "unknown"
+
+
+def check_raw(img: ImageMsg, kind: str) -> None:
+    """Structural checks of a raw image: known encoding, sizes consistent with the data."""
+    table = COLOUR_ENCODINGS if kind == "colour" else DEPTH_ENCODINGS
+    if img.encoding not in table:
+        raise FrameError(
+            f"unknown {kind} encoding {img.encoding!r} (supported: {', '.join(table)})"
+        )
+    bpp = table[img.encoding][0] if kind == "colour" else table[img.encoding]
+    if img.width <= 0 or img.height <= 0:
+        raise FrameError(f"image size {img.width}x{img.height} is empty")
+    step = img.step or img.width * bpp
+    if step < img.width * bpp:
+        raise FrameError(
+            f"row step {step} is shorter than {img.width} px x {bpp} bytes ({img.encoding})"
+        )
+    need = step * img.height
+    if len(img.data) != need:
+        raise FrameError(
+            f"image size mismatch: {img.width}x{img.height} {img.encoding} with "
+            f"step {step} needs {need} bytes, the message has {len(img.data)}"
+        )
+
+
+def _rows(img: ImageMsg, bpp: int, dtype: str) -> np.ndarray:
+    step = img.step or img.width * bpp
+    buf = np.frombuffer(img.data, np.uint8).reshape(img.height, step)[:, : img.width * bpp]
+    return buf.view(dtype) if dtype != "u1" else buf
+
+
+def colour_array(img: ImageMsg) -> np.ndarray:
+    """Raw colour -> uint8 array in the channel order cv2 encodes (BGR, or grey)."""
+    check_raw(img, "colour")
+    channels, conversion = COLOUR_ENCODINGS[img.encoding]
+    arr = _rows(img, channels, "u1").reshape(img.height, img.width, channels)
+    if channels == 1:
+        return arr[:, :, 0]
+    if conversion is None:
+        return arr
+    return cv2.cvtColor(arr, conversion)
+
+
+def depth_mm(img: ImageMsg) -> tuple[np.ndarray, int]:
+    """Raw depth -> (uint16 millimetres, 0 = missing; number of NaN/inf pixels set to 0)."""
+    check_raw(img, "depth")
+    order = ">" if img.bigendian else "<"
+    if img.encoding in ("16UC1", "mono16"):
+        arr = _rows(img, 2, f"{order}u2").reshape(img.height, img.width)
+        return np.ascontiguousarray(arr, dtype=np.uint16), 0
+    metres = _rows(img, 4, f"{order}f4").reshape(img.height, img.width)
+    finite = np.isfinite(metres)
+    nonfinite = int(finite.size - np.count_nonzero(finite))
+    mm = np.where(finite, metres, 0.0) * 1000.0
+    mm = np.clip(np.rint(mm), 0, MAX_DEPTH_MM).astype(np.uint16)
+    return mm, nonfinite
+
+
+def compressed_format(img: ImageMsg) -> str:
+    """'jpeg' or 'png', from the format string or, failing that, the data's signature."""
+    fmt = img.encoding.lower()
+    if "jpeg" in fmt or "jpg" in fmt:
+        return "jpeg"
+    if "png" in fmt:
+        return "png"
+    if img.data[:3] == b"\xff\xd8\xff":
+        return "jpeg"
+    if img.data[:8] == b"\x89PNG\r\n\x1a\n":
+        return "png"
+    raise FrameError(f"unknown compressed image format {img.encoding!r} (supported: jpeg, png)")
+
+
+def decode_compressed(img: ImageMsg) -> tuple[str, int, int]:
+    """(format, width, height) of a compressed colour image, decoding it to make sure it is
+    whole."""
+    fmt = compressed_format(img)
+    arr = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise FrameError(f"{fmt} data ({len(img.data)} bytes) does not decode")
+    return fmt, int(arr.shape[1]), int(arr.shape[0])
+
+
+@dataclass(frozen=True)
+class Calibration:
+    stamp_ns: int
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion_model: str
+    distortion: tuple[float, ...]
+
+
+def calibration(msg: Any) -> Calibration:
+    stamp, _ = _header_stamp(msg)
+    k = _get(msg, "k")
+    k = _get(msg, "K") if k is None else k  # ROS 2: k, d; Foxglove: K, D
+    d = _get(msg, "d")
+    d = _get(msg, "D") if d is None else d
+    k = [float(v) for v in (k if k is not None else [])]
+    if len(k) != 9:
+        raise FrameError(f"calibration K has {len(k)} values, not 9")
+    fx, fy, cx, cy = k[0], k[4], k[2], k[5]
+    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)) or fx <= 0 or fy <= 0:
+        raise FrameError(f"calibration has unusable intrinsics fx={fx} fy={fy} cx={cx} cy={cy}")
+    return Calibration(
+        stamp,
+        int(_get(msg, "width", 0) or 0),
+        int(_get(msg, "height", 0) or 0),
+        fx,
+        fy,
+        cx,
+        cy,
+        str(_get(msg, "distortion_model", "") or ""),
+        tuple(float(v) for v in (d if d is not None else [])),
+    )
+
+
+@dataclass(frozen=True)
+class Transform:
+    stamp_ns: int
+    parent: str
+    child: str
+    translation: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]  # quaternion x, y, z, w
+
+
+def _vec(v: Any, names: str) -> tuple[float, ...]:
+    return tuple(float(_get(v, n, 0.0) or 0.0) for n in names)
+
+
+def transforms(msg: Any, schema_name: str) -> list[Transform]:
+    out = []
+    if schema_name.startswith("tf2_msgs"):
+        for t in _get(msg, "transforms", []) or []:
+            header = _get(t, "header")
+            tr = _get(t, "transform")
+            out.append(
+                Transform(
+                    stamp_ns(_get(header, "stamp")),
+                    str(_get(header, "frame_id", "")),
+                    str(_get(t, "child_frame_id", "")),
+                    _vec(_get(tr, "translation"), "xyz"),
+                    _vec(_get(tr, "rotation"), "xyzw"),
+                )
+            )
+        return out
+    items = _get(msg, "transforms", None) if schema_name == "foxglove.FrameTransforms" else [msg]
+    for t in items or []:
+        out.append(
+            Transform(
+                stamp_ns(_get(t, "timestamp")),
+                str(_get(t, "parent_frame_id", "")),
+                str(_get(t, "child_frame_id", "")),
+                _vec(_get(t, "translation"), "xyz"),
+                _vec(_get(t, "rotation"), "xyzw"),
+            )
+        )
+    return out
+
+
+def quaternion_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
+    x, y, z, w = q
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 0 or not math.isfinite(n):
+        raise FrameError(f"transform rotation {q} is not a rotation")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )

@@ -1,0 +1,374 @@
+"""The storage root: Hive-partitioned Parquet datasets, versioned schemas, atomic keyed writes.
+
+Layout::
+
+    <root>/datasets/<name>/[cultivar=<c>/trip=<t>/]<key>.parquet
+
+Every source (a recording, an image) is written as one Parquet file named by its key (the
+sha256 of the source's bytes). A write goes to a hidden temporary file beside its destination
+and is renamed into place only when complete, so a crash leaves the previous state; writing the
+same key again replaces the file (and removes that key from any other partition), so re-ingesting
+gives the same rows, never duplicates. Readers (pyarrow, DuckDB, Polars, Spark) skip the hidden
+``.*.tmp`` files and read the tree as is.
+
+The root is a local path or a URL: anything ``pyarrow.fs.FileSystem.from_uri`` knows (``file://``,
+``s3://``, ``gs://``, ``hdfs://``), else any fsspec URL (``memory://``, ...). On object stores a
+rename is a copy then a delete: each file still appears whole or not at all.
+
+Schemas live in ``schemas/<name>.json`` (versioned); each write is checked against its schema.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import uuid
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.dataset as ds
+import pyarrow.fs as pafs
+import pyarrow.parquet as pq
+
+from .config import storage_root
+
+SCHEMAS_ENV = "PEDUNCLE_SCHEMAS"
+SCHEMAS_DIR = Path(__file__).resolve().parent.parent / "schemas"
+_SAFE_VALUE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+_KEY = re.compile(r"^[0-9a-f]{16,64}$")
+# PNG/JPEG bytes do not compress: store them plain and spend zstd only on the small columns
+_BINARY_COMPRESSION = "none"
+_OTHER_COMPRESSION = "zstd"
+
+
+class SchemaError(ValueError):
+    """A table does not match its dataset's schema."""
+
+
+# --------------------------------------------------------------------------- schemas
+
+
+def _parse_type(text: str) -> pa.DataType:
+    text = text.strip()
+    simple = {
+        "string": pa.string(),
+        "binary": pa.binary(),
+        "int64": pa.int64(),
+        "int32": pa.int32(),
+        "int16": pa.int16(),
+        "uint8": pa.uint8(),
+        "float64": pa.float64(),
+        "float32": pa.float32(),
+        "bool": pa.bool_(),
+    }
+    if text in simple:
+        return simple[text]
+    if text.startswith("list<") and text.endswith(">"):
+        return pa.list_(_parse_type(text[5:-1]))
+    if text.startswith("struct<") and text.endswith(">"):
+        fields = []
+        depth, start, inner = 0, 0, text[7:-1]
+        parts = []
+        for i, ch in enumerate(inner):
+            depth += ch == "<"
+            depth -= ch == ">"
+            if ch == "," and depth == 0:
+                parts.append(inner[start:i])
+                start = i + 1
+        parts.append(inner[start:])
+        for part in parts:
+            name, _, typ = part.partition(":")
+            fields.append(pa.field(name.strip(), _parse_type(typ)))
+        return pa.struct(fields)
+    raise SchemaError(f"unknown column type {text!r}")
+
+
+@dataclass(frozen=True)
+class DatasetSchema:
+    name: str
+    version: int
+    partitioning: tuple[str, ...]
+    columns: tuple[tuple[str, pa.DataType, bool], ...]  # (name, type, nullable)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DatasetSchema:
+        cols = tuple(
+            (c["name"], _parse_type(c["type"]), bool(c.get("nullable", True)))
+            for c in data["columns"]
+        )
+        names = [c[0] for c in cols]
+        if len(set(names)) != len(names):
+            raise SchemaError(f"schema {data['name']}: duplicate column names")
+        part = tuple(data.get("partitioning", ()))
+        missing = [p for p in part if p not in names]
+        if missing:
+            raise SchemaError(f"schema {data['name']}: partition columns {missing} not in columns")
+        return cls(data["name"], int(data["version"]), part, cols)
+
+    @property
+    def file_schema(self) -> pa.Schema:
+        """The schema of each Parquet file: every column except the partition columns."""
+        meta = {
+            b"peduncle.schema": self.name.encode(),
+            b"peduncle.schema_version": str(self.version).encode(),
+        }
+        return pa.schema(
+            [
+                pa.field(n, t, nullable=null)
+                for n, t, null in self.columns
+                if n not in self.partitioning
+            ],
+            metadata=meta,
+        )
+
+    @property
+    def full_schema(self) -> pa.Schema:
+        return pa.schema([pa.field(n, t, nullable=null) for n, t, null in self.columns])
+
+    def table(self, rows: list[dict[str, Any]]) -> pa.Table:
+        """Rows (dicts; partition columns ignored) as a checked table of the file schema."""
+        try:
+            table = pa.Table.from_pylist(rows, schema=self.file_schema)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
+            raise SchemaError(f"{self.name} v{self.version}: {exc}") from exc
+        self.check(table)
+        return table
+
+    def check(self, table: pa.Table | pa.RecordBatch) -> None:
+        expected = self.file_schema
+        if table.schema.names != expected.names:
+            raise SchemaError(
+                f"{self.name} v{self.version}: columns {table.schema.names} "
+                f"do not match the schema's {expected.names}"
+            )
+        for f in expected:
+            col = table.column(f.name)
+            if not col.type.equals(f.type):
+                raise SchemaError(
+                    f"{self.name} v{self.version}: column {f.name} is {col.type}, "
+                    f"the schema says {f.type}"
+                )
+            if not f.nullable and col.null_count:
+                raise SchemaError(
+                    f"{self.name} v{self.version}: column {f.name} has "
+                    f"{col.null_count} null(s) but is not nullable"
+                )
+
+
+def schemas_dir() -> Path:
+    return Path(os.environ.get(SCHEMAS_ENV) or SCHEMAS_DIR)
+
+
+@cache
+def _load_schema(directory: str, name: str) -> DatasetSchema:
+    path = Path(directory) / f"{name}.json"
+    if not path.exists():
+        raise SchemaError(f"no schema for dataset {name!r} ({path} is missing)")
+    data = json.loads(path.read_text())
+    if data.get("name") != name:
+        raise SchemaError(f"{path}: names dataset {data.get('name')!r}, expected {name!r}")
+    return DatasetSchema.from_dict(data)
+
+
+def load_schema(name: str) -> DatasetSchema:
+    return _load_schema(str(schemas_dir()), name)
+
+
+# --------------------------------------------------------------------------- file systems
+
+
+def resolve_filesystem(root: str) -> tuple[pafs.FileSystem, str]:
+    """(filesystem, base path) for a local path or a URL."""
+    if "://" not in root:
+        return pafs.LocalFileSystem(), os.path.abspath(root)
+    try:
+        return pafs.FileSystem.from_uri(root)
+    except (pa.ArrowInvalid, ValueError, OSError):
+        import fsspec  # only for URLs pyarrow does not know
+
+        fs, path = fsspec.core.url_to_fs(root)
+        return pafs.PyFileSystem(pafs.FSSpecHandler(fs)), path
+
+
+def check_partition_value(name: str, value: Any) -> str:
+    value = "" if value is None else str(value)
+    if not _SAFE_VALUE.match(value):
+        raise ValueError(
+            f"{name} {value!r} cannot be a partition value: use letters, digits, "
+            "'.', '_' or '-' (and start with a letter or digit)"
+        )
+    return value
+
+
+class Storage:
+    """One storage root (a path or URL; default: --storage, $PEDUNCLE_STORAGE, storage/)."""
+
+    def __init__(self, root: str | os.PathLike[str] | None = None) -> None:
+        self.root = storage_root(None if root is None else str(root))
+        self.fs, self.base = resolve_filesystem(self.root)
+
+    def __repr__(self) -> str:
+        return f"Storage({self.root!r})"
+
+    def dataset_path(self, name: str) -> str:
+        return f"{self.base.rstrip('/')}/datasets/{name}"
+
+    def partition_path(self, name: str, partition: dict[str, Any]) -> str:
+        schema = load_schema(name)
+        if set(partition) != set(schema.partitioning):
+            raise ValueError(
+                f"dataset {name} is partitioned by {list(schema.partitioning)}, "
+                f"got {sorted(partition)}"
+            )
+        parts = [f"{p}={check_partition_value(p, partition[p])}" for p in schema.partitioning]
+        return "/".join([self.dataset_path(name), *parts])
+
+    # ---- writing
+
+    @contextmanager
+    def writer(self, name: str, key: str, **partition: Any) -> Iterator[PartWriter]:
+        """Write one keyed part; it replaces that key's part when the block succeeds.
+
+        An exception inside the block (or a part with no rows) leaves the dataset as it was; an
+        empty successful part deletes the key (nothing left to say about that source).
+        """
+        if not _KEY.match(key):
+            raise ValueError(f"bad part key {key!r} (want 16-64 lowercase hex digits)")
+        schema = load_schema(name)
+        directory = self.partition_path(name, partition)
+        final = f"{directory}/{key}.parquet"
+        tmp = f"{directory}/.{key}.{uuid.uuid4().hex[:8]}.tmp"
+        self.fs.create_dir(directory, recursive=True)
+        part = PartWriter(schema, self.fs, tmp)
+        try:
+            yield part
+            part.close()
+            if part.rows:
+                self.fs.move(tmp, final)
+                self._drop_key(name, key, keep=final)
+            else:
+                self._delete_quietly(tmp)
+                self._drop_key(name, key, keep=None)
+        finally:
+            part.abort()
+            self._delete_quietly(tmp)
+
+    def replace(self, name: str, key: str, rows: list[dict[str, Any]], **partition: Any) -> int:
+        """Replace the part `key` with `rows` (none: delete it); returns the rows written."""
+        with self.writer(name, key, **partition) as w:
+            if rows:
+                w.write_rows(rows)
+        return len(rows)
+
+    def delete_key(self, name: str, key: str) -> int:
+        return self._drop_key(name, key, keep=None)
+
+    def _delete_quietly(self, path: str) -> None:
+        try:
+            if self.fs.get_file_info(path).type != pafs.FileType.NotFound:
+                self.fs.delete_file(path)
+        except OSError:
+            pass
+
+    def _part_files(self, name: str) -> list[str]:
+        base = self.dataset_path(name)
+        if self.fs.get_file_info(base).type == pafs.FileType.NotFound:
+            return []
+        sel = pafs.FileSelector(base, recursive=True)
+        return sorted(
+            f.path
+            for f in self.fs.get_file_info(sel)
+            if f.type == pafs.FileType.File
+            and f.base_name.endswith(".parquet")
+            and not f.base_name.startswith((".", "_"))
+        )
+
+    def _drop_key(self, name: str, key: str, keep: str | None) -> int:
+        dropped = 0
+        for path in self._part_files(name):
+            if path.rsplit("/", 1)[-1] == f"{key}.parquet" and path != keep:
+                self.fs.delete_file(path)
+                dropped += 1
+        return dropped
+
+    # ---- reading
+
+    def keys(self, name: str) -> list[str]:
+        return sorted({p.rsplit("/", 1)[-1][: -len(".parquet")] for p in self._part_files(name)})
+
+    def dataset(self, name: str) -> ds.Dataset:
+        schema = load_schema(name)
+        files = self._part_files(name)
+        part = (
+            ds.partitioning(
+                pa.schema([pa.field(p, pa.string()) for p in schema.partitioning]), flavor="hive"
+            )
+            if schema.partitioning
+            else None
+        )
+        full = schema.full_schema
+        return ds.dataset(
+            files,
+            schema=full,
+            format="parquet",
+            filesystem=self.fs,
+            partitioning=part,
+            partition_base_dir=self.dataset_path(name),
+        )
+
+    def read(self, name: str, columns: list[str] | None = None, filter: Any = None) -> pa.Table:  # noqa: A002 - pyarrow's own name
+        """The whole dataset (partition columns included), optionally a column subset/filter."""
+        return self.dataset(name).to_table(columns=columns, filter=filter)
+
+
+class PartWriter:
+    """Streams checked record batches into one temporary Parquet file."""
+
+    def __init__(self, schema: DatasetSchema, fs: pafs.FileSystem, path: str) -> None:
+        self.schema = schema
+        self.fs, self.path = fs, path
+        self.rows = 0
+        self._writer: pq.ParquetWriter | None = None
+        self._stream = None
+
+    def _open(self) -> pq.ParquetWriter:
+        if self._writer is None:
+            fschema = self.schema.file_schema
+            compression = {
+                f.name: (_BINARY_COMPRESSION if pa.types.is_binary(f.type) else _OTHER_COMPRESSION)
+                for f in fschema
+            }
+            self._stream = self.fs.open_output_stream(self.path)
+            self._writer = pq.ParquetWriter(
+                self._stream, fschema, compression=compression, write_statistics=True
+            )
+        return self._writer
+
+    def write_rows(self, rows: Iterable[dict[str, Any]]) -> None:
+        rows = list(rows)
+        if rows:
+            self.write_table(self.schema.table(rows))
+
+    def write_table(self, table: pa.Table) -> None:
+        self.schema.check(table)
+        if table.num_rows:
+            self._open().write_table(table)
+            self.rows += table.num_rows
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._stream.close()
+            self._writer = self._stream = None
+
+    def abort(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - aborting: the temporary file is deleted anyway
+            self._writer = self._stream = None
