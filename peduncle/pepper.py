@@ -1,0 +1,166 @@
+"""Pepper (capsicum) detection: an HSV naive Bayes colour model, and pepper instances.
+
+The classifier is naive Bayes over the three HSV channels: per class (pepper / not pepper) one
+smoothed histogram per channel (hue circular), and the class prior from the training pixels. Its
+log-odds is log P(pepper) - log P(other) + sum over channels of the log likelihood ratios; a pixel
+or point is pepper when the log-odds exceeds `threshold` (0 = the Bayes decision).
+
+Instances come from the pixel mask after a morphological opening and closing, as connected
+components of at least `min_area` pixels. In a close-up eye-in-hand view the robot has moved the
+camera to the fruit it will pick, so the target is the large component near the image centre: the
+one with the most area weighted by closeness to the centre.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .roi import Box
+
+FORMAT_VERSION = 1
+
+
+def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
+    """uint8 RGB (..., 3) to uint8 HSV with hue over the full 0..255 range (OpenCV HSV_FULL)."""
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    flat = rgb.reshape(-1, 1, 3)
+    return cv2.cvtColor(flat, cv2.COLOR_RGB2HSV_FULL).reshape(rgb.shape)
+
+
+@dataclass(frozen=True)
+class PepperModel:
+    log_ratio: tuple[np.ndarray, np.ndarray, np.ndarray]  # per channel, 256 entries
+    log_prior_ratio: float
+    threshold: float = 0.0
+    bins: tuple[int, int, int] = (64, 32, 32)
+
+    @classmethod
+    def fit(
+        cls,
+        hsv: np.ndarray,
+        is_pepper: np.ndarray,
+        bins: tuple[int, int, int] = (64, 32, 32),
+        smoothing: float = 1.0,
+        threshold: float | None = None,
+    ) -> PepperModel:
+        """Fit the histograms; `threshold` None picks the log-odds threshold of best pixel F1
+        on the training pixels (fruit are a small fraction of a frame, and the Bayes decision
+        at 0 trades too much recall for precision)."""
+        hsv = np.asarray(hsv, dtype=np.uint8).reshape(-1, 3)
+        y = np.asarray(is_pepper, dtype=bool).ravel()
+        n_pos, n_neg = int(y.sum()), int((~y).sum())
+        if n_pos == 0 or n_neg == 0:
+            raise ValueError("pepper model: need both pepper and non-pepper pixels to fit")
+        ratios = []
+        for c, n_bins in enumerate(bins):
+            b = (hsv[:, c].astype(np.int64) * n_bins) >> 8
+            pos = np.bincount(b[y], minlength=n_bins) + smoothing
+            neg = np.bincount(b[~y], minlength=n_bins) + smoothing
+            if c == 0:  # hue is circular: smooth across the wrap
+                pos = (pos + np.roll(pos, 1) + np.roll(pos, -1)) / 3
+                neg = (neg + np.roll(neg, 1) + np.roll(neg, -1)) / 3
+            per_bin = np.log(pos / pos.sum()) - np.log(neg / neg.sum())
+            ratios.append(per_bin[(np.arange(256) * n_bins) >> 8].astype(np.float32))
+        model = cls(tuple(ratios), float(np.log(n_pos / n_neg)), 0.0, bins)
+        if threshold is None:
+            threshold = best_f1_threshold(model.log_odds_hsv(hsv), y)
+        return cls(model.log_ratio, model.log_prior_ratio, float(threshold), bins)
+
+    def log_odds_hsv(self, hsv: np.ndarray) -> np.ndarray:
+        hsv = np.asarray(hsv, dtype=np.uint8)
+        h, s, v = self.log_ratio
+        return self.log_prior_ratio + h[hsv[..., 0]] + s[hsv[..., 1]] + v[hsv[..., 2]]
+
+    def is_pepper_rgb(self, rgb: np.ndarray) -> np.ndarray:
+        """Pepper verdict for an RGB image (H, W, 3) or RGB points (N, 3)."""
+        return self.log_odds_hsv(rgb_to_hsv(rgb)) > self.threshold
+
+    # ---- safe persistence: arrays in .npz (no pickle), facts in JSON -------------------------
+    def save(self, directory: str | Path, manifest: dict | None = None) -> None:
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        np.savez(d / "weights.npz", h=self.log_ratio[0], s=self.log_ratio[1], v=self.log_ratio[2])
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "log_prior_ratio": self.log_prior_ratio,
+            "threshold": self.threshold,
+            "bins": list(self.bins),
+            **(manifest or {}),
+        }
+        (d / "manifest.json").write_text(json.dumps(meta, indent=2))
+
+    @classmethod
+    def load(cls, directory: str | Path) -> PepperModel:
+        d = Path(directory)
+        try:
+            meta = json.loads((d / "manifest.json").read_text())
+            with np.load(d / "weights.npz", allow_pickle=False) as w:
+                ratios = (w["h"], w["s"], w["v"])
+        except (OSError, KeyError, ValueError) as exc:
+            raise ValueError(f"pepper model {d}: missing or damaged artefact ({exc})") from exc
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise ValueError(
+                f"pepper model {d}: format version {meta.get('format_version')!r}, "
+                f"this version reads {FORMAT_VERSION}"
+            )
+        if any(r.shape != (256,) for r in ratios):
+            raise ValueError(f"pepper model {d}: weights have the wrong shape")
+        return cls(
+            ratios, float(meta["log_prior_ratio"]), float(meta["threshold"]), tuple(meta["bins"])
+        )
+
+
+def best_f1_threshold(scores: np.ndarray, y: np.ndarray, bins: int = 512) -> float:
+    """The score threshold with the best F1 (histogram sweep, so it scales to many pixels)."""
+    lo, hi = float(scores.min()), float(scores.max())
+    if hi <= lo:
+        return lo
+    edges = np.linspace(lo, hi, bins + 1)
+    pos = np.histogram(scores[y], edges)[0][::-1].cumsum()[::-1]  # positives >= edge
+    neg = np.histogram(scores[~y], edges)[0][::-1].cumsum()[::-1]
+    f1 = 2 * pos / np.maximum(pos + neg + y.sum(), 1)
+    return float(edges[:-1][int(np.argmax(f1))])
+
+
+@dataclass(frozen=True)
+class PepperInstance:
+    index: int
+    box: Box
+    area: int
+    mask: np.ndarray  # bool, full image
+    is_target: bool
+
+
+def pepper_instances(
+    mask: np.ndarray, min_area: int = 400, open_px: int = 3, close_px: int = 7
+) -> list[PepperInstance]:
+    """Connected pepper components after a morphological clean-up, ordered by area weighted by
+    closeness to the image centre; the first is the target."""
+    m = mask.astype(np.uint8)
+    if open_px:
+        m = cv2.morphologyEx(
+            m, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px,) * 2)
+        )
+    if close_px:
+        m = cv2.morphologyEx(
+            m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px,) * 2)
+        )
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)
+    h, w = mask.shape
+    found = []
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        if area < min_area:
+            continue
+        d2 = ((centroids[i][0] - w / 2) / w) ** 2 + ((centroids[i][1] - h / 2) / h) ** 2
+        found.append((area * np.exp(-d2 / 0.08), i, Box(x, y, x + bw, y + bh), area))
+    found.sort(key=lambda t: (-t[0], t[1]))
+    return [
+        PepperInstance(k, box, area, labels == i, k == 0)
+        for k, (_, i, box, area) in enumerate(found)
+    ]
