@@ -148,6 +148,117 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ingest_options(args: argparse.Namespace, cfg: PipelineConfig):
+    from dataclasses import replace
+
+    from .ingest import IngestOptions
+
+    ingest = replace(
+        cfg.ingest,
+        colour_topic=args.colour_topic or cfg.ingest.colour_topic,
+        depth_topic=args.depth_topic or cfg.ingest.depth_topic,
+        info_topic=args.info_topic or cfg.ingest.info_topic,
+        pair_tolerance_ns=(round(args.pair_tolerance_ms * 1e6) if args.pair_tolerance_ms is not None
+                           else cfg.ingest.pair_tolerance_ns),
+    )
+    return IngestOptions(ingest=ingest, annotations=args.annotations, cultivar=args.cultivar,
+                         site=args.site, trip=args.trip, date=args.date, robot=args.robot,
+                         strict=args.strict, workers=args.workers)
+
+
+def cmd_ingest(args: argparse.Namespace) -> int:
+    from .ingest import expand_paths, ingest_paths
+    from .storage import Storage
+
+    cfg = PipelineConfig.load(args.config, args.set)
+    opts = _ingest_options(args, cfg)
+    storage = Storage(args.storage)
+    paths = expand_paths(args.paths)
+    start = time.perf_counter()
+    with _progress() as bar:
+        overall = bar.add_task("recordings", total=len(paths), rate="")
+        current = {"task": None, "t0": 0.0}
+
+        def on_start(path: Path) -> None:
+            current["task"] = bar.add_task(path.stem[:40], total=None, rate="")
+            current["t0"] = time.perf_counter()
+
+        def on_frames(done: int, total: int) -> None:
+            rate = done / max(time.perf_counter() - current["t0"], 1e-9)
+            bar.update(current["task"], completed=done, total=total, rate=f"{rate:.1f} frames/s")
+
+        def on_done(s) -> None:
+            bar.remove_task(current["task"])
+            bar.update(overall, advance=1)
+
+        summaries = ingest_paths(paths, storage, opts, on_start=on_start, progress=on_frames,
+                                 on_done=on_done)
+    elapsed = time.perf_counter() - start
+    table = Table(title=f"ingest into {storage.root}")
+    for col in ("recording", "cultivar/trip", "frames", "paired", "unpaired c/d", "skipped",
+                "errors", "labelled", "status"):
+        table.add_column(col, justify="right" if col not in ("recording", "status") else "left")
+    for s in summaries:
+        table.add_row(s.recording, f"{s.cultivar}/{s.trip}" if s.cultivar else "-", str(s.frames),
+                      str(s.paired), f"{s.unpaired_colour}/{s.unpaired_depth}", str(s.skipped),
+                      str(s.errors), str(s.labelled),
+                      "[green]ok" if s.ok else "[red]failed")
+    out = Console()
+    Console(width=max(out.width, 150)).print(table)
+    for s in summaries:
+        if s.damage:
+            console.print(f"[yellow]{s.file}: {s.damage}")
+        if not s.ok:
+            console.print(f"[red]failed:[/red] {s.error}")
+    frames = sum(s.frames for s in summaries)
+    mb = sum(s.bytes for s in summaries) / 1e6
+    failed = sum(not s.ok for s in summaries)
+    console.print(
+        f"{len(summaries)} recording(s), {failed} failed: {frames} frames written, "
+        f"{sum(s.paired for s in summaries)} paired, "
+        f"{sum(s.unpaired_colour + s.unpaired_depth for s in summaries)} unpaired messages, "
+        f"{sum(s.skipped for s in summaries)} skipped, {sum(s.errors for s in summaries)} errors; "
+        f"{elapsed:.1f} s ({frames / max(elapsed, 1e-9):.1f} frames/s, "
+        f"{mb / max(elapsed, 1e-9):.1f} MB/s)")
+    return 1 if failed else 0
+
+
+def cmd_ingest_images(args: argparse.Namespace) -> int:
+    from .annotations import LabelMapping
+    from .ingest import ingest_images
+    from .storage import Storage
+
+    cfg = PipelineConfig.load(args.config, args.set)
+    annotation = cfg.annotation
+    if args.margin is not None:
+        from .config import AnnotationConfig
+
+        annotation = AnnotationConfig(peduncle_margin_px=args.margin)
+    mapping = LabelMapping(
+        fruit=tuple(v.strip() for v in args.fruit.split(",") if v.strip()),
+        peduncle=tuple(v.strip() for v in args.peduncle.split(",") if v.strip()),
+        type_attribute=args.type_attribute,
+    )
+    storage = Storage(args.storage)
+    with _progress() as bar:
+        task = bar.add_task("images", total=None, rate="")
+        s = ingest_images(args.dir, args.labels, storage, cultivar=args.cultivar, trip=args.trip,
+                          site=args.site, date=args.date, mapping=mapping, annotation=annotation,
+                          strict=args.strict,
+                          progress=lambda n, total: bar.update(task, completed=n, total=total))
+    console.print(
+        f"{s.images} image(s) into {storage.root} ({s.cultivar}/{s.trip}): {s.labelled} labelled "
+        f"({s.with_peduncle} with a peduncle, {s.peduncle_regions} peduncle region(s), "
+        f"{s.pepper_boxes} pepper box(es)), {s.unlabelled} without labels, {s.errors} error(s) "
+        f"in {s.seconds:.1f} s")
+    if s.ignored_regions:
+        console.print(f"[yellow]ignored region types: {s.ignored_regions} (map them with "
+                      "--fruit / --peduncle)")
+    if s.missing_images:
+        console.print(f"[yellow]labelled but not in {args.dir}: {', '.join(s.missing_images)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="peduncle", description=__doc__)
     p.add_argument("--config", help="pipeline config (TOML)")
@@ -188,6 +299,45 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--limit", type=float, default=0.35)
     h.add_argument("--json", help="write the figures here")
     h.set_defaults(func=cmd_sim_hardness)
+
+    i = sub.add_parser("ingest", help="field recordings (MCAP) into the frames dataset")
+    i.add_argument("paths", nargs="+", metavar="PATH", help=".mcap files or directories of them")
+    i.add_argument("--annotations", help="annotation masks: DIR/<recording stem>/<stamp_ns>.png")
+    i.add_argument("--cultivar", help="override the recordings' field_trip metadata")
+    i.add_argument("--site")
+    i.add_argument("--trip")
+    i.add_argument("--date", help="trip date (the trip name when there is no trip)")
+    i.add_argument("--robot")
+    i.add_argument("--storage", help="storage root: path or URL (default $PEDUNCLE_STORAGE, "
+                                     "else storage/)")
+    i.add_argument("--strict", action="store_true",
+                   help="any problem fails the recording, which then writes nothing")
+    i.add_argument("--colour-topic", help="colour topic (default: robot names, else by schema)")
+    i.add_argument("--depth-topic")
+    i.add_argument("--info-topic", help="camera calibration topic")
+    i.add_argument("--pair-tolerance-ms", type=float,
+                   help="colour/depth stamp pairing tolerance (default 20 ms)")
+    i.add_argument("--workers", type=int, default=0, help="encoder threads (default: cores)")
+    i.set_defaults(func=cmd_ingest)
+
+    g = sub.add_parser("ingest-images",
+                       help="colour images with VIA/COCO polygon labels into the frames dataset")
+    g.add_argument("dir", type=Path, metavar="DIR")
+    g.add_argument("--labels", required=True, type=Path,
+                   help="VIA CSV, VIA JSON or COCO JSON polygons")
+    g.add_argument("--cultivar", required=True)
+    g.add_argument("--trip", required=True)
+    g.add_argument("--site")
+    g.add_argument("--date")
+    g.add_argument("--storage")
+    g.add_argument("--strict", action="store_true")
+    g.add_argument("--fruit", default="fruit",
+                   help="region types (VIA attribute / COCO category) meaning fruit, comma list")
+    g.add_argument("--peduncle", default="peduncle", help="region types meaning peduncle")
+    g.add_argument("--type-attribute", default="Type", help="VIA region attribute with the type")
+    g.add_argument("--margin", type=int,
+                   help="unlabelled ring around peduncles, px (default annotation.peduncle_margin_px)")
+    g.set_defaults(func=cmd_ingest_images)
     return p
 
 

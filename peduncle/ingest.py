@@ -32,6 +32,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .annotations import LabelMapping
 from .config import AnnotationConfig, IngestConfig
 from .recording import decode as D
 from .recording.pairing import CalibrationLookup, TransformTree, pair_by_stamp
@@ -139,8 +140,20 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
+def png_params(level: int = PNG_COMPRESSION) -> list[int]:
+    """cv2.imencode PNG parameters: zlib level `level` with the RLE strategy and the SUB row
+    filter (measured here on 640x480 frames: about 2x faster than libpng's default adaptive
+    filtering at the same level, and smaller)."""
+    params = [cv2.IMWRITE_PNG_COMPRESSION, int(level)]
+    if hasattr(cv2, "IMWRITE_PNG_STRATEGY_RLE"):
+        params += [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER_SUB"):
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    return params
+
+
 def encode_png(image: np.ndarray, level: int = PNG_COMPRESSION) -> bytes:
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(level)])
+    ok, buf = cv2.imencode(".png", image, png_params(level))
     if not ok:
         raise D.FrameError("PNG encoding failed")
     return buf.tobytes()
@@ -604,7 +617,7 @@ def ingest_recording(
         scan2 = Scan(path)
         wanted = {plan.streams.colour, plan.streams.depth}
         ordinals: Counter = Counter()
-        for channel, schema, message in walk(path, scan2, topics=wanted):
+        for channel, schema, message in walk(path, scan2, topics=wanted, validate_crcs=False):
             ordinal = ordinals[channel.topic]
             ordinals[channel.topic] += 1
             hit = plan.by_ordinal.get((channel.topic, ordinal))
@@ -689,12 +702,196 @@ def ingest_paths(
     return out
 
 
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+@dataclass
+class ImagesSummary:
+    directory: str
+    labels: str
+    cultivar: str
+    trip: str
+    status: str = "ok"
+    error: str | None = None
+    images: int = 0  # rows written
+    labelled: int = 0  # with a mask
+    with_peduncle: int = 0
+    pepper_boxes: int = 0
+    peduncle_regions: int = 0
+    unlabelled: int = 0  # images the labels file does not mention (or gives no usable region)
+    ignored_regions: dict[str, int] = field(default_factory=dict)
+    missing_images: list[str] = field(default_factory=list)  # in the labels, not in DIR
+    errors: int = 0
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _image_format(data: bytes) -> str | None:
+    if data[:3] == b"\xff\xd8\xff":
+        return "jpeg"
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return "png"
+    return None
+
+
+def ingest_images(
+    directory: str | Path,
+    labels_file: str | Path,
+    storage: Storage,
+    *,
+    cultivar: str,
+    trip: str,
+    site: str | None = None,
+    date: str | None = None,
+    mapping: LabelMapping | None = None,
+    annotation: AnnotationConfig = AnnotationConfig(),
+    strict: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> ImagesSummary:
+    """Colour images with polygon labels into the frames dataset (depth and intrinsics null).
+
+    One row (and one part, keyed by the image's sha256) per image of `directory`; re-importing
+    replaces the rows. Problems (unreadable images, bad regions, images the labels name but the
+    directory lacks) go to ingest_errors; with `strict` any problem raises before anything is
+    written.
+    """
+    from .annotations import LabelError, rasterise, read_labels
+
+    t0 = time.perf_counter()
+    mapping = mapping or LabelMapping()
+    directory, labels_file = Path(directory), Path(labels_file)
+    for name, value in (("cultivar", cultivar), ("trip", trip)):
+        check_partition_value(name, value)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"{directory}: no such directory")
+    summary = ImagesSummary(str(directory), str(labels_file), cultivar, trip)
+    labels = read_labels(labels_file, mapping)  # LabelError: the whole file is unusable
+    files = sorted(
+        p for p in directory.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+    )
+    by_name = {p.name: p for p in files}
+    summary.missing_images = sorted(n for n in labels if Path(n).name not in by_name)
+    labels_sha = file_sha256(labels_file)
+    general = [
+        _Problem("labels", f"{labels_file}: labels name {n}, which is not in {directory}")
+        for n in summary.missing_images
+    ]
+    ignored: Counter = Counter()
+
+    def build(path: Path) -> tuple[dict | None, str, list[_Problem]]:
+        data = path.read_bytes()
+        sha = hashlib.sha256(data).hexdigest()
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            return None, sha, [_Problem("frame", f"{path}: not a readable image")]
+        height, width = image.shape[:2]
+        fmt = _image_format(data)
+        colour = data if fmt else encode_png(image)
+        item = labels.get(path.name)
+        problems: list[_Problem] = []
+        mask_bytes, boxes = None, None
+        if item is not None:
+            try:
+                if item.width and item.height and (item.width, item.height) != (width, height):
+                    raise LabelError(
+                        f"{labels_file}: {path.name} is labelled as "
+                        f"{item.width}x{item.height}, the image is {width}x{height}"
+                    )
+                r = rasterise(item, width, height, mapping, annotation.peduncle_margin_px)
+                ignored.update(r.ignored)
+                boxes = [b._asdict() for b in r.pepper_boxes]
+                if r.mask is not None:
+                    mask_bytes = encode_png(r.mask)
+                    summary.labelled += 1
+                    summary.with_peduncle += r.peduncles > 0
+                    summary.peduncle_regions += r.peduncles
+                    summary.pepper_boxes += len(r.pepper_boxes)
+            except LabelError as exc:
+                problems.append(_Problem("labels", str(exc)))
+                boxes = None
+        if mask_bytes is None:
+            summary.unlabelled += 1
+        row = {
+            "site": site,
+            "date": date,
+            "robot": None,
+            "source": "images",
+            "recording": path.stem,
+            "recording_sha256": sha,
+            "stamp_ns": 0,
+            "depth_stamp_ns": None,
+            "frame_id": None,
+            "width": width,
+            "height": height,
+            "fx": None,
+            "fy": None,
+            "cx": None,
+            "cy": None,
+            "distortion_model": None,
+            "distortion": None,
+            "colour": colour,
+            "colour_format": fmt or "png",
+            "depth": None,
+            "depth_nonfinite_px": None,
+            "labels": mask_bytes,
+            "pepper_boxes": boxes,
+            "world_frame": None,
+            "world_from_camera_rotation": None,
+            "world_from_camera_translation": None,
+        }
+        return row, sha, problems
+
+    if strict:  # a dry run first: nothing is written unless every image and region is fine
+        found = list(general)
+        for path in files:
+            _, _, problems = build(path)
+            found += problems
+        if found:
+            raise RecordingError(_strict_failure(str(labels_file), found).args[0])
+        summary.labelled = summary.with_peduncle = summary.peduncle_regions = 0
+        summary.pepper_boxes = summary.unlabelled = 0
+        ignored.clear()
+    for n, path in enumerate(files, start=1):
+        row, sha, problems = build(path)
+        if row is not None:
+            storage.replace(FRAMES, sha, [row], cultivar=cultivar, trip=trip)
+            summary.images += 1
+        storage.replace(
+            ERRORS,
+            sha,
+            _error_rows(problems, str(path), path.stem, sha, {"cultivar": cultivar, "trip": trip}),
+        )
+        summary.errors += len(problems)
+        if progress:
+            progress(n, len(files))
+    storage.replace(
+        ERRORS,
+        labels_sha,
+        _error_rows(
+            general,
+            str(labels_file),
+            labels_file.stem,
+            labels_sha,
+            {"cultivar": cultivar, "trip": trip},
+        ),
+    )
+    summary.errors += len(general)
+    summary.ignored_regions = dict(sorted(ignored.items()))
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
 def with_overrides(opts: IngestOptions, **kw: Any) -> IngestOptions:
     return replace(opts, **{k: v for k, v in kw.items() if v is not None})
 
 
 __all__ = [
     "AnnotationConfig",
+    "ImagesSummary",
+    "LabelMapping",
+    "ingest_images",
     "IngestOptions",
     "IngestSummary",
     "RecordingError",

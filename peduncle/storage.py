@@ -133,8 +133,10 @@ class DatasetSchema:
 
     def table(self, rows: list[dict[str, Any]]) -> pa.Table:
         """Rows (dicts; partition columns ignored) as a checked table of the file schema."""
-        try:
-            table = pa.Table.from_pylist(rows, schema=self.file_schema)
+        schema = self.file_schema
+        try:  # column by column: several times faster than from_pylist for wide binary rows
+            arrays = [pa.array([r.get(f.name) for r in rows], type=f.type) for f in schema]
+            table = pa.Table.from_arrays(arrays, schema=schema)
         except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
             raise SchemaError(f"{self.name} v{self.version}: {exc}") from exc
         self.check(table)

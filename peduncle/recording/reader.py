@@ -153,19 +153,19 @@ def check_magic(path: str) -> int:
 
 
 class _Tell:
-    """File wrapper that remembers how far the reader got."""
+    """File wrapper that counts how far the reader got (cheaper than BufferedReader.tell)."""
 
     def __init__(self, fh: BinaryIO) -> None:
         self.fh = fh
+        self.pos = 0
 
     def read(self, n: int = -1) -> bytes:
-        return self.fh.read(n)
+        data = self.fh.read(n)
+        self.pos += len(data)
+        return data
 
     def tell(self) -> int:
-        return self.fh.tell()
-
-    def seek(self, *a: Any) -> int:
-        return self.fh.seek(*a)
+        return self.pos
 
 
 def _summary(path: str):
@@ -177,16 +177,17 @@ def _summary(path: str):
 
 
 def walk(
-    path: str, scan: Scan, topics: set[str] | None = None
+    path: str, scan: Scan, topics: set[str] | None = None, validate_crcs: bool = True
 ) -> Iterator[tuple[ChannelInfo, Schema | None, Message]]:
     """Yield (channel, schema, message) in file order; fill `scan` with channels, metadata,
-    counts and damage. Never raises for damage: it stops (or resumes) and records it."""
+    counts and damage. Never raises for damage: it stops (or resumes) and records it.
+    `validate_crcs=False` only for a second walk over a file already checked."""
     scan.size = check_magic(path)
     schemas: dict[int, Schema] = {}
     last_good = len(MAGIC)
     with open(path, "rb") as raw:
         fh = _Tell(raw)
-        reader = StreamReader(fh, validate_crcs=True, record_size_limit=scan.size)  # type: ignore[arg-type]
+        reader = StreamReader(fh, validate_crcs=validate_crcs, record_size_limit=scan.size)  # type: ignore[arg-type]
         it = reader.records
         while True:
             try:
@@ -196,7 +197,7 @@ def walk(
             except Exception as exc:  # noqa: BLE001 - any failure here is damage to the file
                 scan.damage = Damage(last_good, scan.size, _reason(exc))
                 break
-            last_good = fh.tell()
+            last_good = fh.pos
             out = _take(record, scan, schemas, topics)
             if out is not None:
                 yield out

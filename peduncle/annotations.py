@@ -1,0 +1,327 @@
+"""Polygon labels from annotation tools -> pepper boxes and 0/1/2 annotation masks.
+
+Formats: VGG Image Annotator (VIA) CSV export and VIA JSON project/export, and COCO JSON
+(polygon or uncompressed-RLE segmentations). Each region has a type: in VIA a region attribute
+(default ``Type``), in COCO the category name. Types map to fruit / peduncle by name (defaults
+``fruit`` and ``peduncle``, case-insensitive; several names allowed); other types are ignored and
+counted.
+
+The mask follows the study's annotation rule (as the simulator's annotator does): 1 = peduncle
+(every peduncle polygon), 2 = surely not peduncle (everything farther than ``margin_px`` from any
+peduncle pixel), 0 = unlabelled (the ring of ``margin_px`` around the peduncles, where a
+hand-drawn outline is uncertain). Fruit polygons give the pepper boxes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from .roi import Box, mask_box
+
+FRUIT = "fruit"
+PEDUNCLE = "peduncle"
+
+
+class LabelError(ValueError):
+    """A labels file (or one of its regions) cannot be read; the message says where."""
+
+
+@dataclass
+class Region:
+    shape: str  # polygon | rect | circle | ellipse | mask
+    label: str | None
+    points: np.ndarray | None = None  # polygon vertices (N, 2), x/y pixels
+    params: dict[str, float] = field(default_factory=dict)  # rect / circle / ellipse
+    mask: np.ndarray | None = None  # decoded RLE (COCO)
+    where: str = ""  # for messages: file and row/annotation id
+
+
+@dataclass
+class ImageLabels:
+    filename: str
+    regions: list[Region] = field(default_factory=list)
+    width: int | None = None  # as the labels file says (COCO)
+    height: int | None = None
+
+
+@dataclass(frozen=True)
+class LabelMapping:
+    fruit: tuple[str, ...] = (FRUIT,)
+    peduncle: tuple[str, ...] = (PEDUNCLE,)
+    type_attribute: str = "Type"  # VIA region attribute holding the type
+
+    def kind(self, label: str | None) -> str | None:
+        if label is None:
+            return None
+        low = label.strip().lower()
+        if low in {n.lower() for n in self.fruit}:
+            return FRUIT
+        if low in {n.lower() for n in self.peduncle}:
+            return PEDUNCLE
+        return None
+
+
+# --------------------------------------------------------------------------- readers
+
+
+def read_labels(path: str | Path, mapping: LabelMapping = LabelMapping()) -> dict[str, ImageLabels]:
+    """Labels per image file name, from a VIA CSV, VIA JSON or COCO JSON file."""
+    path = Path(path)
+    if not path.exists():
+        raise LabelError(f"{path}: no such labels file")
+    if path.suffix.lower() == ".csv":
+        return read_via_csv(path, mapping)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8-sig"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise LabelError(f"{path}: neither CSV nor valid JSON: {exc}") from exc
+    if isinstance(data, dict) and "images" in data and "annotations" in data:
+        return read_coco(path, data)
+    return read_via_json(path, data, mapping)
+
+
+def _json_field(text: str, where: str) -> Any:
+    try:
+        return json.loads(text) if text and text.strip() else {}
+    except json.JSONDecodeError as exc:
+        raise LabelError(f"{where}: not valid JSON: {text[:60]!r}: {exc}") from exc
+
+
+def _via_region(shape: dict, attrs: dict, mapping: LabelMapping, where: str) -> Region:
+    name = shape.get("name")
+    label = attrs.get(mapping.type_attribute) if isinstance(attrs, dict) else None
+    if isinstance(label, dict):  # VIA checkbox attribute: {"fruit": true}
+        label = next((k for k, v in label.items() if v), None)
+    label = None if label is None else str(label)
+    if name in ("polygon", "polyline"):
+        xs, ys = shape.get("all_points_x") or [], shape.get("all_points_y") or []
+        if len(xs) != len(ys):
+            raise LabelError(f"{where}: polygon has {len(xs)} x and {len(ys)} y values")
+        if len(xs) < 3:
+            raise LabelError(f"{where}: polygon has {len(xs)} point(s), needs at least 3")
+        return Region("polygon", label, np.column_stack([xs, ys]).astype(np.float64), where=where)
+    if name == "rect":
+        return Region(
+            "rect",
+            label,
+            params={k: float(shape[k]) for k in ("x", "y", "width", "height")},
+            where=where,
+        )
+    if name == "circle":
+        return Region(
+            "circle", label, params={k: float(shape[k]) for k in ("cx", "cy", "r")}, where=where
+        )
+    if name == "ellipse":
+        p = {k: float(shape[k]) for k in ("cx", "cy", "rx", "ry")}
+        p["theta"] = float(shape.get("theta", 0.0))
+        return Region("ellipse", label, params=p, where=where)
+    raise LabelError(
+        f"{where}: unsupported region shape {name!r} (polygon, polyline, rect, circle, ellipse)"
+    )
+
+
+def read_via_csv(path: Path, mapping: LabelMapping = LabelMapping()) -> dict[str, ImageLabels]:
+    out: dict[str, ImageLabels] = {}
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.DictReader(fh)
+        need = {"filename", "region_shape_attributes", "region_attributes"}
+        if not reader.fieldnames or not need <= set(reader.fieldnames):
+            raise LabelError(
+                f"{path}: not a VIA CSV export (columns {reader.fieldnames}, want {sorted(need)})"
+            )
+        for line, row in enumerate(reader, start=2):
+            where = f"{path}:{line}"
+            item = out.setdefault(row["filename"], ImageLabels(row["filename"]))
+            shape = _json_field(row["region_shape_attributes"], where)
+            if not shape:
+                continue  # an image without regions
+            attrs = _json_field(row["region_attributes"], where)
+            item.regions.append(_via_region(shape, attrs, mapping, where))
+    return out
+
+
+def read_via_json(
+    path: Path, data: Any, mapping: LabelMapping = LabelMapping()
+) -> dict[str, ImageLabels]:
+    if isinstance(data, dict) and "_via_img_metadata" in data:
+        data = data["_via_img_metadata"]
+    if not isinstance(data, dict):
+        raise LabelError(f"{path}: not a VIA JSON export nor COCO JSON")
+    out: dict[str, ImageLabels] = {}
+    for key, entry in data.items():
+        if not isinstance(entry, dict) or "filename" not in entry:
+            raise LabelError(f"{path}: entry {key!r} is not a VIA image record")
+        item = out.setdefault(entry["filename"], ImageLabels(entry["filename"]))
+        regions = entry.get("regions") or []
+        if isinstance(regions, dict):  # VIA 1.x
+            regions = list(regions.values())
+        for i, r in enumerate(regions):
+            item.regions.append(
+                _via_region(
+                    r.get("shape_attributes") or {},
+                    r.get("region_attributes") or {},
+                    mapping,
+                    f"{path}: {entry['filename']} region {i}",
+                )
+            )
+    return out
+
+
+def _rle_decode(rle: dict, where: str) -> np.ndarray:
+    counts, size = rle.get("counts"), rle.get("size")
+    if isinstance(counts, str):
+        raise LabelError(
+            f"{where}: compressed RLE segmentation is not supported (export "
+            "polygons or uncompressed RLE)"
+        )
+    if not isinstance(counts, list) or not size or len(size) != 2:
+        raise LabelError(f"{where}: malformed RLE segmentation")
+    h, w = int(size[0]), int(size[1])
+    flat = np.zeros(h * w, np.uint8)
+    pos, value = 0, 0
+    for n in counts:
+        n = int(n)
+        if value:
+            flat[pos : pos + n] = 1
+        pos += n
+        value ^= 1
+    if pos != h * w:
+        raise LabelError(f"{where}: RLE counts cover {pos} pixels, the mask has {h * w}")
+    return flat.reshape(w, h).T  # COCO RLE runs down the columns
+
+
+def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
+    cats = {c["id"]: str(c.get("name")) for c in data.get("categories", [])}
+    images = {}
+    out: dict[str, ImageLabels] = {}
+    for im in data["images"]:
+        item = ImageLabels(im["file_name"], width=im.get("width"), height=im.get("height"))
+        images[im["id"]] = item
+        out[item.filename] = item
+    for ann in data["annotations"]:
+        where = f"{path}: annotation {ann.get('id')}"
+        item = images.get(ann.get("image_id"))
+        if item is None:
+            raise LabelError(f"{where}: image_id {ann.get('image_id')} is not in images")
+        if ann.get("category_id") not in cats:
+            raise LabelError(f"{where}: category_id {ann.get('category_id')} is not in categories")
+        label = cats[ann["category_id"]]
+        seg = ann.get("segmentation")
+        if isinstance(seg, dict):
+            item.regions.append(Region("mask", label, mask=_rle_decode(seg, where), where=where))
+            continue
+        if not seg:
+            if ann.get("bbox"):
+                x, y, w, h = (float(v) for v in ann["bbox"])
+                item.regions.append(
+                    Region(
+                        "rect", label, params={"x": x, "y": y, "width": w, "height": h}, where=where
+                    )
+                )
+            continue
+        for k, poly in enumerate(seg):
+            pts = np.asarray(poly, dtype=np.float64)
+            if pts.size < 6 or pts.size % 2:
+                raise LabelError(
+                    f"{where}: polygon {k} has {pts.size} coordinates (want an "
+                    "even number, at least 6)"
+                )
+            item.regions.append(Region("polygon", label, pts.reshape(-1, 2), where=where))
+    return out
+
+
+# --------------------------------------------------------------------------- rasterising
+
+
+def region_mask(region: Region, width: int, height: int) -> np.ndarray:
+    """The region's pixels (bool, height x width)."""
+    canvas = np.zeros((height, width), np.uint8)
+    if region.shape == "polygon":
+        pts = np.rint(region.points).astype(np.int32).reshape(-1, 1, 2)
+        cv2.fillPoly(canvas, [pts], 1)
+    elif region.shape == "rect":
+        p = region.params
+        x0, y0 = round(p["x"]), round(p["y"])
+        x1, y1 = round(p["x"] + p["width"]), round(p["y"] + p["height"])
+        canvas[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)] = 1
+    elif region.shape == "circle":
+        p = region.params
+        cv2.circle(canvas, (round(p["cx"]), round(p["cy"])), round(p["r"]), 1, -1)
+    elif region.shape == "ellipse":
+        p = region.params
+        cv2.ellipse(
+            canvas,
+            (round(p["cx"]), round(p["cy"])),
+            (round(p["rx"]), round(p["ry"])),
+            float(np.degrees(p["theta"])),
+            0,
+            360,
+            1,
+            -1,
+        )
+    elif region.shape == "mask":
+        m = region.mask
+        if m.shape != (height, width):
+            raise LabelError(
+                f"{region.where}: RLE mask is {m.shape[1]}x{m.shape[0]}, the image {width}x{height}"
+            )
+        canvas[m.astype(bool)] = 1
+    else:
+        raise LabelError(f"{region.where}: unsupported region shape {region.shape!r}")
+    return canvas.astype(bool)
+
+
+@dataclass
+class Rasterised:
+    mask: np.ndarray | None  # uint8 0/1/2, None when no fruit or peduncle region
+    pepper_boxes: list[Box]
+    peduncles: int
+    fruits: int
+    ignored: Counter  # region types that map to neither
+
+
+def rasterise(
+    labels: ImageLabels,
+    width: int,
+    height: int,
+    mapping: LabelMapping = LabelMapping(),
+    margin_px: int = 3,
+) -> Rasterised:
+    peduncle = np.zeros((height, width), bool)
+    boxes: list[Box] = []
+    ignored: Counter = Counter()
+    n_ped = n_fruit = 0
+    for region in labels.regions:
+        kind = mapping.kind(region.label)
+        if kind is None:
+            ignored[region.label or "(no type)"] += 1
+            continue
+        pixels = region_mask(region, width, height)
+        if kind == PEDUNCLE:
+            peduncle |= pixels
+            n_ped += 1
+        else:
+            n_fruit += 1
+            box = mask_box(pixels)
+            if box is not None:
+                boxes.append(box)
+    if not n_ped and not n_fruit:
+        return Rasterised(None, boxes, 0, 0, ignored)
+    mask = np.full((height, width), 2, np.uint8)
+    if margin_px > 0 and peduncle.any():
+        size = 2 * margin_px + 1
+        ring = cv2.dilate(
+            peduncle.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+        )
+        mask[ring.astype(bool)] = 0
+    mask[peduncle] = 1
+    boxes.sort()
+    return Rasterised(mask, boxes, n_ped, n_fruit, ignored)
