@@ -158,12 +158,23 @@ def _ingest_options(args: argparse.Namespace, cfg: PipelineConfig):
         colour_topic=args.colour_topic or cfg.ingest.colour_topic,
         depth_topic=args.depth_topic or cfg.ingest.depth_topic,
         info_topic=args.info_topic or cfg.ingest.info_topic,
-        pair_tolerance_ns=(round(args.pair_tolerance_ms * 1e6) if args.pair_tolerance_ms is not None
-                           else cfg.ingest.pair_tolerance_ns),
+        pair_tolerance_ns=(
+            round(args.pair_tolerance_ms * 1e6)
+            if args.pair_tolerance_ms is not None
+            else cfg.ingest.pair_tolerance_ns
+        ),
     )
-    return IngestOptions(ingest=ingest, annotations=args.annotations, cultivar=args.cultivar,
-                         site=args.site, trip=args.trip, date=args.date, robot=args.robot,
-                         strict=args.strict, workers=args.workers)
+    return IngestOptions(
+        ingest=ingest,
+        annotations=args.annotations,
+        cultivar=args.cultivar,
+        site=args.site,
+        trip=args.trip,
+        date=args.date,
+        robot=args.robot,
+        strict=args.strict,
+        workers=args.workers,
+    )
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
@@ -191,18 +202,35 @@ def cmd_ingest(args: argparse.Namespace) -> int:
             bar.remove_task(current["task"])
             bar.update(overall, advance=1)
 
-        summaries = ingest_paths(paths, storage, opts, on_start=on_start, progress=on_frames,
-                                 on_done=on_done)
+        summaries = ingest_paths(
+            paths, storage, opts, on_start=on_start, progress=on_frames, on_done=on_done
+        )
     elapsed = time.perf_counter() - start
     table = Table(title=f"ingest into {storage.root}")
-    for col in ("recording", "cultivar/trip", "frames", "paired", "unpaired c/d", "skipped",
-                "errors", "labelled", "status"):
+    for col in (
+        "recording",
+        "cultivar/trip",
+        "frames",
+        "paired",
+        "unpaired c/d",
+        "skipped",
+        "errors",
+        "labelled",
+        "status",
+    ):
         table.add_column(col, justify="right" if col not in ("recording", "status") else "left")
     for s in summaries:
-        table.add_row(s.recording, f"{s.cultivar}/{s.trip}" if s.cultivar else "-", str(s.frames),
-                      str(s.paired), f"{s.unpaired_colour}/{s.unpaired_depth}", str(s.skipped),
-                      str(s.errors), str(s.labelled),
-                      "[green]ok" if s.ok else "[red]failed")
+        table.add_row(
+            s.recording,
+            f"{s.cultivar}/{s.trip}" if s.cultivar else "-",
+            str(s.frames),
+            str(s.paired),
+            f"{s.unpaired_colour}/{s.unpaired_depth}",
+            str(s.skipped),
+            str(s.errors),
+            str(s.labelled),
+            "[green]ok" if s.ok else "[red]failed",
+        )
     out = Console()
     Console(width=max(out.width, 150)).print(table)
     for s in summaries:
@@ -219,7 +247,8 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         f"{sum(s.unpaired_colour + s.unpaired_depth for s in summaries)} unpaired messages, "
         f"{sum(s.skipped for s in summaries)} skipped, {sum(s.errors for s in summaries)} errors; "
         f"{elapsed:.1f} s ({frames / max(elapsed, 1e-9):.1f} frames/s, "
-        f"{mb / max(elapsed, 1e-9):.1f} MB/s)")
+        f"{mb / max(elapsed, 1e-9):.1f} MB/s)"
+    )
     return 1 if failed else 0
 
 
@@ -242,18 +271,30 @@ def cmd_ingest_images(args: argparse.Namespace) -> int:
     storage = Storage(args.storage)
     with _progress() as bar:
         task = bar.add_task("images", total=None, rate="")
-        s = ingest_images(args.dir, args.labels, storage, cultivar=args.cultivar, trip=args.trip,
-                          site=args.site, date=args.date, mapping=mapping, annotation=annotation,
-                          strict=args.strict,
-                          progress=lambda n, total: bar.update(task, completed=n, total=total))
+        s = ingest_images(
+            args.dir,
+            args.labels,
+            storage,
+            cultivar=args.cultivar,
+            trip=args.trip,
+            site=args.site,
+            date=args.date,
+            mapping=mapping,
+            annotation=annotation,
+            strict=args.strict,
+            progress=lambda n, total: bar.update(task, completed=n, total=total),
+        )
     console.print(
         f"{s.images} image(s) into {storage.root} ({s.cultivar}/{s.trip}): {s.labelled} labelled "
         f"({s.with_peduncle} with a peduncle, {s.peduncle_regions} peduncle region(s), "
         f"{s.pepper_boxes} pepper box(es)), {s.unlabelled} without labels, {s.errors} error(s) "
-        f"in {s.seconds:.1f} s")
+        f"in {s.seconds:.1f} s"
+    )
     if s.ignored_regions:
-        console.print(f"[yellow]ignored region types: {s.ignored_regions} (map them with "
-                      "--fruit / --peduncle)")
+        console.print(
+            f"[yellow]ignored region types: {s.ignored_regions} (map them with "
+            "--fruit / --peduncle)"
+        )
     if s.missing_images:
         console.print(f"[yellow]labelled but not in {args.dir}: {', '.join(s.missing_images)}")
     return 0
@@ -308,35 +349,50 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--trip")
     i.add_argument("--date", help="trip date (the trip name when there is no trip)")
     i.add_argument("--robot")
-    i.add_argument("--storage", help="storage root: path or URL (default $PEDUNCLE_STORAGE, "
-                                     "else storage/)")
-    i.add_argument("--strict", action="store_true",
-                   help="any problem fails the recording, which then writes nothing")
+    i.add_argument(
+        "--storage", help="storage root: path or URL (default $PEDUNCLE_STORAGE, else storage/)"
+    )
+    i.add_argument(
+        "--strict",
+        action="store_true",
+        help="any problem fails the recording, which then writes nothing",
+    )
     i.add_argument("--colour-topic", help="colour topic (default: robot names, else by schema)")
     i.add_argument("--depth-topic")
     i.add_argument("--info-topic", help="camera calibration topic")
-    i.add_argument("--pair-tolerance-ms", type=float,
-                   help="colour/depth stamp pairing tolerance (default 20 ms)")
+    i.add_argument(
+        "--pair-tolerance-ms",
+        type=float,
+        help="colour/depth stamp pairing tolerance (default 20 ms)",
+    )
     i.add_argument("--workers", type=int, default=0, help="encoder threads (default: cores)")
     i.set_defaults(func=cmd_ingest)
 
-    g = sub.add_parser("ingest-images",
-                       help="colour images with VIA/COCO polygon labels into the frames dataset")
+    g = sub.add_parser(
+        "ingest-images", help="colour images with VIA/COCO polygon labels into the frames dataset"
+    )
     g.add_argument("dir", type=Path, metavar="DIR")
-    g.add_argument("--labels", required=True, type=Path,
-                   help="VIA CSV, VIA JSON or COCO JSON polygons")
+    g.add_argument(
+        "--labels", required=True, type=Path, help="VIA CSV, VIA JSON or COCO JSON polygons"
+    )
     g.add_argument("--cultivar", required=True)
     g.add_argument("--trip", required=True)
     g.add_argument("--site")
     g.add_argument("--date")
     g.add_argument("--storage")
     g.add_argument("--strict", action="store_true")
-    g.add_argument("--fruit", default="fruit",
-                   help="region types (VIA attribute / COCO category) meaning fruit, comma list")
+    g.add_argument(
+        "--fruit",
+        default="fruit",
+        help="region types (VIA attribute / COCO category) meaning fruit, comma list",
+    )
     g.add_argument("--peduncle", default="peduncle", help="region types meaning peduncle")
     g.add_argument("--type-attribute", default="Type", help="VIA region attribute with the type")
-    g.add_argument("--margin", type=int,
-                   help="unlabelled ring around peduncles, px (default annotation.peduncle_margin_px)")
+    g.add_argument(
+        "--margin",
+        type=int,
+        help="unlabelled ring around peduncles, px (default annotation.peduncle_margin_px)",
+    )
     g.set_defaults(func=cmd_ingest_images)
     return p
 
