@@ -1,0 +1,93 @@
+"""Prefect flow: ingest field recordings into the frames dataset.
+
+Thin wiring over ``peduncle.ingest``: one task per recording, mapped over the inputs. A task
+retries on I/O errors (a flaky share, an object store hiccup); a recording that is bad in itself
+(not MCAP, missing streams, ...) is not retried: it comes back as a failed summary, and the
+other recordings go on. Tasks pass paths and small summaries, never images, so the same flow
+runs its tasks on Dask workers against shared storage.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from prefect import flow, get_run_logger, task
+from prefect.task_runners import ThreadPoolTaskRunner
+
+from peduncle import ingest
+from peduncle.config import IngestConfig
+from peduncle.storage import Storage
+
+
+def _retry_io(task, task_run, state) -> bool:  # noqa: ANN001 - Prefect's callback signature
+    """Retry only what a retry can fix: I/O errors."""
+    try:
+        state.result()
+    except OSError:
+        return True
+    except Exception:  # noqa: BLE001
+        return False
+    return False
+
+
+@task(retries=2, retry_delay_seconds=5, retry_condition_fn=_retry_io, task_run_name="ingest {path}")
+def ingest_one(path: str, storage: str | None, options: dict[str, Any]) -> dict[str, Any]:
+    opts = _options(options)
+    return ingest.ingest_safely(path, Storage(storage), opts).to_dict()
+
+
+def _options(options: dict[str, Any]) -> ingest.IngestOptions:
+    options = dict(options)
+    cfg = IngestConfig(**options.pop("ingest", {}))
+    return ingest.IngestOptions(ingest=cfg, **options)
+
+
+@flow(name="ingest", task_runner=ThreadPoolTaskRunner(max_workers=1))
+def ingest_flow(
+    paths: list[str],
+    storage: str | None = None,
+    annotations: str | None = None,
+    cultivar: str | None = None,
+    site: str | None = None,
+    trip: str | None = None,
+    strict: bool = False,
+    ingest_config: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Ingest every recording under `paths` (files or directories). One task at a time by
+    default: each task already encodes on a thread per core."""
+    logger = get_run_logger()
+    files = [str(p) for p in ingest.expand_paths(paths)]
+    options = {
+        "ingest": dict(ingest_config or {}),
+        "annotations": annotations,
+        "cultivar": cultivar,
+        "site": site,
+        "trip": trip,
+        "strict": strict,
+    }
+    futures = ingest_one.map(files, storage=storage, options=options)
+    summaries = []
+    for path, fut in zip(files, futures, strict=True):
+        try:
+            summaries.append(fut.result())
+        except Exception as exc:  # noqa: BLE001 - retries spent: report it, keep the others
+            summaries.append(
+                ingest.IngestSummary(
+                    file=path,
+                    recording=Path(path).stem,
+                    status="failed",
+                    error=f"{path}: {type(exc).__name__}: {exc}",
+                    errors=1,
+                ).to_dict()
+            )
+    failed = [s for s in summaries if s["status"] != "ok"]
+    logger.info(
+        "ingested %d recording(s): %d frames, %d failed",
+        len(summaries),
+        sum(s["frames"] for s in summaries),
+        len(failed),
+    )
+    for s in failed:
+        logger.warning("failed: %s", s["error"])
+    return summaries
