@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from prefect import flow, get_run_logger, task
+from prefect import flow, get_run_logger, task, unmapped
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from peduncle import ingest
@@ -66,7 +66,7 @@ def ingest_flow(
         "trip": trip,
         "strict": strict,
     }
-    futures = ingest_one.map(files, storage=storage, options=options)
+    futures = ingest_one.map(files, storage=unmapped(storage), options=unmapped(options))
     summaries = []
     for path, fut in zip(files, futures, strict=True):
         try:

@@ -235,9 +235,9 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     Console(width=max(out.width, 150)).print(table)
     for s in summaries:
         if s.damage:
-            console.print(f"[yellow]{s.file}: {s.damage}")
+            console.print(f"[yellow]{s.file}: {s.damage}", soft_wrap=True)
         if not s.ok:
-            console.print(f"[red]failed:[/red] {s.error}")
+            console.print(f"[red]failed:[/red] {s.error}", soft_wrap=True)
     frames = sum(s.frames for s in summaries)
     mb = sum(s.bytes for s in summaries) / 1e6
     failed = sum(not s.ok for s in summaries)
@@ -247,7 +247,8 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         f"{sum(s.unpaired_colour + s.unpaired_depth for s in summaries)} unpaired messages, "
         f"{sum(s.skipped for s in summaries)} skipped, {sum(s.errors for s in summaries)} errors; "
         f"{elapsed:.1f} s ({frames / max(elapsed, 1e-9):.1f} frames/s, "
-        f"{mb / max(elapsed, 1e-9):.1f} MB/s)"
+        f"{mb / max(elapsed, 1e-9):.1f} MB/s)",
+        soft_wrap=True,
     )
     return 1 if failed else 0
 

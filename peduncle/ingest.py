@@ -298,8 +298,8 @@ def _plan(path: str, opts: IngestOptions, scan: Scan, annotations: dict[int, str
     streams = select_streams(path, topics, opts.ingest)
     facts = trip_facts(path, scan.metadata, opts)
 
-    colour = [(o, m, lt) for o, m, lt in images.get(streams.colour, []) if m is not None]
-    depth = [(o, m, lt) for o, m, lt in images.get(streams.depth, []) if m is not None]
+    colour = _usable(images.get(streams.colour, []), streams.colour, "colour", problems)
+    depth = _usable(images.get(streams.depth, []), streams.depth, "depth", problems)
     colour = _dedupe(colour, streams.colour, problems)
     depth = _dedupe(depth, streams.depth, problems)
     calib = CalibrationLookup(calibrations.get(streams.calibration, []))
@@ -363,6 +363,29 @@ def _plan(path: str, opts: IngestOptions, scan: Scan, annotations: dict[int, str
         topics[streams.calibration].messages,
     )
     return plan
+
+
+def _usable(items, topic: str, kind: str, problems: list[_Problem]):
+    """Messages of a chosen stream that decoded and carry an encoding of its kind."""
+    table = D.COLOUR_ENCODINGS if kind == "colour" else D.DEPTH_ENCODINGS
+    out = []
+    for o, m, lt in items:
+        if m is None:
+            continue  # already a problem: it did not decode
+        if (m.compressed and kind == "depth") or (not m.compressed and m.encoding not in table):
+            what = f"{m.encoding!r}" + (" (compressed)" if m.compressed else "")
+            problems.append(
+                _Problem(
+                    "frame",
+                    f"{topic}: unknown {kind} encoding {what} (supported: {', '.join(table)})",
+                    topic,
+                    m.stamp_ns,
+                    lt,
+                )
+            )
+            continue
+        out.append((o, m, lt))
+    return out
 
 
 def _dedupe(items, topic: str, problems: list[_Problem]):

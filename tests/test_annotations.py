@@ -1,0 +1,253 @@
+import csv
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from peduncle.annotations import LabelError, LabelMapping, rasterise, read_labels
+from peduncle.cli import main
+from peduncle.config import AnnotationConfig
+from peduncle.ingest import RecordingError, ingest_images
+from peduncle.roi import Box
+from peduncle.storage import Storage
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "real-greenhouse"
+
+
+def _via_csv(path: Path, rows: list[tuple[str, dict | None, dict | None]]) -> Path:
+    counts = {}
+    for name, _, _ in rows:
+        counts[name] = counts.get(name, 0) + 1
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            [
+                "filename",
+                "file_size",
+                "file_attributes",
+                "region_count",
+                "region_id",
+                "region_shape_attributes",
+                "region_attributes",
+            ]
+        )
+        ids = {}
+        for name, shape, attrs in rows:
+            rid = ids[name] = ids.get(name, -1) + 1
+            w.writerow(
+                [
+                    name,
+                    1,
+                    "{}",
+                    counts[name] if shape else 0,
+                    rid if shape else 0,
+                    json.dumps(shape) if shape else "{}",
+                    json.dumps(attrs or {}),
+                ]
+            )
+    return path
+
+
+FRUIT_POLY = {"name": "polygon", "all_points_x": [10, 30, 30, 10], "all_points_y": [20, 20, 40, 40]}
+PED_POLY = {"name": "polygon", "all_points_x": [19, 21, 21, 19], "all_points_y": [5, 5, 19, 19]}
+
+
+def test_via_csv_polygons_to_mask_and_boxes(tmp_path):
+    path = _via_csv(
+        tmp_path / "l.csv",
+        [
+            ("a.png", FRUIT_POLY, {"Type": "fruit", "Color": "red"}),
+            ("a.png", PED_POLY, {"Type": "peduncle"}),
+            ("a.png", {"name": "rect", "x": 40, "y": 5, "width": 5, "height": 5}, {"Type": "leaf"}),
+            ("b.png", None, None),
+        ],
+    )
+    labels = read_labels(path)
+    assert set(labels) == {"a.png", "b.png"} and labels["b.png"].regions == []
+    r = rasterise(labels["a.png"], 50, 50, margin_px=2)
+    assert r.pepper_boxes == [Box(10, 20, 31, 41)] and r.peduncles == 1 and r.fruits == 1
+    assert r.ignored == {"leaf": 1}
+    m = r.mask
+    assert m[10, 20] == 1  # inside the peduncle
+    assert m[10, 23] == 0  # in the unlabelled ring (2 px)
+    assert m[10, 30] == 2 and m[30, 20] == 2  # far from it, fruit included: surely not
+    assert set(np.unique(m)) == {0, 1, 2}
+    assert rasterise(labels["b.png"], 50, 50).mask is None
+
+
+def test_types_mapped_by_option_and_attribute(tmp_path):
+    path = _via_csv(
+        tmp_path / "l.csv",
+        [
+            ("a.png", FRUIT_POLY, {"class": "Capsicum"}),
+            ("a.png", PED_POLY, {"class": "Stalk"}),
+        ],
+    )
+    mapping = LabelMapping(
+        fruit=("capsicum",), peduncle=("stalk", "peduncle"), type_attribute="class"
+    )
+    r = rasterise(read_labels(path, mapping)["a.png"], 50, 50, mapping)
+    assert r.fruits == 1 and r.peduncles == 1
+    r = rasterise(read_labels(path)["a.png"], 50, 50)  # defaults: nothing maps
+    assert r.mask is None and r.ignored == {"(no type)": 2}
+
+
+def test_coco_polygons_and_uncompressed_rle(tmp_path):
+    rle_mask = np.zeros((50, 60), np.uint8)
+    rle_mask[5:15, 40:44] = 1
+    flat = rle_mask.T.reshape(-1)  # COCO runs go down the columns
+    counts, value, run = [], 0, 0
+    for v in flat:
+        if v != value:
+            counts.append(run)
+            value, run = v, 0
+        run += 1
+    counts.append(run)
+    coco = {
+        "images": [{"id": 1, "file_name": "a.png", "width": 60, "height": 50}],
+        "categories": [{"id": 1, "name": "fruit"}, {"id": 2, "name": "peduncle"}],
+        "annotations": [
+            {
+                "id": 1,
+                "image_id": 1,
+                "category_id": 1,
+                "segmentation": [[10, 20, 30, 20, 30, 40, 10, 40]],
+            },
+            {
+                "id": 2,
+                "image_id": 1,
+                "category_id": 2,
+                "segmentation": {"counts": counts, "size": [50, 60]},
+            },
+        ],
+    }
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps(coco))
+    labels = read_labels(path)
+    r = rasterise(labels["a.png"], 60, 50, margin_px=0)
+    assert r.pepper_boxes == [Box(10, 20, 31, 41)]
+    assert np.array_equal(r.mask == 1, rle_mask.astype(bool))
+    coco["annotations"][1]["segmentation"] = {"counts": "abc", "size": [50, 60]}
+    path.write_text(json.dumps(coco))
+    with pytest.raises(LabelError, match="compressed RLE"):
+        read_labels(path)
+
+
+def test_via_json_and_bad_files(tmp_path):
+    via = {
+        "a.png123": {
+            "filename": "a.png",
+            "size": 123,
+            "regions": [{"shape_attributes": PED_POLY, "region_attributes": {"Type": "peduncle"}}],
+        }
+    }
+    (tmp_path / "via.json").write_text(json.dumps({"_via_img_metadata": via}))
+    assert rasterise(read_labels(tmp_path / "via.json")["a.png"], 50, 50).peduncles == 1
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(LabelError, match="bad.json"):
+        read_labels(tmp_path / "bad.json")
+    (tmp_path / "bad.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(LabelError, match="not a VIA CSV export"):
+        read_labels(tmp_path / "bad.csv")
+    path = _via_csv(
+        tmp_path / "two.csv",
+        [("a.png", {"name": "polygon", "all_points_x": [1, 2], "all_points_y": [1, 2]}, {})],
+    )
+    with pytest.raises(LabelError, match=r"two.csv:2: polygon has 2 point"):
+        read_labels(path)
+
+
+def _images(tmp_path: Path) -> Path:
+    d = tmp_path / "images"
+    d.mkdir()
+    rng = np.random.default_rng(0)
+    for name in ("a.png", "b.jpg", "c.png"):
+        cv2.imwrite(str(d / name), rng.integers(0, 256, (50, 60, 3), dtype=np.uint8))
+    (d / "notes.txt").write_text("not an image")
+    return d
+
+
+def test_ingest_images_end_to_end_and_idempotent(tmp_path):
+    d = _images(tmp_path)
+    labels = _via_csv(
+        tmp_path / "l.csv",
+        [
+            ("a.png", FRUIT_POLY, {"Type": "fruit"}),
+            ("a.png", PED_POLY, {"Type": "peduncle"}),
+            ("b.jpg", FRUIT_POLY, {"Type": "fruit"}),
+            ("gone.png", FRUIT_POLY, {"Type": "fruit"}),
+        ],
+    )
+    st = Storage(str(tmp_path / "st"))
+    s = ingest_images(
+        d,
+        labels,
+        st,
+        cultivar="ducati",
+        trip="lab",
+        site="giru",
+        annotation=AnnotationConfig(peduncle_margin_px=1),
+    )
+    assert (s.images, s.labelled, s.with_peduncle, s.unlabelled) == (3, 2, 1, 1)
+    assert s.missing_images == ["gone.png"] and s.errors == 1
+    first = st.read("frames")
+    rows = {r["recording"]: r for r in first.to_pylist()}
+    a, b, c = rows["a"], rows["b"], rows["c"]
+    assert a["colour"] == (d / "a.png").read_bytes() and a["colour_format"] == "png"
+    assert b["colour_format"] == "jpeg" and b["depth"] is None and b["fx"] is None
+    assert a["pepper_boxes"] == [{"x0": 10, "y0": 20, "x1": 31, "y1": 41}]
+    mask = cv2.imdecode(np.frombuffer(a["labels"], np.uint8), cv2.IMREAD_UNCHANGED)
+    assert mask.shape == (50, 60) and mask[10, 20] == 1
+    assert c["labels"] is None and c["pepper_boxes"] is None
+    assert (a["cultivar"], a["trip"], a["site"], a["source"]) == ("ducati", "lab", "giru", "images")
+    errs = st.read("ingest_errors").to_pylist()
+    assert len(errs) == 1 and "gone.png" in errs[0]["reason"]
+    ingest_images(
+        d,
+        labels,
+        st,
+        cultivar="ducati",
+        trip="lab",
+        site="giru",
+        annotation=AnnotationConfig(peduncle_margin_px=1),
+    )
+    assert st.read("frames").equals(first)
+    with pytest.raises(RecordingError, match="--strict: 1 problem"):
+        ingest_images(
+            d, labels, Storage(str(tmp_path / "s2")), cultivar="ducati", trip="lab", strict=True
+        )
+    assert Storage(str(tmp_path / "s2")).read("frames").num_rows == 0
+
+
+@pytest.mark.skipif(not (REAL / "labels_via.csv").exists(), reason="no ../shared/real-greenhouse")
+def test_real_greenhouse_frames(tmp_path):
+    store = str(tmp_path / "st")
+    rc = main(
+        [
+            "ingest-images",
+            str(REAL / "images"),
+            "--labels",
+            str(REAL / "labels_via.csv"),
+            "--cultivar",
+            "unknown",
+            "--trip",
+            "real-2021",
+            "--storage",
+            store,
+        ]
+    )
+    assert rc == 0
+    t = Storage(store).read("frames")
+    rows = {r["recording"]: r for r in t.to_pylist()}
+    assert len(rows) == 2
+    many = rows["_Color_1607626281598.86962890625000"]
+    one = rows["png_Color_1607625827470.89404296875000"]
+    assert (many["width"], many["height"]) == (1280, 720)
+    assert len(many["pepper_boxes"]) == 14 and len(one["pepper_boxes"]) == 2
+    m = cv2.imdecode(np.frombuffer(many["labels"], np.uint8), cv2.IMREAD_UNCHANGED)
+    counts = np.bincount(m.ravel(), minlength=3)
+    assert counts[1] > 500 and counts[0] > 0 and counts[2] > 0.9 * m.size
+    m1 = cv2.imdecode(np.frombuffer(one["labels"], np.uint8), cv2.IMREAD_UNCHANGED)
+    assert (m1 == 2).all()  # a fruit with no visible peduncle: nothing positive
