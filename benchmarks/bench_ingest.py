@@ -10,8 +10,6 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 from .common import Record, timed
 
 FRAMES_FULL = 120
@@ -140,4 +138,3 @@ def run(quick: bool = False) -> list[Record]:
 if __name__ == "__main__":
     for r in run(quick=True):
         print(r)
-    np.random.default_rng(0)

@@ -35,7 +35,7 @@ import numpy as np
 from .annotations import LabelMapping
 from .config import AnnotationConfig, IngestConfig
 from .recording import decode as D
-from .recording.pairing import CalibrationLookup, TransformTree, pair_by_stamp
+from .recording.pairing import CalibrationLookup, Pairing, TransformTree, pair_by_stamp
 from .recording.reader import Decoders, RecordingError, Scan, walk
 from .recording.streams import Streams, TopicInfo, select_streams
 from .storage import Storage, check_partition_value
@@ -125,6 +125,7 @@ class _Job:
     calibration: D.Calibration
     pose: Any
     labels_path: str | None
+    calibration_precedes: bool = True  # False: only later calibrations exist
     colour: D.ImageMsg | None = None
     depth: D.ImageMsg | None = None
 
@@ -210,6 +211,8 @@ class _Plan:
     jobs: list[_Job]
     problems: list[_Problem]
     by_ordinal: dict[tuple[str, int], tuple[int, str]]  # (topic, ordinal) -> (job, colour|depth)
+    pairing: Pairing
+    counts: tuple[int, int, int]  # colour, depth, calibration messages
 
 
 def _scan_headers(path: str, scan: Scan, problems: list[_Problem]):
@@ -350,19 +353,17 @@ def _plan(path: str, opts: IngestOptions, scan: Scan, annotations: dict[int, str
             cal,
             pose,
             annotations.get(cm.stamp_ns),
+            preceding,
         )
-        job._preceding = preceding  # type: ignore[attr-defined]
         by_ordinal[(streams.colour, co)] = (job.index, "colour")
         by_ordinal[(streams.depth, do)] = (job.index, "depth")
         jobs.append(job)
-    plan = _Plan(streams, facts, jobs, problems, by_ordinal)
-    plan.pairing = pairing  # type: ignore[attr-defined]
-    plan.counts = (
+    counts = (
         len(images.get(streams.colour, [])),
-        len(images.get(streams.depth, [])),  # type: ignore[attr-defined]
+        len(images.get(streams.depth, [])),
         topics[streams.calibration].messages,
     )
-    return plan
+    return _Plan(streams, facts, jobs, problems, by_ordinal, pairing, counts)
 
 
 def _usable(items, topic: str, kind: str, problems: list[_Problem]):
@@ -581,7 +582,7 @@ def ingest_recording(
     summary.annotations_unmatched = len(
         set(_annotation_index(opts, stem)) - {j.stamp_ns for j in plan.jobs}
     )
-    summary.calibration_after = sum(not j._preceding for j in plan.jobs)  # type: ignore[attr-defined]
+    summary.calibration_after = sum(not j.calibration_precedes for j in plan.jobs)
     if not plan.jobs:
         c, d = plan.counts[0], plan.counts[1]
         reason = (
