@@ -62,7 +62,12 @@ class IngestOptions:
 
     @property
     def threads(self) -> int:
-        return self.workers or max(1, os.cpu_count() or 1)
+        if self.workers:
+            return self.workers
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not on Linux
+            return max(1, os.cpu_count() or 1)
 
 
 @dataclass
@@ -446,7 +451,14 @@ def _labels(path: str, width: int, height: int) -> bytes:
 
 
 def _encode(job: _Job, level: int) -> tuple[dict | None, list[_Problem]]:
-    """Pixels -> one frames row (or None) and the problems met."""
+    """Pixels -> one frames row (or None) and the problems met; drops the job's pixels."""
+    try:
+        return _encode_pixels(job, level)
+    finally:
+        job.colour = job.depth = None  # the plan keeps its jobs: not their images
+
+
+def _encode_pixels(job: _Job, level: int) -> tuple[dict | None, list[_Problem]]:
     problems: list[_Problem] = []
     try:
         c = job.colour
@@ -670,6 +682,15 @@ def ingest_recording(
         if batch:
             part.write_rows(batch)
         summary.frames = part.rows
+    summary.errors = len(problems)
+    if not summary.frames:  # every paired frame was broken
+        reason = f"{path}: no frame could be ingested ({summary.skipped} broken)"
+        storage.replace(
+            ERRORS,
+            sha,
+            _error_rows([*problems, _Problem("recording", reason)], path, stem, sha, facts),
+        )
+        raise RecordingError(reason)
     storage.replace(ERRORS, sha, _error_rows(problems, path, stem, sha, facts))
     summary.errors = len(problems)
     summary.seconds = time.perf_counter() - t0

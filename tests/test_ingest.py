@@ -464,3 +464,13 @@ def test_rate_of_a_realistic_frame(tmp_path, storage):
     s = ingest_recording(path, storage)
     assert s.frames == 3 and s.seconds < 3.0
     assert pc.sum(storage.read("frames").column("width")).as_py() == 1920
+
+
+def test_every_frame_broken_is_a_failed_recording(tmp_path, storage, monkeypatch):
+    monkeypatch.setattr(F, "compressed_payload", lambda rgb, fmt: b"\xff\xd8\xff not a jpeg")
+    path = F.write(tmp_path / "garbage.mcap", F.make_frames(2), F.Spec(colour="jpeg"))
+    with pytest.raises(RecordingError, match="garbage.mcap: no frame could be ingested"):
+        ingest_recording(path, storage)
+    reasons = [e["reason"] for e in _errors(storage)]
+    assert sum("does not decode" in r for r in reasons) == 2
+    assert storage.read("frames").num_rows == 0
