@@ -9,6 +9,7 @@ import numpy as np
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
+from mcap.writer import CompressionType
 
 from peduncle.cli import main
 from peduncle.config import IngestConfig
@@ -52,10 +53,18 @@ CASES = [
     F.Spec(family="protobuf", colour="jpeg", depth="32FC1", shuffle=True),
     F.Spec(family="json", colour="rgb8", depth="32FC1"),
     F.Spec(family="json", colour="png", depth="16UC1"),
+    F.Spec(family="json", colour="bgr8", depth="16UC1", use_chunking=False, shuffle=True),
+    F.Spec(family="ros2", colour="rgb8", depth="16UC1", compression=CompressionType.LZ4),
+    F.Spec(family="protobuf", colour="rgb8", depth="16UC1", compression=CompressionType.NONE),
 ]
 
 
-@pytest.mark.parametrize("spec", CASES, ids=lambda s: f"{s.family}-{s.colour}-{s.depth}")
+def _case_id(s: F.Spec) -> str:
+    layout = "" if s.use_chunking else "-unchunked"
+    return f"{s.family}-{s.colour}-{s.depth}-{s.compression.name.lower()}{layout}"
+
+
+@pytest.mark.parametrize("spec", CASES, ids=_case_id)
 def test_every_encoding_round_trips(tmp_path, storage, spec):
     frames = F.make_frames(4, seed=11)
     path = F.write(tmp_path / "rec.mcap", frames, spec)

@@ -83,6 +83,7 @@ class Spec:
     shuffle: bool = False  # write messages in a random order (log times stay true)
     chunk_size: int = 64 * 1024
     compression: CompressionType = CompressionType.ZSTD
+    use_chunking: bool = True  # json family only (the plain mcap writer)
     nonfinite: bool = True  # 32FC1: put NaN/inf where the depth is 0
     fx: float = 30.0
 
@@ -360,7 +361,9 @@ _JSON_SCHEMAS = {
 
 
 def _write_json(fh, events, spec: Spec) -> None:
-    w = McapWriter(fh, chunk_size=spec.chunk_size, compression=spec.compression)
+    w = McapWriter(
+        fh, chunk_size=spec.chunk_size, compression=spec.compression, use_chunking=spec.use_chunking
+    )
     w.start(profile="", library="peduncle-tests")
     if spec.metadata is not None:
         w.add_metadata("field_trip", spec.metadata)
