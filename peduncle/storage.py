@@ -291,11 +291,31 @@ class Storage:
             and not f.base_name.startswith((".", "_"))
         )
 
+    def _partition_dirs(self, name: str) -> list[str]:
+        """Every partition directory of a dataset (the dataset's own for an unpartitioned one)."""
+        dirs = [self.dataset_path(name)]
+        for _ in load_schema(name).partitioning:
+            found = []
+            for d in dirs:
+                try:
+                    infos = self.fs.get_file_info(pafs.FileSelector(d, allow_not_found=True))
+                except (FileNotFoundError, OSError):
+                    continue
+                found += [
+                    i.path
+                    for i in infos
+                    if i.type == pafs.FileType.Directory and "=" in i.base_name
+                ]
+            dirs = found
+        return dirs
+
     def _drop_key(self, name: str, key: str, keep: str | None) -> int:
+        """Delete the key's part wherever it is (but `keep`): one look per partition."""
+        candidates = [f"{d}/{key}.parquet" for d in self._partition_dirs(name)]
         dropped = 0
-        for path in self._part_files(name):
-            if path.rsplit("/", 1)[-1] == f"{key}.parquet" and path != keep:
-                self.fs.delete_file(path)
+        for info in self.fs.get_file_info(candidates) if candidates else []:
+            if info.type == pafs.FileType.File and info.path != keep:
+                self.fs.delete_file(info.path)
                 dropped += 1
         return dropped
 

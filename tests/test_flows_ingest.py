@@ -38,3 +38,14 @@ def test_retry_condition_only_for_io_errors():
     assert _retry_io(None, None, Failed(data=OSError("share gone"))) is True
     assert _retry_io(None, None, Failed(data=ValueError("bad recording"))) is False
     assert _retry_io(None, None, Completed(data=1)) is False
+
+
+def test_the_package_never_imports_prefect():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, peduncle.ingest, peduncle.cli, peduncle.storage, peduncle.annotations; "
+        "sys.exit('prefect' in sys.modules)"
+    )
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
