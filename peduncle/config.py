@@ -121,6 +121,62 @@ class AnnotationConfig:
 
 
 @dataclass(frozen=True)
+class PepperConfig:
+    """HSV naive Bayes pepper detector and pepper instances."""
+
+    hue_bins: int = 64
+    saturation_bins: int = 32
+    value_bins: int = 32
+    smoothing: float = 1.0  # Laplace pseudo-count per histogram bin
+    train_pixels: int = 400_000  # class-balanced sample of labelled pixels used to fit
+    min_area_px: int = 400  # smaller components are not peppers worth a RoI
+    open_px: int = 3  # morphological clean-up of the pixel mask
+    close_px: int = 7
+    min_points: int = 30  # 3D support: fewer valid-depth points give no 3D box
+    max_depth_spread_m: float = (
+        0.10  # pepper points farther than this from the median depth are other surfaces
+    )
+
+    def __post_init__(self) -> None:
+        for f in ("hue_bins", "saturation_bins", "value_bins"):
+            if not 2 <= getattr(self, f) <= 256:
+                raise ValueError(f"pepper.{f} must be in 2..256")
+        for f in ("smoothing", "train_pixels", "max_depth_spread_m"):
+            _positive(f"pepper.{f}", getattr(self, f))
+        if min(self.min_area_px, self.open_px, self.close_px, self.min_points) < 0:
+            raise ValueError("pepper: pixel counts must be >= 0")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Per-point features for PFH-SVM: HSV + 33-bin FPFH over the scene's points around the RoI."""
+
+    normal_radius_m: float = 0.010
+    normal_max_nn: int = 30
+    fpfh_radius_m: float = 0.025
+    fpfh_max_nn: int = 100
+
+    def __post_init__(self) -> None:
+        for f in ("normal_radius_m", "normal_max_nn", "fpfh_radius_m", "fpfh_max_nn"):
+            _positive(f"features.{f}", getattr(self, f))
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Train / validation / test split by recording (frames of one recording are correlated)."""
+
+    seed: int = 0
+    validation_fraction: float = 0.15
+    test_fraction: float = 0.15
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.validation_fraction < 1 and 0 <= self.test_fraction < 1):
+            raise ValueError("split fractions must be in [0, 1)")
+        if self.validation_fraction + self.test_fraction >= 1:
+            raise ValueError("split: validation + test fractions must leave some training data")
+
+
+@dataclass(frozen=True)
 class PipelineConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     roi: RoiConfig = field(default_factory=RoiConfig)
@@ -128,6 +184,9 @@ class PipelineConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     ingest: IngestConfig = field(default_factory=IngestConfig)
     annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
+    pepper: PepperConfig = field(default_factory=PepperConfig)
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PipelineConfig:

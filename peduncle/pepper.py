@@ -20,9 +20,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .config import PepperConfig
 from .roi import Box
 
 FORMAT_VERSION = 1
+MODEL_FILE = "pepper_model.json"
 
 
 def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
@@ -44,13 +46,14 @@ class PepperModel:
         cls,
         hsv: np.ndarray,
         is_pepper: np.ndarray,
-        bins: tuple[int, int, int] = (64, 32, 32),
-        smoothing: float = 1.0,
+        cfg: PepperConfig = PepperConfig(),
         threshold: float | None = None,
     ) -> PepperModel:
         """Fit the histograms; `threshold` None picks the log-odds threshold of best pixel F1
         on the training pixels (fruit are a small fraction of a frame, and the Bayes decision
         at 0 trades too much recall for precision)."""
+        bins = (cfg.hue_bins, cfg.saturation_bins, cfg.value_bins)
+        smoothing = cfg.smoothing
         hsv = np.asarray(hsv, dtype=np.uint8).reshape(-1, 3)
         y = np.asarray(is_pepper, dtype=bool).ravel()
         n_pos, n_neg = int(y.sum()), int((~y).sum())
@@ -81,7 +84,7 @@ class PepperModel:
         return self.log_odds_hsv(rgb_to_hsv(rgb)) > self.threshold
 
     # ---- safe persistence: arrays in .npz (no pickle), facts in JSON -------------------------
-    def save(self, directory: str | Path, manifest: dict | None = None) -> None:
+    def save(self, directory: str | Path) -> None:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         np.savez(d / "weights.npz", h=self.log_ratio[0], s=self.log_ratio[1], v=self.log_ratio[2])
@@ -90,15 +93,14 @@ class PepperModel:
             "log_prior_ratio": self.log_prior_ratio,
             "threshold": self.threshold,
             "bins": list(self.bins),
-            **(manifest or {}),
         }
-        (d / "manifest.json").write_text(json.dumps(meta, indent=2))
+        (d / MODEL_FILE).write_text(json.dumps(meta, indent=2))
 
     @classmethod
     def load(cls, directory: str | Path) -> PepperModel:
         d = Path(directory)
         try:
-            meta = json.loads((d / "manifest.json").read_text())
+            meta = json.loads((d / MODEL_FILE).read_text())
             with np.load(d / "weights.npz", allow_pickle=False) as w:
                 ratios = (w["h"], w["s"], w["v"])
         except (OSError, KeyError, ValueError) as exc:
@@ -136,31 +138,49 @@ class PepperInstance:
     is_target: bool
 
 
-def pepper_instances(
-    mask: np.ndarray, min_area: int = 400, open_px: int = 3, close_px: int = 7
-) -> list[PepperInstance]:
+def pepper_instances(mask: np.ndarray, cfg: PepperConfig = PepperConfig()) -> list[PepperInstance]:
     """Connected pepper components after a morphological clean-up, ordered by area weighted by
     closeness to the image centre; the first is the target."""
     m = mask.astype(np.uint8)
-    if open_px:
+    if cfg.open_px:
         m = cv2.morphologyEx(
-            m, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px,) * 2)
+            m, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.open_px,) * 2)
         )
-    if close_px:
+    if cfg.close_px:
         m = cv2.morphologyEx(
-            m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px,) * 2)
+            m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.close_px,) * 2)
         )
-    n, labels, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)
-    h, w = mask.shape
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
     found = []
     for i in range(1, n):
         x, y, bw, bh, area = (int(v) for v in stats[i])
-        if area < min_area:
-            continue
-        d2 = ((centroids[i][0] - w / 2) / w) ** 2 + ((centroids[i][1] - h / 2) / h) ** 2
-        found.append((area * np.exp(-d2 / 0.08), i, Box(x, y, x + bw, y + bh), area))
-    found.sort(key=lambda t: (-t[0], t[1]))
+        if area >= cfg.min_area_px:
+            found.append((Box(x, y, x + bw, y + bh), labels == i))
+    return rank_instances(found, mask.shape)
+
+
+def instances_from_boxes(boxes: list[Box], shape: tuple[int, int]) -> list[PepperInstance]:
+    """Instances from given pepper boxes (fruit polygons of colour-only frames): box masks."""
+    found = []
+    for b in boxes:
+        m = np.zeros(shape, bool)
+        m[b.slices()] = True
+        if m.any():
+            found.append((b, m))
+    return rank_instances(found, shape)
+
+
+def rank_instances(
+    found: list[tuple[Box, np.ndarray]], shape: tuple[int, int]
+) -> list[PepperInstance]:
+    """Order by area weighted by closeness of the centroid to the image centre; first = target."""
+    h, w = shape
+    scored = []
+    for k, (box, m) in enumerate(found):
+        rows, cols = np.nonzero(m)
+        d2 = ((cols.mean() - w / 2) / w) ** 2 + ((rows.mean() - h / 2) / h) ** 2
+        scored.append((-len(rows) * np.exp(-d2 / 0.08), k, box, m))
+    scored.sort(key=lambda t: (t[0], t[1]))
     return [
-        PepperInstance(k, box, area, labels == i, k == 0)
-        for k, (_, i, box, area) in enumerate(found)
+        PepperInstance(i, box, int(m.sum()), m, i == 0) for i, (_, _, box, m) in enumerate(scored)
     ]

@@ -42,12 +42,12 @@ def test_save_load_round_trip_and_bad_artefacts(tmp_path):
     rng = np.random.default_rng(1)
     rgb = rng.integers(0, 256, (500, 3), dtype=np.uint8)
     model = PepperModel.fit(rgb_to_hsv(rgb), rgb[:, 0] > 150)
-    model.save(tmp_path / "m", {"trained_on": "test"})
+    model.save(tmp_path / "m")
     loaded = PepperModel.load(tmp_path / "m")
     assert np.array_equal(loaded.log_odds_hsv(rgb_to_hsv(rgb)), model.log_odds_hsv(rgb_to_hsv(rgb)))
-    meta = json.loads((tmp_path / "m" / "manifest.json").read_text())
+    meta = json.loads((tmp_path / "m" / "pepper_model.json").read_text())
     meta["format_version"] = 99
-    (tmp_path / "m" / "manifest.json").write_text(json.dumps(meta))
+    (tmp_path / "m" / "pepper_model.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="format version"):
         PepperModel.load(tmp_path / "m")
     with pytest.raises(ValueError, match="missing or damaged"):

@@ -1,0 +1,474 @@
+"""Build: frames -> pepper detection -> RoIs (crops, 3D peduncle box) and labelled RoI points.
+
+Incremental: the `rois` and `points` parts are keyed like the frames part they come from (one per
+recording) and carry a `build_hash` of the build's configuration and pepper model; a part is
+rebuilt only when its frames part is new or changed, or the hash differs. `points` is written
+before `rois`, so a `rois` part is the mark that its recording is fully built.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from . import artefacts
+from .config import PipelineConfig
+from .features import roi_features
+from .geometry import Intrinsics, backproject, peduncle_box, up_direction
+from .metrics import Counts
+from .pepper import (
+    PepperInstance,
+    PepperModel,
+    best_f1_threshold,
+    instances_from_boxes,
+    pepper_instances,
+    rgb_to_hsv,
+)
+from .roi import Box, roi_from_pepper_box
+from .splits import TRAIN, assign_splits
+from .storage import Storage
+
+BUILD_VERSION = 1
+PEPPER_MODEL = "pepper-hsv"
+FRUIT_PART = 3  # part label of fruit in the simulator's ground truth (peduncle.sim.meshes.FRUIT)
+FRAME_KEY = ["cultivar", "trip", "recording", "recording_sha256"]
+
+
+class BuildError(RuntimeError):
+    pass
+
+
+@dataclass
+class BuildSummary:
+    pepper_model: str
+    parts_built: int = 0
+    parts_up_to_date: int = 0
+    parts_deleted: int = 0
+    frames: int = 0
+    rois: int = 0
+    rois_with_points: int = 0
+    points: int = 0
+    seconds: float = 0.0
+    feature_seconds: float = 0.0
+    errors: list[str] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------------- decoding
+
+
+def decode_colour(data: bytes, where: str = "frame") -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise BuildError(f"{where}: colour image does not decode")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def decode_png(data: bytes, dtype: type, where: str) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.ndim != 2 or img.dtype != dtype:
+        raise BuildError(f"{where}: expected a single-channel {np.dtype(dtype).name} PNG")
+    return img
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise BuildError("PNG encoding failed")
+    return buf.tobytes()
+
+
+# ---------------------------------------------------------------------------------- per frame
+
+
+def _box_dict(b: Box) -> dict:
+    return {"x0": b.x0, "y0": b.y0, "x1": b.x1, "y1": b.y1}
+
+
+def _pepper_support(
+    depth_m: np.ndarray, inst: PepperInstance, k: Intrinsics, cfg: PipelineConfig
+) -> np.ndarray:
+    """The pepper's 3D points, without those far from its median depth (leaves behind, bleed)."""
+    pts, _ = backproject(depth_m, k, mask=inst.mask)
+    if len(pts) == 0:
+        return pts
+    z = np.median(pts[:, 2])
+    return pts[np.abs(pts[:, 2] - z) <= cfg.pepper.max_depth_spread_m]
+
+
+def build_frame(
+    row: dict,
+    model: PepperModel,
+    cfg: PipelineConfig,
+    split: str,
+    build_hash: str,
+    with_features: bool = True,
+) -> tuple[list[dict], list[dict], float]:
+    """RoI rows and point rows of one frames row; also the seconds spent on features."""
+    where = f"{row['recording']} @ {row['stamp_ns']}"
+    rgb = decode_colour(row["colour"], where)
+    h, w = rgb.shape[:2]
+    depth = decode_png(row["depth"], np.uint16, f"{where} depth") if row.get("depth") else None
+    labels = decode_png(row["labels"], np.uint8, f"{where} labels") if row.get("labels") else None
+    if depth is not None and depth.shape != (h, w):
+        raise BuildError(f"{where}: depth {depth.shape} and colour {(h, w)} differ in size")
+    if labels is not None and labels.shape != (h, w):
+        raise BuildError(f"{where}: labels {labels.shape} and colour {(h, w)} differ in size")
+    hsv = rgb_to_hsv(rgb)
+    is_pepper = model.log_odds_hsv(hsv) > model.threshold
+    if row.get("pepper_boxes"):
+        boxes = [Box(b["x0"], b["y0"], b["x1"], b["y1"]) for b in row["pepper_boxes"]]
+        instances, source = instances_from_boxes(boxes, (h, w)), "polygons"
+    else:
+        instances, source = pepper_instances(is_pepper, cfg.pepper), "detector"
+    rot = row.get("world_from_camera_rotation")
+    up = up_direction(np.asarray(rot, dtype=np.float64).reshape(3, 3) if rot else None)
+    has_k = depth is not None and all(row.get(c) for c in ("fx", "fy"))
+    k = Intrinsics(row["fx"], row["fy"], row["cx"], row["cy"]) if has_k else None
+    depth_m = depth.astype(np.float32) / 1000.0 if has_k else None
+
+    roi_rows, point_rows, feature_s = [], [], 0.0
+    for inst in instances:
+        roi = roi_from_pepper_box(inst.box, w, h, cfg.roi)
+        if roi.empty:
+            continue
+        sl = roi.slices()
+        rec = {
+            "site": row.get("site"),
+            "recording": row["recording"],
+            "recording_sha256": row["recording_sha256"],
+            "stamp_ns": row["stamp_ns"],
+            "pepper_index": inst.index,
+            "is_target": inst.is_target,
+            "pepper_source": source,
+            "pepper_area_px": inst.area,
+            "pepper_box": _box_dict(inst.box),
+            "roi_box": _box_dict(roi),
+            "width": w,
+            "height": h,
+            "fx": row.get("fx"),
+            "fy": row.get("fy"),
+            "cx": row.get("cx"),
+            "cy": row.get("cy"),
+            "colour_crop": encode_png(
+                cv2.cvtColor(np.ascontiguousarray(rgb[sl]), cv2.COLOR_RGB2BGR)
+            ),
+            "depth_crop": encode_png(np.ascontiguousarray(depth[sl]))
+            if depth is not None
+            else None,
+            "labels_crop": encode_png(np.ascontiguousarray(labels[sl]))
+            if labels is not None
+            else None,
+            "pepper_crop": encode_png(inst.mask[sl].astype(np.uint8)),
+            "up": up.tolist(),
+            "pepper_points": None,
+            "box3d_centre": None,
+            "box3d_axes": None,
+            "box3d_half_extents": None,
+            "split": split,
+            "build_hash": build_hash,
+        }
+        if k is not None:
+            support = _pepper_support(depth_m, inst, k, cfg)
+            rec["pepper_points"] = len(support)
+            if len(support) >= cfg.pepper.min_points:
+                box = peduncle_box(support, up, cfg.peduncle_box)
+                rec.update(
+                    box3d_centre=box.centre.tolist(),
+                    box3d_axes=box.axes.ravel().tolist(),
+                    box3d_half_extents=box.half_extents.tolist(),
+                )
+            xyz, pix = backproject(
+                depth_m[sl], Intrinsics(k.fx, k.fy, k.cx - roi.x0, k.cy - roi.y0)
+            )
+            rows, cols = pix[:, 0] + roi.y0, pix[:, 1] + roi.x0
+            normals = fpfh = None
+            if with_features:
+                t0 = time.perf_counter()
+                n, f = roi_features(depth_m, roi, k, cfg.features)
+                feature_s += time.perf_counter() - t0
+                normals, fpfh = n.ravel().tolist(), f.ravel().tolist()
+            point_rows.append(
+                {
+                    "recording": row["recording"],
+                    "recording_sha256": row["recording_sha256"],
+                    "stamp_ns": row["stamp_ns"],
+                    "pepper_index": inst.index,
+                    "n_points": len(xyz),
+                    "xyz": xyz.ravel().tolist(),
+                    "pixel_row": rows.tolist(),
+                    "pixel_col": cols.tolist(),
+                    "rgb": rgb[rows, cols].ravel().tolist(),
+                    "hsv": hsv[rows, cols].ravel().tolist(),
+                    "label": labels[rows, cols].tolist() if labels is not None else None,
+                    "is_pepper": is_pepper[rows, cols].tolist(),
+                    "normals": normals,
+                    "fpfh": fpfh,
+                    "split": split,
+                    "build_hash": build_hash,
+                }
+            )
+        roi_rows.append(rec)
+    return roi_rows, point_rows, feature_s
+
+
+# ---------------------------------------------------------------------------------- pepper model
+
+
+def _fruit_masks(fruit_labels: str | Path) -> dict[tuple[str, int], bytes]:
+    """(recording, stamp_ns) -> part-label PNG, from the simulator's ground_truth/*.parquet."""
+    files = sorted(Path(fruit_labels).glob("*.parquet"))
+    if not files:
+        raise BuildError(f"fruit labels: no ground-truth Parquet files in {fruit_labels}")
+    out = {}
+    for f in files:
+        t = pq.read_table(f, columns=["recording", "stamp_ns", "parts_png"])
+        for rec, ns, png in zip(*(t.column(c).to_pylist() for c in t.column_names), strict=True):
+            out[(rec, ns)] = png
+    return out
+
+
+def train_pepper_model(
+    storage: Storage, cfg: PipelineConfig, fruit_labels: str | Path, seed: int = 0
+) -> tuple[PepperModel, str]:
+    """Fit the HSV naive Bayes on the training recordings' fruit pixels; held-out pixel P/R."""
+    masks = _fruit_masks(fruit_labels)
+    frames = storage.read("frames", columns=["recording", "recording_sha256", "stamp_ns", "colour"])
+    splits = {
+        r["recording"]: r["split"]
+        for r in storage.read("splits", columns=["recording", "split"]).to_pylist()
+    }
+    rng = np.random.default_rng(seed)
+    train_x, train_y, held_out, used = [], [], Counts(0, 0, 0), set()
+    held = []
+    for rec, sha, ns, colour in zip(
+        *(frames.column(c).to_pylist() for c in frames.column_names), strict=True
+    ):
+        png = masks.get((rec, ns))
+        if png is None:
+            continue
+        rgb = decode_colour(colour, f"{rec} @ {ns}")
+        fruit = decode_png(png, np.uint8, f"fruit labels {rec} @ {ns}") == FRUIT_PART
+        hsv = rgb_to_hsv(rgb).reshape(-1, 3)
+        if splits.get(rec, TRAIN) == TRAIN:
+            used.add(sha)
+            train_x.append(hsv)
+            train_y.append(fruit.ravel())
+        else:
+            held.append((hsv, fruit.ravel()))
+    if not train_x:
+        raise BuildError(
+            f"fruit labels in {fruit_labels} match no training frame of the frames dataset"
+        )
+    x, y = np.concatenate(train_x), np.concatenate(train_y)
+    per_class = cfg.pepper.train_pixels // 2
+    pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
+    pick = np.concatenate(
+        [
+            rng.choice(pos, min(per_class, len(pos)), replace=False),
+            rng.choice(neg, min(per_class, len(neg)), replace=False),
+        ]
+    )
+    # the balanced sample fits the likelihoods; the prior is the true pixel ratio
+    # the balanced sample fits the likelihoods; the prior is the true pixel ratio, and the
+    # threshold the best pixel F1 over (a sample of) all training pixels
+    fitted = PepperModel.fit(x[pick], y[pick], cfg.pepper, threshold=0.0)
+    prior = float(np.log(len(pos) / len(neg)))
+    sub = rng.choice(len(x), min(len(x), 2_000_000), replace=False)
+    scores = prior + fitted.log_odds_hsv(x[sub]) - fitted.log_prior_ratio
+    model = PepperModel(fitted.log_ratio, prior, best_f1_threshold(scores, y[sub]), fitted.bins)
+    for hsv, fruit in held:
+        pred = model.log_odds_hsv(hsv) > model.threshold
+        held_out = held_out + Counts(
+            int((pred & fruit).sum()), int((pred & ~fruit).sum()), int((~pred & fruit).sum())
+        )
+    version = artefacts.content_version(
+        {"data": sorted(used), "cfg": asdict(cfg.pepper), "seed": seed}
+    )
+    manifest = {
+        "trained_on": {
+            "frames_parts": sorted(used),
+            "frames": len(train_x),
+            "pixels": int(len(pick)),
+            "fruit_labels": str(fruit_labels),
+        },
+        "config": asdict(cfg.pepper),
+        "seed": seed,
+        "threshold": model.threshold,
+        "held_out": {
+            "frames": len(held),
+            "precision": held_out.precision,
+            "recall": held_out.recall,
+            "f1": held_out.f1,
+        },
+    }
+    artefacts.save(storage.base, PEPPER_MODEL, version, model.save, manifest)
+    return model, version
+
+
+def load_pepper_model(
+    storage: Storage, version: str | None = None
+) -> tuple[PepperModel, str] | None:
+    path = artefacts.resolve(storage.base, PEPPER_MODEL, version)
+    if path is None:
+        return None
+    return PepperModel.load(path), artefacts.read_manifest(path)["version"]
+
+
+# ---------------------------------------------------------------------------------- orchestration
+
+
+def build_hash(cfg: PipelineConfig, pepper_version: str, with_features: bool) -> str:
+    facts = {
+        "v": BUILD_VERSION,
+        "roi": asdict(cfg.roi),
+        "box": asdict(cfg.peduncle_box),
+        "pepper": asdict(cfg.pepper),
+        "features": asdict(cfg.features) if with_features else None,
+        "model": pepper_version,
+    }
+    return hashlib.sha256(json.dumps(facts, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _filter(cultivar: str | None, trip: str | None):
+    expr = None
+    for col, val in (("cultivar", cultivar), ("trip", trip)):
+        if val is not None:
+            e = pc.field(col) == val
+            expr = e if expr is None else expr & e
+    return expr
+
+
+def frame_parts(
+    storage: Storage, cultivar: str | None = None, trip: str | None = None
+) -> list[dict]:
+    """One entry per frames part (recording): cultivar, trip, recording, recording_sha256."""
+    t = storage.read("frames", columns=FRAME_KEY, filter=_filter(cultivar, trip))
+    seen = {}
+    for r in t.to_pylist():
+        seen.setdefault(r["recording_sha256"], r)
+    return sorted(seen.values(), key=lambda r: (r["cultivar"], r["trip"], r["recording"]))
+
+
+def update_splits(
+    storage: Storage, parts: list[dict], cfg: PipelineConfig, forced: str | None = None
+) -> dict[str, str]:
+    """Assign splits to new recordings, per (cultivar, trip); returns recording -> split."""
+    stored = storage.read("splits").to_pylist()
+    result = {}
+    groups: dict[tuple[str, str], list[str]] = {}
+    for p in parts:
+        groups.setdefault((p["cultivar"], p["trip"]), []).append(p["recording"])
+    for (cultivar, trip), recs in groups.items():
+        existing = {
+            r["recording"]: r["split"]
+            for r in stored
+            if (r["cultivar"], r["trip"]) == (cultivar, trip)
+        }
+        assigned = assign_splits(recs, existing, cfg.split, forced)
+        if assigned != existing:
+            key = hashlib.sha256(f"{cultivar}/{trip}".encode()).hexdigest()[:32]
+            rows = [
+                {"recording": r, "split": s, "seed": cfg.split.seed}
+                for r, s in sorted(assigned.items())
+            ]
+            storage.replace("splits", key, rows, cultivar=cultivar, trip=trip)
+        result.update(assigned)
+    return result
+
+
+def build(
+    storage: Storage,
+    cfg: PipelineConfig = PipelineConfig(),
+    *,
+    cultivar: str | None = None,
+    trip: str | None = None,
+    fruit_labels: str | Path | None = None,
+    with_features: bool = True,
+    forced_split: str | None = None,
+    retrain_pepper: bool = False,
+    on_frame: Callable[[int], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
+) -> BuildSummary:
+    """Build the rois and points datasets for every frames part not yet built (or changed)."""
+    start = time.perf_counter()
+    parts = frame_parts(storage, cultivar, trip)
+    if not parts:
+        raise BuildError(
+            f"no frames to build in {storage.root}"
+            + (f" for cultivar={cultivar}" if cultivar else "")
+            + (f" trip={trip}" if trip else "")
+        )
+    splits = update_splits(storage, parts, cfg, forced_split)
+    loaded = None if retrain_pepper else load_pepper_model(storage)
+    if loaded is None:
+        if fruit_labels is None:
+            raise BuildError(
+                f"no pepper model in {storage.root}/models/{PEPPER_MODEL}: "
+                "give --fruit-labels (a simulated trip's ground_truth directory) to train one"
+            )
+        loaded = train_pepper_model(storage, cfg, fruit_labels, cfg.split.seed)
+    model, version = loaded
+    bh = build_hash(cfg, version, with_features)
+    summary = BuildSummary(pepper_model=version)
+
+    done_rois = {
+        r["recording_sha256"]: r["build_hash"]
+        for r in storage.read("rois", columns=["recording_sha256", "build_hash"]).to_pylist()
+    }
+    done_points = {
+        r["recording_sha256"]: r["build_hash"]
+        for r in storage.read("points", columns=["recording_sha256", "build_hash"]).to_pylist()
+    }
+    todo = [
+        p
+        for p in parts
+        if done_rois.get(p["recording_sha256"]) != bh
+        or done_points.get(p["recording_sha256"], bh) != bh
+    ]
+    summary.parts_up_to_date = len(parts) - len(todo)
+    if on_start:
+        n = storage.read("frames", columns=["recording_sha256"]).column(0)
+        keys = {p["recording_sha256"] for p in todo}
+        on_start(sum(1 for k in n.to_pylist() if k in keys))
+    for p in todo:
+        key = p["recording_sha256"]
+        frames = storage.read("frames", filter=pc.field("recording_sha256") == key).to_pylist()
+        roi_rows, point_rows = [], []
+        for row in sorted(frames, key=lambda r: r["stamp_ns"]):
+            try:
+                r, pts, fs = build_frame(row, model, cfg, splits[p["recording"]], bh, with_features)
+            except BuildError as exc:
+                summary.errors.append(str(exc))
+                continue
+            roi_rows += r
+            point_rows += pts
+            summary.feature_seconds += fs
+            summary.frames += 1
+            if on_frame:
+                on_frame(len(r))
+        part = {"cultivar": p["cultivar"], "trip": p["trip"]}
+        storage.replace("points", key, point_rows, **part)
+        storage.replace("rois", key, roi_rows, **part)
+        summary.parts_built += 1
+        summary.rois += len(roi_rows)
+        summary.rois_with_points += len(point_rows)
+        summary.points += sum(r["n_points"] for r in point_rows)
+
+    # parts whose frames are gone (replaced by a changed recording, or deleted)
+    if cultivar is None and trip is None:
+        live = {p["recording_sha256"] for p in parts}
+        for name in ("rois", "points"):
+            for key in storage.keys(name):
+                if key not in live:
+                    summary.parts_deleted += storage.delete_key(name, key)
+    summary.seconds = time.perf_counter() - start
+    return summary
