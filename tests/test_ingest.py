@@ -121,16 +121,22 @@ def test_simulated_trip_with_annotations_and_pose(sim_trip, storage):
         assert np.allclose(rot, np.array(g["camera_rotation_world"]).reshape(3, 3), atol=1e-9)
         assert (r["width"], r["height"], r["fx"]) == (640, 480, 615.0)
         assert r["cultivar"] == "ducati" and r["site"] == "cleveland"
-    # pixels against an independent read of the recording (mcap_ros2's own reader)
-    from mcap_ros2.reader import read_ros2_messages
+    # pixels against an independent read of the recording (mcap's seeking reader)
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
     by_stamp = {r["stamp_ns"]: r for r in rows}
     rec = next((sim_trip / "recordings").glob("*.mcap"))
     seen = 0
-    for m in read_ros2_messages(
-        str(rec), topics=["/camera/color/image_raw", "/camera/aligned_depth_to_color/image_raw"]
-    ):
-        msg = m.ros_msg
+    topics = ["/camera/color/image_raw", "/camera/aligned_depth_to_color/image_raw"]
+    with open(rec, "rb") as fh:
+        decoded = [
+            m
+            for *_, m in make_reader(
+                fh, decoder_factories=[DecoderFactory()]
+            ).iter_decoded_messages(topics=topics)
+        ]
+    for msg in decoded:
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
         if msg.encoding == "rgb8":
             rgb = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
