@@ -7,6 +7,8 @@ messages (the MCAP walk with the ROS 2 decoder, pixels to numpy): the floor inge
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -88,7 +90,21 @@ def run(quick: bool = False) -> list[Record]:
     work = Path(tempfile.mkdtemp(prefix="bench-ingest-"))
     try:
         rec = work / "bench.mcap"
-        size = write_bench_recording(rec, frames)
+        # written by a child process: the timed process holds only what an ingest run holds
+        subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "import sys; from benchmarks.bench_ingest import "
+                "write_bench_recording as w; w(__import__('pathlib').Path(sys.argv[1]), "
+                "int(sys.argv[2]))",
+                str(rec),
+                str(frames),
+            ],
+            check=True,
+            cwd=Path(__file__).resolve().parent.parent,
+        )
+        size = rec.stat().st_size
         raw_mb = frames * 640 * 480 * 5 / 1e6  # rgb8 + 16UC1 pixels
         storage = Storage(str(work / "storage"))
         summary = {}
