@@ -385,7 +385,20 @@ def update_splits(
     return result
 
 
-def build(
+@dataclass
+class BuildPlan:
+    """What a build will do: small and JSON-able, so a flow can hand it to its tasks."""
+
+    pepper_model: str
+    build_hash: str
+    with_features: bool
+    splits: dict[str, str]  # recording -> split
+    todo: list[dict]  # frames parts (cultivar, trip, recording, recording_sha256) to build
+    up_to_date: int
+    stale_keys: dict[str, list[str]]  # dataset -> part keys whose frames are gone
+
+
+def plan_build(
     storage: Storage,
     cfg: PipelineConfig = PipelineConfig(),
     *,
@@ -395,11 +408,8 @@ def build(
     with_features: bool = True,
     forced_split: str | None = None,
     retrain_pepper: bool = False,
-    on_frame: Callable[[int], None] | None = None,
-    on_start: Callable[[int], None] | None = None,
-) -> BuildSummary:
-    """Build the rois and points datasets for every frames part not yet built (or changed)."""
-    start = time.perf_counter()
+) -> BuildPlan:
+    """Assign splits, make sure a pepper model exists, and list the parts to (re)build."""
     parts = frame_parts(storage, cultivar, trip)
     if not parts:
         raise BuildError(
@@ -416,59 +426,128 @@ def build(
                 "give --fruit-labels (a simulated trip's ground_truth directory) to train one"
             )
         loaded = train_pepper_model(storage, cfg, fruit_labels, cfg.split.seed)
-    model, version = loaded
+    version = loaded[1]
     bh = build_hash(cfg, version, with_features)
-    summary = BuildSummary(pepper_model=version)
-
-    done_rois = {
-        r["recording_sha256"]: r["build_hash"]
-        for r in storage.read("rois", columns=["recording_sha256", "build_hash"]).to_pylist()
-    }
-    done_points = {
-        r["recording_sha256"]: r["build_hash"]
-        for r in storage.read("points", columns=["recording_sha256", "build_hash"]).to_pylist()
+    done = {
+        name: {
+            r["recording_sha256"]: r["build_hash"]
+            for r in storage.read(name, columns=["recording_sha256", "build_hash"]).to_pylist()
+        }
+        for name in ("rois", "points")
     }
     todo = [
         p
         for p in parts
-        if done_rois.get(p["recording_sha256"]) != bh
-        or done_points.get(p["recording_sha256"], bh) != bh
+        if done["rois"].get(p["recording_sha256"]) != bh
+        or done["points"].get(p["recording_sha256"], bh) != bh
     ]
-    summary.parts_up_to_date = len(parts) - len(todo)
-    if on_start:
-        n = storage.read("frames", columns=["recording_sha256"]).column(0)
-        keys = {p["recording_sha256"] for p in todo}
-        on_start(sum(1 for k in n.to_pylist() if k in keys))
-    for p in todo:
-        key = p["recording_sha256"]
-        frames = storage.read("frames", filter=pc.field("recording_sha256") == key).to_pylist()
-        roi_rows, point_rows = [], []
-        for row in sorted(frames, key=lambda r: r["stamp_ns"]):
-            try:
-                r, pts, fs = build_frame(row, model, cfg, splits[p["recording"]], bh, with_features)
-            except BuildError as exc:
-                summary.errors.append(str(exc))
-                continue
-            roi_rows += r
-            point_rows += pts
-            summary.feature_seconds += fs
-            summary.frames += 1
-            if on_frame:
-                on_frame(len(r))
-        part = {"cultivar": p["cultivar"], "trip": p["trip"]}
-        storage.replace("points", key, point_rows, **part)
-        storage.replace("rois", key, roi_rows, **part)
-        summary.parts_built += 1
-        summary.rois += len(roi_rows)
-        summary.rois_with_points += len(point_rows)
-        summary.points += sum(r["n_points"] for r in point_rows)
-
-    # parts whose frames are gone (replaced by a changed recording, or deleted)
-    if cultivar is None and trip is None:
+    stale = {}
+    if cultivar is None and trip is None:  # only a whole build knows which parts are gone
         live = {p["recording_sha256"] for p in parts}
-        for name in ("rois", "points"):
-            for key in storage.keys(name):
-                if key not in live:
-                    summary.parts_deleted += storage.delete_key(name, key)
+        stale = {name: sorted(set(storage.keys(name)) - live) for name in ("rois", "points")}
+    return BuildPlan(version, bh, with_features, splits, todo, len(parts) - len(todo), stale)
+
+
+@dataclass
+class PartSummary:
+    frames: int = 0
+    rois: int = 0
+    rois_with_points: int = 0
+    points: int = 0
+    feature_seconds: float = 0.0
+    errors: list[str] = field(default_factory=list)
+
+
+def build_part(
+    storage: Storage,
+    cfg: PipelineConfig,
+    plan: BuildPlan,
+    part: dict,
+    model: PepperModel | None = None,
+    on_frame: Callable[[int], None] | None = None,
+) -> PartSummary:
+    """Build one recording's frames into its rois and points parts (points first)."""
+    if model is None:
+        loaded = load_pepper_model(storage, plan.pepper_model)
+        if loaded is None:
+            raise BuildError(f"pepper model {plan.pepper_model} is missing from {storage.root}")
+        model = loaded[0]
+    key = part["recording_sha256"]
+    frames = storage.read("frames", filter=pc.field("recording_sha256") == key).to_pylist()
+    out = PartSummary()
+    roi_rows, point_rows = [], []
+    for row in sorted(frames, key=lambda r: r["stamp_ns"]):
+        try:
+            r, pts, fs = build_frame(
+                row, model, cfg, plan.splits[part["recording"]], plan.build_hash, plan.with_features
+            )
+        except BuildError as exc:
+            out.errors.append(str(exc))
+            continue
+        roi_rows += r
+        point_rows += pts
+        out.feature_seconds += fs
+        out.frames += 1
+        if on_frame:
+            on_frame(len(r))
+    where = {"cultivar": part["cultivar"], "trip": part["trip"]}
+    storage.replace("points", key, point_rows, **where)
+    storage.replace("rois", key, roi_rows, **where)
+    out.rois, out.rois_with_points = len(roi_rows), len(point_rows)
+    out.points = sum(r["n_points"] for r in point_rows)
+    return out
+
+
+def remove_stale(storage: Storage, plan: BuildPlan) -> int:
+    return sum(
+        storage.delete_key(name, key) for name, keys in plan.stale_keys.items() for key in keys
+    )
+
+
+def build(
+    storage: Storage,
+    cfg: PipelineConfig = PipelineConfig(),
+    *,
+    cultivar: str | None = None,
+    trip: str | None = None,
+    fruit_labels: str | Path | None = None,
+    with_features: bool = True,
+    forced_split: str | None = None,
+    retrain_pepper: bool = False,
+    on_frame: Callable[[int], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
+) -> BuildSummary:
+    """Build the rois and points datasets for every frames part not yet built (or changed)."""
+    start = time.perf_counter()
+    plan = plan_build(
+        storage,
+        cfg,
+        cultivar=cultivar,
+        trip=trip,
+        fruit_labels=fruit_labels,
+        with_features=with_features,
+        forced_split=forced_split,
+        retrain_pepper=retrain_pepper,
+    )
+    summary = BuildSummary(pepper_model=plan.pepper_model, parts_up_to_date=plan.up_to_date)
+    if on_start:
+        keys = {p["recording_sha256"] for p in plan.todo}
+        on_start(
+            sum(
+                k in keys
+                for k in storage.read("frames", columns=["recording_sha256"]).column(0).to_pylist()
+            )
+        )
+    model = load_pepper_model(storage, plan.pepper_model)[0]
+    for part in plan.todo:
+        s = build_part(storage, cfg, plan, part, model, on_frame)
+        summary.parts_built += 1
+        summary.frames += s.frames
+        summary.rois += s.rois
+        summary.rois_with_points += s.rois_with_points
+        summary.points += s.points
+        summary.feature_seconds += s.feature_seconds
+        summary.errors += s.errors
+    summary.parts_deleted = remove_stale(storage, plan)
     summary.seconds = time.perf_counter() - start
     return summary

@@ -301,6 +301,56 @@ def cmd_ingest_images(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_build(args: argparse.Namespace) -> int:
+    from .build import BuildError, build
+    from .storage import Storage
+
+    cfg = PipelineConfig.load(args.config, args.set)
+    storage = Storage(args.storage)
+    start = time.perf_counter()
+    with _progress() as bar:
+        task = bar.add_task("build", total=None, rate="")
+        rois = {"n": 0}
+
+        def on_start(frames: int) -> None:
+            bar.update(task, total=frames)
+
+        def on_frame(n_rois: int) -> None:
+            rois["n"] += n_rois
+            bar.update(
+                task, advance=1, rate=f"{rois['n'] / (time.perf_counter() - start):.1f} RoIs/s"
+            )
+
+        try:
+            s = build(
+                storage,
+                cfg,
+                cultivar=args.cultivar,
+                trip=args.trip,
+                fruit_labels=args.fruit_labels,
+                with_features=not args.no_features,
+                forced_split=args.split,
+                retrain_pepper=args.retrain_pepper,
+                on_frame=on_frame,
+                on_start=on_start,
+            )
+        except BuildError as exc:
+            console.print(f"[red]error:[/red] {exc}")
+            return 1
+    for e in s.errors:
+        console.print(f"[yellow]skipped: {e}", soft_wrap=True)
+    rest = max(s.seconds - s.feature_seconds, 1e-9)
+    console.print(
+        f"built {s.parts_built} recording(s) ({s.parts_up_to_date} up to date, {s.parts_deleted} stale parts removed): "
+        f"{s.frames} frames, {s.rois} RoIs ({s.rois_with_points} with points, {s.points} points), "
+        f"{len(s.errors)} frame errors; pepper model {s.pepper_model}; {s.seconds:.1f} s "
+        f"({s.rois / rest:.1f} RoIs/s without features"
+        + (f", FPFH {s.points / s.feature_seconds:.0f} points/s" if s.feature_seconds else "")
+        + ")"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="peduncle", description=__doc__)
     p.add_argument("--config", help="pipeline config (TOML)")
@@ -395,6 +445,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="unlabelled ring around peduncles, px (default annotation.peduncle_margin_px)",
     )
     g.set_defaults(func=cmd_ingest_images)
+
+    b = sub.add_parser(
+        "build", help="frames -> pepper detection, RoIs and labelled points (incremental)"
+    )
+    b.add_argument("--cultivar")
+    b.add_argument("--trip")
+    b.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
+    b.add_argument(
+        "--fruit-labels",
+        help="simulator ground_truth/ directory: fruit pixels to train the pepper model",
+    )
+    b.add_argument(
+        "--retrain-pepper", action="store_true", help="train a new pepper model even if one exists"
+    )
+    b.add_argument("--no-features", action="store_true", help="skip the normals/FPFH cache")
+    b.add_argument(
+        "--split",
+        choices=("train", "validation", "test"),
+        help="put new recordings in this split (a held-out trip)",
+    )
+    b.set_defaults(func=cmd_build)
     return p
 
 

@@ -1,0 +1,214 @@
+"""Build: RoIs, crops, 3D boxes and labelled points from the frames dataset."""
+
+import cv2
+import numpy as np
+import pyarrow.compute as pc
+import pytest
+
+from peduncle import build as B
+from peduncle.config import PipelineConfig, RoiConfig
+from peduncle.geometry import Intrinsics, backproject
+from peduncle.ingest import IngestOptions, ingest_images, ingest_paths
+from peduncle.roi import Box, roi_from_pepper_box
+from peduncle.sim.trip import TripSpec, write_trip
+from peduncle.storage import Storage
+
+
+@pytest.fixture(scope="module")
+def trip(tmp_path_factory):
+    out = tmp_path_factory.mktemp("build-trip")
+    write_trip(
+        out,
+        TripSpec(
+            cultivars=("ducati", "mercuno"),
+            sites=("cleveland", "giru"),
+            recordings=2,
+            frames_per_recording=2,
+            seed=21,
+        ),
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def built(trip, tmp_path_factory):
+    storage = Storage(tmp_path_factory.mktemp("build-storage"))
+    ingest_paths(
+        [trip / "recordings"], storage, IngestOptions(annotations=str(trip / "annotations"))
+    )
+    summary = B.build(storage, fruit_labels=trip / "ground_truth")
+    return storage, summary
+
+
+def _frames(storage):
+    return {(r["recording"], r["stamp_ns"]): r for r in storage.read("frames").to_pylist()}
+
+
+def test_every_frame_gives_rois_with_one_target(built):
+    storage, summary = built
+    assert summary.frames == 8 and summary.parts_built == 4 and not summary.errors
+    rois = storage.read("rois").to_pylist()
+    by_frame = {}
+    for r in rois:
+        by_frame.setdefault((r["recording"], r["stamp_ns"]), []).append(r)
+    assert len(by_frame) == 8
+    for rs in by_frame.values():
+        assert sorted(r["pepper_index"] for r in rs) == list(range(len(rs)))
+        assert [r["is_target"] for r in sorted(rs, key=lambda r: r["pepper_index"])] == [True] + [
+            False
+        ] * (len(rs) - 1)
+
+
+def test_roi_geometry_and_crops(built):
+    storage, _ = built
+    frames = _frames(storage)
+    for r in storage.read("rois").to_pylist():
+        pb, rb = (Box(**r[k]) for k in ("pepper_box", "roi_box"))
+        assert rb == roi_from_pepper_box(pb, r["width"], r["height"], RoiConfig())
+        frame = frames[(r["recording"], r["stamp_ns"])]
+        colour = B.decode_colour(frame["colour"])
+        crop = B.decode_colour(r["colour_crop"])
+        assert np.array_equal(crop, colour[rb.slices()])
+        depth = B.decode_png(frame["depth"], np.uint16, "depth")
+        assert np.array_equal(B.decode_png(r["depth_crop"], np.uint16, "d"), depth[rb.slices()])
+        labels = B.decode_png(frame["labels"], np.uint8, "labels")
+        assert np.array_equal(B.decode_png(r["labels_crop"], np.uint8, "l"), labels[rb.slices()])
+        if r["box3d_centre"] is not None:
+            half = np.asarray(r["box3d_half_extents"])
+            assert half[2] == pytest.approx(0.05) and half[0] == half[1] > 0
+            axes = np.asarray(r["box3d_axes"]).reshape(3, 3)
+            assert np.allclose(axes @ axes.T, np.eye(3), atol=1e-9)
+            assert np.allclose(axes[2], r["up"])
+
+
+def test_points_carry_labels_and_depth_correctly(built):
+    storage, _ = built
+    frames = _frames(storage)
+    rois = {
+        (r["recording"], r["stamp_ns"], r["pepper_index"]): r
+        for r in storage.read("rois").to_pylist()
+    }
+    rows = storage.read("points").to_pylist()
+    assert rows and len(rows) == len(rois)
+    for p in rows:
+        frame = frames[(p["recording"], p["stamp_ns"])]
+        roi = Box(**rois[(p["recording"], p["stamp_ns"], p["pepper_index"])]["roi_box"])
+        depth = B.decode_png(frame["depth"], np.uint16, "depth")
+        labels = B.decode_png(frame["labels"], np.uint8, "labels")
+        colour = B.decode_colour(frame["colour"])
+        r, c = np.asarray(p["pixel_row"]), np.asarray(p["pixel_col"])
+        assert p["n_points"] == int((depth[roi.slices()] > 0).sum()) == len(r)
+        assert np.all((r >= roi.y0) & (r < roi.y1) & (c >= roi.x0) & (c < roi.x1))
+        assert np.array_equal(np.asarray(p["label"]), labels[r, c])
+        assert np.array_equal(np.asarray(p["rgb"]).reshape(-1, 3), colour[r, c])
+        xyz = np.asarray(p["xyz"], np.float32).reshape(-1, 3)
+        k = Intrinsics(frame["fx"], frame["fy"], frame["cx"], frame["cy"])
+        ref, pix = backproject(depth / 1000.0, k)
+        sel = np.isin(pix[:, 0] * 10000 + pix[:, 1], r * 10000 + c)
+        assert np.allclose(xyz, ref[sel], atol=1e-6)
+        assert len(p["fpfh"]) == 33 * len(r) and len(p["normals"]) == 3 * len(r)
+    assert any(1 in p["label"] for p in rows)  # some peduncle points made it
+
+
+def test_splits_by_recording_are_disjoint_and_stable(built, trip):
+    storage, _ = built
+    rois = storage.read("rois", columns=["recording", "split"]).to_pylist()
+    per_recording = {}
+    for r in rois:
+        per_recording.setdefault(r["recording"], set()).add(r["split"])
+    assert all(len(s) == 1 for s in per_recording.values())
+    stored = {r["recording"]: r["split"] for r in storage.read("splits").to_pylist()}
+    assert stored == {k: next(iter(v)) for k, v in per_recording.items()}
+    parts = B.frame_parts(storage)
+    assert B.update_splits(storage, parts, PipelineConfig()) == stored  # unchanged on rerun
+
+
+def test_incremental(built, trip):
+    storage, _ = built
+    before = storage.read(
+        "rois", columns=["recording", "stamp_ns", "pepper_index", "roi_box"]
+    ).to_pylist()
+    again = B.build(storage)
+    assert again.parts_built == 0 and again.parts_up_to_date == 4
+    # re-ingesting the same recordings changes nothing, so builds nothing
+    ingest_paths(
+        [trip / "recordings"], storage, IngestOptions(annotations=str(trip / "annotations"))
+    )
+    assert B.build(storage).parts_built == 0
+    # a changed parameter rebuilds, and the rows follow it
+    cfg = PipelineConfig.load(None, ["roi.scale=1.2"])
+    changed = B.build(storage, cfg, with_features=False)
+    assert changed.parts_built == 4
+    after = storage.read(
+        "rois", columns=["recording", "stamp_ns", "pepper_index", "roi_box"]
+    ).to_pylist()
+    assert len(after) == len(before) and after != before
+    assert storage.read("points", columns=["fpfh"]).column(0).null_count == len(after)
+    B.build(storage)  # back to the defaults for the other tests
+    assert (
+        storage.read(
+            "rois", columns=["recording", "stamp_ns", "pepper_index", "roi_box"]
+        ).to_pylist()
+        == before
+    )
+
+
+def test_stale_parts_are_removed(built):
+    storage, _ = built
+    key = storage.keys("frames")[0]
+    rows = storage.read("frames", filter=pc.field("recording_sha256") == key)
+    part = rows.slice(0, 1).to_pylist()[0]
+    storage.delete_key("frames", key)
+    try:
+        s = B.build(storage)
+        assert (
+            s.parts_deleted == 2
+            and key not in storage.keys("rois")
+            and key not in storage.keys("points")
+        )
+    finally:
+        storage.replace(
+            "frames", key, rows.to_pylist(), cultivar=part["cultivar"], trip=part["trip"]
+        )
+        B.build(storage)
+
+
+def test_pepper_model_artefact(built):
+    storage, summary = built
+    path = B.artefacts.resolve(storage.base, B.PEPPER_MODEL)
+    manifest = B.artefacts.read_manifest(path)
+    assert manifest["version"] == summary.pepper_model
+    assert manifest["trained_on"]["frames"] > 0 and 0 <= manifest["held_out"]["precision"] <= 1
+
+
+def test_no_model_and_no_labels_is_a_clear_error(trip, tmp_path):
+    storage = Storage(tmp_path)
+    ingest_paths([trip / "recordings"], storage, IngestOptions())
+    with pytest.raises(B.BuildError, match="fruit-labels"):
+        B.build(storage)
+    with pytest.raises(B.BuildError, match="no frames"):
+        B.build(Storage(tmp_path / "empty"))
+
+
+def test_colour_only_frames_give_rois_but_no_points(built, tmp_path):
+    storage, _ = built
+    img = np.full((120, 160, 3), (40, 120, 40), np.uint8)
+    cv2.circle(img, (80, 80), 25, (30, 30, 200), -1)  # a red fruit (BGR)
+    cv2.imwrite(str(tmp_path / "a.png"), img)
+    (tmp_path / "labels.csv").write_text(
+        "filename,file_size,file_attributes,region_count,region_id,region_shape_attributes,region_attributes\n"
+        'a.png,1,{},2,0,"{""name"":""polygon"",""all_points_x"":[55,105,105,55],""all_points_y"":[55,55,105,105]}","{""Type"":""fruit""}"\n'
+        'a.png,1,{},2,1,"{""name"":""polygon"",""all_points_x"":[78,82,82,78],""all_points_y"":[30,30,56,56]}","{""Type"":""peduncle""}"\n'
+    )
+    ingest_images(tmp_path, tmp_path / "labels.csv", storage, cultivar="ducati", trip="images-1")
+    s = B.build(storage, trip="images-1")
+    assert s.parts_built == 1 and not s.errors and s.rois == 1 and s.rois_with_points == 0
+    roi = storage.read("rois", filter=pc.field("trip") == "images-1").to_pylist()[0]
+    assert (
+        roi["pepper_source"] == "polygons"
+        and roi["depth_crop"] is None
+        and roi["box3d_centre"] is None
+    )
+    assert Box(**roi["pepper_box"]) == Box(55, 55, 106, 106)
+    assert 1 in np.unique(B.decode_png(roi["labels_crop"], np.uint8, "labels"))
+    assert storage.read("points", filter=pc.field("trip") == "images-1").num_rows == 0
