@@ -3,6 +3,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 DEMO_OUT ?= storage/inbox/demo
+DEMO_STORAGE ?= storage
 
 .PHONY: setup setup-test demo test lint format bench clean
 
@@ -13,8 +14,10 @@ setup-test:
 	bash scripts/setup.sh test
 
 demo: setup
-	$(VENV)/bin/peduncle simulate $(DEMO_OUT) --cultivar all --site all --recordings 2 --frames-per-recording 6 --seed 7
-	$(VENV)/bin/peduncle sim-hardness --frames 10 --json storage/reports/sim-hardness.json
+	$(VENV)/bin/peduncle simulate $(DEMO_OUT) --cultivar all --site all --recordings 4 --frames-per-recording 6 --seed 7
+	$(VENV)/bin/peduncle ingest $(DEMO_OUT)/recordings --annotations $(DEMO_OUT)/annotations --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle build --storage $(DEMO_STORAGE) --fruit-labels $(DEMO_OUT)/ground_truth
+	$(VENV)/bin/peduncle sim-hardness --frames 10 --json $(DEMO_STORAGE)/reports/sim-hardness.json
 
 test: setup-test
 	$(PY) -m pytest -q -m "not slow"

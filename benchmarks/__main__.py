@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .common import print_table, write_results
 
-SUITES = ["simulator", "ingest"]
+SUITES = ["simulator", "ingest", "build"]
 
 
 def main() -> None:
