@@ -96,6 +96,16 @@ class FilterConfig:
 
 
 @dataclass(frozen=True)
+class PoseConfig:
+    """Cutting pose, and the robot's earlier heuristic for comparison."""
+
+    heuristic_height_m: float = 0.020  # the old rule cuts this far straight above the fruit's top
+
+    def __post_init__(self) -> None:
+        _positive("pose.heuristic_height_m", self.heuristic_height_m)
+
+
+@dataclass(frozen=True)
 class IngestConfig:
     """Reading recordings: topic names (None = default, then discovery by schema) and pairing."""
 
@@ -177,16 +187,101 @@ class SplitConfig:
 
 
 @dataclass(frozen=True)
+class MiniInceptionConfig:
+    """Training and scoring of the MiniInception CNN (peduncle.models).
+
+    Crops are resized to ``working_size`` x ``working_size`` (the RoI is the pepper box's size,
+    so this normalises the peduncle's scale to the pepper's). The output stride (8) and the
+    receptive field (102 px) are fixed by the architecture.
+    """
+
+    working_size: int = 128
+    epochs: int = 20
+    batch_size: int = 8
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    # class weights of the pixel loss: "balanced" = inverse pixel frequency of the training set
+    # (capped at max_class_weight), "none" = plain cross entropy
+    class_weighting: str = "balanced"
+    max_class_weight: float = 50.0
+    include_non_target: bool = True  # also learn from the other RoIs' labelled pixels
+    flip_prob: float = 0.5  # horizontal flips only: the peduncle is above the fruit
+    brightness: float = 0.25  # multiplicative, U(1 - b, 1 + b)
+    contrast: float = 0.2
+    saturation: float = 0.2
+    hue_shift: float = 0.02  # fraction of the hue circle
+    rotation_deg: float = 10.0
+    scale: float = 0.1  # zoom U(1 - s, 1 + s) about the crop centre
+    threads: int = 2  # torch threads (this machine has 2 cores)
+    score_batch: int = 16  # crops per forward pass when scoring
+    patch_batch: int = 64  # patches per forward pass in the patch-by-patch baseline
+
+    def __post_init__(self) -> None:
+        if not 16 <= self.working_size <= 1024:
+            raise ValueError("miniinception.working_size must be in 16..1024")
+        for f in ("epochs", "batch_size", "lr", "max_class_weight", "threads"):
+            _positive(f"miniinception.{f}", getattr(self, f))
+        for f in ("score_batch", "patch_batch"):
+            _positive(f"miniinception.{f}", getattr(self, f))
+        if self.weight_decay < 0:
+            raise ValueError("miniinception.weight_decay must be >= 0")
+        if self.class_weighting not in ("balanced", "none"):
+            raise ValueError("miniinception.class_weighting must be 'balanced' or 'none'")
+        if not 0 <= self.flip_prob <= 1:
+            raise ValueError("miniinception.flip_prob must be in [0, 1]")
+        for f in ("brightness", "contrast", "saturation", "hue_shift", "scale"):
+            if not 0 <= getattr(self, f) < 1:
+                raise ValueError(f"miniinception.{f} must be in [0, 1)")
+        if not 0 <= self.rotation_deg <= 45:
+            raise ValueError("miniinception.rotation_deg must be in [0, 45]")
+
+
+@dataclass(frozen=True)
+class SvmConfig:
+    """PFH-SVM: RBF SVC on the 36 standardised per-point features (HSV + FPFH).
+
+    C and gamma are picked by a ``cv_folds``-fold cross-validated grid search (scored by average
+    precision) on a class-balanced sample of ``cv_sample_per_class`` training points per class;
+    the final SVC is fitted on a larger balanced sample of ``sample_per_class`` per class.
+    """
+
+    c_grid: tuple[float, ...] = (1.0, 10.0, 100.0)
+    gamma_grid: tuple[float, ...] = (0.01, 0.03, 0.1)
+    cv_folds: int = 3
+    cv_sample_per_class: int = 1000
+    sample_per_class: int = 3000
+    score_batch: int = 8192  # points per block of the fast decision function
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "c_grid", tuple(float(v) for v in self.c_grid))
+        object.__setattr__(self, "gamma_grid", tuple(float(v) for v in self.gamma_grid))
+        if not self.c_grid or not self.gamma_grid:
+            raise ValueError("svm: c_grid and gamma_grid must not be empty")
+        for v in (*self.c_grid, *self.gamma_grid):
+            _positive("svm grid value", v)
+        if self.cv_folds < 2:
+            raise ValueError("svm.cv_folds must be >= 2")
+        for f in ("cv_sample_per_class", "sample_per_class", "score_batch", "threads"):
+            _positive(f"svm.{f}", getattr(self, f))
+        if self.cv_sample_per_class < self.cv_folds:
+            raise ValueError("svm.cv_sample_per_class must be >= svm.cv_folds")
+
+
+@dataclass(frozen=True)
 class PipelineConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     roi: RoiConfig = field(default_factory=RoiConfig)
     peduncle_box: PeduncleBoxConfig = field(default_factory=PeduncleBoxConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    pose: PoseConfig = field(default_factory=PoseConfig)
     ingest: IngestConfig = field(default_factory=IngestConfig)
     annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
     pepper: PepperConfig = field(default_factory=PepperConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
+    miniinception: MiniInceptionConfig = field(default_factory=MiniInceptionConfig)
+    svm: SvmConfig = field(default_factory=SvmConfig)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PipelineConfig:

@@ -30,6 +30,7 @@ import pyarrow.parquet as pq
 from mcap_ros2.writer import Writer as Ros2Writer
 
 from ..config import AnnotationConfig, CameraConfig
+from ..geometry import quaternion_from_matrix
 from ..recording.msgdefs import MSGDEFS
 from . import params as P
 from .generate import SimFrame, recording_rng, simulate_recording
@@ -117,20 +118,6 @@ def image_msg(array: np.ndarray, encoding: str, ns: int) -> dict:
         "step": data.strides[0],
         "data": data.tobytes(),
     }
-
-
-def quaternion_from_matrix(r: np.ndarray) -> np.ndarray:
-    """(x, y, z, w) of a rotation matrix."""
-    r = np.asarray(r, dtype=np.float64)
-    w = np.sqrt(max(0.0, 1.0 + np.trace(r))) / 2.0
-    x = np.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2.0
-    y = np.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2.0
-    z = np.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2.0
-    x = np.copysign(x, r[2, 1] - r[1, 2])
-    y = np.copysign(y, r[0, 2] - r[2, 0])
-    z = np.copysign(z, r[1, 0] - r[0, 1])
-    q = np.array([x, y, z, w])
-    return q / np.linalg.norm(q)
 
 
 def tf_msg(rotation: np.ndarray, position: np.ndarray, ns: int) -> dict:

@@ -10,6 +10,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from peduncle.config import CameraConfig
+from peduncle.geometry import quaternion_from_matrix
 from peduncle.sim import trip as T
 from peduncle.sim.generate import simulate_recording
 
@@ -128,7 +129,7 @@ def test_quaternion_round_trip():
     for _ in range(20):
         q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
         q *= np.sign(np.linalg.det(q))
-        assert np.allclose(rotation_from_quaternion(T.quaternion_from_matrix(q)), q, atol=1e-9)
+        assert np.allclose(rotation_from_quaternion(quaternion_from_matrix(q)), q, atol=1e-9)
 
 
 def test_bad_spec():
