@@ -1,0 +1,452 @@
+"""MiniInception training engine: data preparation, seeded augmentation, the ignore-index loss,
+one training epoch, validation (pixel PR and F1), best-checkpointing, and scoring (dense and the
+patch-by-patch baseline).
+
+Coordinates. A RoI colour crop (h x w) is resized to the working size S x S and normalised; the
+network sees it zero-padded (the RoI-masked image). Output cell (i, j) of the dense pass scores
+working pixel (8i + 4, 8j + 4); scores in between are linearly interpolated from the grid (exact
+at the grid pixels), then the S x S map is resized back to the crop's h x w. The patch baseline
+scores a working pixel from the R x R patch whose window is the one of that pixel's cell, so a
+grid pixel gets the same logits either way.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..config import MiniInceptionConfig
+from ..metrics import NEGATIVE, POSITIVE
+from .miniinception import GEOMETRY, MiniInception
+
+IGNORE = 255  # target value of unlabelled pixels (the loss's ignore_index)
+MEAN, STD = 0.5, 0.25  # input normalisation: (rgb / 255 - MEAN) / STD; padding is 0 = mid-grey
+
+
+# ------------------------------------------------------------------------------------ threads
+
+
+@contextmanager
+def torch_threads(n: int, deterministic: bool = True) -> Iterator[None]:
+    """Run with `n` torch threads and (when asked) deterministic algorithms; restore after."""
+    old_threads = torch.get_num_threads()
+    old_det = torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(max(1, n))
+    if deterministic:
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old_threads)
+        torch.use_deterministic_algorithms(old_det)
+
+
+# ------------------------------------------------------------------------------------ samples
+
+
+@dataclass
+class Sample:
+    """One RoI at working size: RGB uint8 (S, S, 3) and target uint8 (S, S): 1 peduncle,
+    0 not, IGNORE unlabelled. `labels` keeps the crop-size annotation (0/1/2) for evaluation."""
+
+    image: np.ndarray
+    target: np.ndarray
+    labels: np.ndarray | None = None
+    crop: np.ndarray | None = None  # the crop-size RGB (kept for validation scoring)
+    key: tuple = ()
+
+
+def to_working(rgb: np.ndarray, size: int) -> np.ndarray:
+    h, w = rgb.shape[:2]
+    interp = cv2.INTER_AREA if h * w > size * size else cv2.INTER_LINEAR
+    return cv2.resize(rgb, (size, size), interpolation=interp)
+
+
+def target_from_labels(labels: np.ndarray, size: int) -> np.ndarray:
+    """0/1/2 annotation (any size) -> working-size target 1/0/IGNORE (nearest neighbour)."""
+    lab = cv2.resize(labels, (size, size), interpolation=cv2.INTER_NEAREST)
+    out = np.full(lab.shape, IGNORE, np.uint8)
+    out[lab == POSITIVE] = 1
+    out[lab == NEGATIVE] = 0
+    return out
+
+
+def make_sample(
+    rgb: np.ndarray, labels: np.ndarray, size: int, keep_crop: bool = False, key: tuple = ()
+) -> Sample:
+    return Sample(
+        to_working(rgb, size),
+        target_from_labels(labels, size),
+        labels if keep_crop else None,
+        rgb if keep_crop else None,
+        key,
+    )
+
+
+def class_weights(samples: Sequence[Sample], cfg: MiniInceptionConfig) -> torch.Tensor:
+    """Loss weights of (not peduncle, peduncle): inverse pixel frequency ("balanced"), capped."""
+    if cfg.class_weighting == "none":
+        return torch.ones(2)
+    counts = np.zeros(2)
+    for s in samples:
+        counts += np.bincount(s.target[s.target != IGNORE], minlength=2)[:2]
+    counts = np.maximum(counts, 1)
+    w = counts.sum() / (2 * counts)
+    w = np.minimum(w, cfg.max_class_weight)
+    return torch.tensor(w, dtype=torch.float32)
+
+
+# ------------------------------------------------------------------------------------ augmentation
+
+
+def augment(
+    image: np.ndarray, target: np.ndarray, cfg: MiniInceptionConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """One seeded random view: the same flip / rotation / zoom on image and target (target
+    resampled by nearest neighbour, outside the crop = IGNORE), then colour jitter."""
+    s = image.shape[0]
+    flip = rng.random() < cfg.flip_prob
+    angle = rng.uniform(-cfg.rotation_deg, cfg.rotation_deg)
+    zoom = rng.uniform(1 - cfg.scale, 1 + cfg.scale)
+    bright = rng.uniform(1 - cfg.brightness, 1 + cfg.brightness)
+    contrast = rng.uniform(1 - cfg.contrast, 1 + cfg.contrast)
+    sat = rng.uniform(1 - cfg.saturation, 1 + cfg.saturation)
+    hue = rng.uniform(-cfg.hue_shift, cfg.hue_shift) * 360.0
+    m = cv2.getRotationMatrix2D(((s - 1) / 2, (s - 1) / 2), angle, zoom)
+    if flip:  # x -> s - 1 - x after the rotation
+        m = np.array([[-1, 0, s - 1], [0, 1, 0]], np.float64) @ np.vstack([m, [0, 0, 1]])
+    img = cv2.warpAffine(
+        image, m, (s, s), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
+    )
+    tgt = cv2.warpAffine(
+        target,
+        m,
+        (s, s),
+        flags=cv2.INTER_NEAREST,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=IGNORE,
+    )
+    f = img.astype(np.float32) / 255.0
+    if hue or sat != 1:
+        hsv = cv2.cvtColor(f, cv2.COLOR_RGB2HSV)  # H in degrees, S and V in 0..1
+        hsv[..., 0] = np.mod(hsv[..., 0] + hue, 360.0)
+        hsv[..., 1] = np.clip(hsv[..., 1] * sat, 0, 1)
+        f = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    f = (f - f.mean()) * contrast + f.mean()
+    f = np.clip(f * bright, 0, 1)
+    return (f * 255.0 + 0.5).astype(np.uint8), tgt
+
+
+# ------------------------------------------------------------------------------------ tensors
+
+
+def normalise(images: np.ndarray) -> torch.Tensor:
+    """(B, S, S, 3) uint8 -> (B, 3, S, S) float32 normalised."""
+    x = torch.from_numpy(np.ascontiguousarray(images)).float().div_(255.0)
+    return x.sub_(MEAN).div_(STD).permute(0, 3, 1, 2)
+
+
+def pad_dense(x: torch.Tensor) -> torch.Tensor:
+    """Zero-pad a normalised (B, 3, S, S) batch for the dense pass (channels-last memory)."""
+    (t, b), (lf, r) = GEOMETRY.padding(x.shape[-2]), GEOMETRY.padding(x.shape[-1])
+    return F.pad(x, (lf, r, t, b)).contiguous(memory_format=torch.channels_last)
+
+
+def interp_matrix(size: int, stride: int = GEOMETRY.stride) -> torch.Tensor:
+    """(size, cells) linear interpolation from grid cells (cell i at pixel stride*i + stride//2)
+    to pixels; clamped at the ends; rows of grid pixels are exactly one-hot."""
+    cells = GEOMETRY.grid(size)
+    u = (np.arange(size) - stride // 2) / stride
+    i0 = np.clip(np.floor(u).astype(int), 0, cells - 1)
+    i1 = np.clip(i0 + 1, 0, cells - 1)
+    w1 = np.clip(u - np.floor(u), 0, 1)
+    w1[(u < 0) | (i1 == i0)] = 0.0
+    m = np.zeros((size, cells), np.float32)
+    np.add.at(m, (np.arange(size), i0), 1 - w1)
+    np.add.at(m, (np.arange(size), i1), w1)
+    return torch.from_numpy(m)
+
+
+def upsample(grid_logits: torch.Tensor, size: int) -> torch.Tensor:
+    """(B, C, g, g) grid logits -> (B, C, size, size) per-pixel logits."""
+    a = interp_matrix(size)
+    return torch.einsum("yi,bcij,xj->bcyx", a, grid_logits, a)
+
+
+def dense_logits(model: MiniInception, x: torch.Tensor) -> torch.Tensor:
+    """Per-pixel logits (B, 2, S, S) of a normalised batch: one forward pass per crop."""
+    return upsample(model(pad_dense(x)), x.shape[-1])
+
+
+def loss_fn(logits: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Weighted cross entropy over labelled pixels only (IGNORE pixels contribute nothing)."""
+    return F.cross_entropy(logits, target.long(), weight=weights, ignore_index=IGNORE)
+
+
+def score_from_logits(logits: torch.Tensor) -> torch.Tensor:
+    """P(peduncle) = softmax's class-1 probability, as sigmoid of the logit difference."""
+    return torch.sigmoid(logits[:, 1] - logits[:, 0])
+
+
+# ------------------------------------------------------------------------------------ scoring
+
+
+def to_crop_size(score: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    h, w = shape
+    if score.shape == (h, w):
+        return score.astype(np.float32, copy=False)
+    return cv2.resize(score.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+@torch.no_grad()
+def score_crops(
+    model: MiniInception, crops: Sequence[np.ndarray], cfg: MiniInceptionConfig
+) -> list[np.ndarray]:
+    """Dense mode: P(peduncle) per pixel (float32, crop size) of each RGB crop."""
+    model.eval()
+    out = []
+    size = cfg.working_size
+    for i in range(0, len(crops), cfg.score_batch):
+        batch = crops[i : i + cfg.score_batch]
+        x = normalise(np.stack([to_working(c, size) for c in batch]))
+        s = score_from_logits(dense_logits(model, x)).numpy()
+        out += [to_crop_size(s[j], c.shape[:2]) for j, c in enumerate(batch)]
+    return out
+
+
+@torch.no_grad()
+def patch_logits(
+    model: MiniInception,
+    x: torch.Tensor,
+    pixels: np.ndarray,
+    batch: int = 64,
+) -> torch.Tensor:
+    """Baseline mode: logits (n, 2) of working pixels (n, 2 rows/cols) of one normalised image
+    (3, S, S), one R x R patch per pixel, through the fully connected layer as a matrix."""
+    model.eval()
+    r, half = GEOMETRY.receptive_field, GEOMETRY.stride // 2
+    # pixel y's window starts at dense-padded row y - half; pad `half` more so it is row y here
+    before = GEOMETRY.pad_before + half
+    padded = F.pad(x, (before, r, before, r))
+    out = []
+    for i in range(0, len(pixels), batch):
+        patches = torch.stack([padded[:, y : y + r, c : c + r] for y, c in pixels[i : i + batch]])
+        out.append(model.classify_patches(patches.contiguous(memory_format=torch.channels_last)))
+    return torch.cat(out) if out else torch.zeros((0, 2))
+
+
+@torch.no_grad()
+def score_crop_patches(
+    model: MiniInception, crop: np.ndarray, cfg: MiniInceptionConfig, stride: int = 1
+) -> np.ndarray:
+    """Baseline mode over a whole crop. stride=1: every working pixel its own patch (the
+    original deployment). stride=8: only the grid pixels, interpolated like the dense mode
+    (then the map equals the dense one)."""
+    size = cfg.working_size
+    x = normalise(to_working(crop, size)[None])[0]
+    if stride == 1:
+        yy, xx = np.mgrid[0:size, 0:size]
+        logits = patch_logits(model, x, np.stack([yy.ravel(), xx.ravel()], 1), cfg.patch_batch)
+        per_pixel = logits.T.reshape(1, 2, size, size)
+    elif stride == GEOMETRY.stride:
+        g = GEOMETRY.grid(size)
+        centres = np.arange(g) * stride + stride // 2
+        yy, xx = np.meshgrid(centres, centres, indexing="ij")
+        logits = patch_logits(model, x, np.stack([yy.ravel(), xx.ravel()], 1), cfg.patch_batch)
+        per_pixel = upsample(logits.T.reshape(1, 2, g, g), size)
+    else:
+        raise ValueError(f"patch stride must be 1 or {GEOMETRY.stride}")
+    return to_crop_size(score_from_logits(per_pixel)[0].numpy(), crop.shape[:2])
+
+
+# ------------------------------------------------------------------------------------ metrics
+
+
+def pr_summary(scores: np.ndarray, labels: np.ndarray) -> dict:
+    """Pixel/point PR over the score threshold on labelled items (labels 1 positive, 2 negative,
+    0 ignored): best F1 with its threshold, precision and recall, and average precision."""
+    scores = np.asarray(scores, np.float64).ravel()
+    labels = np.asarray(labels).ravel()
+    keep = (labels == POSITIVE) | (labels == NEGATIVE)
+    s, y = scores[keep], labels[keep] == POSITIVE
+    n_pos = int(y.sum())
+    out = {"positives": n_pos, "negatives": int((~y).sum())}
+    if n_pos == 0 or len(y) == 0:
+        return {**out, "f1": 0.0, "precision": 0.0, "recall": 0.0, "threshold": None, "ap": 0.0}
+    order = np.argsort(-s, kind="stable")
+    s, y = s[order], y[order]
+    last = np.r_[np.flatnonzero(np.diff(s)), len(s) - 1]  # last index of each distinct score
+    tp = np.cumsum(y)[last]
+    fp = (last + 1) - tp
+    precision = tp / (tp + fp)
+    recall = tp / n_pos
+    f1 = np.where(tp > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-300), 0)
+    best = int(np.argmax(f1))
+    ap = float(np.sum(np.diff(np.r_[0.0, recall]) * precision))
+    return {
+        **out,
+        "f1": float(f1[best]),
+        "precision": float(precision[best]),
+        "recall": float(recall[best]),
+        "threshold": float(s[last[best]]),
+        "ap": ap,
+    }
+
+
+# ------------------------------------------------------------------------------------ training
+
+
+@dataclass
+class EpochLog:
+    epoch: int
+    train_loss: float
+    seconds: float
+    validation: dict = field(default_factory=dict)
+    best: bool = False
+
+
+@dataclass
+class FitResult:
+    model: MiniInception
+    best_epoch: int
+    validation: dict
+    history: list[EpochLog]
+    step_losses: list[float]
+    class_weights: list[float]
+    seconds: float
+
+
+def train_epoch(
+    model: MiniInception,
+    optimiser: torch.optim.Optimizer,
+    samples: Sequence[Sample],
+    weights: torch.Tensor,
+    cfg: MiniInceptionConfig,
+    rng: np.random.Generator,
+    scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
+    on_step: Callable[[float], None] | None = None,
+    augmentation: bool = True,
+) -> list[float]:
+    """One pass over `samples` in a seeded order, seeded augmentation; the step losses."""
+    model.train()
+    order = rng.permutation(len(samples))
+    losses = []
+    for i in range(0, len(order), cfg.batch_size):
+        idx = order[i : i + cfg.batch_size]
+        pairs = [
+            augment(samples[j].image, samples[j].target, cfg, rng)
+            if augmentation
+            else (samples[j].image, samples[j].target)
+            for j in idx
+        ]
+        x = normalise(np.stack([p[0] for p in pairs]))
+        t = torch.from_numpy(np.stack([p[1] for p in pairs]))
+        if not bool((t != IGNORE).any()):
+            continue  # nothing labelled in this batch (all flipped/zoomed away)
+        loss = loss_fn(dense_logits(model, x), t, weights)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        if scheduler is not None:
+            scheduler.step()
+        losses.append(float(loss.detach()))
+        if on_step:
+            on_step(losses[-1])
+    return losses
+
+
+def evaluate(model: MiniInception, samples: Sequence[Sample], cfg: MiniInceptionConfig) -> dict:
+    """Pixel PR on the validation crops at their own resolution (labelled pixels only)."""
+    if not samples:
+        return pr_summary(np.zeros(0), np.zeros(0))
+    scores = score_crops(model, [s.crop for s in samples], cfg)
+    return pr_summary(
+        np.concatenate([s.ravel() for s in scores]),
+        np.concatenate([s.labels.ravel() for s in samples]),
+    )
+
+
+def new_model(seed: int) -> MiniInception:
+    torch.manual_seed(seed)
+    return MiniInception().to(memory_format=torch.channels_last)
+
+
+def fit(
+    train: Sequence[Sample],
+    validation: Sequence[Sample],
+    cfg: MiniInceptionConfig,
+    seed: int = 0,
+    epochs: int | None = None,
+    checkpoint_dir: Path | None = None,
+    on_step: Callable[[int, float], None] | None = None,
+    on_epoch: Callable[[EpochLog], None] | None = None,
+) -> FitResult:
+    """Train for `epochs` (default cfg.epochs); keep (and checkpoint) the epoch with the best
+    validation F1 (without validation data: the last epoch)."""
+    if not train:
+        raise ValueError("no training samples")
+    epochs = epochs or cfg.epochs
+    start = time.perf_counter()
+    with torch_threads(cfg.threads):
+        model = new_model(seed)
+        weights = class_weights(train, cfg)
+        optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        steps = epochs * math.ceil(len(train) / cfg.batch_size)
+        scheduler = torch.optim.lr_scheduler.OneCycleLR(
+            optimiser, max_lr=cfg.lr, total_steps=steps, pct_start=0.15
+        )
+        history, step_losses = [], []
+        best_state, best_epoch, best_val = None, -1, None
+        for epoch in range(epochs):
+            t0 = time.perf_counter()
+            rng = np.random.default_rng([seed, epoch])
+            losses = train_epoch(
+                model,
+                optimiser,
+                train,
+                weights,
+                cfg,
+                rng,
+                scheduler,
+                on_step=(lambda v, e=epoch: on_step(e, v)) if on_step else None,
+            )
+            step_losses += losses
+            val = evaluate(model, validation, cfg) if validation else {}
+            better = best_val is None or (val.get("f1", 0.0) >= best_val.get("f1", 0.0))
+            log = EpochLog(
+                epoch,
+                float(np.mean(losses)) if losses else float("nan"),
+                time.perf_counter() - t0,
+                val,
+                better,
+            )
+            if better:
+                best_state = copy.deepcopy(model.state_dict())
+                best_epoch, best_val = epoch, val
+                if checkpoint_dir is not None:
+                    checkpoint_dir.mkdir(parents=True, exist_ok=True)
+                    torch.save(best_state, checkpoint_dir / "best.pt")
+            history.append(log)
+            if on_epoch:
+                on_epoch(log)
+        model.load_state_dict(best_state)
+        model.eval()
+    return FitResult(
+        model,
+        best_epoch,
+        best_val or {},
+        history,
+        step_losses,
+        weights.tolist(),
+        time.perf_counter() - start,
+    )
