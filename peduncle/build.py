@@ -338,7 +338,8 @@ def build_hash(cfg: PipelineConfig, pepper_version: str, with_features: bool) ->
     return hashlib.sha256(json.dumps(facts, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _filter(cultivar: str | None, trip: str | None):
+def partition_filter(cultivar: str | None, trip: str | None):
+    """A pyarrow filter on the cultivar and trip partition columns (None: any)."""
     expr = None
     for col, val in (("cultivar", cultivar), ("trip", trip)):
         if val is not None:
@@ -351,7 +352,7 @@ def frame_parts(
     storage: Storage, cultivar: str | None = None, trip: str | None = None
 ) -> list[dict]:
     """One entry per frames part (recording): cultivar, trip, recording, recording_sha256."""
-    t = storage.read("frames", columns=FRAME_KEY, filter=_filter(cultivar, trip))
+    t = storage.read("frames", columns=FRAME_KEY, filter=partition_filter(cultivar, trip))
     seen = {}
     for r in t.to_pylist():
         seen.setdefault(r["recording_sha256"], r)

@@ -1,0 +1,330 @@
+"""Batch detection: score a trip's RoIs with a trained detector, filter (5 steps), cutting pose.
+
+Both detectors go through the same filter code (`peduncle.filtering`): MiniInception scores the
+RoI's colour crop densely and its pixels' scores are read off at the RoI's points; PFH-SVM scores
+the points' 36-dim features. Scores are on a 0..1 scale for both (the SVM's decision value
+through a sigmoid, a monotone map that leaves PR curves and rankings unchanged), so one threshold
+grid serves both.
+
+Incremental like build: one `detections` part per (recording, model), carrying a `detect_hash`
+of the model version, the filter/pose config and the RoI part's build hash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import pyarrow.compute as pc
+
+from .build import decode_colour, decode_png, partition_filter
+from .config import PipelineConfig
+from .features import point_features
+from .filtering import STEPS, filter_curve, filter_peduncle
+from .geometry import Box3D
+from .metrics import Counts, counts
+from .models import registry
+from .pose import Pose, cutting_pose, heuristic_pose
+from .roi import Box
+from .storage import Storage
+
+DETECT_VERSION = 1
+
+
+class DetectError(RuntimeError):
+    pass
+
+
+@dataclass
+class DetectSummary:
+    model: str
+    parts_built: int = 0
+    parts_up_to_date: int = 0
+    rois: int = 0
+    points: int = 0
+    poses: int = 0
+    score_seconds: float = 0.0
+    filter_seconds: float = 0.0
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def points_per_s(self) -> float:
+        return self.points / self.score_seconds if self.score_seconds else 0.0
+
+
+def threshold_grid(cfg: PipelineConfig) -> np.ndarray:
+    """The grid for PR curves: n values over the 0..1 score scale."""
+    return np.linspace(0.0, 1.0, cfg.filter.threshold_grid_size)
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    return (1.0 / (1.0 + np.exp(-np.asarray(x, np.float64)))).astype(np.float32)
+
+
+def operating_threshold(model, cfg: PipelineConfig) -> float:
+    """The model's validation-best threshold (on the 0..1 scale) when it has one, else config."""
+    t = model.threshold
+    if t is None:
+        return cfg.filter.threshold
+    return float(sigmoid(np.array([t]))[0]) if isinstance(model, registry.LoadedSvm) else float(t)
+
+
+def _box3d(roi: dict) -> Box3D | None:
+    if roi.get("box3d_centre") is None:
+        return None
+    return Box3D(
+        np.asarray(roi["box3d_centre"]),
+        np.asarray(roi["box3d_axes"]).reshape(3, 3),
+        np.asarray(roi["box3d_half_extents"]),
+    )
+
+
+def _pose_lists(p: Pose | None, prefix: str) -> dict:
+    if p is None:
+        return {f"{prefix}_position": None, f"{prefix}_axis": None, f"{prefix}_quaternion": None}
+    return {
+        f"{prefix}_position": p.position.tolist(),
+        f"{prefix}_axis": p.axis.tolist(),
+        f"{prefix}_quaternion": p.quaternion.tolist(),
+    }
+
+
+def _counts_lists(prefix: str, cs: list[Counts] | None) -> dict:
+    if cs is None:
+        return {f"{prefix}_tp": None, f"{prefix}_fp": None, f"{prefix}_fn": None}
+    return {
+        f"{prefix}_tp": [c.tp for c in cs],
+        f"{prefix}_fp": [c.fp for c in cs],
+        f"{prefix}_fn": [c.fn for c in cs],
+    }
+
+
+def score_part(
+    model, rois: list[dict], points: dict[tuple[int, int], dict]
+) -> tuple[dict, dict, dict]:
+    """Scores of one recording's RoIs: (point scores, colour-only pixel scores, seconds) by RoI key."""
+    point_scores, pixel_scores, seconds = {}, {}, {}
+    if isinstance(model, registry.LoadedMiniInception):
+        crops = [
+            decode_colour(r["colour_crop"], f"{r['recording']} @ {r['stamp_ns']}") for r in rois
+        ]
+        t0 = time.perf_counter()
+        maps = model.score_crops(crops) if crops else []
+        total = time.perf_counter() - t0
+        n_px = sum(c.shape[0] * c.shape[1] for c in crops) or 1
+        for r, crop, m in zip(rois, crops, maps, strict=True):
+            key = (r["stamp_ns"], r["pepper_index"])
+            seconds[key] = total * crop.shape[0] * crop.shape[1] / n_px
+            p = points.get(key)
+            if p is None:
+                pixel_scores[key] = m
+                continue
+            b = Box(**r["roi_box"])
+            rows = np.asarray(p["pixel_row"]) - b.y0
+            cols = np.asarray(p["pixel_col"]) - b.x0
+            point_scores[key] = m[rows, cols].astype(np.float32)
+        return point_scores, pixel_scores, seconds
+    for r in rois:
+        key = (r["stamp_ns"], r["pepper_index"])
+        p = points.get(key)
+        if p is None:  # colour-only RoI: PFH-SVM needs 3D points
+            continue
+        if p["fpfh"] is None:
+            raise DetectError(
+                f"{r['recording']} @ {r['stamp_ns']}: points were built without features "
+                "(--no-features); rebuild them to score with PFH-SVM"
+            )
+        hsv = np.asarray(p["hsv"], np.uint8).reshape(-1, 3)
+        fpfh = np.asarray(p["fpfh"], np.float32).reshape(-1, 33)
+        t0 = time.perf_counter()
+        point_scores[key] = sigmoid(model.score(point_features(hsv, fpfh)))
+        seconds[key] = time.perf_counter() - t0
+    return point_scores, pixel_scores, seconds
+
+
+def detect_roi(
+    roi: dict,
+    p: dict | None,
+    scores: np.ndarray | None,
+    pixel_scores: np.ndarray | None,
+    threshold: float,
+    grid: np.ndarray,
+    cfg: PipelineConfig,
+) -> dict:
+    """Filter, curve and poses of one scored RoI, as the detections row's fields."""
+    t0 = time.perf_counter()
+    box = _box3d(roi)
+    up = np.asarray(roi["up"])
+    heuristic = (
+        heuristic_pose(box.centre, up, cfg.pose.heuristic_height_m) if box is not None else None
+    )
+    out = {
+        "n_points": 0,
+        "point_scores": None,
+        "point_stage": None,
+        "pixel_scores": None,
+        "cluster_size": 0,
+        **_pose_lists(None, "pose"),
+        **_pose_lists(heuristic, "heuristic"),
+    }
+    survivors = dict.fromkeys(STEPS, 0)
+    if p is not None and scores is not None:
+        xyz = np.asarray(p["xyz"], np.float32).reshape(-1, 3)
+        is_pepper = np.asarray(p["is_pepper"], bool)
+        labels = np.asarray(p["label"]) if p["label"] is not None else np.zeros(len(xyz), np.uint8)
+        result = filter_peduncle(xyz, scores, is_pepper, box, cfg.filter, threshold)
+        stage = np.zeros(len(xyz), np.uint8)
+        for i, name in enumerate(STEPS):
+            stage[result.kept[name]] = i + 1
+        survivors = result.counts
+        curve = filter_curve(xyz, scores, is_pepper, box, labels, grid, cfg.filter)
+        pose = cutting_pose(xyz[result.cluster], up, box.centre if box is not None else None)
+        out.update(
+            n_points=len(xyz),
+            point_scores=scores.tolist(),
+            point_stage=stage.tolist(),
+            cluster_size=len(result.cluster),
+            **_pose_lists(pose, "pose"),
+            **_counts_lists("raw", curve.raw),
+            **_counts_lists("filtered", curve.filtered),
+        )
+    else:
+        labels = (
+            decode_png(roi["labels_crop"], np.uint8, "labels") if roi.get("labels_crop") else None
+        )
+        raw = None
+        if pixel_scores is not None:
+            survivors["threshold"] = int((pixel_scores >= threshold).sum())
+            out["pixel_scores"] = pixel_scores.ravel().tolist()
+            if labels is not None:
+                raw = [counts(pixel_scores >= t, labels) for t in grid]
+        out.update(
+            **_counts_lists("raw", raw or [Counts(0, 0, 0)] * len(grid)),
+            **_counts_lists("filtered", None),
+        )
+    out["survivors"] = survivors
+    out["filter_seconds"] = time.perf_counter() - t0
+    return out
+
+
+def detect_hash(model_version: str, cfg: PipelineConfig, build_hash: str) -> str:
+    facts = {
+        "v": DETECT_VERSION,
+        "model": model_version,
+        "filter": asdict(cfg.filter),
+        "pose": asdict(cfg.pose),
+        "build": build_hash,
+    }
+    return hashlib.sha256(json.dumps(facts, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def part_key(recording_sha256: str, model_name: str) -> str:
+    return hashlib.sha256(f"{recording_sha256}/{model_name}".encode()).hexdigest()[:32]
+
+
+def detect(
+    storage: Storage,
+    ref: str,
+    cfg: PipelineConfig = PipelineConfig(),
+    *,
+    cultivar: str | None = None,
+    trip: str | None = None,
+    on_roi: Callable[[int, int], None] | None = None,
+) -> DetectSummary:
+    """Score, filter and pose every RoI (of a cultivar / trip) with model `ref` (name[@version])."""
+    try:
+        model = registry.load(storage.base, ref)
+    except (LookupError, ValueError, OSError) as exc:
+        raise DetectError(f"model {ref}: {exc}") from exc
+    name, version = model.manifest["name"], model.manifest["version"]
+    kind = registry.kind_of(name)
+    threshold = operating_threshold(model, cfg)
+    grid = threshold_grid(cfg)
+    config_json = json.dumps(
+        {"filter": asdict(cfg.filter), "pose": asdict(cfg.pose)}, sort_keys=True
+    )
+    summary = DetectSummary(model=f"{name}@{version}")
+    where = partition_filter(cultivar, trip)
+    index = storage.read(
+        "rois",
+        columns=["cultivar", "trip", "recording", "recording_sha256", "build_hash"],
+        filter=where,
+    ).to_pylist()
+    if not index:
+        raise DetectError(f"no RoIs to detect in {storage.root}: run build first")
+    parts = {}
+    for r in index:
+        parts.setdefault(r["recording_sha256"], r)
+    done = {}
+    for r in storage.read(
+        "detections", columns=["recording_sha256", "model", "detect_hash"]
+    ).to_pylist():
+        done[(r["recording_sha256"], r["model"])] = r["detect_hash"]
+    for key, part in sorted(
+        parts.items(), key=lambda kv: (kv[1]["cultivar"], kv[1]["trip"], kv[1]["recording"])
+    ):
+        dh = detect_hash(version, cfg, part["build_hash"])
+        if done.get((key, name)) == dh:
+            summary.parts_up_to_date += 1
+            continue
+        sel = pc.field("recording_sha256") == key
+        rois = sorted(
+            storage.read("rois", filter=sel).to_pylist(),
+            key=lambda r: (r["stamp_ns"], r["pepper_index"]),
+        )
+        points = {
+            (p["stamp_ns"], p["pepper_index"]): p
+            for p in storage.read("points", filter=sel).to_pylist()
+        }
+        try:
+            point_scores, pixel_scores, seconds = score_part(model, rois, points)
+        except DetectError as exc:
+            summary.errors.append(str(exc))
+            continue
+        rows = []
+        for i, r in enumerate(rois):
+            k = (r["stamp_ns"], r["pepper_index"])
+            if kind == registry.PFH_SVM and k not in point_scores:
+                continue  # colour-only RoI: nothing PFH-SVM can score
+            fields = detect_roi(
+                r, points.get(k), point_scores.get(k), pixel_scores.get(k), threshold, grid, cfg
+            )
+            rows.append(
+                {
+                    "recording": r["recording"],
+                    "recording_sha256": key,
+                    "stamp_ns": r["stamp_ns"],
+                    "pepper_index": r["pepper_index"],
+                    "is_target": r["is_target"],
+                    "split": r["split"],
+                    "model_kind": kind,
+                    "model_version": version,
+                    "config": config_json,
+                    "detect_hash": dh,
+                    "threshold": threshold,
+                    "grid": grid.tolist(),
+                    "score_seconds": seconds.get(k, 0.0),
+                    **fields,
+                }
+            )
+            summary.points += fields["n_points"]
+            summary.poses += fields["pose_position"] is not None
+            summary.score_seconds += seconds.get(k, 0.0)
+            summary.filter_seconds += fields["filter_seconds"]
+            if on_roi:
+                on_roi(i + 1, len(rois))
+        storage.replace(
+            "detections",
+            part_key(key, name),
+            rows,
+            cultivar=part["cultivar"],
+            trip=part["trip"],
+            model=name,
+        )
+        summary.parts_built += 1
+        summary.rois += len(rows)
+    return summary
