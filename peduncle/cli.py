@@ -351,6 +351,132 @@ def cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from .models.registry import MINIINCEPTION
+    from .storage import Storage
+    from .train import TrainError, train_miniinception, train_pfh_svm
+
+    cfg = PipelineConfig.load(args.config, args.set)
+    storage = Storage(args.storage)
+    cultivar = args.cultivar
+    if cultivar != "all" and cultivar not in CULTIVARS:
+        raise SystemExit(f"unknown cultivar {cultivar} (known: {', '.join(CULTIVARS)}, or all)")
+    start = time.perf_counter()
+    try:
+        with _progress() as bar:
+            if args.model == MINIINCEPTION:
+                task = bar.add_task("train miniinception", total=None, rate="")
+                state: dict[str, float | None] = {"loss": None}
+
+                def on_start(steps: int) -> None:
+                    bar.update(task, total=steps)
+
+                def on_step(epoch: int, loss: float) -> None:
+                    prev = state["loss"]  # a running mean of the step losses
+                    state["loss"] = loss if prev is None else 0.9 * prev + 0.1 * loss
+                    bar.update(task, advance=1, rate=f"epoch {epoch + 1} loss {state['loss']:.4f}")
+
+                def on_epoch(log) -> None:
+                    v = log.validation
+                    val = (
+                        f"validation F1 {v['f1']:.3f} (P {v['precision']:.3f} R {v['recall']:.3f}"
+                        f", AP {v['ap']:.3f})"
+                        if v
+                        else "no validation data"
+                    )
+                    bar.console.print(
+                        f"epoch {log.epoch + 1}: train loss {log.train_loss:.4f}, {val}, "
+                        f"{log.seconds:.1f} s" + (" [green]best" if log.best else "")
+                    )
+
+                r = train_miniinception(
+                    storage,
+                    cfg,
+                    cultivar=cultivar,
+                    train_frames=args.train_frames,
+                    epochs=args.epochs,
+                    seed=args.seed,
+                    on_start=on_start,
+                    on_step=on_step,
+                    on_epoch=on_epoch,
+                )
+            else:
+                task = bar.add_task("train pfh-svm", total=None, rate="")
+                r = train_pfh_svm(
+                    storage,
+                    cfg,
+                    cultivar=cultivar,
+                    train_frames=args.train_frames,
+                    seed=args.seed,
+                    on_stage=lambda stage: bar.update(task, rate=stage),
+                )
+    except TrainError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        return 1
+    v = r.validation
+    headline = (
+        f"validation F1 {v['f1']:.3f} (precision {v['precision']:.3f}, recall {v['recall']:.3f}, "
+        f"threshold {v['threshold']:.4g}, AP {v['ap']:.3f}; {v['positives']} peduncle / "
+        f"{v['negatives']} other labelled {'pixels' if r.kind == MINIINCEPTION else 'points'})"
+        if v and v.get("threshold") is not None
+        else "no validation data (no validation recording with peduncle labels)"
+    )
+    items = "RoIs" if r.kind == MINIINCEPTION else "sampled points"
+    console.print(
+        f"trained {r.ref} on {r.train_frames} frame(s) ({r.train_items} {items}) in "
+        f"{time.perf_counter() - start:.1f} s: {headline}\nartefact: {r.path}",
+        soft_wrap=True,
+    )
+    return 0
+
+
+def cmd_detect(args: argparse.Namespace) -> int:
+    import pyarrow.compute as pc
+
+    from .detect import DetectError, detect
+    from .export import export_ply, export_trip
+    from .storage import Storage
+
+    cfg = PipelineConfig.load(args.config, args.set)
+    storage = Storage(args.storage)
+    start = time.perf_counter()
+    with _progress() as bar:
+        task = bar.add_task("detect", total=None, rate="")
+
+        def on_roi(done: int, total: int) -> None:
+            bar.update(
+                task,
+                advance=1,
+                rate=f"{bar.tasks[0].completed / (time.perf_counter() - start):.1f} RoIs/s",
+            )
+
+        try:
+            s = detect(
+                storage, args.model, cfg, cultivar=args.cultivar, trip=args.trip, on_roi=on_roi
+            )
+        except DetectError as exc:
+            console.print(f"[red]error:[/red] {exc}")
+            return 1
+    for e in s.errors:
+        console.print(f"[yellow]skipped: {e}", soft_wrap=True)
+    console.print(
+        f"detected with {s.model}: {s.parts_built} recording(s) ({s.parts_up_to_date} up to date), "
+        f"{s.rois} RoIs, {s.poses} cutting poses, {s.points} points scored at {s.points_per_s:,.0f} points/s; "
+        f"filter {s.rois / max(s.filter_seconds, 1e-9):.1f} RoIs/s at {cfg.filter.threshold_grid_size} thresholds"
+    )
+    name = s.model.split("@")[0]
+    dets = storage.read("detections", columns=["trip"], filter=pc.field("model") == name)
+    trips = sorted(set(dets.column(0).to_pylist()))
+    for trip in [args.trip] if args.trip else trips:
+        if not args.no_export:
+            path = f"{storage.base}/exports/{trip}/{name}.mcap"
+            console.print(f"Foxglove: {path} ({export_trip(storage, trip, name, path)} frames)")
+        if args.ply:
+            n = export_ply(storage, trip, name, f"{storage.base}/exports/{trip}/{name}-ply")
+            console.print(f"PLY: {n} files in {storage.base}/exports/{trip}/{name}-ply")
+    return 0 if not s.errors else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="peduncle", description=__doc__)
     p.add_argument("--config", help="pipeline config (TOML)")
@@ -466,6 +592,34 @@ def build_parser() -> argparse.ArgumentParser:
         help="put new recordings in this split (a held-out trip)",
     )
     b.set_defaults(func=cmd_build)
+
+    d = sub.add_parser(
+        "detect", help="score RoIs with a trained model, filter, cutting pose (incremental)"
+    )
+    d.add_argument(
+        "--model", required=True, help="NAME or NAME@VERSION, e.g. miniinception-all-41f"
+    )
+    d.add_argument("--cultivar")
+    d.add_argument("--trip")
+    d.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
+    d.add_argument("--no-export", action="store_true", help="skip the Foxglove MCAP per trip")
+    d.add_argument(
+        "--ply", action="store_true", help="also write a PLY of each RoI's final cluster"
+    )
+    d.set_defaults(func=cmd_detect)
+
+    t = sub.add_parser("train", help="train a detector (MiniInception or PFH-SVM) on rois/points")
+    t.add_argument("--model", required=True, choices=("miniinception", "pfh-svm"))
+    t.add_argument("--cultivar", default="all", help="ducati, mercuno, or all (one model for both)")
+    t.add_argument(
+        "--train-frames",
+        type=int,
+        help="train on N annotated training frames, seeded (41 / 74: the paper's two CNNs)",
+    )
+    t.add_argument("--epochs", type=int, help="MiniInception epochs (default miniinception.epochs)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
+    t.set_defaults(func=cmd_train)
     return p
 
 

@@ -226,6 +226,133 @@ def part_key(recording_sha256: str, model_name: str) -> str:
     return hashlib.sha256(f"{recording_sha256}/{model_name}".encode()).hexdigest()[:32]
 
 
+@dataclass
+class DetectPlan:
+    """What a detection run will do: small and JSON-able, so a flow can hand it to its tasks."""
+
+    model: str  # name@version
+    todo: list[dict]  # RoI parts: cultivar, trip, recording, recording_sha256, build_hash
+    up_to_date: int
+
+
+def load_model(storage: Storage, ref: str):
+    try:
+        return registry.load(storage.base, ref)
+    except (LookupError, ValueError, OSError) as exc:
+        raise DetectError(f"model {ref}: {exc}") from exc
+
+
+def plan_detect(
+    storage: Storage,
+    ref: str,
+    cfg: PipelineConfig = PipelineConfig(),
+    *,
+    cultivar: str | None = None,
+    trip: str | None = None,
+) -> DetectPlan:
+    """Resolve the model and list the recordings whose detections are missing or stale."""
+    model = load_model(storage, ref)
+    name, version = model.manifest["name"], model.manifest["version"]
+    cols = ["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
+    index = storage.read("rois", columns=cols, filter=partition_filter(cultivar, trip)).to_pylist()
+    if not index:
+        raise DetectError(f"no RoIs to detect in {storage.root}: run build first")
+    parts = {}
+    for r in index:
+        parts.setdefault(r["recording_sha256"], r)
+    done = {
+        (r["recording_sha256"], r["model"]): r["detect_hash"]
+        for r in storage.read(
+            "detections", columns=["recording_sha256", "model", "detect_hash"]
+        ).to_pylist()
+    }
+    todo = [
+        p
+        for k, p in parts.items()
+        if done.get((k, name)) != detect_hash(version, cfg, p["build_hash"])
+    ]
+    todo.sort(key=lambda p: (p["cultivar"], p["trip"], p["recording"]))
+    return DetectPlan(f"{name}@{version}", todo, len(parts) - len(todo))
+
+
+def detect_part(
+    storage: Storage,
+    cfg: PipelineConfig,
+    plan: DetectPlan,
+    part: dict,
+    model=None,
+    on_roi: Callable[[int, int], None] | None = None,
+) -> DetectSummary:
+    """Score, filter and pose one recording's RoIs; replace its detections part."""
+    model = model or load_model(storage, plan.model)
+    name, version = model.manifest["name"], model.manifest["version"]
+    kind = registry.kind_of(name)
+    threshold = operating_threshold(model, cfg)
+    grid = threshold_grid(cfg)
+    config_json = json.dumps(
+        {"filter": asdict(cfg.filter), "pose": asdict(cfg.pose)}, sort_keys=True
+    )
+    dh = detect_hash(version, cfg, part["build_hash"])
+    key = part["recording_sha256"]
+    out = DetectSummary(model=plan.model)
+    sel = pc.field("recording_sha256") == key
+    rois = sorted(
+        storage.read("rois", filter=sel).to_pylist(),
+        key=lambda r: (r["stamp_ns"], r["pepper_index"]),
+    )
+    points = {
+        (p["stamp_ns"], p["pepper_index"]): p
+        for p in storage.read("points", filter=sel).to_pylist()
+    }
+    try:
+        point_scores, pixel_scores, seconds = score_part(model, rois, points)
+    except DetectError as exc:
+        out.errors.append(str(exc))
+        return out
+    rows = []
+    for i, r in enumerate(rois):
+        k = (r["stamp_ns"], r["pepper_index"])
+        if kind == registry.PFH_SVM and k not in point_scores:
+            continue  # colour-only RoI: nothing PFH-SVM can score
+        fields = detect_roi(
+            r, points.get(k), point_scores.get(k), pixel_scores.get(k), threshold, grid, cfg
+        )
+        rows.append(
+            {
+                "recording": r["recording"],
+                "recording_sha256": key,
+                "stamp_ns": r["stamp_ns"],
+                "pepper_index": r["pepper_index"],
+                "is_target": r["is_target"],
+                "split": r["split"],
+                "model_kind": kind,
+                "model_version": version,
+                "config": config_json,
+                "detect_hash": dh,
+                "threshold": threshold,
+                "grid": grid.tolist(),
+                "score_seconds": seconds.get(k, 0.0),
+                **fields,
+            }
+        )
+        out.points += fields["n_points"]
+        out.poses += fields["pose_position"] is not None
+        out.score_seconds += seconds.get(k, 0.0)
+        out.filter_seconds += fields["filter_seconds"]
+        if on_roi:
+            on_roi(i + 1, len(rois))
+    storage.replace(
+        "detections",
+        part_key(key, name),
+        rows,
+        cultivar=part["cultivar"],
+        trip=part["trip"],
+        model=name,
+    )
+    out.parts_built, out.rois = 1, len(rows)
+    return out
+
+
 def detect(
     storage: Storage,
     ref: str,
@@ -236,95 +363,12 @@ def detect(
     on_roi: Callable[[int, int], None] | None = None,
 ) -> DetectSummary:
     """Score, filter and pose every RoI (of a cultivar / trip) with model `ref` (name[@version])."""
-    try:
-        model = registry.load(storage.base, ref)
-    except (LookupError, ValueError, OSError) as exc:
-        raise DetectError(f"model {ref}: {exc}") from exc
-    name, version = model.manifest["name"], model.manifest["version"]
-    kind = registry.kind_of(name)
-    threshold = operating_threshold(model, cfg)
-    grid = threshold_grid(cfg)
-    config_json = json.dumps(
-        {"filter": asdict(cfg.filter), "pose": asdict(cfg.pose)}, sort_keys=True
-    )
-    summary = DetectSummary(model=f"{name}@{version}")
-    where = partition_filter(cultivar, trip)
-    index = storage.read(
-        "rois",
-        columns=["cultivar", "trip", "recording", "recording_sha256", "build_hash"],
-        filter=where,
-    ).to_pylist()
-    if not index:
-        raise DetectError(f"no RoIs to detect in {storage.root}: run build first")
-    parts = {}
-    for r in index:
-        parts.setdefault(r["recording_sha256"], r)
-    done = {}
-    for r in storage.read(
-        "detections", columns=["recording_sha256", "model", "detect_hash"]
-    ).to_pylist():
-        done[(r["recording_sha256"], r["model"])] = r["detect_hash"]
-    for key, part in sorted(
-        parts.items(), key=lambda kv: (kv[1]["cultivar"], kv[1]["trip"], kv[1]["recording"])
-    ):
-        dh = detect_hash(version, cfg, part["build_hash"])
-        if done.get((key, name)) == dh:
-            summary.parts_up_to_date += 1
-            continue
-        sel = pc.field("recording_sha256") == key
-        rois = sorted(
-            storage.read("rois", filter=sel).to_pylist(),
-            key=lambda r: (r["stamp_ns"], r["pepper_index"]),
-        )
-        points = {
-            (p["stamp_ns"], p["pepper_index"]): p
-            for p in storage.read("points", filter=sel).to_pylist()
-        }
-        try:
-            point_scores, pixel_scores, seconds = score_part(model, rois, points)
-        except DetectError as exc:
-            summary.errors.append(str(exc))
-            continue
-        rows = []
-        for i, r in enumerate(rois):
-            k = (r["stamp_ns"], r["pepper_index"])
-            if kind == registry.PFH_SVM and k not in point_scores:
-                continue  # colour-only RoI: nothing PFH-SVM can score
-            fields = detect_roi(
-                r, points.get(k), point_scores.get(k), pixel_scores.get(k), threshold, grid, cfg
-            )
-            rows.append(
-                {
-                    "recording": r["recording"],
-                    "recording_sha256": key,
-                    "stamp_ns": r["stamp_ns"],
-                    "pepper_index": r["pepper_index"],
-                    "is_target": r["is_target"],
-                    "split": r["split"],
-                    "model_kind": kind,
-                    "model_version": version,
-                    "config": config_json,
-                    "detect_hash": dh,
-                    "threshold": threshold,
-                    "grid": grid.tolist(),
-                    "score_seconds": seconds.get(k, 0.0),
-                    **fields,
-                }
-            )
-            summary.points += fields["n_points"]
-            summary.poses += fields["pose_position"] is not None
-            summary.score_seconds += seconds.get(k, 0.0)
-            summary.filter_seconds += fields["filter_seconds"]
-            if on_roi:
-                on_roi(i + 1, len(rois))
-        storage.replace(
-            "detections",
-            part_key(key, name),
-            rows,
-            cultivar=part["cultivar"],
-            trip=part["trip"],
-            model=name,
-        )
-        summary.parts_built += 1
-        summary.rois += len(rows)
+    plan = plan_detect(storage, ref, cfg, cultivar=cultivar, trip=trip)
+    model = load_model(storage, plan.model)
+    summary = DetectSummary(model=plan.model, parts_up_to_date=plan.up_to_date)
+    for part in plan.todo:
+        s = detect_part(storage, cfg, plan, part, model, on_roi)
+        for f in ("parts_built", "rois", "points", "poses", "score_seconds", "filter_seconds"):
+            setattr(summary, f, getattr(summary, f) + getattr(s, f))
+        summary.errors += s.errors
     return summary
