@@ -1,0 +1,130 @@
+"""Detection end to end on a tiny trip: both models through the same filter, rows deterministic."""
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from peduncle import build as B
+from peduncle import detect as D
+from peduncle import train as T
+from peduncle.config import PipelineConfig
+from peduncle.export import export_ply, export_trip
+from peduncle.filtering import STEPS
+from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.storage import Storage
+
+TINY = [
+    "miniinception.epochs=1",
+    "miniinception.working_size=64",
+    "svm.c_grid=[10.0]",
+    "svm.gamma_grid=[0.1]",
+    "svm.cv_sample_per_class=100",
+    "svm.sample_per_class=300",
+]
+
+
+@pytest.fixture(scope="module")
+def trained(sim_trip, tmp_path_factory):
+    storage = Storage(tmp_path_factory.mktemp("detect-storage"))
+    ingest_paths(
+        [sim_trip / "recordings"], storage, IngestOptions(annotations=str(sim_trip / "annotations"))
+    )
+    B.build(storage, fruit_labels=sim_trip / "ground_truth")
+    cfg = PipelineConfig.load(None, TINY)
+    refs = {
+        kind: T.train(kind, storage, cfg, cultivar="all").name
+        for kind in ("miniinception", "pfh-svm")
+    }
+    return storage, cfg, refs
+
+
+@pytest.mark.parametrize("kind", ["miniinception", "pfh-svm"])
+def test_detect_rows(trained, kind):
+    storage, cfg, refs = trained
+    s = D.detect(storage, refs[kind], cfg)
+    assert s.parts_built == 1 and not s.errors and s.rois > 0
+    rows = storage.read("detections").to_pylist()
+    rows = [r for r in rows if r["model"] == refs[kind]]
+    rois = storage.read("rois").num_rows
+    assert len(rows) == rois
+    grid = D.threshold_grid(cfg)
+    for r in rows:
+        assert r["model_kind"] == kind and len(r["grid"]) == len(grid) >= 50
+        assert len(r["point_scores"]) == len(r["point_stage"]) == r["n_points"]
+        sc = np.asarray(r["point_scores"])
+        assert np.all((sc >= 0) & (sc <= 1))
+        surv = [r["survivors"][k] for k in STEPS]
+        assert surv == sorted(surv, reverse=True)  # each step only removes points
+        stage = np.asarray(r["point_stage"])
+        assert [int((stage >= i + 1).sum()) for i in range(5)] == surv
+        assert r["cluster_size"] == surv[-1]
+        if r["cluster_size"] == 0:
+            assert r["pose_position"] is None  # never an invented pose
+        else:
+            q = np.asarray(r["pose_quaternion"])
+            assert np.isclose(np.linalg.norm(q), 1) and np.isclose(
+                np.linalg.norm(r["pose_axis"]), 1
+            )
+        assert r["heuristic_position"] is not None  # every RoI here has a 3D box
+        # raw counts fall as the threshold rises; recall ends at 0
+        tp = np.asarray(r["raw_tp"])
+        assert np.all(np.diff(tp) <= 0)
+
+
+def test_rerun_is_incremental_and_deterministic(trained):
+    storage, cfg, refs = trained
+    D.detect(storage, refs["pfh-svm"], cfg)
+    before = storage.read("detections").sort_by(
+        [("model", "ascending"), ("stamp_ns", "ascending"), ("pepper_index", "ascending")]
+    )
+    again = D.detect(storage, refs["pfh-svm"], cfg)
+    assert again.parts_built == 0 and again.parts_up_to_date == 1
+    # forced re-detection gives the same rows
+    plan = D.plan_detect(storage, refs["pfh-svm"], cfg)
+    assert plan.todo == []
+    part = storage.read(
+        "rois", columns=["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
+    ).to_pylist()[0]
+    D.detect_part(storage, cfg, plan, part)
+    after = storage.read("detections").sort_by(
+        [("model", "ascending"), ("stamp_ns", "ascending"), ("pepper_index", "ascending")]
+    )
+    assert before.drop_columns(["score_seconds", "filter_seconds"]).equals(
+        after.drop_columns(["score_seconds", "filter_seconds"])
+    )
+
+
+def test_changed_filter_config_re_detects(trained):
+    storage, cfg, refs = trained
+    D.detect(storage, refs["pfh-svm"], cfg)
+    changed = PipelineConfig.load(None, [*TINY, "filter.min_cluster_points=50"])
+    assert D.detect(storage, refs["pfh-svm"], changed).parts_built == 1
+    D.detect(storage, refs["pfh-svm"], cfg)
+
+
+def test_unknown_model_is_a_clear_error(trained):
+    storage, cfg, _ = trained
+    with pytest.raises(D.DetectError, match="nope"):
+        D.detect(storage, "miniinception-nope", cfg)
+
+
+def test_foxglove_export_and_ply(trained, tmp_path):
+    storage, cfg, refs = trained
+    D.detect(storage, refs["pfh-svm"], cfg)
+    trip = storage.read("detections", columns=["trip"]).column(0)[0].as_py()
+    n = export_trip(storage, trip, refs["pfh-svm"], tmp_path / "out.mcap")
+    assert n == 3
+    topics = {}
+    with open(tmp_path / "out.mcap", "rb") as fh:
+        for schema, channel, _, _msg in make_reader(
+            fh, decoder_factories=[DecoderFactory()]
+        ).iter_decoded_messages():
+            topics[channel.topic] = schema.name
+    assert topics == {
+        "/camera/color/compressed": "foxglove.CompressedImage",
+        "/peduncle/points": "foxglove.PointCloud",
+        "/peduncle/pose": "foxglove.SceneUpdate",
+    }
+    m = export_ply(storage, trip, refs["pfh-svm"], tmp_path / "ply")
+    assert m == len(list((tmp_path / "ply").glob("*.ply")))
