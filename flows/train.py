@@ -1,0 +1,85 @@
+"""Prefect flow: train both detectors (MiniInception and PFH-SVM) from the rois/points datasets.
+
+Thin wiring over ``peduncle.train``: one task per model, each reading the datasets and writing
+its versioned artefact itself; tasks pass the storage root, the config as a dict and small
+result dicts, never images or points. The two tasks may run in parallel (``parallel=True``): then
+each gets one of this machine's two cores (torch and scikit-learn threads set to 1), else they
+run one after the other with two threads each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, replace
+from typing import Any
+
+from prefect import flow, get_run_logger, task
+from prefect.task_runners import ThreadPoolTaskRunner
+
+from peduncle import train as T
+from peduncle.config import PipelineConfig
+from peduncle.models.registry import KINDS
+from peduncle.storage import Storage
+
+
+@task(retries=1, retry_delay_seconds=5, task_run_name="train {kind}")
+def train_one(
+    kind: str,
+    storage: str | None,
+    config: dict[str, Any],
+    cultivar: str,
+    train_frames: int | None,
+    epochs: int | None,
+    seed: int,
+) -> dict[str, Any]:
+    result = T.train(
+        kind,
+        Storage(storage),
+        PipelineConfig.from_dict(config),
+        cultivar=cultivar,
+        train_frames=train_frames,
+        epochs=epochs,
+        seed=seed,
+    )
+    return {**asdict(result), "ref": result.ref}
+
+
+def _threads(cfg: PipelineConfig, n: int) -> PipelineConfig:
+    return replace(
+        cfg,
+        miniinception=replace(cfg.miniinception, threads=n),
+        svm=replace(cfg.svm, threads=n),
+    )
+
+
+@flow(name="train", task_runner=ThreadPoolTaskRunner(max_workers=2))
+def train_flow(
+    storage: str | None = None,
+    cultivar: str = "all",
+    train_frames: int | None = None,
+    epochs: int | None = None,
+    seed: int = 0,
+    models: list[str] | None = None,
+    parallel: bool = False,
+    config: dict[str, Any] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Train `models` (default both) for `cultivar`; returns each model's result by kind."""
+    logger = get_run_logger()
+    kinds = list(models or KINDS)
+    unknown = [k for k in kinds if k not in KINDS]
+    if unknown:
+        raise ValueError(f"unknown model(s) {unknown} (known: {', '.join(KINDS)})")
+    cfg = PipelineConfig.from_dict(config) if config else PipelineConfig()
+    args = (cultivar, train_frames, epochs, seed)
+    results: dict[str, dict[str, Any]] = {}
+    if parallel:
+        one_each = _threads(cfg, 1).to_dict()
+        futures = {k: train_one.submit(k, storage, one_each, *args) for k in kinds}
+        results = {k: f.result() for k, f in futures.items()}
+    else:
+        for k in kinds:
+            results[k] = train_one(k, storage, cfg.to_dict(), *args)
+    for k, r in results.items():
+        logger.info(
+            "%s: %s, validation F1 %s, %.1f s", k, r["ref"], r["validation"].get("f1"), r["seconds"]
+        )
+    return results

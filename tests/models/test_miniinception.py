@@ -1,0 +1,229 @@
+"""MiniInception: structure, receptive field, dense vs patch scores, loss, augmentation."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from peduncle.config import MiniInceptionConfig
+from peduncle.models import engine as E
+from peduncle.models.miniinception import (
+    GEOMETRY,
+    ConvBNReLU,
+    Inception,
+    MiniInception,
+    parameter_count,
+)
+
+CFG = MiniInceptionConfig(working_size=32, batch_size=4, epochs=1)
+
+
+def _randomised(seed: int = 0) -> MiniInception:
+    """An eval-mode model with non-trivial batch-norm statistics."""
+    m = E.new_model(seed).eval()
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for mod in m.modules():
+            if isinstance(mod, nn.BatchNorm2d):
+                mod.running_mean.copy_(torch.rand(mod.num_features, generator=g) * 0.2 - 0.1)
+                mod.running_var.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
+    return m
+
+
+def test_structure_and_parameter_count():
+    m = MiniInception()
+    assert parameter_count(m) == 5_078_386  # "about 5.1M"
+    top = list(m.children())
+    convs = [c for c in top if isinstance(c, ConvBNReLU | Inception)]
+    assert len(convs) == 8 and sum(isinstance(c, Inception) for c in convs) == 2
+    assert isinstance(m.fc, nn.Conv2d) and m.fc.kernel_size == (3, 3) and m.fc.out_channels == 2
+    inc = m.inception4
+    kernels = {inc.b1[0].kernel_size, inc.b3[-1][0].kernel_size, inc.b5[-1][0].kernel_size}
+    assert kernels == {(1, 1), (3, 3), (5, 5)} and isinstance(inc.bp[0], nn.MaxPool2d)
+
+
+def test_receptive_field_and_stride():
+    assert (GEOMETRY.receptive_field, GEOMETRY.stride) == (102, 8)
+    m = _randomised()
+    r = GEOMETRY.receptive_field
+    x = torch.randn(1, 3, r, r)
+    with torch.no_grad():
+        assert m(x).shape == (1, 2, 1, 1)  # one patch -> one score
+        assert m(torch.randn(1, 3, r + 8, r + 16)).shape == (1, 2, 2, 3)
+        # the window is no smaller than r: one pixel less leaves no output cell
+        with pytest.raises(RuntimeError):
+            m(torch.randn(1, 3, r - 1, r - 1))
+        x2 = x.clone()
+        x2[..., r // 2, r // 2] += 5.0
+        assert not torch.allclose(m(x2), m(x))
+        # and a pixel just outside a cell's window does not change that cell
+        wide = torch.randn(1, 3, r + 8, r)
+        w2 = wide.clone()
+        w2[..., r, :] += 5.0  # row r is outside cell 0's window [0, r)
+        a, b = m(wide), m(w2)
+        assert torch.equal(a[..., 0, :], b[..., 0, :]) and not torch.allclose(
+            a[..., 1, :], b[..., 1, :]
+        )
+
+
+def test_dense_and_patch_scores_agree():
+    m = _randomised(1)
+    rgb = np.random.default_rng(0).integers(0, 256, (37, 45, 3), np.uint8)
+    x = E.normalise(E.to_working(rgb, CFG.working_size)[None])
+    with torch.no_grad():
+        dense = E.dense_logits(m, x)[0]
+    # grid pixels: the patch of the pixel gives the dense pass's logits
+    cells = np.arange(GEOMETRY.grid(32)) * 8 + 4
+    px = np.array([(y, c) for y in cells for c in cells])
+    patch = E.patch_logits(m, x[0], px, batch=7)
+    assert torch.allclose(patch, dense[:, px[:, 0], px[:, 1]].T, atol=1e-5)
+    # whole crop maps: patch mode on the grid, interpolated the same way, equals dense mode
+    d = E.score_crops(m, [rgb], CFG)[0]
+    p = E.score_crop_patches(m, rgb, CFG, stride=8)
+    assert d.shape == p.shape == (37, 45) and np.abs(d - p).max() < 1e-5
+    # the original per-pixel deployment (one patch per pixel) agrees at the grid pixels
+    small = MiniInceptionConfig(working_size=16, patch_batch=128)
+    crop = rgb[:16, :16]  # crop size = working size: no resampling in between
+    full = E.score_crop_patches(m, crop, small)
+    dense = E.score_crops(m, [crop], small)[0]
+    grid = np.ix_([4, 12], [4, 12])
+    assert full.shape == (16, 16) and np.abs(full[grid] - dense[grid]).max() < 1e-5
+
+
+def test_interpolation_is_exact_at_grid_pixels():
+    a = E.interp_matrix(32).numpy()
+    assert np.allclose(a.sum(1), 1)
+    for i, y in enumerate(np.arange(4) * 8 + 4):
+        assert a[y, i] == 1.0 and a[y].sum() == 1.0
+
+
+def test_ignore_index_really_ignores():
+    torch.manual_seed(0)
+    target = torch.randint(0, 2, (2, 16, 16), dtype=torch.uint8)
+    target[:, 4:9, 2:12] = E.IGNORE
+    target[1, :, :3] = E.IGNORE
+    ignored = target == E.IGNORE
+    weights = torch.tensor([0.6, 3.0])
+    logits = torch.randn(2, 2, 16, 16, requires_grad=True)
+    loss = E.loss_fn(logits, target, weights)
+    (grad,) = torch.autograd.grad(loss, logits)
+    changed = logits.detach().clone().permute(0, 2, 3, 1)
+    changed[ignored] = torch.randn(int(ignored.sum()), 2) * 100
+    changed = changed.permute(0, 3, 1, 2).contiguous().requires_grad_(True)
+    loss2 = E.loss_fn(changed, target, weights)
+    (grad2,) = torch.autograd.grad(loss2, changed)
+    assert torch.equal(loss, loss2) and torch.equal(grad, grad2)
+    assert torch.all(grad.permute(0, 2, 3, 1)[ignored] == 0)
+    # through the network: outputs changed only where unlabelled leave the weights' gradient
+    m = E.new_model(0)
+    x = torch.randn(2, 3, 16, 16)
+    out = E.dense_logits(m, x)
+    mask = ignored[:, None].expand_as(out)
+    grads = []
+    for noise in (0.0, 50.0):
+        m.zero_grad()
+        out = E.dense_logits(m, x)
+        out = torch.where(mask, out + noise, out)
+        E.loss_fn(out, target, weights).backward()
+        grads.append([p.grad.clone() for p in m.parameters()])
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(*grads, strict=True))
+
+
+def test_labels_to_target():
+    labels = np.array([[0, 1], [2, 1]], np.uint8)
+    t = E.target_from_labels(labels, 2)
+    assert t.tolist() == [[E.IGNORE, 1], [0, 1]]
+
+
+def test_augmentation_is_seeded_and_moves_labels_with_the_image():
+    rng = np.random.default_rng(0)
+    img = np.zeros((32, 32, 3), np.uint8)
+    img[:, :, 0] = rng.integers(0, 256, (32, 32))
+    target = np.zeros((32, 32), np.uint8)
+    target[8:20, 5:9] = 1
+    img[8:20, 5:9, 1] = 255  # the labelled pixels are marked in the green channel
+    cfg = MiniInceptionConfig(brightness=0, contrast=0, saturation=0, hue_shift=0, flip_prob=1.0)
+    a = E.augment(img, target, cfg, np.random.default_rng(5))
+    b = E.augment(img, target, cfg, np.random.default_rng(5))
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    out_img, out_t = a
+    pos, marked = out_t == 1, out_img[..., 1] > 128
+    assert pos.sum() > 20 and not np.array_equal(out_t, target)  # it moved
+    assert (pos & marked).sum() / (pos | marked).sum() > 0.7  # the label moved with its pixels
+    assert set(np.unique(out_t)) <= {0, 1, E.IGNORE}
+    # colour jitter changes colours, not labels
+    jitter = E.augment(
+        img,
+        target,
+        MiniInceptionConfig(rotation_deg=0, scale=0, flip_prob=0),
+        np.random.default_rng(1),
+    )
+    assert np.array_equal(jitter[1], target)
+
+
+def _tiny_set(n: int = 4, size: int = 32, seed: int = 0) -> list[E.Sample]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        img = rng.integers(60, 120, (size, size, 3), np.uint8)
+        lab = np.full((size, size), 2, np.uint8)
+        c = int(rng.integers(8, size - 8))
+        img[2:14, c - 2 : c + 2] = (40, 200, 60)
+        lab[2:14, c - 2 : c + 2] = 1
+        lab[2:14, c - 4 : c - 2] = 0  # an unlabelled ring on one side
+        out.append(E.make_sample(img, lab, size, keep_crop=True))
+    return out
+
+
+def test_a_few_steps_lower_the_loss():
+    samples = _tiny_set(2)
+    cfg = MiniInceptionConfig(working_size=32, batch_size=2, lr=1e-3)
+    with E.torch_threads(2):
+        m = E.new_model(0)
+        w = E.class_weights(samples, cfg)
+        opt = torch.optim.Adam(m.parameters(), lr=1e-3)
+        losses = []
+        for _ in range(6):
+            losses += E.train_epoch(
+                m, opt, samples, w, cfg, np.random.default_rng(0), augmentation=False
+            )
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_class_weights_balance_pixels():
+    samples = _tiny_set()
+    w = E.class_weights(samples, CFG).numpy()
+    pos = sum(int((s.target == 1).sum()) for s in samples)
+    neg = sum(int((s.target == 0).sum()) for s in samples)
+    assert w[1] > w[0] and w[1] * pos == pytest.approx(w[0] * neg, rel=1e-5)
+    assert E.class_weights(samples, MiniInceptionConfig(class_weighting="none")).tolist() == [1, 1]
+
+
+def test_fit_is_deterministic_and_keeps_the_best_epoch(tmp_path):
+    samples = _tiny_set(2)
+    cfg = MiniInceptionConfig(working_size=32, batch_size=1, epochs=2)
+    runs = [
+        E.fit(samples, samples[:2], cfg, seed=3, checkpoint_dir=tmp_path / str(i)) for i in range(2)
+    ]
+    a, b = (r.model.state_dict() for r in runs)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert runs[0].step_losses == runs[1].step_losses and len(runs[0].history) == 2
+    best = max(runs[0].history, key=lambda h: h.validation["f1"])
+    assert runs[0].validation["f1"] == best.validation["f1"]
+    saved = torch.load(tmp_path / "0" / "best.pt", weights_only=True)
+    assert all(torch.equal(saved[k], a[k]) for k in a)
+
+
+def test_pr_summary_matches_sklearn():
+    from sklearn.metrics import average_precision_score, precision_recall_curve
+
+    rng = np.random.default_rng(0)
+    labels = rng.choice([0, 1, 2], 2000, p=[0.2, 0.1, 0.7])
+    scores = rng.random(2000).round(2) + (labels == 1) * 0.3
+    s = E.pr_summary(scores, labels)
+    keep = labels > 0
+    p, r, _ = precision_recall_curve(labels[keep] == 1, scores[keep])
+    f1 = np.max(2 * p * r / np.maximum(p + r, 1e-12))
+    assert s["f1"] == pytest.approx(f1)
+    assert s["ap"] == pytest.approx(average_precision_score(labels[keep] == 1, scores[keep]))
+    assert s["positives"] == int((labels == 1).sum())

@@ -1,0 +1,248 @@
+"""Training entry points on a small built trip: artefacts, manifests, naming, loading, CLI."""
+
+import json
+
+import numpy as np
+import pyarrow.compute as pc
+import pytest
+import torch
+
+from peduncle import build as B
+from peduncle import train as T
+from peduncle.cli import main
+from peduncle.config import PipelineConfig
+from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.models import engine as E
+from peduncle.models import registry as R
+from peduncle.sim.trip import TripSpec, write_trip
+from peduncle.storage import Storage
+
+FAST = [
+    "miniinception.working_size=32",
+    "miniinception.epochs=1",
+    "miniinception.batch_size=4",
+    "svm.c_grid=[1.0, 10.0]",
+    "svm.gamma_grid=[0.03, 0.1]",
+    "svm.cv_sample_per_class=100",
+    "svm.sample_per_class=300",
+]
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return PipelineConfig.load(None, FAST)
+
+
+@pytest.fixture(scope="module")
+def trip(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train-trip")
+    # 3 recordings: two go to training, one to validation
+    write_trip(
+        out,
+        TripSpec(
+            cultivars=("ducati",),
+            sites=("cleveland", "giru"),
+            recordings=3,
+            frames_per_recording=2,
+            seed=5,
+        ),
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def storage(trip, tmp_path_factory):
+    s = Storage(tmp_path_factory.mktemp("train-storage"))
+    ingest_paths([trip / "recordings"], s, IngestOptions(annotations=str(trip / "annotations")))
+    B.build(s, fruit_labels=trip / "ground_truth")
+    return s
+
+
+@pytest.fixture(scope="module")
+def svm_result(storage, cfg):
+    return T.train_pfh_svm(storage, cfg, seed=0)
+
+
+@pytest.fixture(scope="module")
+def cnn_result(storage, cfg):
+    return T.train_miniinception(storage, cfg, seed=0)
+
+
+def test_select_frames_is_seeded_and_nested():
+    keys = [("ducati", "t", f"r{i % 5}", i) for i in range(100)]
+    a = T.select_frames(keys, 41, seed=0)
+    b = T.select_frames(keys, 74, seed=0)
+    assert len(a) == 41 and len(b) == 74 and set(a) < set(b)
+    assert T.select_frames(list(reversed(keys)), 41, seed=0) == a  # input order does not matter
+    assert T.select_frames(keys, 41, seed=1) != a
+    assert T.select_frames(keys, None, seed=0) == sorted(keys)
+    with pytest.raises(T.TrainError, match="only 100"):
+        T.select_frames(keys, 101, seed=0)
+
+
+def test_svm_artefact_and_manifest_record_the_data(storage, svm_result):
+    r = svm_result
+    assert r.name == "pfh-svm-all" and r.kind == R.PFH_SVM
+    m = json.loads((R.resolve_ref(storage.base, r.name) / "manifest.json").read_text())
+    pts = storage.read("points", columns=["recording", "recording_sha256", "split", "build_hash"])
+    rows = [p for p in pts.to_pylist() if p["split"] in ("train", "validation")]
+    assert m["datasets"]["points"]["parts"] == sorted({p["recording_sha256"] for p in rows})
+    assert m["datasets"]["points"]["build_hashes"] == sorted({p["build_hash"] for p in rows})
+    assert len(m["datasets"]["points"]["content_sha256"]) == 64
+    train_recs = sorted({p["recording"] for p in rows if p["split"] == "train"})
+    assert m["split"]["train"]["recordings"] == train_recs
+    assert m["split"]["validation"]["recordings"] == sorted(
+        {p["recording"] for p in rows if p["split"] == "validation"}
+    )
+    assert m["train_frames"]["used"] == m["train_frames"]["available"] == 4
+    assert m["seed"] == 0 and m["versions"]["peduncle"] and m["training_seconds"] > 0
+    assert m["svm"]["best_params"]["C"] in (1.0, 10.0) and m["svm"]["support_vectors"] > 0
+    assert 0 <= m["validation"]["f1"] <= 1 and m["validation"]["positives"] > 0
+    assert r.path and (R.resolve_ref(storage.base, r.ref) / "svm.npz").is_file()
+    assert PipelineConfig.from_dict(
+        json.loads((R.resolve_ref(storage.base, r.ref) / "config.json").read_text())
+    ).svm.c_grid == (1.0, 10.0)
+
+
+def test_svm_loaded_scores_reproduce_validation(storage, svm_result, cfg):
+    loaded = R.load(storage.base, svm_result.ref)
+    x, y, _, _ = T.load_points(storage, pc.field("split") == "validation", cfg)
+    keep = (y == 1) | (y == 2)
+    s = loaded.score(x[keep])
+    assert np.array_equal(s, R.load(storage.base, svm_result.name).score(x[keep]))
+    assert E.pr_summary(s, y[keep])["f1"] == pytest.approx(svm_result.validation["f1"])
+
+
+def test_retraining_on_the_same_data_gives_the_same_version(storage, svm_result, cfg):
+    again = T.train_pfh_svm(storage, cfg, seed=0)
+    assert again.version == svm_result.version
+    other = T.train_pfh_svm(storage, cfg, seed=1)
+    assert other.version != svm_result.version
+    assert R.resolve_ref(storage.base, "pfh-svm-all").name == other.version  # LATEST moved
+    assert R.resolve_ref(storage.base, svm_result.ref).name == svm_result.version
+
+
+def test_miniinception_artefact_and_exact_reload(storage, cnn_result, cfg):
+    r = cnn_result
+    path = R.resolve_ref(storage.base, r.ref)
+    m = json.loads((path / "manifest.json").read_text())
+    assert m["architecture"] == {
+        "parameters": 5_078_386,
+        "receptive_field": 102,
+        "output_stride": 8,
+        "working_size": 32,
+    }
+    rois = storage.read("rois", columns=["recording_sha256", "split", "labels_crop"])
+    used = {r_["recording_sha256"] for r_ in rois.to_pylist() if r_["split"] != "test"}
+    assert set(m["datasets"]["rois"]["parts"]) == used
+    assert m["split"]["train"]["rois"] == r.train_items > 0
+    assert len(m["training"]["history"]) == 1 and m["training"]["step_losses"]
+    assert set(m["validation"]) >= {"f1", "precision", "recall", "threshold", "ap"}
+    state = torch.load(path / R.WEIGHTS_FILE, weights_only=True)
+    assert (
+        sum(v.numel() for k, v in state.items() if "running" not in k and "num_batches" not in k)
+        == 5_078_386
+    )
+    # the stored model scores the validation crops exactly as in training's own evaluation
+    loaded = R.load(storage.base, r.name)
+    t = storage.read(
+        "rois",
+        columns=["colour_crop", "labels_crop", "split"],
+        filter=pc.field("split") == "validation",
+    ).to_pylist()
+    crops = [B.decode_colour(x["colour_crop"]) for x in t]
+    labels = [B.decode_png(x["labels_crop"], np.uint8, "l") for x in t]
+    scores = loaded.score_crops(crops)
+    again = R.load(storage.base, r.ref).score_crops(crops)
+    assert all(np.array_equal(a, b) for a, b in zip(scores, again, strict=True))
+    pr = E.pr_summary(
+        np.concatenate([s.ravel() for s in scores]), np.concatenate([lab.ravel() for lab in labels])
+    )
+    assert pr["f1"] == pytest.approx(r.validation["f1"], abs=1e-9)
+
+
+def test_save_load_gives_bit_identical_scores(tmp_path):
+    from peduncle import artefacts
+
+    model = E.new_model(4).eval()
+    with torch.no_grad():
+        for mod in model.modules():
+            if isinstance(mod, torch.nn.BatchNorm2d):
+                mod.running_var.uniform_(0.5, 1.5)
+    cfg = PipelineConfig.load(None, ["miniinception.working_size=32"])
+    artefacts.save(
+        str(tmp_path),
+        "miniinception-all",
+        "v1",
+        lambda d: R.save_miniinception(d, model, cfg),
+        {"kind": "miniinception"},
+    )
+    crops = [np.random.default_rng(i).integers(0, 256, (30 + i, 41, 3), np.uint8) for i in range(3)]
+    loaded = R.load(str(tmp_path), "miniinception-all@v1")
+    with E.torch_threads(2, deterministic=False):
+        ref = E.score_crops(model, crops, cfg.miniinception)
+    assert all(np.array_equal(a, b) for a, b in zip(ref, loaded.score_crops(crops), strict=True))
+
+
+def test_train_frames_and_names(storage, cfg):
+    r = T.train_miniinception(storage, cfg, train_frames=2, seed=0, cultivar="ducati")
+    assert r.name == "miniinception-ducati-2f" and r.train_frames == 2
+    m = R.load(storage.base, r.ref).manifest
+    assert m["train_frames"]["requested"] == 2 and len(m["train_frames"]["frames"]) == 2
+    assert R.latest_for_cultivar(storage.base, R.MINIINCEPTION, "ducati", 2) == r.ref
+    # no mercuno model: the model for all cultivars stands in
+    assert R.latest_for_cultivar(storage.base, R.PFH_SVM, "mercuno").startswith("pfh-svm-all@")
+    assert R.latest_for_cultivar(storage.base, R.PFH_SVM, "mercuno", 3) is None
+    with pytest.raises(T.TrainError, match="only 4"):
+        T.train_pfh_svm(storage, cfg, train_frames=5)
+    with pytest.raises(ValueError, match="unknown cultivar"):
+        T.train_pfh_svm(storage, cfg, cultivar="bell")
+    with pytest.raises(LookupError):
+        R.load(storage.base, "pfh-svm-all@v000")
+    with pytest.raises(ValueError):
+        R.parse_ref("pfh-svm-all@")
+    listed = R.list_models(storage.base)
+    assert {"miniinception-ducati-2f", "pfh-svm-all"} <= {x["name"] for x in listed}
+
+
+def test_points_built_without_features_are_computed(trip, tmp_path, cfg, svm_result):
+    s = Storage(tmp_path)
+    ingest_paths([trip / "recordings"], s, IngestOptions(annotations=str(trip / "annotations")))
+    B.build(s, fruit_labels=trip / "ground_truth", with_features=False)
+    assert s.read("points", columns=["fpfh"]).column(0).null_count > 0
+    r = T.train_pfh_svm(s, cfg, seed=0)
+    # the same features as the cached ones: the same model and validation figures
+    assert r.validation["f1"] == pytest.approx(svm_result.validation["f1"], abs=1e-9)
+
+
+def test_cli_train(storage, capsys):
+    rc = main(
+        [
+            "--set",
+            "svm.sample_per_class=200",
+            *sum((["--set", f] for f in FAST), []),
+            "train",
+            "--model",
+            "pfh-svm",
+            "--storage",
+            str(storage.root),
+            "--seed",
+            "2",
+        ]
+    )
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "trained pfh-svm-all@" in err and "validation F1" in err and "artefact:" in err
+    rc = main(
+        [
+            *sum((["--set", f] for f in FAST), []),
+            "train",
+            "--model",
+            "miniinception",
+            "--storage",
+            str(storage.root),
+            "--train-frames",
+            "99",
+        ]
+    )
+    assert rc == 1 and "only 4" in capsys.readouterr().err
