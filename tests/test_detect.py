@@ -1,6 +1,7 @@
 """Detection end to end on a tiny trip: both models through the same filter, rows deterministic."""
 
 import numpy as np
+import pyarrow.compute as pc
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
@@ -128,3 +129,29 @@ def test_foxglove_export_and_ply(trained, tmp_path):
     }
     m = export_ply(storage, trip, refs["pfh-svm"], tmp_path / "ply")
     assert m == len(list((tmp_path / "ply").glob("*.ply")))
+
+
+def test_detect_flow_matches_plain_detect(trained, tmp_path, prefect_harness):
+    import shutil
+
+    from flows.detect import detect_flow
+
+    storage, cfg, refs = trained
+    D.detect(storage, refs["miniinception"], cfg)
+    copy = tmp_path / "copy"
+    shutil.copytree(storage.root, copy)
+    for key in Storage(copy).keys("detections"):
+        Storage(copy).delete_key("detections", key)
+    result = detect_flow(refs["miniinception"], storage=str(copy), config=cfg.to_dict())
+    assert result["parts_built"] == 1 and not result["errors"]
+    order = [("stamp_ns", "ascending"), ("pepper_index", "ascending")]
+    timing = ["score_seconds", "filter_seconds"]
+    a, b = (
+        Storage(s)
+        .read("detections")
+        .filter(pc.field("model") == refs["miniinception"])
+        .sort_by(order)
+        .drop_columns(timing)
+        for s in (storage.root, copy)
+    )
+    assert a.equals(b)
