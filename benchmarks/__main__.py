@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .common import print_table, write_results
 
-SUITES = ["simulator", "ingest", "build"]
+SUITES = ["simulator", "ingest", "build", "detect", "models"]
 
 
 def main() -> None:
