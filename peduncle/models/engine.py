@@ -353,7 +353,11 @@ def train_epoch(
         t = torch.from_numpy(np.stack([p[1] for p in pairs]))
         if not bool((t != IGNORE).any()):
             continue  # nothing labelled in this batch (all flipped/zoomed away)
-        loss = loss_fn(dense_logits(model, x), t, weights)
+        # mixed precision: the convolutions in bfloat16 (AMX/AVX-512 on this CPU), the loss in
+        # float32; scoring (validation, detection) stays float32
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+            grid = model(pad_dense(x))
+        loss = loss_fn(upsample(grid.float(), x.shape[-1]), t, weights)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()

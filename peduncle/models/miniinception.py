@@ -75,24 +75,25 @@ class Geometry:
 
 
 class MiniInception(nn.Module):
-    """8 conv layers (conv1-3, inception4, inception5, conv6-8) + 1 fully connected layer.
+    """8 conv layers (conv1-3, inception4, inception5, conv6-8) + 1 fully connected layer;
+    5,078,386 parameters, receptive field 102 px, output stride 8.
 
-    ===========  ======================================  ===========  ======
-    layer        what                                    stride in    out ch
-    ===========  ======================================  ===========  ======
-    conv1        3x3 conv, BN, ReLU; 2x2 max-pool         1            48
-    conv2        3x3 conv, BN, ReLU; 2x2 max-pool         2            96
-    conv3        3x3 conv, BN, ReLU                       4            160
-    inception4   1x1 64 | 1x1 96-3x3 128 | 1x1 24-5x5 48  4            272
-                 | pool-1x1 32; 2x2 max-pool
-    inception5   1x1 128 | 1x1 128-3x3 256 | 1x1 32-5x5   8            512
-                 96 | pool-1x1 32
-    conv6        3x3 conv, BN, ReLU                       8            640
-    conv7        3x3 conv, BN, ReLU                       8            512
-    conv8        1x1 conv, BN, ReLU                       8            256
-    fc           the fully connected layer over the       8            2
-                 last 3x3 feature map (a 3x3 conv)
-    ===========  ======================================  ===========  ======
+    ===========  =============================================  =========  ======
+    layer        what                                           stride in  out ch
+    ===========  =============================================  =========  ======
+    conv1        3x3 conv, BN, ReLU; 2x2 max-pool                1          48
+    conv2        3x3 conv, BN, ReLU; 2x2 max-pool                2          96
+    conv3        3x3 conv, BN, ReLU                              4          160
+    inception4   1x1 64 | 1x1 96-3x3 128 | 1x1 24-5x5 48 |       4          272
+                 pool-1x1 32; then 2x2 max-pool
+    inception5   1x1 128 | 1x1 128-3x3 256 | 1x1 32-5x5 96 |     8          512
+                 pool-1x1 32
+    conv6        3x3 conv, BN, ReLU                              8          792
+    conv7        1x1 conv, BN, ReLU                              8          512
+    conv8        1x1 conv, BN, ReLU                              8          384
+    fc           the fully connected layer over a patch's last   8          2
+                 3x3x384 feature map, as a 3x3 convolution
+    ===========  =============================================  =========  ======
     """
 
     def __init__(self) -> None:
