@@ -201,7 +201,7 @@ class MiniInceptionConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     # class weights of the pixel loss: "balanced" = inverse pixel frequency of the training set
-    # (capped at max_class_weight), "none" = plain cross entropy
+    # (capped at max_class_weight), "sqrt" = its square root, "none" = plain cross entropy
     class_weighting: str = "balanced"
     max_class_weight: float = 50.0
     include_non_target: bool = True  # also learn from the other RoIs' labelled pixels
@@ -226,8 +226,8 @@ class MiniInceptionConfig:
             _positive(f"miniinception.{f}", getattr(self, f))
         if self.weight_decay < 0:
             raise ValueError("miniinception.weight_decay must be >= 0")
-        if self.class_weighting not in ("balanced", "none"):
-            raise ValueError("miniinception.class_weighting must be 'balanced' or 'none'")
+        if self.class_weighting not in ("balanced", "sqrt", "none"):
+            raise ValueError("miniinception.class_weighting must be 'balanced', 'sqrt' or 'none'")
         if not 0 <= self.flip_prob <= 1:
             raise ValueError("miniinception.flip_prob must be in [0, 1]")
         for f in ("brightness", "contrast", "saturation", "hue_shift", "scale"):

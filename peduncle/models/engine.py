@@ -94,7 +94,8 @@ def make_sample(
 
 
 def class_weights(samples: Sequence[Sample], cfg: MiniInceptionConfig) -> torch.Tensor:
-    """Loss weights of (not peduncle, peduncle): inverse pixel frequency ("balanced"), capped."""
+    """Loss weights of (not peduncle, peduncle): inverse pixel frequency ("balanced") or its
+    square root ("sqrt"), capped at max_class_weight; or none."""
     if cfg.class_weighting == "none":
         return torch.ones(2)
     counts = np.zeros(2)
@@ -102,6 +103,8 @@ def class_weights(samples: Sequence[Sample], cfg: MiniInceptionConfig) -> torch.
         counts += np.bincount(s.target[s.target != IGNORE], minlength=2)[:2]
     counts = np.maximum(counts, 1)
     w = counts.sum() / (2 * counts)
+    if cfg.class_weighting == "sqrt":
+        w = np.sqrt(w)
     w = np.minimum(w, cfg.max_class_weight)
     return torch.tensor(w, dtype=torch.float32)
 

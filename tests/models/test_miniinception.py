@@ -227,3 +227,12 @@ def test_pr_summary_matches_sklearn():
     assert s["f1"] == pytest.approx(f1)
     assert s["ap"] == pytest.approx(average_precision_score(labels[keep] == 1, scores[keep]))
     assert s["positives"] == int((labels == 1).sum())
+
+
+def test_sqrt_class_weights():
+    samples = _tiny_set()
+    b = E.class_weights(samples, CFG).numpy()
+    s = E.class_weights(samples, MiniInceptionConfig(class_weighting="sqrt")).numpy()
+    assert np.allclose(s, np.sqrt(b))
+    with pytest.raises(ValueError, match="class_weighting"):
+        MiniInceptionConfig(class_weighting="focal")
