@@ -30,6 +30,7 @@ from .pepper import (
     PepperModel,
     best_f1_threshold,
     instances_from_boxes,
+    merge_by_depth,
     pepper_instances,
     rgb_to_hsv,
 )
@@ -129,6 +130,10 @@ def build_frame(
         instances, source = instances_from_boxes(boxes, (h, w)), "polygons"
     else:
         instances, source = pepper_instances(is_pepper, cfg.pepper), "detector"
+        if depth is not None and cfg.pepper.merge_gap_px:
+            instances = merge_by_depth(
+                instances, depth / 1000.0, cfg.pepper.merge_gap_px, cfg.pepper.merge_max_depth_gap_m
+            )
     rot = row.get("world_from_camera_rotation")
     up = up_direction(np.asarray(rot, dtype=np.float64).reshape(3, 3) if rot else None)
     has_k = depth is not None and all(row.get(c) for c in ("fx", "fy"))

@@ -142,6 +142,8 @@ class PepperConfig:
     min_area_px: int = 400  # smaller components are not peppers worth a RoI
     open_px: int = 3  # morphological clean-up of the pixel mask
     close_px: int = 7
+    merge_gap_px: int = 20  # 3D support: components this close in the image ...
+    merge_max_depth_gap_m: float = 0.03  # ... and at the same depth are one fruit (0 px: off)
     min_points: int = 30  # 3D support: fewer valid-depth points give no 3D box
     max_depth_spread_m: float = (
         0.10  # pepper points farther than this from the median depth are other surfaces
@@ -153,7 +155,10 @@ class PepperConfig:
                 raise ValueError(f"pepper.{f} must be in 2..256")
         for f in ("smoothing", "train_pixels", "max_depth_spread_m"):
             _positive(f"pepper.{f}", getattr(self, f))
-        if min(self.min_area_px, self.open_px, self.close_px, self.min_points) < 0:
+        if (
+            min(self.min_area_px, self.open_px, self.close_px, self.min_points, self.merge_gap_px)
+            < 0
+        ):
             raise ValueError("pepper: pixel counts must be >= 0")
 
 

@@ -159,6 +159,49 @@ def pepper_instances(mask: np.ndarray, cfg: PepperConfig = PepperConfig()) -> li
     return rank_instances(found, mask.shape)
 
 
+def merge_by_depth(
+    instances: list[PepperInstance], depth_m: np.ndarray, gap_px: int, max_depth_gap_m: float
+) -> list[PepperInstance]:
+    """3D support: join components that nearly touch in the image and lie at the same depth
+    (one fruit split by a highlight, a shadow or a two-coloured patch), then rank again."""
+    n = len(instances)
+    if n < 2:
+        return instances
+    z = []
+    for inst in instances:
+        d = depth_m[inst.mask]
+        d = d[d > 0]
+        z.append(float(np.median(d)) if d.size else None)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * gap_px + 1,) * 2)
+    grown = [cv2.dilate(inst.mask.astype(np.uint8), kernel).astype(bool) for inst in instances]
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i in range(n):
+        for j in range(i + 1, n):
+            if z[i] is None or z[j] is None or abs(z[i] - z[j]) > max_depth_gap_m:
+                continue
+            if (grown[i] & instances[j].mask).any():
+                parent[root(j)] = root(i)
+    groups: dict[int, np.ndarray] = {}
+    for i, inst in enumerate(instances):
+        r = root(i)
+        groups[r] = groups[r] | inst.mask if r in groups else inst.mask.copy()
+    if len(groups) == n:
+        return instances
+    found = []
+    for m in groups.values():
+        rows, cols = np.nonzero(m)
+        found.append(
+            (Box(int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1), m)
+        )
+    return rank_instances(found, depth_m.shape)
+
+
 def instances_from_boxes(boxes: list[Box], shape: tuple[int, int]) -> list[PepperInstance]:
     """Instances from given pepper boxes (fruit polygons of colour-only frames): box masks."""
     found = []

@@ -3,7 +3,13 @@ import json
 import numpy as np
 import pytest
 
-from peduncle.pepper import PepperModel, best_f1_threshold, pepper_instances, rgb_to_hsv
+from peduncle.pepper import (
+    PepperModel,
+    best_f1_threshold,
+    merge_by_depth,
+    pepper_instances,
+    rgb_to_hsv,
+)
 
 
 def _pixels(rng, n, rgb, spread):
@@ -64,3 +70,19 @@ def test_instances_target_is_the_big_central_one():
     assert inst[0].is_target and tuple(inst[0].box) == (280, 200, 360, 300)
     assert not inst[1].is_target and tuple(inst[1].box) == (10, 10, 200, 60)
     assert inst[0].mask.sum() == inst[0].area
+
+
+def test_fragments_at_the_same_depth_merge():
+    mask = np.zeros((480, 640), bool)
+    mask[200:300, 280:315] = True  # one fruit split by a highlight band ...
+    mask[200:300, 325:360] = True
+    mask[200:300, 420:450] = True  # ... a neighbour at another depth, also close by
+    depth = np.full(mask.shape, 0.4)
+    depth[:, 400:] = 0.6
+    pieces = pepper_instances(mask)
+    assert len(pieces) == 3
+    inst = merge_by_depth(pieces, depth, gap_px=20, max_depth_gap_m=0.03)
+    assert len(inst) == 2
+    assert tuple(inst[0].box) == (280, 200, 360, 300) and inst[0].is_target
+    assert inst[0].area == sum(p.area for p in pieces if p.box.x1 <= 360)
+    assert tuple(inst[1].box) == (420, 200, 450, 300)
