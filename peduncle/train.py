@@ -443,6 +443,7 @@ def train_pfh_svm(
     name = R.model_name(R.PFH_SVM, cultivar, train_frames)
     data = {
         "points": dataset_facts("points", train_rows + val_rows),
+        "rois": dataset_facts("rois", rows),  # the annotated RoIs the frames were chosen from
     }
     frames_hash = _hash(sorted(chosen))
     version = artefacts.content_version(
