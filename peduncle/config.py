@@ -206,8 +206,9 @@ class MiniInceptionConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     # class weights of the pixel loss: "balanced" = inverse pixel frequency of the training set
-    # (capped at max_class_weight), "sqrt" = its square root, "none" = plain cross entropy
-    class_weighting: str = "balanced"
+    # (capped at max_class_weight), "sqrt" = its square root (the default: validation F1 0.45
+    # against 0.39 for "balanced" on a full-sized trip), "none" = plain cross entropy
+    class_weighting: str = "sqrt"
     max_class_weight: float = 50.0
     include_non_target: bool = True  # also learn from the other RoIs' labelled pixels
     flip_prob: float = 0.5  # horizontal flips only: the peduncle is above the fruit

@@ -192,7 +192,7 @@ def test_a_few_steps_lower_the_loss():
 
 def test_class_weights_balance_pixels():
     samples = _tiny_set()
-    w = E.class_weights(samples, CFG).numpy()
+    w = E.class_weights(samples, MiniInceptionConfig(class_weighting="balanced")).numpy()
     pos = sum(int((s.target == 1).sum()) for s in samples)
     neg = sum(int((s.target == 0).sum()) for s in samples)
     assert w[1] > w[0] and w[1] * pos == pytest.approx(w[0] * neg, rel=1e-5)
@@ -231,8 +231,8 @@ def test_pr_summary_matches_sklearn():
 
 def test_sqrt_class_weights():
     samples = _tiny_set()
-    b = E.class_weights(samples, CFG).numpy()
-    s = E.class_weights(samples, MiniInceptionConfig(class_weighting="sqrt")).numpy()
+    b = E.class_weights(samples, MiniInceptionConfig(class_weighting="balanced")).numpy()
+    s = E.class_weights(samples, MiniInceptionConfig()).numpy()  # sqrt: the default
     assert np.allclose(s, np.sqrt(b))
     with pytest.raises(ValueError, match="class_weighting"):
         MiniInceptionConfig(class_weighting="focal")
