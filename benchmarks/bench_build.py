@@ -4,7 +4,6 @@ no features) and the FPFH feature cost in points/s, on a simulated trip made her
 from __future__ import annotations
 
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
@@ -12,32 +11,15 @@ from peduncle import build as B
 from peduncle.config import PipelineConfig
 from peduncle.features import roi_features
 from peduncle.geometry import Intrinsics
-from peduncle.ingest import IngestOptions, ingest_paths
 from peduncle.roi import Box
-from peduncle.sim.trip import TripSpec, write_trip
-from peduncle.storage import Storage
 
-from .common import Record, timed
+from .common import Record, ingested_trip, timed
 
 
 def run(quick: bool = False) -> list[Record]:
     cfg = PipelineConfig()
     with tempfile.TemporaryDirectory(prefix="bench-build-") as tmp:
-        trip = Path(tmp) / "trip"
-        write_trip(
-            trip,
-            TripSpec(
-                cultivars=("ducati", "mercuno"),
-                sites=("cleveland", "giru"),
-                recordings=1,
-                frames_per_recording=2 if quick else 6,
-                seed=1234,
-            ),
-        )
-        storage = Storage(Path(tmp) / "storage")
-        ingest_paths(
-            [trip / "recordings"], storage, IngestOptions(annotations=str(trip / "annotations"))
-        )
+        trip, storage = ingested_trip(tmp, 2 if quick else 6, seed=1234)
         plan = B.plan_build(storage, cfg, fruit_labels=trip / "ground_truth", with_features=False)
         model = B.load_pepper_model(storage, plan.pepper_model)[0]
         counts = {}

@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
@@ -20,12 +19,9 @@ from peduncle import train as T
 from peduncle.config import PipelineConfig
 from peduncle.features import point_features, roi_features
 from peduncle.geometry import Intrinsics
-from peduncle.ingest import IngestOptions, ingest_paths
 from peduncle.roi import Box
-from peduncle.sim.trip import TripSpec, write_trip
-from peduncle.storage import Storage
 
-from .common import Record, timed
+from .common import Record, ingested_trip, timed
 
 PUBLISHED_SVM_POINTS_PER_S = 1248.0
 PUBLISHED_CNN_POINTS_PER_S = 1704.0
@@ -42,21 +38,7 @@ def run(quick: bool = False) -> list[Record]:
     cfg = PipelineConfig.load(None, SMALL)
     repeats = 2 if quick else 3
     with tempfile.TemporaryDirectory(prefix="bench-detect-") as tmp:
-        trip = Path(tmp) / "trip"
-        write_trip(
-            trip,
-            TripSpec(
-                cultivars=("ducati", "mercuno"),
-                sites=("cleveland", "giru"),
-                recordings=1,
-                frames_per_recording=2 if quick else 5,
-                seed=4321,
-            ),
-        )
-        storage = Storage(Path(tmp) / "storage")
-        ingest_paths(
-            [trip / "recordings"], storage, IngestOptions(annotations=str(trip / "annotations"))
-        )
+        trip, storage = ingested_trip(tmp, 2 if quick else 5, seed=4321)
         B.build(storage, cfg, fruit_labels=trip / "ground_truth")
         svm = D.load_model(storage, T.train("pfh-svm", storage, cfg).name)
         cnn = D.load_model(storage, T.train("miniinception", storage, cfg).name)

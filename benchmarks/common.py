@@ -77,3 +77,26 @@ def print_table(records: list[Record]) -> None:
         ratio = f"{r.ratio:.2f}x" if r.ratio is not None else "-"
         spread = f" ±{100 * r.spread:.0f}%" if r.spread is not None else ""
         print(f"{r.name:34} {r.figure:>10.3g} {r.unit:<7}{spread:>5} {base:>34} {ratio:>8}")
+
+
+def ingested_trip(tmp: str | Path, frames_per_recording: int, seed: int):
+    """A simulated trip (one recording per cultivar, sites in turn) ingested into a storage
+    under `tmp`; returns (trip directory, Storage)."""
+    from peduncle.ingest import IngestOptions, ingest_paths
+    from peduncle.sim.trip import TripSpec, write_trip
+    from peduncle.storage import Storage
+
+    trip = Path(tmp) / "trip"
+    spec = TripSpec(
+        cultivars=("ducati", "mercuno"),
+        sites=("cleveland", "giru"),
+        recordings=1,
+        frames_per_recording=frames_per_recording,
+        seed=seed,
+    )
+    write_trip(trip, spec)
+    storage = Storage(Path(tmp) / "storage")
+    ingest_paths(
+        [trip / "recordings"], storage, IngestOptions(annotations=str(trip / "annotations"))
+    )
+    return trip, storage
