@@ -17,6 +17,10 @@ demo: setup
 	$(VENV)/bin/peduncle simulate $(DEMO_OUT) --cultivar all --site all --recordings 4 --frames-per-recording 6 --seed 7
 	$(VENV)/bin/peduncle ingest $(DEMO_OUT)/recordings --annotations $(DEMO_OUT)/annotations --storage $(DEMO_STORAGE)
 	$(VENV)/bin/peduncle build --storage $(DEMO_STORAGE) --fruit-labels $(DEMO_OUT)/ground_truth
+	$(VENV)/bin/peduncle train --model pfh-svm --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle train --model miniinception --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle detect --model pfh-svm-all --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle detect --model miniinception-all --storage $(DEMO_STORAGE)
 	$(VENV)/bin/peduncle sim-hardness --frames 10 --json $(DEMO_STORAGE)/reports/sim-hardness.json
 
 test: setup-test
