@@ -5,15 +5,13 @@ from __future__ import annotations
 
 import tempfile
 
-import numpy as np
-
 from peduncle import build as B
 from peduncle.config import PipelineConfig
 from peduncle.features import roi_features
 from peduncle.geometry import Intrinsics
 from peduncle.roi import Box
 
-from .common import Record, ingested_trip, timed
+from .common import Record, frame_depths, ingested_trip, timed
 
 
 def run(quick: bool = False) -> list[Record]:
@@ -29,15 +27,7 @@ def run(quick: bool = False) -> list[Record]:
 
         repeats = 2 if quick else 3
         seconds, spread = timed(build_all, repeats=repeats)
-        frames = {
-            f["stamp_ns"]: f
-            for f in storage.read(
-                "frames", columns=["stamp_ns", "depth", "fx", "fy", "cx", "cy"]
-            ).to_pylist()
-        }
-        depth = {
-            ns: B.decode_png(f["depth"], np.uint16, "depth") / 1000.0 for ns, f in frames.items()
-        }
+        frames, depth = frame_depths(storage)
         rois = storage.read("rois", columns=["stamp_ns", "roi_box"]).to_pylist()
         n_points = {}
 

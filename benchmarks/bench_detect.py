@@ -21,7 +21,7 @@ from peduncle.features import point_features, roi_features
 from peduncle.geometry import Intrinsics
 from peduncle.roi import Box
 
-from .common import Record, ingested_trip, timed
+from .common import Record, frame_depths, ingested_trip, timed
 
 PUBLISHED_SVM_POINTS_PER_S = 1248.0
 PUBLISHED_CNN_POINTS_PER_S = 1704.0
@@ -44,15 +44,7 @@ def run(quick: bool = False) -> list[Record]:
         cnn = D.load_model(storage, T.train("miniinception", storage, cfg).name)
         rois = storage.read("rois").to_pylist()
         points = {(p["stamp_ns"], p["pepper_index"]): p for p in storage.read("points").to_pylist()}
-        frames = {
-            f["stamp_ns"]: f
-            for f in storage.read(
-                "frames", columns=["stamp_ns", "depth", "fx", "fy", "cx", "cy"]
-            ).to_pylist()
-        }
-        depth = {
-            ns: B.decode_png(f["depth"], np.uint16, "depth") / 1000.0 for ns, f in frames.items()
-        }
+        frames, depth = frame_depths(storage)
         grid = D.threshold_grid(cfg)
         scored = [r for r in rois if (r["stamp_ns"], r["pepper_index"]) in points]
         n_points = sum(points[(r["stamp_ns"], r["pepper_index"])]["n_points"] for r in scored)

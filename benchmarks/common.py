@@ -100,3 +100,15 @@ def ingested_trip(tmp: str | Path, frames_per_recording: int, seed: int):
         [trip / "recordings"], storage, IngestOptions(annotations=str(trip / "annotations"))
     )
     return trip, storage
+
+
+def frame_depths(storage) -> tuple[dict, dict]:
+    """Frames' intrinsics and decoded depth (metres), both keyed by stamp_ns."""
+    import numpy as np
+
+    from peduncle.build import decode_png
+
+    cols = ["stamp_ns", "depth", "fx", "fy", "cx", "cy"]
+    frames = {f["stamp_ns"]: f for f in storage.read("frames", columns=cols).to_pylist()}
+    depth = {ns: decode_png(f["depth"], np.uint16, "depth") / 1000.0 for ns, f in frames.items()}
+    return frames, depth

@@ -24,6 +24,7 @@ from . import artefacts
 from .config import PipelineConfig
 from .features import roi_features
 from .geometry import Intrinsics, backproject, peduncle_box, up_direction
+from .ingest import encode_png
 from .metrics import Counts
 from .pepper import (
     PepperInstance,
@@ -78,13 +79,6 @@ def decode_png(data: bytes, dtype: type, where: str) -> np.ndarray:
     if img is None or img.ndim != 2 or img.dtype != dtype:
         raise BuildError(f"{where}: expected a single-channel {np.dtype(dtype).name} PNG")
     return img
-
-
-def encode_png(image: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise BuildError("PNG encoding failed")
-    return buf.tobytes()
 
 
 # ---------------------------------------------------------------------------------- per frame
