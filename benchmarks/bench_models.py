@@ -18,6 +18,7 @@ from sklearn.svm import SVC
 
 from peduncle.config import MiniInceptionConfig, SvmConfig
 from peduncle.models import engine as E
+from peduncle.models.miniinception import GEOMETRY, conv_flops, fold_batchnorm
 from peduncle.models.svm import SvmModel
 
 from .common import Record, timed
@@ -27,6 +28,13 @@ def _crops(n: int, seed: int = 0) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     sizes = rng.integers(60, 180, (n, 2))  # RoI sizes seen in the simulated close-ups
     return [rng.integers(0, 256, (int(h), int(w), 3), np.uint8) for h, w in sizes]
+
+
+def matmul_peak_gflops(n: int = 2048, repeats: int = 3) -> float:
+    """The machine's fp32 peak as torch reaches it: a large square matmul, GFLOP/s."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    s, _ = timed(lambda: a @ b, repeats=repeats)
+    return 2 * n**3 / s / 1e9
 
 
 def _cnn(quick: bool) -> list[Record]:
@@ -39,17 +47,27 @@ def _cnn(quick: bool) -> list[Record]:
     pixels = [rng.integers(0, size, (per_crop, 2)) for _ in crops]
     xs = [E.normalise(E.to_working(c, size)[None])[0] for c in crops]
     repeats = 2 if quick else 3
+    padded = size + sum(GEOMETRY.padding(size))
+    flops_per_crop = conv_flops(fold_batchnorm(model), padded, padded)
     with E.torch_threads(cfg.threads, deterministic=False):
+        peak = matmul_peak_gflops(1024 if quick else 2048)
         dense_s, dense_spread = timed(lambda: E.score_crops(model, crops, cfg), repeats=repeats)
+        fused = fold_batchnorm(model)  # the baseline gets the same inference network
 
         def patches() -> None:
             for x, p in zip(xs, pixels, strict=True):
-                E.patch_logits(model, x, p, cfg.patch_batch)
+                E.patch_logits(fused, x, p, cfg.patch_batch)
 
         patch_s, patch_spread = timed(patches, repeats=repeats, warmup=0 if quick else 1)
+        fp32 = E.score_crops(model, crops, cfg)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            bf16_s, _ = timed(lambda: E.score_crops(model, crops, cfg), repeats=repeats)
+            bf16 = E.score_crops(model, crops, cfg)
+    bf16_diff = max(float(np.abs(a - b).max()) for a, b in zip(fp32, bf16, strict=True))
     dense_px = len(crops) * size * size / dense_s
     patch_px = len(crops) * per_crop / patch_s
     crop_px = sum(c.shape[0] * c.shape[1] for c in crops) / dense_s
+    achieved = len(crops) * flops_per_crop / dense_s / 1e9
     return [
         Record(
             "models.miniinception_dense",
@@ -60,6 +78,7 @@ def _cnn(quick: bool) -> list[Record]:
             spread=max(dense_spread, patch_spread),
             runs=repeats,
             notes={
+                "unit_is": "working-size pixels (crops resized to working_size^2) per second",
                 "crops": len(crops),
                 "working_size": size,
                 "crop_pixels_per_s": crop_px,
@@ -68,7 +87,33 @@ def _cnn(quick: bool) -> list[Record]:
                 "threads": cfg.threads,
                 "torch_threads": torch.get_num_threads(),
             },
-        )
+        ),
+        Record(
+            "models.miniinception_gflops",
+            achieved,
+            "GFLOP/s",
+            baseline=peak,
+            baseline_name="fp32 matmul peak",
+            runs=repeats,
+            notes={
+                "gflop_per_crop": flops_per_crop / 1e9,
+                "padded_input": padded,
+                "counted": "convolutions of the forward pass, from the layer shapes",
+            },
+        ),
+        Record(
+            "models.miniinception_dense_bf16",
+            len(crops) * size * size / bf16_s,
+            "px/s",
+            baseline=dense_px,
+            baseline_name="fp32 dense",
+            runs=repeats,
+            notes={
+                "max_abs_score_difference": bf16_diff,
+                "used_by_default": False,
+                "why_not": "fp32 is the reference; bf16 scores differ by the figure above",
+            },
+        ),
     ]
 
 

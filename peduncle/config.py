@@ -220,7 +220,7 @@ class MiniInceptionConfig:
     scale: float = 0.1  # zoom U(1 - s, 1 + s) about the crop centre
     threads: int = 2  # torch threads (this machine has 2 cores; 1 when it is shared)
     bf16: bool = True  # train in bfloat16 mixed precision (about 2.5x faster here); score in fp32
-    score_batch: int = 16  # crops per forward pass when scoring
+    score_batch: int = 2  # crops per forward pass when scoring (small batches stay in cache)
     patch_batch: int = 64  # patches per forward pass in the patch-by-patch baseline
 
     def __post_init__(self) -> None:

@@ -27,7 +27,7 @@ import torch.nn.functional as F
 
 from ..config import MiniInceptionConfig
 from ..metrics import NEGATIVE, POSITIVE
-from .miniinception import GEOMETRY, MiniInception
+from .miniinception import GEOMETRY, MiniInception, fold_batchnorm
 
 IGNORE = 255  # target value of unlabelled pixels (the loss's ignore_index)
 MEAN, STD = 0.5, 0.25  # input normalisation: (rgb / 255 - MEAN) / STD; padding is 0 = mid-grey
@@ -216,13 +216,13 @@ def score_crops(
     model: MiniInception, crops: Sequence[np.ndarray], cfg: MiniInceptionConfig
 ) -> list[np.ndarray]:
     """Dense mode: P(peduncle) per pixel (float32, crop size) of each RGB crop."""
-    model.eval()
+    net = fold_batchnorm(model)
     out = []
     size = cfg.working_size
     for i in range(0, len(crops), cfg.score_batch):
         batch = crops[i : i + cfg.score_batch]
         x = normalise(np.stack([to_working(c, size) for c in batch]))
-        s = score_from_logits(dense_logits(model, x)).numpy()
+        s = score_from_logits(dense_logits(net, x).float()).numpy()
         out += [to_crop_size(s[j], c.shape[:2]) for j, c in enumerate(batch)]
     return out
 

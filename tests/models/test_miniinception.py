@@ -12,6 +12,8 @@ from peduncle.models.miniinception import (
     ConvBNReLU,
     Inception,
     MiniInception,
+    conv_flops,
+    fold_batchnorm,
     parameter_count,
 )
 
@@ -236,3 +238,22 @@ def test_sqrt_class_weights():
     assert np.allclose(s, np.sqrt(b))
     with pytest.raises(ValueError, match="class_weighting"):
         MiniInceptionConfig(class_weighting="focal")
+
+
+def test_folded_batchnorm_is_the_same_function():
+    m = _randomised(3)
+    x = E.pad_dense(
+        E.normalise(np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3), np.uint8))
+    )
+    fused = fold_batchnorm(m)
+    assert not any(isinstance(mod, nn.BatchNorm2d) for mod in fused.modules())
+    assert any(isinstance(mod, nn.BatchNorm2d) for mod in m.modules())  # the original is kept
+    with torch.no_grad():
+        torch.testing.assert_close(fused(x), m(x), rtol=1e-4, atol=1e-4)
+
+
+def test_conv_flops_counts_from_shapes():
+    net = nn.Sequential(nn.Conv2d(3, 8, 3), nn.Conv2d(8, 2, 1))
+    # 3x3x3 MACs on a 8x8 output x 8 channels, then 8 MACs on 8x8 x 2 channels
+    assert conv_flops(net, 10, 10) == 2 * (8 * 8 * 8 * 27 + 8 * 8 * 2 * 8)
+    assert conv_flops(MiniInception(), 222, 222) > 5e9  # about 5.9 GFLOP per 128 px crop
