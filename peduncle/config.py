@@ -113,10 +113,16 @@ class IngestConfig:
     depth_topic: str | None = None
     info_topic: str | None = None
     pair_tolerance_ns: int = 20_000_000  # colour/depth stamps paired when within 20 ms
+    # an image whose header claims more pixels is refused before anything is allocated
+    max_image_pixels: int = 50_000_000
+    # cultivars a recording may name (a typo is an error, not a new partition); () = any
+    cultivars: tuple[str, ...] = CULTIVARS
 
     def __post_init__(self) -> None:
         if self.pair_tolerance_ns < 0:
             raise ValueError("ingest.pair_tolerance_ns must be >= 0")
+        _positive("ingest.max_image_pixels", self.max_image_pixels)
+        object.__setattr__(self, "cultivars", tuple(str(c) for c in self.cultivars))
 
 
 @dataclass(frozen=True)
@@ -276,6 +282,25 @@ class SvmConfig:
 
 
 @dataclass(frozen=True)
+class EvaluationConfig:
+    """Scoring detections against labels and the simulator's truth."""
+
+    split: str = "test"  # the split the headline figures are computed on
+    blade_width_m: float = 0.020  # the cutting blade: a segment this long across the axis
+    end_margin: float = 0.05  # a cut within this fraction of either end of the peduncle fails
+    examples: int = 4  # example frames drawn in a report
+
+    def __post_init__(self) -> None:
+        if self.split not in ("train", "validation", "test", "all"):
+            raise ValueError("evaluation.split must be train, validation, test or all")
+        _positive("evaluation.blade_width_m", self.blade_width_m)
+        if not 0.0 <= self.end_margin < 0.5:
+            raise ValueError("evaluation.end_margin must be in [0, 0.5)")
+        if self.examples < 0:
+            raise ValueError("evaluation.examples must be >= 0")
+
+
+@dataclass(frozen=True)
 class PipelineConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     roi: RoiConfig = field(default_factory=RoiConfig)
@@ -289,6 +314,7 @@ class PipelineConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     miniinception: MiniInceptionConfig = field(default_factory=MiniInceptionConfig)
     svm: SvmConfig = field(default_factory=SvmConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PipelineConfig:

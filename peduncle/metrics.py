@@ -41,3 +41,153 @@ def counts(predicted: np.ndarray, labels: np.ndarray) -> Counts:
     return Counts(
         int(np.sum(predicted & pos)), int(np.sum(predicted & neg)), int(np.sum(~predicted & pos))
     )
+
+
+# ------------------------------------------------------------------------------------ curves
+
+
+class Curve(NamedTuple):
+    """A precision-recall curve over a threshold grid (ascending thresholds)."""
+
+    grid: np.ndarray
+    precision: np.ndarray
+    recall: np.ndarray
+    f1: np.ndarray
+    best_f1: float
+    best_threshold: float
+    average_precision: float
+    positives: int
+
+
+def pr_curve(grid: np.ndarray, tp: np.ndarray, fp: np.ndarray, fn: np.ndarray) -> Curve:
+    """Precision, recall, F1 per grid threshold from summed counts (precision of an empty
+    prediction is 1, sklearn's convention), the best F1 and its threshold (the lowest of ties),
+    and average precision as the step sum over the grid from the highest threshold down,
+    AP = sum_k (R_k - R_{k-1}) P_k with R = 0 above the grid (sklearn's definition, evaluated at
+    the grid's thresholds instead of at every distinct score)."""
+    grid = np.asarray(grid, np.float64)
+    tp, fp, fn = (np.asarray(a, np.float64) for a in (tp, fp, fn))
+    predicted, positives = tp + fp, tp + fn
+    precision = np.divide(tp, predicted, out=np.ones_like(tp), where=predicted > 0)
+    recall = np.divide(tp, positives, out=np.zeros_like(tp), where=positives > 0)
+    denom = 2 * tp + fp + fn
+    f1 = np.divide(2 * tp, denom, out=np.zeros_like(tp), where=denom > 0)
+    best = int(np.argmax(f1)) if len(f1) else 0
+    order = np.argsort(-grid, kind="stable")  # high threshold (low recall) first
+    r_desc, p_desc = recall[order], precision[order]
+    ap = float(np.sum(np.diff(np.concatenate([[0.0], r_desc])) * p_desc)) if len(grid) else 0.0
+    n_pos = int(positives.max()) if len(positives) else 0
+    return Curve(
+        grid,
+        precision,
+        recall,
+        f1,
+        float(f1[best]) if len(f1) else 0.0,
+        float(grid[best]) if len(grid) else 0.0,
+        ap if n_pos else 0.0,
+        n_pos,
+    )
+
+
+def at_threshold(curve: Curve, threshold: float) -> tuple[float, float, float]:
+    """(precision, recall, F1) at the grid threshold nearest `threshold`."""
+    i = int(np.argmin(np.abs(curve.grid - threshold)))
+    return float(curve.precision[i]), float(curve.recall[i]), float(curve.f1[i])
+
+
+# ------------------------------------------------------------------------------------ poses
+
+
+def point_to_polyline(point: np.ndarray, polyline: np.ndarray) -> tuple[float, float]:
+    """Distance from a point to a polyline (n, 3), and where the nearest point lies along it as
+    a fraction of its length (0 at the first vertex, 1 at the last)."""
+    p = np.asarray(point, np.float64)
+    a, b = np.asarray(polyline[:-1], np.float64), np.asarray(polyline[1:], np.float64)
+    ab = b - a
+    seg_len2 = np.einsum("ij,ij->i", ab, ab)
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(seg_len2, 1e-18), 0.0, 1.0)
+    nearest = a + t[:, None] * ab
+    d = np.linalg.norm(nearest - p, axis=1)
+    i = int(np.argmin(d))
+    seg = np.sqrt(seg_len2)
+    total = float(seg.sum())
+    along = (float(seg[:i].sum()) + t[i] * seg[i]) / total if total > 0 else 0.0
+    return float(d[i]), along
+
+
+def axis_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two axes as lines (0..90 degrees: the sign of a direction is ignored)."""
+    a = np.asarray(a, np.float64) / np.linalg.norm(a)
+    b = np.asarray(b, np.float64) / np.linalg.norm(b)
+    return float(np.degrees(np.arccos(np.clip(abs(np.dot(a, b)), 0.0, 1.0))))
+
+
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+    """Shortest distance between segments p0-p1 and q0-q1 (3D), by the clamped closed form
+    (Lumelsky's method: clamp s, solve t, re-clamp s)."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
+    if a <= 1e-18 and e <= 1e-18:
+        return float(np.linalg.norm(r))
+    if a <= 1e-18:
+        s, t = 0.0, float(np.clip(f / e, 0, 1))
+    else:
+        c = float(d1 @ r)
+        if e <= 1e-18:
+            s, t = float(np.clip(-c / a, 0, 1)), 0.0
+        else:
+            b = float(d1 @ d2)
+            den = a * e - b * b
+            s = float(np.clip((b * f - c * e) / den, 0, 1)) if den > 1e-18 else 0.0
+            t = (b * s + f) / e
+            if t < 0:
+                s, t = float(np.clip(-c / a, 0, 1)), 0.0
+            elif t > 1:
+                s, t = float(np.clip((b - c) / a, 0, 1)), 1.0
+    return float(np.linalg.norm(p0 + s * d1 - (q0 + t * d2)))
+
+
+def segment_to_polyline(p0: np.ndarray, p1: np.ndarray, polyline: np.ndarray) -> float:
+    line = np.asarray(polyline, np.float64)
+    return min(segment_distance(p0, p1, line[i], line[i + 1]) for i in range(len(line) - 1))
+
+
+def segment_to_point(p0: np.ndarray, p1: np.ndarray, c: np.ndarray) -> float:
+    return segment_distance(p0, p1, np.asarray(c, np.float64), np.asarray(c, np.float64))
+
+
+class CutTruth(NamedTuple):
+    """The simulator's truth for one target fruit (camera frame, metres)."""
+
+    centreline: np.ndarray  # (n, 3) from the fruit top to the branch
+    radius: float
+    fruit_centre: np.ndarray
+    fruit_radius: float
+
+
+def blade(
+    position: np.ndarray, rotation: np.ndarray, width: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The blade segment of a tool pose: `width` long along the tool's y axis (across the
+    peduncle axis x and the approach z), centred at the position."""
+    y = np.asarray(rotation, np.float64)[:, 1]
+    p = np.asarray(position, np.float64)
+    return p - 0.5 * width * y, p + 0.5 * width * y
+
+
+def cut_succeeds(
+    position: np.ndarray, rotation: np.ndarray, truth: CutTruth, width: float, end_margin: float
+) -> bool:
+    """The blade crosses the true peduncle (comes within its radius of the centreline) away from
+    both ends of it (the fruit end and the branch end, by `end_margin` of its length) without
+    entering the fruit (a sphere through the fruit top)."""
+    b0, b1 = blade(position, rotation, width)
+    line = truth.centreline
+    if segment_to_polyline(b0, b1, line) > truth.radius:
+        return False
+    # where along the peduncle it is crossed: the blade's nearest point on the centreline
+    samples = np.linspace(0.0, 1.0, 41)[:, None] * (b1 - b0) + b0
+    along = min((point_to_polyline(s, line) for s in samples), key=lambda x: x[0])[1]
+    if not end_margin <= along <= 1.0 - end_margin:
+        return False
+    return segment_to_point(b0, b1, truth.fruit_centre) > truth.fruit_radius

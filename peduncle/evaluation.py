@@ -1,0 +1,352 @@
+"""Evaluation: detections against labels and the simulator's truth -> the `metrics` and
+`pose_errors` datasets.
+
+Per trip and model, for each cultivar and for all together, on one split (config
+`evaluation.split`, the held-out test split by default):
+
+- point-wise precision-recall curves over the threshold grid, raw (scores only) and after the
+  5-step filter, summed over RoIs from the per-RoI counts detection stored; best F1, its threshold,
+  average precision; pixel-wise raw curves for colour-only RoIs;
+- for target RoIs with simulator truth (the `ground_truth` dataset): the cutting pose's position
+  error (from the true centreline and from the true cut point) and axis error, and whether a cut
+  there succeeds, beside the same for the robot's old heuristic pose;
+- counts (frames, fruit seen, peduncles found) and scoring throughput.
+
+Evaluation reads small columns only and is recomputed whole each time (seconds); its parts are
+keyed by trip, model and split, so a rerun replaces them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from . import artefacts
+from .config import PipelineConfig
+from .metrics import (
+    CutTruth,
+    at_threshold,
+    axis_angle_deg,
+    cut_succeeds,
+    point_to_polyline,
+    pr_curve,
+)
+from .models import registry
+from .pose import tool_frame
+from .storage import Storage
+
+ALL = "all"
+DETECTION_COLUMNS = [
+    "cultivar",
+    "trip",
+    "model",
+    "recording",
+    "stamp_ns",
+    "pepper_index",
+    "is_target",
+    "split",
+    "model_kind",
+    "model_version",
+    "detect_hash",
+    "threshold",
+    "n_points",
+    "pixel_scores",
+    "pose_position",
+    "pose_axis",
+    "pose_quaternion",
+    "heuristic_position",
+    "heuristic_axis",
+    "grid",
+    "raw_tp",
+    "raw_fp",
+    "raw_fn",
+    "filtered_tp",
+    "filtered_fp",
+    "filtered_fn",
+    "score_seconds",
+]
+
+
+class EvaluationError(RuntimeError):
+    pass
+
+
+def _key(*parts: str) -> str:
+    return hashlib.sha256("/".join(parts).encode()).hexdigest()[:32]
+
+
+# ------------------------------------------------------------------------------- ground truth
+
+
+def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
+    """The simulator's per-frame truth (`ground_truth/*.parquet` of a simulated trip) into the
+    `ground_truth` dataset, one part per recording; recordings must be ingested (for the trip).
+    Returns the rows written."""
+    files = sorted(Path(directory).glob("*.parquet"))
+    if not files:
+        raise EvaluationError(f"ground truth: no Parquet files in {directory}")
+    frames = storage.read("frames", columns=["recording", "trip"]).to_pylist()
+    trip_of = {f["recording"]: f["trip"] for f in frames}
+    cols = [
+        "recording",
+        "stamp_ns",
+        "cultivar",
+        "peduncle_centreline",
+        "peduncle_radius_m",
+        "cut_point",
+        "cut_axis",
+        "fruit_centre",
+        "fruit_top",
+    ]
+    written = 0
+    for path in files:
+        try:
+            rows = pq.read_table(path, columns=cols).to_pylist()
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is reported by name
+            raise EvaluationError(f"ground truth {path}: cannot read ({exc})") from exc
+        by_recording: dict[str, list[dict]] = {}
+        for r in rows:
+            if r["recording"] in trip_of:
+                by_recording.setdefault(r["recording"], []).append(r)
+        for recording, group in by_recording.items():
+            out = [
+                {
+                    "recording": recording,
+                    "stamp_ns": r["stamp_ns"],
+                    "centreline": np.asarray(r["peduncle_centreline"], np.float64).ravel().tolist(),
+                    "peduncle_radius_m": r["peduncle_radius_m"],
+                    "cut_point": r["cut_point"],
+                    "cut_axis": r["cut_axis"],
+                    "fruit_centre": r["fruit_centre"],
+                    "fruit_top": r["fruit_top"],
+                }
+                for r in group
+            ]
+            written += storage.replace(
+                "ground_truth",
+                _key("truth", recording),
+                out,
+                cultivar=group[0]["cultivar"],
+                trip=trip_of[recording],
+            )
+    return written
+
+
+def _truth(storage: Storage, trip: str) -> dict[tuple[str, int], dict]:
+    if not storage.keys("ground_truth"):
+        return {}
+    t = storage.read("ground_truth", filter=pc.field("trip") == trip)
+    return {(r["recording"], r["stamp_ns"]): r for r in t.to_pylist()}
+
+
+def cut_truth(row: dict) -> CutTruth:
+    centre, top = np.asarray(row["fruit_centre"]), np.asarray(row["fruit_top"])
+    return CutTruth(
+        np.asarray(row["centreline"], np.float64).reshape(-1, 3),
+        float(row["peduncle_radius_m"]),
+        centre,
+        float(np.linalg.norm(top - centre)),
+    )
+
+
+# ------------------------------------------------------------------------------- pose errors
+
+
+def pose_error(
+    position: list[float] | None,
+    axis: list[float] | None,
+    truth: dict,
+    cfg: PipelineConfig,
+) -> dict[str, Any]:
+    """Errors of one pose against the truth, and whether a cut there succeeds (no pose: no
+    errors, and the cut fails)."""
+    if position is None or axis is None:
+        return {
+            "centreline_error_mm": None,
+            "cut_point_error_mm": None,
+            "axis_error_deg": None,
+            "cut_success": False,
+        }
+    p = np.asarray(position, np.float64)
+    ct = cut_truth(truth)
+    pose = tool_frame(p, np.asarray(axis, np.float64))
+    return {
+        "centreline_error_mm": 1000.0 * point_to_polyline(p, ct.centreline)[0],
+        "cut_point_error_mm": 1000.0 * float(np.linalg.norm(p - np.asarray(truth["cut_point"]))),
+        "axis_error_deg": axis_angle_deg(pose.axis, np.asarray(truth["cut_axis"])),
+        "cut_success": cut_succeeds(
+            p, pose.rotation, ct, cfg.evaluation.blade_width_m, cfg.evaluation.end_margin
+        ),
+    }
+
+
+def pose_error_rows(dets: list[dict], truth: dict, cfg: PipelineConfig) -> list[dict]:
+    """One `pose_errors` row per target detection that has truth."""
+    out = []
+    for d in dets:
+        t = truth.get((d["recording"], d["stamp_ns"]))
+        if not d["is_target"] or t is None:
+            continue
+        mine = pose_error(d["pose_position"], d["pose_axis"], t, cfg)
+        old = pose_error(d["heuristic_position"], d["heuristic_axis"], t, cfg)
+        out.append(
+            {
+                "cultivar": d["cultivar"],
+                "recording": d["recording"],
+                "stamp_ns": d["stamp_ns"],
+                "pepper_index": d["pepper_index"],
+                "split": d["split"],
+                "has_pose": d["pose_position"] is not None,
+                **mine,
+                **{f"heuristic_{k}": v for k, v in old.items()},
+            }
+        )
+    return out
+
+
+def _quantiles(values: Iterable[float | None]) -> tuple[float | None, float | None]:
+    v = np.asarray([x for x in values if x is not None], np.float64)
+    if not len(v):
+        return None, None
+    return float(np.median(v)), float(np.percentile(v, 90))
+
+
+# ------------------------------------------------------------------------------- metrics
+
+
+def _summed(dets: list[dict], prefix: str, n: int) -> tuple[np.ndarray, ...]:
+    sums = [np.zeros(n, np.int64) for _ in range(3)]
+    for d in dets:
+        if d[f"{prefix}_tp"] is not None:
+            for s, c in zip(sums, ("tp", "fp", "fn"), strict=True):
+                s += np.asarray(d[f"{prefix}_{c}"], np.int64)
+    return tuple(sums)
+
+
+def _curve_columns(kind: str, grid: np.ndarray, dets: list[dict], prefix: str, t: float) -> dict:
+    empty = {
+        f"{kind}_{c}": None
+        for c in (
+            "precision",
+            "recall",
+            "f1",
+            "best_f1",
+            "best_threshold",
+            "ap",
+            "f1_at_operating",
+            "positives",
+        )
+    }
+    if not dets:
+        return empty
+    curve = pr_curve(grid, *_summed(dets, prefix, len(grid)))
+    return {
+        f"{kind}_precision": curve.precision.tolist(),
+        f"{kind}_recall": curve.recall.tolist(),
+        f"{kind}_f1": curve.f1.tolist(),
+        f"{kind}_best_f1": curve.best_f1,
+        f"{kind}_best_threshold": curve.best_threshold,
+        f"{kind}_ap": curve.average_precision,
+        f"{kind}_f1_at_operating": at_threshold(curve, t)[2],
+        f"{kind}_positives": curve.positives,
+    }
+
+
+def metrics_row(
+    dets: list[dict], errors: list[dict], cultivar: str, split: str, train_frames: int | None
+) -> dict:
+    """The `metrics` row of one group of detections (one trip, model, cultivar, split)."""
+    first = dets[0]
+    grid = np.asarray(first["grid"], np.float64)
+    t = float(first["threshold"])
+    points = [d for d in dets if d["n_points"] > 0]
+    pixels = [d for d in dets if d["n_points"] == 0 and d["pixel_scores"] is not None]
+    targets = [d for d in dets if d["is_target"]]
+    score_s = sum(d["score_seconds"] for d in points)
+    row: dict[str, Any] = {
+        "cultivar": cultivar,
+        "split": split,
+        "model_kind": first["model_kind"],
+        "model_version": first["model_version"],
+        "train_frames": train_frames,
+        "frames": len({(d["recording"], d["stamp_ns"]) for d in dets}),
+        "fruit_seen": len(dets),
+        "targets": len(targets),
+        "peduncles_found": sum(d["pose_position"] is not None for d in targets),
+        "point_rois": len(points),
+        "pixel_rois": len(pixels),
+        "operating_threshold": t,
+        "grid": grid.tolist(),
+        **_curve_columns("raw", grid, points, "raw", t),
+        **_curve_columns("filtered", grid, points, "filtered", t),
+        **_curve_columns("pixel", grid, pixels, "raw", t),
+        "truth_targets": len(errors),
+        "points_per_s": sum(d["n_points"] for d in points) / score_s if score_s else 0.0,
+        "detect_hashes": sorted({d["detect_hash"] for d in dets}),
+    }
+    for who, prefix in (("pose", ""), ("heuristic", "heuristic_")):
+        for m in ("centreline_error_mm", "cut_point_error_mm", "axis_error_deg"):
+            med, p90 = _quantiles(e[prefix + m] for e in errors)
+            row[f"{who}_{m}_median"], row[f"{who}_{m}_p90"] = med, p90
+        row[f"{who}_cut_success_rate"] = (
+            float(np.mean([e[prefix + "cut_success"] for e in errors])) if errors else None
+        )
+    return row
+
+
+def _train_frames(storage: Storage, model: str, version: str) -> int | None:
+    try:
+        manifest = artefacts.read_manifest(registry.resolve_ref(storage.base, f"{model}@{version}"))
+    except (OSError, ValueError, KeyError):
+        return None
+    return manifest.get("split", {}).get("train", {}).get("frames")
+
+
+def evaluate(
+    storage: Storage,
+    cfg: PipelineConfig,
+    trip: str | None = None,
+    model: str | None = None,
+) -> list[dict]:
+    """Evaluate every (trip, model) of the detections dataset (or the ones asked for), each
+    whole (all its cultivars); write their `metrics` and `pose_errors` parts; return the
+    metrics rows."""
+    if not storage.keys("detections"):
+        raise EvaluationError(f"no detections in {storage.root}: run detect first")
+    flt = None
+    for col, val in (("trip", trip), ("model", model)):
+        if val is not None:
+            e = pc.field(col) == val
+            flt = e if flt is None else flt & e
+    table = storage.read("detections", columns=DETECTION_COLUMNS, filter=flt)
+    if not table.num_rows:
+        raise EvaluationError(f"no detections for trip={trip} model={model} in {storage.root}")
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for d in table.to_pylist():
+        groups.setdefault((d["trip"], d["model"]), []).append(d)
+    split = cfg.evaluation.split
+    out = []
+    for (trip_name, model_name), dets in sorted(groups.items()):
+        if split != ALL:
+            dets = [d for d in dets if d["split"] == split]
+        if not dets:
+            continue
+        dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
+        errors = pose_error_rows(dets, _truth(storage, trip_name), cfg)
+        frames = _train_frames(storage, model_name, dets[0]["model_version"])
+        rows = [metrics_row(dets, errors, ALL, split, frames)]
+        for c in sorted({d["cultivar"] for d in dets}):
+            mine = [d for d in dets if d["cultivar"] == c]
+            theirs = [e for e in errors if e["cultivar"] == c]
+            rows.append(metrics_row(mine, theirs, c, split, frames))
+        key = _key("metrics", trip_name, model_name, split)
+        storage.replace("metrics", key, rows, trip=trip_name, model=model_name)
+        storage.replace("pose_errors", key, errors, trip=trip_name, model=model_name)
+        out += [{"trip": trip_name, "model": model_name, **r} for r in rows]
+    return out
