@@ -93,6 +93,7 @@ class IngestSummary:
     labelled: int = 0
     annotations_unmatched: int = 0
     nonfinite_depth_px: int = 0
+    out_of_range_depth_px: int = 0  # 32FC1 depth below 0 (set to 0) or beyond 65.535 m (clipped)
     calibration_after: int = 0  # frames whose only calibrations come after them
     messages_lost: int | None = 0  # None: lost to damage, count unknown
     damage: str | None = None
@@ -186,6 +187,13 @@ def trip_facts(path: str, metadata: dict[str, dict[str, str]], opts: IngestOptio
             check_partition_value(name, facts[name])
         except ValueError as exc:
             raise RecordingError(f"{path}: {exc}") from exc
+    known = opts.ingest.cultivars
+    if known and facts["cultivar"] not in known:
+        raise RecordingError(
+            f"{path}: unknown cultivar {facts['cultivar']!r} (known: {', '.join(known)}); "
+            "give --cultivar, or add it to ingest.cultivars "
+            f"(--set 'ingest.cultivars=[{', '.join(repr(c) for c in known)}, ...]')"
+        )
     return facts
 
 
@@ -215,12 +223,14 @@ class _Plan:
     facts: dict
     jobs: list[_Job]
     problems: list[_Problem]
-    by_ordinal: dict[tuple[str, int], tuple[int, str]]  # (topic, ordinal) -> (job, colour|depth)
+    # (topic, ordinal) -> (job, colour|depth, log time, stamp): walk 2 checks it met the
+    # message walk 1 planned with
+    by_ordinal: dict[tuple[str, int], tuple[int, str, int, int]]
     pairing: Pairing
     counts: tuple[int, int, int]  # colour, depth, calibration messages
 
 
-def _scan_headers(path: str, scan: Scan, problems: list[_Problem]):
+def _scan_headers(path: str, scan: Scan, problems: list[_Problem], max_pixels: int):
     """Walk 1: per-topic image headers, calibrations, transforms."""
     decoders = Decoders()
     topics: dict[str, TopicInfo] = {}
@@ -256,7 +266,9 @@ def _scan_headers(path: str, scan: Scan, problems: list[_Problem]):
                 info.kinds[kind] += 1
                 info.encodings[img.encoding or "?"] += 1
                 if not img.compressed and kind != "unknown":
-                    D.check_raw(img, kind)
+                    D.check_raw(img, kind, max_pixels)
+                elif img.compressed:
+                    D.check_encoded(img.data, img.label, max_pixels)
                 img.data = b""  # the pixels are read again in walk 2
                 images.setdefault(channel.topic, []).append((ordinal, img, message.log_time))
             elif info.role == "calibration":
@@ -286,7 +298,9 @@ def _try_stamp(msg: Any) -> int | None:
 
 def _plan(path: str, opts: IngestOptions, scan: Scan, annotations: dict[int, str]) -> _Plan:
     problems: list[_Problem] = []
-    topics, images, calibrations, transforms = _scan_headers(path, scan, problems)
+    topics, images, calibrations, transforms = _scan_headers(
+        path, scan, problems, opts.ingest.max_image_pixels
+    )
     if scan.damage is not None:
         lost = scan.messages_lost
         problems.append(
@@ -322,9 +336,9 @@ def _plan(path: str, opts: IngestOptions, scan: Scan, annotations: dict[int, str
         opts.ingest.pair_tolerance_ns,
     )
     jobs: list[_Job] = []
-    by_ordinal: dict[tuple[str, int], tuple[int, str]] = {}
+    by_ordinal: dict[tuple[str, int], tuple[int, str, int, int]] = {}
     for ci, di in pairing.pairs:
-        (co, cm, _), (do, dm, _) = colour[ci], depth[di]
+        (co, cm, clog), (do, dm, dlog) = colour[ci], depth[di]
         reason = None
         if not cm.compressed and (cm.width, cm.height) != (dm.width, dm.height):
             reason = f"colour is {cm.width}x{cm.height} but depth is {dm.width}x{dm.height}"
@@ -360,8 +374,8 @@ def _plan(path: str, opts: IngestOptions, scan: Scan, annotations: dict[int, str
             annotations.get(cm.stamp_ns),
             preceding,
         )
-        by_ordinal[(streams.colour, co)] = (job.index, "colour")
-        by_ordinal[(streams.depth, do)] = (job.index, "depth")
+        by_ordinal[(streams.colour, co)] = (job.index, "colour", clog, cm.stamp_ns)
+        by_ordinal[(streams.depth, do)] = (job.index, "depth", dlog, dm.stamp_ns)
         jobs.append(job)
     counts = (
         len(images.get(streams.colour, [])),
@@ -435,6 +449,13 @@ def _annotation_index(opts: IngestOptions, stem: str) -> dict[int, str]:
 
 def _labels(path: str, width: int, height: int) -> bytes:
     data = Path(path).read_bytes()
+    claimed = D.encoded_size(data)
+    if claimed is None or data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise D.FrameError(f"annotation {path} is not a PNG image")
+    if claimed != (width, height):  # before decoding: a mask is never larger than its frame
+        raise D.FrameError(
+            f"annotation {path} is {claimed[0]}x{claimed[1]}, the frame {width}x{height}"
+        )
     mask = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if mask is None:
         raise D.FrameError(f"annotation {path} is not a readable image")
@@ -450,20 +471,20 @@ def _labels(path: str, width: int, height: int) -> bytes:
     return data
 
 
-def _encode(job: _Job, level: int) -> tuple[dict | None, list[_Problem]]:
+def _encode(job: _Job, level: int, max_pixels: int) -> tuple[dict | None, list[_Problem]]:
     """Pixels -> one frames row (or None) and the problems met; drops the job's pixels."""
     try:
-        return _encode_pixels(job, level)
+        return _encode_pixels(job, level, max_pixels)
     finally:
         job.colour = job.depth = None  # the plan keeps its jobs: not their images
 
 
-def _encode_pixels(job: _Job, level: int) -> tuple[dict | None, list[_Problem]]:
+def _encode_pixels(job: _Job, level: int, max_pixels: int) -> tuple[dict | None, list[_Problem]]:
     problems: list[_Problem] = []
     try:
         c = job.colour
         if c.compressed:
-            fmt, width, height = D.decode_compressed(c)
+            fmt, width, height = D.decode_compressed(c, max_pixels)
             colour_bytes = c.data
             cal = job.calibration
             if cal.width and cal.height and (cal.width, cal.height) != (width, height):
@@ -471,14 +492,14 @@ def _encode_pixels(job: _Job, level: int) -> tuple[dict | None, list[_Problem]]:
                     f"calibration is for {cal.width}x{cal.height} but colour is {width}x{height}"
                 )
         else:
-            arr = D.colour_array(c)
+            arr = D.colour_array(c, max_pixels)
             height, width = arr.shape[:2]
             colour_bytes, fmt = encode_png(arr, level), "png"
         if (job.depth.width, job.depth.height) != (width, height):
             raise D.FrameError(
                 f"colour is {width}x{height} but depth is {job.depth.width}x{job.depth.height}"
             )
-        depth, nonfinite = D.depth_mm(job.depth)
+        depth, nonfinite, out_of_range = D.depth_mm_counted(job.depth, max_pixels)
         depth_bytes = encode_png(depth, level)
     except D.FrameError as exc:
         return None, [_Problem("frame", str(exc), job.colour_topic, job.stamp_ns)]
@@ -510,6 +531,7 @@ def _encode_pixels(job: _Job, level: int) -> tuple[dict | None, list[_Problem]]:
         "world_frame": pose.world_frame if pose else None,
         "world_from_camera_rotation": pose.rotation.reshape(-1).tolist() if pose else None,
         "world_from_camera_translation": pose.translation.tolist() if pose else None,
+        "_out_of_range": out_of_range,  # for the summary; not a column
     }
     return row, problems
 
@@ -638,6 +660,7 @@ def ingest_recording(
                 else:
                     row.update(constant)
                     summary.nonfinite_depth_px += row["depth_nonfinite_px"] or 0
+                    summary.out_of_range_depth_px += row.pop("_out_of_range", 0)
                     summary.labelled += row["labels"] is not None
                     batch.append(row)
                 if opts.strict and found:
@@ -653,23 +676,50 @@ def ingest_recording(
         scan2 = Scan(path)
         wanted = {plan.streams.colour, plan.streams.depth}
         ordinals: Counter = Counter()
-        for channel, schema, message in walk(path, scan2, topics=wanted, validate_crcs=False):
+        changed: set[int] = set()  # jobs whose messages no longer decode
+        # CRCs checked again: walk 2 must skip exactly the damage walk 1 skipped
+        for channel, schema, message in walk(path, scan2, topics=wanted):
             ordinal = ordinals[channel.topic]
             ordinals[channel.topic] += 1
             hit = plan.by_ordinal.get((channel.topic, ordinal))
             if hit is None:
                 continue
-            index, which = hit
+            index, which, log_time, stamp = hit
             job = plan.jobs[index]
-            msg = decoders.decoder(channel, schema)(message.data)
-            img = D.image_msg(msg, compressed=channel.schema_name in D.COMPRESSED_SCHEMAS)
+            try:  # it decoded in walk 1: failing now means the file changed under us
+                if message.log_time != log_time:
+                    raise D.FrameError(f"log time {message.log_time}, walk 1 read {log_time}")
+                msg = decoders.decoder(channel, schema)(message.data)
+                img = D.image_msg(msg, compressed=channel.schema_name in D.COMPRESSED_SCHEMAS)
+                if img.stamp_ns != stamp:
+                    raise D.FrameError(f"stamp {img.stamp_ns}, walk 1 read {stamp}")
+            except Exception as exc:  # noqa: BLE001 - recorded; the frame is skipped
+                if index not in changed:
+                    changed.add(index)
+                    problems.append(
+                        _Problem(
+                            "frame",
+                            f"{channel.topic}: message changed on the second read: {exc}",
+                            channel.topic,
+                            job.stamp_ns,
+                            message.log_time,
+                        )
+                    )
+                continue
+            if index in changed:
+                continue
             setattr(job, which, img)
             pending[index] = job
             if job.colour is not None and job.depth is not None:
                 del pending[index]
-                inflight.append(pool.submit(_encode, job, opts.png_compression))
+                inflight.append(
+                    pool.submit(_encode, job, opts.png_compression, opts.ingest.max_image_pixels)
+                )
                 drain(2 * opts.threads + 2)
         drain(0)
+        for index in changed:
+            pending.pop(index, None)
+            summary.skipped += 1
         for job in pending.values():  # a message that walk 1 read and walk 2 did not
             summary.skipped += 1
             problems.append(

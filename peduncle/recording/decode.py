@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import math
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,6 +47,8 @@ COLOUR_ENCODINGS: dict[str, tuple[int, int | None]] = {
 # depth encodings: bytes per pixel
 DEPTH_ENCODINGS = {"16UC1": 2, "mono16": 2, "32FC1": 4}
 MAX_DEPTH_MM = 65535
+# images claiming more pixels are refused before anything is allocated (ingest.max_image_pixels)
+MAX_IMAGE_PIXELS = 50_000_000
 
 
 class FrameError(ValueError):
@@ -158,7 +161,18 @@ def image_kind(img: ImageMsg) -> str:
     return "unknown"
 
 
-def check_raw(img: ImageMsg, kind: str) -> None:
+def check_size(width: int, height: int, max_pixels: int = MAX_IMAGE_PIXELS) -> None:
+    """FrameError for an empty image or one claiming more than `max_pixels` pixels."""
+    if width <= 0 or height <= 0:
+        raise FrameError(f"image size {width}x{height} is empty")
+    if width * height > max_pixels:
+        raise FrameError(
+            f"image claims {width}x{height} = {width * height} pixels, more than the limit of "
+            f"{max_pixels} (ingest.max_image_pixels): refused"
+        )
+
+
+def check_raw(img: ImageMsg, kind: str, max_pixels: int = MAX_IMAGE_PIXELS) -> None:
     """Structural checks of a raw image: known encoding, sizes consistent with the data."""
     table = COLOUR_ENCODINGS if kind == "colour" else DEPTH_ENCODINGS
     if img.encoding not in table:
@@ -166,8 +180,7 @@ def check_raw(img: ImageMsg, kind: str) -> None:
             f"unknown {kind} encoding {img.encoding!r} (supported: {', '.join(table)})"
         )
     bpp = table[img.encoding][0] if kind == "colour" else table[img.encoding]
-    if img.width <= 0 or img.height <= 0:
-        raise FrameError(f"image size {img.width}x{img.height} is empty")
+    check_size(img.width, img.height, max_pixels)
     step = img.step or img.width * bpp
     if step < img.width * bpp:
         raise FrameError(
@@ -187,9 +200,9 @@ def _rows(img: ImageMsg, bpp: int, dtype: str) -> np.ndarray:
     return buf.view(dtype) if dtype != "u1" else buf
 
 
-def colour_array(img: ImageMsg) -> np.ndarray:
+def colour_array(img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
     """Raw colour -> uint8 array in the channel order cv2 encodes (BGR, or grey)."""
-    check_raw(img, "colour")
+    check_raw(img, "colour", max_pixels)
     channels, conversion = COLOUR_ENCODINGS[img.encoding]
     arr = _rows(img, channels, "u1").reshape(img.height, img.width, channels)
     if channels == 1:
@@ -199,19 +212,76 @@ def colour_array(img: ImageMsg) -> np.ndarray:
     return cv2.cvtColor(arr, conversion)
 
 
-def depth_mm(img: ImageMsg) -> tuple[np.ndarray, int]:
+def depth_mm(img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[np.ndarray, int]:
     """Raw depth -> (uint16 millimetres, 0 = missing; number of NaN/inf pixels set to 0)."""
-    check_raw(img, "depth")
+    mm, nonfinite, _ = depth_mm_counted(img, max_pixels)
+    return mm, nonfinite
+
+
+def depth_mm_counted(
+    img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS
+) -> tuple[np.ndarray, int, int]:
+    """depth_mm, and the number of out-of-range pixels (negative: set to 0 = missing; beyond
+    65.535 m: clipped), so that no changed pixel goes uncounted."""
+    check_raw(img, "depth", max_pixels)
     order = ">" if img.bigendian else "<"
     if img.encoding in ("16UC1", "mono16"):
         arr = _rows(img, 2, f"{order}u2").reshape(img.height, img.width)
-        return np.ascontiguousarray(arr, dtype=np.uint16), 0
+        return np.ascontiguousarray(arr, dtype=np.uint16), 0, 0
     metres = _rows(img, 4, f"{order}f4").reshape(img.height, img.width)
     finite = np.isfinite(metres)
     nonfinite = int(finite.size - np.count_nonzero(finite))
     mm = np.where(finite, metres, 0.0) * 1000.0
-    mm = np.clip(np.rint(mm), 0, MAX_DEPTH_MM).astype(np.uint16)
-    return mm, nonfinite
+    mm = np.rint(mm)
+    out_of_range = int(np.count_nonzero((mm < 0) | (mm > MAX_DEPTH_MM)))
+    mm = np.clip(mm, 0, MAX_DEPTH_MM).astype(np.uint16)
+    return mm, nonfinite, out_of_range
+
+
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def encoded_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) a PNG or JPEG header claims, read without decoding; None when the data
+    is neither or its header is cut short."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            return None
+        width, height = struct.unpack(">II", data[16:24])
+        return int(width), int(height)
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                return None
+            height, width = struct.unpack(">HH", data[i + 5 : i + 9])
+            return int(width), int(height)
+        if marker == 0xDA or length < 2:  # start of scan before any frame header
+            return None
+        i += 2 + length
+    return None
+
+
+def check_encoded(data: bytes, what: str, max_pixels: int = MAX_IMAGE_PIXELS) -> None:
+    """Refuse a PNG/JPEG whose header claims an empty or too large image, before decoding."""
+    size = encoded_size(data)
+    if size is not None:
+        try:
+            check_size(*size, max_pixels)
+        except FrameError as exc:
+            raise FrameError(f"{what}: {exc}") from None
 
 
 def compressed_format(img: ImageMsg) -> str:
@@ -228,10 +298,11 @@ def compressed_format(img: ImageMsg) -> str:
     raise FrameError(f"unknown compressed image format {img.encoding!r} (supported: jpeg, png)")
 
 
-def decode_compressed(img: ImageMsg) -> tuple[str, int, int]:
+def decode_compressed(img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[str, int, int]:
     """(format, width, height) of a compressed colour image, decoding it to make sure it is
-    whole."""
+    whole (after checking the size its header claims)."""
     fmt = compressed_format(img)
+    check_encoded(img.data, f"{fmt} data", max_pixels)
     arr = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise FrameError(f"{fmt} data ({len(img.data)} bytes) does not decode")

@@ -181,7 +181,8 @@ def walk(
 ) -> Iterator[tuple[ChannelInfo, Schema | None, Message]]:
     """Yield (channel, schema, message) in file order; fill `scan` with channels, metadata,
     counts and damage. Never raises for damage: it stops (or resumes) and records it.
-    `validate_crcs=False` only for a second walk over a file already checked."""
+    The same file walked twice with the same `validate_crcs` yields the same messages (ingest
+    relies on it: a chunk with a bad CRC is skipped by both walks or by neither)."""
     scan.size = check_magic(path)
     schemas: dict[int, Schema] = {}
     last_good = len(MAGIC)
@@ -197,8 +198,12 @@ def walk(
             except Exception as exc:  # noqa: BLE001 - any failure here is damage to the file
                 scan.damage = Damage(last_good, scan.size, _reason(exc))
                 break
+            try:
+                out = _take(record, scan, schemas, topics)
+            except McapError as exc:  # e.g. a message on a channel never declared
+                scan.damage = Damage(last_good, scan.size, _reason(exc))
+                break
             last_good = fh.pos
-            out = _take(record, scan, schemas, topics)
             if out is not None:
                 yield out
     if scan.damage is not None:

@@ -79,6 +79,12 @@ def _fits(info: TopicInfo, role: str) -> bool:
 def _explain_unfit(path: str, info: TopicInfo, role: str) -> str:
     if info.decode_error:
         return f"{path}: {info.decode_error}"
+    if info.role in ("image", "compressed") and info.kind is None and not info.kinds:
+        return (
+            f"{path}: topic {info.topic}: none of its {info.messages} message(s) decodes as "
+            f"an image (schema {info.schema_name}: other fields than the standard one, or "
+            "damaged messages; see the frame rows of ingest_errors)"
+        )
     if info.role in ("image", "compressed") and info.kind is None:
         return (
             f"{path}: topic {info.topic}: image encoding(s) {sorted(info.encodings)} are "
