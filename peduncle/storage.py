@@ -16,13 +16,23 @@ The root is a local path or a URL: anything ``pyarrow.fs.FileSystem.from_uri`` k
 rename is a copy then a delete: each file still appears whole or not at all.
 
 Schemas live in ``schemas/<name>.json`` (versioned); each write is checked against its schema.
+
+Crashes and concurrent writers (local roots): a dataset's commits (rename into place, removing
+the key elsewhere) run under an exclusive ``fcntl.flock`` on ``<root>/datasets/.locks/<name>.lock``,
+so two runs on the same root never interleave them. Each writer also holds a lock on its own
+temporary file while it writes; the next write to a dataset deletes the temporary files whose
+lock is free (their writer died: SIGKILL, power loss). On URL roots there are no locks and
+temporary files older than a day are deleted instead. A damaged part on disk is reported by
+``read`` as a ``DatasetError`` naming the file.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import re
+import time
 import uuid
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -40,8 +50,12 @@ from .config import storage_root
 
 SCHEMAS_ENV = "PEDUNCLE_SCHEMAS"
 SCHEMAS_DIR = Path(__file__).resolve().parent.parent / "schemas"
-_SAFE_VALUE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-_KEY = re.compile(r"^[0-9a-f]{16,64}$")
+_SAFE_VALUE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # fullmatch: no "/", no "\n", no ".."
+_MAX_VALUE_CHARS = 128
+_KEY = re.compile(r"[0-9a-f]{16,64}")
+_TMP_SUFFIX = ".tmp"
+_STALE_TMP_S = 24 * 3600  # URL roots (no locks): temporary files this old are orphans
+LOCKS_DIR = ".locks"
 # PNG/JPEG bytes do not compress: store them plain and spend zstd only on the small columns
 _BINARY_COMPRESSION = "none"
 _OTHER_COMPRESSION = "zstd"
@@ -49,6 +63,10 @@ _OTHER_COMPRESSION = "zstd"
 
 class SchemaError(ValueError):
     """A table does not match its dataset's schema."""
+
+
+class DatasetError(ValueError):
+    """A dataset on disk cannot be read (a damaged or foreign part); the message names it."""
 
 
 # --------------------------------------------------------------------------- schemas
@@ -199,11 +217,14 @@ def resolve_filesystem(root: str) -> tuple[pafs.FileSystem, str]:
 
 
 def check_partition_value(name: str, value: Any) -> str:
+    """`value` as a partition directory's value; ValueError unless it is a safe name (so no
+    value, from a recording's metadata or anywhere, can point outside its dataset)."""
     value = "" if value is None else str(value)
-    if not _SAFE_VALUE.match(value):
+    if not _SAFE_VALUE.fullmatch(value) or ".." in value or len(value) > _MAX_VALUE_CHARS:
         raise ValueError(
             f"{name} {value!r} cannot be a partition value: use letters, digits, "
-            "'.', '_' or '-' (and start with a letter or digit)"
+            f"'.', '_' or '-' (start with a letter or digit, no '..', at most "
+            f"{_MAX_VALUE_CHARS} characters)"
         )
     return value
 
@@ -214,6 +235,8 @@ class Storage:
     def __init__(self, root: str | os.PathLike[str] | None = None) -> None:
         self.root = storage_root(None if root is None else str(root))
         self.fs, self.base = resolve_filesystem(self.root)
+        self._local = isinstance(self.fs, pafs.LocalFileSystem)
+        self._swept: set[str] = set()  # datasets whose every partition was swept of orphans
 
     def __repr__(self) -> str:
         return f"Storage({self.root!r})"
@@ -229,7 +252,77 @@ class Storage:
                 f"got {sorted(partition)}"
             )
         parts = [f"{p}={check_partition_value(p, partition[p])}" for p in schema.partitioning]
-        return "/".join([self.dataset_path(name), *parts])
+        path = "/".join([self.dataset_path(name), *parts])
+        if self._local:  # belt and braces: the directory must lie inside the dataset
+            inside = os.path.realpath(self.dataset_path(name))
+            if os.path.commonpath([inside, os.path.realpath(path)]) != inside:
+                raise ValueError(f"partition {partition} points outside {inside}")
+        return path
+
+    # ---- locks and orphans
+
+    @contextmanager
+    def lock(self, name: str) -> Iterator[None]:
+        """Exclusive lock of one dataset's commits (local roots; a no-op on URL roots)."""
+        if not self._local:
+            yield
+            return
+        directory = f"{self.base.rstrip('/')}/datasets/{LOCKS_DIR}"
+        os.makedirs(directory, exist_ok=True)
+        fd = os.open(f"{directory}/{name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)  # releases the lock
+
+    def _hold(self, tmp: str) -> int | None:
+        """Create the temporary file `tmp` and lock it for as long as this writer lives."""
+        if not self._local:
+            return None
+        fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return fd
+
+    def _sweep(self, directory: str) -> int:
+        """Delete the orphaned temporary files of one directory (their writer is gone)."""
+        try:
+            infos = self.fs.get_file_info(pafs.FileSelector(directory, allow_not_found=True))
+        except OSError:
+            return 0
+        removed = 0
+        for info in infos:
+            if not (
+                info.type == pafs.FileType.File
+                and info.base_name.startswith(".")
+                and info.base_name.endswith(_TMP_SUFFIX)
+            ):
+                continue
+            if self._local:
+                try:
+                    fd = os.open(info.path, os.O_RDWR)
+                except OSError:
+                    continue  # gone already
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:
+                    continue  # a live writer holds it
+                else:
+                    os.unlink(info.path)
+                    removed += 1
+                finally:
+                    os.close(fd)
+            elif info.mtime is not None and time.time() - info.mtime.timestamp() > _STALE_TMP_S:
+                self._delete_quietly(info.path)
+                removed += 1
+        return removed
+
+    def sweep(self, name: str) -> int:
+        """Delete the orphaned temporary files of every partition of a dataset."""
+        with self.lock(name):
+            removed = sum(self._sweep(d) for d in self._partition_dirs(name))
+        self._swept.add(name)
+        return removed
 
     # ---- writing
 
@@ -240,26 +333,34 @@ class Storage:
         An exception inside the block (or a part with no rows) leaves the dataset as it was; an
         empty successful part deletes the key (nothing left to say about that source).
         """
-        if not _KEY.match(key):
+        if not _KEY.fullmatch(key):
             raise ValueError(f"bad part key {key!r} (want 16-64 lowercase hex digits)")
         schema = load_schema(name)
         directory = self.partition_path(name, partition)
         final = f"{directory}/{key}.parquet"
-        tmp = f"{directory}/.{key}.{uuid.uuid4().hex[:8]}.tmp"
-        self.fs.create_dir(directory, recursive=True)
+        tmp = f"{directory}/.{key}.{uuid.uuid4().hex[:8]}{_TMP_SUFFIX}"
+        if name not in self._swept:
+            self.sweep(name)
+        with self.lock(name):
+            self.fs.create_dir(directory, recursive=True)
+            self._sweep(directory)
+            held = self._hold(tmp)
         part = PartWriter(schema, self.fs, tmp)
         try:
             yield part
             part.close()
-            if part.rows:
-                self.fs.move(tmp, final)
-                self._drop_key(name, key, keep=final)
-            else:
-                self._delete_quietly(tmp)
-                self._drop_key(name, key, keep=None)
+            with self.lock(name):
+                if part.rows:
+                    self.fs.move(tmp, final)
+                    self._drop_key(name, key, keep=final)
+                else:
+                    self._delete_quietly(tmp)
+                    self._drop_key(name, key, keep=None)
         finally:
             part.abort()
             self._delete_quietly(tmp)
+            if held is not None:
+                os.close(held)
 
     def replace(self, name: str, key: str, rows: list[dict[str, Any]], **partition: Any) -> int:
         """Replace the part `key` with `rows` (none: delete it); returns the rows written."""
@@ -269,7 +370,8 @@ class Storage:
         return len(rows)
 
     def delete_key(self, name: str, key: str) -> int:
-        return self._drop_key(name, key, keep=None)
+        with self.lock(name):
+            return self._drop_key(name, key, keep=None)
 
     def _delete_quietly(self, path: str) -> None:
         try:
@@ -345,8 +447,52 @@ class Storage:
         )
 
     def read(self, name: str, columns: list[str] | None = None, filter: Any = None) -> pa.Table:  # noqa: A002 - pyarrow's own name
-        """The whole dataset (partition columns included), optionally a column subset/filter."""
-        return self.dataset(name).to_table(columns=columns, filter=filter)
+        """The whole dataset (partition columns included), optionally a column subset/filter.
+
+        Raises DatasetError naming the file when a part is damaged or does not hold the
+        dataset's schema (a part lacking a required column would otherwise read as nulls).
+        """
+        try:
+            table = self.dataset(name).to_table(columns=columns, filter=filter)
+        except (pa.ArrowException, OSError) as exc:
+            raise self._diagnose(name, exc) from exc
+        required = {n for n, _, nullable in load_schema(name).columns if not nullable}
+        if any(table.column(c).null_count for c in table.column_names if c in required):
+            raise self._diagnose(name, None)
+        return table
+
+    def check_part(self, name: str, path: str) -> None:
+        """Read one part whole and check it against the schema; DatasetError when it fails."""
+        expected = load_schema(name).file_schema
+        try:
+            with self.fs.open_input_file(path) as fh:
+                table = pq.read_table(fh)
+        except (pa.ArrowException, OSError) as exc:
+            raise DatasetError(
+                f"dataset {name}: {path} is damaged (not a readable Parquet file: {exc}); "
+                "delete it and re-run the step that wrote it"
+            ) from exc
+        problem = None
+        for f in expected:
+            if f.name not in table.column_names:
+                problem = f"it has no column {f.name}"
+            elif not table.schema.field(f.name).type.equals(f.type):
+                problem = f"its column {f.name} is {table.schema.field(f.name).type}, not {f.type}"
+            elif not f.nullable and table.column(f.name).null_count:
+                problem = f"its column {f.name} has nulls"
+            if problem:
+                raise DatasetError(
+                    f"dataset {name}: {path} does not hold the dataset's schema ({problem}); "
+                    "delete it and re-run the step that wrote it"
+                )
+
+    def _diagnose(self, name: str, exc: Exception | None) -> DatasetError:
+        for path in self._part_files(name):
+            try:
+                self.check_part(name, path)
+            except DatasetError as found:
+                return found
+        return DatasetError(f"dataset {name} under {self.dataset_path(name)}: unreadable: {exc}")
 
 
 class PartWriter:
