@@ -41,7 +41,8 @@ def save(
     manifest: dict[str, Any],
 ) -> Path:
     """Write an artefact with `write(directory)` and its manifest; point LATEST at it."""
-    root = models_root(storage_base) / name
+    root = models_root(storage_base) / _safe_part("name", name)
+    _safe_part("version", version)
     root.mkdir(parents=True, exist_ok=True)
     final = root / version
     tmp = Path(tempfile.mkdtemp(prefix=f".{version}.", dir=root))
@@ -62,15 +63,22 @@ def save(
     return final
 
 
+def _safe_part(what: str, value: str) -> str:
+    """A model name or version as one directory name (nothing that leads outside models/)."""
+    if not value or "/" in value or "\\" in value or value.startswith(".") or "\0" in value:
+        raise ValueError(f"bad model {what} {value!r}")
+    return value
+
+
 def resolve(storage_base: str, name: str, version: str | None = None) -> Path | None:
     """The directory of `name`'s `version` (default: the latest), or None when there is none."""
-    root = models_root(storage_base) / name
+    root = models_root(storage_base) / _safe_part("name", name)
     if version is None:
         try:
             version = (root / LATEST).read_text().strip()
         except OSError:
             return None
-    path = root / version
+    path = root / _safe_part("version", version)
     return path if (path / "manifest.json").is_file() else None
 
 

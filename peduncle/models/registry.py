@@ -151,17 +151,59 @@ def load_config(path: Path) -> PipelineConfig:
     return PipelineConfig.from_dict(json.loads((path / CONFIG_FILE).read_text()))
 
 
+class ModelLoadError(ValueError):
+    """A stored artefact cannot be loaded (missing files, another format, damaged); the
+    message names the artefact's directory."""
+
+
 def load(storage_base: str, ref: str) -> LoadedMiniInception | LoadedSvm:
-    """Load a stored detector by 'name' or 'name@version'."""
+    """Load a stored detector by 'name' or 'name@version'.
+
+    LookupError when there is no such model; ModelLoadError (a ValueError) when its files are
+    missing, damaged or from an incompatible version. Nothing is unpickled: torch weights load
+    with ``weights_only=True`` and SVM arrays with ``allow_pickle=False``.
+    """
     path = resolve_ref(storage_base, ref)
     manifest = artefacts.read_manifest(path)
-    cfg = load_config(path)
-    if kind_of(manifest["name"]) == MINIINCEPTION:
+    try:
+        name = manifest["name"]
+        kind = kind_of(name)
+        cfg = load_config(path)
+    except (KeyError, TypeError, ValueError, OSError) as exc:
+        raise ModelLoadError(
+            f"model artefact {path}: unusable manifest or config ({type(exc).__name__}: {exc})"
+        ) from exc
+    if kind == MINIINCEPTION:
         model = MiniInception()
-        state = torch.load(path / WEIGHTS_FILE, map_location="cpu", weights_only=True)
-        model.load_state_dict(state)
+        try:
+            state = torch.load(path / WEIGHTS_FILE, map_location="cpu", weights_only=True)
+            model.load_state_dict(state)
+        except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
+            raise ModelLoadError(
+                f"model artefact {path}: {WEIGHTS_FILE} does not load as MiniInception "
+                f"weights (missing, damaged, or from an incompatible version): "
+                f"{type(exc).__name__}: {str(exc)[:300]}"
+            ) from exc
         model = model.to(memory_format=torch.channels_last).eval()
         return LoadedMiniInception(model, cfg.miniinception, manifest, path)
-    return LoadedSvm(
-        SvmModel.load(path), cfg.features, manifest, path, cfg.svm.score_batch, cfg.svm.threads
-    )
+    try:
+        svm = SvmModel.load(path)
+        n = len(svm.support_vectors)
+        ok = (
+            svm.support_vectors.ndim == 2
+            and svm.dual_coef.reshape(-1).shape == (n,)
+            and svm.mean.shape == svm.scale.shape == (svm.support_vectors.shape[1],)
+            and np.isfinite(svm.gamma)
+        )
+        if not ok:
+            raise ValueError(
+                f"array shapes do not fit together: support_vectors "
+                f"{svm.support_vectors.shape}, dual_coef {svm.dual_coef.shape}, mean "
+                f"{svm.mean.shape}, scale {svm.scale.shape}"
+            )
+    except Exception as exc:  # noqa: BLE001 - numpy/zipfile raise many types for a bad file
+        raise ModelLoadError(
+            f"model artefact {path}: the SVM arrays do not load (missing, damaged, or from an "
+            f"incompatible version): {type(exc).__name__}: {str(exc)[:300]}"
+        ) from exc
+    return LoadedSvm(svm, cfg.features, manifest, path, cfg.svm.score_batch, cfg.svm.threads)
