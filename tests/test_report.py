@@ -1,0 +1,362 @@
+"""Reports on a tiny synthetic storage: rows written straight into the datasets the report reads
+(metrics, pose_errors, detections, rois, points), two trips, three models (two of them
+training-set size variants), two cultivars."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from peduncle.config import PipelineConfig
+from peduncle.report import HEADLINE_COLUMNS, ReportError, write_reports
+from peduncle.storage import Storage, load_schema
+
+TRIP, PREVIOUS = "2026-03-02", "2026-02-01"
+MODELS = {  # name: (kind, train frames, filtered F1, cut success)
+    "miniinception-all-41f": ("miniinception", 41, 0.62, 0.5),
+    "miniinception-all-74f": ("miniinception", 74, 0.71, 0.75),
+    "pfh-svm-all": ("pfh-svm", 24, 0.40, 0.25),
+}
+CULTIVARS = ("ducati", "mercuno")
+TARGETS = 4  # target RoIs per cultivar
+HOSTILE = "<script>alert(1)</script>"  # recording names are free text: must come out escaped
+SECTIONS = ["summary", "figures", "pr", "size", "examples", "filter", "poses", "versions"]
+CFG = PipelineConfig.load(None, ["evaluation.examples=2"])
+
+
+def _key(*parts: object) -> str:
+    return hashlib.sha256("/".join(map(str, parts)).encode()).hexdigest()[:32]
+
+
+def _zero(t: pa.DataType):
+    if pa.types.is_string(t):
+        return "x"
+    if pa.types.is_binary(t):
+        return b""
+    if pa.types.is_boolean(t):
+        return False
+    if pa.types.is_integer(t):
+        return 0
+    if pa.types.is_floating(t):
+        return 0.0
+    if pa.types.is_list(t):
+        return []
+    return {f.name: _zero(f.type) for f in t}  # struct
+
+
+def _row(dataset: str, **values) -> dict:
+    """A schema-valid row: nulls where allowed, zeros elsewhere, then `values`."""
+    row = {n: (None if null else _zero(t)) for n, t, null in load_schema(dataset).columns}
+    unknown = set(values) - set(row)
+    assert not unknown, unknown
+    return {**row, **values}
+
+
+def _png(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img)
+    assert ok
+    return buf.tobytes()
+
+
+def _curve(best: float, n: int = 5) -> dict:
+    recall = np.linspace(1.0, 0.0, n)
+    precision = np.linspace(0.2, 1.0, n)
+    f1 = 2 * precision * recall / np.maximum(precision + recall, 1e-9)
+    f1 = f1 * best / f1.max()
+    return {"precision": precision.tolist(), "recall": recall.tolist(), "f1": f1.tolist()}
+
+
+def _metrics_row(model: str, cultivar: str, scale: float = 1.0) -> dict:
+    kind, frames, f1, cut = MODELS[model]
+    f1, cut = f1 * scale, cut * scale
+    row = _row(
+        "metrics",
+        cultivar=cultivar,
+        split="test",
+        model_kind=kind,
+        model_version=f"v{_key(model)[:12]}",
+        train_frames=frames,
+        frames=TARGETS,
+        fruit_seen=TARGETS + 2,
+        targets=TARGETS,
+        peduncles_found=TARGETS - 1,
+        point_rois=TARGETS + 2,
+        operating_threshold=0.5,
+        grid=np.linspace(0, 1, 5).tolist(),
+        raw_best_f1=f1 / 2,
+        filtered_best_f1=f1,
+        raw_ap=f1 / 2,
+        filtered_ap=f1,
+        truth_targets=TARGETS,
+        points_per_s=12345.0,
+        detect_hashes=[_key("detect", model)[:16]],
+        pose_cut_success_rate=cut,
+        heuristic_cut_success_rate=0.25,
+    )
+    for stage, best in (("raw", f1 / 2), ("filtered", f1)):
+        row.update({f"{stage}_{k}": v for k, v in _curve(best).items()})
+    for who, base in (("pose", 5.0), ("heuristic", 20.0)):
+        for q in ("centreline_error_mm", "cut_point_error_mm", "axis_error_deg"):
+            row[f"{who}_{q}_median"], row[f"{who}_{q}_p90"] = base, 2 * base
+    return row
+
+
+def _write_metrics(storage: Storage, trip: str, models: list[str], scale: float) -> None:
+    for model in models:
+        rows = [_metrics_row(model, c, scale) for c in ("all", *CULTIVARS)]
+        storage.replace("metrics", _key("m", trip, model), rows, trip=trip, model=model)
+
+
+def _write_trip(storage: Storage) -> None:
+    h, w, x0, y0 = 30, 24, 300, 200
+    fx = fy = 615.0
+    cx, cy = 320.0, 240.0
+    for ci, cultivar in enumerate(CULTIVARS):
+        recording = f"{cultivar}{HOSTILE if ci == 0 else ''}_r0"
+        rois, points, dets = [], [], {m: [] for m in MODELS}
+        for t in range(TARGETS):
+            stamp = 1_772_440_000_000_000_000 + t * 100_000_000
+            rng = np.random.default_rng(t)
+            colour = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+            labels = np.full((h, w), 2, np.uint8)
+            labels[2:12, 10:14] = 1
+            key = {"recording": recording, "stamp_ns": stamp}
+            rois.append(
+                _row(
+                    "rois",
+                    **key,
+                    is_target=True,
+                    roi_box={"x0": x0, "y0": y0, "x1": x0 + w, "y1": y0 + h},
+                    width=640,
+                    height=480,
+                    fx=fx,
+                    fy=fy,
+                    cx=cx,
+                    cy=cy,
+                    colour_crop=_png(colour),
+                    labels_crop=_png(labels),
+                    pepper_crop=_png(np.zeros((h, w), np.uint8)),
+                    up=[0.0, -1.0, 0.0],
+                    split="test",
+                )
+            )
+            rr, cc = np.mgrid[2:12, 10:14]
+            n = rr.size
+            points.append(
+                _row(
+                    "points",
+                    **key,
+                    n_points=n,
+                    xyz=[0.0] * (3 * n),
+                    pixel_row=(rr.ravel() + y0).tolist(),
+                    pixel_col=(cc.ravel() + x0).tolist(),
+                    rgb=[0] * (3 * n),
+                    hsv=[0] * (3 * n),
+                    is_pepper=[False] * n,
+                    split="test",
+                )
+            )
+            # a pose 0.3 m ahead, inside the crop; every other target gets none
+            z = 0.3
+            pos = [(x0 + 12 - cx) * z / fx, (y0 + 8 - cy) * z / fy, z]
+            for model, (kind, *_rest) in MODELS.items():
+                found = t % 2 == 0
+                dets[model].append(
+                    _row(
+                        "detections",
+                        **key,
+                        is_target=True,
+                        split="test",
+                        model_kind=kind,
+                        model_version=f"v{_key(model)[:12]}",
+                        config='{"filter": {"threshold": 0.5}}',
+                        detect_hash=_key("detect", model)[:16],
+                        threshold=0.5,
+                        n_points=n,
+                        point_stage=[5 if found else 3] * n,
+                        survivors={
+                            "threshold": n,
+                            "depth": n,
+                            "not_pepper": n,
+                            "in_box": n if found else 0,
+                            "cluster": n if found else 0,
+                        },
+                        cluster_size=n if found else 0,
+                        pose_position=pos if found else None,
+                        pose_axis=[0.0, -1.0, 0.0] if found else None,
+                        heuristic_position=[pos[0] + 0.005, pos[1] + 0.01, z],
+                        heuristic_axis=[0.0, -1.0, 0.0],
+                        grid=[0.0, 1.0],
+                        raw_tp=[n, 0],
+                        raw_fp=[0, 0],
+                        raw_fn=[0, n],
+                        score_seconds=0.01,
+                    )
+                )
+        storage.replace("rois", _key("r", cultivar), rois, cultivar=cultivar, trip=TRIP)
+        storage.replace("points", _key("p", cultivar), points, cultivar=cultivar, trip=TRIP)
+        for model, rows in dets.items():
+            part = {"cultivar": cultivar, "trip": TRIP, "model": model}
+            storage.replace("detections", _key("d", cultivar, model), rows, **part)
+    for model in MODELS:
+        errors = [
+            {
+                "cultivar": d["cultivar"],
+                "recording": d["recording"],
+                "stamp_ns": d["stamp_ns"],
+                "pepper_index": 0,
+                "split": "test",
+                "has_pose": d["pose_position"] is not None,
+                "centreline_error_mm": 3.0 if d["pose_position"] else None,
+                "cut_point_error_mm": 6.0 if d["pose_position"] else None,
+                "axis_error_deg": 4.0 if d["pose_position"] else None,
+                "cut_success": d["pose_position"] is not None,
+                "heuristic_centreline_error_mm": 20.0,
+                "heuristic_cut_point_error_mm": 30.0,
+                "heuristic_axis_error_deg": 10.0,
+                "heuristic_cut_success": False,
+            }
+            for d in storage.read("detections").to_pylist()
+            if d["model"] == model
+        ]
+        storage.replace("pose_errors", _key("e", model), errors, trip=TRIP, model=model)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> Storage:
+    storage = Storage(tmp_path_factory.mktemp("report-storage"))
+    _write_trip(storage)
+    _write_metrics(storage, TRIP, list(MODELS), 1.0)
+    # an earlier trip with results for two of the models only, and no size variant
+    _write_metrics(storage, PREVIOUS, ["pfh-svm-all"], 0.8)
+    return storage
+
+
+@pytest.fixture(scope="module")
+def reports(store):
+    return write_reports(store, CFG, TRIP)
+
+
+def test_files_and_sections(store, reports):
+    out = Path(store.base) / "reports" / TRIP
+    assert [Path(p).name for p in reports.html] == ["ducati.html", "mercuno.html", "all.html"]
+    assert sorted(os.listdir(out)) == sorted(
+        ["ducati.html", "mercuno.html", "all.html", "summary.json", "headline.csv"]
+    )  # no temporary files left behind
+    for path in reports.html:
+        html = Path(path).read_text()
+        where = [html.index(f'<section id="{s}">') for s in SECTIONS]
+        assert where == sorted(where), "sections out of order"
+        assert "data:image/png;base64," in html
+        for external in ("http://", "https://", "<link", "<script"):
+            assert external not in html  # self-contained; and the hostile name is escaped
+        assert html.count('<div class="example">') == CFG.evaluation.examples
+        assert "miniinception-all-74f" in html and "0.631" in html  # ours beside the study's
+    ducati = Path(reports.html[0]).read_text()
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in ducati
+    assert "Since the previous trip (2026-02-01)" in ducati
+    assert "0.32 → 0.40" in ducati  # pfh-svm-all's filtered F1, previous trip to this one
+    assert "succeeds" in ducati and "fails" in ducati  # examples mix successes and failures
+    assert "straight above the top of the pepper" in ducati
+    size = ducati[ducati.index('id="size"') : ducati.index('id="examples"')]
+    assert "<td>41</td>" in size and "<td>74</td>" in size and "<img" in size
+
+
+def test_summary_json(store, reports):
+    summary = json.loads(Path(reports.summary_json).read_text())
+    assert summary["trip"] == TRIP and summary["previous_trip"] == PREVIOUS
+    assert set(summary["cultivars"]) == {"ducati", "mercuno", "all"}
+    duc = summary["cultivars"]["ducati"]
+    assert duc["best_model"] == "miniinception-all-74f"
+    m = duc["models"]["miniinception-all-74f"]
+    assert m["filtered_best_f1"] == pytest.approx(0.71)
+    assert m["raw_best_f1"] == pytest.approx(0.355)
+    assert m["pose_cut_success_rate"] == pytest.approx(0.75)
+    assert m["heuristic_cut_success_rate"] == pytest.approx(0.25)
+    assert m["points_per_s"] == pytest.approx(12345.0) and m["train_frames"] == 74
+    assert duc["since_previous"]["pfh-svm-all"]["filtered_best_f1"] == pytest.approx(0.32)
+
+
+def test_headline_csv(reports):
+    with open(reports.csv, newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == HEADLINE_COLUMNS
+    body = [dict(zip(rows[0], r, strict=True)) for r in rows[1:]]
+    assert sorted((r["cultivar"], r["model"]) for r in body) == sorted(
+        (c, m) for c in ("all", *CULTIVARS) for m in MODELS
+    )
+    assert {r["trip"] for r in body} == {TRIP}
+
+
+def test_rerun_is_byte_identical(store, reports):
+    paths = [*reports.html, reports.summary_json, reports.csv]
+    before = [Path(p).read_bytes() for p in paths]
+    again = write_reports(store, CFG, TRIP)
+    assert again == reports
+    assert [Path(p).read_bytes() for p in paths] == before
+
+
+def test_first_trip_without_size_variants(store):
+    paths = write_reports(store, CFG, PREVIOUS)
+    html = Path(paths.html[-1]).read_text()
+    assert "This is the first trip with results" in html
+    assert "No training-set size variants" in html
+    assert "No example frames" in html  # no detections were kept for that trip
+
+
+def test_errors_are_clear(store, tmp_path):
+    with pytest.raises(ReportError, match="2030-01-01.*trips with metrics: 2026-02-01, 2026-03-02"):
+        write_reports(store, CFG, "2030-01-01")
+    with pytest.raises(ReportError, match="metrics.*missing"):
+        write_reports(Storage(tmp_path / "empty"), CFG, TRIP)
+    with pytest.raises(ReportError, match="bad trip"):
+        write_reports(store, CFG, "../etc")
+    part = tmp_path / "copy"
+    shutil.copytree(store.base, part)
+    shutil.rmtree(part / "datasets" / "rois")
+    with pytest.raises(ReportError, match="'rois' is missing"):
+        write_reports(Storage(part), CFG, TRIP)
+
+
+def _chromium() -> str | None:
+    for name in ("/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser")):
+        if name and os.access(name, os.X_OK):
+            return name
+    return None
+
+
+@pytest.mark.skipif(
+    _chromium() is None, reason="no chromium on this machine: browser check skipped"
+)
+def test_renders_in_a_browser(reports, tmp_path):
+    shot = tmp_path / "report.png"
+    subprocess.run(
+        [
+            _chromium(),
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            f"--user-data-dir={tmp_path / 'profile'}",
+            f"--screenshot={shot}",
+            "--window-size=1280,3000",
+            Path(reports.html[0]).as_uri(),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
+    assert shot.stat().st_size > 50_000
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[:2] == (3000, 1280)
+    assert float(img.std()) > 10.0  # not blank: text, tables and plots drawn
