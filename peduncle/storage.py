@@ -440,7 +440,11 @@ class Storage:
         return ds.dataset(
             files,
             schema=full,
-            format="parquet",
+            format=ds.ParquetFileFormat(
+                default_fragment_scan_options=ds.ParquetFragmentScanOptions(
+                    page_checksum_verification=True
+                )
+            ),
             filesystem=self.fs,
             partitioning=part,
             partition_base_dir=self.dataset_path(name),
@@ -453,7 +457,15 @@ class Storage:
         dataset's schema (a part lacking a required column would otherwise read as nulls).
         """
         try:
-            table = self.dataset(name).to_table(columns=columns, filter=filter)
+            dataset = self.dataset(name)
+            expected = {f.name: f.type for f in load_schema(name).file_schema}
+            for fragment in dataset.get_fragments():  # footers only: a foreign part is refused
+                found = {f.name: f.type for f in fragment.physical_schema}
+                if found.keys() != expected.keys() or any(
+                    not t.equals(expected[n]) for n, t in found.items()
+                ):
+                    self.check_part(name, fragment.path)
+            table = dataset.to_table(columns=columns, filter=filter)
         except (pa.ArrowException, OSError) as exc:
             raise self._diagnose(name, exc) from exc
         required = {n for n, _, nullable in load_schema(name).columns if not nullable}
@@ -466,7 +478,7 @@ class Storage:
         expected = load_schema(name).file_schema
         try:
             with self.fs.open_input_file(path) as fh:
-                table = pq.read_table(fh)
+                table = pq.ParquetFile(fh, page_checksum_verification=True).read()
         except (pa.ArrowException, OSError) as exc:
             raise DatasetError(
                 f"dataset {name}: {path} is damaged (not a readable Parquet file: {exc}); "
@@ -514,7 +526,14 @@ class PartWriter:
             }
             self._stream = self.fs.open_output_stream(self.path)
             self._writer = pq.ParquetWriter(
-                self._stream, fschema, compression=compression, write_statistics=True
+                self._stream,
+                fschema,
+                compression=compression,
+                write_statistics=True,
+                write_page_checksum=True,  # a flipped byte in a page is found on read
+                # no dictionary pages for the image blobs (every value is unique, and a
+                # dictionary page's checksum is not verified on read)
+                use_dictionary=[f.name for f in fschema if not pa.types.is_binary(f.type)],
             )
         return self._writer
 
