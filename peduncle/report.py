@@ -188,6 +188,15 @@ def _write_atomic(storage: Storage, path: str, data: bytes) -> None:
     storage.fs.move(tmp, path)
 
 
+def _drop_stale(storage: Storage, directory: str, keep: list[str]) -> None:
+    """Delete pages of cultivars no longer in the trip's metrics, so the folder holds exactly
+    what this run wrote (a rerun after re-evaluation then matches a fresh run)."""
+    sel = pafs.FileSelector(directory, allow_not_found=True)
+    for info in storage.fs.get_file_info(sel):
+        if info.base_name.endswith(".html") and info.path not in keep:
+            storage.fs.delete_file(info.path)
+
+
 def _require(storage: Storage, name: str, trip: str) -> None:
     if not storage.keys(name):
         raise ReportError(
@@ -877,4 +886,5 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     _write_atomic(storage, summary_path, data.encode())
     csv_path = f"{directory}/headline.csv"
     _write_atomic(storage, csv_path, _csv_bytes(csv_rows))
+    _drop_stale(storage, directory, html_paths)
     return ReportPaths(html=html_paths, summary_json=summary_path, csv=csv_path)

@@ -301,9 +301,12 @@ def test_headline_csv(reports):
 def test_rerun_is_byte_identical(store, reports):
     paths = [*reports.html, reports.summary_json, reports.csv]
     before = [Path(p).read_bytes() for p in paths]
+    stale = Path(reports.summary_json).parent / "gone-cultivar.html"
+    stale.write_text("a page from an earlier evaluation")
     again = write_reports(store, CFG, TRIP)
     assert again == reports
     assert [Path(p).read_bytes() for p in paths] == before
+    assert not stale.exists()
 
 
 def test_first_trip_without_size_variants(store):
