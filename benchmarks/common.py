@@ -1,25 +1,50 @@
-"""Shared benchmark plumbing: timing with warm-up and repeats, machine facts, JSON output."""
+"""Shared benchmark plumbing: records, timing with warm-up and repeats, machine facts, the JSON
+file and the printed table, and the data the suites share (a simulated, ingested trip; small
+trained models).
+
+Every record is one figure with the baseline measured beside it in the same run (or none), the
+ratio figure / baseline, the spread of the repeats and how many there were (the figure is their
+median). Published figures, which are not measured here, go in ``notes["published"]``, never in
+``baseline``.
+"""
 
 from __future__ import annotations
 
+import atexit
+import functools
 import json
 import os
 import platform
+import shutil
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+SCHEMA = 2  # of benchmarks/results/latest.json
+RECORD_KEYS = (
+    "name",
+    "figure",
+    "unit",
+    "baseline",
+    "baseline_name",
+    "ratio",
+    "spread",
+    "runs",
+    "notes",
+)
+
 
 @dataclass
 class Record:
-    name: str
-    figure: float
+    name: str  # <suite>.<what>
+    figure: float  # the median of `runs` repeats
     unit: str
-    baseline: float | None = None
+    baseline: float | None = None  # measured beside the figure, in the same run
     baseline_name: str | None = None
-    spread: float | None = None  # (max - min) / median of the repeats, as a fraction
+    spread: float | None = None  # (max - min) / median of the figure's repeats, as a fraction
     runs: int = 1
     notes: dict = field(default_factory=dict)
 
@@ -28,11 +53,18 @@ class Record:
         return self.figure / self.baseline if self.baseline else None
 
     def to_dict(self) -> dict:
-        return {**asdict(self), "ratio": self.ratio}
+        d = asdict(self)
+        return {k: (self.ratio if k == "ratio" else d[k]) for k in RECORD_KEYS}
 
 
 def timed(fn: Callable[[], object], repeats: int = 3, warmup: int = 1) -> tuple[float, float]:
     """Median seconds of `repeats` calls after `warmup` calls, and the relative spread."""
+    times = repeat_times(fn, repeats, warmup)
+    return median_spread(times)
+
+
+def repeat_times(fn: Callable[[], object], repeats: int = 3, warmup: int = 1) -> list[float]:
+    """Seconds of each of `repeats` calls, after `warmup` untimed calls."""
     for _ in range(warmup):
         fn()
     times = []
@@ -40,6 +72,10 @@ def timed(fn: Callable[[], object], repeats: int = 3, warmup: int = 1) -> tuple[
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
+    return times
+
+
+def median_spread(times: list[float]) -> tuple[float, float]:
     med = statistics.median(times)
     return med, (max(times) - min(times)) / med if med else 0.0
 
@@ -53,30 +89,90 @@ def machine_facts() -> dict:
                 break
     except OSError:
         pass
-    facts = {"cores": os.cpu_count(), "cpu": cpu, "python": platform.python_version()}
-    for mod in ("numpy", "torch", "open3d", "sklearn", "pyarrow", "mcap"):
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        usable = os.cpu_count()
+    facts = {
+        "cores": os.cpu_count(),
+        "usable_cores": usable,
+        "cpu": cpu,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+    }
+    try:
+        facts["load_average"] = list(os.getloadavg())  # how busy the machine was
+    except OSError:
+        pass
+    for mod in ("numpy", "torch", "open3d", "sklearn", "scipy", "pyarrow", "mcap"):
         try:
             facts[mod] = __import__(mod).__version__
         except Exception:  # noqa: BLE001 - a missing module is just not reported
             facts[mod] = None
+    try:
+        import torch
+
+        facts["torch_threads"] = torch.get_num_threads()
+        facts["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    except Exception:  # noqa: BLE001
+        pass
     return facts
 
 
-def write_results(records: list[Record], path: Path) -> None:
+def payload(
+    records: list[Record],
+    *,
+    quick: bool,
+    suites: list[str],
+    seconds: dict[str, float],
+    failed: dict[str, str] | None = None,
+) -> dict:
+    return {
+        "schema": SCHEMA,
+        "quick": quick,
+        "suites": suites,
+        "suite_seconds": seconds,
+        "failed": failed or {},
+        "machine": machine_facts(),
+        "records": [r.to_dict() for r in records],
+    }
+
+
+def write_results(data: dict, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"machine": machine_facts(), "records": [r.to_dict() for r in records]}
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=float))
     tmp.replace(path)
 
 
-def print_table(records: list[Record]) -> None:
-    print(f"{'benchmark':34} {'figure':>18} {'baseline (same run)':>34} {'ratio':>8}")
+def _g(x: float) -> str:
+    return f"{x:.3g}" if abs(x) < 1e6 else f"{x:.3e}"
+
+
+def format_table(records: list[Record]) -> str:
+    head = f"{'benchmark':40} {'figure':>20} {'spread':>7} {'runs':>4}  {'baseline (same run)':<40}"
+    lines = [head + f" {'ratio':>9}", "-" * (len(head) + 10)]
     for r in records:
-        base = f"{r.baseline_name}: {r.baseline:.3g}" if r.baseline is not None else "-"
-        ratio = f"{r.ratio:.2f}x" if r.ratio is not None else "-"
-        spread = f" ±{100 * r.spread:.0f}%" if r.spread is not None else ""
-        print(f"{r.name:34} {r.figure:>10.3g} {r.unit:<7}{spread:>5} {base:>34} {ratio:>8}")
+        fig = f"{_g(r.figure)} {r.unit}"
+        spread = f"±{100 * r.spread:.0f}%" if r.spread is not None else "-"
+        base = f"{r.baseline_name}: {_g(r.baseline)}" if r.baseline is not None else "-"
+        ratio = f"{r.ratio:.3g}x" if r.ratio is not None else "-"
+        lines.append(f"{r.name:40} {fig:>20} {spread:>7} {r.runs:>4}  {base:<40} {ratio:>9}")
+    return "\n".join(lines)
+
+
+def print_table(records: list[Record]) -> None:
+    print(format_table(records))
+
+
+# ------------------------------------------------------------------------- shared data
+
+
+def scratch_dir(prefix: str) -> Path:
+    """A temporary directory removed when the process exits."""
+    path = Path(tempfile.mkdtemp(prefix=prefix))
+    atexit.register(shutil.rmtree, path, True)
+    return path
 
 
 def ingested_trip(tmp: str | Path, frames_per_recording: int, seed: int):
@@ -112,3 +208,46 @@ def frame_depths(storage) -> tuple[dict, dict]:
     frames = {f["stamp_ns"]: f for f in storage.read("frames", columns=cols).to_pylist()}
     depth = {ns: decode_png(f["depth"], np.uint16, "depth") / 1000.0 for ns, f in frames.items()}
     return frames, depth
+
+
+# training overrides that keep the benchmark models small (speed does not depend on quality)
+SMALL_TRAINING = (
+    "miniinception.epochs=1",
+    "svm.c_grid=[10.0]",
+    "svm.gamma_grid=[0.1]",
+    "svm.cv_sample_per_class=300",
+    "svm.sample_per_class=1500",
+)
+
+
+@dataclass(frozen=True)
+class Trained:
+    """A simulated, ingested and built trip with small PFH-SVM and MiniInception models."""
+
+    trip: Path
+    storage: object  # peduncle.storage.Storage
+    cfg: object  # peduncle.config.PipelineConfig
+    svm: str  # model refs (name@version)
+    cnn: str
+    train_seconds: float
+
+    @property
+    def models_dir(self) -> Path:
+        return Path(self.storage.base) / "models"
+
+
+@functools.cache
+def trained(quick: bool) -> Trained:
+    """Made once per process (fixed seed) and shared by the detect, models and end-to-end
+    suites; training is never inside a timing."""
+    from peduncle import build as B
+    from peduncle import train as T
+    from peduncle.config import PipelineConfig
+
+    cfg = PipelineConfig.load(None, list(SMALL_TRAINING))
+    trip, storage = ingested_trip(scratch_dir("bench-trained-"), 2 if quick else 5, seed=4321)
+    B.build(storage, cfg, fruit_labels=trip / "ground_truth")
+    t0 = time.perf_counter()
+    svm = T.train("pfh-svm", storage, cfg).ref
+    cnn = T.train("miniinception", storage, cfg).ref
+    return Trained(trip, storage, cfg, svm, cnn, time.perf_counter() - t0)
