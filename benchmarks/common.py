@@ -146,7 +146,7 @@ def write_results(data: dict, path: Path) -> None:
 
 
 def _g(x: float) -> str:
-    return f"{x:.3g}" if abs(x) < 1e6 else f"{x:.3e}"
+    return f"{x:.3g}"
 
 
 def format_table(records: list[Record]) -> str:
