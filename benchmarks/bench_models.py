@@ -79,6 +79,9 @@ def _difference(ref: list[np.ndarray], other: list[np.ndarray], threshold: float
         "score_tolerance": SCORE_TOLERANCE,
         "within_tolerance": bool(d.max() <= SCORE_TOLERANCE),
         "compared_on": f"{len(ref)} simulated RoI crops, {d.size} pixels, trained model",
+        "caveat": "the benchmark's model is trained 1 epoch on a tiny trip and scores near a "
+        "constant, which understates the difference of a fully trained model (bf16 on the "
+        "demo's miniinception-all: 0.0094, see docs/benchmarks.md)",
     }
 
 
