@@ -555,9 +555,7 @@ def test_unknown_cultivar_accepted_when_configured(frames, fresh, tmp_path):
     )
     assert {row["cultivar"] for row in r["rows"]} == {"habanero"}
     opts = IngestOptions(ingest=IngestConfig(cultivars=()))
-    check_ingest(
-        "control:any-cultivar", path, frames, fresh, expect="clean", n_frames=N, opts=opts
-    )
+    check_ingest("control:any-cultivar", path, frames, fresh, expect="clean", n_frames=N, opts=opts)
 
 
 # --------------------------------------------------------------------------- annotations

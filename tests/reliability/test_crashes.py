@@ -61,7 +61,8 @@ def trip(tmp_path_factory):
     assert cli(["ingest", str(d / "a.mcap"), "--storage", str(prior), "--cultivar", "mercuno"]) == 0
     reference = tmp_path_factory.mktemp("ref") / "storage"
     shutil.copytree(prior, reference)
-    assert cli(["ingest", str(d), "--storage", str(reference)]) == 0  # c.mcap: one bad frame, recorded
+    # c.mcap has one bad frame: recorded in ingest_errors, the run still succeeds
+    assert cli(["ingest", str(d), "--storage", str(reference)]) == 0
     ref = content(reference)
     assert len(ref["frames"]) == 20 + 3 + 3 and ref["ingest_errors"]
     return d, prior, ref
