@@ -2,7 +2,9 @@
 # Both set up the virtual environment first (scripts/setup.sh is idempotent).
 VENV ?= .venv
 PY := $(VENV)/bin/python
-DEMO_OUT ?= storage/inbox/demo
+DEMO_INBOX ?= storage/inbox
+DEMO_RECORDINGS ?= 4
+DEMO_FRAMES ?= 10
 DEMO_STORAGE ?= storage
 
 .PHONY: setup setup-test demo test lint format bench clean
@@ -13,14 +15,15 @@ setup:
 setup-test:
 	bash scripts/setup.sh test
 
+# The main job: a simulated field trip of both cultivars (training data) and a second, held-out
+# trip a week later (new seeds), each run through the field-trip flow (a real Prefect run on the
+# embedded server): ingest, build, train (first trip only: no model yet), detect, evaluate,
+# report. Prints where the reports are.
 demo: setup
-	$(VENV)/bin/peduncle simulate $(DEMO_OUT) --cultivar all --site all --recordings 4 --frames-per-recording 6 --seed 7
-	$(VENV)/bin/peduncle ingest $(DEMO_OUT)/recordings --annotations $(DEMO_OUT)/annotations --storage $(DEMO_STORAGE)
-	$(VENV)/bin/peduncle build --storage $(DEMO_STORAGE) --fruit-labels $(DEMO_OUT)/ground_truth
-	$(VENV)/bin/peduncle train --model pfh-svm --storage $(DEMO_STORAGE)
-	$(VENV)/bin/peduncle train --model miniinception --storage $(DEMO_STORAGE)
-	$(VENV)/bin/peduncle detect --model pfh-svm-all --storage $(DEMO_STORAGE)
-	$(VENV)/bin/peduncle detect --model miniinception-all --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-02 --cultivar all --site all --recordings $(DEMO_RECORDINGS) --frames-per-recording $(DEMO_FRAMES) --seed 7 --date 2026-03-02
+	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-09 --cultivar all --site all --recordings 2 --frames-per-recording 6 --seed 8 --date 2026-03-09
+	$(VENV)/bin/peduncle run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --storage $(DEMO_STORAGE)
 	$(VENV)/bin/peduncle sim-hardness --frames 10 --json $(DEMO_STORAGE)/reports/sim-hardness.json
 
 test: setup-test

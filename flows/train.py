@@ -61,6 +61,7 @@ def train_flow(
     models: list[str] | None = None,
     parallel: bool = False,
     config: dict[str, Any] | None = None,
+    share_cores: bool = True,
 ) -> dict[str, dict[str, Any]]:
     """Train `models` (default both) for `cultivar`; returns each model's result by kind."""
     logger = get_run_logger()
@@ -72,8 +73,10 @@ def train_flow(
     args = (cultivar, train_frames, epochs, seed)
     results: dict[str, dict[str, Any]] = {}
     if parallel:
-        one_each = _threads(cfg, 1).to_dict()
-        futures = {k: train_one.submit(k, storage, one_each, *args) for k in kinds}
+        # in one process the models share the cores (one thread each); on separate workers
+        # (Dask) each keeps the configured threads, so it trains exactly as it would alone
+        each = (_threads(cfg, 1) if share_cores else cfg).to_dict()
+        futures = {k: train_one.submit(k, storage, each, *args) for k in kinds}
         results = {k: f.result() for k, f in futures.items()}
     else:
         for k in kinds:

@@ -477,6 +477,114 @@ def cmd_detect(args: argparse.Namespace) -> int:
     return 0 if not s.errors else 1
 
 
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from .evaluation import EvaluationError, evaluate, ingest_ground_truth
+    from .storage import Storage
+
+    cfg = PipelineConfig.load(args.config, args.set)
+    storage = Storage(args.storage)
+    try:
+        if args.ground_truth:
+            n = ingest_ground_truth(storage, args.ground_truth)
+            console.print(f"ground truth: {n} frames from {args.ground_truth}")
+        rows = evaluate(storage, cfg, trip=args.trip, model=args.model)
+    except EvaluationError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        return 1
+    table = Table(title=f"metrics ({cfg.evaluation.split} split)")
+    for col in (
+        "trip",
+        "model",
+        "cultivar",
+        "F1 raw",
+        "F1 filtered",
+        "AP filtered",
+        "cut",
+        "heuristic cut",
+    ):
+        table.add_column(col)
+
+    def f(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    for r in rows:
+        table.add_row(
+            r["trip"],
+            r["model"],
+            r["cultivar"],
+            f(r["raw_best_f1"] if r["point_rois"] else r["pixel_best_f1"]),
+            f(r["filtered_best_f1"]),
+            f(r["filtered_ap"]),
+            f(r["pose_cut_success_rate"]),
+            f(r["heuristic_cut_success_rate"]),
+        )
+    console.print(table)
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .report import ReportError, write_reports
+    from .storage import Storage
+
+    cfg = PipelineConfig.load(args.config, args.set)
+    try:
+        paths = write_reports(Storage(args.storage), cfg, args.trip)
+    except ReportError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        return 1
+    for p in [*paths.html, paths.summary_json, paths.csv]:
+        console.print(f"wrote {p}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    # the flows live outside the package (they are the Prefect wiring); imported only here
+    from flows.field_trip import field_trip_flow, reprocess_cultivar_flow
+
+    cfg = PipelineConfig.load(args.config, args.set).to_dict()
+    runner = {
+        "task_runner": args.task_runner,
+        "dask_address": args.dask_address,
+        "dask_workers": args.dask_workers,
+    }
+    if args.flow == "field-trip":
+        result = field_trip_flow(
+            inbox=args.inbox,
+            paths=args.paths or None,
+            storage=args.storage,
+            trip=args.trip,
+            split=args.split,
+            train=args.train,
+            models=args.models,
+            train_frames=args.train_frames,
+            seed=args.seed,
+            config=cfg,
+            **runner,
+        )
+    else:
+        result = reprocess_cultivar_flow(
+            cultivar=args.cultivar,
+            storage=args.storage,
+            retrain=args.retrain,
+            models=args.models,
+            seed=args.seed,
+            config=cfg,
+            **runner,
+        )
+    for trip, html in result["reports"].items():
+        console.print(f"[bold]reports for {trip}:[/bold]")
+        for path in html:
+            console.print(f"  {path}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from benchmarks.__main__ import main as bench_main
+
+    argv = (["--quick"] if args.quick else []) + [a for n in args.only for a in ("--only", n)]
+    return bench_main(argv + (["--out", args.out] if args.out else []))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="peduncle", description=__doc__)
     p.add_argument("--config", help="pipeline config (TOML)")
@@ -620,6 +728,63 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
     t.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser(
+        "evaluate", help="PR curves, F1, AP, pose errors and cut success -> metrics dataset"
+    )
+    ev.add_argument("--trip")
+    ev.add_argument("--model", help="a model name (default: every model detected with)")
+    ev.add_argument("--ground-truth", help="a simulated trip's ground_truth/ folder to read first")
+    ev.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
+    ev.set_defaults(func=cmd_evaluate)
+
+    rp = sub.add_parser("report", help="HTML reports, summary.json and CSV for one trip")
+    rp.add_argument("--trip", required=True)
+    rp.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
+    rp.set_defaults(func=cmd_report)
+
+    run = sub.add_parser("run", help="run a Prefect flow: field-trip or reprocess-cultivar")
+    flows = run.add_subparsers(dest="flow", required=True)
+    ft = flows.add_parser(
+        "field-trip",
+        help="new recordings -> ingest -> build -> train (if needed) -> detect -> evaluate -> report",
+    )
+    ft.add_argument(
+        "--inbox", help="a field trip folder (recordings/, annotations/, ground_truth/)"
+    )
+    ft.add_argument("paths", nargs="*", help="recordings (files or folders), besides the inbox")
+    ft.add_argument("--trip", help="trip name (default: from each recording's metadata)")
+    ft.add_argument("--split", help="put the new recordings in this split (test: a held-out trip)")
+    ft.add_argument("--train", action="store_true", help="retrain even if models exist")
+    ft.add_argument(
+        "--train-frames",
+        type=int,
+        nargs="*",
+        help="also train size variants on N frames (e.g. 41 74)",
+    )
+    rc = flows.add_parser(
+        "reprocess-cultivar", help="one cultivar from its frames onward (optionally retrain)"
+    )
+    rc.add_argument("--cultivar", required=True, choices=CULTIVARS)
+    rc.add_argument("--retrain", action="store_true", help="retrain the cultivar's own models")
+    for f in (ft, rc):
+        f.add_argument(
+            "--models", nargs="*", choices=("miniinception", "pfh-svm"), help="default: both"
+        )
+        f.add_argument("--seed", type=int, default=0)
+        f.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
+        f.add_argument("--task-runner", choices=("local", "dask"), default="local")
+        f.add_argument("--dask-address", help="a Dask scheduler (tcp://host:8786)")
+        f.add_argument(
+            "--dask-workers", type=int, default=2, help="local cluster size without an address"
+        )
+    run.set_defaults(func=cmd_run)
+
+    bn = sub.add_parser("bench", help="run the benchmarks, write benchmarks/results/latest.json")
+    bn.add_argument("--quick", action="store_true", help="small sizes (what CI runs)")
+    bn.add_argument("--only", action="append", default=[], metavar="NAME")
+    bn.add_argument("--out", help="results JSON (default benchmarks/results/latest.json)")
+    bn.set_defaults(func=cmd_bench)
     return p
 
 

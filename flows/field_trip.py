@@ -1,0 +1,233 @@
+"""Prefect flows: the whole field trip, and reprocessing one cultivar.
+
+``field-trip``: new recordings (an inbox directory or given paths) -> ingest -> build -> train
+(if asked, or if a model does not exist yet) -> detect -> evaluate -> report. Each step is a
+subflow or a task; the steps are incremental over the datasets (a recording already ingested is
+skipped, a part already built or detected with the same hashes is kept), so a rerun after a crash
+resumes where the last run stopped and a rerun of a finished run changes nothing.
+
+``reprocess-cultivar``: one cultivar from its frames onward (build, optionally retrain that
+cultivar's own models, detect, evaluate and report every trip it appears in).
+
+Thin wiring over ``peduncle.fieldtrip``, ``peduncle.evaluation`` and ``peduncle.report``; tasks
+pass paths, names and small summaries.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from prefect import flow, get_run_logger, task
+
+from flows.build import build_flow
+from flows.detect import detect_flow
+from flows.ingest import ingest_flow
+from flows.runners import dask_cluster, on
+from flows.train import train_flow
+from peduncle import evaluation, fieldtrip, report
+from peduncle.config import PipelineConfig
+from peduncle.export import export_trip
+from peduncle.storage import Storage
+
+
+@task(name="find recordings", retries=2, retry_delay_seconds=5)
+def find_inputs(
+    storage: str | None,
+    inbox: str | None,
+    paths: list[str] | None,
+    annotations: str | None,
+    ground_truth: str | None,
+) -> dict[str, Any]:
+    found = fieldtrip.find_inputs(inbox, paths, annotations, ground_truth)
+    new, done = fieldtrip.pending_recordings(Storage(storage), found.recordings)
+    return {
+        "recordings": list(found.recordings),
+        "new": new,
+        "done": done,
+        "annotations": found.annotations,
+        "ground_truth": found.ground_truth,
+    }
+
+
+@task(name="trips of this run", retries=2, retry_delay_seconds=5)
+def trips_of(storage: str | None, recordings: list[str]) -> list[str]:
+    return fieldtrip.trips_of(Storage(storage), tuple(recordings))
+
+
+@task(name="read ground truth", retries=2, retry_delay_seconds=5)
+def ground_truth(storage: str | None, directory: str) -> int:
+    return evaluation.ingest_ground_truth(Storage(storage), directory)
+
+
+@task(name="export", retries=2, retry_delay_seconds=5, task_run_name="export {trip} {model}")
+def export(storage: str | None, trip: str, model: str) -> str:
+    """The Foxglove MCAP of a trip's detections with one model (exports/<trip>/<model>.mcap)."""
+    s = Storage(storage)
+    path = f"{s.base}/exports/{trip}/{model}.mcap"
+    export_trip(s, trip, model, path)
+    return path
+
+
+@task(name="evaluate", retries=2, retry_delay_seconds=5, task_run_name="evaluate {trip}")
+def evaluate(storage: str | None, config: dict[str, Any], trip: str) -> int:
+    return len(evaluation.evaluate(Storage(storage), PipelineConfig.from_dict(config), trip=trip))
+
+
+@task(name="report", retries=2, retry_delay_seconds=5, task_run_name="report {trip}")
+def write_report(storage: str | None, config: dict[str, Any], trip: str) -> list[str]:
+    paths = report.write_reports(Storage(storage), PipelineConfig.from_dict(config), trip)
+    return [str(p) for p in paths.html]
+
+
+def _train(
+    storage: str | None,
+    cfg: dict[str, Any],
+    specs: list[fieldtrip.ModelSpec],
+    seed: int,
+    dask: str | None,
+) -> None:
+    """One train subflow per (cultivar, training-set size), for the kinds that need it."""
+    groups: dict[tuple[str, int | None], list[str]] = {}
+    for s in specs:
+        groups.setdefault((s.cultivar, s.train_frames), []).append(s.kind)
+    for (cultivar, frames), kinds in groups.items():
+        on(train_flow, dask)(
+            storage=storage,
+            cultivar=cultivar,
+            train_frames=frames,
+            seed=seed,
+            models=kinds,
+            parallel=dask is not None,  # on Dask: one model per worker
+            share_cores=dask is None,
+            config=cfg,
+        )
+
+
+def _detect_evaluate_report(
+    storage: str | None,
+    cfg: dict[str, Any],
+    models: list[str],
+    trips: list[str],
+    dask: str | None,
+    cultivar: str | None = None,
+) -> dict[str, list[str]]:
+    for name in models:
+        for trip in trips:
+            on(detect_flow, dask)(
+                model=name, storage=storage, cultivar=cultivar, trip=trip, config=cfg
+            )
+            export(storage, trip, name)
+    reports = {}
+    for trip in trips:
+        evaluate(storage, cfg, trip)
+        reports[trip] = write_report(storage, cfg, trip)
+    return reports
+
+
+@flow(name="field-trip", log_prints=True)
+def field_trip_flow(
+    inbox: str | None = None,
+    paths: list[str] | None = None,
+    storage: str | None = None,
+    annotations: str | None = None,
+    ground_truth_dir: str | None = None,
+    trip: str | None = None,
+    split: str | None = None,
+    train: bool = False,
+    models: list[str] | None = None,
+    train_frames: list[int] | None = None,
+    seed: int = 0,
+    config: dict[str, Any] | None = None,
+    task_runner: str = "local",
+    dask_address: str | None = None,
+    dask_workers: int = 2,
+) -> dict[str, Any]:
+    """Process a field trip end to end. `split`: put the trip's new recordings in this split
+    (e.g. test, for a held-out trip). `train`: retrain even if models exist (else only missing
+    ones are trained). `models`: kinds (default both); `train_frames`: also train size variants
+    (e.g. [41, 74]) for the training-set-size comparison. `task_runner`: local or dask (a
+    scheduler at `dask_address`, else a local cluster of `dask_workers` processes)."""
+    with dask_cluster(task_runner, dask_address, dask_workers) as dask:
+        logger = get_run_logger()
+        cfg = (PipelineConfig.from_dict(config) if config else PipelineConfig()).to_dict()
+        found = find_inputs(storage, inbox, paths, annotations, ground_truth_dir)
+        logger.info(
+            "%d recording(s): %d new, %d already ingested",
+            len(found["recordings"]),
+            len(found["new"]),
+            len(found["done"]),
+        )
+        if found["new"]:
+            on(ingest_flow, dask)(
+                paths=found["new"],
+                storage=storage,
+                annotations=found["annotations"],
+                trip=trip,
+                ingest_config=cfg["ingest"],
+            )
+        trips = trips_of(storage, found["recordings"])
+        if not trips:
+            raise RuntimeError(
+                "no recording of this trip could be ingested (see the ingest errors)"
+            )
+        if found["ground_truth"]:
+            ground_truth(storage, found["ground_truth"])
+        on(build_flow, dask)(
+            storage=storage, fruit_labels=found["ground_truth"], split=split, config=cfg
+        )
+        specs = fieldtrip.model_specs(models, "all", train_frames)
+        needed = fieldtrip.to_train(Storage(storage), specs, train)
+        if needed:
+            logger.info("training %s", ", ".join(s.name for s in needed))
+            _train(storage, cfg, needed, seed, dask)
+        reports = _detect_evaluate_report(storage, cfg, [s.name for s in specs], trips, dask)
+        for trip_name, html in reports.items():
+            logger.info("report for %s: %s", trip_name, ", ".join(html))
+        return {"trips": trips, "trained": [s.name for s in needed], "reports": reports}
+
+
+@flow(name="reprocess-cultivar", log_prints=True)
+def reprocess_cultivar_flow(
+    cultivar: str,
+    storage: str | None = None,
+    retrain: bool = False,
+    models: list[str] | None = None,
+    seed: int = 0,
+    config: dict[str, Any] | None = None,
+    task_runner: str = "local",
+    dask_address: str | None = None,
+    dask_workers: int = 2,
+) -> dict[str, Any]:
+    """Everything for one cultivar from its frames onward: rebuild what changed, retrain the
+    cultivar's own models if asked, detect with the latest model for the cultivar (its own, else
+    the all-cultivar one), evaluate and report every trip it appears in."""
+    cfg = (PipelineConfig.from_dict(config) if config else PipelineConfig()).to_dict()
+    trips = fieldtrip.cultivar_trips(Storage(storage), cultivar)
+    if not trips:
+        raise ValueError(f"no frames of cultivar {cultivar!r} in {Storage(storage).root}")
+    with dask_cluster(task_runner, dask_address, dask_workers) as dask:
+        return _reprocess(storage, cfg, cultivar, trips, retrain, models, seed, dask)
+
+
+def _reprocess(
+    storage: str | None,
+    cfg: dict[str, Any],
+    cultivar: str,
+    trips: list[str],
+    retrain: bool,
+    models: list[str] | None,
+    seed: int,
+    dask: str | None,
+) -> dict[str, Any]:
+    logger = get_run_logger()
+    on(build_flow, dask)(storage=storage, cultivar=cultivar, config=cfg)
+    own = fieldtrip.model_specs(models, cultivar)
+    if retrain:
+        _train(storage, cfg, own, seed, dask)
+    names = [fieldtrip.latest_model(Storage(storage), s.kind, cultivar) for s in own]
+    missing = [s.kind for s, n in zip(own, names, strict=True) if n is None]
+    if missing:
+        raise ValueError(f"no trained {', '.join(missing)} model for {cultivar}: use retrain")
+    logger.info("reprocessing %s on trip(s) %s with %s", cultivar, trips, names)
+    reports = _detect_evaluate_report(storage, cfg, names, trips, dask, cultivar)
+    return {"cultivar": cultivar, "trips": trips, "models": names, "reports": reports}

@@ -1,0 +1,116 @@
+"""The field-trip run's decisions, as plain functions the flows call: what a trip's inputs are,
+which recordings are new, which trips a run touched, which models to train and use.
+
+A field trip on disk (what `peduncle simulate` writes, and what the robot's upload leaves in the
+inbox): ``recordings/*.mcap``, optionally ``annotations/`` (label PNGs) and, for a simulated
+trip, ``ground_truth/*.parquet``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import artefacts
+from .ingest import expand_paths, file_sha256
+from .models.registry import KINDS, latest_for_cultivar, model_name
+from .storage import Storage
+
+
+@dataclass(frozen=True)
+class TripInputs:
+    recordings: tuple[str, ...]
+    annotations: str | None
+    ground_truth: str | None
+
+
+def find_inputs(
+    inbox: str | None = None,
+    paths: list[str] | None = None,
+    annotations: str | None = None,
+    ground_truth: str | None = None,
+) -> TripInputs:
+    """Recordings under `inbox` (its recordings/ folder, or itself) and any `paths`; the
+    annotations and ground truth beside them unless given."""
+    if not inbox and not paths:
+        raise ValueError("give an inbox directory or recording paths")
+    roots = []
+    if inbox:
+        root = Path(inbox)
+        if not root.is_dir():
+            raise FileNotFoundError(f"inbox {root}: no such directory")
+        roots.append(root / "recordings" if (root / "recordings").is_dir() else root)
+        if annotations is None and (root / "annotations").is_dir():
+            annotations = str(root / "annotations")
+        if ground_truth is None and (root / "ground_truth").is_dir():
+            ground_truth = str(root / "ground_truth")
+    files = expand_paths([*roots, *(paths or [])])
+    return TripInputs(tuple(str(f) for f in files), annotations, ground_truth)
+
+
+def _ingested(storage: Storage) -> dict[str, str]:
+    """recording_sha256 -> trip of every ingested recording."""
+    if not storage.keys("frames"):
+        return {}
+    t = storage.read("frames", columns=["recording_sha256", "trip"])
+    return dict(zip(t.column(0).to_pylist(), t.column(1).to_pylist(), strict=True))
+
+
+def pending_recordings(storage: Storage, files: tuple[str, ...]) -> tuple[list[str], list[str]]:
+    """(new, already ingested): a recording whose bytes are in the frames dataset is done, so a
+    rerun after a crash goes on with the rest."""
+    done = _ingested(storage)
+    new, old = [], []
+    for f in files:
+        (old if file_sha256(f) in done else new).append(f)
+    return new, old
+
+
+def trips_of(storage: Storage, files: tuple[str, ...]) -> list[str]:
+    """The trips the given recordings were ingested into."""
+    done = _ingested(storage)
+    return sorted({done[s] for s in map(file_sha256, files) if s in done})
+
+
+def cultivar_trips(storage: Storage, cultivar: str) -> list[str]:
+    if not storage.keys("frames"):
+        return []
+    t = storage.read("frames", columns=["cultivar", "trip"]).to_pylist()
+    return sorted({r["trip"] for r in t if r["cultivar"] == cultivar})
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    kind: str
+    cultivar: str = "all"
+    train_frames: int | None = None
+
+    @property
+    def name(self) -> str:
+        return model_name(self.kind, self.cultivar, self.train_frames)
+
+
+def model_specs(
+    kinds: list[str] | None, cultivar: str = "all", train_frames: list[int] | None = None
+) -> list[ModelSpec]:
+    """Each kind on every training frame, plus each kind at each of `train_frames` (the
+    training-set-size comparison, e.g. 41 and 74 frames)."""
+    kinds = list(kinds or KINDS)
+    unknown = [k for k in kinds if k not in KINDS]
+    if unknown:
+        raise ValueError(f"unknown model kind(s) {unknown} (known: {', '.join(KINDS)})")
+    specs = [ModelSpec(k, cultivar) for k in kinds]
+    specs += [ModelSpec(k, cultivar, n) for n in train_frames or [] for k in kinds]
+    return specs
+
+
+def to_train(storage: Storage, specs: list[ModelSpec], retrain: bool) -> list[ModelSpec]:
+    """The models to train now: all of them when asked, else those with no version yet."""
+    return [s for s in specs if retrain or artefacts.resolve(storage.base, s.name) is None]
+
+
+def latest_model(storage: Storage, kind: str, cultivar: str) -> str | None:
+    """The name of the model to use for `cultivar`: its own if trained, else the all-cultivar
+    one; None if neither exists."""
+    ref = latest_for_cultivar(storage.base, kind, cultivar)
+    return ref.split("@")[0] if ref else None

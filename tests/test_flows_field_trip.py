@@ -1,0 +1,140 @@
+"""The field-trip and reprocess-cultivar flows, end to end on a tiny simulated trip, under one
+Prefect test harness: every step runs, a report with every section is written, and a rerun
+changes nothing (datasets and report files byte for byte)."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+
+from peduncle.config import PipelineConfig
+from peduncle.storage import Storage
+
+FAST = [
+    "miniinception.working_size=32",
+    "miniinception.epochs=1",
+    "miniinception.batch_size=2",
+    "svm.c_grid=[10.0]",
+    "svm.gamma_grid=[0.1]",
+    "svm.cv_sample_per_class=60",
+    "svm.sample_per_class=200",
+    "evaluation.split=all",  # the tiny trip has one recording: evaluate whatever split it is in
+    "evaluation.examples=2",
+]
+DATASETS = ["frames", "rois", "points", "detections", "metrics", "pose_errors", "ground_truth"]
+
+
+TIMINGS = {"score_seconds", "filter_seconds", "points_per_s"}  # measured, not computed
+
+
+def dataset_digest(storage: Storage, name: str, skip: set[str] = frozenset()) -> str:
+    """Order-free content hash of a dataset's rows (less the `skip` columns)."""
+    rows = sorted(
+        json.dumps(
+            {k: v for k, v in r.items() if k not in skip},
+            sort_keys=True,
+            default=lambda b: hashlib.sha256(b).hexdigest(),
+        )
+        for r in storage.read(name).to_pylist()
+    )
+    return hashlib.sha256("\n".join(rows).encode()).hexdigest()
+
+
+def report_digests(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted((root / "reports").rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def field_trip_run(sim_trip, tmp_path_factory, prefect_harness):
+    from flows.field_trip import field_trip_flow
+
+    root = tmp_path_factory.mktemp("field-trip-storage")
+    cfg = PipelineConfig.load(None, FAST).to_dict()
+    result = field_trip_flow(inbox=str(sim_trip), storage=str(root), config=cfg)
+    return root, cfg, result
+
+
+def test_field_trip_runs_every_step_and_reports(field_trip_run):
+    root, _, result = field_trip_run
+    s = Storage(root)
+    assert result["trained"] == ["miniinception-all", "pfh-svm-all"]  # no model existed yet
+    (trip,) = result["trips"]
+    for name in DATASETS:
+        assert s.keys(name), f"{name} is empty"
+    models = set(s.read("metrics", columns=["model"]).column(0).to_pylist())
+    assert models == {"miniinception-all", "pfh-svm-all"}
+    html = [Path(p) for p in result["reports"][trip]]
+    assert {p.name for p in html} == {"ducati.html", "all.html"}
+    reports = root / "reports" / trip
+    assert (reports / "summary.json").is_file() and (reports / "headline.csv").is_file()
+    text = html[0].read_text()
+    for section in (
+        "summary",
+        "published",
+        "precision",
+        "training",
+        "example",
+        "filter",
+        "version",
+    ):
+        assert section in text.lower(), f"report lacks a {section} section"
+    assert "<img" in text and 'src="data:image/png;base64,' in text  # self-contained
+    for model in models:
+        assert (root / "exports" / trip / f"{model}.mcap").stat().st_size > 0
+
+
+def test_field_trip_rerun_is_idempotent(field_trip_run, sim_trip):
+    from flows.field_trip import field_trip_flow
+
+    root, cfg, _ = field_trip_run
+    s = Storage(root)
+    before = {n: dataset_digest(s, n) for n in DATASETS}
+    reports = report_digests(root)
+    again = field_trip_flow(inbox=str(sim_trip), storage=str(root), config=cfg)
+    assert again["trained"] == []  # models exist: nothing retrained
+    assert {n: dataset_digest(s, n) for n in DATASETS} == before
+    assert report_digests(root) == reports
+
+
+def test_reprocess_cultivar(field_trip_run):
+    from flows.field_trip import reprocess_cultivar_flow
+
+    root, cfg, first = field_trip_run
+    result = reprocess_cultivar_flow(cultivar="ducati", storage=str(root), config=cfg)
+    assert result["models"] == ["miniinception-all", "pfh-svm-all"]  # no ducati model: 'all'
+    assert result["trips"] == first["trips"]
+    with pytest.raises(ValueError, match="no frames of cultivar 'mercuno'"):
+        reprocess_cultivar_flow(cultivar="mercuno", storage=str(root), config=cfg)
+
+
+def test_deployments_schedule_and_parameters():
+    from flows.serve import deployments
+
+    nightly, on_demand = deployments("/data/inbox", "/data/store", "30 1 * * *", "Europe/Berlin")
+    assert nightly.name == "nightly" and on_demand.name == "on-demand"
+    (schedule,) = nightly.schedules
+    assert schedule.schedule.cron == "30 1 * * *"
+    assert schedule.schedule.timezone == "Europe/Berlin"
+    assert nightly.parameters == {"inbox": "/data/inbox", "storage": "/data/store"}
+    assert not on_demand.schedules and on_demand.parameters == {"storage": "/data/store"}
+
+
+def test_field_trip_on_dask_equals_the_local_runner(field_trip_run, sim_trip, tmp_path):
+    """The same flow with its tasks on a LocalCluster of 2 worker processes writes the same
+    datasets, row for row (but the measured timings)."""
+    from flows.field_trip import field_trip_flow
+
+    local_root, cfg, _ = field_trip_run
+    result = field_trip_flow(
+        inbox=str(sim_trip), storage=str(tmp_path), config=cfg, task_runner="dask", dask_workers=2
+    )
+    assert result["trained"] == ["miniinception-all", "pfh-svm-all"]
+    for name in DATASETS:
+        assert dataset_digest(Storage(tmp_path), name, TIMINGS) == dataset_digest(
+            Storage(local_root), name, TIMINGS
+        ), f"{name} differs between the Dask and the local runner"
