@@ -38,7 +38,7 @@ format:
 	$(VENV)/bin/ruff check --fix .
 
 bench: setup
-	$(PY) -m benchmarks --quick
+	$(VENV)/bin/peduncle bench --quick
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info
