@@ -152,7 +152,10 @@ GEOMETRY = Geometry(*_receptive_field())
 def fold_batchnorm(model: MiniInception) -> MiniInception:
     """An inference copy with each eval-mode BatchNorm folded into its convolution's weights and
     bias, and in-place ReLUs: the same function (to float rounding) with fewer passes over
-    each feature map, about 1.4x faster on this CPU."""
+    each feature map, about 1.4x faster on this CPU. A model without batch norm comes back as
+    is."""
+    if not any(isinstance(m, nn.BatchNorm2d) for m in model.modules()):
+        return model.eval()  # already folded
     fused = copy.deepcopy(model).eval()
     with torch.no_grad():
         for block in fused.modules():

@@ -23,7 +23,7 @@ import torch
 from .. import artefacts
 from ..config import FeatureConfig, MiniInceptionConfig, PipelineConfig
 from . import engine
-from .miniinception import MiniInception
+from .miniinception import MiniInception, fold_batchnorm
 from .svm import SvmModel
 
 MINIINCEPTION, PFH_SVM = "miniinception", "pfh-svm"
@@ -184,7 +184,8 @@ def load(storage_base: str, ref: str) -> LoadedMiniInception | LoadedSvm:
                 f"weights (missing, damaged, or from an incompatible version): "
                 f"{type(exc).__name__}: {str(exc)[:300]}"
             ) from exc
-        model = model.to(memory_format=torch.channels_last).eval()
+        # folded once here, not per scoring call (a copy of the weights each time)
+        model = fold_batchnorm(model.to(memory_format=torch.channels_last).eval())
         return LoadedMiniInception(model, cfg.miniinception, manifest, path)
     try:
         svm = SvmModel.load(path)
