@@ -5,6 +5,8 @@ PY := $(VENV)/bin/python
 DEMO_INBOX ?= storage/inbox
 DEMO_RECORDINGS ?= 4
 DEMO_FRAMES ?= 10
+# 12 MiniInception epochs instead of 20 keep the main job inside 15 minutes on 2 cores
+DEMO_SET ?= --set miniinception.epochs=12
 DEMO_STORAGE ?= storage
 
 .PHONY: setup setup-test demo test lint format bench clean
@@ -22,8 +24,8 @@ setup-test:
 demo: setup
 	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-02 --cultivar all --site all --recordings $(DEMO_RECORDINGS) --frames-per-recording $(DEMO_FRAMES) --seed 7 --date 2026-03-02
 	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-09 --cultivar all --site all --recordings 2 --frames-per-recording 6 --seed 8 --date 2026-03-09
-	$(VENV)/bin/peduncle run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --storage $(DEMO_STORAGE)
-	$(VENV)/bin/peduncle run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --storage $(DEMO_STORAGE)
 	$(VENV)/bin/peduncle sim-hardness --frames 10 --json $(DEMO_STORAGE)/reports/sim-hardness.json
 
 test: setup-test

@@ -119,8 +119,16 @@ def _detect_evaluate_report(
             export(storage, trip, name)
     reports = {}
     for trip in trips:
-        evaluate(storage, cfg, trip)
-        reports[trip] = write_report(storage, cfg, trip)
+        if evaluate(storage, cfg, trip):
+            reports[trip] = write_report(storage, cfg, trip)
+        else:
+            split = cfg["evaluation"]["split"]
+            get_run_logger().warning(
+                "trip %s has no %s-split RoIs to evaluate: no report (all its recordings are "
+                "training data; use --split test for a held-out trip)",
+                trip,
+                split,
+            )
     return reports
 
 

@@ -336,6 +336,10 @@ def evaluate(
         if split != ALL:
             dets = [d for d in dets if d["split"] == split]
         if not dets:
+            # nothing of this split (any more): drop what an earlier evaluation wrote
+            key = _key("metrics", trip_name, model_name, split)
+            storage.delete_key("metrics", key)
+            storage.delete_key("pose_errors", key)
             continue
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
         errors = pose_error_rows(dets, _truth(storage, trip_name), cfg)
