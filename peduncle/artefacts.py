@@ -4,21 +4,31 @@ A version directory is written under a temporary name and renamed into place whe
 a crash never leaves a half-written model that later steps could load. The version is derived
 from what the model was trained on and with (a content hash), so retraining on the same inputs
 gives the same version.
+
+The writer holds an ``flock`` on its temporary directory while it writes; the next save of the
+same model deletes the temporary directories whose lock is free (their writer died) and a
+pointer's temporary file. Creating the temporary directory, that clean-up and the commit (rename
+into place, LATEST) run under ``models/.locks/<name>.lock``, so two processes saving the same
+model at once do not trip over each other.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 MODELS_DIR = "models"
 LATEST = "LATEST"
+LOCKS_DIR = ".locks"
 
 
 def models_root(storage_base: str) -> Path:
@@ -45,22 +55,66 @@ def save(
     _safe_part("version", version)
     root.mkdir(parents=True, exist_ok=True)
     final = root / version
-    tmp = Path(tempfile.mkdtemp(prefix=f".{version}.", dir=root))
+    old = root / f".{version}.old.{uuid.uuid4().hex[:8]}"
+    with _lock(root):
+        _sweep(root)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{version}.", dir=root))
+        held = os.open(tmp, os.O_RDONLY)
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
     try:
         write(tmp)
         (tmp / "manifest.json").write_text(
             json.dumps({"name": name, "version": version, **manifest}, indent=2, default=str)
         )
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        with _lock(root):
+            if final.exists():  # moved aside, not deleted: the version is missing for an instant
+                os.replace(final, old)
+            os.replace(tmp, final)
+            pointer = root / f".{LATEST}.tmp"
+            pointer.write_text(version + "\n")
+            os.replace(pointer, root / LATEST)
     finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    pointer = root / f".{LATEST}.tmp"
-    pointer.write_text(version + "\n")
-    os.replace(pointer, root / LATEST)
+        os.close(held)
+        for leftover in (tmp, old):
+            if leftover.exists():
+                shutil.rmtree(leftover, ignore_errors=True)
     return final
+
+
+@contextmanager
+def _lock(root: Path) -> Iterator[None]:
+    """Exclusive lock of one model's folder (`root`: models/<name>)."""
+    directory = root.parent / LOCKS_DIR
+    directory.mkdir(exist_ok=True)
+    fd = os.open(directory / f"{root.name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _sweep(root: Path) -> None:
+    """Under the model's lock: delete what dead writers left (temporary version directories
+    nobody holds a lock on, a pointer's temporary file)."""
+    for p in root.iterdir():
+        if not p.name.startswith("."):
+            continue
+        if not p.is_dir():
+            p.unlink(missing_ok=True)  # .LATEST.tmp: only written under the lock
+            continue
+        try:
+            fd = os.open(p, os.O_RDONLY)
+        except OSError:
+            continue  # gone already
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue  # a live writer holds it
+        else:
+            shutil.rmtree(p, ignore_errors=True)
+        finally:
+            os.close(fd)
 
 
 def _safe_part(what: str, value: str) -> str:

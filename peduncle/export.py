@@ -27,7 +27,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.writer import Writer
 
 from .pose import tool_frame
-from .storage import Storage
+from .storage import Storage, atomic_file
 
 FRAME_ID = "camera_color_optical_frame"
 
@@ -87,8 +87,7 @@ def export_trip(storage: Storage, trip: str, model: str, out: str | Path) -> int
         by_frame.setdefault((d["recording"], d["stamp_ns"]), []).append(d)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    with open(tmp, "wb") as fh:
+    with atomic_file(out) as fh:  # also deletes the temporaries of killed writers
         writer = Writer(fh)
         for (rec, ns), ds in sorted(by_frame.items(), key=lambda kv: kv[0][1]):
             frame = frames.get((rec, ns))
@@ -139,7 +138,6 @@ def export_trip(storage: Storage, trip: str, model: str, out: str | Path) -> int
                 "/peduncle/pose", SceneUpdate(entities=entities), log_time=ns, publish_time=ns
             )
         writer.finish()
-    tmp.replace(out)
     return len(by_frame)
 
 

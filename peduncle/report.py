@@ -16,7 +16,6 @@ import csv
 import io
 import json
 import math
-import os
 import re
 import uuid
 from dataclasses import dataclass
@@ -32,7 +31,7 @@ import pyarrow.fs as pafs
 from matplotlib.figure import Figure
 
 from .config import PipelineConfig
-from .storage import DatasetError, SchemaError, Storage, check_partition_value
+from .storage import DatasetError, SchemaError, Storage, atomic_file, check_partition_value
 
 ALL = "all"  # the metrics' cultivar for every cultivar together (evaluation.ALL)
 # the filter's steps, in order (filtering.STEPS; not imported: that module pulls in Open3D)
@@ -173,14 +172,8 @@ def _write_atomic(storage: Storage, path: str, data: bytes) -> None:
     directory, name = path.rsplit("/", 1)
     tmp = f"{directory}/.{name}.{uuid.uuid4().hex[:8]}.tmp"
     if isinstance(storage.fs, pafs.LocalFileSystem):
-        os.makedirs(directory, exist_ok=True)
-        try:
-            with open(tmp, "wb") as fh:
-                fh.write(data)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        with atomic_file(path) as fh:  # also deletes the temporaries of killed writers
+            fh.write(data)
         return
     storage.fs.create_dir(directory, recursive=True)  # URL roots: write, then move into place
     with storage.fs.open_output_stream(tmp) as fh:

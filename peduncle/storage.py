@@ -39,7 +39,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import pyarrow as pa
 import pyarrow.dataset as ds
@@ -55,6 +55,7 @@ _MAX_VALUE_CHARS = 128
 _KEY = re.compile(r"[0-9a-f]{16,64}")
 _TMP_SUFFIX = ".tmp"
 _STALE_TMP_S = 24 * 3600  # URL roots (no locks): temporary files this old are orphans
+_FRESH_TMP_S = 2.0  # a live writer locks its new temporary file within microseconds
 LOCKS_DIR = ".locks"
 # PNG/JPEG bytes do not compress: store them plain and spend zstd only on the small columns
 _BINARY_COMPRESSION = "none"
@@ -227,6 +228,54 @@ def check_partition_value(name: str, value: Any) -> str:
             f"{_MAX_VALUE_CHARS} characters)"
         )
     return value
+
+
+@contextmanager
+def atomic_file(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
+    """Write one local file (a report, an export) under a hidden temporary name beside it,
+    renamed into place when the block succeeds. The writer holds an ``flock`` on its temporary
+    file while it writes; first, the directory's temporary files whose writer died are deleted
+    (`sweep_files`)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sweep_files(path.parent)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}{_TMP_SUFFIX}")
+    fh = os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644), "wb")
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)  # waits while a sweep looks at it
+        yield fh
+        fh.flush()
+        os.replace(tmp, path)
+    finally:
+        fh.close()  # releases the lock
+        tmp.unlink(missing_ok=True)
+
+
+def sweep_files(directory: str | os.PathLike[str]) -> int:
+    """Delete the orphaned ``.*.tmp`` files of a local directory: those no writer holds a lock
+    on and not just created (their writer died: SIGKILL, power loss); returns how many."""
+    try:
+        entries = list(os.scandir(directory))
+    except OSError:
+        return 0
+    removed = 0
+    for e in entries:
+        if not (e.name.startswith(".") and e.name.endswith(_TMP_SUFFIX)):
+            continue
+        try:
+            fd = os.open(e.path, os.O_RDONLY | os.O_NOFOLLOW)
+        except OSError:
+            continue  # gone already, or not a plain file
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if time.time() - os.fstat(fd).st_mtime >= _FRESH_TMP_S:
+                os.unlink(e.path)
+                removed += 1
+        except OSError:
+            continue  # a live writer holds it
+        finally:
+            os.close(fd)
+    return removed
 
 
 class Storage:
