@@ -1,0 +1,94 @@
+"""``peduncle`` (the command line, in this process) that SIGKILLs itself at a point of the
+field-trip flow.
+
+    python -m tests.reliability._flow_kill_runner POINT -- run field-trip --inbox DIR ...
+
+POINT is where the first time ends the process with SIGKILL:
+
+- ``none``: never (a plain run);
+- ``points``: in build, right after the first recording's ``points`` part was committed (its
+  ``rois`` part not written yet);
+- ``model``: in training, when the first trained model's files (MiniInception's weights) are in
+  its temporary artefact directory, before its manifest and the rename into place;
+- ``export``: after the first model's detections were committed, half-way through writing its
+  Foxglove MCAP (the second model not detected yet);
+- ``report``: when the first report file's bytes are in its temporary file, before the rename.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import uuid
+from contextlib import contextmanager
+
+
+def die() -> None:
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def main(argv: list[str]) -> int:
+    point = argv[0]
+    rest = argv[argv.index("--") + 1 :]
+    if point == "points":
+        from peduncle import storage as S
+
+        original_writer = S.Storage.writer
+
+        @contextmanager
+        def writer(self, name, *args, **kw):
+            with original_writer(self, name, *args, **kw) as part:
+                yield part
+            if name == "points":
+                die()
+
+        S.Storage.writer = writer
+    elif point == "model":
+        from peduncle import artefacts as A
+        from peduncle.build import PEPPER_MODEL
+
+        original_save = A.save
+
+        def save(storage_base, name, version, write, manifest):
+            def write_then_die(directory):
+                write(directory)
+                die()
+
+            return original_save(
+                storage_base,
+                name,
+                version,
+                write if name == PEPPER_MODEL else write_then_die,
+                manifest,
+            )
+
+        A.save = save
+    elif point == "export":
+        from peduncle import export as E
+
+        class Writer(E.Writer):
+            def finish(self):  # the messages are written, the summary and footer are not
+                die()
+
+        E.Writer = Writer
+    elif point == "report":
+        from peduncle import report as R
+
+        def write_atomic(storage, path, data):  # as report._write_atomic, to the rename
+            directory, name = path.rsplit("/", 1)
+            os.makedirs(directory, exist_ok=True)
+            with open(f"{directory}/.{name}.{uuid.uuid4().hex[:8]}.tmp", "wb") as fh:
+                fh.write(data)
+            die()
+
+        R._write_atomic = write_atomic
+    elif point != "none":
+        raise SystemExit(f"unknown point {point!r}")
+    from peduncle.cli import main as cli
+
+    return cli(rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
