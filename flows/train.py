@@ -17,7 +17,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 
 from peduncle import train as T
 from peduncle.config import PipelineConfig
-from peduncle.models.registry import KINDS
+from peduncle.models.registry import KINDS, MINIINCEPTION
 from peduncle.storage import Storage
 
 
@@ -31,6 +31,25 @@ def train_one(
     epochs: int | None,
     seed: int,
 ) -> dict[str, Any]:
+    logger = get_run_logger()
+
+    def epoch_done(e) -> None:  # noqa: ANN001 - engine.EpochLog
+        f1 = e.validation.get("f1")
+        logger.info(
+            "%s epoch %d: loss %.4f, validation F1 %s, %.1f s",
+            kind,
+            e.epoch + 1,
+            e.train_loss,
+            "-" if f1 is None else f"{f1:.3f}",
+            e.seconds,
+        )
+
+    # progress in the run's log: MiniInception per epoch, PFH-SVM per stage
+    progress = (
+        {"on_epoch": epoch_done}
+        if kind == MINIINCEPTION
+        else {"on_stage": lambda stage: logger.info("%s: %s", kind, stage)}
+    )
     result = T.train(
         kind,
         Storage(storage),
@@ -39,6 +58,7 @@ def train_one(
         train_frames=train_frames,
         epochs=epochs,
         seed=seed,
+        **progress,
     )
     return {**asdict(result), "ref": result.ref}
 
