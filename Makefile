@@ -5,8 +5,8 @@ PY := $(VENV)/bin/python
 DEMO_INBOX ?= storage/inbox
 DEMO_RECORDINGS ?= 4
 DEMO_FRAMES ?= 10
-# 12 MiniInception epochs instead of 20 keep the main job inside 15 minutes on 2 cores
-DEMO_SET ?= --set miniinception.epochs=12
+# extra config for the main job, e.g. DEMO_SET='--set miniinception.epochs=12' (faster)
+DEMO_SET ?=
 DEMO_STORAGE ?= storage
 
 .PHONY: setup setup-test demo test lint format bench clean

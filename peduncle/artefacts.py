@@ -26,6 +26,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from .storage import remove_abandoned
+
 MODELS_DIR = "models"
 LATEST = "LATEST"
 LOCKS_DIR = ".locks"
@@ -103,18 +105,7 @@ def _sweep(root: Path) -> None:
         if not p.is_dir():
             p.unlink(missing_ok=True)  # .LATEST.tmp: only written under the lock
             continue
-        try:
-            fd = os.open(p, os.O_RDONLY)
-        except OSError:
-            continue  # gone already
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            continue  # a live writer holds it
-        else:
-            shutil.rmtree(p, ignore_errors=True)
-        finally:
-            os.close(fd)
+        remove_abandoned(str(p), lambda d: shutil.rmtree(d, ignore_errors=True))
 
 
 def _safe_part(what: str, value: str) -> str:

@@ -34,7 +34,7 @@ import os
 import re
 import time
 import uuid
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
@@ -258,24 +258,30 @@ def sweep_files(directory: str | os.PathLike[str]) -> int:
         entries = list(os.scandir(directory))
     except OSError:
         return 0
-    removed = 0
-    for e in entries:
-        if not (e.name.startswith(".") and e.name.endswith(_TMP_SUFFIX)):
-            continue
-        try:
-            fd = os.open(e.path, os.O_RDONLY | os.O_NOFOLLOW)
-        except OSError:
-            continue  # gone already, or not a plain file
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            if time.time() - os.fstat(fd).st_mtime >= _FRESH_TMP_S:
-                os.unlink(e.path)
-                removed += 1
-        except OSError:
-            continue  # a live writer holds it
-        finally:
-            os.close(fd)
-    return removed
+    return sum(
+        remove_abandoned(e.path, os.unlink, _FRESH_TMP_S)
+        for e in entries
+        if e.name.startswith(".") and e.name.endswith(_TMP_SUFFIX)
+    )
+
+
+def remove_abandoned(path: str, remove: Callable[[str], object], min_age_s: float = 0.0) -> bool:
+    """Remove a writer's temporary file or folder unless a live writer holds its flock (or it
+    is younger than `min_age_s`: its writer may not have locked it yet); True when removed."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    except OSError:
+        return False  # gone already, or a link
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        if time.time() - os.fstat(fd).st_mtime < min_age_s:
+            return False
+        remove(path)
+        return True
+    except OSError:
+        return False  # a live writer holds it
+    finally:
+        os.close(fd)
 
 
 class Storage:
@@ -348,19 +354,7 @@ class Storage:
             ):
                 continue
             if self._local:
-                try:
-                    fd = os.open(info.path, os.O_RDWR)
-                except OSError:
-                    continue  # gone already
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except OSError:
-                    continue  # a live writer holds it
-                else:
-                    os.unlink(info.path)
-                    removed += 1
-                finally:
-                    os.close(fd)
+                removed += remove_abandoned(info.path, os.unlink)
             elif info.mtime is not None and time.time() - info.mtime.timestamp() > _STALE_TMP_S:
                 self._delete_quietly(info.path)
                 removed += 1
