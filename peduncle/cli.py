@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -538,6 +539,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    # offline machines: no telemetry attempts (logged as errors), unless the user asks for them
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     # the flows live outside the package (they are the Prefect wiring); imported only here
     from flows.field_trip import field_trip_flow, reprocess_cultivar_flow
 
