@@ -39,9 +39,11 @@ def find_inputs(
     ground_truth: str | None,
 ) -> dict[str, Any]:
     found = fieldtrip.find_inputs(inbox, paths, annotations, ground_truth)
-    new, done = fieldtrip.pending_recordings(Storage(storage), found.recordings)
+    hashes = fieldtrip.content_hashes(found.recordings)  # read each file once
+    new, done = fieldtrip.pending_recordings(Storage(storage), hashes)
     return {
         "recordings": list(found.recordings),
+        "hashes": hashes,
         "new": new,
         "done": done,
         "annotations": found.annotations,
@@ -50,8 +52,8 @@ def find_inputs(
 
 
 @task(name="trips of this run", retries=2, retry_delay_seconds=5)
-def trips_of(storage: str | None, recordings: list[str]) -> list[str]:
-    return fieldtrip.trips_of(Storage(storage), tuple(recordings))
+def trips_of(storage: str | None, hashes: dict[str, str]) -> list[str]:
+    return fieldtrip.trips_of(Storage(storage), hashes)
 
 
 @task(name="read ground truth", retries=2, retry_delay_seconds=5)
@@ -173,7 +175,7 @@ def field_trip_flow(
                 trip=trip,
                 ingest_config=cfg["ingest"],
             )
-        trips = trips_of(storage, found["recordings"])
+        trips = trips_of(storage, found["hashes"])
         if not trips:
             raise RuntimeError(
                 "no recording of this trip could be ingested (see the ingest errors)"

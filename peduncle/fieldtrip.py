@@ -56,20 +56,23 @@ def _ingested(storage: Storage) -> dict[str, str]:
     return dict(zip(t.column(0).to_pylist(), t.column(1).to_pylist(), strict=True))
 
 
-def pending_recordings(storage: Storage, files: tuple[str, ...]) -> tuple[list[str], list[str]]:
-    """(new, already ingested): a recording whose bytes are in the frames dataset is done, so a
-    rerun after a crash goes on with the rest."""
-    done = _ingested(storage)
-    new, old = [], []
-    for f in files:
-        (old if file_sha256(f) in done else new).append(f)
-    return new, old
+def content_hashes(files: tuple[str, ...]) -> dict[str, str]:
+    """file -> sha256 of its bytes (what the frames dataset keys recordings by)."""
+    return {f: file_sha256(f) for f in files}
 
 
-def trips_of(storage: Storage, files: tuple[str, ...]) -> list[str]:
-    """The trips the given recordings were ingested into."""
+def pending_recordings(storage: Storage, hashes: dict[str, str]) -> tuple[list[str], list[str]]:
+    """(new, already ingested) of {file: sha256}: a recording whose bytes are in the frames
+    dataset is done, so a rerun after a crash goes on with the rest."""
     done = _ingested(storage)
-    return sorted({done[s] for s in map(file_sha256, files) if s in done})
+    new = [f for f, sha in hashes.items() if sha not in done]
+    return new, [f for f in hashes if f not in new]
+
+
+def trips_of(storage: Storage, hashes: dict[str, str]) -> list[str]:
+    """The trips the given recordings ({file: sha256}) were ingested into."""
+    done = _ingested(storage)
+    return sorted({done[s] for s in hashes.values() if s in done})
 
 
 def cultivar_trips(storage: Storage, cultivar: str) -> list[str]:

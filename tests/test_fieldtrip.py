@@ -1,0 +1,62 @@
+"""The field-trip run's decisions: inputs of an inbox, new recordings, models to train."""
+
+import shutil
+
+import pytest
+
+from peduncle import fieldtrip as F
+from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.storage import Storage
+
+
+def test_find_inputs_of_an_inbox(sim_trip, tmp_path):
+    found = F.find_inputs(str(sim_trip))
+    assert len(found.recordings) == 1 and found.recordings[0].endswith(".mcap")
+    assert found.annotations == str(sim_trip / "annotations")
+    assert found.ground_truth == str(sim_trip / "ground_truth")
+    # recordings straight in the inbox, nothing beside them
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    shutil.copy(found.recordings[0], flat)
+    bare = F.find_inputs(str(flat))
+    assert len(bare.recordings) == 1 and bare.annotations is None and bare.ground_truth is None
+    with pytest.raises(FileNotFoundError, match="no such directory"):
+        F.find_inputs(str(tmp_path / "missing"))
+    with pytest.raises(ValueError, match="inbox"):
+        F.find_inputs()
+
+
+def test_new_recordings_and_their_trips(sim_trip, tmp_path):
+    s = Storage(tmp_path / "s")
+    hashes = F.content_hashes(F.find_inputs(str(sim_trip)).recordings)
+    assert F.pending_recordings(s, hashes) == (list(hashes), [])
+    assert F.trips_of(s, hashes) == []
+    ingest_paths([sim_trip / "recordings"], s, IngestOptions())
+    assert F.pending_recordings(s, hashes) == ([], list(hashes))
+    (trip,) = F.trips_of(s, hashes)
+    assert F.cultivar_trips(s, "ducati") == [trip] and F.cultivar_trips(s, "mercuno") == []
+
+
+def test_model_specs_and_what_to_train(tmp_path):
+    specs = F.model_specs(None, "all", [41, 74])
+    names = [s.name for s in specs]
+    assert names == [
+        "miniinception-all",
+        "pfh-svm-all",
+        "miniinception-all-41f",
+        "pfh-svm-all-41f",
+        "miniinception-all-74f",
+        "pfh-svm-all-74f",
+    ]
+    s = Storage(tmp_path)
+    assert F.to_train(s, specs[:2], retrain=False) == specs[:2]  # nothing trained yet
+    model = tmp_path / "models" / "pfh-svm-all"
+    (model / "v1").mkdir(parents=True)
+    (model / "v1" / "manifest.json").write_text('{"name": "pfh-svm-all"}')
+    (model / "LATEST").write_text("v1")
+    assert F.to_train(s, specs[:2], retrain=False) == specs[:1]
+    assert F.to_train(s, specs[:2], retrain=True) == specs[:2]
+    assert F.latest_model(s, "pfh-svm", "ducati") == "pfh-svm-all"  # no ducati model: all
+    assert F.latest_model(s, "miniinception", "ducati") is None
+    with pytest.raises(ValueError, match="unknown model kind"):
+        F.model_specs(["yolo"])
