@@ -64,7 +64,8 @@ def pr_curve(grid: np.ndarray, tp: np.ndarray, fp: np.ndarray, fn: np.ndarray) -
     prediction is 1, sklearn's convention), the best F1 and its threshold (the lowest of ties),
     and average precision as the step sum over the grid from the highest threshold down,
     AP = sum_k (R_k - R_{k-1}) P_k with R = 0 above the grid (sklearn's definition, evaluated at
-    the grid's thresholds instead of at every distinct score)."""
+    the grid's thresholds instead of at every distinct score; R_k is the best recall reached at
+    thresholds >= the k-th, which is recall itself when it only grows, as raw curves do)."""
     grid = np.asarray(grid, np.float64)
     tp, fp, fn = (np.asarray(a, np.float64) for a in (tp, fp, fn))
     predicted, positives = tp + fp, tp + fn
@@ -74,7 +75,10 @@ def pr_curve(grid: np.ndarray, tp: np.ndarray, fp: np.ndarray, fn: np.ndarray) -
     f1 = np.divide(2 * tp, denom, out=np.zeros_like(tp), where=denom > 0)
     best = int(np.argmax(f1)) if len(f1) else 0
     order = np.argsort(-grid, kind="stable")  # high threshold (low recall) first
-    r_desc, p_desc = recall[order], precision[order]
+    # after the filter recall need not grow as the threshold falls (the largest cluster can
+    # switch): count only recall not reached at a higher threshold, so AP stays in [0, 1]
+    r_desc = np.maximum.accumulate(recall[order]) if len(grid) else recall
+    p_desc = precision[order]
     ap = float(np.sum(np.diff(np.concatenate([[0.0], r_desc])) * p_desc)) if len(grid) else 0.0
     n_pos = int(positives.max()) if len(positives) else 0
     return Curve(

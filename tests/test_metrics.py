@@ -126,3 +126,13 @@ def test_cut_success_geometry():
     # a blade along the peduncle (rotated 90 degrees) does not cross it
     along = tool_frame(np.array([0, 0.025, 0.5]), np.array([1.0, 0, 0])).rotation
     assert not cut_succeeds(good + [0, 0, 0.006], along, truth, 0.02, 0.05)
+
+
+def test_average_precision_when_recall_falls_after_filtering():
+    # recall (high threshold first): 0.5, 0 (the cluster switched), 1.0; precision 1, 1, 0.5
+    grid = np.array([0.2, 0.5, 0.8])
+    tp, fp, fn = np.array([2, 0, 1]), np.array([2, 0, 0]), np.array([0, 2, 1])
+    c = pr_curve(grid, tp, fp, fn)
+    np.testing.assert_allclose(c.recall, [1.0, 0.0, 0.5])
+    # recall reached so far: 0.5, 0.5, 1.0 -> AP = 0.5 * 1 + 0 + 0.5 * 0.5
+    assert c.average_precision == pytest.approx(0.75)
