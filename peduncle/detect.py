@@ -12,6 +12,7 @@ of the model version, the filter/pose config and the RoI part's build hash.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -235,9 +236,16 @@ class DetectPlan:
     up_to_date: int
 
 
+@functools.lru_cache(maxsize=8)
+def _load_version(base: str, ref: str):  # noqa: ANN202 - a registry model
+    return registry.load(base, ref)
+
+
 def load_model(storage: Storage, ref: str):
+    """A stored detector; a `name@version` is immutable (a content hash), so it is loaded once
+    per process (planning and every recording's task reuse it)."""
     try:
-        return registry.load(storage.base, ref)
+        return _load_version(storage.base, ref) if "@" in ref else registry.load(storage.base, ref)
     except (LookupError, ValueError, OSError) as exc:
         raise DetectError(f"model {ref}: {exc}") from exc
 
