@@ -27,7 +27,11 @@ coords = st.integers(-5000, 5000)
     depth=hnp.arrays(
         np.float32,
         st.tuples(st.integers(1, 12), st.integers(1, 12)),
-        elements=st.floats(-2, 20, width=32) | st.sampled_from([np.nan, np.inf, -np.inf, 0.0]),
+        # real depths are >= 1 mm (16UC1 millimetres); below that float32 rounding of x, y
+        # (subnormals) would make the reprojection check meaningless
+        elements=st.floats(-2, 0, width=32)
+        | st.floats(float(np.float32(1e-3)), 20, width=32)
+        | st.sampled_from([np.nan, np.inf, -np.inf, 0.0]),
     ),
     fx=positive,
     fy=positive,
