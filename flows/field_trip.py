@@ -216,28 +216,15 @@ def reprocess_cultivar_flow(
     if not trips:
         raise ValueError(f"no frames of cultivar {cultivar!r} in {Storage(storage).root}")
     with dask_cluster(task_runner, dask_address, dask_workers) as dask:
-        return _reprocess(storage, cfg, cultivar, trips, retrain, models, seed, dask)
-
-
-def _reprocess(
-    storage: str | None,
-    cfg: dict[str, Any],
-    cultivar: str,
-    trips: list[str],
-    retrain: bool,
-    models: list[str] | None,
-    seed: int,
-    dask: str | None,
-) -> dict[str, Any]:
-    logger = get_run_logger()
-    on(build_flow, dask)(storage=storage, cultivar=cultivar, config=cfg)
-    own = fieldtrip.model_specs(models, cultivar)
-    if retrain:
-        _train(storage, cfg, own, seed, dask)
-    names = [fieldtrip.latest_model(Storage(storage), s.kind, cultivar) for s in own]
-    missing = [s.kind for s, n in zip(own, names, strict=True) if n is None]
-    if missing:
-        raise ValueError(f"no trained {', '.join(missing)} model for {cultivar}: use retrain")
-    logger.info("reprocessing %s on trip(s) %s with %s", cultivar, trips, names)
-    reports = _detect_evaluate_report(storage, cfg, names, trips, dask, cultivar)
-    return {"cultivar": cultivar, "trips": trips, "models": names, "reports": reports}
+        logger = get_run_logger()
+        on(build_flow, dask)(storage=storage, cultivar=cultivar, config=cfg)
+        own = fieldtrip.model_specs(models, cultivar)
+        if retrain:
+            _train(storage, cfg, own, seed, dask)
+        names = [fieldtrip.latest_model(Storage(storage), s.kind, cultivar) for s in own]
+        missing = [s.kind for s, n in zip(own, names, strict=True) if n is None]
+        if missing:
+            raise ValueError(f"no trained {', '.join(missing)} model for {cultivar}: use retrain")
+        logger.info("reprocessing %s on trip(s) %s with %s", cultivar, trips, names)
+        reports = _detect_evaluate_report(storage, cfg, names, trips, dask, cultivar)
+        return {"cultivar": cultivar, "trips": trips, "models": names, "reports": reports}

@@ -335,9 +335,9 @@ def evaluate(
     for (trip_name, model_name), dets in sorted(groups.items()):
         if split != ALL:
             dets = [d for d in dets if d["split"] == split]
+        key = _key("metrics", trip_name, model_name, split)
         if not dets:
             # nothing of this split (any more): drop what an earlier evaluation wrote
-            key = _key("metrics", trip_name, model_name, split)
             storage.delete_key("metrics", key)
             storage.delete_key("pose_errors", key)
             continue
@@ -349,7 +349,6 @@ def evaluate(
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
             rows.append(metrics_row(mine, theirs, c, split, frames))
-        key = _key("metrics", trip_name, model_name, split)
         storage.replace("metrics", key, rows, trip=trip_name, model=model_name)
         storage.replace("pose_errors", key, errors, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]
