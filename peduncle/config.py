@@ -197,16 +197,23 @@ class SplitConfig:
             raise ValueError("split: validation + test fractions must leave some training data")
 
 
+RESIZE_MODES = ("fit", "stretch")
+
+
 @dataclass(frozen=True)
 class MiniInceptionConfig:
     """Training and scoring of the MiniInception CNN (peduncle.models).
 
-    Crops are resized to ``working_size`` x ``working_size`` (the RoI is the pepper box's size,
-    so this normalises the peduncle's scale to the pepper's). The output stride (8) and the
-    receptive field (102 px) are fixed by the architecture.
+    ``resize`` says how a RoI crop becomes the network's working image: "fit" (the default)
+    keeps its aspect and its own pixels, shrinking only a crop whose longer side exceeds
+    ``working_size`` (the cost per RoI then follows its size, and nothing is invented by
+    upsampling); "stretch" resizes every crop to ``working_size`` x ``working_size`` (models
+    trained before "fit" existed). Training and scoring always use the model's own rule. The
+    output stride (8) and the receptive field (102 px) are fixed by the architecture.
     """
 
     working_size: int = 128
+    resize: str = "fit"
     epochs: int = 20
     batch_size: int = 8
     lr: float = 1e-3
@@ -226,12 +233,14 @@ class MiniInceptionConfig:
     scale: float = 0.1  # zoom U(1 - s, 1 + s) about the crop centre
     threads: int = 2  # torch threads (this machine has 2 cores; 1 when it is shared)
     bf16: bool = True  # train in bfloat16 mixed precision (about 2.5x faster here); score in fp32
-    score_batch: int = 2  # crops per forward pass when scoring (small batches stay in cache)
+    score_batch: int = 4  # crops of one canvas size per forward pass when scoring
     patch_batch: int = 64  # patches per forward pass in the patch-by-patch baseline
 
     def __post_init__(self) -> None:
         if not 16 <= self.working_size <= 1024:
             raise ValueError("miniinception.working_size must be in 16..1024")
+        if self.resize not in RESIZE_MODES:
+            raise ValueError(f"miniinception.resize must be one of {RESIZE_MODES}")
         for f in ("epochs", "batch_size", "lr", "max_class_weight", "threads"):
             _positive(f"miniinception.{f}", getattr(self, f))
         for f in ("score_batch", "patch_batch"):

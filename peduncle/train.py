@@ -34,7 +34,7 @@ import pyarrow.compute as pc
 
 from . import artefacts
 from .build import decode_colour, decode_png
-from .config import CULTIVARS, PipelineConfig
+from .config import CULTIVARS, MiniInceptionConfig, PipelineConfig
 from .features import FPFH_BINS, point_features, roi_features
 from .geometry import Intrinsics
 from .models import engine
@@ -182,7 +182,7 @@ def _training_frames(
 
 
 def _load_samples(
-    storage: Storage, rows: list[dict], size: int, keep_crop: bool
+    storage: Storage, rows: list[dict], cfg: MiniInceptionConfig, keep_crop: bool
 ) -> list[engine.Sample]:
     if not rows:
         return []
@@ -202,7 +202,7 @@ def _load_samples(
         where = f"RoI {key}"
         rgb = decode_colour(r["colour_crop"], where)
         labels = decode_png(r["labels_crop"], np.uint8, f"{where} labels")
-        out.append(engine.make_sample(rgb, labels, size, keep_crop, key))
+        out.append(engine.make_sample(rgb, labels, cfg, keep_crop, key))
     return out
 
 
@@ -226,8 +226,8 @@ def train_miniinception(
     chosen, available = _training_frames(rows, train_frames, seed)
     train_rows = [r for r in rows if r["split"] == TRAIN and frame_key(r) in chosen]
     val_rows = [r for r in rows if r["split"] == VALIDATION]
-    train = _load_samples(storage, train_rows, mcfg.working_size, keep_crop=False)
-    val = _load_samples(storage, val_rows, mcfg.working_size, keep_crop=True)
+    train = _load_samples(storage, train_rows, mcfg, keep_crop=False)
+    val = _load_samples(storage, val_rows, mcfg, keep_crop=True)
     if on_start:
         on_start(epochs * -(-len(train) // mcfg.batch_size))
     with tempfile.TemporaryDirectory(prefix="peduncle-ckpt-") as ckpt:
@@ -270,6 +270,7 @@ def train_miniinception(
             "receptive_field": GEOMETRY.receptive_field,
             "output_stride": GEOMETRY.stride,
             "working_size": mcfg.working_size,
+            "resize": mcfg.resize,
         },
         "training": {
             "epochs": epochs,

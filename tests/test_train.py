@@ -131,6 +131,7 @@ def test_miniinception_artefact_and_exact_reload(storage, cnn_result, cfg):
         "receptive_field": 102,
         "output_stride": 8,
         "working_size": 32,
+        "resize": "fit",
     }
     rois = storage.read("rois", columns=["recording_sha256", "split", "labels_crop"])
     used = {r_["recording_sha256"] for r_ in rois.to_pylist() if r_["split"] != "test"}
@@ -182,6 +183,22 @@ def test_save_load_gives_bit_identical_scores(tmp_path):
     with E.torch_threads(2, deterministic=False):
         ref = E.score_crops(model, crops, cfg.miniinception)
     assert all(np.array_equal(a, b) for a, b in zip(ref, loaded.score_crops(crops), strict=True))
+
+
+def test_a_model_saved_before_resize_existed_keeps_its_stretched_crops(tmp_path):
+    from peduncle import artefacts
+
+    cfg = PipelineConfig.load(None, ["miniinception.working_size=32"])
+
+    def save_old(d):
+        R.save_miniinception(d, E.new_model(0).eval(), cfg)
+        old = json.loads((d / R.CONFIG_FILE).read_text())
+        del old["miniinception"]["resize"]
+        (d / R.CONFIG_FILE).write_text(json.dumps(old))
+
+    artefacts.save(str(tmp_path), "miniinception-all", "v0", save_old, {"kind": "miniinception"})
+    assert R.load(str(tmp_path), "miniinception-all@v0").cfg.resize == "stretch"
+    assert cfg.miniinception.resize == "fit"  # what new models get
 
 
 def test_train_frames_and_names(storage, cfg):

@@ -2,17 +2,26 @@
 one training epoch, validation (pixel PR and F1), best-checkpointing, and scoring (dense and the
 patch-by-patch baseline).
 
-Coordinates. A RoI colour crop (h x w) is resized to the working size S x S and normalised; the
-network sees it zero-padded (the RoI-masked image). Output cell (i, j) of the dense pass scores
-working pixel (8i + 4, 8j + 4); scores in between are linearly interpolated from the grid (exact
-at the grid pixels), then the S x S map is resized back to the crop's h x w. The patch baseline
-scores a working pixel from the R x R patch whose window is the one of that pixel's cell, so a
-grid pixel gets the same logits either way.
+Coordinates. A RoI colour crop (h x w) becomes the working image (h' x w', `working_shape`: by
+default the crop itself, shrunk only when its longer side exceeds the working size) and is
+normalised; the network sees it zero-padded (the RoI-masked image: outside the RoI is nothing).
+Output cell (i, j) of the dense pass scores working pixel (8i + 4, 8j + 4); scores in between are
+linearly interpolated from the grid (exact at the grid pixels), then the map is resized back to
+the crop's h x w when the working image was resized. The patch baseline scores a working pixel
+from the R x R patch whose window is the one of that pixel's cell, so a grid pixel gets the same
+logits either way.
+
+Batches. Images of different sizes share a forward pass on a zero canvas (each at its top left,
+the canvas's sides rounded up to a multiple of the output stride): as every convolution is valid and the
+outside of a RoI is zeros anyway, each image's cells get exactly the logits the image alone
+gets, so training (canvases of mixed sizes) and scoring (one image, or a batch of one padded
+size) see the same function.
 """
 
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -27,7 +36,7 @@ import torch.nn.functional as F
 
 from ..config import MiniInceptionConfig
 from ..metrics import NEGATIVE, POSITIVE
-from .miniinception import GEOMETRY, MiniInception, fold_batchnorm
+from .miniinception import GEOMETRY, MiniInception, fold_batchnorm, forward_zero_padded
 
 IGNORE = 255  # target value of unlabelled pixels (the loss's ignore_index)
 MEAN, STD = 0.5, 0.25  # input normalisation: (rgb / 255 - MEAN) / STD; padding is 0 = mid-grey
@@ -66,15 +75,30 @@ class Sample:
     key: tuple = ()
 
 
-def to_working(rgb: np.ndarray, size: int) -> np.ndarray:
+def working_shape(h: int, w: int, cfg: MiniInceptionConfig) -> tuple[int, int]:
+    """(height, width) of the working image of an h x w crop under the model's resize rule:
+    "fit" keeps the crop's aspect and only ever shrinks it (longer side at most working_size),
+    "stretch" is working_size square."""
+    size = cfg.working_size
+    if cfg.resize == "stretch":
+        return size, size
+    scale = min(1.0, size / max(h, w))
+    return max(1, round(h * scale)), max(1, round(w * scale))
+
+
+def to_working(rgb: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     h, w = rgb.shape[:2]
-    interp = cv2.INTER_AREA if h * w > size * size else cv2.INTER_LINEAR
-    return cv2.resize(rgb, (size, size), interpolation=interp)
+    if (h, w) == tuple(shape):
+        return rgb
+    interp = cv2.INTER_AREA if h * w > shape[0] * shape[1] else cv2.INTER_LINEAR
+    return cv2.resize(rgb, (shape[1], shape[0]), interpolation=interp)
 
 
-def target_from_labels(labels: np.ndarray, size: int) -> np.ndarray:
-    """0/1/2 annotation (any size) -> working-size target 1/0/IGNORE (nearest neighbour)."""
-    lab = cv2.resize(labels, (size, size), interpolation=cv2.INTER_NEAREST)
+def target_from_labels(labels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """0/1/2 annotation (any size) -> working-shape target 1/0/IGNORE (nearest neighbour)."""
+    lab = labels
+    if labels.shape != tuple(shape):
+        lab = cv2.resize(labels, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
     out = np.full(lab.shape, IGNORE, np.uint8)
     out[lab == POSITIVE] = 1
     out[lab == NEGATIVE] = 0
@@ -82,11 +106,16 @@ def target_from_labels(labels: np.ndarray, size: int) -> np.ndarray:
 
 
 def make_sample(
-    rgb: np.ndarray, labels: np.ndarray, size: int, keep_crop: bool = False, key: tuple = ()
+    rgb: np.ndarray,
+    labels: np.ndarray,
+    cfg: MiniInceptionConfig,
+    keep_crop: bool = False,
+    key: tuple = (),
 ) -> Sample:
+    shape = working_shape(*rgb.shape[:2], cfg)
     return Sample(
-        to_working(rgb, size),
-        target_from_labels(labels, size),
+        to_working(rgb, shape),
+        target_from_labels(labels, shape),
         labels if keep_crop else None,
         rgb if keep_crop else None,
         key,
@@ -117,7 +146,7 @@ def augment(
 ) -> tuple[np.ndarray, np.ndarray]:
     """One seeded random view: the same flip / rotation / zoom on image and target (target
     resampled by nearest neighbour, outside the crop = IGNORE), then colour jitter."""
-    s = image.shape[0]
+    h, w = image.shape[:2]
     flip = rng.random() < cfg.flip_prob
     angle = rng.uniform(-cfg.rotation_deg, cfg.rotation_deg)
     zoom = rng.uniform(1 - cfg.scale, 1 + cfg.scale)
@@ -125,16 +154,16 @@ def augment(
     contrast = rng.uniform(1 - cfg.contrast, 1 + cfg.contrast)
     sat = rng.uniform(1 - cfg.saturation, 1 + cfg.saturation)
     hue = rng.uniform(-cfg.hue_shift, cfg.hue_shift) * 360.0
-    m = cv2.getRotationMatrix2D(((s - 1) / 2, (s - 1) / 2), angle, zoom)
-    if flip:  # x -> s - 1 - x after the rotation
-        m = np.array([[-1, 0, s - 1], [0, 1, 0]], np.float64) @ np.vstack([m, [0, 0, 1]])
+    m = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle, zoom)
+    if flip:  # x -> w - 1 - x after the rotation
+        m = np.array([[-1, 0, w - 1], [0, 1, 0]], np.float64) @ np.vstack([m, [0, 0, 1]])
     img = cv2.warpAffine(
-        image, m, (s, s), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
+        image, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
     )
     tgt = cv2.warpAffine(
         target,
         m,
-        (s, s),
+        (w, h),
         flags=cv2.INTER_NEAREST,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=IGNORE,
@@ -154,13 +183,38 @@ def augment(
 
 
 def normalise(images: np.ndarray) -> torch.Tensor:
-    """(B, S, S, 3) uint8 -> (B, 3, S, S) float32 normalised."""
+    """(B, H, W, 3) uint8 -> (B, 3, H, W) float32 normalised."""
     x = torch.from_numpy(np.ascontiguousarray(images)).float().div_(255.0)
     return x.sub_(MEAN).div_(STD).permute(0, 3, 1, 2)
 
 
+# Canvas sides are rounded up to this many pixels (a multiple of the stride, so grids stay
+# aligned): fewer distinct input sizes, so oneDNN's primitive cache (1,024 kernels by default)
+# keeps its kernels instead of generating them again for every RoI size. On a simulated trip's
+# RoIs: 0.42 M RoI px/s at 8, 0.70 M at 32, 0.60 M at 64 (more zeros computed).
+CANVAS_QUANTUM = 32
+
+
+def _canvas_side(n: int) -> int:
+    return CANVAS_QUANTUM * -(-n // CANVAS_QUANTUM)
+
+
+def canvas(images: Sequence[np.ndarray]) -> torch.Tensor:
+    """Normalised (B, 3, H, W) batch of HxWx3 uint8 images of any sizes, each at the top left
+    of a zero canvas whose sides are the largest's rounded up to CANVAS_QUANTUM (a multiple of
+    the stride: every image's grid, and so its scores, stay as the image alone has them)."""
+    hs, ws = zip(*(im.shape[:2] for im in images), strict=True)
+    out = torch.zeros(len(images), 3, _canvas_side(max(hs)), _canvas_side(max(ws)))
+    if len(set(hs)) == len(set(ws)) == 1:
+        out[:, :, : hs[0], : ws[0]] = normalise(np.stack(images))
+    else:
+        for i, im in enumerate(images):
+            out[i, :, : hs[i], : ws[i]] = normalise(im[None])[0]
+    return out
+
+
 def pad_dense(x: torch.Tensor) -> torch.Tensor:
-    """Zero-pad a normalised (B, 3, S, S) batch for the dense pass (channels-last memory)."""
+    """Zero-pad a normalised (B, 3, H, W) batch for the dense pass (channels-last memory)."""
     (t, b), (lf, r) = GEOMETRY.padding(x.shape[-2]), GEOMETRY.padding(x.shape[-1])
     return F.pad(x, (lf, r, t, b)).contiguous(memory_format=torch.channels_last)
 
@@ -180,15 +234,17 @@ def interp_matrix(size: int, stride: int = GEOMETRY.stride) -> torch.Tensor:
     return torch.from_numpy(m)
 
 
-def upsample(grid_logits: torch.Tensor, size: int) -> torch.Tensor:
-    """(B, C, g, g) grid logits -> (B, C, size, size) per-pixel logits."""
-    a = interp_matrix(size)
-    return torch.einsum("yi,bcij,xj->bcyx", a, grid_logits, a)
+def upsample(grid_logits: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(B, C, gh', gw') grid logits -> (B, C, h, w) per-pixel logits from the grid's first
+    cells of an h x w image (a canvas's grid may hold more)."""
+    a, b = interp_matrix(h), interp_matrix(w)
+    g = grid_logits[..., : a.shape[1], : b.shape[1]]
+    return torch.einsum("yi,bcij,xj->bcyx", a, g, b)
 
 
 def dense_logits(model: MiniInception, x: torch.Tensor) -> torch.Tensor:
-    """Per-pixel logits (B, 2, S, S) of a normalised batch: one forward pass per crop."""
-    return upsample(model(pad_dense(x)), x.shape[-1])
+    """Per-pixel logits (B, 2, H, W) of a normalised batch: one forward pass per crop."""
+    return upsample(model(pad_dense(x)), *x.shape[-2:])
 
 
 def loss_fn(logits: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -213,17 +269,32 @@ def to_crop_size(score: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 @torch.no_grad()
 def score_crops(
-    model: MiniInception, crops: Sequence[np.ndarray], cfg: MiniInceptionConfig
+    model: MiniInception,
+    crops: Sequence[np.ndarray],
+    cfg: MiniInceptionConfig,
+    bf16: bool = False,
 ) -> list[np.ndarray]:
-    """Dense mode: P(peduncle) per pixel (float32, crop size) of each RGB crop."""
+    """Dense mode: P(peduncle) per pixel (float32, crop size) of each RGB crop, by the
+    padding-skipping forward pass. Crops whose working images round up to one canvas size
+    share passes (`score_batch` at a time); `bf16` runs the network in bfloat16 autocast (an
+    option; the pipeline scores in fp32)."""
     net = fold_batchnorm(model)
-    out = []
-    size = cfg.working_size
-    for i in range(0, len(crops), cfg.score_batch):
-        batch = crops[i : i + cfg.score_batch]
-        x = normalise(np.stack([to_working(c, size) for c in batch]))
-        s = score_from_logits(dense_logits(net, x).float()).numpy()
-        out += [to_crop_size(s[j], c.shape[:2]) for j, c in enumerate(batch)]
+    shapes = [working_shape(*c.shape[:2], cfg) for c in crops]
+
+    def padded(i: int) -> tuple[int, int]:
+        return _canvas_side(shapes[i][0]), _canvas_side(shapes[i][1])
+
+    out: list[np.ndarray] = [np.zeros(0, np.float32)] * len(crops)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        for _, same in itertools.groupby(sorted(range(len(crops)), key=padded), key=padded):
+            same = list(same)
+            for k in range(0, len(same), cfg.score_batch):
+                idx = same[k : k + cfg.score_batch]
+                images = [to_working(crops[i], shapes[i]) for i in idx]
+                grid = forward_zero_padded(net, canvas(images))
+                for b, i in enumerate(idx):
+                    logits = upsample(grid[b : b + 1].float(), *shapes[i])
+                    out[i] = to_crop_size(score_from_logits(logits)[0].numpy(), crops[i].shape[:2])
     return out
 
 
@@ -255,18 +326,20 @@ def score_crop_patches(
     """Baseline mode over a whole crop. stride=1: every working pixel its own patch (the
     original deployment). stride=8: only the grid pixels, interpolated like the dense mode
     (then the map equals the dense one)."""
-    size = cfg.working_size
-    x = normalise(to_working(crop, size)[None])[0]
+    h, w = shape = working_shape(*crop.shape[:2], cfg)
+    x = normalise(to_working(crop, shape)[None])[0]
     if stride == 1:
-        yy, xx = np.mgrid[0:size, 0:size]
+        yy, xx = np.mgrid[0:h, 0:w]
         logits = patch_logits(model, x, np.stack([yy.ravel(), xx.ravel()], 1), cfg.patch_batch)
-        per_pixel = logits.T.reshape(1, 2, size, size)
+        per_pixel = logits.T.reshape(1, 2, h, w)
     elif stride == GEOMETRY.stride:
-        g = GEOMETRY.grid(size)
-        centres = np.arange(g) * stride + stride // 2
-        yy, xx = np.meshgrid(centres, centres, indexing="ij")
+        gh, gw = GEOMETRY.grid(h), GEOMETRY.grid(w)
+        half = stride // 2
+        yy, xx = np.meshgrid(
+            np.arange(gh) * stride + half, np.arange(gw) * stride + half, indexing="ij"
+        )
         logits = patch_logits(model, x, np.stack([yy.ravel(), xx.ravel()], 1), cfg.patch_batch)
-        per_pixel = upsample(logits.T.reshape(1, 2, g, g), size)
+        per_pixel = upsample(logits.T.reshape(1, 2, gh, gw), h, w)
     else:
         raise ValueError(f"patch stride must be 1 or {GEOMETRY.stride}")
     return to_crop_size(score_from_logits(per_pixel)[0].numpy(), crop.shape[:2])
@@ -352,15 +425,18 @@ def train_epoch(
             else (samples[j].image, samples[j].target)
             for j in idx
         ]
-        x = normalise(np.stack([p[0] for p in pairs]))
-        t = torch.from_numpy(np.stack([p[1] for p in pairs]))
-        if not bool((t != IGNORE).any()):
+        if all(bool((t == IGNORE).all()) for _, t in pairs):
             continue  # nothing labelled in this batch (all flipped/zoomed away)
         # mixed precision: the convolutions in bfloat16 (AMX/AVX-512 on this CPU), the loss in
         # float32; scoring (validation, detection) stays float32
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-            grid = model(pad_dense(x))
-        loss = loss_fn(upsample(grid.float(), x.shape[-1]), t, weights)
+            grid = model(pad_dense(canvas([p[0] for p in pairs]))).float()
+        # each image's own pixels, interpolated from its own cells as scoring does
+        logits = torch.cat(
+            [upsample(grid[b : b + 1], *t.shape).flatten(2) for b, (_, t) in enumerate(pairs)], 2
+        )
+        target = torch.from_numpy(np.concatenate([t.ravel() for _, t in pairs]))[None]
+        loss = loss_fn(logits, target, weights)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()

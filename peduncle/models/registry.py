@@ -148,7 +148,11 @@ def save_svm(directory: Path, model: SvmModel, cfg: PipelineConfig) -> None:
 
 
 def load_config(path: Path) -> PipelineConfig:
-    return PipelineConfig.from_dict(json.loads((path / CONFIG_FILE).read_text()))
+    data = json.loads((path / CONFIG_FILE).read_text())
+    if isinstance(data.get("miniinception"), dict):
+        # saved before `resize` existed: those models were trained on stretched crops
+        data["miniinception"].setdefault("resize", "stretch")
+    return PipelineConfig.from_dict(data)
 
 
 class ModelLoadError(ValueError):

@@ -12,8 +12,9 @@ from peduncle.models.miniinception import (
     ConvBNReLU,
     Inception,
     MiniInception,
-    conv_flops,
+    flops,
     fold_batchnorm,
+    forward_zero_padded,
     parameter_count,
 )
 
@@ -71,12 +72,15 @@ def test_receptive_field_and_stride():
 def test_dense_and_patch_scores_agree():
     m = _randomised(1)
     rgb = np.random.default_rng(0).integers(0, 256, (37, 45, 3), np.uint8)
-    x = E.normalise(E.to_working(rgb, CFG.working_size)[None])
+    shape = E.working_shape(37, 45, CFG)
+    assert shape == (26, 32)  # "fit": the aspect kept, the longer side shrunk to 32
+    x = E.normalise(E.to_working(rgb, shape)[None])
     with torch.no_grad():
         dense = E.dense_logits(m, x)[0]
     # grid pixels: the patch of the pixel gives the dense pass's logits
-    cells = np.arange(GEOMETRY.grid(32)) * 8 + 4
-    px = np.array([(y, c) for y in cells for c in cells])
+    rows, cols = (np.arange(GEOMETRY.grid(n)) * 8 + 4 for n in shape)
+    rows = rows[rows < shape[0]]
+    px = np.array([(y, c) for y in rows for c in cols])
     patch = E.patch_logits(m, x[0], px, batch=7)
     assert torch.allclose(patch, dense[:, px[:, 0], px[:, 1]].T, atol=1e-5)
     # whole crop maps: patch mode on the grid, interpolated the same way, equals dense mode
@@ -133,7 +137,7 @@ def test_ignore_index_really_ignores():
 
 def test_labels_to_target():
     labels = np.array([[0, 1], [2, 1]], np.uint8)
-    t = E.target_from_labels(labels, 2)
+    t = E.target_from_labels(labels, (2, 2))
     assert t.tolist() == [[E.IGNORE, 1], [0, 1]]
 
 
@@ -173,7 +177,7 @@ def _tiny_set(n: int = 4, size: int = 32, seed: int = 0) -> list[E.Sample]:
         img[2:14, c - 2 : c + 2] = (40, 200, 60)
         lab[2:14, c - 2 : c + 2] = 1
         lab[2:14, c - 4 : c - 2] = 0  # an unlabelled ring on one side
-        out.append(E.make_sample(img, lab, size, keep_crop=True))
+        out.append(E.make_sample(img, lab, MiniInceptionConfig(working_size=size), keep_crop=True))
     return out
 
 
@@ -252,8 +256,61 @@ def test_folded_batchnorm_is_the_same_function():
         torch.testing.assert_close(fused(x), m(x), rtol=1e-4, atol=1e-4)
 
 
-def test_conv_flops_counts_from_shapes():
+def test_flops_counts_what_runs():
     net = nn.Sequential(nn.Conv2d(3, 8, 3), nn.Conv2d(8, 2, 1))
     # 3x3x3 MACs on a 8x8 output x 8 channels, then 8 MACs on 8x8 x 2 channels
-    assert conv_flops(net, 10, 10) == 2 * (8 * 8 * 8 * 27 + 8 * 8 * 2 * 8)
-    assert conv_flops(MiniInception(), 222, 222) > 5e9  # about 5.9 GFLOP per 128 px crop
+    assert flops(lambda: net(torch.zeros(1, 3, 10, 10))) == 2 * (8 * 8 * 8 * 27 + 8 * 8 * 2 * 8)
+    fused = fold_batchnorm(MiniInception())
+    plain = flops(lambda: fused(torch.zeros(1, 3, 222, 222)))
+    assert plain > 5e9  # about 5.9 GFLOP for a padded 128 px crop
+    # the padding-skipping pass does a quarter less for a 128 px crop, more for smaller ones
+    assert flops(lambda: forward_zero_padded(fused, torch.zeros(1, 3, 128, 128))) < 0.8 * plain
+
+
+def test_working_shape_fit_never_upsamples_and_stretch_is_square():
+    fit = MiniInceptionConfig(working_size=128)
+    assert E.working_shape(60, 90, fit) == (60, 90)  # small crops keep their own pixels
+    assert E.working_shape(256, 128, fit) == (128, 64)  # large ones shrink, aspect kept
+    assert E.working_shape(1, 500, fit) == (1, 128)
+    stretch = MiniInceptionConfig(working_size=128, resize="stretch")
+    assert E.working_shape(60, 90, stretch) == (128, 128)
+    with pytest.raises(ValueError, match="resize"):
+        MiniInceptionConfig(resize="pad")
+
+
+def test_a_canvas_of_mixed_sizes_scores_each_image_as_alone():
+    m = fold_batchnorm(_randomised(2))
+    rng = np.random.default_rng(3)
+    images = [rng.integers(0, 256, (h, w, 3), np.uint8) for h, w in [(21, 30), (9, 16), (33, 8)]]
+    with torch.no_grad():
+        grid = m(E.pad_dense(E.canvas(images)))
+        for b, im in enumerate(images):
+            alone = E.dense_logits(m, E.normalise(im[None]))
+            together = E.upsample(grid[b : b + 1], *im.shape[:2])
+            assert torch.allclose(alone, together, atol=1e-5)
+
+
+def test_score_crops_batches_by_size_and_keeps_the_order():
+    m = _randomised(4)
+    rng = np.random.default_rng(5)
+    sizes = [(20, 20), (41, 17), (19, 23), (20, 20), (60, 30)]  # (20, 20) and (19, 23) share
+    crops = [rng.integers(0, 256, (*s, 3), np.uint8) for s in sizes]
+    cfg = MiniInceptionConfig(working_size=32, score_batch=3)
+    together = E.score_crops(m, crops, cfg)
+    alone = [E.score_crops(m, [c], cfg)[0] for c in crops]
+    for c, a, t in zip(crops, alone, together, strict=True):
+        assert a.shape == t.shape == c.shape[:2] and np.abs(a - t).max() < 1e-5
+
+
+@pytest.mark.parametrize("shape", [(2, 32, 32), (1, 21, 45), (1, 5, 9), (3, 8, 200)])
+def test_zero_padded_forward_equals_the_plain_pass(shape):
+    """The fast pass skips the padding's interior: same logits as the network on the padded
+    batch, for crops smaller and larger than the receptive field, square or not."""
+    b, h, w = shape
+    net = fold_batchnorm(_randomised(6))
+    x = torch.randn(b, 3, h, w, generator=torch.Generator().manual_seed(h))
+    with torch.no_grad():
+        plain = net(E.pad_dense(x))
+    fast = forward_zero_padded(net, x)
+    assert fast.shape == plain.shape == (b, 2, GEOMETRY.grid(h), GEOMETRY.grid(w))
+    assert torch.allclose(fast, plain, atol=1e-5, rtol=1e-4)
