@@ -285,16 +285,16 @@ def score_crops(
         return _canvas_side(shapes[i][0]), _canvas_side(shapes[i][1])
 
     out: list[np.ndarray] = [np.zeros(0, np.float32)] * len(crops)
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        for _, same in itertools.groupby(sorted(range(len(crops)), key=padded), key=padded):
-            same = list(same)
-            for k in range(0, len(same), cfg.score_batch):
-                idx = same[k : k + cfg.score_batch]
-                images = [to_working(crops[i], shapes[i]) for i in idx]
-                grid = forward_zero_padded(net, canvas(images))
-                for b, i in enumerate(idx):
-                    logits = upsample(grid[b : b + 1].float(), *shapes[i])
-                    out[i] = to_crop_size(score_from_logits(logits)[0].numpy(), crops[i].shape[:2])
+    for _, same in itertools.groupby(sorted(range(len(crops)), key=padded), key=padded):
+        same = list(same)
+        for k in range(0, len(same), cfg.score_batch):
+            idx = same[k : k + cfg.score_batch]
+            images = [to_working(crops[i], shapes[i]) for i in idx]
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                grid = forward_zero_padded(net, canvas(images)).float()
+            for b, i in enumerate(idx):
+                logits = upsample(grid[b : b + 1], *shapes[i])
+                out[i] = to_crop_size(score_from_logits(logits)[0].numpy(), crops[i].shape[:2])
     return out
 
 

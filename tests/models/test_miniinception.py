@@ -314,3 +314,14 @@ def test_zero_padded_forward_equals_the_plain_pass(shape):
     fast = forward_zero_padded(net, x)
     assert fast.shape == plain.shape == (b, 2, GEOMETRY.grid(h), GEOMETRY.grid(w))
     assert torch.allclose(fast, plain, atol=1e-5, rtol=1e-4)
+
+
+def test_bf16_scoring_is_an_option_close_to_fp32():
+    m = _randomised(7)
+    crops = [
+        np.random.default_rng(i).integers(0, 256, (30 + 7 * i, 40, 3), np.uint8) for i in range(3)
+    ]
+    fp32 = E.score_crops(m, crops, CFG)
+    bf16 = E.score_crops(m, crops, CFG, bf16=True)
+    assert all(a.dtype == b.dtype == np.float32 for a, b in zip(fp32, bf16, strict=True))
+    assert max(float(np.abs(a - b).max()) for a, b in zip(fp32, bf16, strict=True)) < 0.02
