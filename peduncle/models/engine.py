@@ -12,10 +12,10 @@ from the R x R patch whose window is the one of that pixel's cell, so a grid pix
 logits either way.
 
 Batches. Images of different sizes share a forward pass on a zero canvas (each at its top left,
-the canvas's sides rounded up to a multiple of the output stride): as every convolution is valid and the
-outside of a RoI is zeros anyway, each image's cells get exactly the logits the image alone
-gets, so training (canvases of mixed sizes) and scoring (one image, or a batch of one padded
-size) see the same function.
+the canvas's sides rounded up to a multiple of the output stride): as every convolution is valid
+and the outside of a RoI is zeros anyway, each image's cells get exactly the logits the image
+alone gets, so training (canvases of mixed sizes) and scoring (one image, or a batch of one
+canvas size) see the same function.
 """
 
 from __future__ import annotations
