@@ -188,23 +188,26 @@ def normalise(images: np.ndarray) -> torch.Tensor:
     return x.sub_(MEAN).div_(STD).permute(0, 3, 1, 2)
 
 
-# Canvas sides are rounded up to this many pixels (a multiple of the stride, so grids stay
-# aligned): fewer distinct input sizes, so oneDNN's primitive cache (1,024 kernels by default)
-# keeps its kernels instead of generating them again for every RoI size. On a simulated trip's
-# RoIs: 0.42 M RoI px/s at 8, 0.70 M at 32, 0.60 M at 64 (more zeros computed).
+# Scoring canvases' sides are rounded up to this many pixels (a multiple of the stride, so grids
+# stay aligned): fewer distinct input sizes, so oneDNN's primitive cache (1,024 kernels by
+# default) keeps its kernels instead of generating them again for every RoI size. On a simulated
+# trip's RoIs: 0.42 M RoI px/s at 8, 0.70 M at 32, 0.60 M at 64 (more zeros computed). Training
+# canvases are only rounded to the stride: the zeros there enter batch norm's statistics.
 CANVAS_QUANTUM = 32
 
 
-def _canvas_side(n: int) -> int:
-    return CANVAS_QUANTUM * -(-n // CANVAS_QUANTUM)
+def _round_up(n: int, quantum: int) -> int:
+    return quantum * -(-n // quantum)
 
 
-def canvas(images: Sequence[np.ndarray]) -> torch.Tensor:
+def canvas(images: Sequence[np.ndarray], quantum: int = GEOMETRY.stride) -> torch.Tensor:
     """Normalised (B, 3, H, W) batch of HxWx3 uint8 images of any sizes, each at the top left
-    of a zero canvas whose sides are the largest's rounded up to CANVAS_QUANTUM (a multiple of
-    the stride: every image's grid, and so its scores, stay as the image alone has them)."""
+    of a zero canvas whose sides are the largest's rounded up to `quantum` (a multiple of the
+    stride: every image's grid, and so its scores, stay as the image alone has them)."""
+    if quantum % GEOMETRY.stride:
+        raise ValueError(f"canvas quantum {quantum} is not a multiple of the stride")
     hs, ws = zip(*(im.shape[:2] for im in images), strict=True)
-    out = torch.zeros(len(images), 3, _canvas_side(max(hs)), _canvas_side(max(ws)))
+    out = torch.zeros(len(images), 3, _round_up(max(hs), quantum), _round_up(max(ws), quantum))
     if len(set(hs)) == len(set(ws)) == 1:
         out[:, :, : hs[0], : ws[0]] = normalise(np.stack(images))
     else:
@@ -282,7 +285,7 @@ def score_crops(
     shapes = [working_shape(*c.shape[:2], cfg) for c in crops]
 
     def padded(i: int) -> tuple[int, int]:
-        return _canvas_side(shapes[i][0]), _canvas_side(shapes[i][1])
+        return tuple(_round_up(n, CANVAS_QUANTUM) for n in shapes[i])
 
     out: list[np.ndarray] = [np.zeros(0, np.float32)] * len(crops)
     for _, same in itertools.groupby(sorted(range(len(crops)), key=padded), key=padded):
@@ -291,7 +294,7 @@ def score_crops(
             idx = same[k : k + cfg.score_batch]
             images = [to_working(crops[i], shapes[i]) for i in idx]
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                grid = forward_zero_padded(net, canvas(images)).float()
+                grid = forward_zero_padded(net, canvas(images, CANVAS_QUANTUM)).float()
             for b, i in enumerate(idx):
                 logits = upsample(grid[b : b + 1], *shapes[i])
                 out[i] = to_crop_size(score_from_logits(logits)[0].numpy(), crops[i].shape[:2])

@@ -283,11 +283,16 @@ def test_a_canvas_of_mixed_sizes_scores_each_image_as_alone():
     rng = np.random.default_rng(3)
     images = [rng.integers(0, 256, (h, w, 3), np.uint8) for h, w in [(21, 30), (9, 16), (33, 8)]]
     with torch.no_grad():
-        grid = m(E.pad_dense(E.canvas(images)))
-        for b, im in enumerate(images):
-            alone = E.dense_logits(m, E.normalise(im[None]))
-            together = E.upsample(grid[b : b + 1], *im.shape[:2])
-            assert torch.allclose(alone, together, atol=1e-5)
+        for quantum in (8, 32):  # training's canvases, scoring's
+            x = E.canvas(images, quantum)
+            assert x.shape[-2:] == (quantum * -(-33 // quantum), quantum * -(-30 // quantum))
+            grid = m(E.pad_dense(x))
+            for b, im in enumerate(images):
+                alone = E.dense_logits(m, E.normalise(im[None]))
+                together = E.upsample(grid[b : b + 1], *im.shape[:2])
+                assert torch.allclose(alone, together, atol=1e-5)
+    with pytest.raises(ValueError, match="multiple of the stride"):
+        E.canvas(images, 12)
 
 
 def test_score_crops_batches_by_size_and_keeps_the_order():
