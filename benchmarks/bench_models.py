@@ -8,6 +8,8 @@
 - Physical limit: the achieved GFLOP/s (the FLOPs the scoring executes, from torch's counter)
   beside the machine's fp32 peak, a large square matmul timed in the same run (best of its
   repeats: a peak is the most the machine gives).
+- Own pixels: the default resize rule beside "stretch" (every crop to working_size^2, the rule
+  before), same crops and network.
 - Option: bf16 autocast, beside fp32 through the same scoring, with the largest score
   difference from fp32 on the same crops; usable only within SCORE_TOLERANCE of fp32.
   (`torch.compile` is not offered: it compiles once per input size, and the RoIs come in dozens
@@ -18,6 +20,8 @@
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import torch
@@ -94,6 +98,10 @@ def _cnn(quick: bool) -> list[Record]:
         bf16_diff = _difference(
             E.score_crops(net, crops, cfg), E.score_crops(net, crops, cfg, bf16=True), threshold
         )
+        stretch = dataclasses.replace(cfg, resize="stretch")
+        stretch_s, stretch_spread = timed(
+            lambda: E.score_crops(net, crops, stretch), repeats=repeats
+        )
     achieved = executed / dense_s / 1e9
     return [
         Record(
@@ -133,6 +141,22 @@ def _cnn(quick: bool) -> list[Record]:
                 "skipped is not counted",
                 "peak_is": "2048^2 fp32 matmul, best of its repeats, same threads",
                 "bf16_matmul_peak_gflops": peak_bf16,
+            },
+        ),
+        Record(
+            "models.miniinception_dense_own_pixels",
+            roi_px / dense_s,
+            "px/s",
+            baseline=roi_px / stretch_s,
+            baseline_name="stretched to working_size^2",
+            spread=dense_spread,
+            runs=repeats,
+            notes={
+                "what": "the default resize='fit' (each crop at its own pixels, shrunk only "
+                "above working_size) beside resize='stretch' (every crop enlarged or shrunk to "
+                "working_size^2, the rule before), both padding-skipped; quality of the two in "
+                "docs/models.md",
+                "baseline_spread": stretch_spread,
             },
         ),
         Record(
