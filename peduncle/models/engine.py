@@ -208,11 +208,8 @@ def canvas(images: Sequence[np.ndarray], quantum: int = GEOMETRY.stride) -> torc
         raise ValueError(f"canvas quantum {quantum} is not a multiple of the stride")
     hs, ws = zip(*(im.shape[:2] for im in images), strict=True)
     out = torch.zeros(len(images), 3, _round_up(max(hs), quantum), _round_up(max(ws), quantum))
-    if len(set(hs)) == len(set(ws)) == 1:
-        out[:, :, : hs[0], : ws[0]] = normalise(np.stack(images))
-    else:
-        for i, im in enumerate(images):
-            out[i, :, : hs[i], : ws[i]] = normalise(im[None])[0]
+    for i, im in enumerate(images):
+        out[i, :, : hs[i], : ws[i]] = normalise(im[None])[0]
     return out
 
 
