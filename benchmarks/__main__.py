@@ -1,7 +1,7 @@
-"""Run the benchmarks: `python -m benchmarks [--quick] [--only NAME] [--out PATH]`.
+"""Run the benchmarks: `peduncle bench [--quick] [--only NAME] [--out PATH]`.
 
-`main(argv)` is what `peduncle bench [--quick] [--only NAME]` calls: it runs the suites in
-this process, prints the table, writes the JSON (default benchmarks/results/latest.json) and
+`main(argv)` is what `peduncle bench` calls: it runs the suites in this process, prints the
+table, writes the JSON (default ``bench-results/latest.json`` under the working directory) and
 returns the exit status: 0, or 1 when any suite raised (the other suites still run and the
 file is still written, with the failure under "failed").
 """
@@ -17,11 +17,11 @@ from pathlib import Path
 from .common import payload, print_table, write_results
 
 SUITES = ["simulator", "ingest", "build", "detect", "models", "end_to_end"]
-DEFAULT_OUT = Path(__file__).parent / "results" / "latest.json"
+DEFAULT_OUT = Path("bench-results") / "latest.json"  # relative: under the working directory
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="peduncle bench", description=__doc__.split("\n")[0])
     p.add_argument(
         "--quick", action="store_true", help="small sizes: checks every benchmark runs (CI)"
     )
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in suites:
         t0 = time.perf_counter()
         try:
-            records += importlib.import_module(f"benchmarks.bench_{name}").run(quick=args.quick)
+            records += importlib.import_module(f"peduncle_benchmarks.bench_{name}").run(quick=args.quick)
         except Exception as exc:  # noqa: BLE001 - report it, run the other suites, exit 1
             traceback.print_exc()
             failed[name] = f"{type(exc).__name__}: {exc}"

@@ -26,7 +26,7 @@ import numpy as np
 
 from peduncle import build as B
 from peduncle import detect as D
-from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.sim.trip import TripSpec, write_trip
 from peduncle.storage import Storage
 

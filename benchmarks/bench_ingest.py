@@ -82,7 +82,7 @@ def read_and_decode(path: Path) -> int:
 
 
 def run(quick: bool = False) -> list[Record]:
-    from peduncle.ingest import IngestOptions, ingest_recording
+    from peduncle.ingest.recordings import IngestOptions, ingest_recording
     from peduncle.storage import Storage
 
     frames = FRAMES_QUICK if quick else FRAMES_FULL
@@ -95,7 +95,7 @@ def run(quick: bool = False) -> list[Record]:
             [
                 sys.executable,
                 "-c",
-                "import sys; from benchmarks.bench_ingest import "
+                "import sys; from peduncle_benchmarks.bench_ingest import "
                 "write_bench_recording as w; w(__import__('pathlib').Path(sys.argv[1]), "
                 "int(sys.argv[2]))",
                 str(rec),

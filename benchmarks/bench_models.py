@@ -33,6 +33,7 @@ from peduncle import detect as D
 from peduncle.config import SvmConfig
 from peduncle.models import engine as E
 from peduncle.models.miniinception import flops
+from peduncle.models.patches import patch_logits
 from peduncle.models.svm import SvmModel
 
 from .common import Record, repeat_times, timed, trained
@@ -89,7 +90,7 @@ def _cnn(quick: bool) -> list[Record]:
 
         def patches() -> None:
             for x, p in zip(xs, pixels, strict=True):
-                E.patch_logits(net, x, p, cfg.patch_batch)
+                patch_logits(net, x, p, cfg.patch_batch)
 
         patch_s, patch_spread = timed(patches, repeats=repeats, warmup=0 if quick else 1)
         bf16_s, bf16_spread = timed(

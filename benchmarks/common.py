@@ -23,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-SCHEMA = 2  # of benchmarks/results/latest.json
+SCHEMA = 2  # of bench-results/latest.json
 RECORD_KEYS = (
     "name",
     "figure",
@@ -178,7 +178,7 @@ def scratch_dir(prefix: str) -> Path:
 def ingested_trip(tmp: str | Path, frames_per_recording: int, seed: int):
     """A simulated trip (one recording per cultivar, sites in turn) ingested into a storage
     under `tmp`; returns (trip directory, Storage)."""
-    from peduncle.ingest import IngestOptions, ingest_paths
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
     from peduncle.sim.trip import TripSpec, write_trip
     from peduncle.storage import Storage
 

@@ -2,7 +2,7 @@
 on Dask LocalClusters of 1 and 2 worker processes, wall seconds and frames/s, each into a fresh
 storage root holding the same small models (copied in, so nothing trains).
 
-    python -m benchmarks.scaling [--quick] [--out benchmarks/results/scaling.json]
+    python -m peduncle_benchmarks.scaling [--quick] [--out bench-results/scaling.json]
 
 Not part of `peduncle bench` (each run starts Prefect and a cluster: minutes, not seconds).
 """
@@ -19,7 +19,7 @@ from .common import machine_facts, scratch_dir, trained
 
 
 def _run(trip: Path, root: Path, models: Path, cfg: dict, runner: str, workers: int) -> float:
-    from flows.field_trip import field_trip_flow
+    from peduncle_flows.field_trip import field_trip_flow
 
     shutil.copytree(models, root / "models")
     t0 = time.perf_counter()
@@ -35,9 +35,9 @@ def _run(trip: Path, root: Path, models: Path, cfg: dict, runner: str, workers: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.scaling")
+    p = argparse.ArgumentParser(prog="python -m peduncle_benchmarks.scaling")
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "scaling.json")
+    p.add_argument("--out", type=Path, default=Path("bench-results") / "scaling.json")
     args = p.parse_args(argv)
     from peduncle.sim.trip import TripSpec, write_trip
 

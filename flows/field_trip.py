@@ -19,14 +19,14 @@ from typing import Any
 
 from prefect import flow, get_run_logger, task
 
-from flows.build import build_flow
-from flows.detect import detect_flow
-from flows.ingest import ingest_flow
-from flows.runners import dask_cluster, on
-from flows.train import train_flow
+from .build import build_flow
+from .detect import detect_flow
+from .ingest import ingest_flow
+from .runners import dask_cluster, on
+from .train import train_flow
 from peduncle import evaluation, fieldtrip, report
 from peduncle.config import PipelineConfig
-from peduncle.export import export_trip
+from peduncle.export import export_trip, mcap_path
 from peduncle.storage import Storage
 
 
@@ -65,9 +65,8 @@ def ground_truth(storage: str | None, directory: str) -> int:
 def export(storage: str | None, trip: str, model: str) -> str:
     """The Foxglove MCAP of a trip's detections with one model (exports/<trip>/<model>.mcap)."""
     s = Storage(storage)
-    path = f"{s.base}/exports/{trip}/{model}.mcap"
-    export_trip(s, trip, model, path)
-    return path
+    export_trip(s, trip, model)
+    return s.location(mcap_path(s, trip, model))
 
 
 @task(name="evaluate", retries=2, retry_delay_seconds=5, task_run_name="evaluate {trip}")

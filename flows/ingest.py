@@ -15,8 +15,8 @@ from typing import Any
 from prefect import flow, get_run_logger, task, unmapped
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from peduncle import ingest
 from peduncle.config import IngestConfig
+from peduncle.ingest import recordings
 from peduncle.storage import Storage
 
 
@@ -34,13 +34,13 @@ def _retry_io(task, task_run, state) -> bool:  # noqa: ANN001 - Prefect's callba
 @task(retries=2, retry_delay_seconds=5, retry_condition_fn=_retry_io, task_run_name="ingest {path}")
 def ingest_one(path: str, storage: str | None, options: dict[str, Any]) -> dict[str, Any]:
     opts = _options(options)
-    return ingest.ingest_safely(path, Storage(storage), opts).to_dict()
+    return recordings.ingest_safely(path, Storage(storage), opts).to_dict()
 
 
-def _options(options: dict[str, Any]) -> ingest.IngestOptions:
+def _options(options: dict[str, Any]) -> recordings.IngestOptions:
     options = dict(options)
     cfg = IngestConfig(**options.pop("ingest", {}))
-    return ingest.IngestOptions(ingest=cfg, **options)
+    return recordings.IngestOptions(ingest=cfg, **options)
 
 
 @flow(name="ingest", task_runner=ThreadPoolTaskRunner(max_workers=1))
@@ -57,7 +57,7 @@ def ingest_flow(
     """Ingest every recording under `paths` (files or directories). One task at a time by
     default: each task already encodes on a thread per core."""
     logger = get_run_logger()
-    files = [str(p) for p in ingest.expand_paths(paths)]
+    files = [str(p) for p in recordings.expand_paths(paths)]
     options = {
         "ingest": dict(ingest_config or {}),
         "annotations": annotations,
@@ -73,7 +73,7 @@ def ingest_flow(
             summaries.append(fut.result())
         except Exception as exc:  # noqa: BLE001 - retries spent: report it, keep the others
             summaries.append(
-                ingest.IngestSummary(
+                recordings.IngestSummary(
                     file=path,
                     recording=Path(path).stem,
                     status="failed",

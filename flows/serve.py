@@ -2,7 +2,7 @@
 to trigger with parameters. Needs a Prefect server (`prefect server start`) and
 PREFECT_API_URL pointing at it; see the README.
 
-    python -m flows.serve --inbox /data/inbox --storage /data/peduncle --cron "0 2 * * *"
+    python -m peduncle_flows.serve --inbox /data/inbox --storage /data/peduncle --cron "0 2 * * *"
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import argparse
 
 from prefect import serve
 
-from flows.field_trip import field_trip_flow, reprocess_cultivar_flow
+from .field_trip import field_trip_flow, reprocess_cultivar_flow
 
 
 def deployments(inbox: str, storage: str | None, cron: str, timezone: str) -> list:
@@ -33,7 +33,7 @@ def deployments(inbox: str, storage: str | None, cron: str, timezone: str) -> li
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m flows.serve", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m peduncle_flows.serve", description=__doc__.split("\n")[0])
     p.add_argument("--inbox", required=True, help="where field trips are uploaded")
     p.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
     p.add_argument(

@@ -1,7 +1,8 @@
-"""Prefect flow: train both detectors (MiniInception and PFH-SVM) from the rois/points datasets.
+"""Prefect flow: train detectors (default: the study's two, MiniInception and PFH-SVM) from the
+rois/points datasets.
 
-Thin wiring over ``peduncle.train``: one task per model, each reading the datasets and writing
-its versioned artefact itself; tasks pass the storage root, the config as a dict and small
+Thin wiring over ``peduncle.train``: one task per detector kind, each reading the datasets and
+writing its versioned artefact itself; tasks pass the storage root, the config as a dict and small
 result dicts, never images or points. The two tasks may run in parallel (``parallel=True``): then
 each gets one of this machine's two cores (torch and scikit-learn threads set to 1), else they
 run one after the other with two threads each.
@@ -15,10 +16,32 @@ from typing import Any
 from prefect import flow, get_run_logger, task
 from prefect.task_runners import ThreadPoolTaskRunner
 
+from peduncle import detectors
 from peduncle import train as T
 from peduncle.config import PipelineConfig
-from peduncle.models.registry import KINDS, MINIINCEPTION
 from peduncle.storage import Storage
+from peduncle.training_data import TrainProgress, TrainRequest
+
+
+class LoggedProgress(TrainProgress):
+    """Training progress as the run's log lines: one per epoch or stage."""
+
+    def __init__(self, kind: str) -> None:
+        self.kind, self.logger = kind, get_run_logger()
+
+    def stage(self, text: str) -> None:
+        self.logger.info("%s: %s", self.kind, text)
+
+    def epoch(self, log) -> None:  # noqa: ANN001 - engine.EpochLog
+        f1 = log.validation.get("f1")
+        self.logger.info(
+            "%s epoch %d: loss %.4f, validation F1 %s, %.1f s",
+            self.kind,
+            log.epoch + 1,
+            log.train_loss,
+            "-" if f1 is None else f"{f1:.3f}",
+            log.seconds,
+        )
 
 
 @task(retries=1, retry_delay_seconds=5, task_run_name="train {kind}")
@@ -31,34 +54,12 @@ def train_one(
     epochs: int | None,
     seed: int,
 ) -> dict[str, Any]:
-    logger = get_run_logger()
-
-    def epoch_done(e) -> None:  # noqa: ANN001 - engine.EpochLog
-        f1 = e.validation.get("f1")
-        logger.info(
-            "%s epoch %d: loss %.4f, validation F1 %s, %.1f s",
-            kind,
-            e.epoch + 1,
-            e.train_loss,
-            "-" if f1 is None else f"{f1:.3f}",
-            e.seconds,
-        )
-
-    # progress in the run's log: MiniInception per epoch, PFH-SVM per stage
-    progress = (
-        {"on_epoch": epoch_done}
-        if kind == MINIINCEPTION
-        else {"on_stage": lambda stage: logger.info("%s: %s", kind, stage)}
-    )
     result = T.train(
         kind,
         Storage(storage),
         PipelineConfig.from_dict(config),
-        cultivar=cultivar,
-        train_frames=train_frames,
-        epochs=epochs,
-        seed=seed,
-        **progress,
+        TrainRequest(cultivar, train_frames, epochs, seed),
+        LoggedProgress(kind),
     )
     return {**asdict(result), "ref": result.ref}
 
@@ -83,12 +84,10 @@ def train_flow(
     config: dict[str, Any] | None = None,
     share_cores: bool = True,
 ) -> dict[str, dict[str, Any]]:
-    """Train `models` (default both) for `cultivar`; returns each model's result by kind."""
+    """Train `models` (detector kinds; default the registry's defaults) for `cultivar`; returns
+    each model's result by kind."""
     logger = get_run_logger()
-    kinds = list(models or KINDS)
-    unknown = [k for k in kinds if k not in KINDS]
-    if unknown:
-        raise ValueError(f"unknown model(s) {unknown} (known: {', '.join(KINDS)})")
+    kinds = [detectors.get(k).kind for k in models or detectors.default_kinds()]
     cfg = PipelineConfig.from_dict(config) if config else PipelineConfig()
     args = (cultivar, train_frames, epochs, seed)
     results: dict[str, dict[str, Any]] = {}

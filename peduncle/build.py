@@ -8,8 +8,6 @@ before `rois`, so a `rois` part is the mark that its recording is fully built.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -18,30 +16,27 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
-from . import artefacts
+from .codecs import CodecError, decode_colour, decode_png, encode_png
 from .config import PipelineConfig
+from .datasets import FRAMES, POINTS, ROIS, SPLITS
 from .features import roi_features
 from .geometry import Intrinsics, backproject, peduncle_box, up_direction
-from .ingest import encode_png
-from .metrics import Counts
+from .hashing import sha256_json, sha256_text
 from .pepper import (
     PepperInstance,
     PepperModel,
-    best_f1_threshold,
     instances_from_boxes,
     merge_by_depth,
     pepper_instances,
     rgb_to_hsv,
 )
+from .pepper_model import PEPPER_MODEL, PepperModelError, load_pepper_model, train_pepper_model
 from .roi import Box, roi_from_pepper_box
-from .splits import TRAIN, assign_splits
-from .storage import Storage
+from .splits import assign_splits
+from .storage import Storage, partition_filter
 
 BUILD_VERSION = 1
-PEPPER_MODEL = "pepper-hsv"
-FRUIT_PART = 3  # part label of fruit in the simulator's ground truth (peduncle.sim.meshes.FRUIT)
 FRAME_KEY = ["cultivar", "trip", "recording", "recording_sha256"]
 
 
@@ -62,23 +57,6 @@ class BuildSummary:
     seconds: float = 0.0
     feature_seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
-
-
-# ---------------------------------------------------------------------------------- decoding
-
-
-def decode_colour(data: bytes, where: str = "frame") -> np.ndarray:
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise BuildError(f"{where}: colour image does not decode")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def decode_png(data: bytes, dtype: type, where: str) -> np.ndarray:
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None or img.ndim != 2 or img.dtype != dtype:
-        raise BuildError(f"{where}: expected a single-channel {np.dtype(dtype).name} PNG")
-    return img
 
 
 # ---------------------------------------------------------------------------------- per frame
@@ -219,109 +197,6 @@ def build_frame(
     return roi_rows, point_rows, feature_s
 
 
-# ---------------------------------------------------------------------------------- pepper model
-
-
-def _fruit_masks(fruit_labels: str | Path) -> dict[tuple[str, int], bytes]:
-    """(recording, stamp_ns) -> part-label PNG, from the simulator's ground_truth/*.parquet."""
-    files = sorted(Path(fruit_labels).glob("*.parquet"))
-    if not files:
-        raise BuildError(f"fruit labels: no ground-truth Parquet files in {fruit_labels}")
-    out = {}
-    for f in files:
-        t = pq.read_table(f, columns=["recording", "stamp_ns", "parts_png"])
-        for rec, ns, png in zip(*(t.column(c).to_pylist() for c in t.column_names), strict=True):
-            out[(rec, ns)] = png
-    return out
-
-
-def train_pepper_model(
-    storage: Storage, cfg: PipelineConfig, fruit_labels: str | Path, seed: int = 0
-) -> tuple[PepperModel, str]:
-    """Fit the HSV naive Bayes on the training recordings' fruit pixels; held-out pixel P/R."""
-    masks = _fruit_masks(fruit_labels)
-    frames = storage.read("frames", columns=["recording", "recording_sha256", "stamp_ns", "colour"])
-    splits = {
-        r["recording"]: r["split"]
-        for r in storage.read("splits", columns=["recording", "split"]).to_pylist()
-    }
-    rng = np.random.default_rng(seed)
-    train_x, train_y, held_out, used = [], [], Counts(0, 0, 0), set()
-    held = []
-    for rec, sha, ns, colour in zip(
-        *(frames.column(c).to_pylist() for c in frames.column_names), strict=True
-    ):
-        png = masks.get((rec, ns))
-        if png is None:
-            continue
-        rgb = decode_colour(colour, f"{rec} @ {ns}")
-        fruit = decode_png(png, np.uint8, f"fruit labels {rec} @ {ns}") == FRUIT_PART
-        hsv = rgb_to_hsv(rgb).reshape(-1, 3)
-        if splits.get(rec, TRAIN) == TRAIN:
-            used.add(sha)
-            train_x.append(hsv)
-            train_y.append(fruit.ravel())
-        else:
-            held.append((hsv, fruit.ravel()))
-    if not train_x:
-        raise BuildError(
-            f"fruit labels in {fruit_labels} match no training frame of the frames dataset"
-        )
-    x, y = np.concatenate(train_x), np.concatenate(train_y)
-    per_class = cfg.pepper.train_pixels // 2
-    pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
-    pick = np.concatenate(
-        [
-            rng.choice(pos, min(per_class, len(pos)), replace=False),
-            rng.choice(neg, min(per_class, len(neg)), replace=False),
-        ]
-    )
-    # the balanced sample fits the likelihoods; the prior is the true pixel ratio
-    # the balanced sample fits the likelihoods; the prior is the true pixel ratio, and the
-    # threshold the best pixel F1 over (a sample of) all training pixels
-    fitted = PepperModel.fit(x[pick], y[pick], cfg.pepper, threshold=0.0)
-    prior = float(np.log(len(pos) / len(neg)))
-    sub = rng.choice(len(x), min(len(x), 2_000_000), replace=False)
-    scores = prior + fitted.log_odds_hsv(x[sub]) - fitted.log_prior_ratio
-    model = PepperModel(fitted.log_ratio, prior, best_f1_threshold(scores, y[sub]), fitted.bins)
-    for hsv, fruit in held:
-        pred = model.log_odds_hsv(hsv) > model.threshold
-        held_out = held_out + Counts(
-            int((pred & fruit).sum()), int((pred & ~fruit).sum()), int((~pred & fruit).sum())
-        )
-    version = artefacts.content_version(
-        {"data": sorted(used), "cfg": asdict(cfg.pepper), "seed": seed}
-    )
-    manifest = {
-        "trained_on": {
-            "frames_parts": sorted(used),
-            "frames": len(train_x),
-            "pixels": int(len(pick)),
-            "fruit_labels": str(fruit_labels),
-        },
-        "config": asdict(cfg.pepper),
-        "seed": seed,
-        "threshold": model.threshold,
-        "held_out": {
-            "frames": len(held),
-            "precision": held_out.precision,
-            "recall": held_out.recall,
-            "f1": held_out.f1,
-        },
-    }
-    artefacts.save(storage.base, PEPPER_MODEL, version, model.save, manifest)
-    return model, version
-
-
-def load_pepper_model(
-    storage: Storage, version: str | None = None
-) -> tuple[PepperModel, str] | None:
-    path = artefacts.resolve(storage.base, PEPPER_MODEL, version)
-    if path is None:
-        return None
-    return PepperModel.load(path), artefacts.read_manifest(path)["version"]
-
-
 # ---------------------------------------------------------------------------------- orchestration
 
 
@@ -334,24 +209,14 @@ def build_hash(cfg: PipelineConfig, pepper_version: str, with_features: bool) ->
         "features": asdict(cfg.features) if with_features else None,
         "model": pepper_version,
     }
-    return hashlib.sha256(json.dumps(facts, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def partition_filter(cultivar: str | None, trip: str | None):
-    """A pyarrow filter on the cultivar and trip partition columns (None: any)."""
-    expr = None
-    for col, val in (("cultivar", cultivar), ("trip", trip)):
-        if val is not None:
-            e = pc.field(col) == val
-            expr = e if expr is None else expr & e
-    return expr
+    return sha256_json(facts, 16)
 
 
 def frame_parts(
     storage: Storage, cultivar: str | None = None, trip: str | None = None
 ) -> list[dict]:
     """One entry per frames part (recording): cultivar, trip, recording, recording_sha256."""
-    t = storage.read("frames", columns=FRAME_KEY, filter=partition_filter(cultivar, trip))
+    t = storage.read(FRAMES, columns=FRAME_KEY, filter=partition_filter(cultivar, trip))
     seen = {}
     for r in t.to_pylist():
         seen.setdefault(r["recording_sha256"], r)
@@ -362,7 +227,7 @@ def update_splits(
     storage: Storage, parts: list[dict], cfg: PipelineConfig, forced: str | None = None
 ) -> dict[str, str]:
     """Assign splits to new recordings, per (cultivar, trip); returns recording -> split."""
-    stored = storage.read("splits").to_pylist()
+    stored = storage.read(SPLITS).to_pylist()
     result = {}
     groups: dict[tuple[str, str], list[str]] = {}
     for p in parts:
@@ -375,12 +240,12 @@ def update_splits(
         }
         assigned = assign_splits(recs, existing, cfg.split, forced)
         if assigned != existing:
-            key = hashlib.sha256(f"{cultivar}/{trip}".encode()).hexdigest()[:32]
+            key = sha256_text(f"{cultivar}/{trip}", 32)
             rows = [
                 {"recording": r, "split": s, "seed": cfg.split.seed}
                 for r, s in sorted(assigned.items())
             ]
-            storage.replace("splits", key, rows, cultivar=cultivar, trip=trip)
+            storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
         result.update(assigned)
     return result
 
@@ -422,10 +287,13 @@ def plan_build(
     if loaded is None:
         if fruit_labels is None:
             raise BuildError(
-                f"no pepper model in {storage.root}/models/{PEPPER_MODEL}: "
+                f"no pepper model in {storage.location(storage.models_path(PEPPER_MODEL))}: "
                 "give --fruit-labels (a simulated trip's ground_truth directory) to train one"
             )
-        loaded = train_pepper_model(storage, cfg, fruit_labels, cfg.split.seed)
+        try:
+            loaded = train_pepper_model(storage, cfg, fruit_labels, cfg.split.seed)
+        except PepperModelError as exc:
+            raise BuildError(str(exc)) from exc
     version = loaded[1]
     bh = build_hash(cfg, version, with_features)
     done = {
@@ -433,18 +301,18 @@ def plan_build(
             r["recording_sha256"]: r["build_hash"]
             for r in storage.read(name, columns=["recording_sha256", "build_hash"]).to_pylist()
         }
-        for name in ("rois", "points")
+        for name in (ROIS, POINTS)
     }
     todo = [
         p
         for p in parts
-        if done["rois"].get(p["recording_sha256"]) != bh
-        or done["points"].get(p["recording_sha256"], bh) != bh
+        if done[ROIS].get(p["recording_sha256"]) != bh
+        or done[POINTS].get(p["recording_sha256"], bh) != bh
     ]
     stale = {}
     if cultivar is None and trip is None:  # only a whole build knows which parts are gone
         live = {p["recording_sha256"] for p in parts}
-        stale = {name: sorted(set(storage.keys(name)) - live) for name in ("rois", "points")}
+        stale = {name: sorted(set(storage.keys(name)) - live) for name in (ROIS, POINTS)}
     return BuildPlan(version, bh, with_features, splits, todo, len(parts) - len(todo), stale)
 
 
@@ -473,7 +341,7 @@ def build_part(
             raise BuildError(f"pepper model {plan.pepper_model} is missing from {storage.root}")
         model = loaded[0]
     key = part["recording_sha256"]
-    frames = storage.read("frames", filter=pc.field("recording_sha256") == key).to_pylist()
+    frames = storage.read(FRAMES, filter=pc.field("recording_sha256") == key).to_pylist()
     out = PartSummary()
     roi_rows, point_rows = [], []
     for row in sorted(frames, key=lambda r: r["stamp_ns"]):
@@ -481,7 +349,7 @@ def build_part(
             r, pts, fs = build_frame(
                 row, model, cfg, plan.splits[part["recording"]], plan.build_hash, plan.with_features
             )
-        except BuildError as exc:
+        except (BuildError, CodecError) as exc:
             out.errors.append(str(exc))
             continue
         roi_rows += r
@@ -491,8 +359,8 @@ def build_part(
         if on_frame:
             on_frame(len(r))
     where = {"cultivar": part["cultivar"], "trip": part["trip"]}
-    storage.replace("points", key, point_rows, **where)
-    storage.replace("rois", key, roi_rows, **where)
+    storage.replace(POINTS, key, point_rows, **where)
+    storage.replace(ROIS, key, roi_rows, **where)
     out.rois, out.rois_with_points = len(roi_rows), len(point_rows)
     out.points = sum(r["n_points"] for r in point_rows)
     return out
@@ -535,7 +403,7 @@ def build(
         on_start(
             sum(
                 k in keys
-                for k in storage.read("frames", columns=["recording_sha256"]).column(0).to_pylist()
+                for k in storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist()
             )
         )
     model = load_pepper_model(storage, plan.pepper_model)[0]

@@ -13,7 +13,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from .config import CULTIVARS, SITES, PipelineConfig
+from . import detectors
+from .config import PipelineConfig
 
 console = Console(stderr=True)
 
@@ -40,12 +41,13 @@ def _choices(value: str, known: tuple[str, ...], what: str) -> tuple[str, ...]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from .sim.params import cultivar_names, site_names
     from .sim.trip import TripSpec, write_trip
 
     cfg = PipelineConfig.load(args.config, args.set)
     spec = TripSpec(
-        cultivars=_choices(args.cultivar, CULTIVARS, "cultivar"),
-        sites=_choices(args.site, SITES, "site"),
+        cultivars=_choices(args.cultivar, cultivar_names(), "cultivar"),
+        sites=_choices(args.site, site_names(), "site"),
         recordings=args.recordings,
         frames_per_recording=args.frames_per_recording,
         seed=args.seed,
@@ -74,10 +76,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_sim_hardness(args: argparse.Namespace) -> int:
     from .sim.generate import simulate_recording
     from .sim.hardness import RULES, trivial_rule_counts
+    from .sim.params import cultivar_names, site_names
 
     cfg = PipelineConfig.load(args.config, args.set)
-    cultivars = _choices(args.cultivar, CULTIVARS, "cultivar")
-    sites = _choices(args.site, SITES, "site")
+    cultivars = _choices(args.cultivar, cultivar_names(), "cultivar")
+    sites = _choices(args.site, site_names(), "site")
     per_rec = args.frames_per_recording
     n_rec = -(-args.frames // per_rec)
     results = {}
@@ -152,7 +155,7 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
 def _ingest_options(args: argparse.Namespace, cfg: PipelineConfig):
     from dataclasses import replace
 
-    from .ingest import IngestOptions
+    from .ingest.recordings import IngestOptions
 
     ingest = replace(
         cfg.ingest,
@@ -179,7 +182,7 @@ def _ingest_options(args: argparse.Namespace, cfg: PipelineConfig):
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
-    from .ingest import expand_paths, ingest_paths
+    from .ingest.recordings import expand_paths, ingest_paths
     from .storage import Storage
 
     cfg = PipelineConfig.load(args.config, args.set)
@@ -256,7 +259,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 def cmd_ingest_images(args: argparse.Namespace) -> int:
     from .annotations import LabelMapping
-    from .ingest import ingest_images
+    from .ingest.images import ingest_images
     from .storage import Storage
 
     cfg = PipelineConfig.load(args.config, args.set)
@@ -352,65 +355,52 @@ def cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+class BarProgress:
+    """Training progress on a rich progress bar: stages and the running loss as its text,
+    epochs as lines above it."""
+
+    def __init__(self, bar: Progress, kind: str) -> None:
+        self.bar, self.loss = bar, None
+        self.task = bar.add_task(f"train {kind}", total=None, rate="")
+
+    def stage(self, text: str) -> None:
+        self.bar.update(self.task, rate=text)
+
+    def start(self, steps: int) -> None:
+        self.bar.update(self.task, total=steps)
+
+    def step(self, epoch: int, loss: float) -> None:
+        prev = self.loss  # a running mean of the step losses
+        self.loss = loss if prev is None else 0.9 * prev + 0.1 * loss
+        self.bar.update(self.task, advance=1, rate=f"epoch {epoch + 1} loss {self.loss:.4f}")
+
+    def epoch(self, log) -> None:  # noqa: ANN001 - engine.EpochLog
+        v = log.validation
+        val = (
+            f"validation F1 {v['f1']:.3f} (P {v['precision']:.3f} R {v['recall']:.3f}"
+            f", AP {v['ap']:.3f})"
+            if v
+            else "no validation data"
+        )
+        self.bar.console.print(
+            f"epoch {log.epoch + 1}: train loss {log.train_loss:.4f}, {val}, "
+            f"{log.seconds:.1f} s" + (" [green]best" if log.best else "")
+        )
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    from .models.registry import MINIINCEPTION
+    from . import detectors
     from .storage import Storage
-    from .train import TrainError, train_miniinception, train_pfh_svm
+    from .train import train
+    from .training_data import TrainError, TrainRequest
 
     cfg = PipelineConfig.load(args.config, args.set)
     storage = Storage(args.storage)
-    cultivar = args.cultivar
-    if cultivar != "all" and cultivar not in CULTIVARS:
-        raise SystemExit(f"unknown cultivar {cultivar} (known: {', '.join(CULTIVARS)}, or all)")
+    request = TrainRequest(args.cultivar, args.train_frames, args.epochs, args.seed)
     start = time.perf_counter()
     try:
         with _progress() as bar:
-            if args.model == MINIINCEPTION:
-                task = bar.add_task("train miniinception", total=None, rate="")
-                state: dict[str, float | None] = {"loss": None}
-
-                def on_start(steps: int) -> None:
-                    bar.update(task, total=steps)
-
-                def on_step(epoch: int, loss: float) -> None:
-                    prev = state["loss"]  # a running mean of the step losses
-                    state["loss"] = loss if prev is None else 0.9 * prev + 0.1 * loss
-                    bar.update(task, advance=1, rate=f"epoch {epoch + 1} loss {state['loss']:.4f}")
-
-                def on_epoch(log) -> None:
-                    v = log.validation
-                    val = (
-                        f"validation F1 {v['f1']:.3f} (P {v['precision']:.3f} R {v['recall']:.3f}"
-                        f", AP {v['ap']:.3f})"
-                        if v
-                        else "no validation data"
-                    )
-                    bar.console.print(
-                        f"epoch {log.epoch + 1}: train loss {log.train_loss:.4f}, {val}, "
-                        f"{log.seconds:.1f} s" + (" [green]best" if log.best else "")
-                    )
-
-                r = train_miniinception(
-                    storage,
-                    cfg,
-                    cultivar=cultivar,
-                    train_frames=args.train_frames,
-                    epochs=args.epochs,
-                    seed=args.seed,
-                    on_start=on_start,
-                    on_step=on_step,
-                    on_epoch=on_epoch,
-                )
-            else:
-                task = bar.add_task("train pfh-svm", total=None, rate="")
-                r = train_pfh_svm(
-                    storage,
-                    cfg,
-                    cultivar=cultivar,
-                    train_frames=args.train_frames,
-                    seed=args.seed,
-                    on_stage=lambda stage: bar.update(task, rate=stage),
-                )
+            r = train(args.model, storage, cfg, request, BarProgress(bar, args.model))
     except TrainError as exc:
         console.print(f"[red]error:[/red] {exc}")
         return 1
@@ -418,13 +408,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     headline = (
         f"validation F1 {v['f1']:.3f} (precision {v['precision']:.3f}, recall {v['recall']:.3f}, "
         f"threshold {v['threshold']:.4g}, AP {v['ap']:.3f}; {v['positives']} peduncle / "
-        f"{v['negatives']} other labelled {'pixels' if r.kind == MINIINCEPTION else 'points'})"
+        f"{v['negatives']} other labelled {detectors.get(r.kind).scores})"
         if v and v.get("threshold") is not None
         else "no validation data (no validation recording with peduncle labels)"
     )
-    items = "RoIs" if r.kind == MINIINCEPTION else "sampled points"
     console.print(
-        f"trained {r.ref} on {r.train_frames} frame(s) ({r.train_items} {items}) in "
+        f"trained {r.ref} on {r.train_frames} frame(s) ({r.train_items} {r.items}) in "
         f"{time.perf_counter() - start:.1f} s: {headline}\nartefact: {r.path}",
         soft_wrap=True,
     )
@@ -435,7 +424,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
     import pyarrow.compute as pc
 
     from .detect import DetectError, detect
-    from .export import export_ply, export_trip
+    from .export import export_ply, export_trip, mcap_path, ply_folder
     from .storage import Storage
 
     cfg = PipelineConfig.load(args.config, args.set)
@@ -470,11 +459,11 @@ def cmd_detect(args: argparse.Namespace) -> int:
     trips = sorted(set(dets.column(0).to_pylist()))
     for trip in [args.trip] if args.trip else trips:
         if not args.no_export:
-            path = f"{storage.base}/exports/{trip}/{name}.mcap"
-            console.print(f"Foxglove: {path} ({export_trip(storage, trip, name, path)} frames)")
+            n = export_trip(storage, trip, name)
+            console.print(f"Foxglove: {storage.location(mcap_path(storage, trip, name))} ({n} frames)")
         if args.ply:
-            n = export_ply(storage, trip, name, f"{storage.base}/exports/{trip}/{name}-ply")
-            console.print(f"PLY: {n} files in {storage.base}/exports/{trip}/{name}-ply")
+            n = export_ply(storage, trip, name)
+            console.print(f"PLY: {n} files in {storage.location(ply_folder(storage, trip, name))}")
     return 0 if not s.errors else 1
 
 
@@ -542,7 +531,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     # offline machines: no telemetry attempts (logged as errors), unless the user asks for them
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     # the flows live outside the package (they are the Prefect wiring); imported only here
-    from flows.field_trip import field_trip_flow, reprocess_cultivar_flow
+    from peduncle_flows.field_trip import field_trip_flow, reprocess_cultivar_flow
 
     cfg = PipelineConfig.load(args.config, args.set).to_dict()
     runner = {
@@ -582,7 +571,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from benchmarks.__main__ import main as bench_main
+    from peduncle_benchmarks.__main__ import main as bench_main
 
     argv = (["--quick"] if args.quick else []) + [a for n in args.only for a in ("--only", n)]
     return bench_main(argv + (["--out", args.out] if args.out else []))
@@ -719,9 +708,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.set_defaults(func=cmd_detect)
 
-    t = sub.add_parser("train", help="train a detector (MiniInception or PFH-SVM) on rois/points")
-    t.add_argument("--model", required=True, choices=("miniinception", "pfh-svm"))
-    t.add_argument("--cultivar", default="all", help="ducati, mercuno, or all (one model for both)")
+    t = sub.add_parser("train", help="train a detector on rois/points")
+    t.add_argument("--model", required=True, choices=detectors.kinds(), help="the detector kind")
+    t.add_argument(
+        "--cultivar", default="all", help="a cultivar in storage, or all (one model for every one)"
+    )
     t.add_argument(
         "--train-frames",
         type=int,
@@ -768,11 +759,14 @@ def build_parser() -> argparse.ArgumentParser:
     rc = flows.add_parser(
         "reprocess-cultivar", help="one cultivar from its frames onward (optionally retrain)"
     )
-    rc.add_argument("--cultivar", required=True, choices=CULTIVARS)
+    rc.add_argument("--cultivar", required=True, help="a cultivar in storage")
     rc.add_argument("--retrain", action="store_true", help="retrain the cultivar's own models")
     for f in (ft, rc):
         f.add_argument(
-            "--models", nargs="*", choices=("miniinception", "pfh-svm"), help="default: both"
+            "--models",
+            nargs="*",
+            choices=detectors.kinds(),
+            help=f"detector kinds (default: {' '.join(detectors.default_kinds())})",
         )
         f.add_argument("--seed", type=int, default=0)
         f.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
@@ -783,10 +777,10 @@ def build_parser() -> argparse.ArgumentParser:
         )
     run.set_defaults(func=cmd_run)
 
-    bn = sub.add_parser("bench", help="run the benchmarks, write benchmarks/results/latest.json")
+    bn = sub.add_parser("bench", help="run the benchmarks, write bench-results/latest.json")
     bn.add_argument("--quick", action="store_true", help="small sizes (what CI runs)")
     bn.add_argument("--only", action="append", default=[], metavar="NAME")
-    bn.add_argument("--out", help="results JSON (default benchmarks/results/latest.json)")
+    bn.add_argument("--out", help="results JSON (default bench-results/latest.json)")
     bn.set_defaults(func=cmd_bench)
     return p
 

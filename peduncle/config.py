@@ -10,16 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
 DEFAULT_STORAGE = "storage"
 STORAGE_ENV = "PEDUNCLE_STORAGE"
-CULTIVARS = ("ducati", "mercuno")
-SITES = ("cleveland", "giru")
 
 
 def _positive(name: str, value: float) -> None:
@@ -115,8 +112,9 @@ class IngestConfig:
     pair_tolerance_ns: int = 20_000_000  # colour/depth stamps paired when within 20 ms
     # an image whose header claims more pixels is refused before anything is allocated
     max_image_pixels: int = 50_000_000
-    # cultivars a recording may name (a typo is an error, not a new partition); () = any
-    cultivars: tuple[str, ...] = CULTIVARS
+    # an optional allow-list of cultivars a recording may name (a typo is then an error, not a
+    # new partition); () = any name
+    cultivars: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.pair_tolerance_ns < 0:
@@ -291,6 +289,25 @@ class SvmConfig:
 
 
 @dataclass(frozen=True)
+class ColourConfig:
+    """The colour-only baseline detector: the pepper detector's HSV naive Bayes, fitted on the
+    peduncle labels (positive against the labelled negative region)."""
+
+    hue_bins: int = 64
+    saturation_bins: int = 32
+    value_bins: int = 32
+    smoothing: float = 1.0  # Laplace pseudo-count per histogram bin
+    train_pixels: int = 2_000_000  # seeded sample of the labelled training pixels
+
+    def __post_init__(self) -> None:
+        for f in ("hue_bins", "saturation_bins", "value_bins"):
+            if not 2 <= getattr(self, f) <= 256:
+                raise ValueError(f"colour.{f} must be in 2..256")
+        for f in ("smoothing", "train_pixels"):
+            _positive(f"colour.{f}", getattr(self, f))
+
+
+@dataclass(frozen=True)
 class EvaluationConfig:
     """Scoring detections against labels and the simulator's truth."""
 
@@ -323,6 +340,7 @@ class PipelineConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     miniinception: MiniInceptionConfig = field(default_factory=MiniInceptionConfig)
     svm: SvmConfig = field(default_factory=SvmConfig)
+    colour: ColourConfig = field(default_factory=ColourConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
 
     @classmethod

@@ -1,10 +1,10 @@
 """Batch detection: score a trip's RoIs with a trained detector, filter (5 steps), cutting pose.
 
-Both detectors go through the same filter code (`peduncle.filtering`): MiniInception scores the
-RoI's colour crop densely and its pixels' scores are read off at the RoI's points; PFH-SVM scores
-the points' 36-dim features. Scores are on a 0..1 scale for both (the SVM's decision value
-through a sigmoid, a monotone map that leaves PR curves and rankings unchanged), so one threshold
-grid serves both.
+Every detector (`peduncle.detectors`) goes through the same filter code (`peduncle.filtering`):
+a pixel detector (MiniInception, the colour-only baseline) scores the RoI's colour crop and its
+pixels' scores are read off at the RoI's points; PFH-SVM scores the points' 36-dim features.
+Scores are on a 0..1 scale for all (the SVM's decision value through a sigmoid, a monotone map
+that leaves PR curves and rankings unchanged), so one threshold grid serves all.
 
 Incremental like build: one `detections` part per (recording, model), carrying a `detect_hash`
 of the model version, the filter/pose config and the RoI part's build hash.
@@ -13,7 +13,6 @@ of the model version, the filter/pose config and the RoI part's build hash.
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import time
 from collections.abc import Callable
@@ -22,16 +21,18 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pyarrow.compute as pc
 
-from .build import decode_colour, decode_png, partition_filter
+from . import detectors
+from .codecs import CodecError, decode_png
 from .config import PipelineConfig
-from .features import point_features
-from .filtering import STEPS, filter_curve, filter_peduncle
+from .datasets import DETECTIONS, POINTS, ROIS
+from .detectors.pfh_svm import MissingFeaturesError
+from .filtering import filter_curve, filter_peduncle
 from .geometry import Box3D
+from .hashing import sha256_json, sha256_text
+from .method import STEPS
 from .metrics import Counts, counts
-from .models import registry
 from .pose import Pose, cutting_pose, heuristic_pose
-from .roi import Box
-from .storage import Storage
+from .storage import Storage, partition_filter
 
 DETECT_VERSION = 1
 
@@ -62,16 +63,11 @@ def threshold_grid(cfg: PipelineConfig) -> np.ndarray:
     return np.linspace(0.0, 1.0, cfg.filter.threshold_grid_size)
 
 
-def sigmoid(x: np.ndarray) -> np.ndarray:
-    return (1.0 / (1.0 + np.exp(-np.asarray(x, np.float64)))).astype(np.float32)
-
-
-def operating_threshold(model, cfg: PipelineConfig) -> float:
-    """The model's validation-best threshold (on the 0..1 scale) when it has one, else config."""
+def operating_threshold(model: detectors.Detector, cfg: PipelineConfig) -> float:
+    """The model's raw threshold chosen on validation (0..1 scale) when it has one, else the
+    config's."""
     t = model.threshold
-    if t is None:
-        return cfg.filter.threshold
-    return float(sigmoid(np.array([t]))[0]) if isinstance(model, registry.LoadedSvm) else float(t)
+    return cfg.filter.threshold if t is None else float(t)
 
 
 def _box3d(roi: dict) -> Box3D | None:
@@ -102,49 +98,6 @@ def _counts_lists(prefix: str, cs: list[Counts] | None) -> dict:
         f"{prefix}_fp": [c.fp for c in cs],
         f"{prefix}_fn": [c.fn for c in cs],
     }
-
-
-def score_part(
-    model, rois: list[dict], points: dict[tuple[int, int], dict]
-) -> tuple[dict, dict, dict]:
-    """Scores of one recording's RoIs: (point scores, colour-only pixel scores, seconds) by RoI key."""
-    point_scores, pixel_scores, seconds = {}, {}, {}
-    if isinstance(model, registry.LoadedMiniInception):
-        crops = [
-            decode_colour(r["colour_crop"], f"{r['recording']} @ {r['stamp_ns']}") for r in rois
-        ]
-        t0 = time.perf_counter()
-        maps = model.score_crops(crops) if crops else []
-        total = time.perf_counter() - t0
-        n_px = sum(c.shape[0] * c.shape[1] for c in crops) or 1
-        for r, crop, m in zip(rois, crops, maps, strict=True):
-            key = (r["stamp_ns"], r["pepper_index"])
-            seconds[key] = total * crop.shape[0] * crop.shape[1] / n_px
-            p = points.get(key)
-            if p is None:
-                pixel_scores[key] = m
-                continue
-            b = Box(**r["roi_box"])
-            rows = np.asarray(p["pixel_row"]) - b.y0
-            cols = np.asarray(p["pixel_col"]) - b.x0
-            point_scores[key] = m[rows, cols].astype(np.float32)
-        return point_scores, pixel_scores, seconds
-    for r in rois:
-        key = (r["stamp_ns"], r["pepper_index"])
-        p = points.get(key)
-        if p is None:  # colour-only RoI: PFH-SVM needs 3D points
-            continue
-        if p["fpfh"] is None:
-            raise DetectError(
-                f"{r['recording']} @ {r['stamp_ns']}: points were built without features "
-                "(--no-features); rebuild them to score with PFH-SVM"
-            )
-        hsv = np.asarray(p["hsv"], np.uint8).reshape(-1, 3)
-        fpfh = np.asarray(p["fpfh"], np.float32).reshape(-1, 33)
-        t0 = time.perf_counter()
-        point_scores[key] = sigmoid(model.score(point_features(hsv, fpfh)))
-        seconds[key] = time.perf_counter() - t0
-    return point_scores, pixel_scores, seconds
 
 
 def detect_roi(
@@ -220,11 +173,11 @@ def detect_hash(model_version: str, cfg: PipelineConfig, build_hash: str) -> str
         "pose": asdict(cfg.pose),
         "build": build_hash,
     }
-    return hashlib.sha256(json.dumps(facts, sort_keys=True).encode()).hexdigest()[:16]
+    return sha256_json(facts, 16)
 
 
 def part_key(recording_sha256: str, model_name: str) -> str:
-    return hashlib.sha256(f"{recording_sha256}/{model_name}".encode()).hexdigest()[:32]
+    return sha256_text(f"{recording_sha256}/{model_name}", 32)
 
 
 @dataclass
@@ -237,15 +190,15 @@ class DetectPlan:
 
 
 @functools.lru_cache(maxsize=8)
-def _load_version(base: str, ref: str):  # noqa: ANN202 - a registry model
-    return registry.load(base, ref)
+def _load_version(root: str, ref: str) -> detectors.Detector:
+    return detectors.load(Storage(root), ref)
 
 
-def load_model(storage: Storage, ref: str):
+def load_model(storage: Storage, ref: str) -> detectors.Detector:
     """A stored detector; a `name@version` is immutable (a content hash), so it is loaded once
     per process (planning and every recording's task reuse it)."""
     try:
-        return _load_version(storage.base, ref) if "@" in ref else registry.load(storage.base, ref)
+        return _load_version(storage.root, ref) if "@" in ref else detectors.load(storage, ref)
     except (LookupError, ValueError, OSError) as exc:
         raise DetectError(f"model {ref}: {exc}") from exc
 
@@ -262,7 +215,7 @@ def plan_detect(
     model = load_model(storage, ref)
     name, version = model.manifest["name"], model.manifest["version"]
     cols = ["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
-    index = storage.read("rois", columns=cols, filter=partition_filter(cultivar, trip)).to_pylist()
+    index = storage.read(ROIS, columns=cols, filter=partition_filter(cultivar, trip)).to_pylist()
     if not index:
         raise DetectError(f"no RoIs to detect in {storage.root}: run build first")
     parts = {}
@@ -271,7 +224,7 @@ def plan_detect(
     done = {
         (r["recording_sha256"], r["model"]): r["detect_hash"]
         for r in storage.read(
-            "detections", columns=["recording_sha256", "model", "detect_hash"]
+            DETECTIONS, columns=["recording_sha256", "model", "detect_hash"]
         ).to_pylist()
     }
     todo = [
@@ -294,7 +247,7 @@ def detect_part(
     """Score, filter and pose one recording's RoIs; replace its detections part."""
     model = model or load_model(storage, plan.model)
     name, version = model.manifest["name"], model.manifest["version"]
-    kind = registry.kind_of(name)
+    spec = detectors.get(model.kind)
     threshold = operating_threshold(model, cfg)
     grid = threshold_grid(cfg)
     config_json = json.dumps(
@@ -305,25 +258,25 @@ def detect_part(
     out = DetectSummary(model=plan.model)
     sel = pc.field("recording_sha256") == key
     rois = sorted(
-        storage.read("rois", filter=sel).to_pylist(),
+        storage.read(ROIS, filter=sel).to_pylist(),
         key=lambda r: (r["stamp_ns"], r["pepper_index"]),
     )
     points = {
         (p["stamp_ns"], p["pepper_index"]): p
-        for p in storage.read("points", filter=sel).to_pylist()
+        for p in storage.read(POINTS, filter=sel).to_pylist()
     }
     try:
-        point_scores, pixel_scores, seconds = score_part(model, rois, points)
-    except DetectError as exc:
+        scores = model.score(rois, points)
+    except (MissingFeaturesError, CodecError) as exc:
         out.errors.append(str(exc))
         return out
     rows = []
     for i, r in enumerate(rois):
         k = (r["stamp_ns"], r["pepper_index"])
-        if kind == registry.PFH_SVM and k not in point_scores:
-            continue  # colour-only RoI: nothing PFH-SVM can score
+        if spec.needs_depth and k not in scores.points:
+            continue  # a RoI without depth: nothing a point detector can score
         fields = detect_roi(
-            r, points.get(k), point_scores.get(k), pixel_scores.get(k), threshold, grid, cfg
+            r, points.get(k), scores.points.get(k), scores.pixels.get(k), threshold, grid, cfg
         )
         rows.append(
             {
@@ -333,24 +286,24 @@ def detect_part(
                 "pepper_index": r["pepper_index"],
                 "is_target": r["is_target"],
                 "split": r["split"],
-                "model_kind": kind,
+                "model_kind": model.kind,
                 "model_version": version,
                 "config": config_json,
                 "detect_hash": dh,
                 "threshold": threshold,
                 "grid": grid.tolist(),
-                "score_seconds": seconds.get(k, 0.0),
+                "score_seconds": scores.seconds.get(k, 0.0),
                 **fields,
             }
         )
         out.points += fields["n_points"]
         out.poses += fields["pose_position"] is not None
-        out.score_seconds += seconds.get(k, 0.0)
+        out.score_seconds += scores.seconds.get(k, 0.0)
         out.filter_seconds += fields["filter_seconds"]
         if on_roi:
             on_roi(i + 1, len(rois))
     storage.replace(
-        "detections",
+        DETECTIONS,
         part_key(key, name),
         rows,
         cultivar=part["cultivar"],

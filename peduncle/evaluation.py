@@ -18,17 +18,17 @@ keyed by trip, model and split, so a rerun replaces them.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
-from . import artefacts
+from . import artefacts, detectors
 from .config import PipelineConfig
+from .datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS
+from .hashing import sha256_text
 from .metrics import (
     CutTruth,
     at_threshold,
@@ -37,11 +37,11 @@ from .metrics import (
     point_to_polyline,
     pr_curve,
 )
-from .models import registry
 from .pose import tool_frame
+from .sim.truth import TruthError, read_truth
 from .storage import Storage
 
-ALL = "all"
+ALL = detectors.ALL_CULTIVARS  # the metrics' cultivar for every cultivar together
 DETECTION_COLUMNS = [
     "cultivar",
     "trip",
@@ -78,7 +78,7 @@ class EvaluationError(RuntimeError):
 
 
 def _key(*parts: str) -> str:
-    return hashlib.sha256("/".join(parts).encode()).hexdigest()[:32]
+    return sha256_text("/".join(parts), 32)
 
 
 # ------------------------------------------------------------------------------- ground truth
@@ -88,10 +88,7 @@ def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
     """The simulator's per-frame truth (`ground_truth/*.parquet` of a simulated trip) into the
     `ground_truth` dataset, one part per recording; recordings must be ingested (for the trip).
     Returns the rows written."""
-    files = sorted(Path(directory).glob("*.parquet"))
-    if not files:
-        raise EvaluationError(f"ground truth: no Parquet files in {directory}")
-    frames = storage.read("frames", columns=["recording", "trip"]).to_pylist()
+    frames = storage.read(FRAMES, columns=["recording", "trip"]).to_pylist()
     trip_of = {f["recording"]: f["trip"] for f in frames}
     cols = [
         "recording",
@@ -105,11 +102,11 @@ def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
         "fruit_top",
     ]
     written = 0
-    for path in files:
-        try:
-            rows = pq.read_table(path, columns=cols).to_pylist()
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is reported by name
-            raise EvaluationError(f"ground truth {path}: cannot read ({exc})") from exc
+    try:
+        truth = list(read_truth(directory, cols))
+    except TruthError as exc:
+        raise EvaluationError(str(exc)) from exc
+    for _path, rows in truth:
         by_recording: dict[str, list[dict]] = {}
         for r in rows:
             if r["recording"] in trip_of:
@@ -129,7 +126,7 @@ def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
                 for r in group
             ]
             written += storage.replace(
-                "ground_truth",
+                GROUND_TRUTH,
                 _key("truth", recording),
                 out,
                 cultivar=group[0]["cultivar"],
@@ -139,9 +136,9 @@ def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
 
 
 def _truth(storage: Storage, trip: str) -> dict[tuple[str, int], dict]:
-    if not storage.keys("ground_truth"):
+    if not storage.keys(GROUND_TRUTH):
         return {}
-    t = storage.read("ground_truth", filter=pc.field("trip") == trip)
+    t = storage.read(GROUND_TRUTH, filter=pc.field("trip") == trip)
     return {(r["recording"], r["stamp_ns"]): r for r in t.to_pylist()}
 
 
@@ -302,8 +299,9 @@ def metrics_row(
 
 def _train_frames(storage: Storage, model: str, version: str) -> int | None:
     try:
-        manifest = artefacts.read_manifest(registry.resolve_ref(storage.base, f"{model}@{version}"))
-    except (OSError, ValueError, KeyError):
+        path = detectors.resolve_ref(storage, f"{model}@{version}")
+        manifest = artefacts.read_manifest(storage, path)
+    except (LookupError, OSError, ValueError, KeyError):
         return None
     return manifest.get("split", {}).get("train", {}).get("frames")
 
@@ -317,14 +315,14 @@ def evaluate(
     """Evaluate every (trip, model) of the detections dataset (or the ones asked for), each
     whole (all its cultivars); write their `metrics` and `pose_errors` parts; return the
     metrics rows."""
-    if not storage.keys("detections"):
+    if not storage.keys(DETECTIONS):
         raise EvaluationError(f"no detections in {storage.root}: run detect first")
     flt = None
     for col, val in (("trip", trip), ("model", model)):
         if val is not None:
             e = pc.field(col) == val
             flt = e if flt is None else flt & e
-    table = storage.read("detections", columns=DETECTION_COLUMNS, filter=flt)
+    table = storage.read(DETECTIONS, columns=DETECTION_COLUMNS, filter=flt)
     if not table.num_rows:
         raise EvaluationError(f"no detections for trip={trip} model={model} in {storage.root}")
     groups: dict[tuple[str, str], list[dict]] = {}
@@ -338,8 +336,8 @@ def evaluate(
         key = _key("metrics", trip_name, model_name, split)
         if not dets:
             # nothing of this split (any more): drop what an earlier evaluation wrote
-            storage.delete_key("metrics", key)
-            storage.delete_key("pose_errors", key)
+            storage.delete_key(METRICS, key)
+            storage.delete_key(POSE_ERRORS, key)
             continue
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
         errors = pose_error_rows(dets, _truth(storage, trip_name), cfg)
@@ -349,7 +347,7 @@ def evaluate(
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
             rows.append(metrics_row(mine, theirs, c, split, frames))
-        storage.replace("metrics", key, rows, trip=trip_name, model=model_name)
-        storage.replace("pose_errors", key, errors, trip=trip_name, model=model_name)
+        storage.replace(METRICS, key, rows, trip=trip_name, model=model_name)
+        storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]
     return out

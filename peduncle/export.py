@@ -9,8 +9,6 @@ grey one for the old heuristic), all stamped with the frame's colour stamp, fram
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pyarrow.compute as pc
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
@@ -26,8 +24,9 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.writer import Writer
 
+from .datasets import DETECTIONS, FRAMES, POINTS
 from .pose import tool_frame
-from .storage import Storage, atomic_file
+from .storage import Storage
 
 FRAME_ID = "camera_color_optical_frame"
 
@@ -60,16 +59,27 @@ def point_cloud(xyz: np.ndarray, ns: int) -> PointCloud:
     )
 
 
-def export_trip(storage: Storage, trip: str, model: str, out: str | Path) -> int:
-    """Write the detections of `model` on `trip` as an MCAP; returns the frames written."""
+def mcap_path(storage: Storage, trip: str, model: str) -> str:
+    """Where a trip's MCAP of one model's detections goes: ``exports/<trip>/<model>.mcap``."""
+    return storage.export_path(trip, f"{model}.mcap")
+
+
+def ply_folder(storage: Storage, trip: str, model: str) -> str:
+    """Where a trip's PLY files of one model's clusters go: ``exports/<trip>/<model>-ply/``."""
+    return storage.export_path(trip, f"{model}-ply")
+
+
+def export_trip(storage: Storage, trip: str, model: str) -> int:
+    """Write the detections of `model` on `trip` as an MCAP (`mcap_path`); returns the frames
+    written."""
     sel = (pc.field("trip") == trip) & (pc.field("model") == model)
-    dets = storage.read("detections", filter=sel).to_pylist()
+    dets = storage.read(DETECTIONS, filter=sel).to_pylist()
     if not dets:
-        raise ValueError(f"no detections of model {model} on trip {trip} in {storage.root}")
+        raise ValueError(f"no detections of model {model} on trip {trip} in {storage.location(storage.base)}")
     frames = {
         (f["recording"], f["stamp_ns"]): f
         for f in storage.read(
-            "frames",
+            FRAMES,
             columns=["recording", "stamp_ns", "colour", "colour_format"],
             filter=pc.field("trip") == trip,
         ).to_pylist()
@@ -77,7 +87,7 @@ def export_trip(storage: Storage, trip: str, model: str, out: str | Path) -> int
     points = {
         (p["recording"], p["stamp_ns"], p["pepper_index"]): p
         for p in storage.read(
-            "points",
+            POINTS,
             columns=["recording", "stamp_ns", "pepper_index", "xyz"],
             filter=pc.field("trip") == trip,
         ).to_pylist()
@@ -85,9 +95,7 @@ def export_trip(storage: Storage, trip: str, model: str, out: str | Path) -> int
     by_frame: dict[tuple[str, int], list[dict]] = {}
     for d in dets:
         by_frame.setdefault((d["recording"], d["stamp_ns"]), []).append(d)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_file(out) as fh:  # also deletes the temporaries of killed writers
+    with storage.atomic_write(mcap_path(storage, trip, model)) as fh:
         writer = Writer(fh)
         for (rec, ns), ds in sorted(by_frame.items(), key=lambda kv: kv[0][1]):
             frame = frames.get((rec, ns))
@@ -141,32 +149,32 @@ def export_trip(storage: Storage, trip: str, model: str, out: str | Path) -> int
     return len(by_frame)
 
 
-def write_ply(path: str | Path, xyz: np.ndarray) -> None:
+def ply_bytes(xyz: np.ndarray) -> bytes:
     """A binary little-endian PLY of points (for any point-cloud viewer)."""
     xyz = np.asarray(xyz, "<f4").reshape(-1, 3)
     header = (
         f"ply\nformat binary_little_endian 1.0\nelement vertex {len(xyz)}\n"
         "property float x\nproperty float y\nproperty float z\nend_header\n"
     ).encode()
-    Path(path).write_bytes(header + xyz.tobytes())
+    return header + xyz.tobytes()
 
 
-def export_ply(storage: Storage, trip: str, model: str, directory: str | Path) -> int:
-    """One PLY of the final cluster per RoI with one; returns the files written."""
+def export_ply(storage: Storage, trip: str, model: str) -> int:
+    """One PLY of the final cluster per RoI with one (in `ply_folder`); returns the files
+    written."""
     sel = (pc.field("trip") == trip) & (pc.field("model") == model)
     dets = storage.read(
-        "detections", columns=["recording", "stamp_ns", "pepper_index", "point_stage"], filter=sel
+        DETECTIONS, columns=["recording", "stamp_ns", "pepper_index", "point_stage"], filter=sel
     ).to_pylist()
     points = {
         (p["recording"], p["stamp_ns"], p["pepper_index"]): p["xyz"]
         for p in storage.read(
-            "points",
+            POINTS,
             columns=["recording", "stamp_ns", "pepper_index", "xyz"],
             filter=pc.field("trip") == trip,
         ).to_pylist()
     }
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
+    directory = ply_folder(storage, trip, model)
     n = 0
     for d in dets:
         key = (d["recording"], d["stamp_ns"], d["pepper_index"])
@@ -174,6 +182,6 @@ def export_ply(storage: Storage, trip: str, model: str, directory: str | Path) -
             continue
         xyz = np.asarray(points[key], np.float32).reshape(-1, 3)[np.asarray(d["point_stage"]) == 5]
         if len(xyz):
-            write_ply(directory / f"{key[0]}_{key[1]}_{key[2]}.ply", xyz)
+            storage.write_bytes(f"{directory}/{key[0]}_{key[1]}_{key[2]}.ply", ply_bytes(xyz))
             n += 1
     return n

@@ -11,9 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import artefacts
-from .ingest import expand_paths, file_sha256
-from .models.registry import KINDS, latest_for_cultivar, model_name
+from . import artefacts, detectors
+from .datasets import FRAMES
+from .hashing import file_sha256
+from .ingest.recordings import expand_paths
 from .storage import Storage
 
 
@@ -50,9 +51,9 @@ def find_inputs(
 
 def _ingested(storage: Storage) -> dict[str, str]:
     """recording_sha256 -> trip of every ingested recording."""
-    if not storage.keys("frames"):
+    if not storage.keys(FRAMES):
         return {}
-    t = storage.read("frames", columns=["recording_sha256", "trip"])
+    t = storage.read(FRAMES, columns=["recording_sha256", "trip"])
     return dict(zip(t.column(0).to_pylist(), t.column(1).to_pylist(), strict=True))
 
 
@@ -76,9 +77,9 @@ def trips_of(storage: Storage, hashes: dict[str, str]) -> list[str]:
 
 
 def cultivar_trips(storage: Storage, cultivar: str) -> list[str]:
-    if not storage.keys("frames"):
+    if not storage.keys(FRAMES):
         return []
-    t = storage.read("frames", columns=["cultivar", "trip"]).to_pylist()
+    t = storage.read(FRAMES, columns=["cultivar", "trip"]).to_pylist()
     return sorted({r["trip"] for r in t if r["cultivar"] == cultivar})
 
 
@@ -90,18 +91,15 @@ class ModelSpec:
 
     @property
     def name(self) -> str:
-        return model_name(self.kind, self.cultivar, self.train_frames)
+        return detectors.model_name(self.kind, self.cultivar, self.train_frames)
 
 
 def model_specs(
     kinds: list[str] | None, cultivar: str = "all", train_frames: list[int] | None = None
 ) -> list[ModelSpec]:
-    """Each kind on every training frame, plus each kind at each of `train_frames` (the
-    training-set-size comparison, e.g. 41 and 74 frames)."""
-    kinds = list(kinds or KINDS)
-    unknown = [k for k in kinds if k not in KINDS]
-    if unknown:
-        raise ValueError(f"unknown model kind(s) {unknown} (known: {', '.join(KINDS)})")
+    """Each kind (default: the registry's default detectors) on every training frame, plus each
+    kind at each of `train_frames` (the training-set-size comparison, e.g. 41 and 74 frames)."""
+    kinds = [detectors.get(k).kind for k in kinds or detectors.default_kinds()]
     specs = [ModelSpec(k, cultivar) for k in kinds]
     specs += [ModelSpec(k, cultivar, n) for n in train_frames or [] for k in kinds]
     return specs
@@ -109,11 +107,11 @@ def model_specs(
 
 def to_train(storage: Storage, specs: list[ModelSpec], retrain: bool) -> list[ModelSpec]:
     """The models to train now: all of them when asked, else those with no version yet."""
-    return [s for s in specs if retrain or artefacts.resolve(storage.base, s.name) is None]
+    return [s for s in specs if retrain or artefacts.resolve(storage, s.name) is None]
 
 
 def latest_model(storage: Storage, kind: str, cultivar: str) -> str | None:
     """The name of the model to use for `cultivar`: its own if trained, else the all-cultivar
     one; None if neither exists."""
-    ref = latest_for_cultivar(storage.base, kind, cultivar)
+    ref = detectors.latest_for_cultivar(storage, kind, cultivar)
     return ref.split("@")[0] if ref else None

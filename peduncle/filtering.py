@@ -27,8 +27,6 @@ from .config import FilterConfig
 from .geometry import Box3D
 from .metrics import NEGATIVE, POSITIVE, Counts
 
-STEPS = ("threshold", "depth", "not_pepper", "in_box", "cluster")
-
 
 @dataclass
 class FilterResult:

@@ -195,3 +195,34 @@ def cut_succeeds(
     if not end_margin <= along <= 1.0 - end_margin:
         return False
     return segment_to_point(b0, b1, truth.fruit_centre) > truth.fruit_radius
+
+
+def pr_summary(scores: np.ndarray, labels: np.ndarray) -> dict:
+    """Pixel/point PR over the score threshold on labelled items (labels 1 positive, 2 negative,
+    0 ignored): best F1 with its threshold, precision and recall, and average precision."""
+    scores = np.asarray(scores, np.float64).ravel()
+    labels = np.asarray(labels).ravel()
+    keep = (labels == POSITIVE) | (labels == NEGATIVE)
+    s, y = scores[keep], labels[keep] == POSITIVE
+    n_pos = int(y.sum())
+    out = {"positives": n_pos, "negatives": int((~y).sum())}
+    if n_pos == 0 or len(y) == 0:
+        return {**out, "f1": 0.0, "precision": 0.0, "recall": 0.0, "threshold": None, "ap": 0.0}
+    order = np.argsort(-s, kind="stable")
+    s, y = s[order], y[order]
+    last = np.r_[np.flatnonzero(np.diff(s)), len(s) - 1]  # last index of each distinct score
+    tp = np.cumsum(y)[last]
+    fp = (last + 1) - tp
+    precision = tp / (tp + fp)
+    recall = tp / n_pos
+    f1 = np.where(tp > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-300), 0)
+    best = int(np.argmax(f1))
+    ap = float(np.sum(np.diff(np.r_[0.0, recall]) * precision))
+    return {
+        **out,
+        "f1": float(f1[best]),
+        "precision": float(precision[best]),
+        "recall": float(recall[best]),
+        "threshold": float(s[last[best]]),
+        "ap": ap,
+    }

@@ -1,204 +1,76 @@
-"""The storage root: Hive-partitioned Parquet datasets, versioned schemas, atomic keyed writes.
+"""The storage root and everything under it: datasets, model artefacts, reports and exports.
 
-Layout::
+Layout (``Storage`` builds every path; no other module joins a path to the root)::
 
-    <root>/datasets/<name>/[cultivar=<c>/trip=<t>/]<key>.parquet
-
-Every source (a recording, an image) is written as one Parquet file named by its key (the
-sha256 of the source's bytes). A write goes to a hidden temporary file beside its destination
-and is renamed into place only when complete, so a crash leaves the previous state; writing the
-same key again replaces the file (and removes that key from any other partition), so re-ingesting
-gives the same rows, never duplicates. Readers (pyarrow, DuckDB, Polars, Spark) skip the hidden
-``.*.tmp`` files and read the tree as is.
+    <root>/datasets/<name>/[cultivar=<c>/trip=<t>/]<key>.parquet    Hive-partitioned Parquet
+    <root>/models/<name>/<version>/ + <root>/models/<name>/LATEST    versioned artefacts
+    <root>/reports/<trip>/                                            HTML, summary.json, CSV
+    <root>/exports/<trip>/                                            Foxglove MCAP, PLY
 
 The root is a local path or a URL: anything ``pyarrow.fs.FileSystem.from_uri`` knows (``file://``,
-``s3://``, ``gs://``, ``hdfs://``), else any fsspec URL (``memory://``, ...). On object stores a
-rename is a copy then a delete: each file still appears whole or not at all.
+``s3://``, ``gs://``, ``hdfs://``), else any fsspec URL (``memory://``, ...); the same code runs
+against both. On object stores a rename is a copy then a delete: each file still appears whole or
+not at all.
 
-Schemas live in ``schemas/<name>.json`` (versioned); each write is checked against its schema.
+Datasets: every source (a recording, an image) is written as one Parquet file named by its key
+(the sha256 of the source's bytes). A write goes to a hidden temporary file beside its
+destination and is renamed into place only when complete, so a crash leaves the previous state;
+writing the same key again replaces the file (and removes that key from any other partition), so
+re-ingesting gives the same rows, never duplicates. Readers (pyarrow, DuckDB, Polars, Spark) skip
+the hidden ``.*.tmp`` files and read the tree as is. Each write is checked against the dataset's
+schema (`peduncle.schema`).
+
+Other files (`atomic_write`): written under a hidden temporary name beside the target and renamed
+into place when complete (on URL roots: spooled locally, uploaded, then moved).
 
 Crashes and concurrent writers (local roots): a dataset's commits (rename into place, removing
-the key elsewhere) run under an exclusive ``fcntl.flock`` on ``<root>/datasets/.locks/<name>.lock``,
-so two runs on the same root never interleave them. Each writer also holds a lock on its own
-temporary file while it writes; the next write to a dataset deletes the temporary files whose
-lock is free (their writer died: SIGKILL, power loss). On URL roots there are no locks and
-temporary files older than a day are deleted instead. A damaged part on disk is reported by
-``read`` as a ``DatasetError`` naming the file.
+the key elsewhere) run under an exclusive ``fcntl.flock`` on ``<root>/datasets/.locks/<name>.lock``
+(models: ``<root>/models/.locks/<name>.lock``), so two runs on the same root never interleave
+them. Each writer also holds a lock on its own temporary file while it writes; the next write
+deletes the temporary files whose lock is free (their writer died: SIGKILL, power loss). On URL
+roots there are no locks (an object store has none) and temporary files older than a day are
+deleted instead. A damaged part on disk is reported by ``read`` as a ``DatasetError`` naming the
+file.
 """
 
 from __future__ import annotations
 
 import fcntl
-import json
 import os
 import re
+import shutil
+import tempfile
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
-from functools import cache
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
 from .config import storage_root
+from .schema import DatasetSchema, load_schema
 
-SCHEMAS_ENV = "PEDUNCLE_SCHEMAS"
-SCHEMAS_DIR = Path(__file__).resolve().parent.parent / "schemas"
+DATASETS, MODELS, REPORTS, EXPORTS = "datasets", "models", "reports", "exports"
 _SAFE_VALUE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # fullmatch: no "/", no "\n", no ".."
 _MAX_VALUE_CHARS = 128
 _KEY = re.compile(r"[0-9a-f]{16,64}")
 _TMP_SUFFIX = ".tmp"
 _STALE_TMP_S = 24 * 3600  # URL roots (no locks): temporary files this old are orphans
 _FRESH_TMP_S = 2.0  # a live writer locks its new temporary file within microseconds
+_SPOOL_BYTES = 64 << 20  # URL roots: a file being written stays in memory up to this size
 LOCKS_DIR = ".locks"
 # PNG/JPEG bytes do not compress: store them plain and spend zstd only on the small columns
 _BINARY_COMPRESSION = "none"
 _OTHER_COMPRESSION = "zstd"
 
-
-class SchemaError(ValueError):
-    """A table does not match its dataset's schema."""
-
-
 class DatasetError(ValueError):
     """A dataset on disk cannot be read (a damaged or foreign part); the message names it."""
-
-
-# --------------------------------------------------------------------------- schemas
-
-
-def _parse_type(text: str) -> pa.DataType:
-    text = text.strip()
-    simple = {
-        "string": pa.string(),
-        "binary": pa.binary(),
-        "int64": pa.int64(),
-        "int32": pa.int32(),
-        "int16": pa.int16(),
-        "uint8": pa.uint8(),
-        "float64": pa.float64(),
-        "float32": pa.float32(),
-        "bool": pa.bool_(),
-    }
-    if text in simple:
-        return simple[text]
-    if text.startswith("list<") and text.endswith(">"):
-        return pa.list_(_parse_type(text[5:-1]))
-    if text.startswith("struct<") and text.endswith(">"):
-        fields = []
-        depth, start, inner = 0, 0, text[7:-1]
-        parts = []
-        for i, ch in enumerate(inner):
-            depth += ch == "<"
-            depth -= ch == ">"
-            if ch == "," and depth == 0:
-                parts.append(inner[start:i])
-                start = i + 1
-        parts.append(inner[start:])
-        for part in parts:
-            name, _, typ = part.partition(":")
-            fields.append(pa.field(name.strip(), _parse_type(typ)))
-        return pa.struct(fields)
-    raise SchemaError(f"unknown column type {text!r}")
-
-
-@dataclass(frozen=True)
-class DatasetSchema:
-    name: str
-    version: int
-    partitioning: tuple[str, ...]
-    columns: tuple[tuple[str, pa.DataType, bool], ...]  # (name, type, nullable)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> DatasetSchema:
-        cols = tuple(
-            (c["name"], _parse_type(c["type"]), bool(c.get("nullable", True)))
-            for c in data["columns"]
-        )
-        names = [c[0] for c in cols]
-        if len(set(names)) != len(names):
-            raise SchemaError(f"schema {data['name']}: duplicate column names")
-        part = tuple(data.get("partitioning", ()))
-        missing = [p for p in part if p not in names]
-        if missing:
-            raise SchemaError(f"schema {data['name']}: partition columns {missing} not in columns")
-        return cls(data["name"], int(data["version"]), part, cols)
-
-    @property
-    def file_schema(self) -> pa.Schema:
-        """The schema of each Parquet file: every column except the partition columns."""
-        meta = {
-            b"peduncle.schema": self.name.encode(),
-            b"peduncle.schema_version": str(self.version).encode(),
-        }
-        return pa.schema(
-            [
-                pa.field(n, t, nullable=null)
-                for n, t, null in self.columns
-                if n not in self.partitioning
-            ],
-            metadata=meta,
-        )
-
-    @property
-    def full_schema(self) -> pa.Schema:
-        return pa.schema([pa.field(n, t, nullable=null) for n, t, null in self.columns])
-
-    def table(self, rows: list[dict[str, Any]]) -> pa.Table:
-        """Rows (dicts; partition columns ignored) as a checked table of the file schema."""
-        schema = self.file_schema
-        try:  # column by column: several times faster than from_pylist for wide binary rows
-            arrays = [pa.array([r.get(f.name) for r in rows], type=f.type) for f in schema]
-            table = pa.Table.from_arrays(arrays, schema=schema)
-        except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
-            raise SchemaError(f"{self.name} v{self.version}: {exc}") from exc
-        self.check(table)
-        return table
-
-    def check(self, table: pa.Table | pa.RecordBatch) -> None:
-        expected = self.file_schema
-        if table.schema.names != expected.names:
-            raise SchemaError(
-                f"{self.name} v{self.version}: columns {table.schema.names} "
-                f"do not match the schema's {expected.names}"
-            )
-        for f in expected:
-            col = table.column(f.name)
-            if not col.type.equals(f.type):
-                raise SchemaError(
-                    f"{self.name} v{self.version}: column {f.name} is {col.type}, "
-                    f"the schema says {f.type}"
-                )
-            if not f.nullable and col.null_count:
-                raise SchemaError(
-                    f"{self.name} v{self.version}: column {f.name} has "
-                    f"{col.null_count} null(s) but is not nullable"
-                )
-
-
-def schemas_dir() -> Path:
-    return Path(os.environ.get(SCHEMAS_ENV) or SCHEMAS_DIR)
-
-
-@cache
-def _load_schema(directory: str, name: str) -> DatasetSchema:
-    path = Path(directory) / f"{name}.json"
-    if not path.exists():
-        raise SchemaError(f"no schema for dataset {name!r} ({path} is missing)")
-    data = json.loads(path.read_text())
-    if data.get("name") != name:
-        raise SchemaError(f"{path}: names dataset {data.get('name')!r}, expected {name!r}")
-    return DatasetSchema.from_dict(data)
-
-
-def load_schema(name: str) -> DatasetSchema:
-    return _load_schema(str(schemas_dir()), name)
 
 
 # --------------------------------------------------------------------------- file systems
@@ -284,20 +156,69 @@ def remove_abandoned(path: str, remove: Callable[[str], object], min_age_s: floa
         os.close(fd)
 
 
+def partition_filter(cultivar: str | None, trip: str | None):
+    """A pyarrow filter on the cultivar and trip partition columns (None: any)."""
+    expr = None
+    for col, val in (("cultivar", cultivar), ("trip", trip)):
+        if val is not None:
+            e = pc.field(col) == val
+            expr = e if expr is None else expr & e
+    return expr
+
+
+def check_name(what: str, value: str) -> str:
+    """`value` as one path segment under the root (a model name, a version, a file name):
+    ValueError for anything that could lead elsewhere or hide as a temporary file."""
+    if (
+        not value
+        or not isinstance(value, str)
+        or any(c in value for c in "/\\\0\n")
+        or value.startswith(".")
+        or len(value) > 255
+    ):
+        raise ValueError(f"bad {what} {value!r}")
+    return value
+
+
 class Storage:
-    """One storage root (a path or URL; default: --storage, $PEDUNCLE_STORAGE, storage/)."""
+    """One storage root (a path or URL; default: --storage, $PEDUNCLE_STORAGE, storage/) and its
+    layout: every path under the root comes from here."""
 
     def __init__(self, root: str | os.PathLike[str] | None = None) -> None:
         self.root = storage_root(None if root is None else str(root))
         self.fs, self.base = resolve_filesystem(self.root)
-        self._local = isinstance(self.fs, pafs.LocalFileSystem)
+        self.local = isinstance(self.fs, pafs.LocalFileSystem)
         self._swept: set[str] = set()  # datasets whose every partition was swept of orphans
 
     def __repr__(self) -> str:
         return f"Storage({self.root!r})"
 
+    # ---- the layout
+
+    def path(self, *parts: str) -> str:
+        """A path under the root, in the root's filesystem (each part checked: `check_name`)."""
+        return "/".join([self.base.rstrip("/"), *(check_name("path part", p) for p in parts)])
+
+    def location(self, path: str) -> str:
+        """`path` as the user names it: a local path, or the URL of an object."""
+        if self.local or "://" not in self.root:
+            return path
+        return f"{self.root.split('://', 1)[0]}://{path.lstrip('/')}"
+
     def dataset_path(self, name: str) -> str:
-        return f"{self.base.rstrip('/')}/datasets/{name}"
+        return self.path(DATASETS, name)
+
+    def models_path(self, *parts: str) -> str:
+        """``models/[<name>/[<version>/[<file>]]]``."""
+        return self.path(MODELS, *parts)
+
+    def report_path(self, trip: str, *parts: str) -> str:
+        """``reports/<trip>/[<file>]``."""
+        return self.path(REPORTS, check_partition_value("trip", trip), *parts)
+
+    def export_path(self, trip: str, *parts: str) -> str:
+        """``exports/<trip>/[<file or folder>/...]``."""
+        return self.path(EXPORTS, check_partition_value("trip", trip), *parts)
 
     def partition_path(self, name: str, partition: dict[str, Any]) -> str:
         schema = load_schema(name)
@@ -308,23 +229,92 @@ class Storage:
             )
         parts = [f"{p}={check_partition_value(p, partition[p])}" for p in schema.partitioning]
         path = "/".join([self.dataset_path(name), *parts])
-        if self._local:  # belt and braces: the directory must lie inside the dataset
+        if self.local:  # belt and braces: the directory must lie inside the dataset
             inside = os.path.realpath(self.dataset_path(name))
             if os.path.commonpath([inside, os.path.realpath(path)]) != inside:
                 raise ValueError(f"partition {partition} points outside {inside}")
         return path
 
+    # ---- files other than dataset parts (model artefacts, reports, exports)
+
+    @contextmanager
+    def atomic_write(self, path: str) -> Iterator[BinaryIO]:
+        """Write one file: it appears whole when the block succeeds; an exception leaves the
+        previous file (or none). Local roots: a locked temporary file beside it, renamed into
+        place (`atomic_file`); URL roots: spooled here, uploaded under a temporary name beside
+        it, then moved into place."""
+        if self.local:
+            with atomic_file(path) as fh:
+                yield fh
+            return
+        directory, name = path.rsplit("/", 1)
+        self.fs.create_dir(directory, recursive=True)
+        self._sweep(directory)
+        tmp = f"{directory}/.{name}.{uuid.uuid4().hex[:8]}{_TMP_SUFFIX}"
+        with tempfile.SpooledTemporaryFile(max_size=_SPOOL_BYTES) as spool:
+            yield spool
+            spool.seek(0)
+            try:
+                with self.fs.open_output_stream(tmp) as out:
+                    shutil.copyfileobj(spool, out)
+                self.fs.move(tmp, path)
+            finally:
+                self._delete_quietly(tmp)
+
+    def write_bytes(self, path: str, data: bytes) -> None:
+        with self.atomic_write(path) as fh:
+            fh.write(data)
+
+    def read_bytes(self, path: str) -> bytes:
+        with self.fs.open_input_stream(path) as fh:
+            return fh.read()
+
+    def is_file(self, path: str) -> bool:
+        return self.fs.get_file_info(path).type == pafs.FileType.File
+
+    def list_dir(self, path: str) -> list[pafs.FileInfo]:
+        """The entries of one folder (none when it does not exist), sorted by name."""
+        try:
+            infos = self.fs.get_file_info(pafs.FileSelector(path, allow_not_found=True))
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+        return sorted(infos, key=lambda i: i.base_name)
+
+    def delete_file(self, path: str) -> None:
+        self._delete_quietly(path)
+
+    def delete_tree(self, path: str) -> None:
+        if self.fs.get_file_info(path).type == pafs.FileType.Directory:
+            self.fs.delete_dir(path)
+
+    @contextmanager
+    def local_folder(self, path: str) -> Iterator[Path]:
+        """A folder of the root as a local folder, to read with libraries that want a path
+        (torch, numpy): the folder itself on a local root, a temporary copy of it otherwise."""
+        if self.local:
+            yield Path(path)
+            return
+        with tempfile.TemporaryDirectory(prefix="peduncle-") as tmp:
+            for info in self.fs.get_file_info(pafs.FileSelector(path, recursive=True)):
+                if info.type != pafs.FileType.File:
+                    continue
+                target = Path(tmp, info.path[len(path.rstrip("/")) + 1 :])
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_bytes(self.read_bytes(info.path))
+            yield Path(tmp)
+
     # ---- locks and orphans
 
     @contextmanager
-    def lock(self, name: str) -> Iterator[None]:
-        """Exclusive lock of one dataset's commits (local roots; a no-op on URL roots)."""
-        if not self._local:
+    def lock(self, area: str, name: str) -> Iterator[None]:
+        """Exclusive lock of one dataset's or model's commits, ``<root>/<area>/.locks/<name>.lock``
+        (local roots; a no-op on URL roots, which have no locks)."""
+        if not self.local:
             yield
             return
-        directory = f"{self.base.rstrip('/')}/datasets/{LOCKS_DIR}"
+        directory = f"{self.path(area)}/{LOCKS_DIR}"
         os.makedirs(directory, exist_ok=True)
-        fd = os.open(f"{directory}/{name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(f"{directory}/{check_name('lock', name)}.lock", os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX)
             yield
@@ -333,7 +323,7 @@ class Storage:
 
     def _hold(self, tmp: str) -> int | None:
         """Create the temporary file `tmp` and lock it for as long as this writer lives."""
-        if not self._local:
+        if not self.local:
             return None
         fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -353,7 +343,7 @@ class Storage:
                 and info.base_name.endswith(_TMP_SUFFIX)
             ):
                 continue
-            if self._local:
+            if self.local:
                 removed += remove_abandoned(info.path, os.unlink)
             elif info.mtime is not None and time.time() - info.mtime.timestamp() > _STALE_TMP_S:
                 self._delete_quietly(info.path)
@@ -362,7 +352,7 @@ class Storage:
 
     def sweep(self, name: str) -> int:
         """Delete the orphaned temporary files of every partition of a dataset."""
-        with self.lock(name):
+        with self.lock(DATASETS, name):
             removed = sum(self._sweep(d) for d in self._partition_dirs(name))
         self._swept.add(name)
         return removed
@@ -384,7 +374,7 @@ class Storage:
         tmp = f"{directory}/.{key}.{uuid.uuid4().hex[:8]}{_TMP_SUFFIX}"
         if name not in self._swept:
             self.sweep(name)
-        with self.lock(name):
+        with self.lock(DATASETS, name):
             self.fs.create_dir(directory, recursive=True)
             self._sweep(directory)
             held = self._hold(tmp)
@@ -392,7 +382,7 @@ class Storage:
         try:
             yield part
             part.close()
-            with self.lock(name):
+            with self.lock(DATASETS, name):
                 if part.rows:
                     self.fs.move(tmp, final)
                     self._drop_key(name, key, keep=final)
@@ -413,7 +403,7 @@ class Storage:
         return len(rows)
 
     def delete_key(self, name: str, key: str) -> int:
-        with self.lock(name):
+        with self.lock(DATASETS, name):
             return self._drop_key(name, key, keep=None)
 
     def _delete_quietly(self, path: str) -> None:

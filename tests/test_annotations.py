@@ -9,7 +9,8 @@ import pytest
 from peduncle.annotations import LabelError, LabelMapping, rasterise, read_labels
 from peduncle.cli import main
 from peduncle.config import AnnotationConfig
-from peduncle.ingest import RecordingError, ingest_images
+from peduncle.ingest.images import ingest_images
+from peduncle.recording.reader import RecordingError
 from peduncle.roi import Box
 from peduncle.storage import Storage
 

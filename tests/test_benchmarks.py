@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from benchmarks import __main__ as bench_main
-from benchmarks import bench_end_to_end, bench_ingest, bench_models
-from benchmarks.common import RECORD_KEYS, SCHEMA, Record, format_table
+from peduncle_benchmarks import __main__ as bench_main
+from peduncle_benchmarks import bench_end_to_end, bench_ingest, bench_models
+from peduncle_benchmarks.common import RECORD_KEYS, SCHEMA, Record, format_table
 
 MACHINE_KEYS = {"cores", "cpu", "python", "torch", "open3d", "sklearn"}
 

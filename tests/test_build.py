@@ -8,7 +8,8 @@ import pytest
 from peduncle import build as B
 from peduncle.config import PipelineConfig, RoiConfig
 from peduncle.geometry import Intrinsics, backproject
-from peduncle.ingest import IngestOptions, ingest_images, ingest_paths
+from peduncle.ingest.images import ingest_images
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.roi import Box, roi_from_pepper_box
 from peduncle.sim.trip import TripSpec, write_trip
 from peduncle.storage import Storage

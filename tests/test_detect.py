@@ -11,8 +11,8 @@ from peduncle import detect as D
 from peduncle import train as T
 from peduncle.config import PipelineConfig
 from peduncle.export import export_ply, export_trip
-from peduncle.filtering import STEPS
-from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
+from peduncle.method import STEPS
 from peduncle.storage import Storage
 
 TINY = [
@@ -134,7 +134,7 @@ def test_foxglove_export_and_ply(trained, tmp_path):
 def test_detect_flow_matches_plain_detect(trained, tmp_path, prefect_harness):
     import shutil
 
-    from flows.detect import detect_flow
+    from peduncle_flows.detect import detect_flow
 
     storage, cfg, refs = trained
     D.detect(storage, refs["miniinception"], cfg)

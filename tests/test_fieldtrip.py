@@ -5,7 +5,7 @@ import shutil
 import pytest
 
 from peduncle import fieldtrip as F
-from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.storage import Storage
 
 

@@ -1,7 +1,7 @@
 """The build flow under Prefect gives the same rows as the plain function."""
 
 from peduncle import build as B
-from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.storage import Storage
 
 COLUMNS = [
@@ -16,7 +16,7 @@ COLUMNS = [
 
 
 def test_build_flow_matches_plain_build(sim_trip, tmp_path, prefect_harness):
-    from flows.build import build_flow
+    from peduncle_flows.build import build_flow
 
     stores = []
     for name in ("flow", "plain"):

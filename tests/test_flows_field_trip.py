@@ -51,7 +51,7 @@ def report_digests(root: Path) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def field_trip_run(sim_trip, tmp_path_factory, prefect_harness):
-    from flows.field_trip import field_trip_flow
+    from peduncle_flows.field_trip import field_trip_flow
 
     root = tmp_path_factory.mktemp("field-trip-storage")
     cfg = PipelineConfig.load(None, FAST).to_dict()
@@ -89,7 +89,7 @@ def test_field_trip_runs_every_step_and_reports(field_trip_run):
 
 
 def test_field_trip_rerun_is_idempotent(field_trip_run, sim_trip):
-    from flows.field_trip import field_trip_flow
+    from peduncle_flows.field_trip import field_trip_flow
 
     root, cfg, _ = field_trip_run
     s = Storage(root)
@@ -102,7 +102,7 @@ def test_field_trip_rerun_is_idempotent(field_trip_run, sim_trip):
 
 
 def test_reprocess_cultivar(field_trip_run):
-    from flows.field_trip import reprocess_cultivar_flow
+    from peduncle_flows.field_trip import reprocess_cultivar_flow
 
     root, cfg, first = field_trip_run
     result = reprocess_cultivar_flow(cultivar="ducati", storage=str(root), config=cfg)
@@ -113,7 +113,7 @@ def test_reprocess_cultivar(field_trip_run):
 
 
 def test_deployments_schedule_and_parameters():
-    from flows.serve import deployments
+    from peduncle_flows.serve import deployments
 
     nightly, on_demand = deployments("/data/inbox", "/data/store", "30 1 * * *", "Europe/Berlin")
     assert nightly.name == "nightly" and on_demand.name == "on-demand"
@@ -127,7 +127,7 @@ def test_deployments_schedule_and_parameters():
 def test_field_trip_on_dask_equals_the_local_runner(field_trip_run, sim_trip, tmp_path):
     """The same flow with its tasks on a LocalCluster of 2 worker processes writes the same
     datasets, row for row (but the measured timings)."""
-    from flows.field_trip import field_trip_flow
+    from peduncle_flows.field_trip import field_trip_flow
 
     local_root, cfg, _ = field_trip_run
     result = field_trip_flow(

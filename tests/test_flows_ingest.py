@@ -15,7 +15,7 @@ def trip(tmp_path):
 
 
 def test_flow_maps_over_recordings_and_reports_failures(trip, prefect_harness):
-    from flows.ingest import ingest_flow
+    from peduncle_flows.ingest import ingest_flow
 
     store = str(trip / "st")
     summaries = ingest_flow([str(trip / "in")], storage=store, site="giru")
@@ -33,7 +33,7 @@ def test_flow_maps_over_recordings_and_reports_failures(trip, prefect_harness):
 def test_retry_condition_only_for_io_errors():
     from prefect.states import Completed, Failed
 
-    from flows.ingest import _retry_io
+    from peduncle_flows.ingest import _retry_io
 
     assert _retry_io(None, None, Failed(data=OSError("share gone"))) is True
     assert _retry_io(None, None, Failed(data=ValueError("bad recording"))) is False
@@ -45,7 +45,8 @@ def test_the_package_never_imports_prefect():
     import sys
 
     code = (
-        "import sys, peduncle.ingest, peduncle.cli, peduncle.storage, peduncle.annotations; "
+        "import sys, peduncle.ingest.recordings, peduncle.ingest.images, peduncle.cli, "
+        "peduncle.storage, peduncle.annotations; "
         "sys.exit('prefect' in sys.modules)"
     )
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

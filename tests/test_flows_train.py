@@ -6,7 +6,7 @@ import torch
 from peduncle import build as B
 from peduncle import train as T
 from peduncle.config import PipelineConfig
-from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.models import registry as R
 from peduncle.models.svm import SvmModel
 from peduncle.storage import Storage
@@ -23,7 +23,7 @@ FAST = [
 
 
 def test_train_flow_matches_plain_training(sim_trip, tmp_path, prefect_harness):
-    from flows.train import train_flow
+    from peduncle_flows.train import train_flow
 
     cfg = PipelineConfig.load(None, FAST)
     stores = []

@@ -4,7 +4,7 @@ an object store) read and write through pyarrow, with the same rows as on a loca
 import hashlib
 import json
 
-from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.storage import Storage
 
 

@@ -11,7 +11,7 @@ from peduncle import build as B
 from peduncle import train as T
 from peduncle.cli import main
 from peduncle.config import PipelineConfig
-from peduncle.ingest import IngestOptions, ingest_paths
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.models import engine as E
 from peduncle.models import registry as R
 from peduncle.sim.trip import TripSpec, write_trip
@@ -110,7 +110,7 @@ def test_svm_loaded_scores_reproduce_validation(storage, svm_result, cfg):
     keep = (y == 1) | (y == 2)
     s = loaded.score(x[keep])
     assert np.array_equal(s, R.load(storage.base, svm_result.name).score(x[keep]))
-    assert E.pr_summary(s, y[keep])["f1"] == pytest.approx(svm_result.validation["f1"])
+    assert M.pr_summary(s, y[keep])["f1"] == pytest.approx(svm_result.validation["f1"])
 
 
 def test_retraining_on_the_same_data_gives_the_same_version(storage, svm_result, cfg):
@@ -156,7 +156,7 @@ def test_miniinception_artefact_and_exact_reload(storage, cnn_result, cfg):
     scores = loaded.score_crops(crops)
     again = R.load(storage.base, r.ref).score_crops(crops)
     assert all(np.array_equal(a, b) for a, b in zip(scores, again, strict=True))
-    pr = E.pr_summary(
+    pr = M.pr_summary(
         np.concatenate([s.ravel() for s in scores]), np.concatenate([lab.ravel() for lab in labels])
     )
     assert pr["f1"] == pytest.approx(r.validation["f1"], abs=1e-9)

@@ -1,15 +1,13 @@
 """MiniInception training engine: data preparation, seeded augmentation, the ignore-index loss,
-one training epoch, validation (pixel PR and F1), best-checkpointing, and scoring (dense and the
-patch-by-patch baseline).
+one training epoch, validation (pixel PR and F1), best-checkpointing, and dense scoring (the
+patch-by-patch baseline is `peduncle.models.patches`).
 
 Coordinates. A RoI colour crop (h x w) becomes the working image (h' x w', `working_shape`: by
 default the crop itself, shrunk only when its longer side exceeds the working size) and is
 normalised; the network sees it zero-padded (the RoI-masked image: outside the RoI is nothing).
 Output cell (i, j) of the dense pass scores working pixel (8i + 4, 8j + 4); scores in between are
 linearly interpolated from the grid (exact at the grid pixels), then the map is resized back to
-the crop's h x w when the working image was resized. The patch baseline scores a working pixel
-from the R x R patch whose window is the one of that pixel's cell, so a grid pixel gets the same
-logits either way.
+the crop's h x w when the working image was resized.
 
 Batches. Images of different sizes share a forward pass on a zero canvas (each at its top left,
 the canvas's sides rounded up to a multiple of the output stride): as every convolution is valid
@@ -35,7 +33,7 @@ import torch
 import torch.nn.functional as F
 
 from ..config import MiniInceptionConfig
-from ..metrics import NEGATIVE, POSITIVE
+from ..metrics import NEGATIVE, POSITIVE, pr_summary
 from .miniinception import GEOMETRY, MiniInception, fold_batchnorm, forward_zero_padded
 
 IGNORE = 255  # target value of unlabelled pixels (the loss's ignore_index)
@@ -298,85 +296,7 @@ def score_crops(
     return out
 
 
-@torch.no_grad()
-def patch_logits(
-    model: MiniInception,
-    x: torch.Tensor,
-    pixels: np.ndarray,
-    batch: int = 64,
-) -> torch.Tensor:
-    """Baseline mode: logits (n, 2) of working pixels (n, 2 rows/cols) of one normalised image
-    (3, S, S), one R x R patch per pixel, through the fully connected layer as a matrix."""
-    model.eval()
-    r, half = GEOMETRY.receptive_field, GEOMETRY.stride // 2
-    # pixel y's window starts at dense-padded row y - half; pad `half` more so it is row y here
-    before = GEOMETRY.pad_before + half
-    padded = F.pad(x, (before, r, before, r))
-    out = []
-    for i in range(0, len(pixels), batch):
-        patches = torch.stack([padded[:, y : y + r, c : c + r] for y, c in pixels[i : i + batch]])
-        out.append(model.classify_patches(patches.contiguous(memory_format=torch.channels_last)))
-    return torch.cat(out) if out else torch.zeros((0, 2))
-
-
-@torch.no_grad()
-def score_crop_patches(
-    model: MiniInception, crop: np.ndarray, cfg: MiniInceptionConfig, stride: int = 1
-) -> np.ndarray:
-    """Baseline mode over a whole crop. stride=1: every working pixel its own patch (the
-    original deployment). stride=8: only the grid pixels, interpolated like the dense mode
-    (then the map equals the dense one)."""
-    h, w = shape = working_shape(*crop.shape[:2], cfg)
-    x = normalise(to_working(crop, shape)[None])[0]
-    if stride == 1:
-        yy, xx = np.mgrid[0:h, 0:w]
-        logits = patch_logits(model, x, np.stack([yy.ravel(), xx.ravel()], 1), cfg.patch_batch)
-        per_pixel = logits.T.reshape(1, 2, h, w)
-    elif stride == GEOMETRY.stride:
-        gh, gw = GEOMETRY.grid(h), GEOMETRY.grid(w)
-        half = stride // 2
-        yy, xx = np.meshgrid(
-            np.arange(gh) * stride + half, np.arange(gw) * stride + half, indexing="ij"
-        )
-        logits = patch_logits(model, x, np.stack([yy.ravel(), xx.ravel()], 1), cfg.patch_batch)
-        per_pixel = upsample(logits.T.reshape(1, 2, gh, gw), h, w)
-    else:
-        raise ValueError(f"patch stride must be 1 or {GEOMETRY.stride}")
-    return to_crop_size(score_from_logits(per_pixel)[0].numpy(), crop.shape[:2])
-
-
 # ------------------------------------------------------------------------------------ metrics
-
-
-def pr_summary(scores: np.ndarray, labels: np.ndarray) -> dict:
-    """Pixel/point PR over the score threshold on labelled items (labels 1 positive, 2 negative,
-    0 ignored): best F1 with its threshold, precision and recall, and average precision."""
-    scores = np.asarray(scores, np.float64).ravel()
-    labels = np.asarray(labels).ravel()
-    keep = (labels == POSITIVE) | (labels == NEGATIVE)
-    s, y = scores[keep], labels[keep] == POSITIVE
-    n_pos = int(y.sum())
-    out = {"positives": n_pos, "negatives": int((~y).sum())}
-    if n_pos == 0 or len(y) == 0:
-        return {**out, "f1": 0.0, "precision": 0.0, "recall": 0.0, "threshold": None, "ap": 0.0}
-    order = np.argsort(-s, kind="stable")
-    s, y = s[order], y[order]
-    last = np.r_[np.flatnonzero(np.diff(s)), len(s) - 1]  # last index of each distinct score
-    tp = np.cumsum(y)[last]
-    fp = (last + 1) - tp
-    precision = tp / (tp + fp)
-    recall = tp / n_pos
-    f1 = np.where(tp > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-300), 0)
-    best = int(np.argmax(f1))
-    ap = float(np.sum(np.diff(np.r_[0.0, recall]) * precision))
-    return {
-        **out,
-        "f1": float(f1[best]),
-        "precision": float(precision[best]),
-        "recall": float(recall[best]),
-        "threshold": float(s[last[best]]),
-        "ap": ap,
-    }
 
 
 # ------------------------------------------------------------------------------------ training

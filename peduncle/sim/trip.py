@@ -20,7 +20,7 @@ import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import cv2
@@ -162,7 +162,7 @@ def recording_stem(cultivar: str, site: str, spec: TripSpec, index: int) -> str:
 
 
 def _trip_start_ns(spec: TripSpec, recording: int) -> int:
-    day = datetime.strptime(spec.date, "%Y-%m-%d").replace(hour=8, tzinfo=timezone.utc)
+    day = datetime.strptime(spec.date, "%Y-%m-%d").replace(hour=8, tzinfo=UTC)
     return int(day.timestamp()) * 1_000_000_000 + recording * 15 * 60 * 1_000_000_000
 
 

@@ -226,7 +226,7 @@ def test_pr_summary_matches_sklearn():
     rng = np.random.default_rng(0)
     labels = rng.choice([0, 1, 2], 2000, p=[0.2, 0.1, 0.7])
     scores = rng.random(2000).round(2) + (labels == 1) * 0.3
-    s = E.pr_summary(scores, labels)
+    s = M.pr_summary(scores, labels)
     keep = labels > 0
     p, r, _ = precision_recall_curve(labels[keep] == 1, scores[keep])
     f1 = np.max(2 * p * r / np.maximum(p + r, 1e-12))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from peduncle.ingest import ingest_recording
+from peduncle.ingest.recordings import ingest_recording
 from peduncle.storage import Storage
 from tests.recording import factory as F
 

@@ -12,7 +12,9 @@ import numpy as np
 import pyarrow.compute as pc
 import pytest
 
-from peduncle.ingest import IngestOptions, RecordingError, file_sha256, ingest_recording
+from peduncle.hashing import file_sha256
+from peduncle.ingest.recordings import IngestOptions, ingest_recording
+from peduncle.recording.reader import RecordingError
 from peduncle.storage import Storage
 from tests.recording import factory as F
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from peduncle.config import IngestConfig
-from peduncle.ingest import IngestOptions
+from peduncle.ingest.recordings import IngestOptions
 from tests.recording import factory as F
 
 from . import damage as DM

@@ -13,8 +13,9 @@ import pytest
 
 from peduncle import artefacts
 from peduncle.config import PipelineConfig
-from peduncle.ingest import IngestOptions, RecordingError, ingest_recording
+from peduncle.ingest.recordings import IngestOptions, ingest_recording
 from peduncle.models import registry as R
+from peduncle.recording.reader import RecordingError
 from peduncle.storage import DatasetError, Storage, check_partition_value
 from tests.recording import factory as F
 

@@ -2,18 +2,18 @@
 
 from __future__ import annotations
 
-from peduncle import ingest
+from peduncle.ingest import recordings
 from peduncle.storage import Storage
 from tests.recording import factory as F
 
 
 def test_transient_oserror_is_retried_and_the_run_succeeds(tmp_path, monkeypatch, prefect_harness):
-    import flows.ingest as flow_module
+    import peduncle_flows.ingest as flow_module
 
     F.write(tmp_path / "in" / "a.mcap", F.make_frames(2, seed=1))
     F.write(tmp_path / "in" / "b.mcap", F.make_frames(3, seed=2))
     calls: dict[str, int] = {}
-    real = ingest.ingest_safely
+    real = recordings.ingest_safely
 
     def flaky(path, storage, opts, progress=None):
         name = str(path).rsplit("/", 1)[-1]
@@ -22,7 +22,7 @@ def test_transient_oserror_is_retried_and_the_run_succeeds(tmp_path, monkeypatch
             raise OSError("transient: the share went away")
         return real(path, storage, opts, progress)
 
-    monkeypatch.setattr(ingest, "ingest_safely", flaky)
+    monkeypatch.setattr(recordings, "ingest_safely", flaky)
     # the flow's own task, its retries and retry condition kept; only the delay shortened
     monkeypatch.setattr(
         flow_module, "ingest_one", flow_module.ingest_one.with_options(retry_delay_seconds=0)
@@ -35,12 +35,12 @@ def test_transient_oserror_is_retried_and_the_run_succeeds(tmp_path, monkeypatch
 
 
 def test_a_persistent_oserror_fails_that_recording_only(tmp_path, monkeypatch, prefect_harness):
-    import flows.ingest as flow_module
+    import peduncle_flows.ingest as flow_module
 
     F.write(tmp_path / "in" / "a.mcap", F.make_frames(2, seed=1))
     F.write(tmp_path / "in" / "b.mcap", F.make_frames(3, seed=2))
     calls: dict[str, int] = {}
-    real = ingest.ingest_safely
+    real = recordings.ingest_safely
 
     def broken(path, storage, opts, progress=None):
         name = str(path).rsplit("/", 1)[-1]
@@ -49,7 +49,7 @@ def test_a_persistent_oserror_fails_that_recording_only(tmp_path, monkeypatch, p
             raise OSError("disk gone for good")
         return real(path, storage, opts, progress)
 
-    monkeypatch.setattr(ingest, "ingest_safely", broken)
+    monkeypatch.setattr(recordings, "ingest_safely", broken)
     monkeypatch.setattr(
         flow_module, "ingest_one", flow_module.ingest_one.with_options(retry_delay_seconds=0)
     )

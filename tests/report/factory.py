@@ -1,25 +1,18 @@
-"""Reports on a tiny synthetic storage: rows written straight into the datasets the report reads
-(metrics, pose_errors, detections, rois, points), two trips, three models (two of them
-training-set size variants), two cultivars."""
+"""A tiny synthetic storage for the report tests: rows written straight into the datasets the
+report reads (metrics, pose_errors, detections, rois, points), two trips, three models (two of
+them training-set size variants), two cultivars."""
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import json
-import os
-import shutil
-import subprocess
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pyarrow as pa
-import pytest
 
 from peduncle.config import PipelineConfig
-from peduncle.report import HEADLINE_COLUMNS, ReportError, write_reports
-from peduncle.storage import Storage, load_schema
+from peduncle.schema import load_schema
+from peduncle.storage import Storage
 
 TRIP, PREVIOUS = "2026-03-02", "2026-02-01"
 MODELS = {  # name: (kind, train frames, filtered F1, cut success)
@@ -30,7 +23,6 @@ MODELS = {  # name: (kind, train frames, filtered F1, cut success)
 CULTIVARS = ("ducati", "mercuno")
 TARGETS = 4  # target RoIs per cultivar
 HOSTILE = "<script>alert(1)</script>"  # recording names are free text: must come out escaped
-SECTIONS = ["summary", "figures", "pr", "size", "examples", "filter", "poses", "versions"]
 CFG = PipelineConfig.load(None, ["evaluation.examples=2"])
 
 
@@ -62,7 +54,7 @@ def _row(dataset: str, **values) -> dict:
     return {**row, **values}
 
 
-def _png(img: np.ndarray) -> bytes:
+def png(img: np.ndarray) -> bytes:
     ok, buf = cv2.imencode(".png", img)
     assert ok
     return buf.tobytes()
@@ -76,7 +68,7 @@ def _curve(best: float, n: int = 5) -> dict:
     return {"precision": precision.tolist(), "recall": recall.tolist(), "f1": f1.tolist()}
 
 
-def _metrics_row(model: str, cultivar: str, scale: float = 1.0) -> dict:
+def metrics_row(model: str, cultivar: str, scale: float = 1.0) -> dict:
     kind, frames, f1, cut = MODELS[model]
     f1, cut = f1 * scale, cut * scale
     row = _row(
@@ -111,13 +103,13 @@ def _metrics_row(model: str, cultivar: str, scale: float = 1.0) -> dict:
     return row
 
 
-def _write_metrics(storage: Storage, trip: str, models: list[str], scale: float) -> None:
+def write_metrics(storage: Storage, trip: str, models: list[str], scale: float) -> None:
     for model in models:
-        rows = [_metrics_row(model, c, scale) for c in ("all", *CULTIVARS)]
+        rows = [metrics_row(model, c, scale) for c in ("all", *CULTIVARS)]
         storage.replace("metrics", _key("m", trip, model), rows, trip=trip, model=model)
 
 
-def _write_trip(storage: Storage) -> None:
+def write_trip(storage: Storage) -> None:
     h, w, x0, y0 = 30, 24, 300, 200
     fx = fy = 615.0
     cx, cy = 320.0, 240.0
@@ -143,9 +135,9 @@ def _write_trip(storage: Storage) -> None:
                     fy=fy,
                     cx=cx,
                     cy=cy,
-                    colour_crop=_png(colour),
-                    labels_crop=_png(labels),
-                    pepper_crop=_png(np.zeros((h, w), np.uint8)),
+                    colour_crop=png(colour),
+                    labels_crop=png(labels),
+                    pepper_crop=png(np.zeros((h, w), np.uint8)),
                     up=[0.0, -1.0, 0.0],
                     split="test",
                 )
@@ -232,134 +224,11 @@ def _write_trip(storage: Storage) -> None:
         storage.replace("pose_errors", _key("e", model), errors, trip=TRIP, model=model)
 
 
-@pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Storage:
-    storage = Storage(tmp_path_factory.mktemp("report-storage"))
-    _write_trip(storage)
-    _write_metrics(storage, TRIP, list(MODELS), 1.0)
-    # an earlier trip with results for two of the models only, and no size variant
-    _write_metrics(storage, PREVIOUS, ["pfh-svm-all"], 0.8)
+def make_storage(root) -> Storage:
+    """The trip with every model's results, and an earlier trip with results for one model
+    only (no size variant)."""
+    storage = Storage(root)
+    write_trip(storage)
+    write_metrics(storage, TRIP, list(MODELS), 1.0)
+    write_metrics(storage, PREVIOUS, ["pfh-svm-all"], 0.8)
     return storage
-
-
-@pytest.fixture(scope="module")
-def reports(store):
-    return write_reports(store, CFG, TRIP)
-
-
-def test_files_and_sections(store, reports):
-    out = Path(store.base) / "reports" / TRIP
-    assert [Path(p).name for p in reports.html] == ["ducati.html", "mercuno.html", "all.html"]
-    assert sorted(os.listdir(out)) == sorted(
-        ["ducati.html", "mercuno.html", "all.html", "summary.json", "headline.csv"]
-    )  # no temporary files left behind
-    for path in reports.html:
-        html = Path(path).read_text()
-        where = [html.index(f'<section id="{s}">') for s in SECTIONS]
-        assert where == sorted(where), "sections out of order"
-        assert "data:image/png;base64," in html
-        for external in ("http://", "https://", "<link", "<script"):
-            assert external not in html  # self-contained; and the hostile name is escaped
-        assert html.count('<div class="example">') == CFG.evaluation.examples
-        assert "miniinception-all-74f" in html and "0.631" in html  # ours beside the study's
-    ducati = Path(reports.html[0]).read_text()
-    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in ducati
-    assert "Since the previous trip (2026-02-01)" in ducati
-    assert "0.32 → 0.40" in ducati  # pfh-svm-all's filtered F1, previous trip to this one
-    assert "succeeds" in ducati and "fails" in ducati  # examples mix successes and failures
-    assert "straight above the top of the pepper" in ducati
-    size = ducati[ducati.index('id="size"') : ducati.index('id="examples"')]
-    assert "<td>41</td>" in size and "<td>74</td>" in size and "<img" in size
-
-
-def test_summary_json(store, reports):
-    summary = json.loads(Path(reports.summary_json).read_text())
-    assert summary["trip"] == TRIP and summary["previous_trip"] == PREVIOUS
-    assert set(summary["cultivars"]) == {"ducati", "mercuno", "all"}
-    duc = summary["cultivars"]["ducati"]
-    assert duc["best_model"] == "miniinception-all-74f"
-    m = duc["models"]["miniinception-all-74f"]
-    assert m["filtered_best_f1"] == pytest.approx(0.71)
-    assert m["raw_best_f1"] == pytest.approx(0.355)
-    assert m["pose_cut_success_rate"] == pytest.approx(0.75)
-    assert m["heuristic_cut_success_rate"] == pytest.approx(0.25)
-    assert m["points_per_s"] == pytest.approx(12345.0) and m["train_frames"] == 74
-    assert duc["since_previous"]["pfh-svm-all"]["filtered_best_f1"] == pytest.approx(0.32)
-
-
-def test_headline_csv(reports):
-    with open(reports.csv, newline="") as fh:
-        rows = list(csv.reader(fh))
-    assert rows[0] == HEADLINE_COLUMNS
-    body = [dict(zip(rows[0], r, strict=True)) for r in rows[1:]]
-    assert sorted((r["cultivar"], r["model"]) for r in body) == sorted(
-        (c, m) for c in ("all", *CULTIVARS) for m in MODELS
-    )
-    assert {r["trip"] for r in body} == {TRIP}
-
-
-def test_rerun_is_byte_identical(store, reports):
-    paths = [*reports.html, reports.summary_json, reports.csv]
-    before = [Path(p).read_bytes() for p in paths]
-    stale = Path(reports.summary_json).parent / "gone-cultivar.html"
-    stale.write_text("a page from an earlier evaluation")
-    again = write_reports(store, CFG, TRIP)
-    assert again == reports
-    assert [Path(p).read_bytes() for p in paths] == before
-    assert not stale.exists()
-
-
-def test_first_trip_without_size_variants(store):
-    paths = write_reports(store, CFG, PREVIOUS)
-    html = Path(paths.html[-1]).read_text()
-    assert "This is the first trip with results" in html
-    assert "No training-set size variants" in html
-    assert "No example frames" in html  # no detections were kept for that trip
-
-
-def test_errors_are_clear(store, tmp_path):
-    with pytest.raises(ReportError, match="2030-01-01.*trips with metrics: 2026-02-01, 2026-03-02"):
-        write_reports(store, CFG, "2030-01-01")
-    with pytest.raises(ReportError, match="metrics.*missing"):
-        write_reports(Storage(tmp_path / "empty"), CFG, TRIP)
-    with pytest.raises(ReportError, match="bad trip"):
-        write_reports(store, CFG, "../etc")
-    part = tmp_path / "copy"
-    shutil.copytree(store.base, part)
-    shutil.rmtree(part / "datasets" / "rois")
-    with pytest.raises(ReportError, match="'rois' is missing"):
-        write_reports(Storage(part), CFG, TRIP)
-
-
-def _chromium() -> str | None:
-    for name in ("/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser")):
-        if name and os.access(name, os.X_OK):
-            return name
-    return None
-
-
-@pytest.mark.skipif(
-    _chromium() is None, reason="no chromium on this machine: browser check skipped"
-)
-def test_renders_in_a_browser(reports, tmp_path):
-    shot = tmp_path / "report.png"
-    subprocess.run(
-        [
-            _chromium(),
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--hide-scrollbars",
-            f"--user-data-dir={tmp_path / 'profile'}",
-            f"--screenshot={shot}",
-            "--window-size=1280,3000",
-            Path(reports.html[0]).as_uri(),
-        ],
-        check=True,
-        capture_output=True,
-        timeout=60,
-    )
-    assert shot.stat().st_size > 50_000
-    img = cv2.imread(str(shot))
-    assert img is not None and img.shape[:2] == (3000, 1280)
-    assert float(img.std()) > 10.0  # not blank: text, tables and plots drawn

@@ -1,0 +1,185 @@
+"""MiniInception as a detector: trained on the annotated RoI crops (pixel labels), scoring every
+pixel of a RoI's colour crop in one dense pass; the points take the scores of their pixels.
+
+The network and its training engine are `peduncle.models.miniinception` and
+`peduncle.models.engine`; this module connects them to the datasets and the artefact store.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pyarrow.compute as pc
+import torch
+
+from ..codecs import decode_colour, decode_png
+from ..config import MiniInceptionConfig, PipelineConfig
+from ..datasets import ROIS
+from ..models import engine
+from ..models.miniinception import GEOMETRY, MiniInception, fold_batchnorm, parameter_count
+from ..splits import TRAIN, VALIDATION
+from ..storage import Storage
+from ..training_data import (
+    Fitted,
+    TrainProgress,
+    TrainRequest,
+    annotated_rois,
+    dataset_facts,
+    frame_key,
+    frames_facts,
+    split_facts,
+    training_frames,
+)
+from . import Scores
+from .common import (
+    ModelLoadError,
+    load_config,
+    save_config,
+    score_by_pixels,
+    validation_threshold,
+)
+
+KIND = "miniinception"
+WEIGHTS_FILE = "weights.pt"
+
+
+@dataclass
+class MiniInceptionDetector:
+    kind: ClassVar[str] = KIND
+    model: MiniInception
+    cfg: MiniInceptionConfig
+    manifest: dict[str, Any]
+    path: str
+
+    def score_crops(self, crops: list[np.ndarray]) -> list[np.ndarray]:
+        """P(peduncle) per pixel of RGB crops (dense mode)."""
+        with engine.torch_threads(self.cfg.threads, deterministic=False):
+            return engine.score_crops(self.model, crops, self.cfg)
+
+    @property
+    def threshold(self) -> float | None:
+        return validation_threshold(self.manifest)
+
+    def score(self, rois: list[dict], points: dict[tuple[int, int], dict]) -> Scores:
+        return score_by_pixels(rois, points, self.score_crops)
+
+
+def load_samples(
+    storage: Storage, rows: list[dict], cfg: MiniInceptionConfig, keep_crop: bool
+) -> list[engine.Sample]:
+    """The training samples (working-size image and targets) of the RoIs `rows`."""
+    if not rows:
+        return []
+    keys = {(r["recording_sha256"], r["stamp_ns"], r["pepper_index"]) for r in rows}
+    t = storage.read(
+        ROIS,
+        columns=["recording_sha256", "stamp_ns", "pepper_index", "colour_crop", "labels_crop"],
+        filter=pc.field("recording_sha256").isin(sorted({k[0] for k in keys})),
+    )
+    out = []
+    for r in sorted(
+        t.to_pylist(), key=lambda r: (r["recording_sha256"], r["stamp_ns"], r["pepper_index"])
+    ):
+        key = (r["recording_sha256"], r["stamp_ns"], r["pepper_index"])
+        if key not in keys or r["labels_crop"] is None:
+            continue
+        where = f"RoI {key}"
+        rgb = decode_colour(r["colour_crop"], where)
+        labels = decode_png(r["labels_crop"], np.uint8, f"{where} labels")
+        out.append(engine.make_sample(rgb, labels, cfg, keep_crop, key))
+    return out
+
+
+def fit(
+    storage: Storage, cfg: PipelineConfig, request: TrainRequest, progress: TrainProgress
+) -> Fitted:
+    """Train on the annotated RoI crops of the chosen training frames; keep the epoch with the
+    best validation F1."""
+    mcfg = cfg.miniinception
+    epochs = request.epochs or mcfg.epochs
+    progress.stage("selecting frames")
+    rows = annotated_rois(storage, request.cultivar, mcfg.include_non_target)
+    chosen, available = training_frames(rows, request.train_frames, request.seed)
+    train_rows = [r for r in rows if r["split"] == TRAIN and frame_key(r) in chosen]
+    val_rows = [r for r in rows if r["split"] == VALIDATION]
+    progress.stage("reading RoI crops")
+    train = load_samples(storage, train_rows, mcfg, keep_crop=False)
+    val = load_samples(storage, val_rows, mcfg, keep_crop=True)
+    progress.start(epochs * -(-len(train) // mcfg.batch_size))
+    with tempfile.TemporaryDirectory(prefix="peduncle-ckpt-") as ckpt:
+        fitted = engine.fit(
+            train,
+            val,
+            mcfg,
+            request.seed,
+            epochs,
+            Path(ckpt),
+            on_step=progress.step,
+            on_epoch=progress.epoch,
+        )
+    data = {"rois": dataset_facts(ROIS, train_rows + val_rows)}
+    frames = frames_facts(chosen, request.train_frames, available)
+    manifest = {
+        "datasets": data,
+        "split": {
+            "train": split_facts(train_rows, "rois", len(train)),
+            "validation": split_facts(val_rows, "rois", len(val)),
+        },
+        "train_frames": frames,
+        "architecture": {
+            "parameters": parameter_count(fitted.model),
+            "receptive_field": GEOMETRY.receptive_field,
+            "output_stride": GEOMETRY.stride,
+            "working_size": mcfg.working_size,
+            "resize": mcfg.resize,
+        },
+        "training": {
+            "epochs": epochs,
+            "best_epoch": fitted.best_epoch,
+            "class_weights": fitted.class_weights,
+            "history": [asdict(h) for h in fitted.history],
+            "step_losses": fitted.step_losses,
+        },
+    }
+
+    def save(directory: Path) -> None:
+        torch.save(fitted.model.state_dict(), directory / WEIGHTS_FILE)
+        save_config(directory, cfg)
+
+    return Fitted(
+        save=save,
+        version_facts={
+            "data": data["rois"]["content_sha256"],
+            "frames": frames["frames_sha256"],
+            "config": asdict(mcfg),
+            "epochs": epochs,
+            "seed": request.seed,
+        },
+        manifest=manifest,
+        validation=fitted.validation,
+        train_frames=len(chosen),
+        train_items=len(train),
+        items="RoIs",
+        details={"best_epoch": fitted.best_epoch, "parameters": parameter_count(fitted.model)},
+    )
+
+
+def load(folder: Path, manifest: dict[str, Any], path: str) -> MiniInceptionDetector:
+    cfg = load_config(folder)
+    model = MiniInception()
+    try:
+        state = torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True)
+        model.load_state_dict(state)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
+        raise ModelLoadError(
+            f"model artefact {path}: {WEIGHTS_FILE} does not load as MiniInception "
+            f"weights (missing, damaged, or from an incompatible version): "
+            f"{type(exc).__name__}: {str(exc)[:300]}"
+        ) from exc
+    # folded once here, not per scoring call (a copy of the weights each time)
+    model = fold_batchnorm(model.to(memory_format=torch.channels_last).eval())
+    return MiniInceptionDetector(model, cfg.miniinception, manifest, path)

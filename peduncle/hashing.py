@@ -1,0 +1,31 @@
+"""Content hashes: the one way the pipeline names what it derived from what.
+
+Part keys, build/detect hashes and model versions are all sha256 digests, so a rerun on the same
+inputs lands on the same names (and replaces rows instead of adding them).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+
+def sha256_text(text: str, length: int | None = None) -> str:
+    """The hex sha256 of a string's UTF-8 bytes, cut to `length` digits when given."""
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+def sha256_json(facts: Any, length: int | None = None) -> str:
+    """The hex sha256 of JSON-able facts (keys sorted; anything else by its str)."""
+    return sha256_text(json.dumps(facts, sort_keys=True, default=str), length)
+
+
+def file_sha256(path: str | Path) -> str:
+    """The hex sha256 of a file's bytes, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

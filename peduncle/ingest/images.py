@@ -1,0 +1,204 @@
+"""Ingest of colour images labelled with polygons (VIA CSV / VIA JSON / COCO JSON) into the
+frames dataset, depth and intrinsics null: one row, and one part keyed by the image's sha256,
+per image of a directory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ..annotations import LabelError, LabelMapping, rasterise, read_labels
+from ..codecs import encode_png
+from ..config import AnnotationConfig
+from ..datasets import FRAMES, INGEST_ERRORS
+from ..hashing import file_sha256
+from ..recording.reader import RecordingError
+from ..storage import Storage, check_partition_value
+from .problems import Problem, error_rows, strict_failure
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+@dataclass
+class ImagesSummary:
+    directory: str
+    labels: str
+    cultivar: str
+    trip: str
+    status: str = "ok"
+    error: str | None = None
+    images: int = 0  # rows written
+    labelled: int = 0  # with a mask
+    with_peduncle: int = 0
+    pepper_boxes: int = 0
+    peduncle_regions: int = 0
+    unlabelled: int = 0  # images the labels file does not mention (or gives no usable region)
+    ignored_regions: dict[str, int] = field(default_factory=dict)
+    missing_images: list[str] = field(default_factory=list)  # in the labels, not in DIR
+    errors: int = 0
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _image_format(data: bytes) -> str | None:
+    if data[:3] == b"\xff\xd8\xff":
+        return "jpeg"
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return "png"
+    return None
+
+
+def ingest_images(
+    directory: str | Path,
+    labels_file: str | Path,
+    storage: Storage,
+    *,
+    cultivar: str,
+    trip: str,
+    site: str | None = None,
+    date: str | None = None,
+    mapping: LabelMapping | None = None,
+    annotation: AnnotationConfig = AnnotationConfig(),
+    strict: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> ImagesSummary:
+    """Colour images with polygon labels into the frames dataset (depth and intrinsics null).
+
+    One row (and one part, keyed by the image's sha256) per image of `directory`; re-importing
+    replaces the rows. Problems (unreadable images, bad regions, images the labels name but the
+    directory lacks) go to ingest_errors; with `strict` any problem raises before anything is
+    written.
+    """
+    t0 = time.perf_counter()
+    mapping = mapping or LabelMapping()
+    directory, labels_file = Path(directory), Path(labels_file)
+    for name, value in (("cultivar", cultivar), ("trip", trip)):
+        check_partition_value(name, value)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"{directory}: no such directory")
+    summary = ImagesSummary(str(directory), str(labels_file), cultivar, trip)
+    labels = read_labels(labels_file, mapping)  # LabelError: the whole file is unusable
+    files = sorted(
+        p for p in directory.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+    )
+    by_name = {p.name: p for p in files}
+    summary.missing_images = sorted(n for n in labels if Path(n).name not in by_name)
+    labels_sha = file_sha256(labels_file)
+    general = [
+        Problem("labels", f"{labels_file}: labels name {n}, which is not in {directory}")
+        for n in summary.missing_images
+    ]
+    ignored: Counter = Counter()
+
+    def build(path: Path) -> tuple[dict | None, str, list[Problem]]:
+        data = path.read_bytes()
+        sha = hashlib.sha256(data).hexdigest()
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            return None, sha, [Problem("frame", f"{path}: not a readable image")]
+        height, width = image.shape[:2]
+        fmt = _image_format(data)
+        colour = data if fmt else encode_png(image)
+        item = labels.get(path.name)
+        problems: list[Problem] = []
+        mask_bytes, boxes = None, None
+        if item is not None:
+            try:
+                if item.width and item.height and (item.width, item.height) != (width, height):
+                    raise LabelError(
+                        f"{labels_file}: {path.name} is labelled as "
+                        f"{item.width}x{item.height}, the image is {width}x{height}"
+                    )
+                r = rasterise(item, width, height, mapping, annotation.peduncle_margin_px)
+                ignored.update(r.ignored)
+                boxes = [b._asdict() for b in r.pepper_boxes]
+                if r.mask is not None:
+                    mask_bytes = encode_png(r.mask)
+                    summary.labelled += 1
+                    summary.with_peduncle += r.peduncles > 0
+                    summary.peduncle_regions += r.peduncles
+                    summary.pepper_boxes += len(r.pepper_boxes)
+            except LabelError as exc:
+                problems.append(Problem("labels", str(exc)))
+                boxes = None
+        if mask_bytes is None:
+            summary.unlabelled += 1
+        row = {
+            "site": site,
+            "date": date,
+            "robot": None,
+            "source": "images",
+            "recording": path.stem,
+            "recording_sha256": sha,
+            "stamp_ns": 0,
+            "depth_stamp_ns": None,
+            "frame_id": None,
+            "width": width,
+            "height": height,
+            "fx": None,
+            "fy": None,
+            "cx": None,
+            "cy": None,
+            "distortion_model": None,
+            "distortion": None,
+            "colour": colour,
+            "colour_format": fmt or "png",
+            "depth": None,
+            "depth_nonfinite_px": None,
+            "labels": mask_bytes,
+            "pepper_boxes": boxes,
+            "world_frame": None,
+            "world_from_camera_rotation": None,
+            "world_from_camera_translation": None,
+        }
+        return row, sha, problems
+
+    if strict:  # a dry run first: nothing is written unless every image and region is fine
+        found = list(general)
+        for path in files:
+            _, _, problems = build(path)
+            found += problems
+        if found:
+            raise RecordingError(strict_failure(str(labels_file), found).args[0])
+        summary.labelled = summary.with_peduncle = summary.peduncle_regions = 0
+        summary.pepper_boxes = summary.unlabelled = 0
+        ignored.clear()
+    for n, path in enumerate(files, start=1):
+        row, sha, problems = build(path)
+        if row is not None:
+            storage.replace(FRAMES, sha, [row], cultivar=cultivar, trip=trip)
+            summary.images += 1
+        storage.replace(
+            INGEST_ERRORS,
+            sha,
+            error_rows(problems, str(path), path.stem, sha, {"cultivar": cultivar, "trip": trip}),
+        )
+        summary.errors += len(problems)
+        if progress:
+            progress(n, len(files))
+    storage.replace(
+        INGEST_ERRORS,
+        labels_sha,
+        error_rows(
+            general,
+            str(labels_file),
+            labels_file.stem,
+            labels_sha,
+            {"cultivar": cultivar, "trip": trip},
+        ),
+    )
+    summary.errors += len(general)
+    summary.ignored_regions = dict(sorted(ignored.items()))
+    summary.seconds = time.perf_counter() - t0
+    return summary

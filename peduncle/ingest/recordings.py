@@ -1,0 +1,358 @@
+"""Ingest of field recordings (MCAP) into the frames dataset.
+
+``ingest_recording`` reads one recording in two walks over the file:
+
+1. *plan* (``plan.py``): decode every camera-related message's header (stamps, encodings,
+   sizes), the calibrations, the transforms and the ``field_trip`` metadata; pick the colour /
+   depth / calibration streams; pair colour and depth by stamp; decide each frame's calibration,
+   pose and annotation; check everything that can be checked without pixels;
+2. *encode*: walk again, decode only the messages that are part of a pair, and encode each
+   frame (PNG colour, 16-bit PNG depth; ``encode.py``) on a small thread pool (OpenCV releases
+   the GIL) while the reader goes on; rows stream into a temporary Parquet file that replaces
+   the recording's part in one rename.
+
+Memory is bounded by the messages waiting for their partner, not by the recording's length.
+Problems with single frames are returned as rows of the ``ingest_errors`` dataset; problems with
+the recording as a whole raise ``RecordingError``; with ``strict`` any problem raises and nothing
+is written.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..codecs import PNG_COMPRESSION
+from ..config import IngestConfig
+from ..datasets import FRAMES, INGEST_ERRORS
+from ..hashing import file_sha256
+from ..recording import decode as D
+from ..recording.reader import Decoders, RecordingError, Scan, walk
+from ..storage import Storage
+from .encode import encode_frame
+from .plan import TRIP_FACTS, Job, annotation_index, plan_recording
+from .problems import Problem, error_rows, strict_failure
+
+_BATCH_ROWS = 16
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    ingest: IngestConfig = field(default_factory=IngestConfig)
+    annotations: str | None = None  # directory: <stem>/<stamp_ns>.png
+    cultivar: str | None = None  # overrides of the recording's field_trip metadata
+    site: str | None = None
+    trip: str | None = None
+    date: str | None = None
+    robot: str | None = None
+    strict: bool = False
+    workers: int = 0  # encoder threads; 0: one per core
+    png_compression: int = PNG_COMPRESSION
+
+    @property
+    def threads(self) -> int:
+        if self.workers:
+            return self.workers
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not on Linux
+            return max(1, os.cpu_count() or 1)
+
+    @property
+    def trip_overrides(self) -> dict[str, str | None]:
+        """The trip facts given here (the command line); None: the recording's metadata's."""
+        return {name: getattr(self, name) for name in TRIP_FACTS}
+
+
+@dataclass
+class IngestSummary:
+    file: str
+    recording: str
+    sha256: str | None = None
+    status: str = "ok"  # ok | failed
+    error: str | None = None
+    cultivar: str | None = None
+    site: str | None = None
+    trip: str | None = None
+    topics: dict[str, str] = field(default_factory=dict)
+    colour_messages: int = 0
+    depth_messages: int = 0
+    calibration_messages: int = 0
+    paired: int = 0
+    unpaired_colour: int = 0
+    unpaired_depth: int = 0
+    frames: int = 0  # rows written
+    skipped: int = 0  # paired frames not written (errors)
+    errors: int = 0  # rows of ingest_errors
+    labelled: int = 0
+    annotations_unmatched: int = 0
+    nonfinite_depth_px: int = 0
+    out_of_range_depth_px: int = 0  # 32FC1 depth below 0 (set to 0) or beyond 65.535 m (clipped)
+    calibration_after: int = 0  # frames whose only calibrations come after them
+    messages_lost: int | None = 0  # None: lost to damage, count unknown
+    damage: str | None = None
+    bytes: int = 0
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
+    """Files as given, directories as the .mcap files under them (sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.rglob("*.mcap"))
+            if not found:
+                raise FileNotFoundError(f"{p}: no .mcap files in this directory")
+            out += found
+        elif p.exists():
+            out.append(p)
+        else:
+            raise FileNotFoundError(f"{p}: no such file or directory")
+    seen: set[Path] = set()
+    return [p for p in out if not (p.resolve() in seen or seen.add(p.resolve()))]
+
+
+def ingest_recording(
+    path: str | Path,
+    storage: Storage,
+    opts: IngestOptions = IngestOptions(),
+    progress: Callable[[int, int], None] | None = None,
+) -> IngestSummary:
+    """Ingest one recording into the frames dataset (replacing its rows); returns its summary.
+
+    Raises RecordingError when the recording as a whole cannot be ingested (after recording
+    that in ingest_errors, unless strict) and OSError for I/O trouble (worth a retry).
+    """
+    t0 = time.perf_counter()
+    path = str(path)
+    stem = Path(path).stem
+    summary = IngestSummary(file=path, recording=stem)
+    scan = Scan(path)
+    facts = None
+    try:
+        summary.sha256 = sha = file_sha256(path)
+        summary.bytes = os.path.getsize(path)
+        plan = plan_recording(
+            path, scan, opts.ingest, opts.trip_overrides, annotation_index(opts.annotations, stem)
+        )
+    except RecordingError as exc:
+        if not opts.strict and summary.sha256:
+            storage.replace(
+                INGEST_ERRORS,
+                summary.sha256,
+                error_rows([Problem("recording", str(exc))], path, stem, summary.sha256, facts),
+            )
+        raise
+    facts = plan.facts
+    problems = plan.problems
+    if opts.strict and problems:
+        raise strict_failure(path, problems)
+    summary.cultivar, summary.site, summary.trip = facts["cultivar"], facts["site"], facts["trip"]
+    summary.topics = {
+        "colour": plan.streams.colour,
+        "depth": plan.streams.depth,
+        "calibration": plan.streams.calibration,
+    }
+    summary.colour_messages, summary.depth_messages, summary.calibration_messages = plan.counts
+    summary.paired = len(plan.pairing.pairs)
+    summary.unpaired_colour = len(plan.pairing.unpaired_colour)
+    summary.unpaired_depth = len(plan.pairing.unpaired_depth)
+    summary.messages_lost = scan.messages_lost
+    summary.damage = scan.damage.describe() if scan.damage else None
+    summary.annotations_unmatched = len(
+        set(annotation_index(opts.annotations, stem)) - {j.stamp_ns for j in plan.jobs}
+    )
+    summary.calibration_after = sum(not j.calibration_precedes for j in plan.jobs)
+    if not plan.jobs:
+        c, d = plan.counts[0], plan.counts[1]
+        reason = (
+            f"{path}: no frames: {c} colour and {d} depth message(s) on "
+            f"{plan.streams.colour} / {plan.streams.depth}, none paired within "
+            f"{opts.ingest.pair_tolerance_ns / 1e6:g} ms"
+        )
+        if not opts.strict:
+            storage.replace(
+                INGEST_ERRORS,
+                sha,
+                error_rows([*problems, Problem("recording", reason)], path, stem, sha, facts),
+            )
+        raise RecordingError(reason)
+
+    constant = {
+        "site": facts["site"],
+        "date": facts["date"],
+        "robot": facts["robot"],
+        "source": "mcap",
+        "recording": stem,
+        "recording_sha256": sha,
+    }
+    total = len(plan.jobs)
+    done = 0
+    with (
+        storage.writer(FRAMES, sha, cultivar=facts["cultivar"], trip=facts["trip"]) as part,
+        ThreadPoolExecutor(max_workers=opts.threads, thread_name_prefix="ingest") as pool,
+    ):
+        inflight: deque[Future] = deque()
+        batch: list[dict] = []
+
+        def drain(limit: int) -> None:
+            nonlocal done
+            while len(inflight) > limit:
+                row, found = inflight.popleft().result()
+                problems.extend(found)
+                done += 1
+                if row is None:
+                    summary.skipped += 1
+                else:
+                    row.update(constant)
+                    summary.nonfinite_depth_px += row["depth_nonfinite_px"] or 0
+                    summary.out_of_range_depth_px += row.pop("_out_of_range", 0)
+                    summary.labelled += row["labels"] is not None
+                    batch.append(row)
+                if opts.strict and found:
+                    raise strict_failure(path, found)
+                if len(batch) >= _BATCH_ROWS:
+                    part.write_rows(batch)
+                    batch.clear()
+                if progress:
+                    progress(done, total)
+
+        pending: dict[int, Job] = {}
+        decoders = Decoders()
+        scan2 = Scan(path)
+        wanted = {plan.streams.colour, plan.streams.depth}
+        ordinals: Counter = Counter()
+        changed: set[int] = set()  # jobs whose messages no longer decode
+        # CRCs checked again: walk 2 must skip exactly the damage walk 1 skipped
+        for channel, schema, message in walk(path, scan2, topics=wanted):
+            ordinal = ordinals[channel.topic]
+            ordinals[channel.topic] += 1
+            hit = plan.by_ordinal.get((channel.topic, ordinal))
+            if hit is None:
+                continue
+            index, which, log_time, stamp = hit
+            job = plan.jobs[index]
+            try:  # it decoded in walk 1: failing now means the file changed under us
+                if message.log_time != log_time:
+                    raise D.FrameError(f"log time {message.log_time}, walk 1 read {log_time}")
+                msg = decoders.decoder(channel, schema)(message.data)
+                img = D.image_msg(msg, compressed=channel.schema_name in D.COMPRESSED_SCHEMAS)
+                if img.stamp_ns != stamp:
+                    raise D.FrameError(f"stamp {img.stamp_ns}, walk 1 read {stamp}")
+            except Exception as exc:  # noqa: BLE001 - recorded; the frame is skipped
+                if index not in changed:
+                    changed.add(index)
+                    problems.append(
+                        Problem(
+                            "frame",
+                            f"{channel.topic}: message changed on the second read: {exc}",
+                            channel.topic,
+                            job.stamp_ns,
+                            message.log_time,
+                        )
+                    )
+                continue
+            if index in changed:
+                continue
+            setattr(job, which, img)
+            pending[index] = job
+            if job.colour is not None and job.depth is not None:
+                del pending[index]
+                inflight.append(
+                    pool.submit(
+                        encode_frame, job, opts.png_compression, opts.ingest.max_image_pixels
+                    )
+                )
+                drain(2 * opts.threads + 2)
+        drain(0)
+        for index in changed:
+            pending.pop(index, None)
+            summary.skipped += 1
+        for job in pending.values():  # a message that walk 1 read and walk 2 did not
+            summary.skipped += 1
+            problems.append(
+                Problem(
+                    "frame", "message vanished on the second read", job.colour_topic, job.stamp_ns
+                )
+            )
+        if opts.strict and problems:
+            raise strict_failure(path, problems)
+        if batch:
+            part.write_rows(batch)
+        summary.frames = part.rows
+    summary.errors = len(problems)
+    if not summary.frames:  # every paired frame was broken
+        reason = f"{path}: no frame could be ingested ({summary.skipped} broken)"
+        storage.replace(
+            INGEST_ERRORS,
+            sha,
+            error_rows([*problems, Problem("recording", reason)], path, stem, sha, facts),
+        )
+        raise RecordingError(reason)
+    storage.replace(INGEST_ERRORS, sha, error_rows(problems, path, stem, sha, facts))
+    summary.errors = len(problems)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def ingest_safely(
+    path: str | Path,
+    storage: Storage,
+    opts: IngestOptions = IngestOptions(),
+    progress: Callable[[int, int], None] | None = None,
+) -> IngestSummary:
+    """ingest_recording, with a failed recording returned as a summary instead of raised."""
+    t0 = time.perf_counter()
+    try:
+        return ingest_recording(path, storage, opts, progress)
+    except RecordingError as exc:
+        return IngestSummary(
+            file=str(path),
+            recording=Path(path).stem,
+            status="failed",
+            error=str(exc),
+            errors=1,
+            seconds=time.perf_counter() - t0,
+        )
+
+
+def ingest_paths(
+    paths: Iterable[str | Path],
+    storage: Storage,
+    opts: IngestOptions = IngestOptions(),
+    on_start: Callable[[Path], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    on_done: Callable[[IngestSummary], None] | None = None,
+) -> list[IngestSummary]:
+    """Every recording of `paths` (files or directories); one failure never stops the rest."""
+    out = []
+    for p in expand_paths(paths):
+        if on_start:
+            on_start(p)
+        try:
+            s = ingest_safely(p, storage, opts, progress)
+        except OSError as exc:
+            s = IngestSummary(
+                file=str(p),
+                recording=p.stem,
+                status="failed",
+                error=f"{p}: I/O error: {exc}",
+                errors=1,
+            )
+        out.append(s)
+        if on_done:
+            on_done(s)
+    return out

@@ -1,0 +1,167 @@
+"""Reports for agronomists: per trip, one self-contained HTML page per cultivar and one across
+cultivars, a machine-readable ``summary.json`` and a ``headline.csv``.
+
+Everything comes from the datasets (``metrics``, ``pose_errors``, ``detections``, ``rois``,
+``points``) of one storage root, on the held-out split (``evaluation.split``). Files go to
+``<storage>/reports/<trip>/`` and are byte-identical for the same datasets (no timestamps; plots
+are PNG with fixed metadata; example frames are chosen without randomness), so rerunning a flow
+rewrites the same bytes. Each file is written whole or not at all (`Storage.write_bytes`).
+
+The parts: `data` reads the trip's results, `text` words them, `tables` lays out the tables and
+``headline.csv``, `plots` draws the figures, `examples` picks and draws example frames, and the
+page itself is ``templates/report.html.j2``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import jinja2
+
+from ..config import PipelineConfig
+from ..datasets import DETECTIONS, ROIS
+from ..detectors import ALL_CULTIVARS, display_name
+from ..method import PUBLISHED
+from ..schema import SchemaError
+from ..storage import DatasetError, Storage, check_partition_value
+from . import plots, tables, text
+from .data import ReportError, clean, pose_errors, previous_trip, require, survivors, trip_metrics
+from .examples import example_frames
+from .tables import HEADLINE_COLUMNS
+
+__all__ = ["HEADLINE_COLUMNS", "ReportError", "ReportPaths", "write_reports"]
+
+
+@dataclass(frozen=True)
+class ReportPaths:
+    html: list[str]  # one per cultivar, then all.html
+    summary_json: str
+    csv: str
+
+
+def write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
+    """Write the trip's reports under `<storage>/reports/<trip>/`: `<cultivar>.html` per
+    cultivar, `all.html`, `summary.json`, `headline.csv`. Raises ReportError when the trip has
+    no metrics or a dataset is missing or damaged."""
+    try:
+        trip = check_partition_value("trip", trip)
+    except ValueError as exc:
+        raise ReportError(f"report: bad trip name ({exc})") from exc
+    try:
+        return _write_reports(storage, cfg, trip)
+    except (DatasetError, SchemaError, OSError) as exc:
+        raise ReportError(f"report for trip {trip!r} in {storage.root}: {exc}") from exc
+
+
+def _environment() -> jinja2.Environment:
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader(__name__),  # templates/
+        autoescape=True,  # cultivar, trip, recording and model names are untrusted text
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+    env.filters.update(num=text.num, pct=text.pct, thousands=text.thousands, kind=display_name)
+    return env
+
+
+def _drop_stale(storage: Storage, directory: str, keep: list[str]) -> None:
+    """Delete pages of cultivars no longer in the trip's metrics, so the folder holds exactly
+    what this run wrote (a rerun after re-evaluation then matches a fresh run)."""
+    for info in storage.list_dir(directory):
+        if info.base_name.endswith(".html") and info.path not in keep:
+            storage.delete_file(info.path)
+
+
+def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
+    split = cfg.evaluation.split
+    rows = trip_metrics(storage, trip, split)
+    for name in (DETECTIONS, ROIS):
+        require(storage, name, trip)
+    previous, previous_rows = previous_trip(storage, trip, split)
+    dets = survivors(storage, trip, split)
+    errors = pose_errors(storage, trip, split)
+    cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
+    template = _environment().get_template("report.html.j2")
+    config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
+    summary: dict[str, Any] = {
+        "trip": trip,
+        "split": split,
+        "storage": storage.root,
+        "previous_trip": previous,
+        "published": PUBLISHED,
+        "cultivars": {},
+    }
+    html_paths, csv_rows = [], []
+    with plots.pinned_style():
+        for cultivar in [*cultivars, ALL_CULTIVARS]:
+            models = [r for r in rows if r["cultivar"] == cultivar]
+            if not models:
+                continue
+            mine = (
+                dets
+                if cultivar == ALL_CULTIVARS
+                else [d for d in dets if d["cultivar"] == cultivar]
+            )
+            best = text.best_model(models)
+            summary_text, changes = text.summary_sentences(
+                cultivar, trip, split, models, previous, previous_rows
+            )
+            sizes = tables.size_variants(models)
+            losses = tables.loss_table(mine, models)
+            ctx = {
+                "trip": trip,
+                "cultivar": cultivar,
+                "title": "all cultivars" if cultivar == ALL_CULTIVARS else cultivar,
+                "split": split,
+                "cultivars": cultivars,
+                "summary": summary_text,
+                "changes": changes,
+                "headline": tables.headline_rows(models),
+                "has_pixel": any(m["pixel_best_f1"] is not None for m in models),
+                "pr_plot": plots.pr_plot(models),
+                "sizes": sizes,
+                "size_plot": plots.size_plot(sizes) if sizes else None,
+                "examples": example_frames(
+                    storage, trip, split, cultivar, models, best, errors, cfg.evaluation.examples
+                ),
+                "n_examples": cfg.evaluation.examples,
+                "losses": losses,
+                "loss_plot": plots.loss_plot(losses) if losses else None,
+                "poses": tables.pose_table(models),
+                "cut_plot": plots.cut_plot(models),
+                "versions": tables.versions(models),
+                "detect_configs": tables.detect_configs(models, mine),
+                "recordings": sorted({d["recording"] for d in mine}),
+                "config_json": config_json,
+                "storage_root": storage.root,
+                "blade_mm": 1000.0 * cfg.evaluation.blade_width_m,
+            }
+            path = storage.report_path(trip, f"{cultivar}.html")
+            storage.write_bytes(path, template.render(**ctx).encode())
+            html_paths.append(path)
+            summary["cultivars"][cultivar] = {
+                "report": f"{cultivar}.html",
+                "best_model": best["model"],
+                "heuristic_cut_success_rate": tables.pose_table(models)[-1]["success"],
+                "models": {m["model"]: tables.model_summary(m) for m in models},
+                "since_previous": {
+                    p["model"]: {
+                        "filtered_best_f1": p["filtered_best_f1"],
+                        "pose_cut_success_rate": p["pose_cut_success_rate"],
+                    }
+                    for p in previous_rows
+                    if p["cultivar"] == cultivar
+                },
+            }
+            csv_rows += [{"trip": trip, **m} for m in models]
+    summary_path = storage.report_path(trip, "summary.json")
+    data = json.dumps(clean(summary), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    storage.write_bytes(summary_path, data.encode())
+    csv_path = storage.report_path(trip, "headline.csv")
+    storage.write_bytes(csv_path, tables.csv_bytes(csv_rows))
+    _drop_stale(storage, storage.report_path(trip), html_paths)
+    return ReportPaths(html=html_paths, summary_json=summary_path, csv=csv_path)

@@ -1,0 +1,190 @@
+"""The rows of the page's tables, of ``summary.json``'s model entries and of ``headline.csv``."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+from ..detectors import ModelName, display_name, model_name
+from ..method import PUBLISHED, STEPS
+
+STEP_LABELS = {
+    "scored": "points scored",
+    "threshold": "score >= threshold",
+    "depth": "has depth",
+    "not_pepper": "not pepper",
+    "in_box": "inside 3D box",
+    "cluster": "largest cluster",
+}
+HEADLINE_COLUMNS = [
+    "trip",
+    "cultivar",
+    "model",
+    "model_kind",
+    "model_version",
+    "split",
+    "train_frames",
+    "frames",
+    "fruit_seen",
+    "targets",
+    "peduncles_found",
+    "raw_best_f1",
+    "filtered_best_f1",
+    "raw_ap",
+    "filtered_ap",
+    "pixel_best_f1",
+    "points_per_s",
+    "pose_cut_success_rate",
+    "heuristic_cut_success_rate",
+    "pose_cut_point_error_mm_median",
+    "heuristic_cut_point_error_mm_median",
+    "pose_axis_error_deg_median",
+    "heuristic_axis_error_deg_median",
+    "truth_targets",
+]
+
+
+def headline_rows(models: list[dict]) -> list[dict]:
+    """Our models beside the published study's figures."""
+    ours = [
+        {
+            "system": f"{display_name(m['model_kind'])} — {m['model']}",
+            "source": "this trip",
+            "train_frames": m["train_frames"],
+            "raw_f1": m["raw_best_f1"],
+            "filtered_f1": m["filtered_best_f1"],
+            "points_per_s": m["points_per_s"],
+            "pixel_f1": m["pixel_best_f1"],
+        }
+        for m in models
+    ]
+    published = [
+        {**p, "source": "published (real greenhouse)", "pixel_f1": None} for p in PUBLISHED
+    ]
+    return ours + published
+
+
+def size_variants(models: list[dict]) -> list[dict]:
+    """Models that differ only in their training-set size (`<kind>-<cultivar>-<N>f`, with the
+    plain `<kind>-<cultivar>` model beside them), sorted by kind and frames."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for m in models:
+        try:
+            name = ModelName.parse(m["model"])
+        except ValueError:
+            continue
+        if name.train_frames is not None:
+            frames = m["train_frames"] or name.train_frames
+            groups.setdefault((name.kind, name.cultivar), []).append({**m, "_n": frames})
+    by_name = {m["model"]: m for m in models}
+    out = []
+    for (kind, cult), variants in sorted(groups.items()):
+        base = by_name.get(model_name(kind, cult))
+        if base is not None and base["train_frames"] is not None:
+            variants.append({**base, "_n": base["train_frames"]})
+        for v in sorted(variants, key=lambda v: (v["_n"], v["model"])):
+            out.append(
+                {
+                    "group": f"{display_name(kind)} ({cult})",
+                    "kind": kind,
+                    "model": v["model"],
+                    "train_frames": v["_n"],
+                    "raw_f1": v["raw_best_f1"],
+                    "filtered_f1": v["filtered_best_f1"],
+                    "cut_success": v["pose_cut_success_rate"],
+                }
+            )
+    return out
+
+
+def loss_table(dets: list[dict], models: list[dict]) -> list[dict]:
+    """Points left after each filter step at the operating threshold, summed over RoIs with
+    depth, per model."""
+    out = []
+    for m in models:
+        mine = [d for d in dets if d["model"] == m["model"] and d["n_points"] > 0]
+        counts = {"scored": sum(d["n_points"] for d in mine)}
+        for s in STEPS:
+            counts[s] = sum(d["survivors"][s] for d in mine)
+        steps, prev = [], None
+        for k, v in counts.items():
+            kept = None if prev in (None, 0) else v / prev
+            steps.append({"step": STEP_LABELS[k], "points": v, "kept": kept})
+            prev = v
+        out.append({"model": m["model"], "rois": len(mine), "steps": steps})
+    return out
+
+
+def heuristic_reference(models: list[dict]) -> dict:
+    """The model row whose heuristic figures to show. The heuristic pose depends on the RoIs
+    only: every model's row holds the same figures (over the targets that model scored); this
+    is the one over the most targets."""
+    return max(models, key=lambda m: (m["truth_targets"], m["model"]))
+
+
+def pose_table(models: list[dict]) -> list[dict]:
+    """Cut success and pose errors (median, 90th percentile) per model, then the old rule."""
+
+    def row(name: str, m: dict, who: str) -> dict:
+        out = {"who": name, "success": m[f"{who}_cut_success_rate"]}
+        for q in ("centreline_error_mm", "cut_point_error_mm", "axis_error_deg"):
+            out[q] = (m[f"{who}_{q}_median"], m[f"{who}_{q}_p90"])
+        return out
+
+    rows = [row(f"{display_name(m['model_kind'])} — {m['model']}", m, "pose") for m in models]
+    rows.append(
+        row("old rule: straight above the pepper's top", heuristic_reference(models), "heuristic")
+    )
+    return rows
+
+
+def detect_configs(models: list[dict], dets: list[dict]) -> list[dict]:
+    """Each distinct detection configuration (filter and pose JSON) and the models using it."""
+    names = {m["model"] for m in models}
+    users: dict[str, set[str]] = {}
+    for d in dets:
+        if d["model"] in names:
+            users.setdefault(d["config"], set()).add(d["model"])
+    return [{"config": c, "models": sorted(users[c])} for c in sorted(users)]
+
+
+def versions(models: list[dict]) -> list[dict]:
+    """What produced each model's figures: its version, threshold and detection runs."""
+    out = []
+    for m in models:
+        out.append(
+            {
+                "model": m["model"],
+                "kind": display_name(m["model_kind"]),
+                "version": m["model_version"],
+                "train_frames": m["train_frames"],
+                "threshold": m["operating_threshold"],
+                "detect_hashes": m["detect_hashes"],
+            }
+        )
+    return out
+
+
+def model_summary(m: dict) -> dict:
+    """A model's entry in ``summary.json``: the headline columns and every pose error."""
+    keep = [c for c in HEADLINE_COLUMNS if c not in ("trip", "cultivar", "model")]
+    out = {c: m.get(c) for c in keep}
+    out.update(
+        {
+            f"{who}_{q}_{s}": m[f"{who}_{q}_{s}"]
+            for who in ("pose", "heuristic")
+            for q in ("centreline_error_mm", "cut_point_error_mm", "axis_error_deg")
+            for s in ("median", "p90")
+        }
+    )
+    return out
+
+
+def csv_bytes(rows: list[dict]) -> bytes:
+    """``headline.csv``: the headline columns, one line per row (empty cells: missing)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(HEADLINE_COLUMNS)
+    for r in rows:
+        w.writerow(["" if r.get(c) is None else r.get(c) for c in HEADLINE_COLUMNS])
+    return buf.getvalue().encode()

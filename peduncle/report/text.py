@@ -1,0 +1,119 @@
+"""Words for people: numbers as the page shows them (the template's filters) and the summary's
+plain-language sentences."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from ..detectors import ALL_CULTIVARS, display_name
+
+
+def num(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    if isinstance(value, int):
+        return f"{value:,}"
+    return f"{value:.{digits}f}"
+
+
+def pct(value: Any) -> str:
+    return "–" if value is None else f"{100.0 * value:.0f}%"
+
+
+def thousands(value: Any) -> str:
+    return "–" if value is None else f"{value:,.0f}"
+
+
+def best_model(models: list[dict]) -> dict:
+    """The model a grower would use: highest estimated cut success, then filtered F1."""
+
+    def key(m: dict) -> tuple:
+        cut = m["pose_cut_success_rate"]
+        f1 = m["filtered_best_f1"]
+        return (-1.0 if cut is None else cut, -1.0 if f1 is None else f1, m["model"])
+
+    return max(models, key=key)
+
+
+def summary_sentences(
+    cultivar: str,
+    trip: str,
+    split: str,
+    models: list[dict],
+    previous: str | None,
+    previous_rows: list[dict],
+) -> tuple[list[str], list[str]]:
+    """The plain-language summary and the 'since the previous trip' sentences."""
+    best = best_model(models)
+    who = "all cultivars together" if cultivar == ALL_CULTIVARS else f"cultivar {cultivar}"
+    name = f"{display_name(best['model_kind'])} ({best['model']})"
+    out = [
+        f"This report covers {who} on trip {trip}, using the frames held out from training "
+        f"(the {split} split): {best['frames']} camera close-ups in which the robot saw "
+        f"{best['fruit_seen']} fruit, {best['targets']} of them the fruit it was sent to pick.",
+        f"The best detector here, {name}, located a peduncle (the stalk to cut) on "
+        f"{best['peduncles_found']} of those {best['targets']} fruit.",
+    ]
+    cut, old = best["pose_cut_success_rate"], best["heuristic_cut_success_rate"]
+    if cut is None or not best["truth_targets"]:
+        out.append(
+            "No ground truth of the peduncles' true positions was available for these frames, "
+            "so the chance that a cut would succeed could not be estimated."
+        )
+    else:
+        n = best["truth_targets"]
+        compare = "better than" if cut > old else ("the same as" if cut == old else "worse than")
+        out.append(
+            f"Checked against the true peduncle positions, a cut at the place and angle it "
+            f"estimates would succeed on about {pct(cut)} of the target fruit "
+            f"({round(cut * n)} of {n}), {compare} the robot's old rule of cutting straight "
+            f"above the top of the pepper ({pct(old)})."
+        )
+        err, old_err = (
+            best["pose_cut_point_error_mm_median"],
+            best["heuristic_cut_point_error_mm_median"],
+        )
+        if err is not None and old_err is not None:
+            out.append(
+                f"Typically its cut point lies {err:.0f} mm from the true one "
+                f"(the old rule: {old_err:.0f} mm)."
+            )
+    f1 = best["filtered_best_f1"]
+    if f1 is not None:
+        out.append(
+            f"How well it picks out the peduncle's points (F1, where 1 is perfect) is "
+            f"{f1:.2f} after filtering; the published study measured 0.30 to 0.63 on real "
+            "greenhouse data. Our figures come from this trip's own recordings."
+        )
+    if previous is None:
+        changes = ["This is the first trip with results in this storage: nothing to compare with."]
+    else:
+        before = {r["model"]: r for r in previous_rows if r["cultivar"] == cultivar}
+        changes = []
+        for m in models:
+            p = before.get(m["model"])
+            if p is None:
+                changes.append(f"{m['model']} has no results for trip {previous} to compare with.")
+                continue
+            parts = []
+            if m["filtered_best_f1"] is not None and p["filtered_best_f1"] is not None:
+                d = m["filtered_best_f1"] - p["filtered_best_f1"]
+                parts.append(
+                    f"filtered F1 {p['filtered_best_f1']:.2f} → {m['filtered_best_f1']:.2f} "
+                    f"({d:+.2f})"
+                )
+            if m["pose_cut_success_rate"] is not None and p["pose_cut_success_rate"] is not None:
+                d = 100.0 * (m["pose_cut_success_rate"] - p["pose_cut_success_rate"])
+                parts.append(
+                    f"estimated cut success {pct(p['pose_cut_success_rate'])} → "
+                    f"{pct(m['pose_cut_success_rate'])} ({d:+.0f} points)"
+                )
+            changes.append(
+                f"{m['model']}: " + ("; ".join(parts) if parts else "no comparable figures") + "."
+            )
+        if not before:
+            changes = [f"The previous trip ({previous}) has no results for {who}."]
+        else:
+            changes.insert(0, f"Since the previous trip ({previous}):")
+    return out, changes

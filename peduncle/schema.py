@@ -1,0 +1,156 @@
+"""Dataset schemas: ``schemas/<name>.json`` (versioned), shipped inside the package as
+``peduncle.schemas``; every write is checked against its dataset's schema.
+
+``$PEDUNCLE_SCHEMAS`` points at another folder of schemas (tests of a schema change).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+
+SCHEMAS_ENV = "PEDUNCLE_SCHEMAS"
+
+
+class SchemaError(ValueError):
+    """A table does not match its dataset's schema."""
+
+
+# --------------------------------------------------------------------------- schemas
+
+
+def _parse_type(text: str) -> pa.DataType:
+    text = text.strip()
+    simple = {
+        "string": pa.string(),
+        "binary": pa.binary(),
+        "int64": pa.int64(),
+        "int32": pa.int32(),
+        "int16": pa.int16(),
+        "uint8": pa.uint8(),
+        "float64": pa.float64(),
+        "float32": pa.float32(),
+        "bool": pa.bool_(),
+    }
+    if text in simple:
+        return simple[text]
+    if text.startswith("list<") and text.endswith(">"):
+        return pa.list_(_parse_type(text[5:-1]))
+    if text.startswith("struct<") and text.endswith(">"):
+        fields = []
+        depth, start, inner = 0, 0, text[7:-1]
+        parts = []
+        for i, ch in enumerate(inner):
+            depth += ch == "<"
+            depth -= ch == ">"
+            if ch == "," and depth == 0:
+                parts.append(inner[start:i])
+                start = i + 1
+        parts.append(inner[start:])
+        for part in parts:
+            name, _, typ = part.partition(":")
+            fields.append(pa.field(name.strip(), _parse_type(typ)))
+        return pa.struct(fields)
+    raise SchemaError(f"unknown column type {text!r}")
+
+
+@dataclass(frozen=True)
+class DatasetSchema:
+    name: str
+    version: int
+    partitioning: tuple[str, ...]
+    columns: tuple[tuple[str, pa.DataType, bool], ...]  # (name, type, nullable)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DatasetSchema:
+        cols = tuple(
+            (c["name"], _parse_type(c["type"]), bool(c.get("nullable", True)))
+            for c in data["columns"]
+        )
+        names = [c[0] for c in cols]
+        if len(set(names)) != len(names):
+            raise SchemaError(f"schema {data['name']}: duplicate column names")
+        part = tuple(data.get("partitioning", ()))
+        missing = [p for p in part if p not in names]
+        if missing:
+            raise SchemaError(f"schema {data['name']}: partition columns {missing} not in columns")
+        return cls(data["name"], int(data["version"]), part, cols)
+
+    @property
+    def file_schema(self) -> pa.Schema:
+        """The schema of each Parquet file: every column except the partition columns."""
+        meta = {
+            b"peduncle.schema": self.name.encode(),
+            b"peduncle.schema_version": str(self.version).encode(),
+        }
+        return pa.schema(
+            [
+                pa.field(n, t, nullable=null)
+                for n, t, null in self.columns
+                if n not in self.partitioning
+            ],
+            metadata=meta,
+        )
+
+    @property
+    def full_schema(self) -> pa.Schema:
+        return pa.schema([pa.field(n, t, nullable=null) for n, t, null in self.columns])
+
+    def table(self, rows: list[dict[str, Any]]) -> pa.Table:
+        """Rows (dicts; partition columns ignored) as a checked table of the file schema."""
+        schema = self.file_schema
+        try:  # column by column: several times faster than from_pylist for wide binary rows
+            arrays = [pa.array([r.get(f.name) for r in rows], type=f.type) for f in schema]
+            table = pa.Table.from_arrays(arrays, schema=schema)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
+            raise SchemaError(f"{self.name} v{self.version}: {exc}") from exc
+        self.check(table)
+        return table
+
+    def check(self, table: pa.Table | pa.RecordBatch) -> None:
+        expected = self.file_schema
+        if table.schema.names != expected.names:
+            raise SchemaError(
+                f"{self.name} v{self.version}: columns {table.schema.names} "
+                f"do not match the schema's {expected.names}"
+            )
+        for f in expected:
+            col = table.column(f.name)
+            if not col.type.equals(f.type):
+                raise SchemaError(
+                    f"{self.name} v{self.version}: column {f.name} is {col.type}, "
+                    f"the schema says {f.type}"
+                )
+            if not f.nullable and col.null_count:
+                raise SchemaError(
+                    f"{self.name} v{self.version}: column {f.name} has "
+                    f"{col.null_count} null(s) but is not nullable"
+                )
+
+
+def schemas_dir() -> Path:
+    """The folder of schemas: $PEDUNCLE_SCHEMAS, else the package's own."""
+    override = os.environ.get(SCHEMAS_ENV)
+    return Path(override) if override else Path(str(resources.files("peduncle.schemas")))
+
+
+@cache
+def _load_schema(directory: str, name: str) -> DatasetSchema:
+    path = Path(directory) / f"{name}.json"
+    if not path.exists():
+        raise SchemaError(f"no schema for dataset {name!r} ({path} is missing)")
+    data = json.loads(path.read_text())
+    if data.get("name") != name:
+        raise SchemaError(f"{path}: names dataset {data.get('name')!r}, expected {name!r}")
+    return DatasetSchema.from_dict(data)
+
+
+def load_schema(name: str) -> DatasetSchema:
+    return _load_schema(str(schemas_dir()), name)

@@ -1,0 +1,48 @@
+"""A simulated trip's ground truth (``ground_truth/<recording>.parquet``, one row per frame: see
+docs/simulator.md), read in one place for the pipeline: the pepper model's fruit labels (build)
+and the peduncle / fruit geometry that evaluation scores poses against."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from ..codecs import decode_png
+from .meshes import FRUIT
+
+
+class TruthError(ValueError):
+    """Ground truth is missing or unreadable; the message names the folder or file."""
+
+
+def truth_files(directory: str | Path) -> list[Path]:
+    files = sorted(Path(directory).glob("*.parquet"))
+    if not files:
+        raise TruthError(f"ground truth: no Parquet files in {directory}")
+    return files
+
+
+def read_truth(directory: str | Path, columns: list[str]) -> Iterator[tuple[Path, list[dict]]]:
+    """(file, rows) for each ground-truth file of `directory`, with the columns asked for."""
+    for path in truth_files(directory):
+        try:
+            yield path, pq.read_table(path, columns=columns).to_pylist()
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is reported by name
+            raise TruthError(f"ground truth {path}: cannot read ({exc})") from exc
+
+
+def fruit_masks(directory: str | Path) -> dict[tuple[str, int], bytes]:
+    """(recording, stamp_ns) -> the frame's part-label PNG (decode with `fruit_mask`)."""
+    return {
+        (r["recording"], r["stamp_ns"]): r["parts_png"]
+        for _, rows in read_truth(directory, ["recording", "stamp_ns", "parts_png"])
+        for r in rows
+    }
+
+
+def fruit_mask(parts_png: bytes, where: str) -> np.ndarray:
+    """Which pixels are fruit, from a frame's part-label PNG."""
+    return decode_png(parts_png, np.uint8, f"fruit labels {where}") == FRUIT

@@ -1,0 +1,1 @@
+"""Dataset schemas (JSON), shipped inside the package as ``peduncle.schemas``."""

@@ -1,0 +1,40 @@
+"""Words for people (`peduncle.report.text`): number formats and the summary's sentences."""
+
+from __future__ import annotations
+
+import math
+
+from peduncle.report.text import best_model, num, pct, summary_sentences, thousands
+
+from .factory import PREVIOUS, TRIP, metrics_row
+
+
+def test_number_formats():
+    assert num(None) == num(math.nan) == num(math.inf) == "–"
+    assert num(1234) == "1,234" and num(0.5) == "0.500" and num(0.25, 1) == "0.2"
+    assert pct(None) == "–" and pct(0.456) == "46%"
+    assert thousands(None) == "–" and thousands(12345.4) == "12,345"
+
+
+def _model(name: str, **values) -> dict:
+    return {**metrics_row(name, "ducati"), "model": name, **values}
+
+
+def test_best_model_prefers_cut_success_then_f1():
+    a = _model("pfh-svm-all", pose_cut_success_rate=None, filtered_best_f1=0.9)
+    b = _model("miniinception-all-41f", pose_cut_success_rate=0.1, filtered_best_f1=0.2)
+    c = _model("miniinception-all-74f", pose_cut_success_rate=0.1, filtered_best_f1=0.3)
+    assert best_model([a, b, c]) is c
+    assert best_model([a]) is a
+
+
+def test_summary_without_truth_or_previous_trip():
+    m = _model("pfh-svm-all", truth_targets=0, pose_cut_success_rate=None)
+    summary, changes = summary_sentences("ducati", TRIP, "test", [m], None, [])
+    assert "cultivar ducati on trip 2026-03-02" in summary[0]
+    assert any("could not be estimated" in s for s in summary)
+    assert changes == [
+        "This is the first trip with results in this storage: nothing to compare with."
+    ]
+    _, changes = summary_sentences("all", TRIP, "test", [m], PREVIOUS, [])
+    assert changes == ["The previous trip (2026-02-01) has no results for all cultivars together."]
