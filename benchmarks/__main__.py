@@ -39,7 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     for name in suites:
         t0 = time.perf_counter()
         try:
-            records += importlib.import_module(f"peduncle_benchmarks.bench_{name}").run(quick=args.quick)
+            records += importlib.import_module(f"peduncle_benchmarks.bench_{name}").run(
+                quick=args.quick
+            )
         except Exception as exc:  # noqa: BLE001 - report it, run the other suites, exit 1
             traceback.print_exc()
             failed[name] = f"{type(exc).__name__}: {exc}"

@@ -7,8 +7,10 @@ import tempfile
 
 from peduncle import build as B
 from peduncle.config import PipelineConfig
+from peduncle.datasets import ROIS
 from peduncle.features import roi_features
 from peduncle.geometry import Intrinsics
+from peduncle.pepper_model import load_pepper_model
 from peduncle.roi import Box
 
 from .common import Record, frame_depths, ingested_trip, timed
@@ -19,7 +21,7 @@ def run(quick: bool = False) -> list[Record]:
     with tempfile.TemporaryDirectory(prefix="bench-build-") as tmp:
         trip, storage = ingested_trip(tmp, 2 if quick else 6, seed=1234)
         plan = B.plan_build(storage, cfg, fruit_labels=trip / "ground_truth", with_features=False)
-        model = B.load_pepper_model(storage, plan.pepper_model)[0]
+        model = load_pepper_model(storage, plan.pepper_model)[0]
         counts = {}
 
         def build_all() -> None:
@@ -28,7 +30,7 @@ def run(quick: bool = False) -> list[Record]:
         repeats = 2 if quick else 3
         seconds, spread = timed(build_all, repeats=repeats)
         frames, depth = frame_depths(storage)
-        rois = storage.read("rois", columns=["stamp_ns", "roi_box"]).to_pylist()
+        rois = storage.read(ROIS, columns=["stamp_ns", "roi_box"]).to_pylist()
         n_points = {}
 
         def features_all() -> None:

@@ -16,8 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from peduncle import build as B
 from peduncle import detect as D
+from peduncle.codecs import decode_colour
+from peduncle.datasets import POINTS, ROIS
+from peduncle.detectors.common import sigmoid
+from peduncle.detectors.miniinception import MiniInceptionDetector
+from peduncle.detectors.pfh_svm import PfhSvmDetector
 from peduncle.features import point_features, roi_features
 from peduncle.filtering import filter_peduncle
 from peduncle.geometry import Intrinsics
@@ -50,8 +54,9 @@ def run(quick: bool = False) -> list[Record]:
     repeats = 2 if quick else 3
     svm = D.load_model(storage, tr.svm)
     cnn = D.load_model(storage, tr.cnn)
-    rois = storage.read("rois").to_pylist()
-    points = {(p["stamp_ns"], p["pepper_index"]): p for p in storage.read("points").to_pylist()}
+    assert isinstance(svm, PfhSvmDetector) and isinstance(cnn, MiniInceptionDetector)
+    rois = storage.read(ROIS).to_pylist()
+    points = {(p["stamp_ns"], p["pepper_index"]): p for p in storage.read(POINTS).to_pylist()}
     frames, depth = frame_depths(storage)
     grid = D.threshold_grid(cfg)
     scored = [r for r in rois if (r["stamp_ns"], r["pepper_index"]) in points]
@@ -69,7 +74,7 @@ def run(quick: bool = False) -> list[Record]:
         for r in scored:
             key = (r["stamp_ns"], r["pepper_index"])
             hsv = np.asarray(points[key]["hsv"], np.uint8).reshape(-1, 3)
-            scores[key] = D.sigmoid(svm.score(point_features(hsv, features(r))))
+            scores[key] = sigmoid(svm.decision(point_features(hsv, features(r))))
 
     def features_all() -> None:
         for r in scored:
@@ -100,7 +105,7 @@ def run(quick: bool = False) -> list[Record]:
     naive_s, naive_spread = timed(naive_all, repeats=repeats, warmup=0)
 
     # MiniInception: dense scoring of every RoI crop
-    crops = [B.decode_colour(r["colour_crop"]) for r in rois]
+    crops = [decode_colour(r["colour_crop"]) for r in rois]
     pixels = sum(c.shape[0] * c.shape[1] for c in crops)
     cnn_s, cnn_spread = timed(lambda: cnn.score_crops(crops), repeats=repeats)
     return [

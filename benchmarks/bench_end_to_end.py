@@ -47,8 +47,8 @@ def _recordings(trip: Path, per_cultivar: int) -> list[Path]:
 
 def pipeline(paths: list[Path], annotations: Path, root: Path, models: Path, tr) -> dict:
     """One timed run into a fresh storage root: seconds per step and what was made."""
-    shutil.copytree(models, root / "models")
     storage = Storage(root)
+    shutil.copytree(models, storage.models_path())
     out = {}
     t0 = time.perf_counter()
     ing = ingest_paths(paths, storage, IngestOptions(annotations=str(annotations)))

@@ -28,9 +28,10 @@ import torch
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
-from peduncle import build as B
 from peduncle import detect as D
+from peduncle.codecs import decode_colour
 from peduncle.config import SvmConfig
+from peduncle.datasets import ROIS
 from peduncle.models import engine as E
 from peduncle.models.miniinception import flops
 from peduncle.models.patches import patch_logits
@@ -72,7 +73,7 @@ def _cnn(quick: bool) -> list[Record]:
     loaded = D.load_model(tr.storage, tr.cnn)
     net, cfg = loaded.model, loaded.cfg  # batch norm folded at load, as detection runs it
     threshold = D.operating_threshold(loaded, tr.cfg)
-    crops = [B.decode_colour(r["colour_crop"]) for r in tr.storage.read("rois").to_pylist()]
+    crops = [decode_colour(r["colour_crop"]) for r in tr.storage.read(ROIS).to_pylist()]
     crops = crops[: 8 if quick else 64]
     shapes = [E.working_shape(*c.shape[:2], cfg) for c in crops]
     per_crop = 16 if quick else 128  # baseline patches per crop (all of them would take minutes)

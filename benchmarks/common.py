@@ -202,10 +202,11 @@ def frame_depths(storage) -> tuple[dict, dict]:
     """Frames' intrinsics and decoded depth (metres), both keyed by stamp_ns."""
     import numpy as np
 
-    from peduncle.build import decode_png
+    from peduncle.codecs import decode_png
+    from peduncle.datasets import FRAMES
 
     cols = ["stamp_ns", "depth", "fx", "fy", "cx", "cy"]
-    frames = {f["stamp_ns"]: f for f in storage.read("frames", columns=cols).to_pylist()}
+    frames = {f["stamp_ns"]: f for f in storage.read(FRAMES, columns=cols).to_pylist()}
     depth = {ns: decode_png(f["depth"], np.uint16, "depth") / 1000.0 for ns, f in frames.items()}
     return frames, depth
 
@@ -233,7 +234,9 @@ class Trained:
 
     @property
     def models_dir(self) -> Path:
-        return Path(self.storage.base) / "models"
+        """The storage's model artefacts (``models/``), a local folder: copied into the fresh
+        storage roots of the end-to-end and scaling runs."""
+        return Path(self.storage.models_path())
 
 
 @functools.cache
@@ -243,11 +246,13 @@ def trained(quick: bool) -> Trained:
     from peduncle import build as B
     from peduncle import train as T
     from peduncle.config import PipelineConfig
+    from peduncle.training_data import TrainRequest
 
     cfg = PipelineConfig.load(None, list(SMALL_TRAINING))
     trip, storage = ingested_trip(scratch_dir("bench-trained-"), 2 if quick else 5, seed=4321)
     B.build(storage, cfg, fruit_labels=trip / "ground_truth")
     t0 = time.perf_counter()
-    svm = T.train("pfh-svm", storage, cfg).ref
-    cnn = T.train("miniinception", storage, cfg).ref
+    request = TrainRequest()  # every cultivar ("all"), every training frame, seed 0
+    svm = T.train("pfh-svm", storage, cfg, request).ref
+    cnn = T.train("miniinception", storage, cfg, request).ref
     return Trained(trip, storage, cfg, svm, cnn, time.perf_counter() - t0)

@@ -21,7 +21,9 @@ from .common import machine_facts, scratch_dir, trained
 def _run(trip: Path, root: Path, models: Path, cfg: dict, runner: str, workers: int) -> float:
     from peduncle_flows.field_trip import field_trip_flow
 
-    shutil.copytree(models, root / "models")
+    from peduncle.storage import Storage
+
+    shutil.copytree(models, Storage(root).models_path())
     t0 = time.perf_counter()
     field_trip_flow(
         inbox=str(trip),

@@ -185,3 +185,23 @@ def export_ply(storage: Storage, trip: str, model: str) -> int:
             storage.write_bytes(f"{directory}/{key[0]}_{key[1]}_{key[2]}.ply", ply_bytes(xyz))
             n += 1
     return n
+
+
+def detected_trips(storage: Storage, model: str) -> list[str]:
+    """The trips with detections of `model` (a model name, without ``@version``), sorted."""
+    dets = storage.read(DETECTIONS, columns=["trip"], filter=pc.field("model") == model)
+    return sorted(set(dets.column(0).to_pylist()))
+
+
+def export_trip_mcap(storage: Storage, trip: str, model: str) -> tuple[str, int]:
+    """`export_trip`, then (where the MCAP is, as `Storage.location` names it; frames written):
+    what `peduncle detect` prints and the field-trip flow's export task returns."""
+    n = export_trip(storage, trip, model)
+    return storage.location(mcap_path(storage, trip, model)), n
+
+
+def export_trip_ply(storage: Storage, trip: str, model: str) -> tuple[str, int]:
+    """`export_ply`, then (where the PLY folder is, as `Storage.location` names it; files
+    written)."""
+    n = export_ply(storage, trip, model)
+    return storage.location(ply_folder(storage, trip, model)), n

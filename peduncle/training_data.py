@@ -157,11 +157,16 @@ def annotated_rois(storage: Storage, cultivar: str, include_non_target: bool) ->
 
 
 def training_frames(
-    rows: list[dict], train_frames: int | None, seed: int
+    rows: list[dict], train_frames: int | None, seed: int, cultivar: str = ALL_CULTIVARS
 ) -> tuple[set[tuple], int]:
+    """The chosen training frames of annotated RoI rows, and how many there were."""
     keys = [frame_key(r) for r in rows if r["split"] == TRAIN]
     if not keys:
-        raise TrainError("no annotated training frames (build the rois/points datasets first)")
+        raise TrainError(
+            "no annotated training frames"
+            + (f" for cultivar {cultivar!r}" if cultivar != ALL_CULTIVARS else "")
+            + " (build the rois/points datasets first, from annotated recordings)"
+        )
     chosen = select_frames(keys, train_frames, seed)
     return set(chosen), len(set(keys))
 

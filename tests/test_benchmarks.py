@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 
 import pytest
-
 from peduncle_benchmarks import __main__ as bench_main
 from peduncle_benchmarks import bench_end_to_end, bench_ingest, bench_models
 from peduncle_benchmarks.common import RECORD_KEYS, SCHEMA, Record, format_table
@@ -43,6 +43,14 @@ def test_ingest_suite_in_process(tmp_path, monkeypatch):
     for r in data["records"]:
         check_record(r)
         assert r["notes"]["frames"] == 4
+
+
+@pytest.mark.parametrize("module", [f"bench_{s}" for s in bench_main.SUITES] + ["scaling"])
+def test_every_suite_imports(module):
+    # the package's own imports (moved modules, renamed functions at import time) break here,
+    # not minutes into a `peduncle bench` run
+    mod = importlib.import_module(f"peduncle_benchmarks.{module}")
+    assert callable(mod.main if module == "scaling" else mod.run)
 
 
 def test_svm_benchmark_matches_sklearn():

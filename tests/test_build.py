@@ -5,11 +5,14 @@ import numpy as np
 import pyarrow.compute as pc
 import pytest
 
+from peduncle import artefacts
 from peduncle import build as B
+from peduncle.codecs import decode_colour, decode_png
 from peduncle.config import PipelineConfig, RoiConfig
 from peduncle.geometry import Intrinsics, backproject
 from peduncle.ingest.images import ingest_images
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
+from peduncle.pepper_model import PEPPER_MODEL
 from peduncle.roi import Box, roi_from_pepper_box
 from peduncle.sim.trip import TripSpec, write_trip
 from peduncle.storage import Storage
@@ -67,13 +70,13 @@ def test_roi_geometry_and_crops(built):
         pb, rb = (Box(**r[k]) for k in ("pepper_box", "roi_box"))
         assert rb == roi_from_pepper_box(pb, r["width"], r["height"], RoiConfig())
         frame = frames[(r["recording"], r["stamp_ns"])]
-        colour = B.decode_colour(frame["colour"])
-        crop = B.decode_colour(r["colour_crop"])
+        colour = decode_colour(frame["colour"])
+        crop = decode_colour(r["colour_crop"])
         assert np.array_equal(crop, colour[rb.slices()])
-        depth = B.decode_png(frame["depth"], np.uint16, "depth")
-        assert np.array_equal(B.decode_png(r["depth_crop"], np.uint16, "d"), depth[rb.slices()])
-        labels = B.decode_png(frame["labels"], np.uint8, "labels")
-        assert np.array_equal(B.decode_png(r["labels_crop"], np.uint8, "l"), labels[rb.slices()])
+        depth = decode_png(frame["depth"], np.uint16, "depth")
+        assert np.array_equal(decode_png(r["depth_crop"], np.uint16, "d"), depth[rb.slices()])
+        labels = decode_png(frame["labels"], np.uint8, "labels")
+        assert np.array_equal(decode_png(r["labels_crop"], np.uint8, "l"), labels[rb.slices()])
         if r["box3d_centre"] is not None:
             half = np.asarray(r["box3d_half_extents"])
             assert half[2] == pytest.approx(0.05) and half[0] == half[1] > 0
@@ -94,9 +97,9 @@ def test_points_carry_labels_and_depth_correctly(built):
     for p in rows:
         frame = frames[(p["recording"], p["stamp_ns"])]
         roi = Box(**rois[(p["recording"], p["stamp_ns"], p["pepper_index"])]["roi_box"])
-        depth = B.decode_png(frame["depth"], np.uint16, "depth")
-        labels = B.decode_png(frame["labels"], np.uint8, "labels")
-        colour = B.decode_colour(frame["colour"])
+        depth = decode_png(frame["depth"], np.uint16, "depth")
+        labels = decode_png(frame["labels"], np.uint8, "labels")
+        colour = decode_colour(frame["colour"])
         r, c = np.asarray(p["pixel_row"]), np.asarray(p["pixel_col"])
         assert p["n_points"] == int((depth[roi.slices()] > 0).sum()) == len(r)
         assert np.all((r >= roi.y0) & (r < roi.y1) & (c >= roi.x0) & (c < roi.x1))
@@ -176,8 +179,8 @@ def test_stale_parts_are_removed(built):
 
 def test_pepper_model_artefact(built):
     storage, summary = built
-    path = B.artefacts.resolve(storage.base, B.PEPPER_MODEL)
-    manifest = B.artefacts.read_manifest(path)
+    path = artefacts.resolve(storage, PEPPER_MODEL)
+    manifest = artefacts.read_manifest(storage, path)
     assert manifest["version"] == summary.pepper_model
     assert manifest["trained_on"]["frames"] > 0 and 0 <= manifest["held_out"]["precision"] <= 1
 
@@ -211,5 +214,5 @@ def test_colour_only_frames_give_rois_but_no_points(built, tmp_path):
         and roi["box3d_centre"] is None
     )
     assert Box(**roi["pepper_box"]) == Box(55, 55, 106, 106)
-    assert 1 in np.unique(B.decode_png(roi["labels_crop"], np.uint8, "labels"))
+    assert 1 in np.unique(decode_png(roi["labels_crop"], np.uint8, "labels"))
     assert storage.read("points", filter=pc.field("trip") == "images-1").num_rows == 0

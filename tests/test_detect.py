@@ -1,4 +1,6 @@
-"""Detection end to end on a tiny trip: both models through the same filter, rows deterministic."""
+"""Detection end to end on a tiny trip: every detector through the same filter, rows deterministic."""
+
+from pathlib import Path
 
 import numpy as np
 import pyarrow.compute as pc
@@ -7,10 +9,11 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from peduncle import build as B
+from peduncle import detectors
 from peduncle import detect as D
 from peduncle import train as T
 from peduncle.config import PipelineConfig
-from peduncle.export import export_ply, export_trip
+from peduncle.export import export_ply, export_trip, mcap_path, ply_folder
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.method import STEPS
 from peduncle.storage import Storage
@@ -33,14 +36,11 @@ def trained(sim_trip, tmp_path_factory):
     )
     B.build(storage, fruit_labels=sim_trip / "ground_truth")
     cfg = PipelineConfig.load(None, TINY)
-    refs = {
-        kind: T.train(kind, storage, cfg, cultivar="all").name
-        for kind in ("miniinception", "pfh-svm")
-    }
+    refs = {kind: T.train(kind, storage, cfg).name for kind in detectors.kinds()}
     return storage, cfg, refs
 
 
-@pytest.mark.parametrize("kind", ["miniinception", "pfh-svm"])
+@pytest.mark.parametrize("kind", ["miniinception", "pfh-svm", "colour-only"])
 def test_detect_rows(trained, kind):
     storage, cfg, refs = trained
     s = D.detect(storage, refs[kind], cfg)
@@ -114,10 +114,10 @@ def test_foxglove_export_and_ply(trained, tmp_path):
     storage, cfg, refs = trained
     D.detect(storage, refs["pfh-svm"], cfg)
     trip = storage.read("detections", columns=["trip"]).column(0)[0].as_py()
-    n = export_trip(storage, trip, refs["pfh-svm"], tmp_path / "out.mcap")
+    n = export_trip(storage, trip, refs["pfh-svm"])
     assert n == 3
     topics = {}
-    with open(tmp_path / "out.mcap", "rb") as fh:
+    with open(mcap_path(storage, trip, refs["pfh-svm"]), "rb") as fh:
         for schema, channel, _, _msg in make_reader(
             fh, decoder_factories=[DecoderFactory()]
         ).iter_decoded_messages():
@@ -127,8 +127,8 @@ def test_foxglove_export_and_ply(trained, tmp_path):
         "/peduncle/points": "foxglove.PointCloud",
         "/peduncle/pose": "foxglove.SceneUpdate",
     }
-    m = export_ply(storage, trip, refs["pfh-svm"], tmp_path / "ply")
-    assert m == len(list((tmp_path / "ply").glob("*.ply")))
+    m = export_ply(storage, trip, refs["pfh-svm"])
+    assert m == len(list(Path(ply_folder(storage, trip, refs["pfh-svm"])).glob("*.ply"))) > 0
 
 
 def test_detect_flow_matches_plain_detect(trained, tmp_path, prefect_harness):

@@ -1,13 +1,16 @@
 """The train flow under Prefect gives the same artefacts as the plain functions."""
 
+from pathlib import Path
+
 import numpy as np
 import torch
 
 from peduncle import build as B
+from peduncle import detectors
 from peduncle import train as T
 from peduncle.config import PipelineConfig
+from peduncle.detectors.miniinception import WEIGHTS_FILE
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
-from peduncle.models import registry as R
 from peduncle.models.svm import SvmModel
 from peduncle.storage import Storage
 
@@ -36,18 +39,17 @@ def test_train_flow_matches_plain_training(sim_trip, tmp_path, prefect_harness):
         stores.append(s)
     result = train_flow(storage=str(stores[0].root), config=cfg.to_dict())
     assert set(result) == {"miniinception", "pfh-svm"}
-    plain = {
-        "miniinception": T.train_miniinception(stores[1], cfg),
-        "pfh-svm": T.train_pfh_svm(stores[1], cfg),
-    }
+    plain = {kind: T.train(kind, stores[1], cfg) for kind in ("miniinception", "pfh-svm")}
     for kind, r in result.items():
         assert r["version"] == plain[kind].version and r["ref"] == plain[kind].ref
-    a, b = (R.resolve_ref(s.base, result["miniinception"]["ref"]) for s in stores)
-    wa, wb = (torch.load(p / R.WEIGHTS_FILE, weights_only=True) for p in (a, b))
+    a, b = (Path(detectors.resolve_ref(s, result["miniinception"]["ref"])) for s in stores)
+    wa, wb = (torch.load(p / WEIGHTS_FILE, weights_only=True) for p in (a, b))
     assert all(torch.equal(wa[k], wb[k]) for k in wa)  # deterministic: the same weights
-    sa, sb = (SvmModel.load(R.resolve_ref(s.base, result["pfh-svm"]["ref"])) for s in stores)
+    sa, sb = (
+        SvmModel.load(Path(detectors.resolve_ref(s, result["pfh-svm"]["ref"]))) for s in stores
+    )
     assert np.array_equal(sa.support_vectors, sb.support_vectors)
     # in parallel, one thread each: both models still train and are stored
     par = train_flow(storage=str(stores[0].root), config=cfg.to_dict(), parallel=True, seed=1)
     for r in par.values():
-        assert R.resolve_ref(stores[0].base, r["ref"]).is_dir()
+        assert Path(detectors.resolve_ref(stores[0], r["ref"])).is_dir()

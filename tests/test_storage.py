@@ -3,7 +3,8 @@ import json
 import pyarrow as pa
 import pytest
 
-from peduncle.storage import SchemaError, Storage, load_schema
+from peduncle.schema import SchemaError, load_schema
+from peduncle.storage import Storage
 
 KEY = "ab" * 16
 

@@ -49,3 +49,61 @@ def _selector(s: Storage):
     import pyarrow.fs as pafs
 
     return pafs.FileSelector(s.base, recursive=True)
+
+
+def test_the_whole_pipeline_on_a_url_root_writes_nothing_locally(sim_trip, tmp_path, monkeypatch):
+    """Models, exports and reports land under a URL root like the datasets, and nothing lands
+    in the working directory (a root's paths are never taken as local ones)."""
+    import pyarrow.fs as pafs
+
+    from peduncle import artefacts, detectors, evaluation, report
+    from peduncle import build as B
+    from peduncle import detect as D
+    from peduncle import train as T
+    from peduncle.config import PipelineConfig
+    from peduncle.export import export_trip, mcap_path
+    from peduncle.pepper_model import PEPPER_MODEL
+
+    work = tmp_path / "cwd"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    s = Storage("memory://bucket/pipeline-url-root")
+    cfg = PipelineConfig.load(
+        None,
+        [
+            "miniinception.epochs=1",
+            "miniinception.working_size=32",
+            "svm.c_grid=[10.0]",
+            "svm.gamma_grid=[0.1]",
+            "svm.cv_sample_per_class=60",
+            "svm.sample_per_class=200",
+            "evaluation.split=all",
+        ],
+    )
+    ingest_paths(
+        [sim_trip / "recordings"], s, IngestOptions(annotations=str(sim_trip / "annotations"))
+    )
+    B.build(s, cfg, fruit_labels=sim_trip / "ground_truth")
+    trip = s.read("frames", columns=["trip"]).column(0)[0].as_py()
+    for kind in detectors.kinds():
+        name = T.train(kind, s, cfg).name
+        assert not D.detect(s, name, cfg).errors
+        export_trip(s, trip, name)
+        assert s.is_file(mcap_path(s, trip, name))
+    evaluation.ingest_ground_truth(s, sim_trip / "ground_truth")
+    evaluation.evaluate(s, cfg, trip=trip)
+    paths = report.write_reports(s, cfg, trip)
+    assert list(work.iterdir()) == []
+    files = {
+        i.path.removeprefix(s.base.rstrip("/") + "/")
+        for i in s.fs.get_file_info(pafs.FileSelector(s.base, recursive=True))
+        if i.type == pafs.FileType.File
+    }
+    for kind in detectors.kinds():
+        assert f"models/{kind}-all/LATEST" in files
+    assert artefacts.resolve(s, PEPPER_MODEL) is not None
+    assert {f"reports/{trip}/all.html", f"reports/{trip}/summary.json"} <= files
+    assert all(s.is_file(p) for p in paths.html)
+    assert not [f for f in files if f.rsplit("/", 1)[-1].startswith(".")]  # no temporaries
+    # a model read back from the URL root scores as the one just trained
+    assert detectors.load(s, "pfh-svm-all").manifest["name"] == "pfh-svm-all"

@@ -1,19 +1,26 @@
 """Training entry points on a small built trip: artefacts, manifests, naming, loading, CLI."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pyarrow.compute as pc
 import pytest
 import torch
 
+from peduncle import artefacts, detectors
 from peduncle import build as B
+from peduncle import metrics as M
 from peduncle import train as T
+from peduncle import training_data as TD
 from peduncle.cli import main
+from peduncle.codecs import decode_colour, decode_png
 from peduncle.config import PipelineConfig
+from peduncle.detectors import common as DC
+from peduncle.detectors import miniinception as MI
+from peduncle.detectors import pfh_svm as PS
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.models import engine as E
-from peduncle.models import registry as R
 from peduncle.sim.trip import TripSpec, write_trip
 from peduncle.storage import Storage
 
@@ -58,32 +65,40 @@ def storage(trip, tmp_path_factory):
     return s
 
 
+def train(kind, storage, cfg, **request):
+    return T.train(kind, storage, cfg, TD.TrainRequest(**request))
+
+
+def folder(storage, ref):
+    return Path(detectors.resolve_ref(storage, ref))
+
+
 @pytest.fixture(scope="module")
 def svm_result(storage, cfg):
-    return T.train_pfh_svm(storage, cfg, seed=0)
+    return train("pfh-svm", storage, cfg, seed=0)
 
 
 @pytest.fixture(scope="module")
 def cnn_result(storage, cfg):
-    return T.train_miniinception(storage, cfg, seed=0)
+    return train("miniinception", storage, cfg, seed=0)
 
 
 def test_select_frames_is_seeded_and_nested():
     keys = [("ducati", "t", f"r{i % 5}", i) for i in range(100)]
-    a = T.select_frames(keys, 41, seed=0)
-    b = T.select_frames(keys, 74, seed=0)
+    a = TD.select_frames(keys, 41, seed=0)
+    b = TD.select_frames(keys, 74, seed=0)
     assert len(a) == 41 and len(b) == 74 and set(a) < set(b)
-    assert T.select_frames(list(reversed(keys)), 41, seed=0) == a  # input order does not matter
-    assert T.select_frames(keys, 41, seed=1) != a
-    assert T.select_frames(keys, None, seed=0) == sorted(keys)
-    with pytest.raises(T.TrainError, match="only 100"):
-        T.select_frames(keys, 101, seed=0)
+    assert TD.select_frames(list(reversed(keys)), 41, seed=0) == a  # input order does not matter
+    assert TD.select_frames(keys, 41, seed=1) != a
+    assert TD.select_frames(keys, None, seed=0) == sorted(keys)
+    with pytest.raises(TD.TrainError, match="only 100"):
+        TD.select_frames(keys, 101, seed=0)
 
 
 def test_svm_artefact_and_manifest_record_the_data(storage, svm_result):
     r = svm_result
-    assert r.name == "pfh-svm-all" and r.kind == R.PFH_SVM
-    m = json.loads((R.resolve_ref(storage.base, r.name) / "manifest.json").read_text())
+    assert r.name == "pfh-svm-all" and r.kind == "pfh-svm"
+    m = json.loads((folder(storage, r.name) / "manifest.json").read_text())
     pts = storage.read("points", columns=["recording", "recording_sha256", "split", "build_hash"])
     rows = [p for p in pts.to_pylist() if p["split"] in ("train", "validation")]
     assert m["datasets"]["points"]["parts"] == sorted({p["recording_sha256"] for p in rows})
@@ -98,33 +113,33 @@ def test_svm_artefact_and_manifest_record_the_data(storage, svm_result):
     assert m["seed"] == 0 and m["versions"]["peduncle"] and m["training_seconds"] > 0
     assert m["svm"]["best_params"]["C"] in (1.0, 10.0) and m["svm"]["support_vectors"] > 0
     assert 0 <= m["validation"]["f1"] <= 1 and m["validation"]["positives"] > 0
-    assert r.path and (R.resolve_ref(storage.base, r.ref) / "svm.npz").is_file()
+    assert r.path and (folder(storage, r.ref) / "svm.npz").is_file()
     assert PipelineConfig.from_dict(
-        json.loads((R.resolve_ref(storage.base, r.ref) / "config.json").read_text())
+        json.loads((folder(storage, r.ref) / "config.json").read_text())
     ).svm.c_grid == (1.0, 10.0)
 
 
 def test_svm_loaded_scores_reproduce_validation(storage, svm_result, cfg):
-    loaded = R.load(storage.base, svm_result.ref)
-    x, y, _, _ = T.load_points(storage, pc.field("split") == "validation", cfg)
+    loaded = detectors.load(storage, svm_result.ref)
+    x, y, _, _ = PS.load_points(storage, pc.field("split") == "validation", cfg)
     keep = (y == 1) | (y == 2)
-    s = loaded.score(x[keep])
-    assert np.array_equal(s, R.load(storage.base, svm_result.name).score(x[keep]))
+    s = loaded.decision(x[keep])
+    assert np.array_equal(s, detectors.load(storage, svm_result.name).decision(x[keep]))
     assert M.pr_summary(s, y[keep])["f1"] == pytest.approx(svm_result.validation["f1"])
 
 
 def test_retraining_on_the_same_data_gives_the_same_version(storage, svm_result, cfg):
-    again = T.train_pfh_svm(storage, cfg, seed=0)
+    again = train("pfh-svm", storage, cfg, seed=0)
     assert again.version == svm_result.version
-    other = T.train_pfh_svm(storage, cfg, seed=1)
+    other = train("pfh-svm", storage, cfg, seed=1)
     assert other.version != svm_result.version
-    assert R.resolve_ref(storage.base, "pfh-svm-all").name == other.version  # LATEST moved
-    assert R.resolve_ref(storage.base, svm_result.ref).name == svm_result.version
+    assert folder(storage, "pfh-svm-all").name == other.version  # LATEST moved
+    assert folder(storage, svm_result.ref).name == svm_result.version
 
 
 def test_miniinception_artefact_and_exact_reload(storage, cnn_result, cfg):
     r = cnn_result
-    path = R.resolve_ref(storage.base, r.ref)
+    path = folder(storage, r.ref)
     m = json.loads((path / "manifest.json").read_text())
     assert m["architecture"] == {
         "parameters": 5_078_386,
@@ -139,22 +154,22 @@ def test_miniinception_artefact_and_exact_reload(storage, cnn_result, cfg):
     assert m["split"]["train"]["rois"] == r.train_items > 0
     assert len(m["training"]["history"]) == 1 and m["training"]["step_losses"]
     assert set(m["validation"]) >= {"f1", "precision", "recall", "threshold", "ap"}
-    state = torch.load(path / R.WEIGHTS_FILE, weights_only=True)
+    state = torch.load(path / MI.WEIGHTS_FILE, weights_only=True)
     assert (
         sum(v.numel() for k, v in state.items() if "running" not in k and "num_batches" not in k)
         == 5_078_386
     )
     # the stored model scores the validation crops exactly as in training's own evaluation
-    loaded = R.load(storage.base, r.name)
+    loaded = detectors.load(storage, r.name)
     t = storage.read(
         "rois",
         columns=["colour_crop", "labels_crop", "split"],
         filter=pc.field("split") == "validation",
     ).to_pylist()
-    crops = [B.decode_colour(x["colour_crop"]) for x in t]
-    labels = [B.decode_png(x["labels_crop"], np.uint8, "l") for x in t]
+    crops = [decode_colour(x["colour_crop"]) for x in t]
+    labels = [decode_png(x["labels_crop"], np.uint8, "l") for x in t]
     scores = loaded.score_crops(crops)
-    again = R.load(storage.base, r.ref).score_crops(crops)
+    again = detectors.load(storage, r.ref).score_crops(crops)
     assert all(np.array_equal(a, b) for a, b in zip(scores, again, strict=True))
     pr = M.pr_summary(
         np.concatenate([s.ravel() for s in scores]), np.concatenate([lab.ravel() for lab in labels])
@@ -162,9 +177,12 @@ def test_miniinception_artefact_and_exact_reload(storage, cnn_result, cfg):
     assert pr["f1"] == pytest.approx(r.validation["f1"], abs=1e-9)
 
 
-def test_save_load_gives_bit_identical_scores(tmp_path):
-    from peduncle import artefacts
+def save_miniinception(directory, model, cfg):
+    torch.save(model.state_dict(), directory / MI.WEIGHTS_FILE)
+    DC.save_config(directory, cfg)
 
+
+def test_save_load_gives_bit_identical_scores(tmp_path):
     model = E.new_model(4).eval()
     with torch.no_grad():
         for mod in model.modules():
@@ -172,54 +190,52 @@ def test_save_load_gives_bit_identical_scores(tmp_path):
                 mod.running_var.uniform_(0.5, 1.5)
     cfg = PipelineConfig.load(None, ["miniinception.working_size=32"])
     artefacts.save(
-        str(tmp_path),
+        Storage(tmp_path),
         "miniinception-all",
         "v1",
-        lambda d: R.save_miniinception(d, model, cfg),
+        lambda d: save_miniinception(d, model, cfg),
         {"kind": "miniinception"},
     )
     crops = [np.random.default_rng(i).integers(0, 256, (30 + i, 41, 3), np.uint8) for i in range(3)]
-    loaded = R.load(str(tmp_path), "miniinception-all@v1")
+    loaded = detectors.load(Storage(tmp_path), "miniinception-all@v1")
     with E.torch_threads(2, deterministic=False):
         ref = E.score_crops(model, crops, cfg.miniinception)
     assert all(np.array_equal(a, b) for a, b in zip(ref, loaded.score_crops(crops), strict=True))
 
 
 def test_a_model_saved_before_resize_existed_keeps_its_stretched_crops(tmp_path):
-    from peduncle import artefacts
-
     cfg = PipelineConfig.load(None, ["miniinception.working_size=32"])
 
     def save_old(d):
-        R.save_miniinception(d, E.new_model(0).eval(), cfg)
-        old = json.loads((d / R.CONFIG_FILE).read_text())
+        save_miniinception(d, E.new_model(0).eval(), cfg)
+        old = json.loads((d / DC.CONFIG_FILE).read_text())
         del old["miniinception"]["resize"]
-        (d / R.CONFIG_FILE).write_text(json.dumps(old))
+        (d / DC.CONFIG_FILE).write_text(json.dumps(old))
 
-    artefacts.save(str(tmp_path), "miniinception-all", "v0", save_old, {"kind": "miniinception"})
-    assert R.load(str(tmp_path), "miniinception-all@v0").cfg.resize == "stretch"
+    store = Storage(tmp_path)
+    artefacts.save(store, "miniinception-all", "v0", save_old, {"kind": "miniinception"})
+    assert detectors.load(store, "miniinception-all@v0").cfg.resize == "stretch"
     assert cfg.miniinception.resize == "fit"  # what new models get
 
 
 def test_train_frames_and_names(storage, cfg):
-    r = T.train_miniinception(storage, cfg, train_frames=2, seed=0, cultivar="ducati")
+    r = train("miniinception", storage, cfg, train_frames=2, seed=0, cultivar="ducati")
     assert r.name == "miniinception-ducati-2f" and r.train_frames == 2
-    m = R.load(storage.base, r.ref).manifest
+    m = detectors.load(storage, r.ref).manifest
     assert m["train_frames"]["requested"] == 2 and len(m["train_frames"]["frames"]) == 2
-    assert R.latest_for_cultivar(storage.base, R.MINIINCEPTION, "ducati", 2) == r.ref
+    assert detectors.latest_for_cultivar(storage, "miniinception", "ducati", 2) == r.ref
     # no mercuno model: the model for all cultivars stands in
-    assert R.latest_for_cultivar(storage.base, R.PFH_SVM, "mercuno").startswith("pfh-svm-all@")
-    assert R.latest_for_cultivar(storage.base, R.PFH_SVM, "mercuno", 3) is None
-    with pytest.raises(T.TrainError, match="only 4"):
-        T.train_pfh_svm(storage, cfg, train_frames=5)
-    with pytest.raises(ValueError, match="unknown cultivar"):
-        T.train_pfh_svm(storage, cfg, cultivar="bell")
+    assert detectors.latest_for_cultivar(storage, "pfh-svm", "mercuno").startswith("pfh-svm-all@")
+    assert detectors.latest_for_cultivar(storage, "pfh-svm", "mercuno", 3) is None
+    with pytest.raises(TD.TrainError, match="only 4"):
+        train("pfh-svm", storage, cfg, train_frames=5)
+    # any cultivar name is valid; one with no data in storage says so
+    with pytest.raises(TD.TrainError, match="no annotated training frames for cultivar 'bell'"):
+        train("pfh-svm", storage, cfg, cultivar="bell")
     with pytest.raises(LookupError):
-        R.load(storage.base, "pfh-svm-all@v000")
+        detectors.load(storage, "pfh-svm-all@v000")
     with pytest.raises(ValueError):
-        R.parse_ref("pfh-svm-all@")
-    listed = R.list_models(storage.base)
-    assert {"miniinception-ducati-2f", "pfh-svm-all"} <= {x["name"] for x in listed}
+        detectors.parse_ref("pfh-svm-all@")
 
 
 def test_points_built_without_features_are_computed(trip, tmp_path, cfg, svm_result):
@@ -227,7 +243,7 @@ def test_points_built_without_features_are_computed(trip, tmp_path, cfg, svm_res
     ingest_paths([trip / "recordings"], s, IngestOptions(annotations=str(trip / "annotations")))
     B.build(s, fruit_labels=trip / "ground_truth", with_features=False)
     assert s.read("points", columns=["fpfh"]).column(0).null_count > 0
-    r = T.train_pfh_svm(s, cfg, seed=0)
+    r = train("pfh-svm", s, cfg, seed=0)
     # the same features as the cached ones: the same model and validation figures
     assert r.validation["f1"] == pytest.approx(svm_result.validation["f1"], abs=1e-9)
 

@@ -5,6 +5,7 @@ import pytest
 import torch
 from torch import nn
 
+from peduncle import metrics as M
 from peduncle.config import MiniInceptionConfig
 from peduncle.models import engine as E
 from peduncle.models.miniinception import (
@@ -17,6 +18,9 @@ from peduncle.models.miniinception import (
     forward_zero_padded,
     parameter_count,
 )
+from peduncle.models.patches import patch_logits
+
+from .patch_reference import score_crop_patches
 
 CFG = MiniInceptionConfig(working_size=32, batch_size=4, epochs=1)
 
@@ -81,16 +85,16 @@ def test_dense_and_patch_scores_agree():
     rows, cols = (np.arange(GEOMETRY.grid(n)) * 8 + 4 for n in shape)
     rows = rows[rows < shape[0]]
     px = np.array([(y, c) for y in rows for c in cols])
-    patch = E.patch_logits(m, x[0], px, batch=7)
+    patch = patch_logits(m, x[0], px, batch=7)
     assert torch.allclose(patch, dense[:, px[:, 0], px[:, 1]].T, atol=1e-5)
     # whole crop maps: patch mode on the grid, interpolated the same way, equals dense mode
     d = E.score_crops(m, [rgb], CFG)[0]
-    p = E.score_crop_patches(m, rgb, CFG, stride=8)
+    p = score_crop_patches(m, rgb, CFG, stride=8)
     assert d.shape == p.shape == (37, 45) and np.abs(d - p).max() < 1e-5
     # the original per-pixel deployment (one patch per pixel) agrees at the grid pixels
     small = MiniInceptionConfig(working_size=16, patch_batch=128)
     crop = rgb[:16, :16]  # crop size = working size: no resampling in between
-    full = E.score_crop_patches(m, crop, small)
+    full = score_crop_patches(m, crop, small)
     dense = E.score_crops(m, [crop], small)[0]
     grid = np.ix_([4, 12], [4, 12])
     assert full.shape == (16, 16) and np.abs(full[grid] - dense[grid]).max() < 1e-5

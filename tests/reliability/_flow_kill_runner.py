@@ -46,17 +46,17 @@ def main(argv: list[str]) -> int:
         S.Storage.writer = writer
     elif point == "model":
         from peduncle import artefacts as A
-        from peduncle.build import PEPPER_MODEL
+        from peduncle.pepper_model import PEPPER_MODEL
 
         original_save = A.save
 
-        def save(storage_base, name, version, write, manifest):
+        def save(storage, name, version, write, manifest):
             def write_then_die(directory):
                 write(directory)
                 die()
 
             return original_save(
-                storage_base,
+                storage,
                 name,
                 version,
                 write if name == PEPPER_MODEL else write_then_die,
@@ -73,16 +73,20 @@ def main(argv: list[str]) -> int:
 
         E.Writer = Writer
     elif point == "report":
-        from peduncle import report as R
+        from peduncle import storage as S
 
-        def write_atomic(storage, path, data):  # as report._write_atomic, to the rename
+        original_write_bytes = S.Storage.write_bytes
+
+        def write_bytes(self, path, data):  # as Storage.atomic_write, up to the rename
+            if "/reports/" not in path:
+                return original_write_bytes(self, path, data)
             directory, name = path.rsplit("/", 1)
             os.makedirs(directory, exist_ok=True)
             with open(f"{directory}/.{name}.{uuid.uuid4().hex[:8]}.tmp", "wb") as fh:
                 fh.write(data)
             die()
 
-        R._write_atomic = write_atomic
+        S.Storage.write_bytes = write_bytes
     elif point != "none":
         raise SystemExit(f"unknown point {point!r}")
     from peduncle.cli import main as cli

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from peduncle import artefacts
+from peduncle.storage import Storage
 
 
 def _write(d: Path) -> None:
@@ -15,5 +16,5 @@ def _write(d: Path) -> None:
 
 def save_loop(base: str, n: int) -> int:
     for _ in range(n):
-        artefacts.save(base, "pfh-svm-all", "v000000000001", _write, {"kind": "pfh-svm"})
+        artefacts.save(Storage(base), "pfh-svm-all", "v000000000001", _write, {"kind": "pfh-svm"})
     return n

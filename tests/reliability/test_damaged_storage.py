@@ -11,10 +11,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from peduncle import artefacts
+from peduncle import artefacts, detectors
 from peduncle.config import PipelineConfig
+from peduncle.detectors.common import CONFIG_FILE, ModelLoadError
+from peduncle.detectors.miniinception import WEIGHTS_FILE
 from peduncle.ingest.recordings import IngestOptions, ingest_recording
-from peduncle.models import registry as R
 from peduncle.recording.reader import RecordingError
 from peduncle.storage import DatasetError, Storage, check_partition_value
 from tests.recording import factory as F
@@ -67,11 +68,11 @@ def test_damaged_parquet_is_reported_with_its_file(kind, fresh, tmp_path, capsys
 
 def _artefact(store: Path, name: str, files: dict[str, bytes]) -> Path:
     def write(d: Path) -> None:
-        (d / R.CONFIG_FILE).write_text(json.dumps(PipelineConfig().to_dict()))
+        (d / CONFIG_FILE).write_text(json.dumps(PipelineConfig().to_dict()))
         for n, data in files.items():
             (d / n).write_bytes(data)
 
-    return artefacts.save(str(store), name, "v000000000001", write, {"trained_at": "now"})
+    return Path(artefacts.save(Storage(store), name, "v000000000001", write, {"trained_at": "now"}))
 
 
 def _torch_bytes(obj) -> bytes:
@@ -93,40 +94,43 @@ def test_model_artefacts_missing_damaged_or_incompatible(tmp_path):
     import torch
 
     store = tmp_path / "st"
-    base = str(store)
+    base = Storage(store)
     expect_clear(
-        "model-missing", LookupError, lambda: R.load(base, "miniinception-all"), "miniinception-all"
+        "model-missing",
+        LookupError,
+        lambda: detectors.load(base, "miniinception-all"),
+        "miniinception-all",
     )
     path = _artefact(store, "miniinception-all", {})
     expect_clear(
         "model-weights-missing",
-        R.ModelLoadError,
-        lambda: R.load(base, "miniinception-all"),
+        ModelLoadError,
+        lambda: detectors.load(base, "miniinception-all"),
         str(path),
     )
     path = _artefact(
-        store, "miniinception-all", {R.WEIGHTS_FILE: _torch_bytes({"conv.weight": torch.zeros(3)})}
+        store, "miniinception-all", {WEIGHTS_FILE: _torch_bytes({"conv.weight": torch.zeros(3)})}
     )
     expect_clear(
         "model-incompatible-version",
-        R.ModelLoadError,
-        lambda: R.load(base, "miniinception-all"),
+        ModelLoadError,
+        lambda: detectors.load(base, "miniinception-all"),
         str(path),
         "incompatible",
     )
-    path = _artefact(store, "miniinception-all", {R.WEIGHTS_FILE: b"PK\x03\x04 truncated zip"})
+    path = _artefact(store, "miniinception-all", {WEIGHTS_FILE: b"PK\x03\x04 truncated zip"})
     expect_clear(
         "model-weights-damaged",
-        R.ModelLoadError,
-        lambda: R.load(base, "miniinception-all"),
+        ModelLoadError,
+        lambda: detectors.load(base, "miniinception-all"),
         str(path),
     )
     # a pickle that would run code: weights_only loading refuses it and runs nothing
-    path = _artefact(store, "miniinception-all", {R.WEIGHTS_FILE: _torch_bytes({"x": _Evil()})})
+    path = _artefact(store, "miniinception-all", {WEIGHTS_FILE: _torch_bytes({"x": _Evil()})})
     expect_clear(
         "model-weights-with-pickled-code",
-        R.ModelLoadError,
-        lambda: R.load(base, "miniinception-all"),
+        ModelLoadError,
+        lambda: detectors.load(base, "miniinception-all"),
         str(path),
     )
     assert not Path("/tmp/peduncle-pwned").exists()
@@ -140,7 +144,7 @@ def test_model_artefacts_missing_damaged_or_incompatible(tmp_path):
 
     path = _artefact(store, "pfh-svm-all", {"svm.npz": npz(support_vectors=np.zeros((2, 36)))})
     expect_clear(
-        "svm-arrays-missing", R.ModelLoadError, lambda: R.load(base, "pfh-svm-all"), str(path)
+        "svm-arrays-missing", ModelLoadError, lambda: detectors.load(base, "pfh-svm-all"), str(path)
     )
     bad = np.array([_Evil()], dtype=object)
     path = _artefact(
@@ -158,7 +162,10 @@ def test_model_artefacts_missing_damaged_or_incompatible(tmp_path):
         },
     )
     expect_clear(
-        "svm-pickled-object-array", R.ModelLoadError, lambda: R.load(base, "pfh-svm-all"), str(path)
+        "svm-pickled-object-array",
+        ModelLoadError,
+        lambda: detectors.load(base, "pfh-svm-all"),
+        str(path),
     )
     path = _artefact(
         store,
@@ -175,23 +182,26 @@ def test_model_artefacts_missing_damaged_or_incompatible(tmp_path):
         },
     )
     expect_clear(
-        "svm-incompatible-shapes", R.ModelLoadError, lambda: R.load(base, "pfh-svm-all"), str(path)
+        "svm-incompatible-shapes",
+        ModelLoadError,
+        lambda: detectors.load(base, "pfh-svm-all"),
+        str(path),
     )
     (path / "manifest.json").write_text("{not json")
     expect_clear(
-        "model-manifest-damaged", ValueError, lambda: R.load(base, "pfh-svm-all"), str(path)
+        "model-manifest-damaged", ValueError, lambda: detectors.load(base, "pfh-svm-all"), str(path)
     )
     (path / "manifest.json").write_text("{}")
     expect_clear(
         "model-manifest-without-name",
-        R.ModelLoadError,
-        lambda: R.load(base, "pfh-svm-all"),
+        ModelLoadError,
+        lambda: detectors.load(base, "pfh-svm-all"),
         str(path),
     )
     expect_clear(
         "model-ref-leaving-models",
         ValueError,
-        lambda: R.load(base, "pfh-svm-all@../../x"),
+        lambda: detectors.load(base, "pfh-svm-all@../../x"),
         "../../x",
     )
     assert not Path("/tmp/peduncle-pwned").exists()

@@ -220,8 +220,9 @@ def test_model_saved_by_two_processes_at_once(tmp_path):
 
     with multiprocessing.get_context("spawn").Pool(2) as pool:
         assert pool.starmap(save_loop, [(str(tmp_path), 25)] * 2) == [25, 25]
-    path = artefacts.resolve(str(tmp_path), "pfh-svm-all")
-    assert path is not None and path.name == "v000000000001"
+    path = artefacts.resolve(Storage(tmp_path), "pfh-svm-all")
+    assert path is not None and path.endswith("/v000000000001")
+    path = Path(path)
     assert sorted(p.name for p in path.iterdir()) == ["manifest.json", "svm.npz"]
     assert not orphans(tmp_path), orphans(tmp_path)
 
@@ -250,7 +251,7 @@ def test_temporaries_of_dead_writers_are_swept_live_ones_kept(tmp_path):
     rfd = os.open(reports / ".x.html.live.tmp", os.O_RDONLY)
     fcntl.flock(rfd, fcntl.LOCK_EX)
     try:
-        artefacts.save(str(tmp_path), "pfh-svm-all", "v1", lambda d: None, {})
+        artefacts.save(Storage(tmp_path), "pfh-svm-all", "v1", lambda d: None, {})
         with atomic_file(reports / "x.html") as fh:
             fh.write(b"whole")
         assert sorted(p.name for p in model.iterdir()) == [".v1.live", "LATEST", "v1"]

@@ -1,0 +1,235 @@
+"""Recordings and images into the datasets: `peduncle ingest`, `peduncle ingest-images` and
+`peduncle build`."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from rich.table import Table
+
+from ..config import PipelineConfig
+from . import options
+from .console import console, print_error, print_table, progress
+
+if TYPE_CHECKING:
+    from ..build import BuildSummary
+    from ..ingest.images import ImagesSummary
+    from ..ingest.recordings import IngestOptions, IngestSummary
+
+INGEST_COLUMNS = (
+    "recording",
+    "cultivar/trip",
+    "frames",
+    "paired",
+    "unpaired c/d",
+    "skipped",
+    "errors",
+    "labelled",
+    "status",
+)
+
+
+def ingest_options(args: argparse.Namespace, cfg: PipelineConfig) -> IngestOptions:
+    """`peduncle ingest`'s options over the config's `ingest` section."""
+    from dataclasses import replace
+
+    from ..ingest.recordings import IngestOptions
+
+    ingest = replace(
+        cfg.ingest,
+        colour_topic=args.colour_topic or cfg.ingest.colour_topic,
+        depth_topic=args.depth_topic or cfg.ingest.depth_topic,
+        info_topic=args.info_topic or cfg.ingest.info_topic,
+        pair_tolerance_ns=(
+            round(args.pair_tolerance_ms * 1e6)
+            if args.pair_tolerance_ms is not None
+            else cfg.ingest.pair_tolerance_ns
+        ),
+    )
+    return IngestOptions(
+        ingest=ingest,
+        annotations=args.annotations,
+        cultivar=args.cultivar,
+        site=args.site,
+        trip=args.trip,
+        date=args.date,
+        robot=args.robot,
+        strict=args.strict,
+        workers=args.workers,
+    )
+
+
+def cmd_ingest(args: argparse.Namespace) -> int:
+    from ..ingest.recordings import expand_paths, ingest_paths
+
+    cfg = options.config(args)
+    opts = ingest_options(args, cfg)
+    storage = options.storage(args)
+    paths = expand_paths(args.paths)
+    start = time.perf_counter()
+    with progress() as bar:
+        overall = bar.add_task("recordings", total=len(paths), rate="")
+        current = {"task": None, "t0": 0.0}
+
+        def on_start(path: Path) -> None:
+            current["task"] = bar.add_task(path.stem[:40], total=None, rate="")
+            current["t0"] = time.perf_counter()
+
+        def on_frames(done: int, total: int) -> None:
+            rate = done / max(time.perf_counter() - current["t0"], 1e-9)
+            bar.update(current["task"], completed=done, total=total, rate=f"{rate:.1f} frames/s")
+
+        def on_done(s) -> None:
+            bar.remove_task(current["task"])
+            bar.update(overall, advance=1)
+
+        summaries = ingest_paths(
+            paths, storage, opts, on_start=on_start, progress=on_frames, on_done=on_done
+        )
+    elapsed = time.perf_counter() - start
+    print_ingest(summaries, storage.root, elapsed)
+    return 1 if any(not s.ok for s in summaries) else 0
+
+
+def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> None:
+    """The recordings' table (stdout), their damage and failures, and the totals line."""
+    table = Table(title=f"ingest into {root}")
+    for col in INGEST_COLUMNS:
+        table.add_column(col, justify="right" if col not in ("recording", "status") else "left")
+    for s in summaries:
+        table.add_row(
+            s.recording,
+            f"{s.cultivar}/{s.trip}" if s.cultivar else "-",
+            str(s.frames),
+            str(s.paired),
+            f"{s.unpaired_colour}/{s.unpaired_depth}",
+            str(s.skipped),
+            str(s.errors),
+            str(s.labelled),
+            "[green]ok" if s.ok else "[red]failed",
+        )
+    print_table(table, min_width=150)
+    for s in summaries:
+        if s.damage:
+            console.print(f"[yellow]{s.file}: {s.damage}", soft_wrap=True)
+        if not s.ok:
+            console.print(f"[red]failed:[/red] {s.error}", soft_wrap=True)
+    frames = sum(s.frames for s in summaries)
+    mb = sum(s.bytes for s in summaries) / 1e6
+    failed = sum(not s.ok for s in summaries)
+    console.print(
+        f"{len(summaries)} recording(s), {failed} failed: {frames} frames written, "
+        f"{sum(s.paired for s in summaries)} paired, "
+        f"{sum(s.unpaired_colour + s.unpaired_depth for s in summaries)} unpaired messages, "
+        f"{sum(s.skipped for s in summaries)} skipped, {sum(s.errors for s in summaries)} errors; "
+        f"{elapsed:.1f} s ({frames / max(elapsed, 1e-9):.1f} frames/s, "
+        f"{mb / max(elapsed, 1e-9):.1f} MB/s)",
+        soft_wrap=True,
+    )
+
+
+def cmd_ingest_images(args: argparse.Namespace) -> int:
+    from ..annotations import LabelMapping
+    from ..ingest.images import ingest_images
+
+    cfg = options.config(args)
+    annotation = cfg.annotation
+    if args.margin is not None:
+        from ..config import AnnotationConfig
+
+        annotation = AnnotationConfig(peduncle_margin_px=args.margin)
+    mapping = LabelMapping(
+        fruit=options.comma_list(args.fruit),
+        peduncle=options.comma_list(args.peduncle),
+        type_attribute=args.type_attribute,
+    )
+    storage = options.storage(args)
+    with progress() as bar:
+        task = bar.add_task("images", total=None, rate="")
+        s = ingest_images(
+            args.dir,
+            args.labels,
+            storage,
+            cultivar=args.cultivar,
+            trip=args.trip,
+            site=args.site,
+            date=args.date,
+            mapping=mapping,
+            annotation=annotation,
+            strict=args.strict,
+            progress=lambda n, total: bar.update(task, completed=n, total=total),
+        )
+    print_images(s, storage.root, args.dir)
+    return 0
+
+
+def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
+    console.print(
+        f"{s.images} image(s) into {root} ({s.cultivar}/{s.trip}): {s.labelled} labelled "
+        f"({s.with_peduncle} with a peduncle, {s.peduncle_regions} peduncle region(s), "
+        f"{s.pepper_boxes} pepper box(es)), {s.unlabelled} without labels, {s.errors} error(s) "
+        f"in {s.seconds:.1f} s"
+    )
+    if s.ignored_regions:
+        console.print(
+            f"[yellow]ignored region types: {s.ignored_regions} (map them with "
+            "--fruit / --peduncle)"
+        )
+    if s.missing_images:
+        console.print(f"[yellow]labelled but not in {directory}: {', '.join(s.missing_images)}")
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from ..build import BuildError, build
+
+    cfg = options.config(args)
+    storage = options.storage(args)
+    start = time.perf_counter()
+    with progress() as bar:
+        task = bar.add_task("build", total=None, rate="")
+        rois = {"n": 0}
+
+        def on_start(frames: int) -> None:
+            bar.update(task, total=frames)
+
+        def on_frame(n_rois: int) -> None:
+            rois["n"] += n_rois
+            bar.update(
+                task, advance=1, rate=f"{rois['n'] / (time.perf_counter() - start):.1f} RoIs/s"
+            )
+
+        try:
+            s = build(
+                storage,
+                cfg,
+                cultivar=args.cultivar,
+                trip=args.trip,
+                fruit_labels=args.fruit_labels,
+                with_features=not args.no_features,
+                forced_split=args.split,
+                retrain_pepper=args.retrain_pepper,
+                on_frame=on_frame,
+                on_start=on_start,
+            )
+        except BuildError as exc:
+            print_error(exc)
+            return 1
+    print_build(s)
+    return 0
+
+
+def print_build(s: BuildSummary) -> None:
+    for e in s.errors:
+        console.print(f"[yellow]skipped: {e}", soft_wrap=True)
+    rest = max(s.seconds - s.feature_seconds, 1e-9)
+    console.print(
+        f"built {s.parts_built} recording(s) ({s.parts_up_to_date} up to date, {s.parts_deleted} stale parts removed): "
+        f"{s.frames} frames, {s.rois} RoIs ({s.rois_with_points} with points, {s.points} points), "
+        f"{len(s.errors)} frame errors; pepper model {s.pepper_model}; {s.seconds:.1f} s "
+        f"({s.rois / rest:.1f} RoIs/s without features"
+        + (f", FPFH {s.points / s.feature_seconds:.0f} points/s" if s.feature_seconds else "")
+        + ")"
+    )

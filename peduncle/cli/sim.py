@@ -1,0 +1,138 @@
+"""Simulated field trips: `peduncle simulate` and `peduncle sim-hardness`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from rich.table import Table
+
+from ..config import PipelineConfig
+from . import options
+from .console import console, print_table, progress
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from ..sim.params import cultivar_names, site_names
+    from ..sim.trip import TripSpec, write_trip
+
+    cfg = options.config(args)
+    spec = TripSpec(
+        cultivars=options.choices(args.cultivar, cultivar_names(), "cultivar"),
+        sites=options.choices(args.site, site_names(), "site"),
+        recordings=args.recordings,
+        frames_per_recording=args.frames_per_recording,
+        seed=args.seed,
+        date=args.date,
+        trip=args.trip,
+        colour=args.colour,
+    )
+    total = len(spec.cultivars) * spec.recordings * spec.frames_per_recording
+    start = time.perf_counter()
+    with progress() as bar:
+        task = bar.add_task("simulate", total=total, rate="")
+
+        def tick(_frame) -> None:
+            done = bar.tasks[0].completed + 1
+            bar.update(task, advance=1, rate=f"{done / (time.perf_counter() - start):.2f} frames/s")
+
+        summary = write_trip(args.out, spec, cfg.camera, cfg.annotation, on_frame=tick)
+    elapsed = time.perf_counter() - start
+    console.print(
+        f"wrote {summary.frames} frames in {len(summary.recordings)} recordings to "
+        f"{args.out} in {elapsed:.1f} s ({summary.frames / elapsed:.2f} frames/s)"
+    )
+    return 0
+
+
+def _hardness_results(
+    args: argparse.Namespace, cfg: PipelineConfig, n_rec: int
+) -> dict[str, dict]:
+    """{cultivar: {rule: precision, recall, f1, tp, fp, fn}} of the trivial rules on `n_rec`
+    simulated recordings per cultivar (sites taken in turn), with a progress bar per cultivar."""
+    from ..sim.generate import simulate_recording
+    from ..sim.hardness import trivial_rule_counts
+    from ..sim.params import cultivar_names, site_names
+
+    cultivars = options.choices(args.cultivar, cultivar_names(), "cultivar")
+    sites = options.choices(args.site, site_names(), "site")
+    per_rec = args.frames_per_recording
+    results = {}
+    with progress() as bar:
+        for cultivar in cultivars:
+            task = bar.add_task(cultivar, total=n_rec * per_rec, rate="")
+
+            def frames(cultivar=cultivar, task=task):
+                for r in range(n_rec):
+                    for f in simulate_recording(
+                        args.seed,
+                        cultivar,
+                        sites[r % len(sites)],
+                        r,
+                        per_rec,
+                        cfg.camera,
+                        cfg.annotation,
+                    ):
+                        bar.update(task, advance=1)
+                        yield f
+
+            c = trivial_rule_counts(frames(), cfg.roi)
+            results[cultivar] = {
+                name: {
+                    "precision": v.precision,
+                    "recall": v.recall,
+                    "f1": v.f1,
+                    "tp": v.tp,
+                    "fp": v.fp,
+                    "fn": v.fn,
+                }
+                for name, v in c.items()
+            }
+    return results
+
+
+def cmd_sim_hardness(args: argparse.Namespace) -> int:
+    from ..sim.hardness import RULES
+
+    cfg = options.config(args)
+    per_rec = args.frames_per_recording
+    n_rec = -(-args.frames // per_rec)
+    results = _hardness_results(args, cfg, n_rec)
+    table = Table(
+        title=f"Trivial rules inside the RoI ({n_rec * per_rec} frames per cultivar, seed {args.seed})"
+    )
+    table.add_column("cultivar")
+    table.add_column("rule")
+    for col in ("precision", "recall", "F1"):
+        table.add_column(col, justify="right")
+    worst = 0.0
+    for cultivar, rules in results.items():
+        for name in RULES:
+            r = rules[name]
+            worst = max(worst, r["f1"])
+            table.add_row(
+                cultivar, name, f"{r['precision']:.3f}", f"{r['recall']:.3f}", f"{r['f1']:.3f}"
+            )
+    print_table(table)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "seed": args.seed,
+                    "frames_per_cultivar": n_rec * per_rec,
+                    "limit_f1": args.limit,
+                    "results": results,
+                },
+                indent=2,
+            )
+        )
+    if worst > args.limit:
+        console.print(
+            f"[red]a trivial rule reaches F1 {worst:.3f} > {args.limit}: the scenes are too easy"
+        )
+        return 1
+    console.print(f"every trivial rule stays at or below F1 {args.limit} (worst {worst:.3f})")
+    return 0
