@@ -229,8 +229,8 @@ class MiniInceptionConfig:
     hue_shift: float = 0.02  # fraction of the hue circle
     rotation_deg: float = 10.0
     scale: float = 0.1  # zoom U(1 - s, 1 + s) about the crop centre
-    threads: int = 2  # torch threads (this machine has 2 cores; 1 when it is shared)
-    bf16: bool = True  # train in bfloat16 mixed precision (about 2.5x faster here); score in fp32
+    threads: int = 2  # torch threads (1 when the cores are shared with other work)
+    bf16: bool = True  # train in bfloat16 mixed precision (about 2.5x faster on CPUs with AMX); score in fp32
     score_batch: int = 4  # crops of one canvas size per forward pass when scoring
     patch_batch: int = 64  # patches per forward pass in the patch-by-patch baseline
 

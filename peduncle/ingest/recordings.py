@@ -303,7 +303,6 @@ def ingest_recording(
         )
         raise RecordingError(reason)
     storage.replace(INGEST_ERRORS, sha, error_rows(problems, path, stem, sha, facts))
-    summary.errors = len(problems)
     summary.seconds = time.perf_counter() - t0
     return summary
 

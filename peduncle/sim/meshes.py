@@ -167,22 +167,6 @@ def rotation_from_z(axis: np.ndarray, spin: float = 0.0) -> np.ndarray:
     return base @ spin_m
 
 
-def rotation_xyz(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    """R = Rz(yaw) @ Ry(pitch) @ Rx(roll)."""
-    cy, sy, cp, sp, cr, sr = (
-        np.cos(yaw),
-        np.sin(yaw),
-        np.cos(pitch),
-        np.sin(pitch),
-        np.cos(roll),
-        np.sin(roll),
-    )
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    return rz @ ry @ rx
-
-
 @dataclass
 class SceneMesh:
     """One mesh for the whole scene, with the attributes the renderer looks up per hit."""

@@ -429,14 +429,6 @@ CASES = [
     ("no-colour-depth-pairs", _far_depth, "error", r"none paired within", None, None),
     ("metadata-missing", _meta(None), "error", r"no cultivar", None, None),
     (
-        "metadata-unknown-cultivar",
-        _meta({**DM.META, "cultivar": "habanero"}),
-        "error",
-        r"unknown cultivar 'habanero'",
-        None,
-        None,
-    ),
-    (
         "metadata-empty-trip",
         _meta({"cultivar": "ducati", "trip": " "}),
         "error",
@@ -545,17 +537,27 @@ def test_unknown_message_encoding(frames, fresh, tmp_path):
     )
 
 
-def test_unknown_cultivar_accepted_when_configured(frames, fresh, tmp_path):
+def test_any_cultivar_unless_an_allow_list_is_configured(frames, fresh, tmp_path):
     path = DM.write_ros2(
         tmp_path / "hab.mcap", DM.ros2_messages(frames), {**DM.META, "cultivar": "habanero"}
     )
+    # the default: any cultivar a team names is valid (not only the simulator's)
+    r = check_ingest("control:any-cultivar", path, frames, fresh, expect="clean", n_frames=N)
+    assert {row["cultivar"] for row in r["rows"]} == {"habanero"}
+    opts = IngestOptions(ingest=IngestConfig(cultivars=("ducati",)))
+    check_ingest(
+        "metadata-cultivar-not-in-allow-list",
+        path,
+        frames,
+        fresh,
+        expect="error",
+        match=r"unknown cultivar 'habanero'",
+        opts=opts,
+    )
     opts = IngestOptions(ingest=IngestConfig(cultivars=("ducati", "habanero")))
-    r = check_ingest(
+    check_ingest(
         "control:configured-cultivar", path, frames, fresh, expect="clean", n_frames=N, opts=opts
     )
-    assert {row["cultivar"] for row in r["rows"]} == {"habanero"}
-    opts = IngestOptions(ingest=IngestConfig(cultivars=()))
-    check_ingest("control:any-cultivar", path, frames, fresh, expect="clean", n_frames=N, opts=opts)
 
 
 # --------------------------------------------------------------------------- annotations
