@@ -19,9 +19,8 @@ from .common import machine_facts, scratch_dir, trained
 
 
 def _run(trip: Path, root: Path, models: Path, cfg: dict, runner: str, workers: int) -> float:
-    from peduncle_flows.field_trip import field_trip_flow
-
     from peduncle.storage import Storage
+    from peduncle_flows.field_trip import field_trip_flow
 
     shutil.copytree(models, Storage(root).models_path())
     t0 = time.perf_counter()

@@ -19,15 +19,16 @@ from typing import Any
 
 from prefect import flow, get_run_logger, task
 
+from peduncle import evaluation, fieldtrip, report
+from peduncle.config import PipelineConfig
+from peduncle.export import export_trip, mcap_path
+from peduncle.storage import Storage
+
 from .build import build_flow
 from .detect import detect_flow
 from .ingest import ingest_flow
 from .runners import dask_cluster, on
 from .train import train_flow
-from peduncle import evaluation, fieldtrip, report
-from peduncle.config import PipelineConfig
-from peduncle.export import export_trip, mcap_path
-from peduncle.storage import Storage
 
 
 @task(name="find recordings", retries=2, retry_delay_seconds=5)

@@ -33,7 +33,9 @@ def deployments(inbox: str, storage: str | None, cron: str, timezone: str) -> li
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m peduncle_flows.serve", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m peduncle_flows.serve", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--inbox", required=True, help="where field trips are uploaded")
     p.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
     p.add_argument(

@@ -262,8 +262,7 @@ def detect_part(
         key=lambda r: (r["stamp_ns"], r["pepper_index"]),
     )
     points = {
-        (p["stamp_ns"], p["pepper_index"]): p
-        for p in storage.read(POINTS, filter=sel).to_pylist()
+        (p["stamp_ns"], p["pepper_index"]): p for p in storage.read(POINTS, filter=sel).to_pylist()
     }
     try:
         scores = model.score(rois, points)

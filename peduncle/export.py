@@ -75,7 +75,9 @@ def export_trip(storage: Storage, trip: str, model: str) -> int:
     sel = (pc.field("trip") == trip) & (pc.field("model") == model)
     dets = storage.read(DETECTIONS, filter=sel).to_pylist()
     if not dets:
-        raise ValueError(f"no detections of model {model} on trip {trip} in {storage.location(storage.base)}")
+        raise ValueError(
+            f"no detections of model {model} on trip {trip} in {storage.location(storage.base)}"
+        )
     frames = {
         (f["recording"], f["stamp_ns"]): f
         for f in storage.read(

@@ -22,6 +22,10 @@ def sha256_json(facts: Any, length: int | None = None) -> str:
     return sha256_text(json.dumps(facts, sort_keys=True, default=str), length)
 
 
+def bytes_sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
 def file_sha256(path: str | Path) -> str:
     """The hex sha256 of a file's bytes, read in 1 MiB blocks."""
     h = hashlib.sha256()

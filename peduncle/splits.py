@@ -8,17 +8,17 @@ furthest below its share.
 
 from __future__ import annotations
 
-import hashlib
 from collections import Counter
 
 from .config import SplitConfig
+from .hashing import sha256_text
 
 TRAIN, VALIDATION, TEST = "train", "validation", "test"
 SPLITS = (TRAIN, VALIDATION, TEST)
 
 
 def _order(seed: int, name: str) -> str:
-    return hashlib.sha256(f"{seed}:{name}".encode()).hexdigest()
+    return sha256_text(f"{seed}:{name}")
 
 
 def assign_splits(

@@ -69,6 +69,7 @@ LOCKS_DIR = ".locks"
 _BINARY_COMPRESSION = "none"
 _OTHER_COMPRESSION = "zstd"
 
+
 class DatasetError(ValueError):
     """A dataset on disk cannot be read (a damaged or foreign part); the message names it."""
 

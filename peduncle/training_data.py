@@ -53,8 +53,6 @@ POINT_COLUMNS = [
 ]
 
 
-
-
 class TrainError(RuntimeError):
     """Training cannot start: no annotated data, too few frames for the request."""
 

@@ -7,6 +7,7 @@ import json
 import math
 
 import pytest
+
 from peduncle_benchmarks import __main__ as bench_main
 from peduncle_benchmarks import bench_end_to_end, bench_ingest, bench_models
 from peduncle_benchmarks.common import RECORD_KEYS, SCHEMA, Record, format_table

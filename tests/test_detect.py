@@ -9,8 +9,8 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from peduncle import build as B
-from peduncle import detectors
 from peduncle import detect as D
+from peduncle import detectors
 from peduncle import train as T
 from peduncle.config import PipelineConfig
 from peduncle.export import export_ply, export_trip, mcap_path, ply_folder

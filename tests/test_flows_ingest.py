@@ -31,8 +31,9 @@ def test_flow_maps_over_recordings_and_reports_failures(trip, prefect_harness):
 
 
 def test_retry_condition_only_for_io_errors():
-    from peduncle_flows.ingest import _retry_io
     from prefect.states import Completed, Failed
+
+    from peduncle_flows.ingest import _retry_io
 
     assert _retry_io(None, None, Failed(data=OSError("share gone"))) is True
     assert _retry_io(None, None, Failed(data=ValueError("bad recording"))) is False

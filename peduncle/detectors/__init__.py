@@ -54,7 +54,9 @@ def register(spec: DetectorSpec) -> DetectorSpec:
     return spec
 
 
-register(DetectorSpec("miniinception", "MiniInception", f"{__name__}.miniinception", False, "pixels"))
+register(
+    DetectorSpec("miniinception", "MiniInception", f"{__name__}.miniinception", False, "pixels")
+)
 register(DetectorSpec("pfh-svm", "PFH-SVM", f"{__name__}.pfh_svm", True, "points"))
 register(
     DetectorSpec(
@@ -102,7 +104,9 @@ class ModelName:
             raise ValueError(f"train_frames must be >= 1, got {self.train_frames}")
 
     def __str__(self) -> str:
-        return f"{self.kind}-{self.cultivar}" + (f"-{self.train_frames}f" if self.train_frames else "")
+        return f"{self.kind}-{self.cultivar}" + (
+            f"-{self.train_frames}f" if self.train_frames else ""
+        )
 
     @classmethod
     def parse(cls, name: str) -> ModelName:

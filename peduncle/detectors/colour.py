@@ -133,7 +133,11 @@ def fit(
             "validation": {**split_facts(val_rows, "rois", len(val_rows)), "pixels": len(vlabels)},
         },
         "train_frames": frames,
-        "colour": {"config": asdict(ccfg), "prior_log_odds": model.log_prior_ratio, "fit_seconds": fit_s},
+        "colour": {
+            "config": asdict(ccfg),
+            "prior_log_odds": model.log_prior_ratio,
+            "fit_seconds": fit_s,
+        },
     }
 
     def save(directory: Path) -> None:

@@ -35,7 +35,11 @@ def library_versions() -> dict:
     import sklearn
     import torch
 
-    return {"peduncle": package_version(), "torch": torch.__version__, "sklearn": sklearn.__version__}
+    return {
+        "peduncle": package_version(),
+        "torch": torch.__version__,
+        "sklearn": sklearn.__version__,
+    }
 
 
 def now() -> str:

@@ -5,7 +5,6 @@ per image of a directory.
 
 from __future__ import annotations
 
-import hashlib
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -20,7 +19,7 @@ from ..annotations import LabelError, LabelMapping, rasterise, read_labels
 from ..codecs import encode_png
 from ..config import AnnotationConfig
 from ..datasets import FRAMES, INGEST_ERRORS
-from ..hashing import file_sha256
+from ..hashing import bytes_sha256, file_sha256
 from ..recording.reader import RecordingError
 from ..storage import Storage, check_partition_value
 from .problems import Problem, error_rows, strict_failure
@@ -103,7 +102,7 @@ def ingest_images(
 
     def build(path: Path) -> tuple[dict | None, str, list[Problem]]:
         data = path.read_bytes()
-        sha = hashlib.sha256(data).hexdigest()
+        sha = bytes_sha256(data)
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if image is None:
             return None, sha, [Problem("frame", f"{path}: not a readable image")]
