@@ -21,7 +21,7 @@ from prefect import flow, get_run_logger, task
 
 from peduncle import evaluation, fieldtrip, report
 from peduncle.config import PipelineConfig
-from peduncle.export import export_trip, mcap_path
+from peduncle.export import export_trip
 from peduncle.storage import Storage
 
 from .build import build_flow
@@ -65,9 +65,7 @@ def ground_truth(storage: str | None, directory: str) -> int:
 @task(name="export", retries=2, retry_delay_seconds=5, task_run_name="export {trip} {model}")
 def export(storage: str | None, trip: str, model: str) -> str:
     """The Foxglove MCAP of a trip's detections with one model (exports/<trip>/<model>.mcap)."""
-    s = Storage(storage)
-    export_trip(s, trip, model)
-    return s.location(mcap_path(s, trip, model))
+    return export_trip(Storage(storage), trip, model)[0]
 
 
 @task(name="evaluate", retries=2, retry_delay_seconds=5, task_run_name="evaluate {trip}")

@@ -69,9 +69,9 @@ def ply_folder(storage: Storage, trip: str, model: str) -> str:
     return storage.export_path(trip, f"{model}-ply")
 
 
-def export_trip(storage: Storage, trip: str, model: str) -> int:
-    """Write the detections of `model` on `trip` as an MCAP (`mcap_path`); returns the frames
-    written."""
+def export_trip(storage: Storage, trip: str, model: str) -> tuple[str, int]:
+    """Write the detections of `model` on `trip` as an MCAP (`mcap_path`); returns where it is
+    (as `Storage.location` names it) and the frames written."""
     sel = (pc.field("trip") == trip) & (pc.field("model") == model)
     dets = storage.read(DETECTIONS, filter=sel).to_pylist()
     if not dets:
@@ -148,7 +148,7 @@ def export_trip(storage: Storage, trip: str, model: str) -> int:
                 "/peduncle/pose", SceneUpdate(entities=entities), log_time=ns, publish_time=ns
             )
         writer.finish()
-    return len(by_frame)
+    return storage.location(mcap_path(storage, trip, model)), len(by_frame)
 
 
 def ply_bytes(xyz: np.ndarray) -> bytes:
@@ -161,9 +161,9 @@ def ply_bytes(xyz: np.ndarray) -> bytes:
     return header + xyz.tobytes()
 
 
-def export_ply(storage: Storage, trip: str, model: str) -> int:
-    """One PLY of the final cluster per RoI with one (in `ply_folder`); returns the files
-    written."""
+def export_ply(storage: Storage, trip: str, model: str) -> tuple[str, int]:
+    """One PLY of the final cluster per RoI with one (in `ply_folder`); returns where they are
+    and the files written."""
     sel = (pc.field("trip") == trip) & (pc.field("model") == model)
     dets = storage.read(
         DETECTIONS, columns=["recording", "stamp_ns", "pepper_index", "point_stage"], filter=sel
@@ -186,24 +186,10 @@ def export_ply(storage: Storage, trip: str, model: str) -> int:
         if len(xyz):
             storage.write_bytes(f"{directory}/{key[0]}_{key[1]}_{key[2]}.ply", ply_bytes(xyz))
             n += 1
-    return n
+    return storage.location(directory), n
 
 
 def detected_trips(storage: Storage, model: str) -> list[str]:
     """The trips with detections of `model` (a model name, without ``@version``), sorted."""
     dets = storage.read(DETECTIONS, columns=["trip"], filter=pc.field("model") == model)
     return sorted(set(dets.column(0).to_pylist()))
-
-
-def export_trip_mcap(storage: Storage, trip: str, model: str) -> tuple[str, int]:
-    """`export_trip`, then (where the MCAP is, as `Storage.location` names it; frames written):
-    what `peduncle detect` prints and the field-trip flow's export task returns."""
-    n = export_trip(storage, trip, model)
-    return storage.location(mcap_path(storage, trip, model)), n
-
-
-def export_trip_ply(storage: Storage, trip: str, model: str) -> tuple[str, int]:
-    """`export_ply`, then (where the PLY folder is, as `Storage.location` names it; files
-    written)."""
-    n = export_ply(storage, trip, model)
-    return storage.location(ply_folder(storage, trip, model)), n

@@ -114,7 +114,7 @@ def test_foxglove_export_and_ply(trained, tmp_path):
     storage, cfg, refs = trained
     D.detect(storage, refs["pfh-svm"], cfg)
     trip = storage.read("detections", columns=["trip"]).column(0)[0].as_py()
-    n = export_trip(storage, trip, refs["pfh-svm"])
+    _, n = export_trip(storage, trip, refs["pfh-svm"])
     assert n == 3
     topics = {}
     with open(mcap_path(storage, trip, refs["pfh-svm"]), "rb") as fh:
@@ -127,7 +127,7 @@ def test_foxglove_export_and_ply(trained, tmp_path):
         "/peduncle/points": "foxglove.PointCloud",
         "/peduncle/pose": "foxglove.SceneUpdate",
     }
-    m = export_ply(storage, trip, refs["pfh-svm"])
+    _, m = export_ply(storage, trip, refs["pfh-svm"])
     assert m == len(list(Path(ply_folder(storage, trip, refs["pfh-svm"])).glob("*.ply"))) > 0
 
 

@@ -58,5 +58,7 @@ def test_model_specs_and_what_to_train(tmp_path):
     assert F.to_train(s, specs[:2], retrain=True) == specs[:2]
     assert F.latest_model(s, "pfh-svm", "ducati") == "pfh-svm-all"  # no ducati model: all
     assert F.latest_model(s, "miniinception", "ducati") is None
-    with pytest.raises(ValueError, match="unknown model kind"):
+    with pytest.raises(ValueError, match="unknown detector 'yolo'"):
         F.model_specs(["yolo"])
+    # the baseline runs when named
+    assert [s.name for s in F.model_specs(["colour-only"], "ducati")] == ["colour-only-ducati"]

@@ -47,9 +47,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _hardness_results(
-    args: argparse.Namespace, cfg: PipelineConfig, n_rec: int
-) -> dict[str, dict]:
+def _hardness_results(args: argparse.Namespace, cfg: PipelineConfig, n_rec: int) -> dict[str, dict]:
     """{cultivar: {rule: precision, recall, f1, tp, fp, fn}} of the trivial rules on `n_rec`
     simulated recordings per cultivar (sites taken in turn), with a progress bar per cultivar."""
     from ..sim.generate import simulate_recording

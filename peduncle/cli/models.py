@@ -1,0 +1,137 @@
+"""Detectors: `peduncle train` and `peduncle detect` (with its Foxglove MCAP / PLY exports)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import TYPE_CHECKING
+
+from rich.progress import Progress
+
+from . import options
+from .console import console, print_error, progress
+
+if TYPE_CHECKING:
+    from ..config import PipelineConfig
+    from ..detect import DetectSummary
+    from ..train import TrainResult
+
+
+class BarProgress:
+    """Training progress on a rich progress bar: stages and the running loss as its text,
+    epochs as lines above it."""
+
+    def __init__(self, bar: Progress, kind: str) -> None:
+        self.bar, self.loss = bar, None
+        self.task = bar.add_task(f"train {kind}", total=None, rate="")
+
+    def stage(self, text: str) -> None:
+        self.bar.update(self.task, rate=text)
+
+    def start(self, steps: int) -> None:
+        self.bar.update(self.task, total=steps)
+
+    def step(self, epoch: int, loss: float) -> None:
+        prev = self.loss  # a running mean of the step losses
+        self.loss = loss if prev is None else 0.9 * prev + 0.1 * loss
+        self.bar.update(self.task, advance=1, rate=f"epoch {epoch + 1} loss {self.loss:.4f}")
+
+    def epoch(self, log) -> None:  # noqa: ANN001 - engine.EpochLog
+        v = log.validation
+        val = (
+            f"validation F1 {v['f1']:.3f} (P {v['precision']:.3f} R {v['recall']:.3f}"
+            f", AP {v['ap']:.3f})"
+            if v
+            else "no validation data"
+        )
+        self.bar.console.print(
+            f"epoch {log.epoch + 1}: train loss {log.train_loss:.4f}, {val}, "
+            f"{log.seconds:.1f} s" + (" [green]best" if log.best else "")
+        )
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from ..train import train
+    from ..training_data import TrainError, TrainRequest
+
+    cfg = options.config(args)
+    storage = options.storage(args)
+    request = TrainRequest(args.cultivar, args.train_frames, args.epochs, args.seed)
+    start = time.perf_counter()
+    try:
+        with progress() as bar:
+            r = train(args.model, storage, cfg, request, BarProgress(bar, args.model))
+    except TrainError as exc:
+        print_error(exc)
+        return 1
+    print_trained(r, time.perf_counter() - start)
+    return 0
+
+
+def validation_headline(r: TrainResult) -> str:
+    """The validation figures of a trained model, in a sentence."""
+    from .. import detectors
+
+    v = r.validation
+    if not (v and v.get("threshold") is not None):
+        return "no validation data (no validation recording with peduncle labels)"
+    return (
+        f"validation F1 {v['f1']:.3f} (precision {v['precision']:.3f}, recall {v['recall']:.3f}, "
+        f"threshold {v['threshold']:.4g}, AP {v['ap']:.3f}; {v['positives']} peduncle / "
+        f"{v['negatives']} other labelled {detectors.get(r.kind).scores})"
+    )
+
+
+def print_trained(r: TrainResult, seconds: float) -> None:
+    console.print(
+        f"trained {r.ref} on {r.train_frames} frame(s) ({r.train_items} {r.items}) in "
+        f"{seconds:.1f} s: {validation_headline(r)}\nartefact: {r.path}",
+        soft_wrap=True,
+    )
+
+
+def cmd_detect(args: argparse.Namespace) -> int:
+    from ..detect import DetectError, detect
+    from ..export import detected_trips, export_ply, export_trip
+
+    cfg = options.config(args)
+    storage = options.storage(args)
+    start = time.perf_counter()
+    with progress() as bar:
+        task = bar.add_task("detect", total=None, rate="")
+
+        def on_roi(done: int, total: int) -> None:
+            bar.update(
+                task,
+                advance=1,
+                rate=f"{bar.tasks[0].completed / (time.perf_counter() - start):.1f} RoIs/s",
+            )
+
+        try:
+            s = detect(
+                storage, args.model, cfg, cultivar=args.cultivar, trip=args.trip, on_roi=on_roi
+            )
+        except DetectError as exc:
+            print_error(exc)
+            return 1
+    print_detected(s, cfg)
+    name = s.model.split("@")[0]
+    trips = detected_trips(storage, name)
+    for trip in [args.trip] if args.trip else trips:
+        if not args.no_export:
+            where, n = export_trip(storage, trip, name)
+            console.print(f"Foxglove: {where} ({n} frames)")
+        if args.ply:
+            where, n = export_ply(storage, trip, name)
+            console.print(f"PLY: {n} files in {where}")
+    return 0 if not s.errors else 1
+
+
+def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
+    for e in s.errors:
+        console.print(f"[yellow]skipped: {e}", soft_wrap=True)
+    console.print(
+        f"detected with {s.model}: {s.parts_built} recording(s) ({s.parts_up_to_date} up to date), "
+        f"{s.rois} RoIs, {s.poses} cutting poses, {s.points} points scored at {s.points_per_s:,.0f} points/s; "
+        f"filter {s.rois / max(s.filter_seconds, 1e-9):.1f} RoIs/s at {cfg.filter.threshold_grid_size} thresholds"
+    )

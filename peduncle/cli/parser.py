@@ -1,0 +1,304 @@
+"""The `peduncle` argument parser: every sub-command, its options and their help."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .. import detectors
+from . import data, models, results, run, sim
+
+DESCRIPTION = "The `peduncle` command line."
+# what add_subparsers returns (argparse's own, private, class)
+Subcommands = argparse._SubParsersAction
+STORAGE_HELP = "storage root: path or URL (default $PEDUNCLE_STORAGE, else storage/)"
+
+
+def package_version() -> str:
+    """The installed distribution's version (``importlib.metadata``)."""
+    from importlib.metadata import version
+
+    return version("peduncle")
+
+
+class VersionAction(argparse.Action):
+    """``--version``: print ``peduncle <version>`` on stdout and exit 0; the version is looked
+    up only when asked for."""
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, **kwargs) -> None:
+        super().__init__(option_strings, dest=dest, default=argparse.SUPPRESS, nargs=0, **kwargs)
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: object,
+        option_string: str | None = None,
+    ) -> None:
+        print(f"peduncle {package_version()}", file=sys.stdout)
+        parser.exit()
+
+
+def _add_sim(sub: Subcommands) -> None:
+    """simulate, sim-hardness (`sim`)."""
+    s = sub.add_parser(
+        "simulate",
+        help="write a synthetic field trip (MCAP recordings + annotations + ground truth)",
+    )
+    s.add_argument(
+        "out", type=Path, help="the trip's folder (recordings/, annotations/, ground_truth/)"
+    )
+    s.add_argument("--cultivar", default="all", help="ducati, mercuno, a comma list, or all")
+    s.add_argument(
+        "--site", default="all", help="cleveland, giru, a comma list, or all (taken in turn)"
+    )
+    s.add_argument("--recordings", type=int, default=2, help="recordings per cultivar")
+    s.add_argument("--frames-per-recording", type=int, default=5, help="frames in each recording")
+    s.add_argument("--seed", type=int, default=0, help="random seed of the scenes")
+    s.add_argument("--date", default="2026-03-02", help="trip date (YYYY-MM-DD)")
+    s.add_argument("--trip", help="trip name (default: the date)")
+    s.add_argument(
+        "--colour",
+        choices=("raw", "jpeg"),
+        default="raw",
+        help="colour messages: raw (sensor_msgs/Image, rgb8) or jpeg (CompressedImage)",
+    )
+    s.set_defaults(func=sim.cmd_simulate)
+
+    h = sub.add_parser(
+        "sim-hardness", help="F1 of trivial rules on simulated frames (must stay low)"
+    )
+    h.add_argument("--cultivar", default="all", help="ducati, mercuno, a comma list, or all")
+    h.add_argument(
+        "--site", default="all", help="cleveland, giru, a comma list, or all (taken in turn)"
+    )
+    h.add_argument("--frames", type=int, default=50, help="frames per cultivar")
+    h.add_argument(
+        "--frames-per-recording",
+        type=int,
+        default=5,
+        help="frames per simulated recording (--frames is rounded up to whole recordings)",
+    )
+    h.add_argument("--seed", type=int, default=12345, help="random seed of the scenes")
+    h.add_argument(
+        "--limit",
+        type=float,
+        default=0.35,
+        help="the F1 no trivial rule may exceed (exit status 1 above it)",
+    )
+    h.add_argument("--json", help="write the figures here")
+    h.set_defaults(func=sim.cmd_sim_hardness)
+
+
+def _add_data(sub: Subcommands) -> None:
+    """ingest, ingest-images, build (`data`)."""
+    i = sub.add_parser("ingest", help="field recordings (MCAP) into the frames dataset")
+    i.add_argument("paths", nargs="+", metavar="PATH", help=".mcap files or directories of them")
+    i.add_argument("--annotations", help="annotation masks: DIR/<recording stem>/<stamp_ns>.png")
+    i.add_argument("--cultivar", help="override the recordings' field_trip metadata")
+    i.add_argument("--site", help="override the recordings' site")
+    i.add_argument("--trip", help="override the recordings' trip name")
+    i.add_argument("--date", help="trip date (the trip name when there is no trip)")
+    i.add_argument("--robot", help="override the recordings' robot name")
+    i.add_argument("--storage", help=STORAGE_HELP)
+    i.add_argument(
+        "--strict",
+        action="store_true",
+        help="any problem fails the recording, which then writes nothing",
+    )
+    i.add_argument("--colour-topic", help="colour topic (default: robot names, else by schema)")
+    i.add_argument("--depth-topic", help="depth topic (default: robot names, else by schema)")
+    i.add_argument("--info-topic", help="camera calibration topic")
+    i.add_argument(
+        "--pair-tolerance-ms",
+        type=float,
+        help="colour/depth stamp pairing tolerance (default 20 ms)",
+    )
+    i.add_argument("--workers", type=int, default=0, help="encoder threads (default: cores)")
+    i.set_defaults(func=data.cmd_ingest)
+
+    g = sub.add_parser(
+        "ingest-images", help="colour images with VIA/COCO polygon labels into the frames dataset"
+    )
+    g.add_argument("dir", type=Path, metavar="DIR", help="folder of the colour images")
+    g.add_argument(
+        "--labels", required=True, type=Path, help="VIA CSV, VIA JSON or COCO JSON polygons"
+    )
+    g.add_argument("--cultivar", required=True, help="the images' cultivar")
+    g.add_argument("--trip", required=True, help="the images' trip name")
+    g.add_argument("--site", help="the images' site")
+    g.add_argument("--date", help="the images' date (YYYY-MM-DD)")
+    g.add_argument("--storage", help=STORAGE_HELP)
+    g.add_argument(
+        "--strict",
+        action="store_true",
+        help="any problem (an unreadable image, a bad region) fails the import: nothing written",
+    )
+    g.add_argument(
+        "--fruit",
+        default="fruit",
+        help="region types (VIA attribute / COCO category) meaning fruit, comma list",
+    )
+    g.add_argument("--peduncle", default="peduncle", help="region types meaning peduncle")
+    g.add_argument("--type-attribute", default="Type", help="VIA region attribute with the type")
+    g.add_argument(
+        "--margin",
+        type=int,
+        help="unlabelled ring around peduncles, px (default annotation.peduncle_margin_px)",
+    )
+    g.set_defaults(func=data.cmd_ingest_images)
+
+    b = sub.add_parser(
+        "build", help="frames -> pepper detection, RoIs and labelled points (incremental)"
+    )
+    b.add_argument("--cultivar", help="only this cultivar's recordings (default: all)")
+    b.add_argument("--trip", help="only this trip's recordings (default: all)")
+    b.add_argument("--storage", help=STORAGE_HELP)
+    b.add_argument(
+        "--fruit-labels",
+        help="simulator ground_truth/ directory: fruit pixels to train the pepper model",
+    )
+    b.add_argument(
+        "--retrain-pepper", action="store_true", help="train a new pepper model even if one exists"
+    )
+    b.add_argument("--no-features", action="store_true", help="skip the normals/FPFH cache")
+    b.add_argument(
+        "--split",
+        choices=("train", "validation", "test"),
+        help="put new recordings in this split (a held-out trip)",
+    )
+    b.set_defaults(func=data.cmd_build)
+
+
+def _add_models(sub: Subcommands) -> None:
+    """detect, train (`models`)."""
+    d = sub.add_parser(
+        "detect", help="score RoIs with a trained model, filter, cutting pose (incremental)"
+    )
+    d.add_argument(
+        "--model", required=True, help="NAME or NAME@VERSION, e.g. miniinception-all-41f"
+    )
+    d.add_argument("--cultivar", help="only this cultivar's RoIs (default: all)")
+    d.add_argument("--trip", help="only this trip's RoIs, and export only it (default: every trip)")
+    d.add_argument("--storage", help=STORAGE_HELP)
+    d.add_argument("--no-export", action="store_true", help="skip the Foxglove MCAP per trip")
+    d.add_argument(
+        "--ply", action="store_true", help="also write a PLY of each RoI's final cluster"
+    )
+    d.set_defaults(func=models.cmd_detect)
+
+    t = sub.add_parser("train", help="train a detector on rois/points")
+    t.add_argument("--model", required=True, choices=detectors.kinds(), help="the detector kind")
+    t.add_argument(
+        "--cultivar", default="all", help="a cultivar in storage, or all (one model for every one)"
+    )
+    t.add_argument(
+        "--train-frames",
+        type=int,
+        help="train on N annotated training frames, seeded (41 / 74: the paper's two CNNs)",
+    )
+    t.add_argument("--epochs", type=int, help="MiniInception epochs (default miniinception.epochs)")
+    t.add_argument(
+        "--seed", type=int, default=0, help="seed of the frame selection and of training"
+    )
+    t.add_argument("--storage", help=STORAGE_HELP)
+    t.set_defaults(func=models.cmd_train)
+
+
+def _add_results(sub: Subcommands) -> None:
+    """evaluate, report (`results`)."""
+    ev = sub.add_parser(
+        "evaluate", help="PR curves, F1, AP, pose errors and cut success -> metrics dataset"
+    )
+    ev.add_argument("--trip", help="only this trip (default: every trip with detections)")
+    ev.add_argument("--model", help="a model name (default: every model detected with)")
+    ev.add_argument("--ground-truth", help="a simulated trip's ground_truth/ folder to read first")
+    ev.add_argument("--storage", help=STORAGE_HELP)
+    ev.set_defaults(func=results.cmd_evaluate)
+
+    rp = sub.add_parser("report", help="HTML reports, summary.json and CSV for one trip")
+    rp.add_argument(
+        "--trip", required=True, help="the trip to report on (run evaluate for it first)"
+    )
+    rp.add_argument("--storage", help=STORAGE_HELP)
+    rp.set_defaults(func=results.cmd_report)
+
+
+def _add_run(sub: Subcommands) -> None:
+    """run field-trip / reprocess-cultivar, bench (`run`)."""
+    r = sub.add_parser("run", help="run a Prefect flow: field-trip or reprocess-cultivar")
+    flows = r.add_subparsers(dest="flow", required=True)
+    ft = flows.add_parser(
+        "field-trip",
+        help="new recordings -> ingest -> build -> train (if needed) -> detect -> evaluate -> report",
+    )
+    ft.add_argument(
+        "--inbox", help="a field trip folder (recordings/, annotations/, ground_truth/)"
+    )
+    ft.add_argument("paths", nargs="*", help="recordings (files or folders), besides the inbox")
+    ft.add_argument("--trip", help="trip name (default: from each recording's metadata)")
+    ft.add_argument("--split", help="put the new recordings in this split (test: a held-out trip)")
+    ft.add_argument("--train", action="store_true", help="retrain even if models exist")
+    ft.add_argument(
+        "--train-frames",
+        type=int,
+        nargs="*",
+        help="also train size variants on N frames (e.g. 41 74)",
+    )
+    rc = flows.add_parser(
+        "reprocess-cultivar", help="one cultivar from its frames onward (optionally retrain)"
+    )
+    rc.add_argument("--cultivar", required=True, help="a cultivar in storage")
+    rc.add_argument("--retrain", action="store_true", help="retrain the cultivar's own models")
+    for f in (ft, rc):
+        f.add_argument(
+            "--models",
+            nargs="*",
+            choices=detectors.kinds(),
+            help=f"detector kinds (default: {' '.join(detectors.default_kinds())})",
+        )
+        f.add_argument("--seed", type=int, default=0, help="training seed")
+        f.add_argument("--storage", help=STORAGE_HELP)
+        f.add_argument(
+            "--task-runner",
+            choices=("local", "dask"),
+            default="local",
+            help="where the tasks run: this process's threads, or a Dask cluster",
+        )
+        f.add_argument("--dask-address", help="a Dask scheduler (tcp://host:8786)")
+        f.add_argument(
+            "--dask-workers", type=int, default=2, help="local cluster size without an address"
+        )
+    r.set_defaults(func=run.cmd_run)
+
+    bn = sub.add_parser("bench", help="run the benchmarks, write bench-results/latest.json")
+    bn.add_argument("--quick", action="store_true", help="small sizes (what CI runs)")
+    bn.add_argument(
+        "--only",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="run only this benchmark suite (repeatable; default: every suite)",
+    )
+    bn.add_argument("--out", help="results JSON (default bench-results/latest.json)")
+    bn.set_defaults(func=run.cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole command line; each sub-command sets `func`, its command function."""
+    p = argparse.ArgumentParser(prog="peduncle", description=DESCRIPTION)
+    p.add_argument("--version", action=VersionAction, help="print the version and exit")
+    p.add_argument("--config", help="pipeline config (TOML)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override one config value (repeatable)",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    # in this order in the help's command list
+    for add in (_add_sim, _add_data, _add_models, _add_results, _add_run):
+        add(sub)
+    return p

@@ -1,0 +1,76 @@
+"""Results: `peduncle evaluate` (the metrics dataset and its table) and `peduncle report`."""
+
+from __future__ import annotations
+
+import argparse
+
+from rich.table import Table
+
+from . import options
+from .console import console, print_error
+
+METRICS_COLUMNS = (
+    "trip",
+    "model",
+    "cultivar",
+    "F1 raw",
+    "F1 filtered",
+    "AP filtered",
+    "cut",
+    "heuristic cut",
+)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from ..evaluation import EvaluationError, evaluate, ingest_ground_truth
+
+    cfg = options.config(args)
+    storage = options.storage(args)
+    try:
+        if args.ground_truth:
+            n = ingest_ground_truth(storage, args.ground_truth)
+            console.print(f"ground truth: {n} frames from {args.ground_truth}")
+        rows = evaluate(storage, cfg, trip=args.trip, model=args.model)
+    except EvaluationError as exc:
+        print_error(exc)
+        return 1
+    console.print(metrics_table(rows, cfg.evaluation.split))
+    return 0
+
+
+def _figure(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+def metrics_table(rows: list[dict], split: str) -> Table:
+    """One line per metrics row: raw F1 (pixel-wise for colour-only RoIs), filtered F1 and AP,
+    cut success of the pose and of the old heuristic."""
+    table = Table(title=f"metrics ({split} split)")
+    for col in METRICS_COLUMNS:
+        table.add_column(col)
+    for r in rows:
+        table.add_row(
+            r["trip"],
+            r["model"],
+            r["cultivar"],
+            _figure(r["raw_best_f1"] if r["point_rois"] else r["pixel_best_f1"]),
+            _figure(r["filtered_best_f1"]),
+            _figure(r["filtered_ap"]),
+            _figure(r["pose_cut_success_rate"]),
+            _figure(r["heuristic_cut_success_rate"]),
+        )
+    return table
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from ..report import ReportError, write_reports
+
+    cfg = options.config(args)
+    try:
+        paths = write_reports(options.storage(args), cfg, args.trip)
+    except ReportError as exc:
+        print_error(exc)
+        return 1
+    for p in [*paths.html, paths.summary_json, paths.csv]:
+        console.print(f"wrote {p}")
+    return 0

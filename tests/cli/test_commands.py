@@ -1,0 +1,179 @@
+"""The commands end to end through `main`: arguments in, exit status and printed lines out."""
+
+import json
+
+import pytest
+
+from peduncle.cli import main
+from peduncle.cli.run import bench_argv
+from peduncle.storage import Storage
+
+
+def test_simulate_and_hardness(tmp_path, capsys):
+    out = tmp_path / "trip"
+    assert (
+        main(
+            [
+                "simulate",
+                str(out),
+                "--cultivar",
+                "ducati",
+                "--recordings",
+                "1",
+                "--frames-per-recording",
+                "1",
+                "--seed",
+                "4",
+            ]
+        )
+        == 0
+    )
+    assert len(list((out / "recordings").glob("*.mcap"))) == 1
+    js = tmp_path / "h.json"
+    assert (
+        main(
+            [
+                "sim-hardness",
+                "--cultivar",
+                "mercuno",
+                "--frames",
+                "2",
+                "--frames-per-recording",
+                "2",
+                "--json",
+                str(js),
+            ]
+        )
+        == 0
+    )
+    assert (
+        json.loads(js.read_text())["results"]["mercuno"]["every RoI pixel is peduncle"]["recall"]
+        == 1.0
+    )
+
+
+def test_bad_arguments_are_clear(tmp_path, capsys):
+    assert main(["--set", "filter.nope=1", "simulate", str(tmp_path)]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def test_unknown_cultivar_exits_with_the_known_ones(tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", str(tmp_path), "--cultivar", "ducati,nope"])
+    assert str(exc.value) == "unknown cultivar nope (known: ducati, mercuno, or all)"
+
+
+def test_sim_hardness_fails_above_the_limit(capsys):
+    args = ["sim-hardness", "--cultivar", "ducati", "--frames", "1", "--frames-per-recording", "1"]
+    assert main([*args, "--limit", "0"]) == 1
+    captured = capsys.readouterr()
+    assert "Trivial rules inside the RoI (1 frames per cultivar, seed 12345)" in captured.out
+    assert "the scenes are too easy" in captured.err
+
+
+def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
+    """ingest -> build -> train -> detect (MCAP and PLY exports) -> evaluate -> report."""
+    store = str(tmp_path / "store")
+    every = ["--set", "evaluation.split=all"]  # one recording: no test split
+    rc = main(
+        ["ingest", str(sim_trip / "recordings"), "--annotations", str(sim_trip / "annotations")]
+        + ["--storage", store]
+    )
+    assert rc == 0 and "1 recording(s), 0 failed: 3 frames written" in capsys.readouterr().err
+    assert main(["build", "--storage", store]) == 1  # no pepper model, no fruit labels
+    assert "give --fruit-labels" in capsys.readouterr().err
+    rc = main(["build", "--storage", store, "--fruit-labels", str(sim_trip / "ground_truth")])
+    assert rc == 0 and "built 1 recording(s) (0 up to date" in capsys.readouterr().err
+    assert main(["train", "--model", "colour-only", "--storage", store]) == 0
+    assert "trained colour-only-all@" in capsys.readouterr().err
+    assert main(["detect", "--model", "nope-all", "--storage", store]) == 1
+    assert "error:" in capsys.readouterr().err
+    assert main(["detect", "--model", "colour-only-all", "--storage", store, "--ply"]) == 0
+    err = capsys.readouterr().err
+    assert "detected with colour-only-all@" in err
+    assert "Foxglove: " in err and "colour-only-all.mcap (3 frames)" in err
+    assert "PLY: " in err and "colour-only-all-ply" in err
+    # up to date: nothing detected again, and --no-export writes nothing
+    rc = main(["detect", "--model", "colour-only-all", "--storage", store, "--no-export"])
+    err = capsys.readouterr().err
+    assert rc == 0 and "0 recording(s) (1 up to date)" in err and "Foxglove" not in err
+    rc = main(
+        [*every, "evaluate", "--storage", store, "--ground-truth", str(sim_trip / "ground_truth")]
+    )
+    err = capsys.readouterr().err
+    assert rc == 0 and "ground truth: 3 frames from" in err and "metrics (all split)" in err
+    metrics = Storage(store).read("metrics", columns=["model", "cultivar"]).to_pylist()
+    assert {(m["model"], m["cultivar"]) for m in metrics} == {
+        ("colour-only-all", "all"),
+        ("colour-only-all", "ducati"),
+    }
+    assert main(["evaluate", "--storage", str(tmp_path / "empty")]) == 1
+    assert "no detections in" in capsys.readouterr().err
+    trip = "2026-03-02"
+    assert main([*every, "report", "--trip", trip, "--storage", store]) == 0
+    err = capsys.readouterr().err.replace("\n", "")  # rich folds long paths
+    assert err.count("wrote ") == 4
+    for name in ("ducati.html", "all.html", "summary.json", "headline.csv"):
+        assert f"wrote {Storage(store).report_path(trip, name)}" in err
+    assert main(["report", "--trip", "nope", "--storage", store]) == 1
+
+
+def test_bench_passes_its_options_on():
+    ns = type("Args", (), {"quick": True, "only": ["ingest", "build"], "out": "x.json"})
+    assert bench_argv(ns) == ["--quick", "--only", "ingest", "--only", "build", "--out", "x.json"]
+    ns = type("Args", (), {"quick": False, "only": [], "out": None})
+    assert bench_argv(ns) == []
+
+
+def test_run_calls_the_flow_with_the_options(monkeypatch, capsys):
+    field_trip = pytest.importorskip("peduncle_flows.field_trip")
+    calls = {}
+
+    def fake(name):
+        def flow(**kwargs):
+            calls[name] = kwargs
+            return {"reports": {"t1": ["/r/t1/all.html", "/r/t1/ducati.html"]}}
+
+        return flow
+
+    monkeypatch.setattr(field_trip, "field_trip_flow", fake("field-trip"))
+    monkeypatch.setattr(field_trip, "reprocess_cultivar_flow", fake("reprocess"))
+    args = ["--set", "filter.threshold=0.7", "run", "field-trip", "a.mcap", "b", "--inbox", "in"]
+    args += ["--split", "test", "--models", "pfh-svm", "--train-frames", "41", "74"]
+    assert main(args) == 0
+    got = calls["field-trip"]
+    assert got["config"]["filter"]["threshold"] == 0.7
+    assert {k: v for k, v in got.items() if k != "config"} == {
+        "inbox": "in",
+        "paths": ["a.mcap", "b"],
+        "storage": None,
+        "trip": None,
+        "split": "test",
+        "train": False,
+        "models": ["pfh-svm"],
+        "train_frames": [41, 74],
+        "seed": 0,
+        "task_runner": "local",
+        "dask_address": None,
+        "dask_workers": 2,
+    }
+    assert capsys.readouterr().err.splitlines() == [
+        "reports for t1:",
+        "  /r/t1/all.html",
+        "  /r/t1/ducati.html",
+    ]
+    args = ["run", "reprocess-cultivar", "--cultivar", "ducati", "--retrain", "--seed", "3"]
+    assert main([*args, "--task-runner", "dask", "--dask-workers", "4"]) == 0
+    got = calls["reprocess"]
+    assert {k: v for k, v in got.items() if k != "config"} == {
+        "cultivar": "ducati",
+        "storage": None,
+        "retrain": True,
+        "models": None,
+        "seed": 3,
+        "task_runner": "dask",
+        "dask_address": None,
+        "dask_workers": 4,
+    }
+    assert main(["run", "field-trip"]) == 0
+    assert calls["field-trip"]["paths"] is None  # no paths: None, not []

@@ -1,0 +1,163 @@
+"""The parser: every option documented, names/defaults/choices kept, `--version`, `--help`."""
+
+import argparse
+from importlib.metadata import version
+
+import pytest
+
+from peduncle import detectors
+from peduncle.cli import build_parser, main
+
+
+def _parsers(p: argparse.ArgumentParser, name: str = "peduncle"):
+    """(name, parser) of `p` and every sub-command under it."""
+    yield name, p
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub, sp in a.choices.items():
+                yield from _parsers(sp, f"{name} {sub}")
+
+
+def _actions(p: argparse.ArgumentParser):
+    return [a for a in p._actions if not isinstance(a, argparse._SubParsersAction)]
+
+
+COMMANDS = [
+    "simulate",
+    "sim-hardness",
+    "ingest",
+    "ingest-images",
+    "build",
+    "detect",
+    "train",
+    "evaluate",
+    "report",
+    "run",
+    "bench",
+]
+
+
+def test_every_option_has_a_help_text():
+    missing = [
+        f"{name} {a.option_strings or a.dest}"
+        for name, p in _parsers(build_parser())
+        for a in _actions(p)
+        if not (a.help or "").strip()
+    ]
+    assert missing == []
+
+
+def test_the_commands_and_their_options():
+    p = build_parser()
+    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    assert list(sub.choices) == COMMANDS
+    options = {
+        name: sorted(o for a in _actions(sp) for o in a.option_strings if o.startswith("--"))
+        for name, sp in _parsers(p)
+    }
+    storage = ["--storage"]
+    runs = ["--dask-address", "--dask-workers", "--help", "--models", "--seed", "--task-runner"]
+    assert options == {
+        "peduncle": ["--config", "--help", "--set", "--version"],
+        "peduncle simulate": sorted(
+            ["--help", "--cultivar", "--site", "--recordings", "--frames-per-recording"]
+            + ["--seed", "--date", "--trip", "--colour"]
+        ),
+        "peduncle sim-hardness": sorted(
+            ["--help", "--cultivar", "--site", "--frames", "--frames-per-recording", "--seed"]
+            + ["--limit", "--json"]
+        ),
+        "peduncle ingest": sorted(
+            ["--help", "--annotations", "--cultivar", "--site", "--trip", "--date", "--robot"]
+            + [*storage, "--strict", "--colour-topic", "--depth-topic", "--info-topic"]
+            + ["--pair-tolerance-ms", "--workers"]
+        ),
+        "peduncle ingest-images": sorted(
+            ["--help", "--labels", "--cultivar", "--trip", "--site", "--date", *storage]
+            + ["--strict", "--fruit", "--peduncle", "--type-attribute", "--margin"]
+        ),
+        "peduncle build": sorted(
+            ["--help", "--cultivar", "--trip", *storage, "--fruit-labels", "--retrain-pepper"]
+            + ["--no-features", "--split"]
+        ),
+        "peduncle detect": sorted(
+            ["--help", "--model", "--cultivar", "--trip", *storage, "--no-export", "--ply"]
+        ),
+        "peduncle train": sorted(
+            ["--help", "--model", "--cultivar", "--train-frames", "--epochs", "--seed", *storage]
+        ),
+        "peduncle evaluate": sorted(["--help", "--trip", "--model", "--ground-truth", *storage]),
+        "peduncle report": sorted(["--help", "--trip", *storage]),
+        "peduncle run": ["--help"],
+        "peduncle run field-trip": sorted(
+            runs + [*storage, "--inbox", "--trip", "--split", "--train", "--train-frames"]
+        ),
+        "peduncle run reprocess-cultivar": sorted(runs + [*storage, "--cultivar", "--retrain"]),
+        "peduncle bench": ["--help", "--only", "--out", "--quick"],
+    }
+
+
+def test_defaults_and_choices():
+    p = build_parser()
+    a = p.parse_args(["simulate", "out"])
+    assert (a.cultivar, a.site, a.recordings, a.frames_per_recording, a.seed) == (
+        "all",
+        "all",
+        2,
+        5,
+        0,
+    )
+    assert (a.date, a.trip, a.colour, a.config, a.set) == ("2026-03-02", None, "raw", None, [])
+    a = p.parse_args(["sim-hardness"])
+    assert (a.frames, a.frames_per_recording, a.seed, a.limit, a.json) == (50, 5, 12345, 0.35, None)
+    a = p.parse_args(["ingest", "x.mcap"])
+    assert (a.paths, a.workers, a.strict, a.pair_tolerance_ms) == (["x.mcap"], 0, False, None)
+    a = p.parse_args(["ingest-images", "d", "--labels", "l.csv", "--cultivar", "c", "--trip", "t"])
+    assert (a.fruit, a.peduncle, a.type_attribute, a.margin) == ("fruit", "peduncle", "Type", None)
+    a = p.parse_args(["train", "--model", "pfh-svm"])
+    assert (a.cultivar, a.train_frames, a.epochs, a.seed, a.storage) == ("all", None, None, 0, None)
+    a = p.parse_args(["run", "field-trip"])
+    assert (a.paths, a.models, a.train_frames, a.seed) == ([], None, None, 0)
+    assert (a.task_runner, a.dask_address, a.dask_workers) == ("local", None, 2)
+    a = p.parse_args(["bench"])
+    assert (a.quick, a.only, a.out) == (False, [], None)
+    kinds = list(detectors.kinds())
+    choices = {
+        name: {o: list(x.choices) for x in _actions(sp) if x.choices for o in x.option_strings}
+        for name, sp in _parsers(p)
+    }
+    assert choices["peduncle train"] == {"--model": kinds}
+    assert choices["peduncle simulate"] == {"--colour": ["raw", "jpeg"]}
+    assert choices["peduncle build"] == {"--split": ["train", "validation", "test"]}
+    for flow in ("field-trip", "reprocess-cultivar"):
+        assert choices[f"peduncle run {flow}"] == {
+            "--models": kinds,
+            "--task-runner": ["local", "dask"],
+        }
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code in (0, None)
+    assert capsys.readouterr().out == f"peduncle {version('peduncle')}\n"
+
+
+@pytest.mark.parametrize("command", [[], *([c] for c in COMMANDS), ["run", "field-trip"]])
+def test_help(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([*command, "--help"])
+    assert exc.value.code in (0, None)
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: {' '.join(['peduncle', *command])}")
+
+
+def test_usage_errors_exit_2(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([])
+    assert exc.value.code == 2
+    assert "the following arguments are required: command" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--model", "nope"])
+    assert exc.value.code == 2
+    assert "invalid choice: 'nope'" in capsys.readouterr().err
