@@ -25,7 +25,6 @@ from . import detectors
 from .codecs import CodecError, decode_png
 from .config import PipelineConfig
 from .datasets import DETECTIONS, POINTS, ROIS
-from .detectors.pfh_svm import MissingFeaturesError
 from .filtering import filter_curve, filter_peduncle
 from .geometry import Box3D
 from .hashing import sha256_json, sha256_text
@@ -266,7 +265,7 @@ def detect_part(
     }
     try:
         scores = model.score(rois, points)
-    except (MissingFeaturesError, CodecError) as exc:
+    except (detectors.ScoringError, CodecError) as exc:
         out.errors.append(str(exc))
         return out
     rows = []

@@ -13,7 +13,7 @@ callbacks, the result of a fit, and the facts a manifest records about the data.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import pyarrow.compute as pc
 
+from .codecs import decode_colour, decode_png
 from .datasets import ROIS
 from .detectors import ALL_CULTIVARS
 from .hashing import sha256_json
@@ -178,3 +179,29 @@ def frames_facts(chosen: set[tuple], requested: int | None, available: int) -> d
         "frames_sha256": sha256_json(sorted(chosen)),
         "frames": [list(k) for k in sorted(chosen)],
     }
+
+
+def labelled_crops(
+    storage: Storage, rows: list[dict]
+) -> Iterator[tuple[tuple[str, int, int], np.ndarray, np.ndarray]]:
+    """(RoI key, RGB crop, label mask) of the annotated RoIs `rows`, in key order."""
+    if not rows:
+        return
+    keys = {(r["recording_sha256"], r["stamp_ns"], r["pepper_index"]) for r in rows}
+    t = storage.read(
+        ROIS,
+        columns=["recording_sha256", "stamp_ns", "pepper_index", "colour_crop", "labels_crop"],
+        filter=pc.field("recording_sha256").isin(sorted({k[0] for k in keys})),
+    )
+    for r in sorted(
+        t.to_pylist(), key=lambda r: (r["recording_sha256"], r["stamp_ns"], r["pepper_index"])
+    ):
+        key = (r["recording_sha256"], r["stamp_ns"], r["pepper_index"])
+        if key not in keys or r["labels_crop"] is None:
+            continue
+        where = f"RoI {key}"
+        yield (
+            key,
+            decode_colour(r["colour_crop"], where),
+            decode_png(r["labels_crop"], np.uint8, f"{where} labels"),
+        )

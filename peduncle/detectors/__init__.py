@@ -137,6 +137,11 @@ def parse_ref(ref: str) -> tuple[str, str | None]:
 # ------------------------------------------------------------------------------ the interface
 
 
+class ScoringError(ValueError):
+    """A detector cannot score a recording's RoIs (an input it needs is missing); the message
+    names the recording and says what to do."""
+
+
 @dataclass
 class Scores:
     """A recording's RoIs scored, by RoI key (stamp_ns, pepper_index), on a 0..1 scale."""

@@ -17,9 +17,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-import pyarrow.compute as pc
 
-from ..codecs import decode_colour, decode_png
 from ..config import PipelineConfig
 from ..datasets import ROIS
 from ..metrics import NEGATIVE, POSITIVE, pr_summary
@@ -35,6 +33,7 @@ from ..training_data import (
     dataset_facts,
     frame_key,
     frames_facts,
+    labelled_crops,
     split_facts,
     training_frames,
 )
@@ -71,24 +70,10 @@ class ColourDetector:
 
 def labelled_pixels(storage: Storage, rows: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     """HSV (n, 3) and labels (n,) of the labelled (positive or negative) pixels of RoIs `rows`."""
-    if not rows:
-        return np.zeros((0, 3), np.uint8), np.zeros(0, np.uint8)
-    keys = {(r["recording_sha256"], r["stamp_ns"], r["pepper_index"]) for r in rows}
-    t = storage.read(
-        ROIS,
-        columns=["recording_sha256", "stamp_ns", "pepper_index", "colour_crop", "labels_crop"],
-        filter=pc.field("recording_sha256").isin(sorted({k[0] for k in keys})),
-    )
-    hsv, labels = [], []
-    for r in sorted(
-        t.to_pylist(), key=lambda r: (r["recording_sha256"], r["stamp_ns"], r["pepper_index"])
-    ):
-        key = (r["recording_sha256"], r["stamp_ns"], r["pepper_index"])
-        if key not in keys or r["labels_crop"] is None:
-            continue
-        lab = decode_png(r["labels_crop"], np.uint8, f"RoI {key} labels")
+    hsv, labels = [np.zeros((0, 3), np.uint8)], [np.zeros(0, np.uint8)]
+    for _key, rgb, lab in labelled_crops(storage, rows):
         keep = (lab == POSITIVE) | (lab == NEGATIVE)
-        hsv.append(rgb_to_hsv(decode_colour(r["colour_crop"], f"RoI {key}"))[keep])
+        hsv.append(rgb_to_hsv(rgb)[keep])
         labels.append(lab[keep])
     return np.concatenate(hsv), np.concatenate(labels)
 

@@ -13,10 +13,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-import pyarrow.compute as pc
 import torch
 
-from ..codecs import decode_colour, decode_png
 from ..config import MiniInceptionConfig, PipelineConfig
 from ..datasets import ROIS
 from ..models import engine
@@ -31,6 +29,7 @@ from ..training_data import (
     dataset_facts,
     frame_key,
     frames_facts,
+    labelled_crops,
     split_facts,
     training_frames,
 )
@@ -72,26 +71,10 @@ def load_samples(
     storage: Storage, rows: list[dict], cfg: MiniInceptionConfig, keep_crop: bool
 ) -> list[engine.Sample]:
     """The training samples (working-size image and targets) of the RoIs `rows`."""
-    if not rows:
-        return []
-    keys = {(r["recording_sha256"], r["stamp_ns"], r["pepper_index"]) for r in rows}
-    t = storage.read(
-        ROIS,
-        columns=["recording_sha256", "stamp_ns", "pepper_index", "colour_crop", "labels_crop"],
-        filter=pc.field("recording_sha256").isin(sorted({k[0] for k in keys})),
-    )
-    out = []
-    for r in sorted(
-        t.to_pylist(), key=lambda r: (r["recording_sha256"], r["stamp_ns"], r["pepper_index"])
-    ):
-        key = (r["recording_sha256"], r["stamp_ns"], r["pepper_index"])
-        if key not in keys or r["labels_crop"] is None:
-            continue
-        where = f"RoI {key}"
-        rgb = decode_colour(r["colour_crop"], where)
-        labels = decode_png(r["labels_crop"], np.uint8, f"{where} labels")
-        out.append(engine.make_sample(rgb, labels, cfg, keep_crop, key))
-    return out
+    return [
+        engine.make_sample(rgb, labels, cfg, keep_crop, key)
+        for key, rgb, labels in labelled_crops(storage, rows)
+    ]
 
 
 def fit(

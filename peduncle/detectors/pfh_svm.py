@@ -42,14 +42,10 @@ from ..training_data import (
     split_facts,
     training_frames,
 )
-from . import Scores
+from . import Scores, ScoringError
 from .common import ModelLoadError, load_config, save_config, sigmoid, validation_threshold
 
 KIND = "pfh-svm"
-
-
-class MissingFeaturesError(ValueError):
-    """Points built without FPFH features (``build --no-features``) cannot be scored."""
 
 
 @dataclass
@@ -79,7 +75,7 @@ class PfhSvmDetector:
             if p is None:  # colour-only RoI: PFH-SVM needs 3D points
                 continue
             if p["fpfh"] is None:
-                raise MissingFeaturesError(
+                raise ScoringError(
                     f"{r['recording']} @ {r['stamp_ns']}: points were built without features "
                     "(--no-features); rebuild them to score with PFH-SVM"
                 )

@@ -4,6 +4,9 @@ import json
 
 import pytest
 
+# imported here, not inside a test: Prefect's log handlers keep the stderr they find at import,
+# and a test's captured stderr is closed when the test ends (later flow logs then recurse)
+import peduncle_flows.field_trip as field_trip
 from peduncle.cli import main
 from peduncle.cli.run import bench_argv
 from peduncle.storage import Storage
@@ -126,7 +129,6 @@ def test_bench_passes_its_options_on():
 
 
 def test_run_calls_the_flow_with_the_options(monkeypatch, capsys):
-    field_trip = pytest.importorskip("peduncle_flows.field_trip")
     calls = {}
 
     def fake(name):
