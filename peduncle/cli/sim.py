@@ -48,47 +48,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _hardness_results(args: argparse.Namespace, cfg: PipelineConfig, n_rec: int) -> dict[str, dict]:
-    """{cultivar: {rule: precision, recall, f1, tp, fp, fn}} of the trivial rules on `n_rec`
-    simulated recordings per cultivar (sites taken in turn), with a progress bar per cultivar."""
-    from ..sim.generate import simulate_recording
-    from ..sim.hardness import trivial_rule_counts
+    """`sim.hardness.hardness` for the command's options, with a progress bar per cultivar."""
+    from ..sim.hardness import hardness
     from ..sim.params import cultivar_names, site_names
 
     cultivars = options.choices(args.cultivar, cultivar_names(), "cultivar")
     sites = options.choices(args.site, site_names(), "site")
-    per_rec = args.frames_per_recording
-    results = {}
     with progress() as bar:
-        for cultivar in cultivars:
-            task = bar.add_task(cultivar, total=n_rec * per_rec, rate="")
-
-            def frames(cultivar=cultivar, task=task):
-                for r in range(n_rec):
-                    for f in simulate_recording(
-                        args.seed,
-                        cultivar,
-                        sites[r % len(sites)],
-                        r,
-                        per_rec,
-                        cfg.camera,
-                        cfg.annotation,
-                    ):
-                        bar.update(task, advance=1)
-                        yield f
-
-            c = trivial_rule_counts(frames(), cfg.roi)
-            results[cultivar] = {
-                name: {
-                    "precision": v.precision,
-                    "recall": v.recall,
-                    "f1": v.f1,
-                    "tp": v.tp,
-                    "fp": v.fp,
-                    "fn": v.fn,
-                }
-                for name, v in c.items()
-            }
-    return results
+        total = n_rec * args.frames_per_recording
+        tasks = {c: bar.add_task(c, total=total, rate="") for c in cultivars}
+        return hardness(
+            cultivars,
+            list(sites),
+            n_rec,
+            args.frames_per_recording,
+            args.seed,
+            cfg,
+            on_frame=lambda c: bar.update(tasks[c], advance=1),
+        )
 
 
 def cmd_sim_hardness(args: argparse.Namespace) -> int:

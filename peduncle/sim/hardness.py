@@ -6,15 +6,15 @@ too easy and any comparison of detectors on them means little.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import cv2
 import numpy as np
 
-from ..config import RoiConfig
+from ..config import PipelineConfig, RoiConfig
 from ..metrics import Counts, counts
 from ..roi import roi_from_pepper_box
-from .generate import SimFrame
+from .generate import SimFrame, simulate_recording
 
 # "Green": hue 60-170 degrees with some saturation and light; a generous plant-green rule.
 GREEN_HUE_DEG = (60.0, 170.0)
@@ -53,3 +53,47 @@ def trivial_rule_counts(
         for name, rule in RULES.items():
             total[name] = total[name] + counts(rule(colour, labels), labels)
     return total
+
+
+def hardness(
+    cultivars: Iterable[str],
+    sites: list[str],
+    recordings: int,
+    frames_per_recording: int,
+    seed: int,
+    cfg: PipelineConfig,
+    on_frame: Callable[[str], None] | None = None,
+) -> dict[str, dict[str, dict]]:
+    """{cultivar: {rule: precision, recall, f1, tp, fp, fn}} of the trivial rules on
+    `recordings` simulated recordings per cultivar (sites taken in turn); `on_frame(cultivar)`
+    after each frame."""
+    results = {}
+    for cultivar in cultivars:
+
+        def frames(cultivar=cultivar):
+            for r in range(recordings):
+                for f in simulate_recording(
+                    seed,
+                    cultivar,
+                    sites[r % len(sites)],
+                    r,
+                    frames_per_recording,
+                    cfg.camera,
+                    cfg.annotation,
+                ):
+                    if on_frame:
+                        on_frame(cultivar)
+                    yield f
+
+        results[cultivar] = {
+            name: {
+                "precision": v.precision,
+                "recall": v.recall,
+                "f1": v.f1,
+                "tp": v.tp,
+                "fp": v.fp,
+                "fn": v.fn,
+            }
+            for name, v in trivial_rule_counts(frames(), cfg.roi).items()
+        }
+    return results
