@@ -202,7 +202,7 @@ class Storage:
 
     def location(self, path: str) -> str:
         """`path` as the user names it: a local path, or the URL of an object."""
-        if self.local or "://" not in self.root:
+        if self.local:
             return path
         return f"{self.root.split('://', 1)[0]}://{path.lstrip('/')}"
 
@@ -283,10 +283,6 @@ class Storage:
 
     def delete_file(self, path: str) -> None:
         self._delete_quietly(path)
-
-    def delete_tree(self, path: str) -> None:
-        if self.fs.get_file_info(path).type == pafs.FileType.Directory:
-            self.fs.delete_dir(path)
 
     @contextmanager
     def local_folder(self, path: str) -> Iterator[Path]:

@@ -4,6 +4,8 @@ an object store) read and write through pyarrow, with the same rows as on a loca
 import hashlib
 import json
 
+import pytest
+
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.storage import Storage
 
@@ -107,3 +109,21 @@ def test_the_whole_pipeline_on_a_url_root_writes_nothing_locally(sim_trip, tmp_p
     assert not [f for f in files if f.rsplit("/", 1)[-1].startswith(".")]  # no temporaries
     # a model read back from the URL root scores as the one just trained
     assert detectors.load(s, "pfh-svm-all").manifest["name"] == "pfh-svm-all"
+
+
+def test_paths_come_from_the_layout_and_name_their_root(tmp_path):
+    local = Storage(tmp_path / "st")
+    assert (
+        local.report_path("2026-03-02", "all.html") == f"{tmp_path}/st/reports/2026-03-02/all.html"
+    )
+    assert local.location(local.models_path("pfh-svm-all")) == f"{tmp_path}/st/models/pfh-svm-all"
+    remote = Storage("memory://bucket/layout")
+    assert (
+        remote.location(remote.export_path("t1", "m.mcap"))
+        == "memory://bucket/layout/exports/t1/m.mcap"
+    )
+    for bad in ("../x", ".hidden", "a/b", ""):
+        with pytest.raises(ValueError):
+            local.models_path(bad)
+    with pytest.raises(ValueError):
+        local.report_path("../../etc")
