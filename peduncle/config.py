@@ -314,6 +314,11 @@ class EvaluationConfig:
     split: str = "test"  # the split the headline figures are computed on
     blade_width_m: float = 0.020  # the cutting blade: a segment this long across the axis
     end_margin: float = 0.05  # a cut within this fraction of either end of the peduncle fails
+    # a cut needs a real angle between blade and peduncle (along it, the blade cuts nothing) ...
+    min_cut_angle_deg: float = 45.0
+    # ... and the centreline to pass within this many peduncle radii of the blade edge (a blade
+    # grazing the peduncle's side does not sever it)
+    cut_cross_tolerance: float = 0.5
     examples: int = 4  # example frames drawn in a report
 
     def __post_init__(self) -> None:
@@ -322,6 +327,9 @@ class EvaluationConfig:
         _positive("evaluation.blade_width_m", self.blade_width_m)
         if not 0.0 <= self.end_margin < 0.5:
             raise ValueError("evaluation.end_margin must be in [0, 0.5)")
+        if not 0.0 <= self.min_cut_angle_deg <= 90.0:
+            raise ValueError("evaluation.min_cut_angle_deg must be in [0, 90]")
+        _positive("evaluation.cut_cross_tolerance", self.cut_cross_tolerance)
         if self.examples < 0:
             raise ValueError("evaluation.examples must be >= 0")
 

@@ -30,6 +30,7 @@ from .config import PipelineConfig
 from .datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS
 from .hashing import sha256_text
 from .metrics import (
+    CutRule,
     CutTruth,
     at_threshold,
     axis_angle_deg,
@@ -155,6 +156,11 @@ def cut_truth(row: dict) -> CutTruth:
 # ------------------------------------------------------------------------------- pose errors
 
 
+def cut_rule(cfg: PipelineConfig) -> CutRule:
+    e = cfg.evaluation
+    return CutRule(e.blade_width_m, e.end_margin, e.min_cut_angle_deg, e.cut_cross_tolerance)
+
+
 def pose_error(
     position: list[float] | None,
     axis: list[float] | None,
@@ -177,9 +183,7 @@ def pose_error(
         "centreline_error_mm": 1000.0 * point_to_polyline(p, ct.centreline)[0],
         "cut_point_error_mm": 1000.0 * float(np.linalg.norm(p - np.asarray(truth["cut_point"]))),
         "axis_error_deg": axis_angle_deg(pose.axis, np.asarray(truth["cut_axis"])),
-        "cut_success": cut_succeeds(
-            p, pose.rotation, ct, cfg.evaluation.blade_width_m, cfg.evaluation.end_margin
-        ),
+        "cut_success": cut_succeeds(p, pose.rotation, ct, cut_rule(cfg)),
     }
 
 

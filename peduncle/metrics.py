@@ -126,13 +126,16 @@ def axis_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(abs(np.dot(a, b)), 0.0, 1.0))))
 
 
-def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
-    """Shortest distance between segments p0-p1 and q0-q1 (3D), by the clamped closed form
-    (Lumelsky's method: clamp s, solve t, re-clamp s)."""
+def segment_closest(
+    p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray
+) -> tuple[float, float, float]:
+    """Shortest distance between segments p0-p1 and q0-q1 (3D) and where it is reached (s along
+    p, t along q, each 0..1), by the clamped closed form (Lumelsky's method: clamp s, solve t,
+    re-clamp s)."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
     if a <= 1e-18 and e <= 1e-18:
-        return float(np.linalg.norm(r))
+        return float(np.linalg.norm(r)), 0.0, 0.0
     if a <= 1e-18:
         s, t = 0.0, float(np.clip(f / e, 0, 1))
     else:
@@ -148,12 +151,11 @@ def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndar
                 s, t = float(np.clip(-c / a, 0, 1)), 0.0
             elif t > 1:
                 s, t = float(np.clip((b - c) / a, 0, 1)), 1.0
-    return float(np.linalg.norm(p0 + s * d1 - (q0 + t * d2)))
+    return float(np.linalg.norm(p0 + s * d1 - (q0 + t * d2))), s, t
 
 
-def segment_to_polyline(p0: np.ndarray, p1: np.ndarray, polyline: np.ndarray) -> float:
-    line = np.asarray(polyline, np.float64)
-    return min(segment_distance(p0, p1, line[i], line[i + 1]) for i in range(len(line) - 1))
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+    return segment_closest(p0, p1, q0, q1)[0]
 
 
 def segment_to_point(p0: np.ndarray, p1: np.ndarray, c: np.ndarray) -> float:
@@ -169,6 +171,15 @@ class CutTruth(NamedTuple):
     fruit_radius: float
 
 
+class CutRule(NamedTuple):
+    """What counts as a cut (`EvaluationConfig`'s values)."""
+
+    blade_width: float  # m: the blade is a segment this long, centred at the pose
+    end_margin: float  # fraction of the peduncle's length kept clear at either end
+    min_angle_deg: float  # between the blade and the peduncle where they cross
+    cross_tolerance: float  # how close the centreline must pass the blade, in peduncle radii
+
+
 def blade(
     position: np.ndarray, rotation: np.ndarray, width: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -179,20 +190,28 @@ def blade(
     return p - 0.5 * width * y, p + 0.5 * width * y
 
 
-def cut_succeeds(
-    position: np.ndarray, rotation: np.ndarray, truth: CutTruth, width: float, end_margin: float
-) -> bool:
-    """The blade crosses the true peduncle (comes within its radius of the centreline) away from
-    both ends of it (the fruit end and the branch end, by `end_margin` of its length) without
-    entering the fruit (a sphere through the fruit top)."""
-    b0, b1 = blade(position, rotation, width)
-    line = truth.centreline
-    if segment_to_polyline(b0, b1, line) > truth.radius:
+def cut_succeeds(position: np.ndarray, rotation: np.ndarray, truth: CutTruth, rule: CutRule) -> bool:
+    """A blade at this pose cuts the true peduncle: the centreline crosses the blade segment
+    (passes within `cross_tolerance` radii of it) with the whole peduncle inside the blade's span
+    (a radius clear of either blade end), at an angle of at least `min_angle_deg` between blade
+    and peduncle, away from both ends of the peduncle (`end_margin` of its length: the fruit end
+    and the branch end), and the blade does not enter the fruit (a sphere through its top)."""
+    b0, b1 = blade(position, rotation, rule.blade_width)
+    line = np.asarray(truth.centreline, np.float64)
+    d, s, t, i = min(
+        (*segment_closest(b0, b1, line[k], line[k + 1]), k) for k in range(len(line) - 1)
+    )
+    if d > rule.cross_tolerance * truth.radius:
         return False
-    # where along the peduncle it is crossed: the blade's nearest point on the centreline
-    samples = np.linspace(0.0, 1.0, 41)[:, None] * (b1 - b0) + b0
-    along = min((point_to_polyline(s, line) for s in samples), key=lambda x: x[0])[1]
-    if not end_margin <= along <= 1.0 - end_margin:
+    margin = truth.radius / rule.blade_width  # the peduncle's half-width, as a blade fraction
+    if not margin <= s <= 1.0 - margin:
+        return False
+    tangent = line[i + 1] - line[i]
+    if axis_angle_deg(b1 - b0, tangent) < rule.min_angle_deg:
+        return False
+    lengths = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    along = (lengths[:i].sum() + t * lengths[i]) / max(lengths.sum(), 1e-18)
+    if not rule.end_margin <= along <= 1.0 - rule.end_margin:
         return False
     return segment_to_point(b0, b1, truth.fruit_centre) > truth.fruit_radius
 

@@ -3,6 +3,7 @@ import pytest
 
 from peduncle.metrics import (
     Counts,
+    CutRule,
     CutTruth,
     at_threshold,
     axis_angle_deg,
@@ -112,20 +113,47 @@ def _straight_truth():
     return CutTruth(line, 0.004, np.array([0.0, -0.04, 0.0]), 0.04)
 
 
+RULE = CutRule(blade_width=0.02, end_margin=0.05, min_angle_deg=45.0, cross_tolerance=0.5)
+
+
+def _blade_at(angle_deg: float):
+    """A tool rotation whose blade lies in the x-y plane at `angle_deg` to the peduncle (y)."""
+    a = np.radians(angle_deg)
+    axis = np.array([-np.cos(a), np.sin(a), 0.0])  # the tool's x: across the blade (y)
+    return tool_frame(np.array([0, 0.025, 0.5]), axis).rotation
+
+
 def test_cut_success_geometry():
     truth = _straight_truth()
     rot = tool_frame(np.array([0, 0.025, 0.5]), np.array([0, 1.0, 0])).rotation
     # rotation built for a camera at the origin looking down +z: blade along x, across the axis
     good = np.array([0.0, 0.025, 0.0])
-    assert cut_succeeds(good, rot, truth, 0.02, 0.05)
-    assert cut_succeeds(good + [0.008, 0, 0], rot, truth, 0.02, 0.05)  # blade still reaches
-    assert not cut_succeeds(good + [0.02, 0, 0], rot, truth, 0.02, 0.05)  # misses sideways
-    assert not cut_succeeds(good + [0, 0, 0.01], rot, truth, 0.02, 0.05)  # misses in depth
-    assert not cut_succeeds(np.array([0, 0.001, 0.0]), rot, truth, 0.02, 0.05)  # at the fruit
-    assert not cut_succeeds(np.array([0, 0.06, 0.0]), rot, truth, 0.02, 0.05)  # past the branch
-    # a blade along the peduncle (rotated 90 degrees) does not cross it
+    assert cut_succeeds(good, rot, truth, RULE)  # crossing cleanly, square to the peduncle
+    assert cut_succeeds(good + [0.005, 0, 0], rot, truth, RULE)  # off centre, peduncle in span
+    assert not cut_succeeds(good + [0.008, 0, 0], rot, truth, RULE)  # peduncle past the blade end
+    assert not cut_succeeds(good + [0.02, 0, 0], rot, truth, RULE)  # misses sideways
+    assert not cut_succeeds(good + [0, 0, 0.01], rot, truth, RULE)  # misses in depth
+    assert not cut_succeeds(np.array([0, 0.001, 0.0]), rot, truth, RULE)  # at the fruit
+    assert not cut_succeeds(np.array([0, 0.06, 0.0]), rot, truth, RULE)  # past the branch
+
+
+def test_a_blade_along_the_peduncle_or_grazing_it_cuts_nothing():
+    truth = _straight_truth()
+    good = np.array([0.0, 0.025, 0.0])
+    # along the peduncle, right on its centreline
     along = tool_frame(np.array([0, 0.025, 0.5]), np.array([1.0, 0, 0])).rotation
-    assert not cut_succeeds(good + [0, 0, 0.006], along, truth, 0.02, 0.05)
+    assert not cut_succeeds(good, along, truth, RULE)
+    # a 60-degree axis error (30 degrees between blade and peduncle) fails; 30 degrees passes
+    assert not cut_succeeds(good, _blade_at(30.0), truth, RULE)
+    assert cut_succeeds(good, _blade_at(60.0), truth, RULE)
+    assert cut_succeeds(good, _blade_at(90.0), truth, RULE)
+    # grazing: 3.9 mm from the centreline of a peduncle of radius 4 mm (in depth)
+    rot = _blade_at(90.0)
+    assert not cut_succeeds(good + [0, 0, 0.0039], rot, truth, RULE)
+    assert cut_succeeds(good + [0, 0, 0.0019], rot, truth, RULE)  # within half a radius
+    # the blade entering the fruit fails even when it crosses the peduncle
+    fruit_near = truth._replace(fruit_centre=np.array([0.0, 0.012, 0.0]), fruit_radius=0.015)
+    assert not cut_succeeds(good, rot, fruit_near, RULE)
 
 
 def test_average_precision_when_recall_falls_after_filtering():
