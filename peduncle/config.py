@@ -97,9 +97,15 @@ class PoseConfig:
     """Cutting pose, and the robot's earlier heuristic for comparison."""
 
     heuristic_height_m: float = 0.020  # the old rule cuts this far straight above the fruit's top
+    # the camera sees the fruit's front: its top lies behind the visible points' centre, by this
+    # many fruit radii along the view (0.5 chosen on the development trip 2026-03-02: median
+    # 11 mm from the true top, against 24 mm at the visible centre and 19 mm at a full radius)
+    heuristic_push_radii: float = 0.5
 
     def __post_init__(self) -> None:
         _positive("pose.heuristic_height_m", self.heuristic_height_m)
+        if self.heuristic_push_radii < 0:
+            raise ValueError("pose.heuristic_push_radii must be >= 0")
 
 
 @dataclass(frozen=True)

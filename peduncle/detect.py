@@ -26,14 +26,14 @@ from .codecs import CodecError, decode_png
 from .config import PipelineConfig
 from .datasets import DETECTIONS, POINTS, ROIS
 from .filtering import filter_curve, filter_peduncle
-from .geometry import Box3D
+from .geometry import Box3D, fruit_top
 from .hashing import sha256_json, sha256_text
 from .method import STEPS
 from .metrics import Counts, counts
 from .pose import Pose, cutting_pose, heuristic_pose
 from .storage import Storage, partition_filter
 
-DETECT_VERSION = 1
+DETECT_VERSION = 2  # 2: the old rule at the estimated fruit top, not the visible centre
 
 
 class DetectError(RuntimeError):
@@ -113,7 +113,11 @@ def detect_roi(
     box = _box3d(roi)
     up = np.asarray(roi["up"])
     heuristic = (
-        heuristic_pose(box.centre, up, cfg.pose.heuristic_height_m) if box is not None else None
+        heuristic_pose(
+            fruit_top(box, cfg.pose.heuristic_push_radii), up, cfg.pose.heuristic_height_m
+        )
+        if box is not None
+        else None
     )
     out = {
         "n_points": 0,

@@ -92,6 +92,14 @@ def peduncle_box(
     return Box3D(centre_local @ axes, axes, half)
 
 
+def fruit_top(box: Box3D, push_radii: float) -> np.ndarray:
+    """Where the top of the fruit is, from its peduncle box: the box's centre (the top of the
+    visible pepper points, centred on them) pushed back along the horizontal view direction by
+    `push_radii` fruit radii (half the box's horizontal extent), because the camera sees only the
+    fruit's front surface."""
+    return box.centre + push_radii * box.half_extents[0] * box.axes[1]
+
+
 def quaternion_from_matrix(r: np.ndarray) -> np.ndarray:
     """(x, y, z, w) of a rotation matrix (Shepperd's method, stable for any rotation)."""
     r = np.asarray(r, dtype=np.float64)

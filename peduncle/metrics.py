@@ -190,7 +190,9 @@ def blade(
     return p - 0.5 * width * y, p + 0.5 * width * y
 
 
-def cut_succeeds(position: np.ndarray, rotation: np.ndarray, truth: CutTruth, rule: CutRule) -> bool:
+def cut_succeeds(
+    position: np.ndarray, rotation: np.ndarray, truth: CutTruth, rule: CutRule
+) -> bool:
     """A blade at this pose cuts the true peduncle: the centreline crosses the blade segment
     (passes within `cross_tolerance` radii of it) with the whole peduncle inside the blade's span
     (a radius clear of either blade end), at an angle of at least `min_angle_deg` between blade

@@ -3,7 +3,14 @@ import open3d as o3d
 import pytest
 
 from peduncle.config import CameraConfig, PeduncleBoxConfig
-from peduncle.geometry import Intrinsics, backproject, horizontal_axes, peduncle_box, up_direction
+from peduncle.geometry import (
+    Intrinsics,
+    backproject,
+    fruit_top,
+    horizontal_axes,
+    peduncle_box,
+    up_direction,
+)
 from peduncle.sim.generate import simulate_frame
 
 
@@ -72,3 +79,18 @@ def test_horizontal_axes_are_orthonormal_with_up_last():
 def test_peduncle_box_needs_points():
     with pytest.raises(ValueError, match="no pepper points"):
         peduncle_box(np.zeros((0, 3)), up_direction())
+
+
+def test_fruit_top_is_behind_the_visible_surface():
+    # the camera (origin, looking down +z, up = -y) sees the front half of a 40 mm fruit
+    r, centre = 0.04, np.array([0.0, 0.0, 0.4])
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    front = centre + r * d[d[:, 2] < 0]  # the hemisphere facing the camera
+    up = np.array([0.0, -1.0, 0.0])
+    box = peduncle_box(front, up)
+    true_top = centre + r * up
+    visible = np.linalg.norm(fruit_top(box, 0.0) - true_top)
+    pushed = np.linalg.norm(fruit_top(box, 0.5) - true_top)
+    assert visible > 0.015 and pushed < 0.003  # half a radius in front; then at the top
