@@ -326,6 +326,8 @@ class EvaluationConfig:
     # grazing the peduncle's side does not sever it)
     cut_cross_tolerance: float = 0.5
     examples: int = 4  # example frames drawn in a report
+    bootstrap_samples: int = 2000  # resamples of the frames for the 95% intervals
+    seed: int = 0  # of the resamples
 
     def __post_init__(self) -> None:
         if self.split not in ("train", "validation", "test", "all"):
@@ -338,6 +340,8 @@ class EvaluationConfig:
         _positive("evaluation.cut_cross_tolerance", self.cut_cross_tolerance)
         if self.examples < 0:
             raise ValueError("evaluation.examples must be >= 0")
+        if self.bootstrap_samples < 100:
+            raise ValueError("evaluation.bootstrap_samples must be >= 100")
 
 
 @dataclass(frozen=True)

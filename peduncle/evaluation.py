@@ -18,6 +18,7 @@ keyed by trip, model and split, so a rerun replaces them.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,10 @@ from .metrics import (
     CutTruth,
     at_threshold,
     axis_angle_deg,
+    bootstrap_samples,
+    ci95,
     cut_succeeds,
+    f1_of_counts,
     point_to_polyline,
     pr_curve,
 )
@@ -355,3 +359,89 @@ def evaluate(
         storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]
     return out
+
+
+# ------------------------------------------------------------------------------- intervals
+
+FRAME = ("recording", "stamp_ns")  # the bootstrap's unit: a frame (its RoIs move together)
+
+
+def frame_counts(dets: list[dict], prefix: str, frames: list[tuple]) -> np.ndarray:
+    """(n_frames, 3) summed tp, fp, fn of each frame's point RoIs at the grid threshold nearest
+    the rows' operating threshold (a frame without such RoIs counts nothing)."""
+    index = {f: i for i, f in enumerate(frames)}
+    out = np.zeros((len(frames), 3), np.int64)
+    for d in dets:
+        if d["n_points"] == 0 or d[f"{prefix}_tp"] is None:
+            continue
+        k = int(np.argmin(np.abs(np.asarray(d["grid"]) - d["threshold"])))
+        out[index[tuple(d[c] for c in FRAME)]] += [
+            d[f"{prefix}_{c}"][k] for c in ("tp", "fp", "fn")
+        ]
+    return out
+
+
+def frame_cuts(errors: list[dict], frames: list[tuple], who: str = "") -> np.ndarray:
+    """(n_frames, 2) successful cuts and target fruit with truth, per frame."""
+    index = {f: i for i, f in enumerate(frames)}
+    out = np.zeros((len(frames), 2), np.int64)
+    for e in errors:
+        i = index.get(tuple(e[c] for c in FRAME))
+        if i is not None:
+            out[i] += [bool(e[f"{who}cut_success"]), 1]
+    return out
+
+
+def _rate(c: np.ndarray) -> np.ndarray:
+    return np.divide(c[..., 0], c[..., 1], out=np.zeros(c.shape[:-1]), where=c[..., 1] > 0)
+
+
+def estimates(
+    by_model: dict[str, tuple[list[dict], list[dict]]], cfg: PipelineConfig
+) -> tuple[dict[str, dict], dict[str, dict]]:
+    """Headline figures with 95% bootstrap intervals over frames, per model, and the paired
+    differences between models (the same frame resamples for both).
+
+    `by_model`: model -> (its detection rows, its pose-error rows), all of one trip, split and
+    cultivar group. F1s are at the model's operating threshold (chosen on validation), pooled
+    over the point RoIs of the resampled frames; cut success is over their target fruit with
+    truth. Returns (per model, per "A vs B" pair)."""
+    frames = sorted({tuple(d[c] for c in FRAME) for dets, _ in by_model.values() for d in dets})
+    if not frames:
+        return {}, {}
+    idx = bootstrap_samples(len(frames), cfg.evaluation.bootstrap_samples, cfg.evaluation.seed)
+    figures, samples = {}, {}
+    for model, (dets, errors) in by_model.items():
+        per = {
+            "f1_raw": (frame_counts(dets, "raw", frames), f1_of_counts),
+            "f1_filtered": (frame_counts(dets, "filtered", frames), f1_of_counts),
+            "cut_success": (frame_cuts(errors, frames), _rate),
+            "heuristic_cut_success": (frame_cuts(errors, frames, "heuristic_"), _rate),
+        }
+        out, samples[model] = {"bootstrap_frames": len(frames)}, {}
+        for name, (c, stat) in per.items():
+            if name.endswith("cut_success") and not c[:, 1].any():
+                out[name] = out[f"{name}_ci95"] = None  # no truth: nothing to say
+                continue
+            samples[model][name] = stat(c[idx].sum(axis=1))
+            out[name] = float(stat(c.sum(axis=0)))
+            out[f"{name}_ci95"] = list(ci95(samples[model][name]))
+        figures[model] = out
+    pairs = {}
+    for a, b in itertools.combinations(sorted(by_model), 2):
+        pair = {}
+        for name in ("f1_raw", "f1_filtered", "cut_success"):
+            if name not in samples[a] or name not in samples[b]:
+                continue
+            lo, hi = ci95(samples[a][name] - samples[b][name])
+            pair[name] = {
+                "difference": figures[a][name] - figures[b][name],
+                "ci95": [lo, hi],
+                "verdict": f"{a} beats {b}"
+                if lo > 0
+                else f"{b} beats {a}"
+                if hi < 0
+                else "no clear difference on this trip",
+            }
+        pairs[f"{a} vs {b}"] = pair
+    return figures, pairs

@@ -247,3 +247,24 @@ def pr_summary(scores: np.ndarray, labels: np.ndarray) -> dict:
         "threshold": float(s[last[best]]),
         "ap": ap,
     }
+
+
+# ------------------------------------------------------------------------------ intervals
+
+
+def f1_of_counts(c: np.ndarray) -> np.ndarray:
+    """F1 of (..., 3) summed (tp, fp, fn) counts (0 where nothing is positive or predicted)."""
+    c = np.asarray(c, np.float64)
+    tp, denom = c[..., 0], 2 * c[..., 0] + c[..., 1] + c[..., 2]
+    return np.divide(2 * tp, denom, out=np.zeros_like(tp), where=denom > 0)
+
+
+def bootstrap_samples(n_units: int, n_boot: int, seed: int) -> np.ndarray:
+    """(n_boot, n_units) indices: each row a resample, with replacement, of the units (frames)."""
+    return np.random.default_rng(seed).integers(0, n_units, (n_boot, n_units))
+
+
+def ci95(samples: np.ndarray) -> tuple[float, float]:
+    """The percentile 95% interval of bootstrap samples."""
+    lo, hi = np.percentile(np.asarray(samples, np.float64), [2.5, 97.5])
+    return float(lo), float(hi)

@@ -20,6 +20,7 @@ from typing import Any
 
 import jinja2
 
+from .. import evaluation
 from ..config import PipelineConfig
 from ..datasets import DETECTIONS, ROIS
 from ..detectors import ALL_CULTIVARS, display_name
@@ -27,7 +28,16 @@ from ..method import PUBLISHED
 from ..schema import SchemaError
 from ..storage import DatasetError, Storage, check_partition_value
 from . import plots, tables, text
-from .data import ReportError, clean, pose_errors, previous_trip, require, survivors, trip_metrics
+from .data import (
+    ReportError,
+    clean,
+    frame_detections,
+    pose_errors,
+    previous_trip,
+    require,
+    survivors,
+    trip_metrics,
+)
 from .examples import example_frames
 from .tables import HEADLINE_COLUMNS
 
@@ -64,7 +74,13 @@ def _environment() -> jinja2.Environment:
         trim_blocks=True,
         lstrip_blocks=True,
     )
-    env.filters.update(num=text.num, pct=text.pct, thousands=text.thousands, kind=display_name)
+    env.filters.update(
+        num=text.num,
+        pct=text.pct,
+        interval=text.interval,
+        thousands=text.thousands,
+        kind=display_name,
+    )
     return env
 
 
@@ -76,6 +92,11 @@ def _drop_stale(storage: Storage, directory: str, keep: list[str]) -> None:
             storage.delete_file(info.path)
 
 
+def _on_page(row: dict, cultivar: str) -> bool:
+    """Whether a row belongs to a cultivar's page (every row belongs to the all-cultivars one)."""
+    return cultivar == ALL_CULTIVARS or row["cultivar"] == cultivar
+
+
 def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
     split = cfg.evaluation.split
     rows = trip_metrics(storage, trip, split)
@@ -83,6 +104,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         require(storage, name, trip)
     previous, previous_rows = previous_trip(storage, trip, split)
     dets = survivors(storage, trip, split)
+    counts = frame_detections(storage, trip, split)
     errors = pose_errors(storage, trip, split)
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
     template = _environment().get_template("report.html.j2")
@@ -101,17 +123,23 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             models = [r for r in rows if r["cultivar"] == cultivar]
             if not models:
                 continue
-            mine = (
-                dets
-                if cultivar == ALL_CULTIVARS
-                else [d for d in dets if d["cultivar"] == cultivar]
-            )
+            mine = [d for d in dets if _on_page(d, cultivar)]
             best = text.best_model(models)
             summary_text, changes = text.summary_sentences(
                 cultivar, trip, split, models, previous, previous_rows
             )
             sizes = tables.size_variants(models)
             losses = tables.loss_table(mine, models)
+            figures, comparisons = evaluation.estimates(
+                {
+                    m["model"]: (
+                        [d for d in counts if d["model"] == m["model"] and _on_page(d, cultivar)],
+                        [e for e in errors if e["model"] == m["model"] and _on_page(e, cultivar)],
+                    )
+                    for m in models
+                },
+                cfg,
+            )
             ctx = {
                 "trip": trip,
                 "cultivar": cultivar,
@@ -121,6 +149,8 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 "summary": summary_text,
                 "changes": changes,
                 "headline": tables.headline_rows(models),
+                "estimates": tables.estimate_rows(models, figures),
+                "comparisons": tables.comparison_lines(comparisons),
                 "has_pixel": any(m["pixel_best_f1"] is not None for m in models),
                 "pr_plot": plots.pr_plot(models),
                 "sizes": sizes,
@@ -149,7 +179,16 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 "report": f"{cultivar}.html",
                 "best_model": best["model"],
                 "heuristic_cut_success_rate": tables.pose_table(models)[-1]["success"],
-                "models": {m["model"]: tables.model_summary(m) for m in models},
+                "models": {
+                    m["model"]: {
+                        **tables.model_summary(m),
+                        **figures.get(m["model"], {}),
+                        # the best over the threshold grid: chosen on the test data itself
+                        "oracle_f1_filtered": m["filtered_best_f1"],
+                    }
+                    for m in models
+                },
+                "comparisons": comparisons,
                 "since_previous": {
                     p["model"]: {
                         "filtered_best_f1": p["filtered_best_f1"],

@@ -76,3 +76,15 @@ def pose_errors(storage: Storage, trip: str, split: str) -> list[dict]:
         return []
     rows = storage.read(POSE_ERRORS, filter=eq("trip", trip) & eq("split", split))
     return clean(rows.to_pylist())
+
+
+COUNT_COLUMNS = ["cultivar", "model", "recording", "stamp_ns", "n_points", "threshold", "grid"]
+COUNT_COLUMNS += [f"{p}_{c}" for p in ("raw", "filtered") for c in ("tp", "fp", "fn")]
+
+
+def frame_detections(storage: Storage, trip: str, split: str) -> list[dict]:
+    """Per detection: its frame and its counts over the threshold grid (for the intervals)."""
+    rows = storage.read(
+        DETECTIONS, columns=COUNT_COLUMNS, filter=eq("trip", trip) & eq("split", split)
+    )
+    return rows.to_pylist()

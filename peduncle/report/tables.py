@@ -64,6 +64,24 @@ def headline_rows(models: list[dict]) -> list[dict]:
     return ours + published
 
 
+def estimate_rows(models: list[dict], figures: dict[str, dict]) -> list[dict]:
+    """Each model's figures at its operating threshold (chosen on validation), with intervals."""
+    return [
+        {"system": f"{display_name(m['model_kind'])} — {m['model']}", **figures[m["model"]]}
+        for m in models
+        if m["model"] in figures
+    ]
+
+
+def comparison_lines(comparisons: dict[str, dict]) -> list[dict]:
+    """The paired differences between models, one line per pair and figure."""
+    return [
+        {"pair": pair, "figure": name.replace("_", " "), **c}
+        for pair, figures in comparisons.items()
+        for name, c in figures.items()
+    ]
+
+
 def size_variants(models: list[dict]) -> list[dict]:
     """Models that differ only in their training-set size (`<kind>-<cultivar>-<N>f`, with the
     plain `<kind>-<cultivar>` model beside them), sorted by kind and frames."""

@@ -21,6 +21,14 @@ def pct(value: Any) -> str:
     return "–" if value is None else f"{100.0 * value:.0f}%"
 
 
+def interval(value: Any, pct: bool = False) -> str:
+    """A 95% interval as "[lo, hi]" (percentages when `pct`); nothing when there is none."""
+    if not value or any(v is None for v in value):
+        return ""
+    lo, hi = value
+    return f"[{100 * lo:.0f}-{100 * hi:.0f}%]" if pct else f"[{lo:.3f}, {hi:.3f}]"
+
+
 def thousands(value: Any) -> str:
     return "–" if value is None else f"{value:,.0f}"
 

@@ -16,7 +16,17 @@ from peduncle.report import write_reports
 
 from .factory import CFG, PREVIOUS, TRIP
 
-SECTIONS = ["summary", "figures", "pr", "size", "examples", "filter", "poses", "versions"]
+SECTIONS = [
+    "summary",
+    "figures",
+    "estimates",
+    "pr",
+    "size",
+    "examples",
+    "filter",
+    "poses",
+    "versions",
+]
 
 
 def test_files_and_sections(store, reports):
@@ -57,6 +67,13 @@ def test_summary_json(store, reports):
     assert m["heuristic_cut_success_rate"] == pytest.approx(0.25)
     assert m["points_per_s"] == pytest.approx(12345.0) and m["train_frames"] == 74
     assert duc["since_previous"]["pfh-svm-all"]["filtered_best_f1"] == pytest.approx(0.32)
+    # figures at the validation thresholds, with intervals; the grid's best as the oracle bound
+    for m in duc["models"].values():
+        assert {"f1_raw", "f1_filtered", "cut_success", "oracle_f1_filtered"} <= set(m)
+        lo, hi = m["f1_raw_ci95"]
+        assert lo <= m["f1_raw"] <= hi
+    pair = duc["comparisons"]["miniinception-all-41f vs pfh-svm-all"]["f1_raw"]
+    assert pair["verdict"] and len(pair["ci95"]) == 2
 
 
 def test_rerun_is_byte_identical(store, reports):
