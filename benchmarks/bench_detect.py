@@ -37,7 +37,7 @@ PUBLISHED_CNN_POINTS_PER_S = 1704.0
 def _naive_roi(roi: dict, p: dict, scores: np.ndarray, t: float, grid, cfg) -> int:
     """The filter and pose of `detect_roi`, with the grid done the plain way: DBSCAN at each
     threshold. Returns the final cluster sizes' sum (so nothing is optimised away)."""
-    box = D._box3d(roi)
+    box = D.box3d(roi)
     xyz = np.asarray(p["xyz"], np.float32).reshape(-1, 3)
     is_pepper = np.asarray(p["is_pepper"], bool)
     result = filter_peduncle(xyz, scores, is_pepper, box, cfg.filter, t)
@@ -84,7 +84,7 @@ def run(quick: bool = False) -> list[Record]:
     feat_s, feat_spread = timed(features_all, repeats=repeats, warmup=0)
 
     # the filter at the operating threshold and over the grid, beside DBSCAN per threshold
-    t = D.operating_threshold(svm, cfg)
+    t = D.operating_thresholds(svm, cfg)[1]
     fast, naive = [], []
 
     def filter_all() -> None:

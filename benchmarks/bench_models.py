@@ -72,7 +72,7 @@ def _cnn(quick: bool) -> list[Record]:
     tr = trained(quick)
     loaded = D.load_model(tr.storage, tr.cnn)
     net, cfg = loaded.model, loaded.cfg  # batch norm folded at load, as detection runs it
-    threshold = D.operating_threshold(loaded, tr.cfg)
+    threshold = D.operating_thresholds(loaded, tr.cfg)[0]
     crops = [decode_colour(r["colour_crop"]) for r in tr.storage.read(ROIS).to_pylist()]
     crops = crops[: 8 if quick else 64]
     shapes = [E.working_shape(*c.shape[:2], cfg) for c in crops]

@@ -62,14 +62,15 @@ def threshold_grid(cfg: PipelineConfig) -> np.ndarray:
     return np.linspace(0.0, 1.0, cfg.filter.threshold_grid_size)
 
 
-def operating_threshold(model: detectors.Detector, cfg: PipelineConfig) -> float:
-    """The model's raw threshold chosen on validation (0..1 scale) when it has one, else the
-    config's."""
-    t = model.threshold
-    return cfg.filter.threshold if t is None else float(t)
+def operating_thresholds(model: detectors.Detector, cfg: PipelineConfig) -> tuple[float, float]:
+    """(raw, filtered) operating thresholds on the 0..1 scale: the model's, chosen on validation
+    (the filtered one through the filter), else the raw one, else the config's."""
+    raw = cfg.filter.threshold if model.threshold is None else float(model.threshold)
+    filtered = model.filtered_threshold
+    return raw, raw if filtered is None else float(filtered)
 
 
-def _box3d(roi: dict) -> Box3D | None:
+def box3d(roi: dict) -> Box3D | None:
     if roi.get("box3d_centre") is None:
         return None
     return Box3D(
@@ -110,7 +111,7 @@ def detect_roi(
 ) -> dict:
     """Filter, curve and poses of one scored RoI, as the detections row's fields."""
     t0 = time.perf_counter()
-    box = _box3d(roi)
+    box = box3d(roi)
     up = np.asarray(roi["up"])
     heuristic = (
         heuristic_pose(
@@ -168,10 +169,13 @@ def detect_roi(
     return out
 
 
-def detect_hash(model_version: str, cfg: PipelineConfig, build_hash: str) -> str:
+def detect_hash(
+    model_version: str, thresholds: tuple[float, float], cfg: PipelineConfig, build_hash: str
+) -> str:
     facts = {
         "v": DETECT_VERSION,
         "model": model_version,
+        "thresholds": list(thresholds),
         "filter": asdict(cfg.filter),
         "pose": asdict(cfg.pose),
         "build": build_hash,
@@ -217,6 +221,7 @@ def plan_detect(
     """Resolve the model and list the recordings whose detections are missing or stale."""
     model = load_model(storage, ref)
     name, version = model.manifest["name"], model.manifest["version"]
+    thresholds = operating_thresholds(model, cfg)
     cols = ["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
     index = storage.read(ROIS, columns=cols, filter=partition_filter(cultivar, trip)).to_pylist()
     if not index:
@@ -233,7 +238,7 @@ def plan_detect(
     todo = [
         p
         for k, p in parts.items()
-        if done.get((k, name)) != detect_hash(version, cfg, p["build_hash"])
+        if done.get((k, name)) != detect_hash(version, thresholds, cfg, p["build_hash"])
     ]
     todo.sort(key=lambda p: (p["cultivar"], p["trip"], p["recording"]))
     return DetectPlan(f"{name}@{version}", todo, len(parts) - len(todo))
@@ -251,12 +256,13 @@ def detect_part(
     model = model or load_model(storage, plan.model)
     name, version = model.manifest["name"], model.manifest["version"]
     spec = detectors.get(model.kind)
-    threshold = operating_threshold(model, cfg)
+    thresholds = operating_thresholds(model, cfg)
+    raw_threshold, threshold = thresholds  # the filter and the pose run at the filtered one
     grid = threshold_grid(cfg)
     config_json = json.dumps(
         {"filter": asdict(cfg.filter), "pose": asdict(cfg.pose)}, sort_keys=True
     )
-    dh = detect_hash(version, cfg, part["build_hash"])
+    dh = detect_hash(version, thresholds, cfg, part["build_hash"])
     key = part["recording_sha256"]
     out = DetectSummary(model=plan.model)
     sel = pc.field("recording_sha256") == key
@@ -292,7 +298,7 @@ def detect_part(
                 "model_version": version,
                 "config": config_json,
                 "detect_hash": dh,
-                "threshold": threshold,
+                "threshold": raw_threshold,
                 "grid": grid.tolist(),
                 "score_seconds": scores.seconds.get(k, 0.0),
                 **fields,

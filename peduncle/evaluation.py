@@ -264,12 +264,20 @@ def _curve_columns(kind: str, grid: np.ndarray, dets: list[dict], prefix: str, t
 
 
 def metrics_row(
-    dets: list[dict], errors: list[dict], cultivar: str, split: str, train_frames: int | None
+    dets: list[dict],
+    errors: list[dict],
+    cultivar: str,
+    split: str,
+    train_frames: int | None,
+    filtered_threshold: float | None = None,
 ) -> dict:
-    """The `metrics` row of one group of detections (one trip, model, cultivar, split)."""
+    """The `metrics` row of one group of detections (one trip, model, cultivar, split). Raw
+    figures "at operating" are at the rows' raw threshold, filtered ones at the model's filtered
+    threshold (both chosen on validation; the raw one when there is no filtered one)."""
     first = dets[0]
     grid = np.asarray(first["grid"], np.float64)
     t = float(first["threshold"])
+    tf = t if filtered_threshold is None else float(filtered_threshold)
     points = [d for d in dets if d["n_points"] > 0]
     pixels = [d for d in dets if d["n_points"] == 0 and d["pixel_scores"] is not None]
     targets = [d for d in dets if d["is_target"]]
@@ -287,9 +295,10 @@ def metrics_row(
         "point_rois": len(points),
         "pixel_rois": len(pixels),
         "operating_threshold": t,
+        "filtered_operating_threshold": filtered_threshold,
         "grid": grid.tolist(),
         **_curve_columns("raw", grid, points, "raw", t),
-        **_curve_columns("filtered", grid, points, "filtered", t),
+        **_curve_columns("filtered", grid, points, "filtered", tf),
         **_curve_columns("pixel", grid, pixels, "raw", t),
         "truth_targets": len(errors),
         "points_per_s": sum(d["n_points"] for d in points) / score_s if score_s else 0.0,
@@ -305,13 +314,18 @@ def metrics_row(
     return row
 
 
-def _train_frames(storage: Storage, model: str, version: str) -> int | None:
+def _model_facts(storage: Storage, model: str, version: str) -> tuple[int | None, float | None]:
+    """(training frames, filtered operating threshold) from the model's manifest (None, None
+    when the artefact is gone)."""
     try:
         path = detectors.resolve_ref(storage, f"{model}@{version}")
         manifest = artefacts.read_manifest(storage, path)
     except (LookupError, OSError, ValueError, KeyError):
-        return None
-    return manifest.get("split", {}).get("train", {}).get("frames")
+        return None, None
+    return (
+        manifest.get("split", {}).get("train", {}).get("frames"),
+        manifest.get("validation", {}).get("filtered_threshold"),
+    )
 
 
 def evaluate(
@@ -349,12 +363,12 @@ def evaluate(
             continue
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
         errors = pose_error_rows(dets, _truth(storage, trip_name), cfg)
-        frames = _train_frames(storage, model_name, dets[0]["model_version"])
-        rows = [metrics_row(dets, errors, ALL, split, frames)]
+        frames, filtered = _model_facts(storage, model_name, dets[0]["model_version"])
+        rows = [metrics_row(dets, errors, ALL, split, frames, filtered)]
         for c in sorted({d["cultivar"] for d in dets}):
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
-            rows.append(metrics_row(mine, theirs, c, split, frames))
+            rows.append(metrics_row(mine, theirs, c, split, frames, filtered))
         storage.replace(METRICS, key, rows, trip=trip_name, model=model_name)
         storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]
@@ -366,15 +380,19 @@ def evaluate(
 FRAME = ("recording", "stamp_ns")  # the bootstrap's unit: a frame (its RoIs move together)
 
 
-def frame_counts(dets: list[dict], prefix: str, frames: list[tuple]) -> np.ndarray:
+def frame_counts(
+    dets: list[dict], prefix: str, frames: list[tuple], threshold: float | None = None
+) -> np.ndarray:
     """(n_frames, 3) summed tp, fp, fn of each frame's point RoIs at the grid threshold nearest
-    the rows' operating threshold (a frame without such RoIs counts nothing)."""
+    `threshold` (default: the rows' raw operating threshold); a frame without such RoIs counts
+    nothing."""
     index = {f: i for i, f in enumerate(frames)}
     out = np.zeros((len(frames), 3), np.int64)
     for d in dets:
         if d["n_points"] == 0 or d[f"{prefix}_tp"] is None:
             continue
-        k = int(np.argmin(np.abs(np.asarray(d["grid"]) - d["threshold"])))
+        t = d["threshold"] if threshold is None else threshold
+        k = int(np.argmin(np.abs(np.asarray(d["grid"]) - t)))
         out[index[tuple(d[c] for c in FRAME)]] += [
             d[f"{prefix}_{c}"][k] for c in ("tp", "fp", "fn")
         ]
@@ -397,15 +415,19 @@ def _rate(c: np.ndarray) -> np.ndarray:
 
 
 def estimates(
-    by_model: dict[str, tuple[list[dict], list[dict]]], cfg: PipelineConfig
+    by_model: dict[str, tuple[list[dict], list[dict]]],
+    cfg: PipelineConfig,
+    filtered_thresholds: dict[str, float | None] | None = None,
 ) -> tuple[dict[str, dict], dict[str, dict]]:
     """Headline figures with 95% bootstrap intervals over frames, per model, and the paired
     differences between models (the same frame resamples for both).
 
     `by_model`: model -> (its detection rows, its pose-error rows), all of one trip, split and
-    cultivar group. F1s are at the model's operating threshold (chosen on validation), pooled
+    cultivar group. F1s are at the model's operating thresholds (chosen on validation: the raw
+    one stored in the rows, the filtered one in `filtered_thresholds`, else the raw one), pooled
     over the point RoIs of the resampled frames; cut success is over their target fruit with
     truth. Returns (per model, per "A vs B" pair)."""
+    filtered_thresholds = filtered_thresholds or {}
     frames = sorted({tuple(d[c] for c in FRAME) for dets, _ in by_model.values() for d in dets})
     if not frames:
         return {}, {}
@@ -414,7 +436,10 @@ def estimates(
     for model, (dets, errors) in by_model.items():
         per = {
             "f1_raw": (frame_counts(dets, "raw", frames), f1_of_counts),
-            "f1_filtered": (frame_counts(dets, "filtered", frames), f1_of_counts),
+            "f1_filtered": (
+                frame_counts(dets, "filtered", frames, filtered_thresholds.get(model)),
+                f1_of_counts,
+            ),
             "cut_success": (frame_cuts(errors, frames), _rate),
             "heuristic_cut_success": (frame_cuts(errors, frames, "heuristic_"), _rate),
         }

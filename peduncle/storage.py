@@ -484,7 +484,8 @@ class Storage:
         """The whole dataset (partition columns included), optionally a column subset/filter.
 
         Raises DatasetError naming the file when a part is damaged or does not hold the
-        dataset's schema (a part lacking a required column would otherwise read as nulls).
+        dataset's schema (a part lacking a required column would otherwise read as nulls). A part
+        written before a schema version added a nullable column reads that column as nulls.
         """
         try:
             dataset = self.dataset(name)
@@ -517,6 +518,8 @@ class Storage:
         problem = None
         for f in expected:
             if f.name not in table.column_names:
+                if f.nullable:  # added by a later schema version: reads as nulls
+                    continue
                 problem = f"it has no column {f.name}"
             elif not table.schema.field(f.name).type.equals(f.type):
                 problem = f"its column {f.name} is {table.schema.field(f.name).type}, not {f.type}"

@@ -6,6 +6,10 @@ module does its own fit. This step names the artefact (``<kind>-<cultivar>[-<N>f
 by a content hash of what it was trained on and with, and saves the weights, ``config.json`` (the
 whole pipeline config) and ``manifest.json`` (the datasets' parts and content hashes, the split,
 the training frames, seed, validation figures, training time and package versions).
+
+Both operating thresholds are chosen on the validation split and stored in the manifest: the
+raw one by the detector's own fit (best F1 of its scores), the filtered one here, by running the
+fitted detector and the 5-step filter over the validation RoIs (best F1 after the filter).
 """
 
 from __future__ import annotations
@@ -13,11 +17,19 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+import pyarrow.compute as pc
+
 from . import artefacts, detectors
 from .config import PipelineConfig
+from .datasets import POINTS, ROIS
+from .detect import box3d, threshold_grid
 from .detectors.common import library_versions, now, package_version
+from .filtering import filter_curve
+from .metrics import pr_curve
+from .splits import VALIDATION
 from .storage import Storage
-from .training_data import TrainProgress, TrainRequest
+from .training_data import TrainProgress, TrainRequest, and_, cultivar_filter
 
 
 @dataclass
@@ -49,7 +61,10 @@ def train(
     spec = detectors.get(kind)
     name = detectors.model_name(kind, request.cultivar, request.train_frames)
     start = time.perf_counter()
-    fitted = spec.implementation().fit(storage, cfg, request, progress or TrainProgress())
+    progress = progress or TrainProgress()
+    fitted = spec.implementation().fit(storage, cfg, request, progress)
+    progress.stage("choosing the filtered threshold on validation")
+    validation = {**fitted.validation, **filtered_threshold(storage, fitted.detector, cfg, request)}
     version = artefacts.content_version(
         {"kind": kind, **fitted.version_facts, "code": package_version()}
     )
@@ -59,7 +74,7 @@ def train(
         "cultivar": request.cultivar,
         "seed": request.seed,
         **fitted.manifest,
-        "validation": fitted.validation,
+        "validation": validation,
         "training_seconds": seconds,
         "trained_at": now(),
         "versions": library_versions(),
@@ -70,10 +85,58 @@ def train(
         name,
         version,
         path,
-        fitted.validation,
+        validation,
         seconds,
         fitted.train_frames,
         fitted.train_items,
         fitted.items,
         fitted.details,
     )
+
+
+def filtered_threshold(
+    storage: Storage, detector: detectors.Detector, cfg: PipelineConfig, request: TrainRequest
+) -> dict:
+    """The grid threshold of best F1 after the 5-step filter, summed over the annotated
+    validation RoIs with points (what the robot runs: score, filter, cut), with that F1 and the
+    filtered AP; nothing without such RoIs (or when none can be scored)."""
+    where = and_(cultivar_filter(request.cultivar), pc.field("split") == VALIDATION)
+    rois = storage.read(ROIS, filter=where & pc.field("labels_crop").is_valid()).to_pylist()
+    grid = threshold_grid(cfg)
+    total = np.zeros((len(grid), 3), np.int64)
+    for sha in sorted({r["recording_sha256"] for r in rois}):
+        mine = sorted(
+            (r for r in rois if r["recording_sha256"] == sha),
+            key=lambda r: (r["stamp_ns"], r["pepper_index"]),
+        )
+        points = {
+            (p["stamp_ns"], p["pepper_index"]): p
+            for p in storage.read(POINTS, filter=pc.field("recording_sha256") == sha).to_pylist()
+        }
+        try:
+            scores = detector.score(mine, points)
+        except detectors.ScoringError:  # e.g. points built without features: not this part
+            continue
+        for r in mine:
+            key = (r["stamp_ns"], r["pepper_index"])
+            p = points.get(key)
+            if p is None or p["label"] is None or key not in scores.points:
+                continue
+            curve = filter_curve(
+                np.asarray(p["xyz"], np.float32).reshape(-1, 3),
+                scores.points[key],
+                np.asarray(p["is_pepper"], bool),
+                box3d(r),
+                np.asarray(p["label"]),
+                grid,
+                cfg.filter,
+            )
+            total += [[c.tp, c.fp, c.fn] for c in curve.filtered]
+    if not (total[:, 0] + total[:, 2]).any():  # no labelled peduncle point
+        return {}
+    curve = pr_curve(grid, *total.T)
+    return {
+        "filtered_threshold": curve.best_threshold,
+        "filtered_f1": curve.best_f1,
+        "filtered_ap": curve.average_precision,
+    }

@@ -94,6 +94,7 @@ class Fitted:
     train_frames: int
     train_items: int
     items: str  # what train_items counts: "RoIs", "sampled points", "pixels"
+    detector: Any = None  # the fitted model as a `peduncle.detectors.Detector`, to validate with
     details: dict = field(default_factory=dict)
 
 

@@ -279,3 +279,28 @@ def test_cli_train(storage, capsys):
         ]
     )
     assert rc == 1 and "only 4" in capsys.readouterr().err
+
+
+def test_the_filtered_threshold_is_chosen_on_validation_through_the_filter(
+    storage, svm_result, cfg
+):
+    from peduncle import detect as D
+
+    v = svm_result.validation
+    assert 0.0 <= v["filtered_threshold"] <= 1.0 and 0.0 <= v["filtered_f1"] <= 1.0
+    # the same choice from detection's own curves over the validation RoIs
+    D.detect(storage, svm_result.ref, cfg)
+    rows = [
+        r
+        for r in storage.read("detections").to_pylist()
+        if r["model"] == "pfh-svm-all" and r["split"] == "validation" and r["n_points"]
+    ]
+    grid = np.asarray(rows[0]["grid"])
+    sums = [np.sum([r[f"filtered_{c}"] for r in rows], axis=0) for c in ("tp", "fp", "fn")]
+    curve = M.pr_curve(grid, *sums)
+    assert curve.best_threshold == pytest.approx(v["filtered_threshold"])
+    assert curve.best_f1 == pytest.approx(v["filtered_f1"])
+    # detection keeps the raw threshold in its rows and runs the filter at the filtered one
+    model = detectors.load(storage, svm_result.ref)
+    raw, filtered = D.operating_thresholds(model, cfg)
+    assert rows[0]["threshold"] == pytest.approx(raw) and filtered == v["filtered_threshold"]

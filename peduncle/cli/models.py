@@ -79,6 +79,12 @@ def validation_headline(r: TrainResult) -> str:
         f"validation F1 {v['f1']:.3f} (precision {v['precision']:.3f}, recall {v['recall']:.3f}, "
         f"threshold {v['threshold']:.4g}, AP {v['ap']:.3f}; {v['positives']} peduncle / "
         f"{v['negatives']} other labelled {detectors.get(r.kind).scores})"
+        + (
+            f"; after the filter F1 {v['filtered_f1']:.3f} at threshold "
+            f"{v['filtered_threshold']:.3g}"
+            if v.get("filtered_threshold") is not None
+            else ""
+        )
     )
 
 

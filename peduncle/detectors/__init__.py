@@ -164,6 +164,11 @@ class Detector(Protocol):
         """The raw operating threshold chosen on validation (0..1 scale), if any."""
         ...
 
+    @property
+    def filtered_threshold(self) -> float | None:
+        """The operating threshold after the filter, chosen on validation (0..1), if any."""
+        ...
+
     def score(self, rois: list[dict], points: dict[tuple[int, int], dict]) -> Scores:
         """Score one recording's RoIs (rows of ``rois``; ``points`` rows by RoI key)."""
         ...

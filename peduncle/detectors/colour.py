@@ -40,18 +40,18 @@ from ..training_data import (
 from . import Scores
 from .common import (
     ModelLoadError,
+    StoredDetector,
     load_config,
     save_config,
     score_by_pixels,
     sigmoid,
-    validation_threshold,
 )
 
 KIND = "colour-only"
 
 
 @dataclass
-class ColourDetector:
+class ColourDetector(StoredDetector):
     kind: ClassVar[str] = KIND
     model: PepperModel  # "pepper" is here "peduncle": the same classifier on other labels
     manifest: dict[str, Any]
@@ -59,10 +59,6 @@ class ColourDetector:
 
     def score_crops(self, crops: list[np.ndarray]) -> list[np.ndarray]:
         return [sigmoid(self.model.log_odds_hsv(rgb_to_hsv(c))) for c in crops]
-
-    @property
-    def threshold(self) -> float | None:
-        return validation_threshold(self.manifest)
 
     def score(self, rois: list[dict], points: dict[tuple[int, int], dict]) -> Scores:
         return score_by_pixels(rois, points, self.score_crops)
@@ -142,6 +138,7 @@ def fit(
         train_frames=len(chosen),
         train_items=len(labels),
         items="pixels",
+        detector=ColourDetector(model, {}, ""),
     )
 
 

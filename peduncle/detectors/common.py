@@ -63,6 +63,23 @@ def validation_threshold(manifest: dict) -> float | None:
     return manifest.get("validation", {}).get("threshold")
 
 
+class StoredDetector:
+    """What every detector reads from its manifest: the thresholds chosen on validation."""
+
+    manifest: dict
+
+    @property
+    def threshold(self) -> float | None:
+        """The raw operating threshold (0..1 scale)."""
+        return validation_threshold(self.manifest)
+
+    @property
+    def filtered_threshold(self) -> float | None:
+        """The operating threshold through the filter (0..1 scale): the one of best filtered F1
+        on validation (None for models trained before it was chosen)."""
+        return self.manifest.get("validation", {}).get("filtered_threshold")
+
+
 def sigmoid(x: np.ndarray) -> np.ndarray:
     return (1.0 / (1.0 + np.exp(-np.asarray(x, np.float64)))).astype(np.float32)
 

@@ -36,10 +36,10 @@ from ..training_data import (
 from . import Scores
 from .common import (
     ModelLoadError,
+    StoredDetector,
     load_config,
     save_config,
     score_by_pixels,
-    validation_threshold,
 )
 
 KIND = "miniinception"
@@ -47,7 +47,7 @@ WEIGHTS_FILE = "weights.pt"
 
 
 @dataclass
-class MiniInceptionDetector:
+class MiniInceptionDetector(StoredDetector):
     kind: ClassVar[str] = KIND
     model: MiniInception
     cfg: MiniInceptionConfig
@@ -58,10 +58,6 @@ class MiniInceptionDetector:
         """P(peduncle) per pixel of RGB crops (dense mode)."""
         with engine.torch_threads(self.cfg.threads, deterministic=False):
             return engine.score_crops(self.model, crops, self.cfg)
-
-    @property
-    def threshold(self) -> float | None:
-        return validation_threshold(self.manifest)
 
     def score(self, rois: list[dict], points: dict[tuple[int, int], dict]) -> Scores:
         return score_by_pixels(rois, points, self.score_crops)
@@ -147,6 +143,7 @@ def fit(
         train_frames=len(chosen),
         train_items=len(train),
         items="RoIs",
+        detector=MiniInceptionDetector(fold_batchnorm(fitted.model.eval()), mcfg, {}, ""),
         details={"best_epoch": fitted.best_epoch, "parameters": parameter_count(fitted.model)},
     )
 

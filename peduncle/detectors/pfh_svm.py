@@ -43,13 +43,20 @@ from ..training_data import (
     training_frames,
 )
 from . import Scores, ScoringError
-from .common import ModelLoadError, load_config, save_config, sigmoid, validation_threshold
+from .common import (
+    ModelLoadError,
+    StoredDetector,
+    load_config,
+    save_config,
+    sigmoid,
+    validation_threshold,
+)
 
 KIND = "pfh-svm"
 
 
 @dataclass
-class PfhSvmDetector:
+class PfhSvmDetector(StoredDetector):
     kind: ClassVar[str] = KIND
     model: SvmModel
     features: FeatureConfig
@@ -247,6 +254,9 @@ def fit(
         train_frames=len(chosen),
         train_items=fitted.sample_size,
         items="sampled points",
+        detector=PfhSvmDetector(
+            fitted.model, cfg.features, {}, "", cfg.svm.score_batch, cfg.svm.threads
+        ),
         details={
             "best_params": fitted.best_params,
             "support_vectors": int(len(fitted.model.support_vectors)),

@@ -139,6 +139,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                     for m in models
                 },
                 cfg,
+                {m["model"]: m.get("filtered_operating_threshold") for m in models},
             )
             ctx = {
                 "trip": trip,
