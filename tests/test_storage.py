@@ -137,3 +137,34 @@ def test_schema_dir_override(tmp_path, monkeypatch):
     assert s.file_schema.field("a").type == pa.list_(
         pa.struct([("x", pa.int32()), ("y", pa.list_(pa.float64()))])
     )
+
+
+def test_a_column_added_by_a_later_schema_version(tmp_path, monkeypatch):
+    from peduncle.storage import DatasetError
+
+    def schema(directory, version, extra):
+        directory.mkdir()
+        cols = [{"name": "c", "type": "string"}, {"name": "k", "type": "int64", "nullable": False}]
+        (directory / "splits.json").write_text(
+            json.dumps(
+                {
+                    "name": "splits",
+                    "version": version,
+                    "partitioning": ["c"],
+                    "columns": cols + extra,
+                }
+            )
+        )
+        monkeypatch.setenv("PEDUNCLE_SCHEMAS", str(directory))
+
+    schema(tmp_path / "v1", 1, [])
+    s = Storage(tmp_path / "st")
+    s.replace("splits", "a" * 32, [{"k": 1}, {"k": 2}], c="x")
+    # version 2 adds a nullable column: the old part reads it as nulls
+    schema(tmp_path / "v2", 2, [{"name": "added", "type": "float64"}])
+    t = s.read("splits")
+    assert t.column("added").to_pylist() == [None, None] and t.column("k").to_pylist() == [1, 2]
+    # a required one cannot be made up: the part is named
+    schema(tmp_path / "v3", 3, [{"name": "needed", "type": "float64", "nullable": False}])
+    with pytest.raises(DatasetError, match="has no column needed"):
+        s.read("splits")
