@@ -264,19 +264,16 @@ def _curve_columns(kind: str, grid: np.ndarray, dets: list[dict], prefix: str, t
 
 
 def metrics_row(
-    dets: list[dict],
-    errors: list[dict],
-    cultivar: str,
-    split: str,
-    train_frames: int | None,
-    filtered_threshold: float | None = None,
+    dets: list[dict], errors: list[dict], cultivar: str, split: str, model: dict[str, Any]
 ) -> dict:
     """The `metrics` row of one group of detections (one trip, model, cultivar, split). Raw
     figures "at operating" are at the rows' raw threshold, filtered ones at the model's filtered
-    threshold (both chosen on validation; the raw one when there is no filtered one)."""
+    threshold (both chosen on validation; the raw one when there is no filtered one). `model`:
+    the facts from its manifest (`_model_facts`)."""
     first = dets[0]
     grid = np.asarray(first["grid"], np.float64)
     t = float(first["threshold"])
+    filtered_threshold = model.get("filtered_threshold")
     tf = t if filtered_threshold is None else float(filtered_threshold)
     points = [d for d in dets if d["n_points"] > 0]
     pixels = [d for d in dets if d["n_points"] == 0 and d["pixel_scores"] is not None]
@@ -287,7 +284,7 @@ def metrics_row(
         "split": split,
         "model_kind": first["model_kind"],
         "model_version": first["model_version"],
-        "train_frames": train_frames,
+        "train_frames": model.get("train_frames"),
         "frames": len({(d["recording"], d["stamp_ns"]) for d in dets}),
         "fruit_seen": len(dets),
         "targets": len(targets),
@@ -296,6 +293,8 @@ def metrics_row(
         "pixel_rois": len(pixels),
         "operating_threshold": t,
         "filtered_operating_threshold": filtered_threshold,
+        "validation_f1": model.get("validation_f1"),
+        "validation_filtered_f1": model.get("validation_filtered_f1"),
         "grid": grid.tolist(),
         **_curve_columns("raw", grid, points, "raw", t),
         **_curve_columns("filtered", grid, points, "filtered", tf),
@@ -314,18 +313,21 @@ def metrics_row(
     return row
 
 
-def _model_facts(storage: Storage, model: str, version: str) -> tuple[int | None, float | None]:
-    """(training frames, filtered operating threshold) from the model's manifest (None, None
-    when the artefact is gone)."""
+def _model_facts(storage: Storage, model: str, version: str) -> dict[str, Any]:
+    """What the metrics rows take from the model's manifest: its training frames, its filtered
+    operating threshold and its validation F1s (nothing when the artefact is gone)."""
     try:
         path = detectors.resolve_ref(storage, f"{model}@{version}")
         manifest = artefacts.read_manifest(storage, path)
     except (LookupError, OSError, ValueError, KeyError):
-        return None, None
-    return (
-        manifest.get("split", {}).get("train", {}).get("frames"),
-        manifest.get("validation", {}).get("filtered_threshold"),
-    )
+        return {}
+    v = manifest.get("validation", {})
+    return {
+        "train_frames": manifest.get("split", {}).get("train", {}).get("frames"),
+        "filtered_threshold": v.get("filtered_threshold"),
+        "validation_f1": v.get("f1"),
+        "validation_filtered_f1": v.get("filtered_f1"),
+    }
 
 
 def evaluate(
@@ -363,12 +365,12 @@ def evaluate(
             continue
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
         errors = pose_error_rows(dets, _truth(storage, trip_name), cfg)
-        frames, filtered = _model_facts(storage, model_name, dets[0]["model_version"])
-        rows = [metrics_row(dets, errors, ALL, split, frames, filtered)]
+        facts = _model_facts(storage, model_name, dets[0]["model_version"])
+        rows = [metrics_row(dets, errors, ALL, split, facts)]
         for c in sorted({d["cultivar"] for d in dets}):
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
-            rows.append(metrics_row(mine, theirs, c, split, frames, filtered))
+            rows.append(metrics_row(mine, theirs, c, split, facts))
         storage.replace(METRICS, key, rows, trip=trip_name, model=model_name)
         storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]

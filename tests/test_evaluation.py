@@ -73,9 +73,11 @@ def test_point_figures_are_the_pooled_f1_at_the_operating_threshold():
         [],
         "ducati",
         "test",
-        None,
+        {"filtered_threshold": 0.5, "validation_filtered_f1": 0.7},
     )
     assert row["raw_f1_at_operating"] == pytest.approx(f["f1_raw"])
+    assert row["filtered_f1_at_operating"] == pytest.approx(f["f1_filtered"])
+    assert row["filtered_operating_threshold"] == 0.5 and row["validation_filtered_f1"] == 0.7
 
 
 def test_no_truth_gives_no_cut_figure():

@@ -34,12 +34,13 @@ def thousands(value: Any) -> str:
 
 
 def best_model(models: list[dict]) -> dict:
-    """The model a grower would use: highest estimated cut success, then filtered F1."""
+    """The model a grower would use, chosen on the validation split (never on the figures the
+    report shows): the highest validation F1 after the filter, then the raw one, then by name;
+    models without validation figures (trained before they were stored) come last."""
 
     def key(m: dict) -> tuple:
-        cut = m["pose_cut_success_rate"]
-        f1 = m["filtered_best_f1"]
-        return (-1.0 if cut is None else cut, -1.0 if f1 is None else f1, m["model"])
+        vf, v = m.get("validation_filtered_f1"), m.get("validation_f1")
+        return (-1.0 if vf is None else vf, -1.0 if v is None else v, m["model"])
 
     return max(models, key=key)
 
@@ -60,7 +61,8 @@ def summary_sentences(
         f"This report covers {who} on trip {trip}, using the frames held out from training "
         f"(the {split} split): {best['frames']} camera close-ups in which the robot saw "
         f"{best['fruit_seen']} fruit, {best['targets']} of them the fruit it was sent to pick.",
-        f"The best detector here, {name}, located a peduncle (the stalk to cut) on "
+        f"The detector that did best on the validation recordings, {name}, located a peduncle "
+        "(the stalk to cut) on "
         f"{best['peduncles_found']} of those {best['targets']} fruit.",
     ]
     cut, old = best["pose_cut_success_rate"], best["heuristic_cut_success_rate"]
@@ -87,12 +89,14 @@ def summary_sentences(
                 f"Typically its cut point lies {err:.0f} mm from the true one "
                 f"(the old rule: {old_err:.0f} mm)."
             )
-    f1 = best["filtered_best_f1"]
-    if f1 is not None:
+    f1, oracle = best["filtered_f1_at_operating"], best["filtered_best_f1"]
+    if f1 is not None and oracle is not None:
         out.append(
             f"How well it picks out the peduncle's points (F1, where 1 is perfect) is "
-            f"{f1:.2f} after filtering; the published study measured 0.30 to 0.63 on real "
-            "greenhouse data. Our figures come from this trip's own recordings."
+            f"{f1:.2f} after filtering, at the threshold chosen on the validation recordings "
+            f"({oracle:.2f} at the best threshold for this trip, an optimistic bound); the "
+            "published study measured 0.30 to 0.63 (its best thresholds) on real greenhouse "
+            "data. Our figures come from this trip's own recordings."
         )
     if previous is None:
         changes = ["This is the first trip with results in this storage: nothing to compare with."]

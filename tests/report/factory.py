@@ -94,6 +94,7 @@ def metrics_row(model: str, cultivar: str, scale: float = 1.0) -> dict:
         detect_hashes=[_key("detect", model)[:16]],
         pose_cut_success_rate=cut,
         heuristic_cut_success_rate=0.25,
+        validation_filtered_f1=f1,  # the validation split ranks the models as the test does here
     )
     for stage, best in (("raw", f1 / 2), ("filtered", f1)):
         row.update({f"{stage}_{k}": v for k, v in _curve(best).items()})

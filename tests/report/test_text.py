@@ -20,11 +20,14 @@ def _model(name: str, **values) -> dict:
     return {**metrics_row(name, "ducati"), "model": name, **values}
 
 
-def test_best_model_prefers_cut_success_then_f1():
-    a = _model("pfh-svm-all", pose_cut_success_rate=None, filtered_best_f1=0.9)
-    b = _model("miniinception-all-41f", pose_cut_success_rate=0.1, filtered_best_f1=0.2)
-    c = _model("miniinception-all-74f", pose_cut_success_rate=0.1, filtered_best_f1=0.3)
+def test_best_model_is_chosen_on_validation_not_on_the_reported_figures():
+    # a: the best test figures, no validation figures; b and c: level after the filter
+    a = _model("pfh-svm-all", pose_cut_success_rate=0.9, filtered_best_f1=0.9)
+    b = _model("miniinception-all-41f", validation_filtered_f1=0.6, validation_f1=0.3)
+    c = _model("miniinception-all-74f", validation_filtered_f1=0.6, validation_f1=0.4)
+    b.update(pose_cut_success_rate=0.0, filtered_best_f1=0.1)
     assert best_model([a, b, c]) is c
+    assert best_model([a, b]) is b
     assert best_model([a]) is a
 
 
