@@ -320,11 +320,13 @@ class EvaluationConfig:
     split: str = "test"  # the split the headline figures are computed on
     blade_width_m: float = 0.020  # the cutting blade: a segment this long across the axis
     end_margin: float = 0.05  # a cut within this fraction of either end of the peduncle fails
-    # a cut needs a real angle between blade and peduncle (along it, the blade cuts nothing) ...
+    # the blade is pushed this far along the approach direction through the cut (about two
+    # peduncle diameters); the cut point may lie ahead of the pose by up to this much ...
+    blade_travel_m: float = 0.010
+    # ... and behind it (the blade starting past the centreline) by this many peduncle radii
+    cut_behind_tolerance: float = 0.5
+    # a cut needs a real angle between peduncle and blade (along it, the blade cuts nothing)
     min_cut_angle_deg: float = 45.0
-    # ... and the centreline to pass within this many peduncle radii of the blade edge (a blade
-    # grazing the peduncle's side does not sever it)
-    cut_cross_tolerance: float = 0.5
     examples: int = 4  # example frames drawn in a report
     bootstrap_samples: int = 2000  # resamples of the frames for the 95% intervals
     seed: int = 0  # of the resamples
@@ -337,7 +339,8 @@ class EvaluationConfig:
             raise ValueError("evaluation.end_margin must be in [0, 0.5)")
         if not 0.0 <= self.min_cut_angle_deg <= 90.0:
             raise ValueError("evaluation.min_cut_angle_deg must be in [0, 90]")
-        _positive("evaluation.cut_cross_tolerance", self.cut_cross_tolerance)
+        if self.blade_travel_m < 0 or self.cut_behind_tolerance < 0:
+            raise ValueError("evaluation.blade_travel_m and cut_behind_tolerance must be >= 0")
         if self.examples < 0:
             raise ValueError("evaluation.examples must be >= 0")
         if self.bootstrap_samples < 100:

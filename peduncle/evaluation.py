@@ -162,7 +162,9 @@ def cut_truth(row: dict) -> CutTruth:
 
 def cut_rule(cfg: PipelineConfig) -> CutRule:
     e = cfg.evaluation
-    return CutRule(e.blade_width_m, e.end_margin, e.min_cut_angle_deg, e.cut_cross_tolerance)
+    return CutRule(
+        e.blade_width_m, e.blade_travel_m, e.end_margin, e.min_cut_angle_deg, e.cut_behind_tolerance
+    )
 
 
 def pose_error(

@@ -126,16 +126,13 @@ def axis_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(abs(np.dot(a, b)), 0.0, 1.0))))
 
 
-def segment_closest(
-    p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray
-) -> tuple[float, float, float]:
-    """Shortest distance between segments p0-p1 and q0-q1 (3D) and where it is reached (s along
-    p, t along q, each 0..1), by the clamped closed form (Lumelsky's method: clamp s, solve t,
-    re-clamp s)."""
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+    """Shortest distance between segments p0-p1 and q0-q1 (3D), by the clamped closed form
+    (Lumelsky's method: clamp s, solve t, re-clamp s)."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
     if a <= 1e-18 and e <= 1e-18:
-        return float(np.linalg.norm(r)), 0.0, 0.0
+        return float(np.linalg.norm(r))
     if a <= 1e-18:
         s, t = 0.0, float(np.clip(f / e, 0, 1))
     else:
@@ -151,11 +148,7 @@ def segment_closest(
                 s, t = float(np.clip(-c / a, 0, 1)), 0.0
             elif t > 1:
                 s, t = float(np.clip((b - c) / a, 0, 1)), 1.0
-    return float(np.linalg.norm(p0 + s * d1 - (q0 + t * d2))), s, t
-
-
-def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
-    return segment_closest(p0, p1, q0, q1)[0]
+    return float(np.linalg.norm(p0 + s * d1 - (q0 + t * d2)))
 
 
 def segment_to_point(p0: np.ndarray, p1: np.ndarray, c: np.ndarray) -> float:
@@ -175,9 +168,10 @@ class CutRule(NamedTuple):
     """What counts as a cut (`EvaluationConfig`'s values)."""
 
     blade_width: float  # m: the blade is a segment this long, centred at the pose
+    travel: float  # m: how far the blade is pushed along the approach direction through the cut
     end_margin: float  # fraction of the peduncle's length kept clear at either end
-    min_angle_deg: float  # between the blade and the peduncle where they cross
-    cross_tolerance: float  # how close the centreline must pass the blade, in peduncle radii
+    min_angle_deg: float  # between the peduncle and the plane the blade sweeps
+    behind_tolerance: float  # peduncle radii the blade may start past the centreline
 
 
 def blade(
@@ -190,32 +184,50 @@ def blade(
     return p - 0.5 * width * y, p + 0.5 * width * y
 
 
-def cut_succeeds(
-    position: np.ndarray, rotation: np.ndarray, truth: CutTruth, rule: CutRule
-) -> bool:
-    """A blade at this pose cuts the true peduncle: the centreline crosses the blade segment
-    (passes within `cross_tolerance` radii of it) with the whole peduncle inside the blade's span
-    (a radius clear of either blade end), at an angle of at least `min_angle_deg` between blade
-    and peduncle, away from both ends of the peduncle (`end_margin` of its length: the fruit end
-    and the branch end), and the blade does not enter the fruit (a sphere through its top)."""
-    b0, b1 = blade(position, rotation, rule.blade_width)
+def cut_succeeds(position: np.ndarray, rotation: np.ndarray, truth: CutTruth, rule: CutRule) -> bool:
+    """A blade at this pose, pushed along the approach direction (the tool's z) through the cut,
+    severs the true peduncle: the centreline crosses the rectangle the blade sweeps (the tool's
+    y-z plane; from `behind_tolerance` radii behind the pose to `travel` ahead of it) with the
+    whole peduncle inside the blade's span (a radius clear of either end), at an angle of at
+    least `min_angle_deg` to that plane, away from both ends of the peduncle (`end_margin` of its
+    length: the fruit end and the branch end), and the blade, up to the crossing, stays out of
+    the fruit (a sphere through its top)."""
+    rot = np.asarray(rotation, np.float64)
+    x, y, z = rot[:, 0], rot[:, 1], rot[:, 2]
+    p = np.asarray(position, np.float64)
     line = np.asarray(truth.centreline, np.float64)
-    d, s, t, i = min(
-        (*segment_closest(b0, b1, line[k], line[k + 1]), k) for k in range(len(line) - 1)
-    )
-    if d > rule.cross_tolerance * truth.radius:
-        return False
-    margin = truth.radius / rule.blade_width  # the peduncle's half-width, as a blade fraction
-    if not margin <= s <= 1.0 - margin:
-        return False
-    tangent = line[i + 1] - line[i]
-    if axis_angle_deg(b1 - b0, tangent) < rule.min_angle_deg:
-        return False
+    side = (line - p) @ x  # signed distance of each vertex from the swept plane
     lengths = np.linalg.norm(np.diff(line, axis=0), axis=1)
-    along = (lengths[:i].sum() + t * lengths[i]) / max(lengths.sum(), 1e-18)
-    if not rule.end_margin <= along <= 1.0 - rule.end_margin:
-        return False
-    return segment_to_point(b0, b1, truth.fruit_centre) > truth.fruit_radius
+    half_span = 0.5 * rule.blade_width - truth.radius
+    for i in range(len(line) - 1):
+        a, b = side[i], side[i + 1]
+        if a * b > 0 or a == b:  # this piece does not cross the plane (or lies in it)
+            continue
+        t = a / (a - b)
+        c = line[i] + t * (line[i + 1] - line[i]) - p
+        depth = float(c @ z)
+        along = (lengths[:i].sum() + t * lengths[i]) / max(lengths.sum(), 1e-18)
+        if (
+            abs(c @ y) <= half_span
+            and -rule.behind_tolerance * truth.radius <= depth <= rule.travel
+            and 90.0 - axis_angle_deg(line[i + 1] - line[i], x) >= rule.min_angle_deg
+            and rule.end_margin <= along <= 1.0 - rule.end_margin
+            and _clear_of_fruit(p, rot, truth, rule.blade_width, depth)
+        ):
+            return True
+    return False
+
+
+def _clear_of_fruit(
+    position: np.ndarray, rotation: np.ndarray, truth: CutTruth, width: float, depth: float
+) -> bool:
+    """The blade stays out of the fruit while it is pushed from the pose to `depth`."""
+    z = rotation[:, 2]
+    b0, b1 = blade(position, rotation, width)
+    return all(
+        segment_to_point(b0 + s * z, b1 + s * z, truth.fruit_centre) > truth.fruit_radius
+        for s in np.linspace(min(0.0, depth), max(0.0, depth), 5)
+    )
 
 
 def pr_summary(scores: np.ndarray, labels: np.ndarray) -> dict:

@@ -113,7 +113,9 @@ def _straight_truth():
     return CutTruth(line, 0.004, np.array([0.0, -0.04, 0.0]), 0.04)
 
 
-RULE = CutRule(blade_width=0.02, end_margin=0.05, min_angle_deg=45.0, cross_tolerance=0.5)
+RULE = CutRule(
+    blade_width=0.02, travel=0.01, end_margin=0.05, min_angle_deg=45.0, behind_tolerance=0.5
+)
 
 
 def _blade_at(angle_deg: float):
@@ -126,13 +128,17 @@ def _blade_at(angle_deg: float):
 def test_cut_success_geometry():
     truth = _straight_truth()
     rot = tool_frame(np.array([0, 0.025, 0.5]), np.array([0, 1.0, 0])).rotation
-    # rotation built for a camera at the origin looking down +z: blade along x, across the axis
+    # rotation built for a camera at the origin looking down +z: blade along x, across the axis,
+    # pushed along +z (away from the camera)
     good = np.array([0.0, 0.025, 0.0])
     assert cut_succeeds(good, rot, truth, RULE)  # crossing cleanly, square to the peduncle
     assert cut_succeeds(good + [0.005, 0, 0], rot, truth, RULE)  # off centre, peduncle in span
     assert not cut_succeeds(good + [0.008, 0, 0], rot, truth, RULE)  # peduncle past the blade end
     assert not cut_succeeds(good + [0.02, 0, 0], rot, truth, RULE)  # misses sideways
-    assert not cut_succeeds(good + [0, 0, 0.01], rot, truth, RULE)  # misses in depth
+    # the pose on the peduncle's front surface (as seen points are): pushed through, it cuts
+    assert cut_succeeds(good - [0, 0, 0.004], rot, truth, RULE)
+    assert not cut_succeeds(good - [0, 0, 0.015], rot, truth, RULE)  # stops short of it
+    assert not cut_succeeds(good + [0, 0, 0.01], rot, truth, RULE)  # starts behind it
     assert not cut_succeeds(np.array([0, 0.001, 0.0]), rot, truth, RULE)  # at the fruit
     assert not cut_succeeds(np.array([0, 0.06, 0.0]), rot, truth, RULE)  # past the branch
 
@@ -147,10 +153,13 @@ def test_a_blade_along_the_peduncle_or_grazing_it_cuts_nothing():
     assert not cut_succeeds(good, _blade_at(30.0), truth, RULE)
     assert cut_succeeds(good, _blade_at(60.0), truth, RULE)
     assert cut_succeeds(good, _blade_at(90.0), truth, RULE)
-    # grazing: 3.9 mm from the centreline of a peduncle of radius 4 mm (in depth)
+    # grazing: starting 3.9 mm past the centreline of a peduncle of radius 4 mm, the blade
+    # only touches its back; within half a radius it still cuts
     rot = _blade_at(90.0)
     assert not cut_succeeds(good + [0, 0, 0.0039], rot, truth, RULE)
-    assert cut_succeeds(good + [0, 0, 0.0019], rot, truth, RULE)  # within half a radius
+    assert cut_succeeds(good + [0, 0, 0.0019], rot, truth, RULE)
+    # grazing sideways: the peduncle at the blade's very end
+    assert not cut_succeeds(good + [0.0099, 0, 0], rot, truth, RULE)
     # the blade entering the fruit fails even when it crosses the peduncle
     fruit_near = truth._replace(fruit_centre=np.array([0.0, 0.012, 0.0]), fruit_radius=0.015)
     assert not cut_succeeds(good, rot, fruit_near, RULE)

@@ -171,7 +171,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 "storage_root": storage.root,
                 "blade_mm": 1000.0 * cfg.evaluation.blade_width_m,
                 "min_cut_angle": cfg.evaluation.min_cut_angle_deg,
-                "cut_cross_radii": cfg.evaluation.cut_cross_tolerance,
+                "travel_mm": 1000.0 * cfg.evaluation.blade_travel_m,
             }
             path = storage.report_path(trip, f"{cultivar}.html")
             storage.write_bytes(path, template.render(**ctx).encode())
