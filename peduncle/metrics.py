@@ -184,7 +184,9 @@ def blade(
     return p - 0.5 * width * y, p + 0.5 * width * y
 
 
-def cut_succeeds(position: np.ndarray, rotation: np.ndarray, truth: CutTruth, rule: CutRule) -> bool:
+def cut_succeeds(
+    position: np.ndarray, rotation: np.ndarray, truth: CutTruth, rule: CutRule
+) -> bool:
     """A blade at this pose, pushed along the approach direction (the tool's z) through the cut,
     severs the true peduncle: the centreline crosses the rectangle the blade sweeps (the tool's
     y-z plane; from `behind_tolerance` radii behind the pose to `travel` ahead of it) with the
