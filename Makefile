@@ -8,6 +8,8 @@ DEMO_FRAMES ?= 10
 # extra config for the main job, e.g. DEMO_SET='--set miniinception.epochs=12' (faster)
 DEMO_SET ?=
 DEMO_STORAGE ?= storage
+# the study's two detectors and the colour-only baseline beside them
+DEMO_MODELS ?= miniinception pfh-svm colour-only
 
 .PHONY: setup setup-test demo test lint format bench clean
 
@@ -24,8 +26,8 @@ setup-test:
 demo: setup
 	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-02 --cultivar all --site all --recordings $(DEMO_RECORDINGS) --frames-per-recording $(DEMO_FRAMES) --seed 7 --date 2026-03-02
 	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-09 --cultivar all --site all --recordings 2 --frames-per-recording 6 --seed 8 --date 2026-03-09
-	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --storage $(DEMO_STORAGE)
-	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --models $(DEMO_MODELS) --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --models $(DEMO_MODELS) --storage $(DEMO_STORAGE)
 	$(VENV)/bin/peduncle sim-hardness --frames 10 --json $(DEMO_STORAGE)/reports/sim-hardness.json
 
 test: setup-test

@@ -194,8 +194,27 @@ def pose_error(
 
 
 def pose_error_rows(dets: list[dict], truth: dict, cfg: PipelineConfig) -> list[dict]:
-    """One `pose_errors` row per target detection that has truth."""
+    """One `pose_errors` row per target fruit with truth in the detections' recordings: its
+    target detection's errors, or, when the pepper detector found no RoI for it (a missed
+    target), a row with no pose and a failed cut for the model and the old rule alike."""
     out = []
+    split_of = {d["recording"]: d["split"] for d in dets}
+    seen = {(d["recording"], d["stamp_ns"]) for d in dets if d["is_target"]}
+    missed = pose_error(None, None, {}, cfg)
+    for (recording, stamp_ns), t in sorted(truth.items()):
+        if recording in split_of and (recording, stamp_ns) not in seen:
+            out.append(
+                {
+                    "cultivar": t["cultivar"],
+                    "recording": recording,
+                    "stamp_ns": stamp_ns,
+                    "pepper_index": None,
+                    "split": split_of[recording],
+                    "has_pose": False,
+                    **missed,
+                    **{f"heuristic_{k}": v for k, v in missed.items()},
+                }
+            )
     for d in dets:
         t = truth.get((d["recording"], d["stamp_ns"]))
         if not d["is_target"] or t is None:
@@ -432,7 +451,9 @@ def estimates(
     over the point RoIs of the resampled frames; cut success is over their target fruit with
     truth. Returns (per model, per "A vs B" pair)."""
     filtered_thresholds = filtered_thresholds or {}
-    frames = sorted({tuple(d[c] for c in FRAME) for dets, _ in by_model.values() for d in dets})
+    frames = sorted(
+        {tuple(r[c] for c in FRAME) for rows in by_model.values() for part in rows for r in part}
+    )
     if not frames:
         return {}, {}
     idx = bootstrap_samples(len(frames), cfg.evaluation.bootstrap_samples, cfg.evaluation.seed)

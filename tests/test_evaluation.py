@@ -115,3 +115,29 @@ def test_paired_comparison_says_beats_only_when_the_interval_excludes_zero():
     assert (lo < 0 < hi) == (
         noisy["x vs y"]["f1_raw"]["verdict"] == "no clear difference on this trip"
     )
+
+
+def test_a_target_the_pepper_detector_missed_is_a_failed_cut():
+    d = {
+        **det(0, 1, 0, 0),
+        "is_target": True,
+        "split": "test",
+        "pose_position": None,
+        "pose_axis": None,
+        "heuristic_position": None,
+        "heuristic_axis": None,
+    }
+    truth = {("r", ns): {"cultivar": "ducati"} for ns in (0, 1, 2)}
+    truth[("elsewhere", 5)] = {"cultivar": "ducati"}  # a recording not evaluated here
+    rows = E.pose_error_rows([d], truth, CFG)
+    assert sorted((r["stamp_ns"], r["pepper_index"]) for r in rows) == [
+        (0, 0),
+        (1, None),
+        (2, None),
+    ]
+    missed = [r for r in rows if r["pepper_index"] is None]
+    assert all(not r["has_pose"] and not r["cut_success"] for r in missed)
+    assert all(not r["heuristic_cut_success"] and r["split"] == "test" for r in missed)
+    # and the intervals count them: 0 cuts of 3 targets, over 3 frames
+    figures, _ = E.estimates({"m": ([d], rows)}, CFG)
+    assert figures["m"]["cut_success"] == 0.0 and figures["m"]["bootstrap_frames"] == 3
