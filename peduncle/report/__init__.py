@@ -186,6 +186,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                         **figures.get(m["model"], {}),
                         # the best over the threshold grid: chosen on the test data itself
                         "oracle_f1_filtered": m["filtered_best_f1"],
+                        # what chose the best model (the validation split)
+                        "validation_f1": m.get("validation_f1"),
+                        "validation_filtered_f1": m.get("validation_filtered_f1"),
                     }
                     for m in models
                 },
