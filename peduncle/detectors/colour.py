@@ -37,13 +37,11 @@ from ..training_data import (
     split_facts,
     training_frames,
 )
-from . import Scores
 from .common import (
     ModelLoadError,
-    StoredDetector,
+    PixelDetector,
     load_config,
     save_config,
-    score_by_pixels,
     sigmoid,
 )
 
@@ -51,7 +49,7 @@ KIND = "colour-only"
 
 
 @dataclass
-class ColourDetector(StoredDetector):
+class ColourDetector(PixelDetector):
     kind: ClassVar[str] = KIND
     model: PepperModel  # "pepper" is here "peduncle": the same classifier on other labels
     manifest: dict[str, Any]
@@ -59,9 +57,6 @@ class ColourDetector(StoredDetector):
 
     def score_crops(self, crops: list[np.ndarray]) -> list[np.ndarray]:
         return [sigmoid(self.model.log_odds_hsv(rgb_to_hsv(c))) for c in crops]
-
-    def score(self, rois: list[dict], points: dict[tuple[int, int], dict]) -> Scores:
-        return score_by_pixels(rois, points, self.score_crops)
 
 
 def labelled_pixels(storage: Storage, rows: list[dict]) -> tuple[np.ndarray, np.ndarray]:

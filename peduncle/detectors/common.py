@@ -80,6 +80,17 @@ class StoredDetector:
         return self.manifest.get("validation", {}).get("filtered_threshold")
 
 
+class PixelDetector(StoredDetector):
+    """A detector that scores a RoI's colour crop per pixel (`score_crops`); its points take
+    their pixels' scores."""
+
+    def score_crops(self, crops: list[np.ndarray]) -> list[np.ndarray]:
+        raise NotImplementedError
+
+    def score(self, rois: list[dict], points: dict[tuple[int, int], dict]) -> Scores:
+        return score_by_pixels(rois, points, self.score_crops)
+
+
 def sigmoid(x: np.ndarray) -> np.ndarray:
     return (1.0 / (1.0 + np.exp(-np.asarray(x, np.float64)))).astype(np.float32)
 

@@ -33,13 +33,11 @@ from ..training_data import (
     split_facts,
     training_frames,
 )
-from . import Scores
 from .common import (
     ModelLoadError,
-    StoredDetector,
+    PixelDetector,
     load_config,
     save_config,
-    score_by_pixels,
 )
 
 KIND = "miniinception"
@@ -47,7 +45,7 @@ WEIGHTS_FILE = "weights.pt"
 
 
 @dataclass
-class MiniInceptionDetector(StoredDetector):
+class MiniInceptionDetector(PixelDetector):
     kind: ClassVar[str] = KIND
     model: MiniInception
     cfg: MiniInceptionConfig
@@ -58,9 +56,6 @@ class MiniInceptionDetector(StoredDetector):
         """P(peduncle) per pixel of RGB crops (dense mode)."""
         with engine.torch_threads(self.cfg.threads, deterministic=False):
             return engine.score_crops(self.model, crops, self.cfg)
-
-    def score(self, rois: list[dict], points: dict[tuple[int, int], dict]) -> Scores:
-        return score_by_pixels(rois, points, self.score_crops)
 
 
 def load_samples(
