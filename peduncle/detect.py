@@ -100,6 +100,13 @@ def _counts_lists(prefix: str, cs: list[Counts] | None) -> dict:
     }
 
 
+def point_arrays(p: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A `points` row's xyz (n, 3), pepper verdicts and labels (zeros when unlabelled)."""
+    xyz = np.asarray(p["xyz"], np.float32).reshape(-1, 3)
+    labels = np.asarray(p["label"]) if p["label"] is not None else np.zeros(len(xyz), np.uint8)
+    return xyz, np.asarray(p["is_pepper"], bool), labels
+
+
 def detect_roi(
     roi: dict,
     p: dict | None,
@@ -131,9 +138,7 @@ def detect_roi(
     }
     survivors = dict.fromkeys(STEPS, 0)
     if p is not None and scores is not None:
-        xyz = np.asarray(p["xyz"], np.float32).reshape(-1, 3)
-        is_pepper = np.asarray(p["is_pepper"], bool)
-        labels = np.asarray(p["label"]) if p["label"] is not None else np.zeros(len(xyz), np.uint8)
+        xyz, is_pepper, labels = point_arrays(p)
         result = filter_peduncle(xyz, scores, is_pepper, box, cfg.filter, threshold)
         stage = np.zeros(len(xyz), np.uint8)
         for i, name in enumerate(STEPS):

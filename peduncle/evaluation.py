@@ -39,6 +39,7 @@ from .metrics import (
     ci95,
     cut_succeeds,
     f1_of_counts,
+    grid_index,
     point_to_polyline,
     pr_curve,
 )
@@ -415,7 +416,7 @@ def frame_counts(
         if d["n_points"] == 0 or d[f"{prefix}_tp"] is None:
             continue
         t = d["threshold"] if threshold is None else threshold
-        k = int(np.argmin(np.abs(np.asarray(d["grid"]) - t)))
+        k = grid_index(d["grid"], t)
         out[index[tuple(d[c] for c in FRAME)]] += [
             d[f"{prefix}_{c}"][k] for c in ("tp", "fp", "fn")
         ]

@@ -93,9 +93,14 @@ def pr_curve(grid: np.ndarray, tp: np.ndarray, fp: np.ndarray, fn: np.ndarray) -
     )
 
 
+def grid_index(grid: np.ndarray, threshold: float) -> int:
+    """The index of the grid threshold nearest `threshold`."""
+    return int(np.argmin(np.abs(np.asarray(grid, np.float64) - threshold)))
+
+
 def at_threshold(curve: Curve, threshold: float) -> tuple[float, float, float]:
     """(precision, recall, F1) at the grid threshold nearest `threshold`."""
-    i = int(np.argmin(np.abs(curve.grid - threshold)))
+    i = grid_index(curve.grid, threshold)
     return float(curve.precision[i]), float(curve.recall[i]), float(curve.f1[i])
 
 

@@ -16,15 +16,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 
 import numpy as np
 import pyarrow.compute as pc
 
-from . import artefacts, detectors
+from . import artefacts, detectors, package_version
 from .config import PipelineConfig
 from .datasets import POINTS, ROIS
-from .detect import box3d, threshold_grid
-from .detectors.common import library_versions, now, package_version
+from .detect import box3d, point_arrays, threshold_grid
 from .filtering import filter_curve
 from .metrics import pr_curve
 from .splits import VALIDATION
@@ -76,8 +76,8 @@ def train(
         **fitted.manifest,
         "validation": validation,
         "training_seconds": seconds,
-        "trained_at": now(),
-        "versions": library_versions(),
+        "trained_at": datetime.now(UTC).isoformat(timespec="seconds"),
+        "versions": _library_versions(),
     }
     path = artefacts.save(storage, name, version, fitted.save, manifest)
     return TrainResult(
@@ -92,6 +92,17 @@ def train(
         fitted.items,
         fitted.details,
     )
+
+
+def _library_versions() -> dict:
+    import sklearn
+    import torch
+
+    return {
+        "peduncle": package_version(),
+        "torch": torch.__version__,
+        "sklearn": sklearn.__version__,
+    }
 
 
 def filtered_threshold(
@@ -122,14 +133,9 @@ def filtered_threshold(
             p = points.get(key)
             if p is None or p["label"] is None or key not in scores.points:
                 continue
+            xyz, is_pepper, labels = point_arrays(p)
             curve = filter_curve(
-                np.asarray(p["xyz"], np.float32).reshape(-1, 3),
-                scores.points[key],
-                np.asarray(p["is_pepper"], bool),
-                box3d(r),
-                np.asarray(p["label"]),
-                grid,
-                cfg.filter,
+                xyz, scores.points[key], is_pepper, box3d(r), labels, grid, cfg.filter
             )
             total += [[c.tp, c.fp, c.fn] for c in curve.filtered]
     if not (total[:, 0] + total[:, 2]).any():  # no labelled peduncle point

@@ -6,20 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from .. import detectors
+from .. import detectors, package_version
 from . import data, models, results, run, sim
 
 DESCRIPTION = "The `peduncle` command line."
 # what add_subparsers returns (argparse's own, private, class)
 Subcommands = argparse._SubParsersAction
 STORAGE_HELP = "storage root: path or URL (default $PEDUNCLE_STORAGE, else storage/)"
-
-
-def package_version() -> str:
-    """The installed distribution's version (``importlib.metadata``)."""
-    from importlib.metadata import version
-
-    return version("peduncle")
 
 
 class VersionAction(argparse.Action):

@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from datetime import UTC, datetime
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
@@ -22,28 +20,6 @@ CONFIG_FILE = "config.json"
 class ModelLoadError(ValueError):
     """A stored artefact cannot be loaded (missing files, another format, damaged); the
     message names the artefact's folder."""
-
-
-def package_version() -> str:
-    try:
-        return version("peduncle")
-    except PackageNotFoundError:  # running from a source tree that is not installed
-        return "0+unknown"
-
-
-def library_versions() -> dict:
-    import sklearn
-    import torch
-
-    return {
-        "peduncle": package_version(),
-        "torch": torch.__version__,
-        "sklearn": sklearn.__version__,
-    }
-
-
-def now() -> str:
-    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def save_config(directory: Path, cfg: PipelineConfig) -> None:
