@@ -58,8 +58,10 @@ def trips_of(storage: str | None, hashes: dict[str, str]) -> list[str]:
 
 
 @task(name="read ground truth", retries=2, retry_delay_seconds=5)
-def ground_truth(storage: str | None, directory: str) -> int:
-    return evaluation.ingest_ground_truth(Storage(storage), directory)
+def ground_truth(storage: str | None, directory: str, config: dict) -> int:
+    return evaluation.ingest_ground_truth(
+        Storage(storage), directory, PipelineConfig.from_dict(config)
+    )
 
 
 @task(name="export", retries=2, retry_delay_seconds=5, task_run_name="export {trip} {model}")
@@ -144,6 +146,7 @@ def field_trip_flow(
     train: bool = False,
     models: list[str] | None = None,
     train_frames: list[int] | None = None,
+    size_models: list[str] | None = None,
     seed: int = 0,
     config: dict[str, Any] | None = None,
     task_runner: str = "local",
@@ -153,7 +156,8 @@ def field_trip_flow(
     """Process a field trip end to end. `split`: put the trip's new recordings in this split
     (e.g. test, for a held-out trip). `train`: retrain even if models exist (else only missing
     ones are trained). `models`: kinds (default both); `train_frames`: also train size variants
-    (e.g. [41, 74]) for the training-set-size comparison. `task_runner`: local or dask (a
+    (e.g. [41, 74]) for the training-set-size comparison, of the `size_models` kinds (default:
+    every kind of `models`). `task_runner`: local or dask (a
     scheduler at `dask_address`, else a local cluster of `dask_workers` processes)."""
     with dask_cluster(task_runner, dask_address, dask_workers) as dask:
         logger = get_run_logger()
@@ -179,11 +183,11 @@ def field_trip_flow(
                 "no recording of this trip could be ingested (see the ingest errors)"
             )
         if found["ground_truth"]:
-            ground_truth(storage, found["ground_truth"])
+            ground_truth(storage, found["ground_truth"], cfg)
         on(build_flow, dask)(
             storage=storage, fruit_labels=found["ground_truth"], split=split, config=cfg
         )
-        specs = fieldtrip.model_specs(models, "all", train_frames)
+        specs = fieldtrip.model_specs(models, "all", train_frames, size_models)
         needed = fieldtrip.to_train(Storage(storage), specs, train)
         if needed:
             logger.info("training %s", ", ".join(s.name for s in needed))

@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .config import AnnotationConfig
 from .roi import Box, mask_box
 
 FRUIT = "fruit"
@@ -293,7 +294,7 @@ def rasterise(
     width: int,
     height: int,
     mapping: LabelMapping = LabelMapping(),
-    margin_px: int = 3,
+    margin_px: int = AnnotationConfig.peduncle_margin_px,
 ) -> Rasterised:
     peduncle = np.zeros((height, width), bool)
     boxes: list[Box] = []

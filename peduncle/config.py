@@ -133,7 +133,10 @@ class IngestConfig:
 class AnnotationConfig:
     """How an annotator's mask is drawn from the part labels (simulator) or polygons (import)."""
 
-    peduncle_margin_px: int = 3  # unlabelled ring around every peduncle
+    # unlabelled ring around every peduncle: 1 px, the uncertainty of a tight hand-drawn polygon
+    # at its rasterised edge; a wider ring hides the halo a coarse detector paints around the
+    # stalk (docs/evaluation.md, "Label margin", measures 0, 1 and 3)
+    peduncle_margin_px: int = 1
 
     def __post_init__(self) -> None:
         if self.peduncle_margin_px < 0:
@@ -327,6 +330,8 @@ class EvaluationConfig:
     cut_behind_tolerance: float = 0.5
     # a cut needs a real angle between peduncle and blade (along it, the blade cuts nothing)
     min_cut_angle_deg: float = 45.0
+    # a pepper detection finds a visible true fruit when their boxes overlap this much (IoU)
+    fruit_match_iou: float = 0.5
     examples: int = 4  # example frames drawn in a report
     bootstrap_samples: int = 2000  # resamples of the frames for the 95% intervals
     seed: int = 0  # of the resamples
@@ -341,6 +346,8 @@ class EvaluationConfig:
             raise ValueError("evaluation.min_cut_angle_deg must be in [0, 90]")
         if self.blade_travel_m < 0 or self.cut_behind_tolerance < 0:
             raise ValueError("evaluation.blade_travel_m and cut_behind_tolerance must be >= 0")
+        if not 0.0 < self.fruit_match_iou <= 1.0:
+            raise ValueError("evaluation.fruit_match_iou must be in (0, 1]")
         if self.examples < 0:
             raise ValueError("evaluation.examples must be >= 0")
         if self.bootstrap_samples < 100:

@@ -29,11 +29,13 @@ from .filtering import filter_curve, filter_peduncle
 from .geometry import Box3D, fruit_top
 from .hashing import sha256_json, sha256_text
 from .method import STEPS
-from .metrics import Counts, counts
+from .metrics import POSITIVE, Counts, counts
 from .pose import Pose, cutting_pose, heuristic_pose
 from .storage import Storage, partition_filter
 
-DETECT_VERSION = 2  # 2: the old rule at the estimated fruit top, not the visible centre
+# 2: the old rule at the estimated fruit top, not the visible centre; 3: labelled peduncle pixels
+# without depth count as false negatives
+DETECT_VERSION = 3
 
 
 class DetectError(RuntimeError):
@@ -107,6 +109,19 @@ def point_arrays(p: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return xyz, np.asarray(p["is_pepper"], bool), labels
 
 
+def depthless_positives(roi: dict, point_labels: np.ndarray) -> int:
+    """The RoI's labelled peduncle pixels that have no point (no depth): the robot cannot cut
+    what it cannot locate, so they are false negatives at every threshold, never positives."""
+    if not roi.get("labels_crop"):
+        return 0
+    crop = decode_png(roi["labels_crop"], np.uint8, "labels")
+    return max(0, int((crop == POSITIVE).sum()) - int((point_labels == POSITIVE).sum()))
+
+
+def _missed(cs: list[Counts], fn: int) -> list[Counts]:
+    return [Counts(c.tp, c.fp, c.fn + fn) for c in cs] if fn else cs
+
+
 def detect_roi(
     roi: dict,
     p: dict | None,
@@ -133,6 +148,7 @@ def detect_roi(
         "point_stage": None,
         "pixel_scores": None,
         "cluster_size": 0,
+        "depthless_positives": None,
         **_pose_lists(None, "pose"),
         **_pose_lists(heuristic, "heuristic"),
     }
@@ -146,14 +162,16 @@ def detect_roi(
         survivors = result.counts
         curve = filter_curve(xyz, scores, is_pepper, box, labels, grid, cfg.filter)
         pose = cutting_pose(xyz[result.cluster], up, box.centre if box is not None else None)
+        depthless = depthless_positives(roi, labels)
         out.update(
             n_points=len(xyz),
             point_scores=scores.tolist(),
             point_stage=stage.tolist(),
             cluster_size=len(result.cluster),
+            depthless_positives=depthless,
             **_pose_lists(pose, "pose"),
-            **_counts_lists("raw", curve.raw),
-            **_counts_lists("filtered", curve.filtered),
+            **_counts_lists("raw", _missed(curve.raw, depthless)),
+            **_counts_lists("filtered", _missed(curve.filtered, depthless)),
         )
     else:
         labels = (

@@ -27,10 +27,13 @@ import numpy as np
 import pyarrow.compute as pc
 
 from . import artefacts, detectors
+from .codecs import CodecError, decode_png
 from .config import PipelineConfig
-from .datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS
+from .datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS, ROIS
 from .hashing import sha256_text
 from .metrics import (
+    POSITIVE,
+    Counts,
     CutRule,
     CutTruth,
     at_threshold,
@@ -44,7 +47,7 @@ from .metrics import (
     pr_curve,
 )
 from .pose import tool_frame
-from .sim.truth import TruthError, read_truth
+from .sim.truth import TruthError, fruit_boxes, read_truth
 from .storage import Storage
 
 ALL = detectors.ALL_CULTIVARS  # the metrics' cultivar for every cultivar together
@@ -90,10 +93,13 @@ def _key(*parts: str) -> str:
 # ------------------------------------------------------------------------------- ground truth
 
 
-def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
+def ingest_ground_truth(
+    storage: Storage, directory: str | Path, cfg: PipelineConfig = PipelineConfig()
+) -> int:
     """The simulator's per-frame truth (`ground_truth/*.parquet` of a simulated trip) into the
     `ground_truth` dataset, one part per recording; recordings must be ingested (for the trip).
-    Returns the rows written."""
+    The visible fruit's boxes (from the part and instance labels) are kept for scoring the
+    pepper detector. Returns the rows written."""
     frames = storage.read(FRAMES, columns=["recording", "trip"]).to_pylist()
     trip_of = {f["recording"]: f["trip"] for f in frames}
     cols = [
@@ -106,13 +112,15 @@ def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
         "cut_axis",
         "fruit_centre",
         "fruit_top",
+        "parts_png",
+        "instances_png",
     ]
     written = 0
     try:
         truth = list(read_truth(directory, cols))
     except TruthError as exc:
         raise EvaluationError(str(exc)) from exc
-    for _path, rows in truth:
+    for path, rows in truth:
         by_recording: dict[str, list[dict]] = {}
         for r in rows:
             if r["recording"] in trip_of:
@@ -128,6 +136,7 @@ def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
                     "cut_axis": r["cut_axis"],
                     "fruit_centre": r["fruit_centre"],
                     "fruit_top": r["fruit_top"],
+                    "fruit_boxes": _fruit_boxes(r, cfg, f"{path} frame {r['stamp_ns']}"),
                 }
                 for r in group
             ]
@@ -139,6 +148,13 @@ def ingest_ground_truth(storage: Storage, directory: str | Path) -> int:
                 trip=trip_of[recording],
             )
     return written
+
+
+def _fruit_boxes(row: dict, cfg: PipelineConfig, where: str) -> list[dict]:
+    try:
+        return fruit_boxes(row["parts_png"], row["instances_png"], cfg.pepper.min_area_px, where)
+    except CodecError as exc:
+        raise EvaluationError(str(exc)) from exc
 
 
 def _truth(storage: Storage, trip: str) -> dict[tuple[str, int], dict]:
@@ -194,28 +210,64 @@ def pose_error(
     }
 
 
-def pose_error_rows(dets: list[dict], truth: dict, cfg: PipelineConfig) -> list[dict]:
+def missed_targets(dets: list[dict], truth: dict) -> list[tuple[str, int]]:
+    """The frames (recording, stamp_ns) of the detections' recordings whose target fruit has
+    truth but no RoI: the pepper detector missed it."""
+    recordings = {d["recording"] for d in dets}
+    seen = {(d["recording"], d["stamp_ns"]) for d in dets if d["is_target"]}
+    return [k for k in sorted(truth) if k[0] in recordings and k not in seen]
+
+
+def labelled_positives(
+    storage: Storage, trip: str, frames: list[tuple[str, int]], rois: list[dict]
+) -> dict:
+    """(recording, stamp_ns) -> the frame's labelled peduncle pixels outside every RoI of the
+    frame (`rois`: their `roi_box`; pixels inside one are counted with that RoI), for the
+    annotated frames among `frames`: a missed target's peduncle, all false negatives."""
+    if not frames or not storage.keys(FRAMES):
+        return {}
+    wanted = set(frames)
+    rows = storage.read(
+        FRAMES, columns=["recording", "stamp_ns", "labels"], filter=pc.field("trip") == trip
+    ).to_pylist()
+    out = {}
+    for r in rows:
+        key = (r["recording"], r["stamp_ns"])
+        if key not in wanted or r["labels"] is None:
+            continue
+        positive = decode_png(r["labels"], np.uint8, f"labels {r['recording']}") == POSITIVE
+        for roi in rois:
+            if (roi["recording"], roi["stamp_ns"]) == key:
+                b = roi["roi_box"]
+                positive[b["y0"] : b["y1"], b["x0"] : b["x1"]] = False
+        out[key] = int(positive.sum())
+    return out
+
+
+def pose_error_rows(
+    dets: list[dict], truth: dict, cfg: PipelineConfig, positives: dict | None = None
+) -> list[dict]:
     """One `pose_errors` row per target fruit with truth in the detections' recordings: its
     target detection's errors, or, when the pepper detector found no RoI for it (a missed
-    target), a row with no pose and a failed cut for the model and the old rule alike."""
+    target), a row with no pose and a failed cut for the model and the old rule alike, with
+    its labelled peduncle pixels (`positives`: `labelled_positives`), all false negatives."""
     out = []
     split_of = {d["recording"]: d["split"] for d in dets}
-    seen = {(d["recording"], d["stamp_ns"]) for d in dets if d["is_target"]}
     missed = pose_error(None, None, {}, cfg)
-    for (recording, stamp_ns), t in sorted(truth.items()):
-        if recording in split_of and (recording, stamp_ns) not in seen:
-            out.append(
-                {
-                    "cultivar": t["cultivar"],
-                    "recording": recording,
-                    "stamp_ns": stamp_ns,
-                    "pepper_index": None,
-                    "split": split_of[recording],
-                    "has_pose": False,
-                    **missed,
-                    **{f"heuristic_{k}": v for k, v in missed.items()},
-                }
-            )
+    for recording, stamp_ns in missed_targets(dets, truth):
+        out.append(
+            {
+                "cultivar": truth[recording, stamp_ns]["cultivar"],
+                "recording": recording,
+                "stamp_ns": stamp_ns,
+                "pepper_index": None,
+                "split": split_of[recording],
+                "has_pose": False,
+                "missed_positives": (positives or {}).get((recording, stamp_ns)),
+                **missed,
+                **{f"heuristic_{k}": v for k, v in missed.items()},
+            }
+        )
     for d in dets:
         t = truth.get((d["recording"], d["stamp_ns"]))
         if not d["is_target"] or t is None:
@@ -230,6 +282,7 @@ def pose_error_rows(dets: list[dict], truth: dict, cfg: PipelineConfig) -> list[
                 "pepper_index": d["pepper_index"],
                 "split": d["split"],
                 "has_pose": d["pose_position"] is not None,
+                "missed_positives": None,
                 **mine,
                 **{f"heuristic_{k}": v for k, v in old.items()},
             }
@@ -244,6 +297,50 @@ def _quantiles(values: Iterable[float | None]) -> tuple[float | None, float | No
     return float(np.median(v)), float(np.percentile(v, 90))
 
 
+# ------------------------------------------------------------------------------- pepper detector
+
+
+def box_iou(a: dict, b: dict) -> float:
+    """Intersection over union of two half-open {x0, y0, x1, y1} pixel boxes."""
+    w = min(a["x1"], b["x1"]) - max(a["x0"], b["x0"])
+    h = min(a["y1"], b["y1"]) - max(a["y0"], b["y0"])
+    inter = max(w, 0) * max(h, 0)
+    area = lambda r: (r["x1"] - r["x0"]) * (r["y1"] - r["y0"])  # noqa: E731
+    union = area(a) + area(b) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def pepper_counts(rois: list[dict], truth: dict, min_iou: float) -> Counts | None:
+    """The pepper detector's fruit (each RoI's `pepper_box`) against the visible true fruit of
+    the frames with truth in the RoIs' recordings: matched one to one, best IoU first, a match
+    needing IoU >= `min_iou`. tp: matched fruit, fp: detections matching none, fn: true fruit
+    nothing matched. None without truth fruit boxes (a real trip, or truth read before them)."""
+    recordings = {r["recording"] for r in rois}
+    frames = {k: t["fruit_boxes"] for k, t in truth.items() if k[0] in recordings}
+    if not frames or any(boxes is None for boxes in frames.values()):
+        return None
+    found: dict[tuple, list[dict]] = {}
+    for r in rois:
+        found.setdefault((r["recording"], r["stamp_ns"]), []).append(r["pepper_box"])
+    tp = fp = fn = 0
+    for key, true in frames.items():
+        mine = found.pop(key, [])
+        pairs = sorted(
+            ((box_iou(d, t), i, j) for i, d in enumerate(mine) for j, t in enumerate(true)),
+            reverse=True,
+        )
+        used_d, used_t = set(), set()
+        for iou, i, j in pairs:
+            if iou >= min_iou and i not in used_d and j not in used_t:
+                used_d.add(i)
+                used_t.add(j)
+        tp += len(used_d)
+        fp += len(mine) - len(used_d)
+        fn += len(true) - len(used_t)
+    fp += sum(len(v) for v in found.values())  # detections in frames with no truth row
+    return Counts(tp, fp, fn)
+
+
 # ------------------------------------------------------------------------------- metrics
 
 
@@ -256,7 +353,14 @@ def _summed(dets: list[dict], prefix: str, n: int) -> tuple[np.ndarray, ...]:
     return tuple(sums)
 
 
-def _curve_columns(kind: str, grid: np.ndarray, dets: list[dict], prefix: str, t: float) -> dict:
+def missed_fn(errors: list[dict]) -> int:
+    """The missed targets' labelled peduncle pixels: false negatives at every threshold."""
+    return sum(e.get("missed_positives") or 0 for e in errors)
+
+
+def _curve_columns(
+    kind: str, grid: np.ndarray, dets: list[dict], prefix: str, t: float, missed: int = 0
+) -> dict:
     empty = {
         f"{kind}_{c}": None
         for c in (
@@ -267,12 +371,16 @@ def _curve_columns(kind: str, grid: np.ndarray, dets: list[dict], prefix: str, t
             "best_threshold",
             "ap",
             "f1_at_operating",
+            "precision_at_operating",
+            "recall_at_operating",
             "positives",
         )
     }
     if not dets:
         return empty
-    curve = pr_curve(grid, *_summed(dets, prefix, len(grid)))
+    tp, fp, fn = _summed(dets, prefix, len(grid))
+    curve = pr_curve(grid, tp, fp, fn + missed)
+    precision, recall, f1 = at_threshold(curve, t)
     return {
         f"{kind}_precision": curve.precision.tolist(),
         f"{kind}_recall": curve.recall.tolist(),
@@ -280,13 +388,20 @@ def _curve_columns(kind: str, grid: np.ndarray, dets: list[dict], prefix: str, t
         f"{kind}_best_f1": curve.best_f1,
         f"{kind}_best_threshold": curve.best_threshold,
         f"{kind}_ap": curve.average_precision,
-        f"{kind}_f1_at_operating": at_threshold(curve, t)[2],
+        f"{kind}_f1_at_operating": f1,
+        f"{kind}_precision_at_operating": precision,
+        f"{kind}_recall_at_operating": recall,
         f"{kind}_positives": curve.positives,
     }
 
 
 def metrics_row(
-    dets: list[dict], errors: list[dict], cultivar: str, split: str, model: dict[str, Any]
+    dets: list[dict],
+    errors: list[dict],
+    cultivar: str,
+    split: str,
+    model: dict[str, Any],
+    pepper: Counts | None = None,
 ) -> dict:
     """The `metrics` row of one group of detections (one trip, model, cultivar, split). Raw
     figures "at operating" are at the rows' raw threshold, filtered ones at the model's filtered
@@ -318,10 +433,16 @@ def metrics_row(
         "validation_f1": model.get("validation_f1"),
         "validation_filtered_f1": model.get("validation_filtered_f1"),
         "grid": grid.tolist(),
-        **_curve_columns("raw", grid, points, "raw", t),
-        **_curve_columns("filtered", grid, points, "filtered", tf),
+        **_curve_columns("raw", grid, points, "raw", t, missed_fn(errors)),
+        **_curve_columns("filtered", grid, points, "filtered", tf, missed_fn(errors)),
         **_curve_columns("pixel", grid, pixels, "raw", t),
         "truth_targets": len(errors),
+        # the pepper detector's fruit against the visible true fruit (the same for every model)
+        "pepper_tp": None if pepper is None else pepper.tp,
+        "pepper_fp": None if pepper is None else pepper.fp,
+        "pepper_fn": None if pepper is None else pepper.fn,
+        "pepper_precision": None if pepper is None else pepper.precision,
+        "pepper_recall": None if pepper is None else pepper.recall,
         "points_per_s": sum(d["n_points"] for d in points) / score_s if score_s else 0.0,
         "detect_hashes": sorted({d["detect_hash"] for d in dets}),
     }
@@ -352,6 +473,16 @@ def _model_facts(storage: Storage, model: str, version: str) -> dict[str, Any]:
     }
 
 
+def _trip_rois(storage: Storage, split: str) -> dict[str, list[dict]]:
+    """trip -> its RoIs' frames, pepper and RoI boxes (of the split evaluated)."""
+    cols = ["trip", "cultivar", "recording", "stamp_ns", "split", "pepper_box", "roi_box"]
+    out: dict[str, list[dict]] = {}
+    for r in storage.read(ROIS, columns=cols).to_pylist():
+        if split == ALL or r["split"] == split:
+            out.setdefault(r["trip"], []).append(r)
+    return out
+
+
 def evaluate(
     storage: Storage,
     cfg: PipelineConfig,
@@ -375,6 +506,7 @@ def evaluate(
     for d in table.to_pylist():
         groups.setdefault((d["trip"], d["model"]), []).append(d)
     split = cfg.evaluation.split
+    rois = _trip_rois(storage, split)
     out = []
     for (trip_name, model_name), dets in sorted(groups.items()):
         if split != ALL:
@@ -386,13 +518,22 @@ def evaluate(
             storage.delete_key(POSE_ERRORS, key)
             continue
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
-        errors = pose_error_rows(dets, _truth(storage, trip_name), cfg)
+        truth = _truth(storage, trip_name)
+        fruit = rois.get(trip_name, [])
+        positives = labelled_positives(storage, trip_name, missed_targets(dets, truth), fruit)
+        errors = pose_error_rows(dets, truth, cfg, positives)
         facts = _model_facts(storage, model_name, dets[0]["model_version"])
-        rows = [metrics_row(dets, errors, ALL, split, facts)]
+        iou = cfg.evaluation.fruit_match_iou
+        rows = [metrics_row(dets, errors, ALL, split, facts, pepper_counts(fruit, truth, iou))]
         for c in sorted({d["cultivar"] for d in dets}):
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
-            rows.append(metrics_row(mine, theirs, c, split, facts))
+            pepper = pepper_counts(
+                [r for r in fruit if r["cultivar"] == c],
+                {k: t for k, t in truth.items() if t["cultivar"] == c},
+                iou,
+            )
+            rows.append(metrics_row(mine, theirs, c, split, facts, pepper))
         storage.replace(METRICS, key, rows, trip=trip_name, model=model_name)
         storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]
@@ -420,6 +561,17 @@ def frame_counts(
         out[index[tuple(d[c] for c in FRAME)]] += [
             d[f"{prefix}_{c}"][k] for c in ("tp", "fp", "fn")
         ]
+    return out
+
+
+def frame_missed(errors: list[dict], frames: list[tuple]) -> np.ndarray:
+    """(n_frames,) the missed targets' labelled peduncle pixels per frame (false negatives)."""
+    index = {f: i for i, f in enumerate(frames)}
+    out = np.zeros(len(frames), np.int64)
+    for e in errors:
+        i = index.get(tuple(e[c] for c in FRAME))
+        if i is not None:
+            out[i] += e.get("missed_positives") or 0
     return out
 
 
@@ -460,10 +612,11 @@ def estimates(
     idx = bootstrap_samples(len(frames), cfg.evaluation.bootstrap_samples, cfg.evaluation.seed)
     figures, samples = {}, {}
     for model, (dets, errors) in by_model.items():
+        missed = np.stack([np.zeros(len(frames), np.int64)] * 2 + [frame_missed(errors, frames)], 1)
         per = {
-            "f1_raw": (frame_counts(dets, "raw", frames), f1_of_counts),
+            "f1_raw": (frame_counts(dets, "raw", frames) + missed, f1_of_counts),
             "f1_filtered": (
-                frame_counts(dets, "filtered", frames, filtered_thresholds.get(model)),
+                frame_counts(dets, "filtered", frames, filtered_thresholds.get(model)) + missed,
                 f1_of_counts,
             ),
             "cut_success": (frame_cuts(errors, frames), _rate),

@@ -24,7 +24,7 @@ import pyarrow.compute as pc
 from . import artefacts, detectors, package_version
 from .config import PipelineConfig
 from .datasets import POINTS, ROIS
-from .detect import box3d, point_arrays, threshold_grid
+from .detect import box3d, depthless_positives, point_arrays, threshold_grid
 from .filtering import filter_curve
 from .metrics import pr_curve
 from .splits import VALIDATION
@@ -138,6 +138,7 @@ def filtered_threshold(
                 xyz, scores.points[key], is_pepper, box3d(r), labels, grid, cfg.filter
             )
             total += [[c.tp, c.fp, c.fn] for c in curve.filtered]
+            total[:, 2] += depthless_positives(r, labels)  # as detection counts them
     if not (total[:, 0] + total[:, 2]).any():  # no labelled peduncle point
         return {}
     curve = pr_curve(grid, *total.T)

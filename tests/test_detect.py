@@ -12,6 +12,7 @@ from peduncle import build as B
 from peduncle import detect as D
 from peduncle import detectors
 from peduncle import train as T
+from peduncle.codecs import decode_png, encode_png
 from peduncle.config import PipelineConfig
 from peduncle.export import export_ply, export_trip, mcap_path, ply_folder
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
@@ -47,9 +48,11 @@ def test_detect_rows(trained, kind):
     assert s.parts_built == 1 and not s.errors and s.rois > 0
     rows = storage.read("detections").to_pylist()
     rows = [r for r in rows if r["model"] == refs[kind]]
-    rois = storage.read("rois").num_rows
-    assert len(rows) == rois
+    rois = storage.read("rois", columns=["stamp_ns", "pepper_index", "labels_crop"]).to_pylist()
+    assert len(rows) == len(rois)
+    labels = {(r["stamp_ns"], r["pepper_index"]): r["labels_crop"] for r in rois}
     grid = D.threshold_grid(cfg)
+    depthless = 0
     for r in rows:
         assert r["model_kind"] == kind and len(r["grid"]) == len(grid) >= 50
         assert len(r["point_scores"]) == len(r["point_stage"]) == r["n_points"]
@@ -71,6 +74,23 @@ def test_detect_rows(trained, kind):
         # raw counts fall as the threshold rises; recall ends at 0
         tp = np.asarray(r["raw_tp"])
         assert np.all(np.diff(tp) <= 0)
+        # every labelled peduncle pixel of the RoI counts, with depth or without
+        positives = int(
+            (decode_png(labels[r["stamp_ns"], r["pepper_index"]], np.uint8, "t") == 1).sum()
+        )
+        for prefix in ("raw", "filtered"):
+            found = np.asarray(r[f"{prefix}_tp"]) + np.asarray(r[f"{prefix}_fn"])
+            assert np.all(found == positives), prefix
+        depthless += r["depthless_positives"]
+    assert depthless > 0  # the tiny trip has peduncle pixels without depth: the test can fail
+
+
+def test_depthless_positives_are_labelled_pixels_without_a_point():
+    crop = np.array([[1, 1, 2], [1, 0, 2]], np.uint8)
+    roi = {"labels_crop": encode_png(crop)}
+    assert D.depthless_positives(roi, np.array([1, 2, 2], np.uint8)) == 2
+    assert D.depthless_positives(roi, np.array([1, 1, 1], np.uint8)) == 0
+    assert D.depthless_positives({"labels_crop": None}, np.array([1], np.uint8)) == 0
 
 
 def test_rerun_is_incremental_and_deterministic(trained):

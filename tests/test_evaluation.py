@@ -141,3 +141,144 @@ def test_a_target_the_pepper_detector_missed_is_a_failed_cut():
     # and the intervals count them: 0 cuts of 3 targets, over 3 frames
     figures, _ = E.estimates({"m": ([d], rows)}, CFG)
     assert figures["m"]["cut_success"] == 0.0 and figures["m"]["bootstrap_frames"] == 3
+
+
+def test_a_missed_targets_peduncle_pixels_are_false_negatives():
+    found = {**det(0, tp=4, fp=0, fn=0), "is_target": True, "split": "test"}
+    dets = [{**found, **dict.fromkeys(["pose_position", "pose_axis"])}]
+    dets[0].update(heuristic_position=None, heuristic_axis=None)
+    truth = {("r", 0): {"cultivar": "ducati"}, ("r", 1): {"cultivar": "ducati"}}
+    assert E.missed_targets(dets, truth) == [("r", 1)]
+    rows = E.pose_error_rows(dets, truth, CFG, {("r", 1): 4})
+    missed = [r for r in rows if r["pepper_index"] is None]
+    assert [r["missed_positives"] for r in missed] == [4]
+    # 4 found, 4 missed: recall 0.5 at the operating threshold, in the row and the estimate
+    figures, _ = E.estimates({"m": (dets, rows)}, CFG)
+    assert figures["m"]["f1_raw"] == pytest.approx(2 * 4 / (2 * 4 + 4))
+    row = E.metrics_row(
+        [
+            {
+                **d,
+                "model_kind": "k",
+                "model_version": "v",
+                "pixel_scores": None,
+                "detect_hash": "h",
+                "score_seconds": 0.0,
+            }
+            for d in dets
+        ],
+        rows,
+        "ducati",
+        "test",
+        {},
+    )
+    assert row["raw_recall"][1] == 0.5 and row["filtered_f1_at_operating"] == pytest.approx(2 / 3)
+    assert row["truth_targets"] == 2 and row["pose_cut_success_rate"] == 0.0
+
+
+def box(x0, y0, x1, y1, **extra) -> dict:
+    return {"x0": x0, "y0": y0, "x1": x1, "y1": y1, **extra}
+
+
+def test_box_iou():
+    assert E.box_iou(box(0, 0, 10, 10), box(0, 0, 10, 10)) == 1.0
+    assert E.box_iou(box(0, 0, 10, 10), box(5, 0, 15, 10)) == pytest.approx(50 / 150)
+    assert E.box_iou(box(0, 0, 10, 10), box(10, 0, 20, 10)) == 0.0  # half-open: touching
+
+
+def test_pepper_detector_counts_match_fruit_one_to_one():
+    def roi(frame, b):
+        return {"recording": "r", "stamp_ns": frame, "pepper_box": b}
+
+    truth = {
+        ("r", 0): {"fruit_boxes": [box(0, 0, 10, 10, pixels=80), box(20, 0, 30, 10, pixels=90)]},
+        ("r", 1): {"fruit_boxes": [box(0, 0, 10, 10, pixels=80)]},
+        ("other", 0): {"fruit_boxes": [box(0, 0, 10, 10, pixels=80)]},  # not evaluated here
+    }
+    rois = [
+        roi(0, box(0, 0, 10, 11)),  # matches the first fruit
+        roi(0, box(1, 0, 10, 10)),  # the same fruit again: one to one, so a false positive
+        roi(0, box(50, 50, 60, 60)),  # nothing there
+        roi(1, box(0, 0, 10, 10)),
+    ]
+    c = E.pepper_counts(rois, truth, 0.5)
+    assert (c.tp, c.fp, c.fn) == (2, 2, 1)  # the second fruit of frame 0 is missed
+    assert E.pepper_counts(rois, truth, 0.95).tp == 1  # (0, 0, 10, 11) is IoU 0.91
+    assert E.pepper_counts(rois, {("r", 0): {"fruit_boxes": None}}, 0.5) is None
+
+
+@pytest.fixture(scope="module")
+def evaluated(sim_trip, tmp_path_factory):
+    """The tiny trip (training data) and a held-out trip of two cultivars (forced to the test
+    split), a tiny PFH-SVM trained on the first, detected and evaluated on both."""
+    from peduncle import build as B
+    from peduncle import detect as D
+    from peduncle import train as T
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+    from peduncle.sim.trip import TripSpec, write_trip
+    from peduncle.storage import Storage
+
+    held_out = tmp_path_factory.mktemp("held-out")
+    spec = TripSpec(("ducati", "mercuno"), recordings=1, frames_per_recording=2, seed=11)
+    write_trip(held_out, TripSpec(**{**spec.__dict__, "date": "2026-03-09"}))
+    storage = Storage(tmp_path_factory.mktemp("evaluation-storage"))
+    cfg = PipelineConfig.load(None, ["svm.c_grid=[10.0]", "svm.gamma_grid=[0.1]"])
+    for trip, split in ((sim_trip, None), (held_out, "test")):
+        opts = IngestOptions(annotations=str(trip / "annotations"))
+        ingest_paths([trip / "recordings"], storage, opts)
+        B.build(storage, cfg, fruit_labels=sim_trip / "ground_truth", forced_split=split)
+        E.ingest_ground_truth(storage, trip / "ground_truth", cfg)
+    ref = T.train("pfh-svm", storage, cfg).name
+    D.detect(storage, ref, cfg)
+    return storage, cfg, ref
+
+
+def test_evaluate_scores_only_the_split_asked_for(evaluated):
+    storage, cfg, ref = evaluated
+    rows = E.evaluate(storage, cfg)  # evaluation.split = test: the held-out trip only
+    assert {r["trip"] for r in rows} == {"2026-03-09"}
+    assert {r["cultivar"] for r in rows} == {"all", "ducati", "mercuno"}
+    everything = PipelineConfig.load(None, ["evaluation.split=all"])
+    assert {r["trip"] for r in E.evaluate(storage, everything)} == {"2026-03-02", "2026-03-09"}
+    # a split with nothing in it: the rows written for it earlier are dropped
+    train_only = PipelineConfig.load(None, ["evaluation.split=train"])
+    assert {r["trip"] for r in E.evaluate(storage, train_only)} == {"2026-03-02"}
+    stored = storage.read("metrics").to_pylist()
+    assert {(r["trip"], r["split"]) for r in stored} == {
+        ("2026-03-09", "test"),
+        ("2026-03-02", "all"),
+        ("2026-03-09", "all"),
+        ("2026-03-02", "train"),
+    }
+
+
+def test_evaluate_matches_each_target_to_its_frames_truth(evaluated):
+    storage, cfg, ref = evaluated
+    E.evaluate(storage, cfg)
+    errors = [e for e in storage.read("pose_errors").to_pylist() if e["split"] == "test"]
+    truth = storage.read("ground_truth").to_pylist()
+    held_out = {(t["recording"], t["stamp_ns"]) for t in truth if t["trip"] == "2026-03-09"}
+    assert {(e["recording"], e["stamp_ns"]) for e in errors} == held_out  # one row per target
+    by_frame = {(t["recording"], t["stamp_ns"]): t for t in truth}
+    for e in errors:
+        if e["has_pose"]:  # the error is measured against this frame's own centreline
+            t = by_frame[e["recording"], e["stamp_ns"]]
+            assert e["centreline_error_mm"] < 1000 * np.ptp(np.reshape(t["centreline"], (-1, 3)))
+    rows = storage.read("metrics").to_pylist()
+    row = next(r for r in rows if r["cultivar"] == "all" and r["split"] == "test")
+    assert row["truth_targets"] == len(held_out)
+    assert row["pepper_tp"] > 0 and 0 < row["pepper_recall"] <= 1 and row["pepper_precision"] > 0
+    assert all(len(t["fruit_boxes"]) >= 1 for t in truth)  # every frame shows its target
+
+
+def test_a_missed_targets_pixels_inside_another_roi_are_not_counted_twice(evaluated):
+    storage, _, _ = evaluated
+    frame = storage.read("frames", columns=["recording", "stamp_ns", "trip"]).to_pylist()[0]
+    key = (frame["recording"], frame["stamp_ns"])
+    alone = E.labelled_positives(storage, frame["trip"], [key], [])[key]
+    assert alone > 0
+    whole = {"x0": 0, "y0": 0, "x1": 10_000, "y1": 10_000}
+    covered = E.labelled_positives(
+        storage, frame["trip"], [key], [{"recording": key[0], "stamp_ns": key[1], "roi_box": whole}]
+    )
+    assert covered[key] == 0

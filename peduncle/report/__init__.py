@@ -34,6 +34,7 @@ from .data import (
     frame_detections,
     pose_errors,
     previous_trip,
+    read_hardness,
     require,
     survivors,
     trip_metrics,
@@ -107,6 +108,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     counts = frame_detections(storage, trip, split)
     errors = pose_errors(storage, trip, split)
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
+    hardness = read_hardness(storage)
     template = _environment().get_template("report.html.j2")
     config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
     summary: dict[str, Any] = {
@@ -151,6 +153,10 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 "changes": changes,
                 "headline": tables.headline_rows(models),
                 "estimates": tables.estimate_rows(models, figures),
+                "pepper": tables.pepper_row(models),
+                "fruit_iou": cfg.evaluation.fruit_match_iou,
+                "hardness": tables.hardness_rows(hardness, cultivar),
+                "best_filtered": figures.get(best["model"], {}).get("f1_filtered"),
                 "comparisons": tables.comparison_lines(comparisons),
                 "has_pixel": any(m["pixel_best_f1"] is not None for m in models),
                 "pr_plot": plots.pr_plot(models),
@@ -193,8 +199,11 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                     for m in models
                 },
                 "comparisons": comparisons,
+                "pepper_detector": tables.pepper_row(models),
+                "single_cue_rules": tables.hardness_rows(hardness, cultivar),
                 "since_previous": {
                     p["model"]: {
+                        "filtered_f1_at_operating": p["filtered_f1_at_operating"],
                         "filtered_best_f1": p["filtered_best_f1"],
                         "pose_cut_success_rate": p["pose_cut_success_rate"],
                     }

@@ -3,6 +3,7 @@ detections' filter counts and the pose errors (held-out split only)."""
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -55,7 +56,8 @@ def trip_metrics(storage: Storage, trip: str, split: str) -> list[dict]:
 
 def previous_trip(storage: Storage, trip: str, split: str) -> tuple[str | None, list[dict]]:
     """The latest trip before this one (trip names sort by date) and its metrics rows."""
-    cols = ["trip", "model", "cultivar", "split", "filtered_best_f1", "pose_cut_success_rate"]
+    cols = ["trip", "model", "cultivar", "split", "filtered_f1_at_operating", "filtered_best_f1"]
+    cols.append("pose_cut_success_rate")
     rows = storage.read(METRICS, columns=cols, filter=eq("split", split)).to_pylist()
     earlier = sorted({r["trip"] for r in rows if r["trip"] < trip})
     if not earlier:
@@ -88,3 +90,18 @@ def frame_detections(storage: Storage, trip: str, split: str) -> list[dict]:
         DETECTIONS, columns=COUNT_COLUMNS, filter=eq("trip", trip) & eq("split", split)
     )
     return rows.to_pylist()
+
+
+HARDNESS_FILE = "sim-hardness.json"  # `peduncle sim-hardness --json <storage>/reports/...`
+
+
+def read_hardness(storage: Storage) -> dict | None:
+    """The single-cue rules' figures `peduncle sim-hardness` left in the storage's reports
+    folder, if any (a damaged file is reported, not silently ignored)."""
+    path = storage.path("reports", HARDNESS_FILE)
+    if not storage.is_file(path):
+        return None
+    try:
+        return json.loads(storage.read_bytes(path))
+    except ValueError as exc:
+        raise ReportError(f"{storage.location(path)}: not JSON ({exc})") from exc

@@ -75,7 +75,8 @@ def pr_plot(models: list[dict]) -> str:
 
 
 def size_plot(sizes: list[dict]) -> str:
-    """Best F1 against training frames (`tables.size_variants`), beside the study's."""
+    """F1 against training frames (`tables.size_variants`: ours at the thresholds chosen on
+    validation), beside the study's (at its best thresholds)."""
     fig = Figure(figsize=(6.0, 3.6), layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
     groups = sorted({s["group"] for s in sizes})
@@ -104,7 +105,7 @@ def size_plot(sizes: list[dict]) -> str:
         label="published MiniInception, before filtering",
     )
     ax.set_xlabel("training frames")
-    ax.set_ylabel("best F1")
+    ax.set_ylabel("F1 (ours: validation threshold)")
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")

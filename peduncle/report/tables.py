@@ -5,9 +5,10 @@ from __future__ import annotations
 import csv
 import io
 
-from ..detectors import ModelName, display_name, model_name
+from ..detectors import ALL_CULTIVARS, ModelName, display_name, model_name
 from ..method import PUBLISHED, STEPS
 
+OLD_RULE = "old rule: straight above the pepper's estimated top"
 STEP_LABELS = {
     "scored": "points scored",
     "threshold": "score >= threshold",
@@ -28,6 +29,16 @@ HEADLINE_COLUMNS = [
     "fruit_seen",
     "targets",
     "peduncles_found",
+    # at the operating thresholds, chosen on validation: the figures to decide on
+    "operating_threshold",
+    "raw_f1_at_operating",
+    "raw_precision_at_operating",
+    "raw_recall_at_operating",
+    "filtered_operating_threshold",
+    "filtered_f1_at_operating",
+    "filtered_precision_at_operating",
+    "filtered_recall_at_operating",
+    # the best over the grid: the threshold chosen on this data, an optimistic bound
     "raw_best_f1",
     "filtered_best_f1",
     "raw_ap",
@@ -41,11 +52,14 @@ HEADLINE_COLUMNS = [
     "pose_axis_error_deg_median",
     "heuristic_axis_error_deg_median",
     "truth_targets",
+    "pepper_precision",
+    "pepper_recall",
 ]
 
 
 def headline_rows(models: list[dict]) -> list[dict]:
-    """Our models beside the published study's figures."""
+    """Our models beside the published study's figures, both the best over the threshold grid
+    (the study chose its thresholds on its test data: the only like-for-like comparison)."""
     ours = [
         {
             "system": f"{display_name(m['model_kind'])} — {m['model']}",
@@ -65,12 +79,64 @@ def headline_rows(models: list[dict]) -> list[dict]:
 
 
 def estimate_rows(models: list[dict], figures: dict[str, dict]) -> list[dict]:
-    """Each model's figures at its operating threshold (chosen on validation), with intervals."""
-    return [
-        {"system": f"{display_name(m['model_kind'])} — {m['model']}", **figures[m["model"]]}
+    """Each model's figures at its operating thresholds (chosen on validation), with intervals,
+    precision and recall beside F1; then the old rule's cut success (it has no F1)."""
+    rows = [
+        {
+            "system": f"{display_name(m['model_kind'])} — {m['model']}",
+            **{k: m.get(k) for k in HEADLINE_COLUMNS if k.endswith("_at_operating")},
+            **figures[m["model"]],
+        }
         for m in models
         if m["model"] in figures
     ]
+    ref = heuristic_reference([m for m in models if m["model"] in figures] or models)
+    old = figures.get(ref["model"], {})
+    if old.get("heuristic_cut_success") is not None:
+        rows.append(
+            {
+                **dict.fromkeys(rows[0]),  # no F1: it picks no points
+                "system": OLD_RULE,
+                "bootstrap_frames": old["bootstrap_frames"],
+                "cut_success": old["heuristic_cut_success"],
+                "cut_success_ci95": old["heuristic_cut_success_ci95"],
+            }
+        )
+    return rows
+
+
+def pepper_row(models: list[dict]) -> dict | None:
+    """The pepper detector against the visible true fruit (the same in every model's row), and
+    the target fruit it gave a RoI; None without truth."""
+    m = heuristic_reference(models)
+    if m.get("pepper_tp") is None:
+        return None
+    return {
+        "found": m["pepper_tp"],
+        "visible": m["pepper_tp"] + m["pepper_fn"],
+        "detections": m["pepper_tp"] + m["pepper_fp"],
+        "precision": m["pepper_precision"],
+        "recall": m["pepper_recall"],
+        "targets_with_roi": m["targets"],
+        "truth_targets": m["truth_targets"],
+    }
+
+
+def hardness_rows(hardness: dict | None, cultivar: str) -> list[dict]:
+    """The single-cue rules of ``sim-hardness`` (their F1 on simulated frames), best first; all
+    cultivars pooled by their mean when the page covers every cultivar."""
+    if not hardness:
+        return []
+    cultivars = [c for c, v in hardness.items() if isinstance(v, dict)]
+    if cultivar != ALL_CULTIVARS:
+        cultivars = [c for c in cultivars if c == cultivar]
+    f1s: dict[str, list[float]] = {}
+    for c in cultivars:
+        for rule, v in hardness[c].items():
+            if isinstance(v, dict) and v.get("f1") is not None:
+                f1s.setdefault(rule, []).append(float(v["f1"]))
+    rows = [{"rule": r, "f1": sum(v) / len(v)} for r, v in f1s.items()]
+    return sorted(rows, key=lambda r: (-r["f1"], r["rule"]))
 
 
 def comparison_lines(comparisons: dict[str, dict]) -> list[dict]:
@@ -107,8 +173,9 @@ def size_variants(models: list[dict]) -> list[dict]:
                     "kind": kind,
                     "model": v["model"],
                     "train_frames": v["_n"],
-                    "raw_f1": v["raw_best_f1"],
-                    "filtered_f1": v["filtered_best_f1"],
+                    "raw_f1": v["raw_f1_at_operating"],
+                    "filtered_f1": v["filtered_f1_at_operating"],
+                    "oracle_filtered_f1": v["filtered_best_f1"],
                     "cut_success": v["pose_cut_success_rate"],
                 }
             )
@@ -150,9 +217,7 @@ def pose_table(models: list[dict]) -> list[dict]:
         return out
 
     rows = [row(f"{display_name(m['model_kind'])} — {m['model']}", m, "pose") for m in models]
-    rows.append(
-        row("old rule: straight above the pepper's top", heuristic_reference(models), "heuristic")
-    )
+    rows.append(row(OLD_RULE, heuristic_reference(models), "heuristic"))
     return rows
 
 

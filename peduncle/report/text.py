@@ -109,12 +109,9 @@ def summary_sentences(
                 changes.append(f"{m['model']} has no results for trip {previous} to compare with.")
                 continue
             parts = []
-            if m["filtered_best_f1"] is not None and p["filtered_best_f1"] is not None:
-                d = m["filtered_best_f1"] - p["filtered_best_f1"]
-                parts.append(
-                    f"filtered F1 {p['filtered_best_f1']:.2f} → {m['filtered_best_f1']:.2f} "
-                    f"({d:+.2f})"
-                )
+            f1, before_f1 = m["filtered_f1_at_operating"], p.get("filtered_f1_at_operating")
+            if f1 is not None and before_f1 is not None:
+                parts.append(f"filtered F1 {before_f1:.2f} → {f1:.2f} ({f1 - before_f1:+.2f})")
             if m["pose_cut_success_rate"] is not None and p["pose_cut_success_rate"] is not None:
                 d = 100.0 * (m["pose_cut_success_rate"] - p["pose_cut_success_rate"])
                 parts.append(

@@ -46,3 +46,25 @@ def fruit_masks(directory: str | Path) -> dict[tuple[str, int], bytes]:
 def fruit_mask(parts_png: bytes, where: str) -> np.ndarray:
     """Which pixels are fruit, from a frame's part-label PNG."""
     return decode_png(parts_png, np.uint8, f"fruit labels {where}") == FRUIT
+
+
+def fruit_boxes(parts_png: bytes, instances_png: bytes, min_pixels: int, where: str) -> list[dict]:
+    """The visible fruit of a frame as {x0, y0, x1, y1, pixels} boxes (half-open), one per fruit
+    instance with at least `min_pixels` visible pixels (what the pepper detector is asked to
+    find), ordered by instance id."""
+    fruit = fruit_mask(parts_png, where)
+    instances = decode_png(instances_png, np.uint16, f"instances {where}")
+    out = []
+    for i in np.unique(instances[fruit]):
+        rows, cols = np.nonzero(fruit & (instances == i))
+        if len(rows) >= min_pixels:
+            out.append(
+                {
+                    "x0": int(cols.min()),
+                    "y0": int(rows.min()),
+                    "x1": int(cols.max()) + 1,
+                    "y1": int(rows.max()) + 1,
+                    "pixels": len(rows),
+                }
+            )
+    return out

@@ -5,6 +5,7 @@ them training-set size variants), two cultivars."""
 from __future__ import annotations
 
 import hashlib
+import json
 
 import cv2
 import numpy as np
@@ -87,6 +88,8 @@ def metrics_row(model: str, cultivar: str, scale: float = 1.0) -> dict:
         grid=np.linspace(0, 1, 5).tolist(),
         raw_best_f1=f1 / 2,
         filtered_best_f1=f1,
+        raw_f1_at_operating=f1 / 2 - 0.05,  # a validation threshold does a little worse
+        filtered_f1_at_operating=f1 - 0.05,
         raw_ap=f1 / 2,
         filtered_ap=f1,
         truth_targets=TARGETS,
@@ -95,6 +98,11 @@ def metrics_row(model: str, cultivar: str, scale: float = 1.0) -> dict:
         pose_cut_success_rate=cut,
         heuristic_cut_success_rate=0.25,
         validation_filtered_f1=f1,  # the validation split ranks the models as the test does here
+        pepper_tp=2 * TARGETS,
+        pepper_fp=2,
+        pepper_fn=1,
+        pepper_precision=2 * TARGETS / (2 * TARGETS + 2),
+        pepper_recall=2 * TARGETS / (2 * TARGETS + 1),
     )
     for stage, best in (("raw", f1 / 2), ("filtered", f1)):
         row.update({f"{stage}_{k}": v for k, v in _curve(best).items()})
@@ -232,4 +240,8 @@ def make_storage(root) -> Storage:
     write_trip(storage)
     write_metrics(storage, TRIP, list(MODELS), 1.0)
     write_metrics(storage, PREVIOUS, ["pfh-svm-all"], 0.8)
+    hardness = {
+        c: {"every RoI pixel is peduncle": {"f1": 0.08}, "a cue": {"f1": 0.2}} for c in CULTIVARS
+    }
+    storage.write_bytes(storage.path("reports", "sim-hardness.json"), json.dumps(hardness).encode())
     return storage

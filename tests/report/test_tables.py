@@ -35,6 +35,8 @@ def _model(name: str, train_frames: int | None, f1: float = 0.5) -> dict:
         "train_frames": train_frames,
         "raw_best_f1": f1 / 2,
         "filtered_best_f1": f1,
+        "raw_f1_at_operating": f1 / 3,
+        "filtered_f1_at_operating": f1 * 0.9,
         "pose_cut_success_rate": None,
     }
 
@@ -54,6 +56,9 @@ def test_size_variants_group_by_kind_and_cultivar():
         ("MiniInception (ducati)", "miniinception-ducati", 30),
     ]
     assert size_variants([_model("pfh-svm-all", 24)]) == []
+    # the figures at the validation thresholds lead, the grid's best beside them as a bound
+    r = rows[0]
+    assert (r["raw_f1"], r["filtered_f1"], r["oracle_filtered_f1"]) == (0.5 / 3, 0.45, 0.5)
 
 
 def test_loss_table_counts_points_left_per_step():

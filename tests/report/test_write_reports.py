@@ -18,8 +18,8 @@ from .factory import CFG, PREVIOUS, TRIP
 
 SECTIONS = [
     "summary",
-    "figures",
     "estimates",
+    "figures",
     "pr",
     "size",
     "examples",
@@ -47,7 +47,9 @@ def test_files_and_sections(store, reports):
     ducati = Path(reports.html[0]).read_text()
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in ducati
     assert "Since the previous trip (2026-02-01)" in ducati
-    assert "0.32 → 0.40" in ducati  # pfh-svm-all's filtered F1, previous trip to this one
+    assert "0.27 → 0.35" in ducati  # pfh-svm-all's filtered F1 (validation threshold), trip to trip
+    assert "found 8 of the 9 visible fruit" in ducati  # the pepper detector's own row
+    assert "reaches F1 0.200 (a cue)" in ducati  # the best single-cue rule of sim-hardness
     assert "succeeds" in ducati and "fails" in ducati  # examples mix successes and failures
     assert "straight above the top of the pepper" in ducati
     size = ducati[ducati.index('id="size"') : ducati.index('id="examples"')]
