@@ -95,13 +95,18 @@ class ModelSpec:
 
 
 def model_specs(
-    kinds: list[str] | None, cultivar: str = "all", train_frames: list[int] | None = None
+    kinds: list[str] | None,
+    cultivar: str = "all",
+    train_frames: list[int] | None = None,
+    size_kinds: list[str] | None = None,
 ) -> list[ModelSpec]:
     """Each kind (default: the registry's default detectors) on every training frame, plus each
-    kind at each of `train_frames` (the training-set-size comparison, e.g. 41 and 74 frames)."""
+    of `size_kinds` (default: the same kinds) at each of `train_frames` (the training-set-size
+    comparison, e.g. MiniInception at 41 and 74 frames)."""
     kinds = [detectors.get(k).kind for k in kinds or detectors.default_kinds()]
+    sized = [detectors.get(k).kind for k in size_kinds] if size_kinds else kinds
     specs = [ModelSpec(k, cultivar) for k in kinds]
-    specs += [ModelSpec(k, cultivar, n) for n in train_frames or [] for k in kinds]
+    specs += [ModelSpec(k, cultivar, n) for n in train_frames or [] for k in sized]
     return specs
 
 

@@ -62,3 +62,11 @@ def test_model_specs_and_what_to_train(tmp_path):
         F.model_specs(["yolo"])
     # the baseline runs when named
     assert [s.name for s in F.model_specs(["colour-only"], "ducati")] == ["colour-only-ducati"]
+    # size variants of some kinds only (the main job's MiniInception pair)
+    sized = F.model_specs(["miniinception", "pfh-svm"], "all", [41, 74], ["miniinception"])
+    assert [s.name for s in sized] == [
+        "miniinception-all",
+        "pfh-svm-all",
+        "miniinception-all-41f",
+        "miniinception-all-74f",
+    ]
