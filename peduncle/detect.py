@@ -59,9 +59,11 @@ class DetectSummary:
         return self.points / self.score_seconds if self.score_seconds else 0.0
 
 
-def threshold_grid(cfg: PipelineConfig) -> np.ndarray:
-    """The grid for PR curves: n values over the 0..1 score scale."""
-    return np.linspace(0.0, 1.0, cfg.filter.threshold_grid_size)
+def threshold_grid(cfg: PipelineConfig, thresholds: tuple[float, ...] = ()) -> np.ndarray:
+    """The grid for PR curves: n values over the 0..1 score scale, plus the model's operating
+    `thresholds` (so figures at them are exact, not at the nearest grid value: a threshold of
+    0.002 would otherwise be scored as 0, "everything is peduncle")."""
+    return np.union1d(np.linspace(0.0, 1.0, cfg.filter.threshold_grid_size), thresholds)
 
 
 def operating_thresholds(model: detectors.Detector, cfg: PipelineConfig) -> tuple[float, float]:
@@ -281,7 +283,7 @@ def detect_part(
     spec = detectors.get(model.kind)
     thresholds = operating_thresholds(model, cfg)
     raw_threshold, threshold = thresholds  # the filter and the pose run at the filtered one
-    grid = threshold_grid(cfg)
+    grid = threshold_grid(cfg, thresholds)
     config_json = json.dumps(
         {"filter": asdict(cfg.filter), "pose": asdict(cfg.pose)}, sort_keys=True
     )

@@ -517,6 +517,11 @@ def evaluate(
             storage.delete_key(METRICS, key)
             storage.delete_key(POSE_ERRORS, key)
             continue
+        if len({tuple(d["grid"]) for d in dets}) > 1:  # counts over different thresholds
+            raise EvaluationError(
+                f"detections of {model_name} on trip {trip_name} come from different model "
+                "versions or detection configs: run detect again for the trip"
+            )
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
         truth = _truth(storage, trip_name)
         fruit = rois.get(trip_name, [])

@@ -51,10 +51,13 @@ def test_detect_rows(trained, kind):
     rois = storage.read("rois", columns=["stamp_ns", "pepper_index", "labels_crop"]).to_pylist()
     assert len(rows) == len(rois)
     labels = {(r["stamp_ns"], r["pepper_index"]): r["labels_crop"] for r in rois}
-    grid = D.threshold_grid(cfg)
+    thresholds = D.operating_thresholds(D.load_model(storage, refs[kind]), cfg)
+    grid = D.threshold_grid(cfg, thresholds)
     depthless = 0
     for r in rows:
-        assert r["model_kind"] == kind and len(r["grid"]) == len(grid) >= 50
+        assert r["model_kind"] == kind and r["grid"] == grid.tolist() and len(grid) >= 50
+        # the figures at the operating thresholds are exact: both are points of the grid
+        assert r["threshold"] == thresholds[0] and set(thresholds) <= set(r["grid"])
         assert len(r["point_scores"]) == len(r["point_stage"]) == r["n_points"]
         sc = np.asarray(r["point_scores"])
         assert np.all((sc >= 0) & (sc <= 1))
