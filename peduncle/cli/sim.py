@@ -48,14 +48,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _hardness_results(args: argparse.Namespace, cfg: PipelineConfig, n_rec: int) -> dict[str, dict]:
-    """`sim.hardness.hardness` for the command's options, with a progress bar per cultivar."""
+    """`sim.hardness.hardness` for the command's options, with a progress bar per cultivar
+    (the fit recordings' frames, then the scored ones)."""
     from ..sim.hardness import hardness
     from ..sim.params import cultivar_names, site_names
 
     cultivars = options.choices(args.cultivar, cultivar_names(), "cultivar")
     sites = options.choices(args.site, site_names(), "site")
     with progress() as bar:
-        total = n_rec * args.frames_per_recording
+        total = 2 * n_rec * args.frames_per_recording
         tasks = {c: bar.add_task(c, total=total, rate="") for c in cultivars}
         return hardness(
             cultivars,
@@ -69,27 +70,41 @@ def _hardness_results(args: argparse.Namespace, cfg: PipelineConfig, n_rec: int)
 
 
 def cmd_sim_hardness(args: argparse.Namespace) -> int:
-    from ..sim.hardness import RULES
+    from ..sim.hardness import HardnessConfig, best_rule, describe_fit
 
     cfg = options.config(args)
     per_rec = args.frames_per_recording
     n_rec = -(-args.frames // per_rec)
+    fit_seed = args.seed + HardnessConfig().fit_seed_offset
+    start = time.perf_counter()
     results = _hardness_results(args, cfg, n_rec)
+    elapsed = time.perf_counter() - start
+    n = n_rec * per_rec
     table = Table(
-        title=f"Trivial rules inside the RoI ({n_rec * per_rec} frames per cultivar, seed {args.seed})"
+        title=f"Trivial rules inside the RoI ({n} frames per cultivar, seed {args.seed})",
+        caption=f"fitted rules: fitted per cultivar on {n} frames of seed {fit_seed}",
     )
     table.add_column("cultivar")
     table.add_column("rule")
+    table.add_column("on")
     for col in ("precision", "recall", "F1"):
         table.add_column(col, justify="right")
-    worst = 0.0
+    table.add_column("fitted")
+    worst, worst_at = 0.0, ""
     for cultivar, rules in results.items():
-        for name in RULES:
-            r = rules[name]
-            worst = max(worst, r["f1"])
+        for name, r in rules.items():
             table.add_row(
-                cultivar, name, f"{r['precision']:.3f}", f"{r['recall']:.3f}", f"{r['f1']:.3f}"
+                cultivar,
+                name,
+                r["unit"],
+                f"{r['precision']:.3f}",
+                f"{r['recall']:.3f}",
+                f"{r['f1']:.3f}",
+                describe_fit(r),
             )
+        name, f1 = best_rule(rules)
+        if f1 > worst:
+            worst, worst_at = f1, f"{name} ({cultivar})"
     print_table(table)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -97,8 +112,10 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
             json.dumps(
                 {
                     "seed": args.seed,
-                    "frames_per_cultivar": n_rec * per_rec,
+                    "frames_per_cultivar": n,
+                    "fitted_on": {"seed": fit_seed, "frames_per_cultivar": n},
                     "limit_f1": args.limit,
+                    "seconds": elapsed,
                     "results": results,
                 },
                 indent=2,
@@ -106,8 +123,12 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
         )
     if worst > args.limit:
         console.print(
-            f"[red]a trivial rule reaches F1 {worst:.3f} > {args.limit}: the scenes are too easy"
+            f"[red]a single-cue rule reaches F1 {worst:.3f} > {args.limit}: the scenes are too easy"
         )
+        console.print(f"[red]worst: {worst_at}")
         return 1
-    console.print(f"every trivial rule stays at or below F1 {args.limit} (worst {worst:.3f})")
+    console.print(
+        f"every single-cue rule stays at or below F1 {args.limit} (worst {worst:.3f}, {worst_at}; "
+        f"{elapsed:.0f} s)"
+    )
     return 0

@@ -45,6 +45,8 @@ def test_simulate_and_hardness(tmp_path, capsys):
                 "2",
                 "--json",
                 str(js),
+                "--limit",
+                "1",  # this simulator's scenes fall to some single-cue rules (docs/simulator.md)
             ]
         )
         == 0
@@ -142,7 +144,7 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys):
     monkeypatch.setattr(field_trip, "reprocess_cultivar_flow", fake("reprocess"))
     args = ["--set", "filter.threshold=0.7", "run", "field-trip", "a.mcap", "b", "--inbox", "in"]
     args += ["--split", "test", "--models", "pfh-svm", "--train-frames", "41", "74"]
-    assert main(args) == 0
+    assert main([*args, "--size-models", "miniinception"]) == 0
     got = calls["field-trip"]
     assert got["config"]["filter"]["threshold"] == 0.7
     assert {k: v for k, v in got.items() if k != "config"} == {
@@ -154,6 +156,7 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys):
         "train": False,
         "models": ["pfh-svm"],
         "train_frames": [41, 74],
+        "size_models": ["miniinception"],
         "seed": 0,
         "task_runner": "local",
         "dask_address": None,
