@@ -3,13 +3,20 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 DEMO_INBOX ?= storage/inbox
-DEMO_RECORDINGS ?= 4
+# training trip: 6 recordings of 10 frames per cultivar (8 training recordings: 80 frames, enough
+# for the study's 41 / 74-frame MiniInception pair); held-out trip: 8 of 10 per cultivar (160
+# frames, so the 95% intervals of the headline F1s are about 0.1 wide)
+DEMO_RECORDINGS ?= 6
 DEMO_FRAMES ?= 10
+DEMO_HELD_OUT_RECORDINGS ?= 8
+DEMO_HELD_OUT_FRAMES ?= 10
 # extra config for the main job, e.g. DEMO_SET='--set miniinception.epochs=12' (faster)
 DEMO_SET ?=
 DEMO_STORAGE ?= storage
 # the study's two detectors and the colour-only baseline beside them
 DEMO_MODELS ?= miniinception pfh-svm colour-only
+# the study's training-set-size pair (trained on the first trip, detected on both)
+DEMO_SIZES ?= --train-frames 41 74 --size-models miniinception
 
 .PHONY: setup setup-test demo test lint format bench clean
 
@@ -19,16 +26,18 @@ setup:
 setup-test:
 	bash scripts/setup.sh test
 
-# The main job: a simulated field trip of both cultivars (training data) and a second, held-out
-# trip a week later (new seeds), each run through the field-trip flow (a real Prefect run on the
-# embedded server): ingest, build, train (first trip only: no model yet), detect, evaluate,
-# report. Prints where the reports are.
+# The main job: how hard the simulated scenes are (single-cue rules, read by the reports), a
+# simulated field trip of both cultivars (training data) and a second, held-out trip a week
+# later (new seeds), each run through the field-trip flow (a real Prefect run on the embedded
+# server): ingest, build, train (first trip only: no model yet; MiniInception also on 41 and 74
+# frames), detect, evaluate, report. Prints where the reports are. sim-hardness exits 1 while a
+# single-cue rule beats F1 0.35 (docs/simulator.md): a finding the reports quote, so the job goes on.
 demo: setup
+	-$(VENV)/bin/peduncle sim-hardness --frames 10 --json $(DEMO_STORAGE)/reports/sim-hardness.json
 	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-02 --cultivar all --site all --recordings $(DEMO_RECORDINGS) --frames-per-recording $(DEMO_FRAMES) --seed 7 --date 2026-03-02
-	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-09 --cultivar all --site all --recordings 2 --frames-per-recording 6 --seed 8 --date 2026-03-09
-	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --models $(DEMO_MODELS) --storage $(DEMO_STORAGE)
-	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --models $(DEMO_MODELS) --storage $(DEMO_STORAGE)
-	$(VENV)/bin/peduncle sim-hardness --frames 10 --json $(DEMO_STORAGE)/reports/sim-hardness.json
+	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-09 --cultivar all --site all --recordings $(DEMO_HELD_OUT_RECORDINGS) --frames-per-recording $(DEMO_HELD_OUT_FRAMES) --seed 8 --date 2026-03-09
+	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --models $(DEMO_MODELS) $(DEMO_SIZES) --storage $(DEMO_STORAGE)
+	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --models $(DEMO_MODELS) $(DEMO_SIZES) --storage $(DEMO_STORAGE)
 
 test: setup-test
 	$(PY) -m pytest -q -m "not slow"

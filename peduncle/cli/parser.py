@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from .. import detectors, package_version
-from . import data, models, results, run, sim
+from . import data, models, results, run, sim, study
 
 DESCRIPTION = "The `peduncle` command line."
 # what add_subparsers returns (argparse's own, private, class)
@@ -60,7 +60,9 @@ def _add_sim(sub: Subcommands) -> None:
     s.set_defaults(func=sim.cmd_simulate)
 
     h = sub.add_parser(
-        "sim-hardness", help="F1 of trivial rules on simulated frames (must stay low)"
+        "sim-hardness",
+        help="F1 of single-cue rules, fixed and fitted (on another seed), on simulated frames "
+        "(must stay low)",
     )
     h.add_argument("--cultivar", default="all", help="ducati, mercuno, a comma list, or all")
     h.add_argument(
@@ -78,7 +80,7 @@ def _add_sim(sub: Subcommands) -> None:
         "--limit",
         type=float,
         default=0.35,
-        help="the F1 no trivial rule may exceed (exit status 1 above it)",
+        help="the F1 no single-cue rule may exceed (exit status 1 above it)",
     )
     h.add_argument("--json", help="write the figures here")
     h.set_defaults(func=sim.cmd_sim_hardness)
@@ -239,6 +241,12 @@ def _add_run(sub: Subcommands) -> None:
         nargs="*",
         help="also train size variants on N frames (e.g. 41 74)",
     )
+    ft.add_argument(
+        "--size-models",
+        nargs="+",
+        choices=detectors.kinds(),
+        help="the kinds trained at each --train-frames size (default: every --models kind)",
+    )
     rc = flows.add_parser(
         "reprocess-cultivar", help="one cultivar from its frames onward (optionally retrain)"
     )
@@ -278,6 +286,67 @@ def _add_run(sub: Subcommands) -> None:
     bn.set_defaults(func=run.cmd_bench)
 
 
+def _add_study(sub: Subcommands) -> None:
+    """study (`study`)."""
+    d = study.DEFAULTS
+    s = sub.add_parser(
+        "study",
+        help="the comparative study: learning curves over sizes and seeds, choices on a "
+        "development trip, a test trip touched once -> study report",
+    )
+    s.add_argument("--storage", help=STORAGE_HELP)
+    s.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help=f"training-set sizes in frames (default {' '.join(map(str, d.sizes))})",
+    )
+    s.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        metavar="S",
+        help=f"training seeds (default {' '.join(map(str, d.seeds))})",
+    )
+    s.add_argument(
+        "--models",
+        nargs="+",
+        choices=detectors.kinds(),
+        help=f"detector kinds (default: {' '.join(d.kinds)})",
+    )
+    s.add_argument("--epochs", type=int, help="MiniInception epochs (default miniinception.epochs)")
+    s.add_argument("--out", help="report folder (default <storage>/reports/study/)")
+    s.add_argument(
+        "--dev-frames",
+        type=int,
+        help=f"frames of the development trip, all cultivars (default {d.dev_frames})",
+    )
+    s.add_argument(
+        "--test-frames",
+        type=int,
+        help=f"frames of the test trip, all cultivars (default {d.test_frames})",
+    )
+    s.add_argument(
+        "--trip-frames-per-recording",
+        type=int,
+        help=f"frames per recording of the development and test trips "
+        f"(default {d.trip_frames_per_recording})",
+    )
+    s.add_argument(
+        "--train-frames-per-recording",
+        type=int,
+        help=f"frames per recording of the training trip (default {d.train_frames_per_recording})",
+    )
+    s.add_argument("--cultivar", help="ducati, mercuno, a comma list, or all (default all)")
+    s.add_argument(
+        "--quick",
+        action="store_true",
+        help="a tiny run: sizes 4 8, seed 0, 2 epochs, 8-frame trips (the other options still apply)",
+    )
+    s.set_defaults(func=study.cmd_study)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The whole command line; each sub-command sets `func`, its command function."""
     p = argparse.ArgumentParser(prog="peduncle", description=DESCRIPTION)
@@ -292,6 +361,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
     # in this order in the help's command list
-    for add in (_add_sim, _add_data, _add_models, _add_results, _add_run):
+    for add in (_add_sim, _add_data, _add_models, _add_results, _add_run, _add_study):
         add(sub)
     return p

@@ -35,6 +35,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             train=args.train,
             models=args.models,
             train_frames=args.train_frames,
+            size_models=args.size_models,
             seed=args.seed,
             config=cfg,
             **runner,

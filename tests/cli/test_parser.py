@@ -34,6 +34,7 @@ COMMANDS = [
     "report",
     "run",
     "bench",
+    "study",
 ]
 
 
@@ -90,10 +91,17 @@ def test_the_commands_and_their_options():
         "peduncle report": sorted(["--help", "--trip", *storage]),
         "peduncle run": ["--help"],
         "peduncle run field-trip": sorted(
-            runs + [*storage, "--inbox", "--trip", "--split", "--train", "--train-frames"]
+            runs
+            + [*storage, "--inbox", "--trip", "--split", "--train", "--train-frames"]
+            + ["--size-models"]
         ),
         "peduncle run reprocess-cultivar": sorted(runs + [*storage, "--cultivar", "--retrain"]),
         "peduncle bench": ["--help", "--only", "--out", "--quick"],
+        "peduncle study": sorted(
+            [*storage, "--help", "--sizes", "--seeds", "--models", "--epochs", "--out", "--quick"]
+            + ["--dev-frames", "--test-frames", "--trip-frames-per-recording", "--cultivar"]
+            + ["--train-frames-per-recording"]
+        ),
     }
 
 
@@ -133,6 +141,7 @@ def test_defaults_and_choices():
         assert choices[f"peduncle run {flow}"] == {
             "--models": kinds,
             "--task-runner": ["local", "dask"],
+            **({"--size-models": kinds} if flow == "field-trip" else {}),
         }
 
 
