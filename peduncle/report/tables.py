@@ -123,17 +123,14 @@ def pepper_row(models: list[dict]) -> dict | None:
 
 
 def hardness_rows(hardness: dict | None, cultivar: str) -> list[dict]:
-    """The single-cue rules of ``sim-hardness`` (their F1 on simulated frames), best first; all
-    cultivars pooled by their mean when the page covers every cultivar."""
-    if not hardness:
-        return []
-    cultivars = [c for c, v in hardness.items() if isinstance(v, dict)]
-    if cultivar != ALL_CULTIVARS:
-        cultivars = [c for c in cultivars if c == cultivar]
+    """The single-cue rules of ``sim-hardness``'s JSON (their F1 on simulated frames), best
+    first; the cultivars' mean when the page covers every cultivar."""
+    results = (hardness or {}).get("results", {})
+    cultivars = [c for c in results if cultivar in (ALL_CULTIVARS, c)]
     f1s: dict[str, list[float]] = {}
     for c in cultivars:
-        for rule, v in hardness[c].items():
-            if isinstance(v, dict) and v.get("f1") is not None:
+        for rule, v in results[c].items():
+            if v.get("f1") is not None:
                 f1s.setdefault(rule, []).append(float(v["f1"]))
     rows = [{"rule": r, "f1": sum(v) / len(v)} for r, v in f1s.items()]
     return sorted(rows, key=lambda r: (-r["f1"], r["rule"]))

@@ -240,8 +240,7 @@ def make_storage(root) -> Storage:
     write_trip(storage)
     write_metrics(storage, TRIP, list(MODELS), 1.0)
     write_metrics(storage, PREVIOUS, ["pfh-svm-all"], 0.8)
-    hardness = {
-        c: {"every RoI pixel is peduncle": {"f1": 0.08}, "a cue": {"f1": 0.2}} for c in CULTIVARS
-    }
+    rules = {"every RoI pixel is peduncle": {"f1": 0.08}, "a cue": {"f1": 0.2}}
+    hardness = {"seed": 1, "results": dict.fromkeys(CULTIVARS, rules)}  # sim-hardness --json
     storage.write_bytes(storage.path("reports", "sim-hardness.json"), json.dumps(hardness).encode())
     return storage
