@@ -423,7 +423,7 @@ def prepare_trip(
         if failed:
             raise StudyError(f"ingest of trip {plan.name}: {failed[0].error}")
         try:
-            evaluation.ingest_ground_truth(storage, folder / "ground_truth")
+            evaluation.ingest_ground_truth(storage, folder / "ground_truth", pcfg)
         except evaluation.EvaluationError as exc:
             raise StudyError(f"ground truth of trip {plan.name}: {exc}") from exc
         progress.log(f"{plan.name}: {len(files)} recording(s) simulated and ingested")
