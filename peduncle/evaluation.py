@@ -230,16 +230,17 @@ def labelled_positives(
     rows = storage.read(
         FRAMES, columns=["recording", "stamp_ns", "labels"], filter=pc.field("trip") == trip
     ).to_pylist()
+    boxes: dict[tuple[str, int], list[dict]] = {}
+    for roi in rois:
+        boxes.setdefault((roi["recording"], roi["stamp_ns"]), []).append(roi["roi_box"])
     out = {}
     for r in rows:
         key = (r["recording"], r["stamp_ns"])
         if key not in wanted or r["labels"] is None:
             continue
         positive = decode_png(r["labels"], np.uint8, f"labels {r['recording']}") == POSITIVE
-        for roi in rois:
-            if (roi["recording"], roi["stamp_ns"]) == key:
-                b = roi["roi_box"]
-                positive[b["y0"] : b["y1"], b["x0"] : b["x1"]] = False
+        for b in boxes.get(key, []):
+            positive[b["y0"] : b["y1"], b["x0"] : b["x1"]] = False
         out[key] = int(positive.sum())
     return out
 

@@ -282,3 +282,25 @@ def test_a_missed_targets_pixels_inside_another_roi_are_not_counted_twice(evalua
         storage, frame["trip"], [key], [{"recording": key[0], "stamp_ns": key[1], "roi_box": whole}]
     )
     assert covered[key] == 0
+
+
+def test_evaluate_refuses_counts_over_different_grids(evaluated, tmp_path):
+    import shutil
+
+    from peduncle import detect as D
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    rows = [r for r in copy.read("detections").to_pylist() if r["trip"] == "2026-03-09"]
+    part = [r for r in rows if r["recording"] == rows[0]["recording"]]  # one of its two
+    for r in part:  # as if detected by another model version, with other thresholds
+        r["grid"] = [*r["grid"], 0.123]
+        for c in ("raw_tp", "raw_fp", "raw_fn", "filtered_tp", "filtered_fp", "filtered_fn"):
+            if r[c] is not None:
+                r[c] = [*r[c], 0]
+    first = part[0]
+    partition = {k: first[k] for k in ("cultivar", "trip", "model")}
+    copy.replace("detections", D.part_key(first["recording_sha256"], ref), part, **partition)
+    with pytest.raises(E.EvaluationError, match="different model versions"):
+        E.evaluate(copy, PipelineConfig.load(None, ["evaluation.split=all"]))
