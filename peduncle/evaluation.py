@@ -228,7 +228,9 @@ def labelled_positives(
         return {}
     wanted = set(frames)
     rows = storage.read(
-        FRAMES, columns=["recording", "stamp_ns", "labels"], filter=pc.field("trip") == trip
+        FRAMES,
+        columns=["recording", "stamp_ns", "labels"],
+        filter=(pc.field("trip") == trip) & pc.field("stamp_ns").isin([f[1] for f in frames]),
     ).to_pylist()
     boxes: dict[tuple[str, int], list[dict]] = {}
     for roi in rois:
@@ -474,6 +476,15 @@ def _model_facts(storage: Storage, model: str, version: str) -> dict[str, Any]:
     }
 
 
+def _pepper_by_cultivar(rois: list[dict], truth: dict, iou: float) -> dict[str, Counts | None]:
+    """`pepper_counts` of every cultivar of the RoIs, and of all together."""
+    out = {ALL: pepper_counts(rois, truth, iou)}
+    for c in sorted({r["cultivar"] for r in rois}):
+        mine = {k: t for k, t in truth.items() if t["cultivar"] == c}
+        out[c] = pepper_counts([r for r in rois if r["cultivar"] == c], mine, iou)
+    return out
+
+
 def _trip_rois(storage: Storage, split: str) -> dict[str, list[dict]]:
     """trip -> its RoIs' frames, pepper and RoI boxes (of the split evaluated)."""
     cols = ["trip", "cultivar", "recording", "stamp_ns", "split", "pepper_box", "roi_box"]
@@ -508,6 +519,8 @@ def evaluate(
         groups.setdefault((d["trip"], d["model"]), []).append(d)
     split = cfg.evaluation.split
     rois = _trip_rois(storage, split)
+    truths: dict[str, dict] = {}
+    peppers: dict[str, dict[str, Counts | None]] = {}
     out = []
     for (trip_name, model_name), dets in sorted(groups.items()):
         if split != ALL:
@@ -524,22 +537,21 @@ def evaluate(
                 "versions or detection configs: run detect again for the trip"
             )
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
-        truth = _truth(storage, trip_name)
+        if trip_name not in truths:  # the same for every model of the trip: read once
+            truths[trip_name] = _truth(storage, trip_name)
+            peppers[trip_name] = _pepper_by_cultivar(
+                rois.get(trip_name, []), truths[trip_name], cfg.evaluation.fruit_match_iou
+            )
+        truth, pepper = truths[trip_name], peppers[trip_name]
         fruit = rois.get(trip_name, [])
         positives = labelled_positives(storage, trip_name, missed_targets(dets, truth), fruit)
         errors = pose_error_rows(dets, truth, cfg, positives)
         facts = _model_facts(storage, model_name, dets[0]["model_version"])
-        iou = cfg.evaluation.fruit_match_iou
-        rows = [metrics_row(dets, errors, ALL, split, facts, pepper_counts(fruit, truth, iou))]
+        rows = [metrics_row(dets, errors, ALL, split, facts, pepper.get(ALL))]
         for c in sorted({d["cultivar"] for d in dets}):
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
-            pepper = pepper_counts(
-                [r for r in fruit if r["cultivar"] == c],
-                {k: t for k, t in truth.items() if t["cultivar"] == c},
-                iou,
-            )
-            rows.append(metrics_row(mine, theirs, c, split, facts, pepper))
+            rows.append(metrics_row(mine, theirs, c, split, facts, pepper.get(c)))
         storage.replace(METRICS, key, rows, trip=trip_name, model=model_name)
         storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]

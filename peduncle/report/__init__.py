@@ -131,6 +131,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 cultivar, trip, split, models, previous, previous_rows
             )
             sizes = tables.size_variants(models)
+            pepper = tables.pepper_row(models)
+            rules = tables.hardness_rows(hardness, cultivar)
+            poses = tables.pose_table(models)
             losses = tables.loss_table(mine, models)
             figures, comparisons = evaluation.estimates(
                 {
@@ -153,9 +156,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 "changes": changes,
                 "headline": tables.headline_rows(models),
                 "estimates": tables.estimate_rows(models, figures),
-                "pepper": tables.pepper_row(models),
+                "pepper": pepper,
                 "fruit_iou": cfg.evaluation.fruit_match_iou,
-                "hardness": tables.hardness_rows(hardness, cultivar),
+                "hardness": rules,
                 "best_filtered": figures.get(best["model"], {}).get("f1_filtered"),
                 "comparisons": tables.comparison_lines(comparisons),
                 "has_pixel": any(m["pixel_best_f1"] is not None for m in models),
@@ -168,7 +171,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 "n_examples": cfg.evaluation.examples,
                 "losses": losses,
                 "loss_plot": plots.loss_plot(losses) if losses else None,
-                "poses": tables.pose_table(models),
+                "poses": poses,
                 "cut_plot": plots.cut_plot(models),
                 "versions": tables.versions(models),
                 "detect_configs": tables.detect_configs(models, mine),
@@ -185,7 +188,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             summary["cultivars"][cultivar] = {
                 "report": f"{cultivar}.html",
                 "best_model": best["model"],
-                "heuristic_cut_success_rate": tables.pose_table(models)[-1]["success"],
+                "heuristic_cut_success_rate": poses[-1]["success"],
                 "models": {
                     m["model"]: {
                         **tables.model_summary(m),
@@ -199,8 +202,8 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                     for m in models
                 },
                 "comparisons": comparisons,
-                "pepper_detector": tables.pepper_row(models),
-                "single_cue_rules": tables.hardness_rows(hardness, cultivar),
+                "pepper_detector": pepper,
+                "single_cue_rules": rules,
                 "since_previous": {
                     p["model"]: {
                         "filtered_f1_at_operating": p["filtered_f1_at_operating"],
