@@ -38,12 +38,18 @@ class CameraConfig:
     max_depth_m: float = 3.0
     # depth noise sigma = depth_noise_k * z^2 (stereo error grows with the square of range)
     depth_noise_k: float = 0.004
+    # the simulated stereo matcher's window in colour pixels (odd; 1 = off): it smooths depth
+    # and fattens near objects. About 7 depth-imager pixels: a D435's depth at 640x480 has fx
+    # near 385 against the colour camera's 615, so one depth pixel spans 1.6 colour pixels.
+    depth_window_px: int = 11
 
     def __post_init__(self) -> None:
         for f in ("width", "height", "fx", "fy", "min_depth_m", "max_depth_m"):
             _positive(f"camera.{f}", getattr(self, f))
         if self.min_depth_m >= self.max_depth_m:
             raise ValueError("camera.min_depth_m must be below camera.max_depth_m")
+        if self.depth_window_px < 1 or self.depth_window_px % 2 == 0:
+            raise ValueError("camera.depth_window_px must be an odd number >= 1")
         if self.depth_noise_k < 0:
             raise ValueError("camera.depth_noise_k must be >= 0")
 

@@ -273,9 +273,13 @@ def test_evaluate_matches_each_target_to_its_frames_truth(evaluated):
 
 def test_a_missed_targets_pixels_inside_another_roi_are_not_counted_twice(evaluated):
     storage, _, _ = evaluated
-    frame = storage.read("frames", columns=["recording", "stamp_ns", "trip"]).to_pylist()[0]
-    key = (frame["recording"], frame["stamp_ns"])
-    alone = E.labelled_positives(storage, frame["trip"], [key], [])[key]
+    frames = storage.read("frames", columns=["recording", "stamp_ns", "trip"]).to_pylist()
+    # the first frame whose target peduncle shows (leaves hide some)
+    for frame in frames:
+        key = (frame["recording"], frame["stamp_ns"])
+        alone = E.labelled_positives(storage, frame["trip"], [key], [])[key]
+        if alone > 0:
+            break
     assert alone > 0
     whole = {"x0": 0, "y0": 0, "x1": 10_000, "y1": 10_000}
     covered = E.labelled_positives(

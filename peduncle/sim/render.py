@@ -2,8 +2,9 @@
 
 Colour: Lambert + Blinn-Phong with cast shadows (shadow rays towards the sun), leaf translucency,
 sky ambient, auto exposure, white-balance error, vignetting, optical blur and sensor noise.
-Depth: exact ray depth with stereo-like noise growing with the square of range, spatially
-correlated, holes at depth edges (including the stereo occlusion band beside near objects), on
+Depth: exact ray depth as a block matcher reports it (smoothed over its window, near objects
+fattened, flying pixels where a window straddles a step), with stereo-like noise growing with the
+square of range, spatially correlated, holes at depth edges (including the stereo occlusion band beside near objects), on
 dark and on specular spots, random dropouts, and quantisation to millimetres.
 """
 
@@ -20,6 +21,10 @@ from .scene import Scene
 
 INVALID = np.uint32(0xFFFFFFFF)
 STEREO_BASELINE_M = 0.05  # D435-like
+# the block matcher: a window with disparities spread more than this (relative) holds a depth
+# step; the nearer surface wins once it fills this fraction of the window
+SURFACE_SPREAD = 0.03
+FATTEN_FRACTION = 0.35
 
 
 @dataclass
@@ -148,6 +153,10 @@ def depth_sensor(
     k = scene.camera.intrinsics
     h, w = z.shape
     hit = z > 0
+    true_z = z
+    if k.depth_window_px > 1:
+        z = block_match(z, k.fx * STEREO_BASELINE_M, k.depth_window_px, rng)
+        hit = z > 0
     sigma = (k.depth_noise_k * z**2).astype(np.float32)
     white = rng.standard_normal((h, w)).astype(np.float32)
     low = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 3.0) * 3.0
@@ -155,7 +164,7 @@ def depth_sensor(
 
     missing = ~hit | (z < k.min_depth_m) | (z > k.max_depth_m)
     # depth edges: a jump to a neighbour larger than a few mm per 10 cm of range
-    far = np.where(hit, z, 100.0)
+    far = np.where(true_z > 0, true_z, 100.0)
     jump = np.zeros_like(z)
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
         shifted = np.roll(far, (dy, dx), axis=(0, 1))
@@ -179,6 +188,44 @@ def depth_sensor(
     missing |= rng.random((h, w)) < 0.004
     depth_mm = np.where(missing, 0, np.clip(np.round(noisy * 1000.0), 0, 65535)).astype(np.uint16)
     return depth_mm, sigma
+
+
+def block_match(z: np.ndarray, fb: float, window: int, rng: np.random.Generator) -> np.ndarray:
+    """Depth as a window-based stereo matcher reports it (before noise and holes).
+
+    A matcher finds one disparity per window, so: within one surface the window's disparities
+    are averaged (a thin tube loses its round profile); where the window straddles a depth step
+    the nearer surface wins once it fills `FATTEN_FRACTION` of the window (the farther one is
+    partly occluded in the second image: foreground fattening); and where neither clearly wins,
+    half the pixels get a sub-pixel blend of both (flying pixels). `fb` is fx times the baseline.
+    """
+    hit = z > 0
+    d = np.where(hit, fb / np.maximum(z, 1e-6), 0).astype(np.float32)
+    size = (window, window)
+    n_all = cv2.boxFilter(hit.astype(np.float32), -1, size, normalize=False)
+    out = cv2.boxFilter(d, -1, size, normalize=False) / np.maximum(n_all, 1)
+    kernel = np.ones(size, np.uint8)
+    dmax = cv2.dilate(d, kernel)
+    dmin = np.minimum(cv2.erode(np.where(hit, d, np.float32(1e9)), kernel), dmax)
+    # a window whose disparities spread more than a smooth surface's holds a depth step: only
+    # those pixels (a minority) need the window's values one by one
+    rows, cols = np.nonzero(hit & ((dmax - dmin) > SURFACE_SPREAD * dmax))
+    if len(rows):
+        r = window // 2
+        pad = np.pad(d, r)
+        oy, ox = np.mgrid[0:window, 0:window]
+        vals = pad[rows[:, None] + oy.ravel(), cols[:, None] + ox.ravel()]  # (n, window^2)
+        mid = 0.5 * (dmax[rows, cols] + dmin[rows, cols])[:, None]
+        near = vals >= mid
+        n_near = near.sum(axis=1)
+        n_far = (vals > 0).sum(axis=1) - n_near
+        mean_near = np.where(near, vals, 0).sum(axis=1) / np.maximum(n_near, 1)
+        mean_far = np.where(~near & (vals > 0), vals, 0).sum(axis=1) / np.maximum(n_far, 1)
+        frac = n_near / np.maximum(n_near + n_far, 1)
+        step = np.where(frac >= FATTEN_FRACTION, mean_near, mean_far)
+        blend = (np.abs(frac - FATTEN_FRACTION) < 0.15) & (rng.random(len(rows)) < 0.5)
+        out[rows, cols] = np.where(blend, frac * mean_near + (1 - frac) * mean_far, step)
+    return np.where(hit & (out > 0), fb / np.maximum(out, 1e-6), 0).astype(np.float32)
 
 
 def annotation_mask(

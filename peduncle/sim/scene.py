@@ -195,7 +195,7 @@ class SceneBuilder:
         bow = cv.uniform(rng, "peduncle_curvature") * rng.choice([-1, 1])
         start = top + up * 0.3 * shape.dimple
         lift = shape.dimple + radius * 1.2  # a flat peduncle must clear the fruit's shoulder
-        lean = rng.uniform(0.1, 0.8)
+        lean = cv.uniform(rng, "peduncle_lean")
 
         def controls(scale: float) -> np.ndarray:
             if flat:  # lies over the fruit's top first, then rises towards the branch
@@ -229,6 +229,25 @@ class SceneBuilder:
         inst = self.mesh.new_instance()
         self.add_tube(curve, r, self.cv, "peduncle_hsv", M.PEDUNCLE, inst, M.BARK)
         return inst
+
+    def add_petiole_leaf(self, node: np.ndarray, direction: np.ndarray) -> None:
+        """A leaf stalk from a node, sagging under its leaf: a thin green tube like a peduncle."""
+        rng, pl = self.rng, self.plant
+        length = pl.uniform(rng, "petiole_length")
+        d = _unit(direction)
+        sag = np.array([0.0, 0.0, -rng.uniform(0.1, 0.5) * length])
+        controls = np.stack(
+            [
+                node,
+                node + d * length / 3,
+                node + d * 2 * length / 3 + sag / 2,
+                node + d * length + sag,
+            ]
+        )
+        line = M.bezier(controls, 10)
+        radius = pl.uniform(rng, "petiole_radius") * np.linspace(1.2, 0.8, len(line))
+        self.add_tube(line, radius, pl, "stem_hsv", M.LEAF, self.mesh.new_instance(), M.BARK, 8)
+        self.add_leaf(line[-1], line[-1] - line[-3] + rng.normal(0, 0.3, 3))
 
     def add_branch(
         self, start: np.ndarray, end: np.ndarray, radius: float, extend: float = 0.0
@@ -294,6 +313,23 @@ def sample_scene(
         node = stem_at(ped_end[2] - rng.uniform(-0.01, 0.04))
         tip = b.add_branch(node, ped_end, branch_r, extend=rng.uniform(0.02, 0.10))
         b.add_leaf(tip, _unit(tip - node) + np.array([0, 0, rng.uniform(-0.5, 0.3)]))
+
+    # the node the peduncle hangs from carries leaves on petioles, and a leaf may rest on the
+    # fruit's shoulder: real clutter right where the peduncle is, so that neither a tube's shape
+    # nor the place above the fruit top alone gives the peduncle away
+    for _ in range(pl.integer(rng, "node_petioles")):
+        az = rng.uniform(0, 2 * np.pi)
+        b.add_petiole_leaf(ped_end, np.array([np.cos(az), np.sin(az), rng.uniform(-0.9, 0.5)]))
+    if rng.random() < pl["shoulder_leaf_probability"]:
+        az = rng.uniform(0, 2 * np.pi)
+        side = np.array([np.cos(az), np.sin(az), 0.0])
+        b.add_leaf(  # from beside the top, across it
+            top
+            + side * rng.uniform(0.3, 1.0) * shape.radius
+            + fruit_axis * rng.uniform(0.005, 0.03),
+            -side + rng.normal(0, 0.3, 3) * np.array([1, 1, 0]) + np.array([0, 0, -0.1]),
+            length=pl.uniform(rng, "leaf_length") * 0.8,
+        )
 
     # side branches with leaves, and leaves on the stem
     for _ in range(pl.integer(rng, "plant_leaves")):

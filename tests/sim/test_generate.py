@@ -73,14 +73,22 @@ def test_target_peduncle_starts_at_fruit_top(frames):
 
 
 def test_labelled_depth_lies_on_surface_within_noise(frames):
+    """Away from depth steps the sensor's depth is the surface's, smoothed over the matching
+    window, plus noise (at steps the matcher fattens and blends: tests/sim/test_render.py)."""
+    win = np.ones((CameraConfig().depth_window_px,) * 2, np.uint8)
     for f in frames:
         r = f.rendered
         ok = r.depth_mm > 0
         assert ok.mean() > 0.2
-        err = np.abs(r.depth_mm[ok] / 1000.0 - r.true_depth[ok])
-        bound = 5 * r.depth_sigma[ok] + 0.0006  # 5 sigma plus half a millimetre of quantisation
-        assert np.mean(err <= bound) > 0.999
         assert np.all(r.true_depth[ok] > 0)  # no depth where nothing was hit
+        z = r.true_depth
+        spread = cv2.dilate(z, win) - cv2.erode(np.where(z > 0, z, 1e9).astype(np.float32), win)
+        smooth = ok & (spread < 0.03 * z)
+        err = np.abs(r.depth_mm[smooth] / 1000.0 - z[smooth])
+        # 5 sigma, half a millimetre of quantisation, and the window's own depth range
+        bound = 5 * r.depth_sigma[smooth] + 0.0006 + spread[smooth]
+        assert smooth.sum() > 0.25 * ok.sum()  # dense canopy: many windows hold a step
+        assert np.mean(err <= bound) > 0.999
 
 
 def test_peduncle_pixels_lie_on_the_true_peduncle(frames):

@@ -1,5 +1,6 @@
 """Single-cue rules inside the RoI: each rule does what it says, fitting never sees the scored
-frames, and on a tiny sample the rules stay low (the full figure: `peduncle sim-hardness`)."""
+frames, and (slow) on 10 frames per cultivar the rules stay low (the full figure: `peduncle
+sim-hardness --frames 50`, docs/simulator.md)."""
 
 from dataclasses import replace
 
@@ -187,16 +188,19 @@ def test_a_frame_both_fitted_on_and_scored_is_refused(tiny):
         H.rule_counts(frames, frames, FAST)
 
 
-# rules that exceed F1 0.35 on the 50-frame measurement (docs/simulator.md): the scenes are
-# too easy for these cues; the bound stays, the marks record that it is broken
-TOO_EASY = {
-    "learned colour per point + filter",
-    "FPFH-only SVM per point",
-    "FPFH-only SVM + filter",
-    "cylinder above the fruit top",
-}
+@pytest.fixture(scope="module")
+def ten():
+    """`hardness` on 10 scored frames per cultivar (2 recordings, both sites, seed 777): a
+    2-frame sample says nothing about a bound on F1 (one leaf more or less moves it by 0.3)."""
+    return H.hardness(("ducati", "mercuno"), ["cleveland", "giru"], 2, 5, 777, PipelineConfig())
 
 
+# rules above F1 0.35 on the 50-frame measurement (docs/simulator.md): the scenes are still too
+# easy for these cues; the bound stays, the marks record that it is broken
+TOO_EASY = {"FPFH-only SVM + filter", "cylinder above the fruit top"}
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "rule",
     [
@@ -206,16 +210,23 @@ TOO_EASY = {
         for n in H.RULES
     ],
 )
-def test_single_cue_rules_stay_low(tiny, rule):
-    res = tiny[0]
+def test_single_cue_rules_stay_low(ten, rule):
     for cultivar in ("ducati", "mercuno"):
-        r = res[cultivar][rule]
+        r = ten[cultivar][rule]
         assert r["fit_error"] is None, r
         assert r["f1"] <= 0.35, (cultivar, rule, r)
     if rule not in ("every point + filter",):  # the rules do find peduncle pixels
-        assert all(res[c][rule]["tp"] > 0 for c in res), rule
+        assert all(ten[c][rule]["tp"] > 0 for c in ten), rule
     if rule == "every RoI pixel is peduncle":
-        assert all(res[c][rule]["recall"] == 1.0 for c in res)
+        assert all(ten[c][rule]["recall"] == 1.0 for c in ten)
+
+
+def test_every_rule_is_fitted_and_counted(tiny):
+    for cultivar, res in tiny[0].items():
+        for rule, r in res.items():
+            assert r["fit_error"] is None, (cultivar, rule, r)
+            assert r["tp"] + r["fp"] + r["fn"] > 0 and 0 <= r["f1"] <= 1
+        assert res["every RoI pixel is peduncle"]["recall"] == 1.0
 
 
 def test_fitted_rules_report_what_was_fitted(tiny):
