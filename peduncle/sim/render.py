@@ -4,8 +4,9 @@ Colour: Lambert + Blinn-Phong with cast shadows (shadow rays towards the sun), l
 sky ambient, auto exposure, white-balance error, vignetting, optical blur and sensor noise.
 Depth: exact ray depth as a block matcher reports it (smoothed over its window, near objects
 fattened, flying pixels where a window straddles a step), with stereo-like noise growing with the
-square of range, spatially correlated, holes at depth edges (including the stereo occlusion band beside near objects), on
-dark and on specular spots, random dropouts, and quantisation to millimetres.
+square of range, spatially correlated, holes at depth edges (including the stereo occlusion band
+beside near objects), on dark and on specular spots, random dropouts, and quantisation to
+millimetres.
 """
 
 from __future__ import annotations
@@ -202,29 +203,39 @@ def block_match(z: np.ndarray, fb: float, window: int, rng: np.random.Generator)
     hit = z > 0
     d = np.where(hit, fb / np.maximum(z, 1e-6), 0).astype(np.float32)
     size = (window, window)
-    n_all = cv2.boxFilter(hit.astype(np.float32), -1, size, normalize=False)
-    out = cv2.boxFilter(d, -1, size, normalize=False) / np.maximum(n_all, 1)
+    # nothing beyond the image: zero padding throughout
+    n_all = cv2.boxFilter(
+        hit.astype(np.float32), -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT
+    )
+    s_all = cv2.boxFilter(d, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    out = s_all / np.maximum(n_all, 1)
     kernel = np.ones(size, np.uint8)
     dmax = cv2.dilate(d, kernel)
     dmin = np.minimum(cv2.erode(np.where(hit, d, np.float32(1e9)), kernel), dmax)
-    # a window whose disparities spread more than a smooth surface's holds a depth step: only
-    # those pixels (a minority) need the window's values one by one
-    rows, cols = np.nonzero(hit & ((dmax - dmin) > SURFACE_SPREAD * dmax))
-    if len(rows):
+    # a window whose disparities spread more than a smooth surface's holds a depth step
+    step = hit & ((dmax - dmin) > SURFACE_SPREAD * dmax)
+    if step.any():
         r = window // 2
         pad = np.pad(d, r)
-        oy, ox = np.mgrid[0:window, 0:window]
-        vals = pad[rows[:, None] + oy.ravel(), cols[:, None] + ox.ravel()]  # (n, window^2)
-        mid = 0.5 * (dmax[rows, cols] + dmin[rows, cols])[:, None]
-        near = vals >= mid
-        n_near = near.sum(axis=1)
-        n_far = (vals > 0).sum(axis=1) - n_near
-        mean_near = np.where(near, vals, 0).sum(axis=1) / np.maximum(n_near, 1)
-        mean_far = np.where(~near & (vals > 0), vals, 0).sum(axis=1) / np.maximum(n_far, 1)
-        frac = n_near / np.maximum(n_near + n_far, 1)
-        step = np.where(frac >= FATTEN_FRACTION, mean_near, mean_far)
+        h, w = d.shape
+        # count and sum of each window's disparities on the near side of its midpoint (a
+        # pixel without a step gets a midpoint no disparity reaches)
+        mid = np.where(step, 0.5 * (dmax + dmin), np.float32(1e9)).astype(np.float32)
+        n_near, s_near, ones = np.zeros_like(d), np.zeros_like(d), np.ones_like(d)
+        for dy in range(window):
+            for dx in range(window):
+                v = pad[dy : dy + h, dx : dx + w]
+                near = cv2.compare(v, mid, cv2.CMP_GE)
+                cv2.accumulate(v, s_near, near)
+                cv2.accumulate(ones, n_near, near)
+        rows, cols = np.nonzero(step)
+        n, sn = n_near[rows, cols], s_near[rows, cols]
+        mean_near = sn / np.maximum(n, 1)
+        mean_far = (s_all[rows, cols] - sn) / np.maximum(n_all[rows, cols] - n, 1)
+        frac = n / np.maximum(n_all[rows, cols], 1)
+        val = np.where(frac >= FATTEN_FRACTION, mean_near, mean_far)
         blend = (np.abs(frac - FATTEN_FRACTION) < 0.15) & (rng.random(len(rows)) < 0.5)
-        out[rows, cols] = np.where(blend, frac * mean_near + (1 - frac) * mean_far, step)
+        out[rows, cols] = np.where(blend, frac * mean_near + (1 - frac) * mean_far, val)
     return np.where(hit & (out > 0), fb / np.maximum(out, 1e-6), 0).astype(np.float32)
 
 
