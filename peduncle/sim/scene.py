@@ -284,7 +284,7 @@ def sample_scene(
     target, shape, top, _, colour = b.add_fruit(np.zeros(3), fruit_axis, colour)
     stem_az = np.radians(rng.uniform(25, 155))  # the row centre lies behind the fruit (+y)
     stem_r = pl.uniform(rng, "stem_radius")
-    stem_dist = shape.radius + stem_r + rng.uniform(0.01, 0.09)
+    stem_dist = shape.radius + stem_r + rng.uniform(0.0, 0.06)  # fruit often rest on the stem
     stem_xy = stem_dist * np.array([np.cos(stem_az), np.sin(stem_az)])
     towards_stem = np.array([stem_xy[0], stem_xy[1], 0.0])
     flat = bool(rng.random() < cultivar["peduncle_flat_probability"])

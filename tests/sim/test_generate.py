@@ -72,6 +72,14 @@ def test_target_peduncle_starts_at_fruit_top(frames):
         assert s.peduncle_centreline[-1][2] > s.fruit_top[2]
 
 
+def test_leaf_stalks_start_where_the_peduncle_ends(frames):
+    """The node the target hangs from carries petioles: clutter right at the peduncle."""
+    for f in frames:
+        mesh, node = f.scene.mesh, f.scene.peduncle_centreline[-1]
+        leaf = mesh["vertices"][mesh["triangles"][mesh["part"] == M.LEAF].ravel()]  # per face
+        assert np.min(np.linalg.norm(leaf - node, axis=1)) < 0.006
+
+
 def test_labelled_depth_lies_on_surface_within_noise(frames):
     """Away from depth steps the sensor's depth is the surface's, smoothed over the matching
     window, plus noise (at steps the matcher fattens and blends: tests/sim/test_render.py)."""
