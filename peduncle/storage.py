@@ -63,6 +63,7 @@ _KEY = re.compile(r"[0-9a-f]{16,64}")
 _TMP_SUFFIX = ".tmp"
 _STALE_TMP_S = 24 * 3600  # URL roots (no locks): temporary files this old are orphans
 _FRESH_TMP_S = 2.0  # a live writer locks its new temporary file within microseconds
+_TEMP_PID = re.compile(r"\.(\d+)-[0-9a-f]{8}\.tmp$")  # the writer's pid in a `temp_name`
 _SPOOL_BYTES = 64 << 20  # URL roots: a file being written stays in memory up to this size
 LOCKS_DIR = ".locks"
 # PNG/JPEG bytes do not compress: store them plain and spend zstd only on the small columns
@@ -112,7 +113,7 @@ def atomic_file(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     sweep_files(path.parent)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}{_TMP_SUFFIX}")
+    tmp = path.with_name(temp_name(path.name))
     fh = os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644), "wb")
     try:
         fcntl.flock(fh.fileno(), fcntl.LOCK_EX)  # waits while a sweep looks at it
@@ -124,15 +125,38 @@ def atomic_file(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
         tmp.unlink(missing_ok=True)
 
 
+def temp_name(name: str) -> str:
+    """The hidden temporary name `atomic_file` writes `name` under: with the writer's process
+    id, so that a sweep knows a dead writer's file however young it is."""
+    return f".{name}.{os.getpid()}-{uuid.uuid4().hex[:8]}{_TMP_SUFFIX}"
+
+
+def _writer_is_dead(filename: str) -> bool:
+    """Whether the process named in a `temp_name` has exited (False when unsure)."""
+    m = _TEMP_PID.search(filename)
+    if m is None or int(m.group(1)) == os.getpid():
+        return False
+    try:
+        os.kill(int(m.group(1)), 0)
+    except ProcessLookupError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
 def sweep_files(directory: str | os.PathLike[str]) -> int:
     """Delete the orphaned ``.*.tmp`` files of a local directory: those no writer holds a lock
-    on and not just created (their writer died: SIGKILL, power loss); returns how many."""
+    on and either not just created or left by a process that has exited (their writer died:
+    SIGKILL, power loss); returns how many. A young file of a live process is kept: its writer
+    may not have locked it yet. Without the dead writer's check, a rerun right after a crash
+    kept the crash's file."""
     try:
         entries = list(os.scandir(directory))
     except OSError:
         return 0
     return sum(
-        remove_abandoned(e.path, os.unlink, _FRESH_TMP_S)
+        remove_abandoned(e.path, os.unlink, 0.0 if _writer_is_dead(e.name) else _FRESH_TMP_S)
         for e in entries
         if e.name.startswith(".") and e.name.endswith(_TMP_SUFFIX)
     )

@@ -20,7 +20,6 @@ from __future__ import annotations
 import os
 import signal
 import sys
-import uuid
 from contextlib import contextmanager
 
 
@@ -82,7 +81,7 @@ def main(argv: list[str]) -> int:
                 return original_write_bytes(self, path, data)
             directory, name = path.rsplit("/", 1)
             os.makedirs(directory, exist_ok=True)
-            with open(f"{directory}/.{name}.{uuid.uuid4().hex[:8]}.tmp", "wb") as fh:
+            with open(f"{directory}/{S.temp_name(name)}", "wb") as fh:
                 fh.write(data)
             die()
 

@@ -244,8 +244,14 @@ def test_temporaries_of_dead_writers_are_swept_live_ones_kept(tmp_path):
     fcntl.flock(fd, fcntl.LOCK_EX)
     reports = tmp_path / "reports" / "t"
     reports.mkdir(parents=True)
+    exited = subprocess.Popen([sys.executable, "-c", "pass"])
+    exited.wait()
+    crashed = f".x.html.{exited.pid}-0123abcd.tmp"  # just written by a process that has exited
+    alive = f".x.html.{os.getppid()}-0123abcd.tmp"  # just written by a live process
     for name in ("dead", "live", "fresh"):
         (reports / f".x.html.{name}.tmp").write_bytes(b"half")
+    for name in (crashed, alive):
+        (reports / name).write_bytes(b"half")
     os.utime(reports / ".x.html.dead.tmp", (old, old))
     os.utime(reports / ".x.html.live.tmp", (old, old))
     rfd = os.open(reports / ".x.html.live.tmp", os.O_RDONLY)
@@ -255,11 +261,14 @@ def test_temporaries_of_dead_writers_are_swept_live_ones_kept(tmp_path):
         with atomic_file(reports / "x.html") as fh:
             fh.write(b"whole")
         assert sorted(p.name for p in model.iterdir()) == [".v1.live", "LATEST", "v1"]
-        assert sorted(p.name for p in reports.iterdir()) == [
-            ".x.html.fresh.tmp",  # just created: maybe a writer about to lock it
-            ".x.html.live.tmp",
-            "x.html",
-        ]
+        assert sorted(p.name for p in reports.iterdir()) == sorted(
+            [
+                alive,  # just created by a live process: maybe a writer about to lock it
+                ".x.html.fresh.tmp",  # the same, its writer unknown
+                ".x.html.live.tmp",
+                "x.html",
+            ]
+        )
         assert (reports / "x.html").read_bytes() == b"whole"
     finally:
         os.close(fd)
