@@ -65,8 +65,8 @@ def roi_features(
     depth_m: np.ndarray, roi: Box, k: Intrinsics, cfg: FeatureConfig = FeatureConfig()
 ) -> tuple[np.ndarray, np.ndarray]:
     """Normals and FPFH of the RoI's valid-depth points, in `backproject` order over the RoI."""
-    # float32 as build stores it: float64 depth moves points by ~1e-8 m, enough to change
-    # neighbourhoods and normal orientations, so recomputed features would not match the cache
+    # float32, as build computes them: from float64 depth (a PNG / 1000.0) half the points of
+    # one RoI in six got other features, so features recomputed in training missed the cache
     depth_m = np.asarray(depth_m, np.float32)
     ctx = context_box(roi, depth_m, k, cfg)
     shifted = Intrinsics(k.fx, k.fy, k.cx - ctx.x0, k.cy - ctx.y0)
