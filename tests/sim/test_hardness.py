@@ -191,11 +191,12 @@ def test_a_frame_both_fitted_on_and_scored_is_refused(tiny):
 @pytest.fixture(scope="module")
 def ten():
     """`hardness` on 10 scored frames per cultivar (2 recordings, both sites, seed 777): a
-    2-frame sample says nothing about a bound on F1 (one leaf more or less moves it by 0.3)."""
+    2-frame sample says nothing about a bound on F1 (mercuno's colour per pixel measured 0.60
+    on the 2-frame fixture, 0.15-0.19 on 50 frames)."""
     return H.hardness(("ducati", "mercuno"), ["cleveland", "giru"], 2, 5, 777, PipelineConfig())
 
 
-# rules above F1 0.35 on the 50-frame measurement (docs/simulator.md): the scenes are still too
+# rules above F1 0.35 on the 100-frame measurement (docs/simulator.md): the scenes are still too
 # easy for these cues; the bound stays, the marks record that it is broken
 TOO_EASY = {"FPFH-only SVM + filter", "cylinder above the fruit top"}
 
