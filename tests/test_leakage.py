@@ -98,14 +98,16 @@ CHECKED = {
 }
 TOLERANCE = 0.03  # F1 above the trivial rule that a shuffled model may reach by chance
 # The positive control: F1 above the trivial rule the real labels must give, per kind and figure,
-# on what each kind learns at this budget. Measured on the simulator with node clutter and the
-# stereo window (2026-12-16; trivial 0.025 raw, 0.055 filtered): PFH-SVM +0.11 raw, +0.13
-# filtered; colour-only +0.05 raw (its filtered figure equals the filter's own, 0.054);
-# MiniInception nothing (0.025 raw at 16 frames, 8 epochs): no control, so for it only the exact
-# checks below have power (a larger budget would restore it, at minutes of CI).
+# on what each kind learns at this budget (and every shuffle cleared by TOLERANCE). Measured on
+# the simulator with node clutter, the stereo window and fruit resting on the stem (2026-12-16;
+# trivial 0.029 raw, 0.062 filtered): PFH-SVM +0.07 raw (+0.09 grid best), +0.14 filtered;
+# colour-only +0.045 raw (after the filter it falls below the filter's own figure);
+# MiniInception nothing (0.025 raw at 16 frames, 8 epochs, on the scenes before the stem
+# change): no control, so for it only the exact checks below have power (a larger budget would
+# restore it, at minutes of CI).
 CONTROL_MARGIN = {
-    "pfh-svm": {"raw_at_operating": 0.1, "raw_best": 0.1, "filtered_at_operating": 0.1},
-    "colour-only": {"raw_at_operating": 0.04, "raw_best": 0.04},
+    "pfh-svm": {"raw_at_operating": 0.05, "raw_best": 0.05, "filtered_at_operating": 0.1},
+    "colour-only": {"raw_at_operating": 0.03, "raw_best": 0.03},
 }
 
 
