@@ -155,9 +155,8 @@ def depth_sensor(
     h, w = z.shape
     hit = z > 0
     true_z = z
-    if k.depth_window_px > 1:
+    if k.depth_window_px > 1:  # positive wherever a surface was hit: `hit` stays
         z = block_match(z, k.fx * STEREO_BASELINE_M, k.depth_window_px, rng)
-        hit = z > 0
     sigma = (k.depth_noise_k * z**2).astype(np.float32)
     white = rng.standard_normal((h, w)).astype(np.float32)
     low = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 3.0) * 3.0
