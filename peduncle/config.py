@@ -245,7 +245,11 @@ class MiniInceptionConfig:
     rotation_deg: float = 10.0
     scale: float = 0.1  # zoom U(1 - s, 1 + s) about the crop centre
     threads: int = 2  # torch threads (1 when the cores are shared with other work)
-    bf16: bool = True  # train in bfloat16 mixed precision (about 2.5x faster on CPUs with AMX); score in fp32
+    # train in bfloat16 mixed precision; scoring stays fp32. None (the default): where the CPU
+    # computes bf16 natively (AMX or AVX512-BF16: about 2.5x faster than fp32), fp32 elsewhere
+    # (oneDNN emulates bf16 there: 2.4x slower than fp32 on an AVX-512 Ice Lake); true / false
+    # force it
+    bf16: bool | None = None
     score_batch: int = 4  # crops of one canvas size per forward pass when scoring
     patch_batch: int = 64  # patches per forward pass in the patch-by-patch baseline
 
@@ -260,6 +264,8 @@ class MiniInceptionConfig:
             _positive(f"miniinception.{f}", getattr(self, f))
         if self.weight_decay < 0:
             raise ValueError("miniinception.weight_decay must be >= 0")
+        if not (self.bf16 is None or isinstance(self.bf16, bool)):
+            raise ValueError("miniinception.bf16 must be true, false or left unset (auto)")
         if self.class_weighting not in ("balanced", "sqrt", "none"):
             raise ValueError("miniinception.class_weighting must be 'balanced', 'sqrt' or 'none'")
         if not 0 <= self.flip_prob <= 1:

@@ -114,6 +114,7 @@ def fit(
         "training": {
             "epochs": epochs,
             "best_epoch": fitted.best_epoch,
+            "precision": fitted.precision,
             "class_weights": fitted.class_weights,
             "history": [asdict(h) for h in fitted.history],
             "step_losses": fitted.step_losses,

@@ -19,6 +19,7 @@ canvas size) see the same function.
 from __future__ import annotations
 
 import copy
+import functools
 import itertools
 import math
 import time
@@ -56,6 +57,25 @@ def torch_threads(n: int, deterministic: bool = True) -> Iterator[None]:
     finally:
         torch.set_num_threads(old_threads)
         torch.use_deterministic_algorithms(old_det)
+
+
+@functools.cache
+def native_bf16() -> bool:
+    """Whether this CPU computes bfloat16 natively (AMX or AVX512-BF16). Elsewhere oneDNN
+    emulates it, slower than fp32 (2.4x per training step on an AVX-512 Ice Lake)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            flags = next(
+                (line.split(":", 1)[1].split() for line in fh if line.startswith("flags")), []
+            )
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def train_in_bf16(cfg: MiniInceptionConfig) -> bool:
+    """The training precision: cfg.bf16 when set, else bf16 exactly where it is native."""
+    return native_bf16() if cfg.bf16 is None else cfg.bf16
 
 
 # ------------------------------------------------------------------------------------ samples
@@ -320,6 +340,7 @@ class FitResult:
     step_losses: list[float]
     class_weights: list[float]
     seconds: float
+    precision: str = "fp32"  # of the training steps: "bf16" or "fp32"
 
 
 def train_epoch(
@@ -335,6 +356,7 @@ def train_epoch(
 ) -> list[float]:
     """One pass over `samples` in a seeded order, seeded augmentation; the step losses."""
     model.train()
+    bf16 = train_in_bf16(cfg)
     order = rng.permutation(len(samples))
     losses = []
     for i in range(0, len(order), cfg.batch_size):
@@ -347,9 +369,9 @@ def train_epoch(
         ]
         if all(bool((t == IGNORE).all()) for _, t in pairs):
             continue  # nothing labelled in this batch (all flipped/zoomed away)
-        # mixed precision: the convolutions in bfloat16 (AMX/AVX-512 on this CPU), the loss in
-        # float32; scoring (validation, detection) stays float32
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+        # mixed precision: the convolutions in bfloat16 where native, the loss in float32;
+        # scoring (validation, detection) stays float32
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             grid = model(pad_dense(canvas([p[0] for p in pairs]))).float()
         # each image's own pixels, interpolated from its own cells as scoring does
         logits = torch.cat(
@@ -452,4 +474,5 @@ def fit(
         step_losses,
         weights.tolist(),
         time.perf_counter() - start,
+        "bf16" if train_in_bf16(cfg) else "fp32",
     )

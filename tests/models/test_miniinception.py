@@ -334,3 +334,26 @@ def test_bf16_scoring_is_an_option_close_to_fp32():
     bf16 = E.score_crops(m, crops, CFG, bf16=True)
     assert all(a.dtype == b.dtype == np.float32 for a, b in zip(fp32, bf16, strict=True))
     assert max(float(np.abs(a - b).max()) for a, b in zip(fp32, bf16, strict=True)) < 0.02
+
+
+def test_training_precision_is_bf16_only_where_the_cpu_has_it(monkeypatch):
+    # bf16 emulated (no AMX / AVX512-BF16) made each training step 2.4x slower than fp32
+    seen = []
+    real_autocast = torch.autocast
+
+    def spy(device, dtype=None, enabled=True, **kw):
+        seen.append(enabled)
+        return real_autocast(device, dtype=dtype, enabled=enabled, **kw)
+
+    monkeypatch.setattr(E.torch, "autocast", spy)
+    samples = _tiny_set(2)
+    for native in (False, True):
+        monkeypatch.setattr(E, "native_bf16", lambda native=native: native)
+        for forced, expected in ((None, native), (True, True), (False, False)):
+            cfg = MiniInceptionConfig(working_size=32, batch_size=2, epochs=1, bf16=forced)
+            seen.clear()
+            fitted = E.fit(samples, [], cfg, seed=0)
+            assert set(seen) == {expected}
+            assert fitted.precision == ("bf16" if expected else "fp32")
+    with pytest.raises(ValueError, match="miniinception.bf16"):
+        MiniInceptionConfig(bf16="yes")
