@@ -1,4 +1,4 @@
-"""Ingest of field recordings (MCAP) into the frames dataset.
+"""Ingest of field recordings (MCAP, rosbag2, ROS 1 bags) into the frames dataset.
 
 ``ingest_recording`` reads one recording in two walks over the file:
 
@@ -31,8 +31,8 @@ from typing import Any
 from ..codecs import PNG_COMPRESSION
 from ..config import IngestConfig
 from ..datasets import FRAMES, INGEST_ERRORS
-from ..hashing import file_sha256
 from ..recording import decode as D
+from ..recording.bags import ROSBAG2_METADATA, recording_format, recording_sha256, recording_size
 from ..recording.reader import Decoders, RecordingError, Scan, walk
 from ..storage import Storage
 from .encode import encode_frame
@@ -108,14 +108,40 @@ class IngestSummary:
         return asdict(self)
 
 
+RECORDING_SUFFIXES = (".mcap", ".bag")
+
+
+def recording_stem(path: str | Path) -> str:
+    """A recording's name: a file's stem, a rosbag2 directory's whole name (dots and all)."""
+    p = Path(path)
+    return p.name if p.is_dir() else p.stem
+
+
+def find_recordings(directory: Path) -> list[Path]:
+    """The recordings under `directory` (sorted): .mcap and .bag files, and rosbag2
+    directories (with metadata.yaml) as one recording each, not their storage files."""
+    if (directory / ROSBAG2_METADATA).is_file():
+        return [directory]
+    bags = sorted(m.parent for m in directory.rglob(ROSBAG2_METADATA))
+    found = list(bags)
+    for f in directory.rglob("*"):
+        if f.suffix in RECORDING_SUFFIXES and f.is_file():
+            if not any(b in f.parents for b in bags):  # a rosbag2 directory's own storage
+                found.append(f)
+    return sorted(found)
+
+
 def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
-    """Files as given, directories as the .mcap files under them (sorted)."""
+    """Files as given, directories as the recordings under them (``find_recordings``)."""
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            found = sorted(p.rglob("*.mcap"))
+            found = find_recordings(p)
             if not found:
-                raise FileNotFoundError(f"{p}: no .mcap files in this directory")
+                raise FileNotFoundError(
+                    f"{p}: no recordings in this directory (.mcap or .bag files, or rosbag2 "
+                    f"directories with {ROSBAG2_METADATA})"
+                )
             out += found
         elif p.exists():
             out.append(p)
@@ -138,13 +164,14 @@ def ingest_recording(
     """
     t0 = time.perf_counter()
     path = str(path)
-    stem = Path(path).stem
+    stem = recording_stem(path)
     summary = IngestSummary(file=path, recording=stem)
     scan = Scan(path)
     facts = None
     try:
-        summary.sha256 = sha = file_sha256(path)
-        summary.bytes = os.path.getsize(path)
+        summary.sha256 = sha = recording_sha256(path)
+        summary.bytes = recording_size(path)
+        fmt = recording_format(path)
         plan = plan_recording(
             path, scan, opts.ingest, opts.trip_overrides, annotation_index(opts.annotations, stem)
         )
@@ -195,7 +222,7 @@ def ingest_recording(
         "site": facts["site"],
         "date": facts["date"],
         "robot": facts["robot"],
-        "source": "mcap",
+        "source": fmt,  # mcap | rosbag2 | rosbag1
         "recording": stem,
         "recording_sha256": sha,
     }
@@ -320,7 +347,7 @@ def ingest_safely(
     except RecordingError as exc:
         return IngestSummary(
             file=str(path),
-            recording=Path(path).stem,
+            recording=recording_stem(path),
             status="failed",
             error=str(exc),
             errors=1,
@@ -346,7 +373,7 @@ def ingest_paths(
         except OSError as exc:
             s = IngestSummary(
                 file=str(p),
-                recording=p.stem,
+                recording=recording_stem(p),
                 status="failed",
                 error=f"{p}: I/O error: {exc}",
                 errors=1,

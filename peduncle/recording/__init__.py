@@ -1,1 +1,1 @@
-"""Field recordings: MCAP files of the robot's camera streams."""
+"""Field recordings: MCAP files, rosbag2 directories and ROS 1 bags of the robot's camera streams."""

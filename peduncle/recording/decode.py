@@ -1,9 +1,13 @@
 """Decoded camera messages -> plain values and arrays, whatever the message family.
 
-The MCAP decoders (``mcap-ros2-support`` for ROS 2 CDR, ``mcap-protobuf-support`` for protobuf,
-``json`` for JSON channels) turn bytes into message objects; this module reads the fields the
-ingest needs from any of them: ROS 2 ``sensor_msgs`` (attribute access), Foxglove protobuf
+The decoders (``mcap-ros2-support`` for ROS 2 CDR, ``mcap-protobuf-support`` for protobuf,
+``json`` for JSON channels, ``rosbags`` for rosbag2 and ROS 1 bags) turn bytes into message
+objects; this module reads the fields the ingest needs from any of them: ROS 2 / ROS 1
+``sensor_msgs`` (attribute access; rosbags gives arrays as numpy), Foxglove protobuf
 (``timestamp.seconds/nanos``) and Foxglove JSON (dicts, ``timestamp.sec/nsec``, base64 data).
+
+Depth compressed by ROS image_transport's ``compressed_depth_image_transport`` (format
+``"16UC1; compressedDepth png"``) becomes a raw depth image whose pixels are unpacked when read.
 """
 
 from __future__ import annotations
@@ -103,6 +107,8 @@ def _bytes(data: Any) -> bytes:
             raise FrameError(f"image data is not valid base64: {exc}") from exc
     if isinstance(data, (bytes, bytearray, memoryview)):
         return bytes(data) if not isinstance(data, bytes) else data
+    if isinstance(data, np.ndarray):  # rosbags: uint8[] fields
+        return data.tobytes()
     if isinstance(data, list):
         return bytes(data)
     if data is None:
@@ -123,11 +129,18 @@ class ImageMsg:
     step: int = 0
     bigendian: bool = False
     data: bytes = b""
+    # "compressedDepth png": `data` is ROS compressed_depth_image_transport's payload (a header
+    # and a PNG), `encoding` the depth encoding it unpacks to; `quantisation` its header's two
+    # inverse-depth parameters (used for 32FC1)
+    packing: str = ""
+    quantisation: tuple[float, float] = (0.0, 0.0)
 
     @property
     def label(self) -> str:
         if self.compressed:
             return f"{self.encoding or '?'} compressed image"
+        if self.packing:
+            return f"{self.width}x{self.height} {self.encoding} ({self.packing})"
         return f"{self.width}x{self.height} {self.encoding}"
 
 
@@ -135,7 +148,12 @@ def image_msg(msg: Any, compressed: bool) -> ImageMsg:
     stamp, frame_id = _header_stamp(msg)
     data = _bytes(_get(msg, "data"))
     if compressed:
-        return ImageMsg(stamp, frame_id, True, str(_get(msg, "format", "") or ""), data=data)
+        fmt = str(_get(msg, "format", "") or "")
+        if is_compressed_depth(fmt):
+            packed = compressed_depth_msg(stamp, frame_id, fmt, data)
+            if packed is not None:
+                return packed
+        return ImageMsg(stamp, frame_id, True, fmt, data=data)
     return ImageMsg(
         stamp,
         frame_id,
@@ -173,7 +191,11 @@ def check_size(width: int, height: int, max_pixels: int = MAX_IMAGE_PIXELS) -> N
 
 
 def check_raw(img: ImageMsg, kind: str, max_pixels: int = MAX_IMAGE_PIXELS) -> None:
-    """Structural checks of a raw image: known encoding, sizes consistent with the data."""
+    """Structural checks of a raw image: known encoding, sizes consistent with the data.
+    Packed (compressedDepth) depth is unpacked here, so that a broken one fails in walk 1."""
+    if img.packing:
+        unpack_depth(img, max_pixels)
+        return
     table = COLOUR_ENCODINGS if kind == "colour" else DEPTH_ENCODINGS
     if img.encoding not in table:
         raise FrameError(
@@ -223,12 +245,20 @@ def depth_mm_counted(
 ) -> tuple[np.ndarray, int, int]:
     """depth_mm, and the number of out-of-range pixels (negative: set to 0 = missing; beyond
     65.535 m: clipped), so that no changed pixel goes uncounted."""
+    if img.packing:
+        arr = unpack_depth(img, max_pixels)
+        if img.encoding in ("16UC1", "mono16"):
+            return arr, 0, 0
+        return _metres_to_mm(_inverse_depth_metres(arr, img.quantisation))
     check_raw(img, "depth", max_pixels)
     order = ">" if img.bigendian else "<"
     if img.encoding in ("16UC1", "mono16"):
         arr = _rows(img, 2, f"{order}u2").reshape(img.height, img.width)
         return np.ascontiguousarray(arr, dtype=np.uint16), 0, 0
-    metres = _rows(img, 4, f"{order}f4").reshape(img.height, img.width)
+    return _metres_to_mm(_rows(img, 4, f"{order}f4").reshape(img.height, img.width))
+
+
+def _metres_to_mm(metres: np.ndarray) -> tuple[np.ndarray, int, int]:
     finite = np.isfinite(metres)
     nonfinite = int(finite.size - np.count_nonzero(finite))
     mm = np.where(finite, metres, 0.0) * 1000.0
@@ -236,6 +266,84 @@ def depth_mm_counted(
     out_of_range = int(np.count_nonzero((mm < 0) | (mm > MAX_DEPTH_MM)))
     mm = np.clip(mm, 0, MAX_DEPTH_MM).astype(np.uint16)
     return mm, nonfinite, out_of_range
+
+
+# compressed_depth_image_transport's ConfigHeader before the PNG: int32 format (0: INV_DEPTH),
+# float32 depthParam[2] (inverse-depth quantisation, used for 32FC1), little-endian as written
+# on the robot's x86 / ARM computers
+COMPRESSED_DEPTH_HEADER = struct.Struct("<iff")
+COMPRESSED_DEPTH_FORMATS = ("16UC1; compressedDepth png", "32FC1; compressedDepth png")
+_PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def is_compressed_depth(fmt: str) -> bool:
+    return "compresseddepth" in fmt.lower()
+
+
+def compressed_depth_msg(stamp: int, frame_id: str, fmt: str, data: bytes) -> ImageMsg | None:
+    """A compressedDepth message as packed raw depth (size from the PNG header, pixels unpacked
+    when read); None when its format is one this module does not unpack (e.g. rvl), so that it
+    stays a compressed image of unknown kind. A broken payload is a FrameError."""
+    encoding, _, rest = fmt.partition(";")
+    encoding = encoding.strip()
+    compression = rest.lower().replace("compresseddepth", "").strip() or "png"  # older: no name
+    if compression != "png" or encoding not in ("16UC1", "mono16", "32FC1"):
+        return None
+    head = COMPRESSED_DEPTH_HEADER.size
+    if len(data) <= head:
+        raise FrameError(
+            f"{fmt!r} depth of {len(data)} bytes: shorter than its {head}-byte header and a PNG"
+        )
+    _, quant_a, quant_b = COMPRESSED_DEPTH_HEADER.unpack_from(data)
+    size = encoded_size(data[head:]) if data[head : head + 8] == _PNG else None
+    if size is None:
+        raise FrameError(
+            f"{fmt!r} depth: no PNG after the {head}-byte header (it starts with "
+            f"{data[head : head + 8]!r})"
+        )
+    return ImageMsg(
+        stamp,
+        frame_id,
+        False,
+        encoding,
+        width=size[0],
+        height=size[1],
+        step=size[0] * 2,
+        data=data,
+        packing="compressedDepth png",
+        quantisation=(quant_a, quant_b),
+    )
+
+
+def unpack_depth(img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """The 16-bit image of packed (compressedDepth) depth: millimetres for 16UC1, quantised
+    inverse depth for 32FC1; checked against the size its header claims."""
+    what = f"{img.encoding} compressedDepth png depth"
+    check_size(img.width, img.height, max_pixels)
+    png = np.frombuffer(img.data, np.uint8, offset=COMPRESSED_DEPTH_HEADER.size)
+    arr = cv2.imdecode(png, cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise FrameError(f"{what}: its PNG ({png.size} bytes) does not decode")
+    if arr.dtype != np.uint16 or arr.ndim != 2:
+        raise FrameError(
+            f"{what}: its PNG is {arr.dtype} with {1 if arr.ndim == 2 else arr.shape[2]} "
+            "channel(s), not 16-bit grey"
+        )
+    if arr.shape != (img.height, img.width):
+        raise FrameError(
+            f"{what}: its PNG is {arr.shape[1]}x{arr.shape[0]}, its header {img.width}x{img.height}"
+        )
+    return arr
+
+
+def _inverse_depth_metres(arr: np.ndarray, quantisation: tuple[float, float]) -> np.ndarray:
+    """32FC1 compressedDepth: metres = A / (v - B) (0: no depth, kept 0 = missing), as
+    compressed_depth_image_transport decodes it."""
+    a, b = (np.float32(q) for q in quantisation)
+    v = arr.astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        metres = np.where(arr > 0, a / (v - b), np.float32(0))
+    return metres
 
 
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}

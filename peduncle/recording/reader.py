@@ -1,4 +1,7 @@
-"""Reading MCAP recordings record by record, surviving damage.
+"""Reading recordings message by message, surviving damage; MCAP files record by record.
+
+``walk`` reads any supported recording: MCAP files here, rosbag2 directories and ROS 1 bags in
+``bags.py`` (which yields the same triples and fills the same ``Scan``).
 
 The reader walks the file front to back with ``mcap.stream_reader.StreamReader`` (CRCs checked),
 so it needs no summary section and does not care about message order or chunk layout. When the
@@ -7,7 +10,8 @@ file's summary section is intact, resumes at the next whole chunk the chunk inde
 messages it could not read are counted against the summary's statistics when there are any.
 
 Messages are decoded with the decoder factories of ``mcap-ros2-support`` (CDR with ``ros2msg``
-schemas), ``mcap-protobuf-support`` (protobuf) and a JSON decoder for JSON channels.
+schemas), ``mcap-protobuf-support`` (protobuf), a JSON decoder for JSON channels, and the
+typestores of ``rosbags`` for bags.
 """
 
 from __future__ import annotations
@@ -41,6 +45,23 @@ class JsonDecoderFactory:
         return lambda data: json.loads(bytes(data).decode("utf-8"))
 
 
+class RosbagsDecoderFactory:
+    """Decodes bag messages (message encoding ``cdr`` for rosbag2, ``ros1`` for ROS 1) with the
+    typestore the bag walk built; its schemas are ``bags.BagSchema`` (encoding ``rosbags``)."""
+
+    def decoder_for(self, message_encoding: str, schema: Any):
+        if schema is None or getattr(schema, "encoding", None) != "rosbags":
+            return None
+        if schema.error:
+            raise ValueError(f"type {schema.name}: {schema.error}")
+        store, name = schema.typestore, schema.name
+        if message_encoding == "cdr":
+            return lambda data: store.deserialize_cdr(data, name)
+        if message_encoding == "ros1":
+            return lambda data: store.deserialize_ros1(data, name)
+        return None
+
+
 @dataclass
 class Damage:
     offset: int  # byte offset where reading failed
@@ -48,14 +69,19 @@ class Damage:
     reason: str
     resumed_chunks: int = 0  # whole chunks read after the damage, via the summary's index
     lost_chunks: int = 0
+    where: str = ""  # bags: where instead of a byte offset (which storage file, after what)
+    resumed_what: str = "later chunk(s) from the index"
 
     def describe(self) -> str:
-        text = (
-            f"damaged at byte {self.offset} of {self.size} "
-            f"({self.size - self.offset} bytes after it): {self.reason}"
-        )
+        if self.where:
+            text = f"damaged {self.where}: {self.reason}"
+        else:
+            text = (
+                f"damaged at byte {self.offset} of {self.size} "
+                f"({self.size - self.offset} bytes after it): {self.reason}"
+            )
         if self.resumed_chunks:
-            text += f"; recovered {self.resumed_chunks} later chunk(s) from the index"
+            text += f"; recovered {self.resumed_chunks} {self.resumed_what}"
         return text
 
 
@@ -102,7 +128,12 @@ class Decoders:
     """Per-channel decoders, built once per channel from the decoder factories."""
 
     def __init__(self) -> None:
-        self._factories = [Ros2DecoderFactory(), ProtobufDecoderFactory(), JsonDecoderFactory()]
+        self._factories = [
+            Ros2DecoderFactory(),
+            ProtobufDecoderFactory(),
+            JsonDecoderFactory(),
+            RosbagsDecoderFactory(),
+        ]
         self._cache: dict[int, Callable[[bytes], Any] | str] = {}
 
     def decoder(
@@ -132,11 +163,15 @@ class Decoders:
                 return f"{desc}: the schema does not load: {exc}"
             if dec is not None:
                 return dec
-        return f"{desc}: unknown encoding (supported: cdr with ros2msg schemas, protobuf, json)"
+        return (
+            f"{desc}: unknown encoding (supported: cdr with ros2msg schemas, protobuf, json, "
+            "and rosbag2 / ROS 1 bags)"
+        )
 
 
 def check_magic(path: str) -> int:
-    """The file's size; raises RecordingError when it is no MCAP file or empty."""
+    """The file's size; raises RecordingError when it is no MCAP file or empty (``walk`` tells
+    the other formats apart before: this is for a file meant to be MCAP)."""
     try:
         size = os.path.getsize(path)
     except OSError as exc:
@@ -178,11 +213,28 @@ def _summary(path: str):
 
 def walk(
     path: str, scan: Scan, topics: set[str] | None = None, validate_crcs: bool = True
+) -> Iterator[tuple[ChannelInfo, Any, Any]]:
+    """Yield (channel, schema, message) of any supported recording (MCAP file, rosbag2
+    directory, ROS 1 bag); fill `scan` with channels, metadata, counts and damage. Never raises
+    for damage: it stops (or resumes) and records it; raises RecordingError for a file of
+    another format, naming the formats read. The same recording walked twice yields the same
+    messages (ingest relies on it). A message has ``data`` and ``log_time``."""
+    from . import bags  # bags builds on this module's types
+
+    fmt = bags.recording_format(path)
+    if fmt == "rosbag2":
+        return bags.walk_rosbag2(path, scan, topics, walk_mcap)
+    if fmt == "rosbag1":
+        return bags.walk_rosbag1(path, scan, topics)
+    return walk_mcap(path, scan, topics, validate_crcs)
+
+
+def walk_mcap(
+    path: str, scan: Scan, topics: set[str] | None = None, validate_crcs: bool = True
 ) -> Iterator[tuple[ChannelInfo, Schema | None, Message]]:
-    """Yield (channel, schema, message) in file order; fill `scan` with channels, metadata,
-    counts and damage. Never raises for damage: it stops (or resumes) and records it.
-    The same file walked twice with the same `validate_crcs` yields the same messages (ingest
-    relies on it: a chunk with a bad CRC is skipped by both walks or by neither)."""
+    """Yield (channel, schema, message) of an MCAP file in file order; fill `scan` as `walk`.
+    The same file walked twice with the same `validate_crcs` yields the same messages (a chunk
+    with a bad CRC is skipped by both walks or by neither)."""
     scan.size = check_magic(path)
     schemas: dict[int, Schema] = {}
     last_good = len(MAGIC)

@@ -11,11 +11,14 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from ..config import IngestConfig
-from .decode import COLOUR_ENCODINGS, DEPTH_ENCODINGS
+from .decode import COLOUR_ENCODINGS, COMPRESSED_DEPTH_FORMATS, DEPTH_ENCODINGS
 from .reader import RecordingError
 
 DEFAULT_COLOUR_TOPICS = ("/camera/color/image_raw", "/camera/color/image_raw/compressed")
-DEFAULT_DEPTH_TOPICS = ("/camera/aligned_depth_to_color/image_raw",)
+DEFAULT_DEPTH_TOPICS = (
+    "/camera/aligned_depth_to_color/image_raw",
+    "/camera/aligned_depth_to_color/image_raw/compressedDepth",
+)
 DEFAULT_INFO_TOPICS = ("/camera/color/camera_info",)
 
 ROLES = ("colour", "depth", "calibration")
@@ -27,7 +30,8 @@ _OPTION = {
 _WANT = {
     "colour": "sensor_msgs/msg/Image (" + "/".join(COLOUR_ENCODINGS) + "), "
     "sensor_msgs/msg/CompressedImage, foxglove.RawImage or foxglove.CompressedImage",
-    "depth": "sensor_msgs/msg/Image or foxglove.RawImage (" + "/".join(DEPTH_ENCODINGS) + ")",
+    "depth": "sensor_msgs/msg/Image or foxglove.RawImage (" + "/".join(DEPTH_ENCODINGS) + "), "
+    "or sensor_msgs/msg/CompressedImage (" + " / ".join(map(repr, COMPRESSED_DEPTH_FORMATS)) + ")",
     "calibration": "sensor_msgs/msg/CameraInfo or foxglove.CameraCalibration",
 }
 
@@ -71,9 +75,15 @@ class Streams:
 def _fits(info: TopicInfo, role: str) -> bool:
     if info.decode_error:
         return False
-    if role == "depth" and info.role == "compressed":
-        return False  # compressedDepth is not supported
+    if role == "depth" and info.role == "compressed" and not _unpacked(info):
+        return False  # compressed depth in a form not unpacked (e.g. compressedDepth rvl)
     return info.kind == role
+
+
+def _unpacked(info: TopicInfo) -> bool:
+    """Whether a compressed topic's depth messages came out as raw depth (compressedDepth png
+    gives a depth encoding; other forms keep their format string)."""
+    return any(e in DEPTH_ENCODINGS for e in info.encodings)
 
 
 def _explain_unfit(path: str, info: TopicInfo, role: str) -> str:
@@ -91,8 +101,11 @@ def _explain_unfit(path: str, info: TopicInfo, role: str) -> str:
             f"unknown (colour: {', '.join(COLOUR_ENCODINGS)}; depth: "
             f"{', '.join(DEPTH_ENCODINGS)})"
         )
-    if role == "depth" and info.role == "compressed":
-        return f"{path}: topic {info.topic}: compressed depth is not supported (want {_WANT[role]})"
+    if role == "depth" and info.role == "compressed" and info.kind == "depth":
+        return (
+            f"{path}: topic {info.topic}: compressed depth format(s) {sorted(info.encodings)} "
+            f"not supported (supported: {', '.join(map(repr, COMPRESSED_DEPTH_FORMATS))})"
+        )
     return (
         f"{path}: topic {info.topic} carries {info.schema_name or 'no schema'}"
         f"{' ' + info.kind if info.kind else ''}, not {role} (want {_WANT[role]})"
