@@ -17,20 +17,22 @@ from peduncle import build as B
 from peduncle.config import PipelineConfig
 from peduncle.storage import Storage
 
+from .runners import TRANSIENT_RETRIES
 
-@task(name="plan build", retries=2, retry_delay_seconds=5)
+
+@task(name="plan build", **TRANSIENT_RETRIES)
 def plan(storage: str | None, config: dict[str, Any], options: dict[str, Any]) -> B.BuildPlan:
     return B.plan_build(Storage(storage), PipelineConfig.from_dict(config), **options)
 
 
-@task(retries=2, retry_delay_seconds=5, task_run_name="build {part[recording]}")
+@task(**TRANSIENT_RETRIES, task_run_name="build {part[recording]}")
 def build_one(
     storage: str | None, config: dict[str, Any], the_plan: B.BuildPlan, part: dict
 ) -> dict:
     return asdict(B.build_part(Storage(storage), PipelineConfig.from_dict(config), the_plan, part))
 
 
-@task(name="remove stale parts", retries=2, retry_delay_seconds=5)
+@task(name="remove stale parts", **TRANSIENT_RETRIES)
 def cleanup(storage: str | None, the_plan: B.BuildPlan) -> int:
     return B.remove_stale(Storage(storage), the_plan)
 

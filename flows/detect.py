@@ -16,8 +16,10 @@ from peduncle import detect as D
 from peduncle.config import PipelineConfig
 from peduncle.storage import Storage
 
+from .runners import TRANSIENT_RETRIES
 
-@task(name="plan detection", retries=2, retry_delay_seconds=5)
+
+@task(name="plan detection", **TRANSIENT_RETRIES)
 def plan(
     storage: str | None, model: str, config: dict[str, Any], cultivar: str | None, trip: str | None
 ) -> D.DetectPlan:
@@ -26,7 +28,7 @@ def plan(
     )
 
 
-@task(retries=2, retry_delay_seconds=5, task_run_name="detect {part[recording]}")
+@task(**TRANSIENT_RETRIES, task_run_name="detect {part[recording]}")
 def detect_one(
     storage: str | None, config: dict[str, Any], the_plan: D.DetectPlan, part: dict
 ) -> dict:

@@ -27,55 +27,49 @@ from peduncle.storage import Storage
 from .build import build_flow
 from .detect import detect_flow
 from .ingest import ingest_flow
-from .runners import dask_cluster, on
+from .runners import TRANSIENT_RETRIES, dask_cluster, on
 from .train import train_flow
 
 
-@task(name="find recordings", retries=2, retry_delay_seconds=5)
-def find_inputs(
+@task(name="find trips", **TRANSIENT_RETRIES)
+def find_trips(
     storage: str | None,
     inbox: str | None,
     paths: list[str] | None,
     annotations: str | None,
     ground_truth: str | None,
-) -> dict[str, Any]:
-    found = fieldtrip.find_inputs(inbox, paths, annotations, ground_truth)
-    hashes = fieldtrip.content_hashes(found.recordings)  # read each file once
-    new, done = fieldtrip.pending_recordings(Storage(storage), hashes)
-    return {
-        "recordings": list(found.recordings),
-        "hashes": hashes,
-        "new": new,
-        "done": done,
-        "annotations": found.annotations,
-        "ground_truth": found.ground_truth,
-    }
+) -> list[dict[str, Any]]:
+    """Each trip of the inbox (or the given paths) and what is new in it."""
+    return [
+        fieldtrip.plan_trip(Storage(storage), t).to_dict()
+        for t in fieldtrip.find_trips(inbox, paths, annotations, ground_truth)
+    ]
 
 
-@task(name="trips of this run", retries=2, retry_delay_seconds=5)
+@task(name="trips of this run", **TRANSIENT_RETRIES)
 def trips_of(storage: str | None, hashes: dict[str, str]) -> list[str]:
     return fieldtrip.trips_of(Storage(storage), hashes)
 
 
-@task(name="read ground truth", retries=2, retry_delay_seconds=5)
+@task(name="read ground truth", **TRANSIENT_RETRIES)
 def ground_truth(storage: str | None, directory: str, config: dict) -> int:
     return evaluation.ingest_ground_truth(
         Storage(storage), directory, PipelineConfig.from_dict(config)
     )
 
 
-@task(name="export", retries=2, retry_delay_seconds=5, task_run_name="export {trip} {model}")
+@task(name="export", **TRANSIENT_RETRIES, task_run_name="export {trip} {model}")
 def export(storage: str | None, trip: str, model: str) -> str:
     """The Foxglove MCAP of a trip's detections with one model (exports/<trip>/<model>.mcap)."""
     return export_trip(Storage(storage), trip, model)[0]
 
 
-@task(name="evaluate", retries=2, retry_delay_seconds=5, task_run_name="evaluate {trip}")
+@task(name="evaluate", **TRANSIENT_RETRIES, task_run_name="evaluate {trip}")
 def evaluate(storage: str | None, config: dict[str, Any], trip: str) -> int:
     return len(evaluation.evaluate(Storage(storage), PipelineConfig.from_dict(config), trip=trip))
 
 
-@task(name="report", retries=2, retry_delay_seconds=5, task_run_name="report {trip}")
+@task(name="report", **TRANSIENT_RETRIES, task_run_name="report {trip}")
 def write_report(storage: str | None, config: dict[str, Any], trip: str) -> list[str]:
     paths = report.write_reports(Storage(storage), PipelineConfig.from_dict(config), trip)
     return [str(p) for p in paths.html]
@@ -153,7 +147,11 @@ def field_trip_flow(
     dask_address: str | None = None,
     dask_workers: int = 2,
 ) -> dict[str, Any]:
-    """Process a field trip end to end. `split`: put the trip's new recordings in this split
+    """Process an inbox end to end: one trip folder, or a folder of trip folders (each named
+    by its folder), or `paths`; an inbox without recordings is a run with nothing new.
+    Recordings already ingested are skipped, unless their annotations changed since (they
+    are ingested again, and build and detection redo those recordings only). `split`: put
+    the trip's new recordings in this split
     (e.g. test, for a held-out trip). `train`: retrain even if models exist (else only missing
     ones are trained). `models`: kinds (default both); `train_frames`: also train size variants
     (e.g. [41, 74]) for the training-set-size comparison, of the `size_models` kinds (default:
@@ -162,31 +160,37 @@ def field_trip_flow(
     with dask_cluster(task_runner, dask_address, dask_workers) as dask:
         logger = get_run_logger()
         cfg = (PipelineConfig.from_dict(config) if config else PipelineConfig()).to_dict()
-        found = find_inputs(storage, inbox, paths, annotations, ground_truth_dir)
-        logger.info(
-            "%d recording(s): %d new, %d already ingested",
-            len(found["recordings"]),
-            len(found["new"]),
-            len(found["done"]),
-        )
-        if found["new"]:
-            on(ingest_flow, dask)(
-                paths=found["new"],
-                storage=storage,
-                annotations=found["annotations"],
-                trip=trip,
-                ingest_config=cfg["ingest"],
+        plans = find_trips(storage, inbox, paths, annotations, ground_truth_dir)
+        hashes = {f: h for p in plans for f, h in p["hashes"].items()}
+        if not hashes:
+            logger.info("nothing new: no recordings in %s", inbox or paths)
+            return {"trips": [], "trained": [], "reports": {}, "nothing_new": True}
+        for p in plans:
+            logger.info(
+                "trip %s: %d recording(s): %d new, %d relabelled, %d already ingested",
+                p["name"] or p["folder"] or "(given paths)",
+                len(p["recordings"]),
+                len(p["new"]),
+                len(p["relabel"]),
+                len(p["done"]) - len(p["relabel"]),
             )
-        trips = trips_of(storage, found["hashes"])
+            if p["new"] or p["relabel"]:
+                on(ingest_flow, dask)(
+                    paths=p["new"] + p["relabel"],
+                    storage=storage,
+                    annotations=p["annotations"],
+                    trip=trip or p["name"],
+                    ingest_config=cfg["ingest"],
+                )
+            if p["ground_truth"]:
+                ground_truth(storage, p["ground_truth"], cfg)
+        if not any(p["new"] or p["relabel"] for p in plans):
+            logger.info("nothing new to ingest: the later steps resume what is unfinished")
+        trips = trips_of(storage, hashes)
         if not trips:
-            raise RuntimeError(
-                "no recording of this trip could be ingested (see the ingest errors)"
-            )
-        if found["ground_truth"]:
-            ground_truth(storage, found["ground_truth"], cfg)
-        on(build_flow, dask)(
-            storage=storage, fruit_labels=found["ground_truth"], split=split, config=cfg
-        )
+            raise RuntimeError("no recording of this run could be ingested (see the ingest errors)")
+        fruit_labels = next((p["ground_truth"] for p in plans if p["ground_truth"]), None)
+        on(build_flow, dask)(storage=storage, fruit_labels=fruit_labels, split=split, config=cfg)
         specs = fieldtrip.model_specs(models, "all", train_frames, size_models)
         needed = fieldtrip.to_train(Storage(storage), specs, train)
         if needed:

@@ -19,19 +19,10 @@ from peduncle.config import IngestConfig
 from peduncle.ingest import recordings
 from peduncle.storage import Storage
 
-
-def _retry_io(task, task_run, state) -> bool:  # noqa: ANN001 - Prefect's callback signature
-    """Retry only what a retry can fix: I/O errors."""
-    try:
-        state.result()
-    except OSError:
-        return True
-    except Exception:  # noqa: BLE001
-        return False
-    return False
+from .runners import TRANSIENT_RETRIES
 
 
-@task(retries=2, retry_delay_seconds=5, retry_condition_fn=_retry_io, task_run_name="ingest {path}")
+@task(**TRANSIENT_RETRIES, task_run_name="ingest {path}")
 def ingest_one(path: str, storage: str | None, options: dict[str, Any]) -> dict[str, Any]:
     opts = _options(options)
     return recordings.ingest_safely(path, Storage(storage), opts).to_dict()

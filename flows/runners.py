@@ -14,6 +14,32 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 RUNNERS = ("local", "dask")
+# errors of the inputs themselves: a retry meets them again
+_PERMANENT_OS_ERRORS = (
+    FileNotFoundError,
+    FileExistsError,
+    PermissionError,
+    IsADirectoryError,
+    NotADirectoryError,
+)
+
+
+def retry_io(task, task_run, state) -> bool:  # noqa: ANN001 - Prefect's callback signature
+    """Retry only what a retry can fix: transient I/O errors (a flaky share, an object store
+    hiccup, a timeout), not a bad input, a missing file or a bug."""
+    try:
+        state.result()
+    except _PERMANENT_OS_ERRORS:
+        return False
+    except OSError:
+        return True
+    except Exception:  # noqa: BLE001
+        return False
+    return False
+
+
+# the retry policy of every task
+TRANSIENT_RETRIES = {"retries": 2, "retry_delay_seconds": 5, "retry_condition_fn": retry_io}
 
 
 @contextmanager

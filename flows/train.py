@@ -22,6 +22,8 @@ from peduncle.config import PipelineConfig
 from peduncle.storage import Storage
 from peduncle.training_data import TrainProgress, TrainRequest
 
+from .runners import TRANSIENT_RETRIES
+
 
 class LoggedProgress(TrainProgress):
     """Training progress as the run's log lines: one per epoch or stage."""
@@ -44,7 +46,7 @@ class LoggedProgress(TrainProgress):
         )
 
 
-@task(retries=1, retry_delay_seconds=5, task_run_name="train {kind}")
+@task(**TRANSIENT_RETRIES, task_run_name="train {kind}")
 def train_one(
     kind: str,
     storage: str | None,

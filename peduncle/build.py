@@ -1,8 +1,10 @@
 """Build: frames -> pepper detection -> RoIs (crops, 3D peduncle box) and labelled RoI points.
 
 Incremental: the `rois` and `points` parts are keyed like the frames part they come from (one per
-recording) and carry a `build_hash` of the build's configuration and pepper model; a part is
-rebuilt only when its frames part is new or changed, or the hash differs. `points` is written
+recording) and carry a `build_hash` of the build's configuration and pepper model, the
+recording's cultivar, trip and name, and its frames' labels; a part is rebuilt only when that
+hash differs (a new recording, new annotations, a recording moved to another trip, another
+configuration). `points` is written
 before `rois`, so a `rois` part is the mark that its recording is fully built.
 """
 
@@ -215,12 +217,30 @@ def build_hash(cfg: PipelineConfig, pepper_version: str, with_features: bool) ->
 def frame_parts(
     storage: Storage, cultivar: str | None = None, trip: str | None = None
 ) -> list[dict]:
-    """One entry per frames part (recording): cultivar, trip, recording, recording_sha256."""
-    t = storage.read(FRAMES, columns=FRAME_KEY, filter=partition_filter(cultivar, trip))
-    seen = {}
+    """One entry per frames part (recording): cultivar, trip, recording, recording_sha256, and
+    `labels`: a digest of its frames' annotations and fruit boxes (what build reads besides
+    the pixels, which the recording's sha256 already fixes)."""
+    cols = [*FRAME_KEY, "stamp_ns", "labels", "pepper_boxes"]
+    t = storage.read(FRAMES, columns=cols, filter=partition_filter(cultivar, trip))
+    seen: dict[str, dict] = {}
+    labels: dict[str, list] = {}
     for r in t.to_pylist():
-        seen.setdefault(r["recording_sha256"], r)
+        seen.setdefault(r["recording_sha256"], {k: r[k] for k in FRAME_KEY})
+        digest = sha256_text(r["labels"].hex(), 16) if r["labels"] else None
+        labels.setdefault(r["recording_sha256"], []).append(
+            (r["stamp_ns"], digest, r["pepper_boxes"])
+        )
+    for key, part in seen.items():
+        part["labels"] = sha256_json(sorted(labels[key], key=lambda x: x[0]), 16)
     return sorted(seen.values(), key=lambda r: (r["cultivar"], r["trip"], r["recording"]))
+
+
+def part_hash(build: str, part: dict) -> str:
+    """The `build_hash` a part's rois and points carry: the build's own hash with where the
+    recording sits (cultivar, trip, name) and its labels, so re-ingesting it into another
+    trip, under another name or with new annotations rebuilds it."""
+    facts = {k: part[k] for k in ("cultivar", "trip", "recording", "labels")}
+    return sha256_json({"build": build, **facts}, 16)
 
 
 def update_splits(
@@ -255,10 +275,10 @@ class BuildPlan:
     """What a build will do: small and JSON-able, so a flow can hand it to its tasks."""
 
     pepper_model: str
-    build_hash: str
+    build_hash: str  # of the configuration and pepper model; each part's adds its own facts
     with_features: bool
     splits: dict[str, str]  # recording -> split
-    todo: list[dict]  # frames parts (cultivar, trip, recording, recording_sha256) to build
+    todo: list[dict]  # frames parts (`frame_parts`, with their `build_hash`) to build
     up_to_date: int
     stale_keys: dict[str, list[str]]  # dataset -> part keys whose frames are gone
 
@@ -303,11 +323,13 @@ def plan_build(
         }
         for name in (ROIS, POINTS)
     }
+    for p in parts:
+        p["build_hash"] = part_hash(bh, p)
     todo = [
         p
         for p in parts
-        if done[ROIS].get(p["recording_sha256"]) != bh
-        or done[POINTS].get(p["recording_sha256"], bh) != bh
+        if done[ROIS].get(p["recording_sha256"]) != p["build_hash"]
+        or done[POINTS].get(p["recording_sha256"], p["build_hash"]) != p["build_hash"]
     ]
     stale = {}
     if cultivar is None and trip is None:  # only a whole build knows which parts are gone
@@ -347,7 +369,12 @@ def build_part(
     for row in sorted(frames, key=lambda r: r["stamp_ns"]):
         try:
             r, pts, fs = build_frame(
-                row, model, cfg, plan.splits[part["recording"]], plan.build_hash, plan.with_features
+                row,
+                model,
+                cfg,
+                plan.splits[part["recording"]],
+                part["build_hash"],
+                plan.with_features,
             )
         except (BuildError, CodecError) as exc:
             out.errors.append(str(exc))

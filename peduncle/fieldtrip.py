@@ -2,19 +2,24 @@
 which recordings are new, which trips a run touched, which models to train and use.
 
 A field trip on disk (what `peduncle simulate` writes, and what the robot's upload leaves in the
-inbox): ``recordings/*.mcap``, optionally ``annotations/`` (label PNGs) and, for a simulated
-trip, ``ground_truth/*.parquet``.
+inbox): ``recordings/`` (MCAP files, rosbag2 folders, ROS 1 bags), optionally ``annotations/``
+(label PNGs) and, for a simulated trip, ``ground_truth/*.parquet``. An inbox is one trip folder
+or a folder of them (``<inbox>/<trip>/...``), so the nightly run finds every uploaded trip.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import pyarrow.compute as pc
 
 from . import artefacts, detectors
 from .datasets import FRAMES
-from .hashing import file_sha256
-from .ingest.recordings import expand_paths
+from .ingest.plan import annotation_index
+from .ingest.recordings import RECORDING_SUFFIXES, ROSBAG2_METADATA, expand_paths, recording_stem
+from .names import check_slug
+from .recording.bags import recording_sha256
 from .storage import Storage
 
 
@@ -23,6 +28,67 @@ class TripInputs:
     recordings: tuple[str, ...]
     annotations: str | None
     ground_truth: str | None
+    # the trip folder's name in an inbox of trips (it names the trip); None: a trip folder given
+    # directly or loose paths, whose recordings name their trip themselves
+    name: str | None = None
+    folder: str | None = None
+
+
+def _is_recording(p: Path) -> bool:
+    """At a trip folder's top level (a folder of trips holds recordings only deeper down)."""
+    return (p.is_file() and p.suffix in RECORDING_SUFFIXES) or (p / ROSBAG2_METADATA).is_file()
+
+
+def is_trip_folder(folder: Path) -> bool:
+    """A trip folder holds recordings/ (and maybe annotations/, ground_truth/), or recordings
+    directly."""
+    if (folder / "recordings").is_dir():
+        return True
+    return any(_is_recording(p) for p in folder.iterdir())
+
+
+def _trip(folder: Path, name: str | None, annotations=None, ground_truth=None) -> TripInputs:
+    recordings = folder / "recordings" if (folder / "recordings").is_dir() else folder
+    try:
+        files = tuple(str(f) for f in expand_paths([recordings]))
+    except FileNotFoundError:
+        files = ()  # a trip folder whose recordings have not arrived yet
+    if annotations is None and (folder / "annotations").is_dir():
+        annotations = str(folder / "annotations")
+    if ground_truth is None and (folder / "ground_truth").is_dir():
+        ground_truth = str(folder / "ground_truth")
+    return TripInputs(files, annotations, ground_truth, name, str(folder))
+
+
+def find_trips(
+    inbox: str | None = None,
+    paths: list[str] | None = None,
+    annotations: str | None = None,
+    ground_truth: str | None = None,
+) -> list[TripInputs]:
+    """The trips of a run. `inbox` is a trip folder (``recordings/``, ``annotations/``,
+    ``ground_truth/``, or recordings directly) or a folder of trip folders,
+    ``<inbox>/<trip>/...``, each named by its folder; an empty inbox has no trips. `paths`:
+    recordings given directly (one trip, with `annotations` and `ground_truth`)."""
+    if not inbox and not paths:
+        raise ValueError("give an inbox directory or recording paths")
+    trips = []
+    if inbox:
+        root = Path(inbox)
+        if not root.is_dir():
+            raise FileNotFoundError(f"inbox {root}: no such directory")
+        if is_trip_folder(root):
+            trips.append(_trip(root, None, annotations, ground_truth))
+        else:
+            for sub in sorted(p for p in root.iterdir() if p.is_dir()):
+                if sub.name.startswith(".") or not is_trip_folder(sub):
+                    continue
+                check_slug("trip folder", sub.name)
+                trips.append(_trip(sub, sub.name))
+    if paths:
+        files = tuple(str(f) for f in expand_paths(paths))
+        trips.append(TripInputs(files, annotations, ground_truth))
+    return trips
 
 
 def find_inputs(
@@ -31,22 +97,12 @@ def find_inputs(
     annotations: str | None = None,
     ground_truth: str | None = None,
 ) -> TripInputs:
-    """Recordings under `inbox` (its recordings/ folder, or itself) and any `paths`; the
-    annotations and ground truth beside them unless given."""
-    if not inbox and not paths:
-        raise ValueError("give an inbox directory or recording paths")
-    roots = []
-    if inbox:
-        root = Path(inbox)
-        if not root.is_dir():
-            raise FileNotFoundError(f"inbox {root}: no such directory")
-        roots.append(root / "recordings" if (root / "recordings").is_dir() else root)
-        if annotations is None and (root / "annotations").is_dir():
-            annotations = str(root / "annotations")
-        if ground_truth is None and (root / "ground_truth").is_dir():
-            ground_truth = str(root / "ground_truth")
-    files = expand_paths([*roots, *(paths or [])])
-    return TripInputs(tuple(str(f) for f in files), annotations, ground_truth)
+    """Every recording of `find_trips` as one set of inputs (a single trip folder, or paths)."""
+    trips = find_trips(inbox, paths, annotations, ground_truth)
+    if len(trips) > 1:
+        names = ", ".join(t.name or "(given paths)" for t in trips)
+        raise ValueError(f"inbox {inbox} holds {len(trips)} trips ({names}): process each")
+    return trips[0] if trips else TripInputs((), annotations, ground_truth)
 
 
 def _ingested(storage: Storage) -> dict[str, str]:
@@ -59,7 +115,7 @@ def _ingested(storage: Storage) -> dict[str, str]:
 
 def content_hashes(files: tuple[str, ...]) -> dict[str, str]:
     """file -> sha256 of its bytes (what the frames dataset keys recordings by)."""
-    return {f: file_sha256(f) for f in files}
+    return {f: recording_sha256(f) for f in files}
 
 
 def pending_recordings(storage: Storage, hashes: dict[str, str]) -> tuple[list[str], list[str]]:
@@ -68,6 +124,70 @@ def pending_recordings(storage: Storage, hashes: dict[str, str]) -> tuple[list[s
     done = _ingested(storage)
     new = [f for f, sha in hashes.items() if sha not in done]
     return new, [f for f in hashes if f not in new]
+
+
+def relabelled(storage: Storage, hashes: dict[str, str], annotations: str | None) -> list[str]:
+    """The ingested recordings of {file: sha256} whose annotations differ from what their
+    frames hold: labels that arrived (or changed, or were removed) after the recording was
+    ingested. Only a recording with its own annotation folder is compared: a run without
+    annotations, or a folder not yet filled, leaves the labels as they are."""
+    if not annotations or not hashes:
+        return []
+    by_sha = {
+        sha: f for f, sha in hashes.items() if (Path(annotations) / recording_stem(f)).is_dir()
+    }
+    if not by_sha or not storage.keys(FRAMES):
+        return []
+    rows = storage.read(
+        FRAMES,
+        columns=["recording_sha256", "stamp_ns", "labels"],
+        filter=pc.field("recording_sha256").isin(list(by_sha)),
+    ).to_pylist()
+    stored: dict[str, dict[int, bytes | None]] = {}
+    for r in rows:
+        stored.setdefault(r["recording_sha256"], {})[r["stamp_ns"]] = r["labels"]
+    out = []
+    for sha, frames in stored.items():
+        files = annotation_index(annotations, recording_stem(by_sha[sha]))
+        now = {s: Path(files[s]).read_bytes() if s in files else None for s in frames}
+        if now != frames:  # ingest stores the mask file's bytes as they are
+            out.append(by_sha[sha])
+    return sorted(out)
+
+
+@dataclass(frozen=True)
+class TripPlan:
+    """What a run does with one trip's inputs (JSON-able, for the flow's tasks)."""
+
+    name: str | None
+    folder: str | None
+    recordings: list[str]
+    hashes: dict[str, str]  # file -> sha256
+    new: list[str]  # not ingested yet
+    relabel: list[str]  # ingested, but their annotations changed since
+    done: list[str]  # ingested before (relabel included)
+    annotations: str | None
+    ground_truth: str | None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
+    hashes = content_hashes(trip.recordings)  # read each file once
+    new, done = pending_recordings(storage, hashes)
+    relabel = relabelled(storage, {f: hashes[f] for f in done}, trip.annotations)
+    return TripPlan(
+        trip.name,
+        trip.folder,
+        list(trip.recordings),
+        hashes,
+        new,
+        relabel,
+        done,
+        trip.annotations,
+        trip.ground_truth,
+    )
 
 
 def trips_of(storage: Storage, hashes: dict[str, str]) -> list[str]:

@@ -159,6 +159,33 @@ def test_incremental(built, trip):
     )
 
 
+def test_new_annotations_or_a_new_trip_rebuild_that_recording_only(built, trip):
+    storage, _ = built
+    rec = sorted((trip / "recordings").glob("*.mcap"))[0]
+    key = B.frame_parts(storage)[0]["recording_sha256"]
+    labelled = IngestOptions(annotations=str(trip / "annotations"))
+
+    def rois_of_rec():
+        rows = storage.read("rois", columns=["recording_sha256", "trip", "labels_crop"]).to_pylist()
+        return [r for r in rows if r["recording_sha256"] == key]
+
+    assert all(r["labels_crop"] is not None for r in rois_of_rec())
+    try:
+        ingest_paths([rec], storage, IngestOptions())  # the same bytes, without annotations
+        assert B.build(storage).parts_built == 1
+        assert all(r["labels_crop"] is None for r in rois_of_rec())
+        ingest_paths([rec], storage, labelled)  # the annotations arrive: labelled again
+        assert B.build(storage).parts_built == 1
+        assert all(r["labels_crop"] is not None for r in rois_of_rec())
+        ingest_paths([rec], storage, IngestOptions(annotations=labelled.annotations, trip="moved"))
+        assert B.build(storage).parts_built == 1
+        assert {r["trip"] for r in rois_of_rec()} == {"moved"}  # not left under the old trip
+    finally:
+        ingest_paths([rec], storage, labelled)
+        B.build(storage)
+    assert B.build(storage).parts_built == 0
+
+
 def test_stale_parts_are_removed(built):
     storage, _ = built
     key = storage.keys("frames")[0]

@@ -70,3 +70,58 @@ def test_model_specs_and_what_to_train(tmp_path):
         "miniinception-all-41f",
         "miniinception-all-74f",
     ]
+
+
+def _copy_trip(src, dst, annotations=True):
+    shutil.copytree(src / "recordings", dst / "recordings")
+    if annotations:
+        shutil.copytree(src / "annotations", dst / "annotations")
+    return dst
+
+
+def test_an_inbox_of_trip_folders(sim_trip, tmp_path):
+    inbox = tmp_path / "inbox"
+    _copy_trip(sim_trip, inbox / "trip-a")
+    _copy_trip(sim_trip, inbox / "trip-b", annotations=False)
+    (inbox / "notes").mkdir()  # no recordings: not a trip
+    (inbox / ".partial-upload" / "recordings").mkdir(parents=True)  # hidden: skipped
+    (inbox / "README.txt").write_text("uploads")
+    trips = F.find_trips(str(inbox))
+    assert [t.name for t in trips] == ["trip-a", "trip-b"]
+    assert trips[0].annotations == str(inbox / "trip-a" / "annotations")
+    assert trips[1].annotations is None and len(trips[1].recordings) == 1
+    with pytest.raises(ValueError, match="2 trips"):
+        F.find_inputs(str(inbox))  # the single-trip view refuses to merge them
+    # a trip folder given directly keeps its recordings' own trip name
+    (single,) = F.find_trips(str(inbox / "trip-a"))
+    assert single.name is None and single.recordings == trips[0].recordings
+    # an empty inbox, and a trip whose recordings have not arrived, are runs with nothing new
+    (tmp_path / "empty").mkdir()
+    assert F.find_trips(str(tmp_path / "empty")) == []
+    (inbox / "trip-c" / "recordings").mkdir(parents=True)
+    assert F.find_trips(str(inbox))[-1].recordings == ()
+    (inbox / "Trip D" / "recordings").mkdir(parents=True)
+    with pytest.raises(ValueError, match="'Trip D' is not a valid name.*'trip-d'"):
+        F.find_trips(str(inbox))
+
+
+def test_annotations_that_arrive_later_are_found(sim_trip, tmp_path):
+    s = Storage(tmp_path / "s")
+    trip = _copy_trip(sim_trip, tmp_path / "trip", annotations=False)
+    (rec,) = F.find_trips(str(trip))[0].recordings
+    ingest_paths([rec], s, IngestOptions())  # the night before: no labels yet
+    hashes = F.content_hashes((rec,))
+    assert F.relabelled(s, hashes, None) == []  # a run without annotations changes nothing
+    shutil.copytree(sim_trip / "annotations", trip / "annotations")
+    plan = F.plan_trip(s, F.find_trips(str(trip))[0])
+    assert plan.new == [] and plan.relabel == [rec] and plan.done == [rec]
+    ingest_paths([rec], s, IngestOptions(annotations=str(trip / "annotations")))
+    assert F.relabelled(s, hashes, str(trip / "annotations")) == []
+    # a corrected mask is a change too
+    mask = sorted((trip / "annotations").rglob("*.png"))[0]
+    import cv2
+
+    m = cv2.imread(str(mask), cv2.IMREAD_UNCHANGED)
+    m[0, 0] = 2 if m[0, 0] != 2 else 1
+    cv2.imwrite(str(mask), m)
+    assert F.relabelled(s, hashes, str(trip / "annotations")) == [rec]

@@ -138,3 +138,45 @@ def test_field_trip_on_dask_equals_the_local_runner(field_trip_run, sim_trip, tm
         assert dataset_digest(Storage(tmp_path), name, TIMINGS) == dataset_digest(
             Storage(local_root), name, TIMINGS
         ), f"{name} differs between the Dask and the local runner"
+
+
+def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, prefect_harness):
+    import shutil
+
+    from peduncle_flows.field_trip import field_trip_flow
+
+    from peduncle.sim.trip import TripSpec, write_trip
+
+    inbox, root = tmp_path / "inbox", tmp_path / "storage"
+    cfg = PipelineConfig.load(None, FAST).to_dict()
+    empty = field_trip_flow(inbox=str(inbox.mkdir() or inbox), storage=str(root), config=cfg)
+    assert empty["nothing_new"] and not root.exists()  # a completed run that wrote nothing
+    for i, name in enumerate(["trip-a", "trip-b", "trip-c"]):
+        spec = TripSpec(("ducati",), ("cleveland",), 1, 2, seed=40 + i, date=f"2026-04-0{i + 1}")
+        write_trip(inbox / name, spec)
+    shutil.move(inbox / "trip-c" / "annotations", tmp_path / "late-annotations")
+    first = field_trip_flow(inbox=str(inbox), storage=str(root), config=cfg)
+    assert first["trips"] == ["trip-a", "trip-b", "trip-c"]  # each folder names its trip
+    s = Storage(root)
+
+    def labelled(trip):
+        rows = s.read("frames", columns=["trip", "labels"]).to_pylist()
+        return [r["labels"] is not None for r in rows if r["trip"] == trip]
+
+    assert all(labelled("trip-a")) and all(labelled("trip-b")) and not any(labelled("trip-c"))
+    built = {
+        r["trip"]: r["build_hash"]
+        for r in s.read("rois", columns=["trip", "build_hash"]).to_pylist()
+    }
+    # the annotations arrive: the next run labels trip-c's frames and rebuilds only them
+    shutil.move(tmp_path / "late-annotations", inbox / "trip-c" / "annotations")
+    second = field_trip_flow(inbox=str(inbox), storage=str(root), config=cfg)
+    assert second["trained"] == [] and all(labelled("trip-c"))
+    rebuilt = {
+        r["trip"]: r["build_hash"]
+        for r in s.read("rois", columns=["trip", "build_hash"]).to_pylist()
+    }
+    assert rebuilt["trip-a"] == built["trip-a"] and rebuilt["trip-b"] == built["trip-b"]
+    assert rebuilt["trip-c"] != built["trip-c"]
+    rows = s.read("rois", columns=["trip", "labels_crop"]).to_pylist()
+    assert all(r["labels_crop"] is not None for r in rows if r["trip"] == "trip-c")

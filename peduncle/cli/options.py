@@ -23,6 +23,21 @@ def storage(args: argparse.Namespace) -> Storage:
     return Storage(args.storage)
 
 
+def slug(what: str):  # noqa: ANN201 - an argparse type
+    """An argparse type: a name that must be a slug (`peduncle.names`), checked before any
+    work starts."""
+    from ..names import check_slug
+
+    def parse(value: str) -> str:
+        try:
+            return check_slug(what, value)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from exc
+
+    parse.__name__ = what  # argparse names the type in its errors
+    return parse
+
+
 def comma_list(value: str) -> tuple[str, ...]:
     """``"a, b,,c"`` -> ``("a", "b", "c")``."""
     return tuple(v.strip() for v in value.split(",") if v.strip())

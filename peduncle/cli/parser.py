@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from .. import detectors, package_version
-from . import data, models, results, run, sim, study
+from . import data, models, options, results, run, sim, study
 
 DESCRIPTION = "The `peduncle` command line."
 # what add_subparsers returns (argparse's own, private, class)
@@ -50,7 +50,7 @@ def _add_sim(sub: Subcommands) -> None:
     s.add_argument("--frames-per-recording", type=int, default=5, help="frames in each recording")
     s.add_argument("--seed", type=int, default=0, help="random seed of the scenes")
     s.add_argument("--date", default="2026-03-02", help="trip date (YYYY-MM-DD)")
-    s.add_argument("--trip", help="trip name (default: the date)")
+    s.add_argument("--trip", type=options.slug("trip"), help="trip name (default: the date)")
     s.add_argument(
         "--colour",
         choices=("raw", "jpeg"),
@@ -91,9 +91,13 @@ def _add_data(sub: Subcommands) -> None:
     i = sub.add_parser("ingest", help="field recordings (MCAP) into the frames dataset")
     i.add_argument("paths", nargs="+", metavar="PATH", help=".mcap files or directories of them")
     i.add_argument("--annotations", help="annotation masks: DIR/<recording stem>/<stamp_ns>.png")
-    i.add_argument("--cultivar", help="override the recordings' field_trip metadata")
-    i.add_argument("--site", help="override the recordings' site")
-    i.add_argument("--trip", help="override the recordings' trip name")
+    i.add_argument(
+        "--cultivar",
+        type=options.slug("cultivar"),
+        help="override the recordings' field_trip metadata",
+    )
+    i.add_argument("--site", type=options.slug("site"), help="override the recordings' site")
+    i.add_argument("--trip", type=options.slug("trip"), help="override the recordings' trip name")
     i.add_argument("--date", help="trip date (the trip name when there is no trip)")
     i.add_argument("--robot", help="override the recordings' robot name")
     i.add_argument("--storage", help=STORAGE_HELP)
@@ -120,9 +124,11 @@ def _add_data(sub: Subcommands) -> None:
     g.add_argument(
         "--labels", required=True, type=Path, help="VIA CSV, VIA JSON or COCO JSON polygons"
     )
-    g.add_argument("--cultivar", required=True, help="the images' cultivar")
-    g.add_argument("--trip", required=True, help="the images' trip name")
-    g.add_argument("--site", help="the images' site")
+    g.add_argument(
+        "--cultivar", type=options.slug("cultivar"), required=True, help="the images' cultivar"
+    )
+    g.add_argument("--trip", type=options.slug("trip"), required=True, help="the images' trip name")
+    g.add_argument("--site", type=options.slug("site"), help="the images' site")
     g.add_argument("--date", help="the images' date (YYYY-MM-DD)")
     g.add_argument("--storage", help=STORAGE_HELP)
     g.add_argument(
@@ -147,8 +153,14 @@ def _add_data(sub: Subcommands) -> None:
     b = sub.add_parser(
         "build", help="frames -> pepper detection, RoIs and labelled points (incremental)"
     )
-    b.add_argument("--cultivar", help="only this cultivar's recordings (default: all)")
-    b.add_argument("--trip", help="only this trip's recordings (default: all)")
+    b.add_argument(
+        "--cultivar",
+        type=options.slug("cultivar"),
+        help="only this cultivar's recordings (default: all)",
+    )
+    b.add_argument(
+        "--trip", type=options.slug("trip"), help="only this trip's recordings (default: all)"
+    )
     b.add_argument("--storage", help=STORAGE_HELP)
     b.add_argument(
         "--fruit-labels",
@@ -174,8 +186,14 @@ def _add_models(sub: Subcommands) -> None:
     d.add_argument(
         "--model", required=True, help="NAME or NAME@VERSION, e.g. miniinception-all-41f"
     )
-    d.add_argument("--cultivar", help="only this cultivar's RoIs (default: all)")
-    d.add_argument("--trip", help="only this trip's RoIs, and export only it (default: every trip)")
+    d.add_argument(
+        "--cultivar", type=options.slug("cultivar"), help="only this cultivar's RoIs (default: all)"
+    )
+    d.add_argument(
+        "--trip",
+        type=options.slug("trip"),
+        help="only this trip's RoIs, and export only it (default: every trip)",
+    )
     d.add_argument("--storage", help=STORAGE_HELP)
     d.add_argument("--no-export", action="store_true", help="skip the Foxglove MCAP per trip")
     d.add_argument(
@@ -186,7 +204,10 @@ def _add_models(sub: Subcommands) -> None:
     t = sub.add_parser("train", help="train a detector on rois/points")
     t.add_argument("--model", required=True, choices=detectors.kinds(), help="the detector kind")
     t.add_argument(
-        "--cultivar", default="all", help="a cultivar in storage, or all (one model for every one)"
+        "--cultivar",
+        type=options.slug("cultivar"),
+        default="all",
+        help="a cultivar in storage, or all (one model for every one)",
     )
     t.add_argument(
         "--train-frames",
@@ -206,7 +227,11 @@ def _add_results(sub: Subcommands) -> None:
     ev = sub.add_parser(
         "evaluate", help="PR curves, F1, AP, pose errors and cut success -> metrics dataset"
     )
-    ev.add_argument("--trip", help="only this trip (default: every trip with detections)")
+    ev.add_argument(
+        "--trip",
+        type=options.slug("trip"),
+        help="only this trip (default: every trip with detections)",
+    )
     ev.add_argument("--model", help="a model name (default: every model detected with)")
     ev.add_argument("--ground-truth", help="a simulated trip's ground_truth/ folder to read first")
     ev.add_argument("--storage", help=STORAGE_HELP)
@@ -214,7 +239,10 @@ def _add_results(sub: Subcommands) -> None:
 
     rp = sub.add_parser("report", help="HTML reports, summary.json and CSV for one trip")
     rp.add_argument(
-        "--trip", required=True, help="the trip to report on (run evaluate for it first)"
+        "--trip",
+        type=options.slug("trip"),
+        required=True,
+        help="the trip to report on (run evaluate for it first)",
     )
     rp.add_argument("--storage", help=STORAGE_HELP)
     rp.set_defaults(func=results.cmd_report)
@@ -229,11 +257,26 @@ def _add_run(sub: Subcommands) -> None:
         help="new recordings -> ingest -> build -> train (if needed) -> detect -> evaluate -> report",
     )
     ft.add_argument(
-        "--inbox", help="a field trip folder (recordings/, annotations/, ground_truth/)"
+        "--inbox",
+        help="a field trip folder (recordings/, annotations/, ground_truth/), or a folder of "
+        "them (<inbox>/<trip>/...: each folder names its trip)",
+    )
+    ft.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print what the run would do (trips, recordings, models to train) and stop",
     )
     ft.add_argument("paths", nargs="*", help="recordings (files or folders), besides the inbox")
-    ft.add_argument("--trip", help="trip name (default: from each recording's metadata)")
-    ft.add_argument("--split", help="put the new recordings in this split (test: a held-out trip)")
+    ft.add_argument(
+        "--trip",
+        type=options.slug("trip"),
+        help="trip name (default: from each recording's metadata)",
+    )
+    ft.add_argument(
+        "--split",
+        choices=("train", "validation", "test"),
+        help="put the new recordings in this split (test: a held-out trip)",
+    )
     ft.add_argument("--train", action="store_true", help="retrain even if models exist")
     ft.add_argument(
         "--train-frames",
@@ -250,7 +293,9 @@ def _add_run(sub: Subcommands) -> None:
     rc = flows.add_parser(
         "reprocess-cultivar", help="one cultivar from its frames onward (optionally retrain)"
     )
-    rc.add_argument("--cultivar", required=True, help="a cultivar in storage")
+    rc.add_argument(
+        "--cultivar", type=options.slug("cultivar"), required=True, help="a cultivar in storage"
+    )
     rc.add_argument("--retrain", action="store_true", help="retrain the cultivar's own models")
     for f in (ft, rc):
         f.add_argument(

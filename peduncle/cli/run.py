@@ -14,12 +14,59 @@ from . import options
 from .console import console
 
 
+def field_trip_plan(args: argparse.Namespace) -> list:
+    """The trips `run field-trip` would process, checked before Prefect starts (a typo'd
+    inbox fails here in a second, not after a server start and retries)."""
+    from .. import fieldtrip
+
+    trips = fieldtrip.find_trips(args.inbox, args.paths or None)
+    if args.trip and len(trips) > 1:
+        raise ValueError(
+            f"--trip names one trip, but inbox {args.inbox} holds {len(trips)} trip folders "
+            "(each folder names its own trip)"
+        )
+    storage = options.storage(args)
+    return [fieldtrip.plan_trip(storage, t) for t in trips]
+
+
+def print_plan(plans: list, args: argparse.Namespace) -> None:
+    """--dry-run: trips, recordings and models the run would train (nothing is written)."""
+    from .. import fieldtrip
+
+    if not any(p.recordings for p in plans):
+        console.print(f"nothing new: no recordings in {args.inbox or args.paths}")
+    for p in plans:
+        console.print(
+            f"[bold]trip {args.trip or p.name or '(named by its recordings)'}[/bold] "
+            f"({p.folder or 'given paths'}): {len(p.recordings)} recording(s), {len(p.new)} new, "
+            f"{len(p.relabel)} with new annotations; annotations {p.annotations or 'none'}, "
+            f"ground truth {p.ground_truth or 'none'}"
+        )
+        for f in p.new + p.relabel:
+            console.print(f"  ingest {f}" + (" (annotations changed)" if f in p.relabel else ""))
+    specs = fieldtrip.model_specs(args.models, "all", args.train_frames, args.size_models)
+    needed = fieldtrip.to_train(options.storage(args), specs, args.train)
+    console.print("train: " + (", ".join(s.name for s in needed) or "nothing (all exist)"))
+    console.print("then: build, detect, evaluate and report the trips (incremental)")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    cfg = options.config(args).to_dict()
+    if args.flow == "field-trip":
+        plans = field_trip_plan(args)
+        if args.dry_run:
+            print_plan(plans, args)
+            return 0
+    else:
+        from .. import fieldtrip
+
+        storage = options.storage(args)
+        if not fieldtrip.cultivar_trips(storage, args.cultivar):
+            raise ValueError(f"no frames of cultivar {args.cultivar!r} in {storage.root}")
     # offline machines: no telemetry attempts (logged as errors), unless the user asks for them
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     from peduncle_flows.field_trip import field_trip_flow, reprocess_cultivar_flow
 
-    cfg = options.config(args).to_dict()
     runner = {
         "task_runner": args.task_runner,
         "dask_address": args.dask_address,
@@ -50,6 +97,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             config=cfg,
             **runner,
         )
+    if result.get("nothing_new"):
+        console.print(f"nothing new: no recordings in {args.inbox or args.paths}")
     print_reports(result["reports"])
     return 0
 

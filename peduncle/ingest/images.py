@@ -20,8 +20,9 @@ from ..codecs import encode_png
 from ..config import AnnotationConfig
 from ..datasets import FRAMES, INGEST_ERRORS
 from ..hashing import bytes_sha256, file_sha256
+from ..names import check_slug
 from ..recording.reader import RecordingError
-from ..storage import Storage, check_partition_value
+from ..storage import Storage
 from .problems import Problem, error_rows, strict_failure
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -83,7 +84,7 @@ def ingest_images(
     mapping = mapping or LabelMapping()
     directory, labels_file = Path(directory), Path(labels_file)
     for name, value in (("cultivar", cultivar), ("trip", trip)):
-        check_partition_value(name, value)
+        check_slug(name, value)
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory}: no such directory")
     summary = ImagesSummary(str(directory), str(labels_file), cultivar, trip)

@@ -17,11 +17,11 @@ from pathlib import Path
 from typing import Any
 
 from ..config import IngestConfig
+from ..names import check_slug
 from ..recording import decode as D
 from ..recording.pairing import CalibrationLookup, Pairing, TransformTree, pair_by_stamp
 from ..recording.reader import Decoders, RecordingError, Scan, walk
 from ..recording.streams import Streams, TopicInfo, select_streams
-from ..storage import check_partition_value
 from .problems import Problem
 
 TRIP_METADATA = "field_trip"  # the MCAP metadata record of the trip facts
@@ -35,7 +35,8 @@ def trip_facts(
     cultivars: Sequence[str],
 ) -> dict:
     """cultivar, site, trip, date, robot: `overrides` (the command line) first, then the
-    field_trip record; the cultivar must be one of `cultivars` unless that is empty."""
+    field_trip record. Cultivar, site and trip must be slugs (`peduncle.names`); the cultivar
+    one of `cultivars` unless that is empty (an optional allow-list)."""
     meta = metadata.get(TRIP_METADATA, {})
 
     def pick(name: str) -> str | None:
@@ -51,10 +52,14 @@ def trip_facts(
                 f"{path}: no {name}: the recording's {TRIP_METADATA!r} metadata has none "
                 f"({have}); give --{name}" + (" (or --date)" if name == "trip" else "")
             )
+    for name in ("cultivar", "site", "trip"):
+        if facts[name] is None:
+            continue
         try:
-            check_partition_value(name, facts[name])
+            check_slug(name, facts[name])
         except ValueError as exc:
-            raise RecordingError(f"{path}: {exc}") from exc
+            where = "given" if overrides.get(name) else f"in the {TRIP_METADATA!r} metadata"
+            raise RecordingError(f"{path}: {exc} ({where}; give --{name})") from exc
     if cultivars and facts["cultivar"] not in cultivars:
         raise RecordingError(
             f"{path}: unknown cultivar {facts['cultivar']!r} (known: {', '.join(cultivars)}); "

@@ -130,8 +130,13 @@ def test_bench_passes_its_options_on():
     assert bench_argv(ns) == []
 
 
-def test_run_calls_the_flow_with_the_options(monkeypatch, capsys):
+def test_run_calls_the_flow_with_the_options(monkeypatch, capsys, tmp_path):
     calls = {}
+    monkeypatch.chdir(tmp_path)  # the inputs are checked before the flow starts: make them
+    for f in ("in/recordings/r.mcap", "a.mcap", "b/x.mcap"):
+        (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / f).write_bytes(b"recorded")
+    monkeypatch.setattr("peduncle.fieldtrip.cultivar_trips", lambda storage, c: ["t1"])
 
     def fake(name):
         def flow(**kwargs):
@@ -180,5 +185,33 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys):
         "dask_address": None,
         "dask_workers": 4,
     }
-    assert main(["run", "field-trip"]) == 0
+    calls.clear()
+    assert main(["run", "field-trip", "--inbox", "in"]) == 0
     assert calls["field-trip"]["paths"] is None  # no paths: None, not []
+    capsys.readouterr()
+
+
+def test_run_checks_its_inputs_before_the_flow_starts(monkeypatch, capsys, tmp_path):
+    called = []
+    monkeypatch.setattr(field_trip, "field_trip_flow", lambda **kw: called.append(kw))
+    monkeypatch.setattr(field_trip, "reprocess_cultivar_flow", lambda **kw: called.append(kw))
+    store = ["--storage", str(tmp_path / "s")]
+    assert main(["run", "field-trip", *store]) == 2
+    assert "give an inbox directory or recording paths" in capsys.readouterr().err
+    assert main(["run", "field-trip", "--inbox", str(tmp_path / "typo"), *store]) == 2
+    assert "no such directory" in capsys.readouterr().err
+    for trip in ("t-a", "t-b"):
+        (tmp_path / "inbox" / trip / "recordings").mkdir(parents=True)
+        (tmp_path / "inbox" / trip / "recordings" / f"{trip}.mcap").write_bytes(trip.encode())
+    inbox = ["--inbox", str(tmp_path / "inbox")]
+    assert main(["run", "field-trip", *inbox, "--trip", "x", *store]) == 2
+    assert "--trip names one trip" in capsys.readouterr().err
+    assert main(["run", "reprocess-cultivar", "--cultivar", "ducati", *store]) == 2
+    assert "no frames of cultivar 'ducati'" in capsys.readouterr().err
+    assert called == []
+    # --dry-run: the plan, nothing run or written
+    assert main(["run", "field-trip", *inbox, "--dry-run", *store]) == 0
+    err = capsys.readouterr().err
+    assert "trip t-a" in err and "trip t-b" in err and "1 new" in err
+    assert "train: miniinception-all, pfh-svm-all" in err
+    assert called == [] and not (tmp_path / "s").exists()

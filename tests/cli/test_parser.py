@@ -93,7 +93,7 @@ def test_the_commands_and_their_options():
         "peduncle run field-trip": sorted(
             runs
             + [*storage, "--inbox", "--trip", "--split", "--train", "--train-frames"]
-            + ["--size-models"]
+            + ["--size-models", "--dry-run"]
         ),
         "peduncle run reprocess-cultivar": sorted(runs + [*storage, "--cultivar", "--retrain"]),
         "peduncle bench": ["--help", "--only", "--out", "--quick"],
@@ -141,7 +141,11 @@ def test_defaults_and_choices():
         assert choices[f"peduncle run {flow}"] == {
             "--models": kinds,
             "--task-runner": ["local", "dask"],
-            **({"--size-models": kinds} if flow == "field-trip" else {}),
+            **(
+                {"--size-models": kinds, "--split": ["train", "validation", "test"]}
+                if flow == "field-trip"
+                else {}
+            ),
         }
 
 

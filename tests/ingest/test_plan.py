@@ -71,8 +71,13 @@ def test_trip_facts_from_metadata_or_command_line(tmp_path, storage):
         ingest_recording(path, storage)
     s = ingest_recording(path, storage, IngestOptions(cultivar="ducati", date="2026-04-01"))
     assert (s.cultivar, s.trip) == ("ducati", "2026-04-01")
-    with pytest.raises(RecordingError, match="cannot be a partition value"):
+    with pytest.raises(RecordingError, match="cultivar 'a/b' is not a valid name.*give --cultivar"):
         ingest_recording(path, storage, IngestOptions(cultivar="a/b", trip="x"))
+    # an open vocabulary, one spelling per name: any slug is a cultivar, capitals are not
+    s = ingest_recording(path, storage, IngestOptions(cultivar="california-wonder", trip="x"))
+    assert s.cultivar == "california-wonder"
+    with pytest.raises(RecordingError, match="'California-Wonder'.*e.g. 'california-wonder'"):
+        ingest_recording(path, storage, IngestOptions(cultivar="California-Wonder", trip="x"))
 
 
 def test_missing_streams_and_empty_recording(tmp_path, storage):

@@ -254,14 +254,14 @@ def test_metadata_paths_never_leave_the_storage_root(meta, frames, tmp_path):
     rec = DM.write_ros2(d / "in" / "r.mcap", DM.ros2_messages(frames), meta)
     before = {p for p in tmp_path.rglob("*")}
     store = d / "storage"
-    with pytest.raises(RecordingError, match="cannot be a partition value"):
+    with pytest.raises(RecordingError, match="is not a valid name"):
         ingest_recording(rec, Storage(str(store)))
     record("metadata-path-traversal", outcome="error")
     new = {p for p in tmp_path.rglob("*")} - before
     assert all(store in p.parents or p == store for p in new), new
     assert not Path("/tmp/escaped").exists()
     # the command line cannot smuggle one in either
-    with pytest.raises(RecordingError, match="cannot be a partition value"):
+    with pytest.raises(RecordingError, match="is not a valid name"):
         ingest_recording(rec, Storage(str(store)), IngestOptions(cultivar="ducati", trip="../x"))
 
 

@@ -1,0 +1,36 @@
+"""Names that users choose and that become folder names: cultivars, sites, trips.
+
+They come from a recording's metadata, a trip folder or the command line, so the vocabulary is
+open (any cultivar a team grows), but each must be a *slug*: lowercase letters, digits, ``-``
+and ``_``, starting with a letter or digit. One spelling per name means "California Wonder",
+"california-wonder" and "California-Wonder" cannot become three cultivars (or collide on a
+case-insensitive disk), and a name is always a safe path segment.
+"""
+
+from __future__ import annotations
+
+import re
+
+_SLUG = re.compile(r"[a-z0-9][a-z0-9_-]*")
+MAX_SLUG_CHARS = 64
+
+
+def slugify(value: str) -> str:
+    """The slug a user most likely meant: lowercased, other characters runs -> '-'."""
+    return re.sub(r"[^a-z0-9_]+", "-", str(value).strip().lower()).strip("-_")[:MAX_SLUG_CHARS]
+
+
+def is_slug(value: object) -> bool:
+    return isinstance(value, str) and len(value) <= MAX_SLUG_CHARS and bool(_SLUG.fullmatch(value))
+
+
+def check_slug(what: str, value: object) -> str:
+    """`value` if it is a slug, else ValueError naming `what` and a suggestion."""
+    if is_slug(value):
+        return value
+    hint = slugify(value) if value is not None else ""
+    raise ValueError(
+        f"{what} {value!r} is not a valid name: use lowercase letters, digits, '-' and '_' "
+        f"(starting with a letter or digit, at most {MAX_SLUG_CHARS} characters)"
+        + (f", e.g. {hint!r}" if hint and hint != value else "")
+    )
