@@ -19,8 +19,8 @@ def deployments(inbox: str, storage: str | None, cron: str, timezone: str) -> li
         name="nightly",
         schedule={"cron": cron, "timezone": timezone},
         parameters={"inbox": inbox, "storage": storage},
-        description="Process the inbox's new recordings: ingest, build, train if needed, "
-        "detect, evaluate, report.",
+        description="Process the inbox's trip folders (new recordings, annotations that "
+        "arrived since): ingest, build, train if needed, detect, evaluate, report.",
         tags=["peduncle"],
     )
     on_demand = reprocess_cultivar_flow.to_deployment(
@@ -36,7 +36,11 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(
         prog="python -m peduncle_flows.serve", description=__doc__.split("\n")[0]
     )
-    p.add_argument("--inbox", required=True, help="where field trips are uploaded")
+    p.add_argument(
+        "--inbox",
+        required=True,
+        help="where field trips are uploaded: a folder of trip folders (<inbox>/<trip>/...)",
+    )
     p.add_argument("--storage", help="storage root (default $PEDUNCLE_STORAGE, else storage/)")
     p.add_argument(
         "--cron", default="0 2 * * *", help="field-trip schedule (default nightly 02:00)"
