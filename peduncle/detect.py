@@ -6,6 +6,9 @@ pixels' scores are read off at the RoI's points; PFH-SVM scores the points' 36-d
 Scores are on a 0..1 scale for all (the SVM's decision value through a sigmoid, a monotone map
 that leaves PR curves and rankings unchanged), so one threshold grid serves all.
 
+Poses are computed in the camera frame and also carried into the robot's world / base frame
+through the frame's world <- camera transform as ingest stored it (`frames`), with both frame ids.
+
 Incremental like build: one `detections` part per (recording, model), carrying a `detect_hash`
 of the model version, the filter/pose config and the RoI part's build hash.
 """
@@ -24,18 +27,26 @@ import pyarrow.compute as pc
 from . import detectors
 from .codecs import CodecError, decode_png
 from .config import PipelineConfig
-from .datasets import DETECTIONS, POINTS, ROIS
+from .datasets import DETECTIONS, FRAMES, POINTS, ROIS
 from .filtering import filter_curve, filter_peduncle
 from .geometry import Box3D, fruit_top
 from .hashing import sha256_json, sha256_text
 from .method import STEPS
 from .metrics import POSITIVE, Counts, counts
-from .pose import Pose, cutting_pose, heuristic_pose
+from .pose import (
+    Pose,
+    TransformError,
+    WorldTransform,
+    cutting_pose,
+    heuristic_pose,
+    in_frame,
+    world_transform,
+)
 from .storage import Storage, partition_filter
 
 # 2: the old rule at the estimated fruit top, not the visible centre; 3: labelled peduncle pixels
-# without depth count as false negatives
-DETECT_VERSION = 3
+# without depth count as false negatives; 4: the pose in the world frame and the frame ids
+DETECT_VERSION = 4
 
 
 class DetectError(RuntimeError):
@@ -94,6 +105,20 @@ def _pose_lists(p: Pose | None, prefix: str) -> dict:
     }
 
 
+def frame_transforms(storage: Storage, recording_sha256: str) -> dict[int, dict]:
+    """A frames part's frame ids and world <- camera transforms by stamp (no image columns)."""
+    cols = [
+        "recording",
+        "stamp_ns",
+        "frame_id",
+        "world_frame",
+        "world_from_camera_rotation",
+        "world_from_camera_translation",
+    ]
+    sel = pc.field("recording_sha256") == recording_sha256
+    return {f["stamp_ns"]: f for f in storage.read(FRAMES, columns=cols, filter=sel).to_pylist()}
+
+
 def _counts_lists(prefix: str, cs: list[Counts] | None) -> dict:
     if cs is None:
         return {f"{prefix}_tp": None, f"{prefix}_fp": None, f"{prefix}_fn": None}
@@ -132,8 +157,10 @@ def detect_roi(
     threshold: float,
     grid: np.ndarray,
     cfg: PipelineConfig,
+    world: WorldTransform | None = None,
 ) -> dict:
-    """Filter, curve and poses of one scored RoI, as the detections row's fields."""
+    """Filter, curve and poses of one scored RoI, as the detections row's fields; the cutting
+    pose also in the world frame when the frame's `world` transform is known."""
     t0 = time.perf_counter()
     box = box3d(roi)
     up = np.asarray(roi["up"])
@@ -153,6 +180,7 @@ def detect_roi(
         "depthless_positives": None,
         **_pose_lists(None, "pose"),
         **_pose_lists(heuristic, "heuristic"),
+        **_pose_lists(None, "world_pose"),
     }
     survivors = dict.fromkeys(STEPS, 0)
     if p is not None and scores is not None:
@@ -172,6 +200,12 @@ def detect_roi(
             cluster_size=len(result.cluster),
             depthless_positives=depthless,
             **_pose_lists(pose, "pose"),
+            **_pose_lists(
+                in_frame(pose, world.rotation, world.translation)
+                if pose is not None and world is not None
+                else None,
+                "world_pose",
+            ),
             **_counts_lists("raw", _missed(curve.raw, depthless)),
             **_counts_lists("filtered", _missed(curve.filtered, depthless)),
         )
@@ -298,9 +332,11 @@ def detect_part(
     points = {
         (p["stamp_ns"], p["pepper_index"]): p for p in storage.read(POINTS, filter=sel).to_pylist()
     }
+    frames = frame_transforms(storage, key)
     try:
+        worlds = {ns: world_transform(f) for ns, f in frames.items()}
         scores = model.score(rois, points)
-    except (detectors.ScoringError, CodecError) as exc:
+    except (detectors.ScoringError, CodecError, TransformError) as exc:
         out.errors.append(str(exc))
         return out
     rows = []
@@ -308,8 +344,16 @@ def detect_part(
         k = (r["stamp_ns"], r["pepper_index"])
         if spec.needs_depth and k not in scores.points:
             continue  # a RoI without depth: nothing a point detector can score
+        frame, world = frames.get(r["stamp_ns"]), worlds.get(r["stamp_ns"])
         fields = detect_roi(
-            r, points.get(k), scores.points.get(k), scores.pixels.get(k), threshold, grid, cfg
+            r,
+            points.get(k),
+            scores.points.get(k),
+            scores.pixels.get(k),
+            threshold,
+            grid,
+            cfg,
+            world,
         )
         rows.append(
             {
@@ -326,6 +370,8 @@ def detect_part(
                 "threshold": raw_threshold,
                 "grid": grid.tolist(),
                 "score_seconds": scores.seconds.get(k, 0.0),
+                "camera_frame_id": frame["frame_id"] if frame else None,
+                "world_frame_id": world.world_frame if world else None,
                 **fields,
             }
         )

@@ -1,34 +1,122 @@
 """Looking at results: one MCAP per trip and model that Foxglove opens, and PLY files per RoI.
 
-Topics (Foxglove schemas, protobuf): `/camera/color/compressed` (the frame's colour as recorded),
-`/peduncle/points` (`foxglove.PointCloud` of the final cluster, camera frame), `/peduncle/pose`
-(`foxglove.SceneUpdate`: an arrow along the detected peduncle axis at the cutting pose, and a
-grey one for the old heuristic), all stamped with the frame's colour stamp, frame id
-`camera_color_optical_frame`.
+Topics (Foxglove schemas, protobuf), every message stamped (and logged) at the frame's colour
+stamp, in the camera's frame id as recorded (`frames.frame_id`; `camera_color_optical_frame`
+when the frame has none):
+
+- `/camera/color/compressed` (`foxglove.CompressedImage`): the frame's colour as recorded;
+- `/camera/color/calibration` (`foxglove.CameraCalibration`): the frame's stored calibration
+  (K, P = [K | 0], D and its model as recorded), so the Image panel can draw 3D topics and the
+  3D panel the camera; absent for frames without intrinsics;
+- `/tf` (`foxglove.FrameTransform`): world <- camera per frame, from the transform ingest stored,
+  so the 3D panel shows the scene in the world frame (upright); absent without one;
+- `/peduncle/annotations` (`foxglove.ImageAnnotations`): per RoI its box (orange: the target
+  pepper's, blue: others') and a label, the final cluster's outline (the convex hull of its
+  points' pixels, green) and the cutting pose's arrow projected into the image (green; grey for
+  the old heuristic's);
+- `/peduncle/points` (`foxglove.PointCloud`): the final clusters, camera frame;
+- `/peduncle/pose` (`foxglove.SceneUpdate`): an arrow along the detected peduncle axis at the
+  cutting pose, and a grey one for the old heuristic, camera frame.
+
+Image coordinates follow Foxglove (origin at the top-left corner of the top-left pixel, so a
+pixel's centre is at +0.5); projection is the pinhole model the points were back-projected with
+(`geometry.backproject`, no distortion), so an arrow's foot lands on the cluster's own pixels.
+
+Written recording by recording and frame by frame: colour images are streamed from `frames` one
+row group (16 frames) at a time, points a recording at a time (build writes them as one row
+group) keeping only the final clusters, so memory does not grow with the trip. The layout for these
+topics (an Image panel with the annotations, a 3D panel in the world frame) is `layout_path()`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from importlib import resources
+from pathlib import Path
+
+import cv2
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.dataset as ds
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CircleAnnotation_pb2 import CircleAnnotation
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.Pose_pb2 import Pose as FgPose
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.writer import Writer
 
-from .datasets import DETECTIONS, FRAMES, POINTS
-from .pose import tool_frame
-from .storage import Storage
+from .datasets import DETECTIONS, FRAMES, POINTS, ROIS
+from .geometry import Intrinsics, quaternion_from_matrix
+from .pose import tool_frame, world_transform
+from .storage import DatasetError, Storage
 
-FRAME_ID = "camera_color_optical_frame"
+FRAME_ID = "camera_color_optical_frame"  # for frames that recorded none
+LAYOUT = "foxglove_layout.json"
+
+IMAGE_TOPIC = "/camera/color/compressed"
+CALIBRATION_TOPIC = "/camera/color/calibration"
+TF_TOPIC = "/tf"
+ANNOTATIONS_TOPIC = "/peduncle/annotations"
+POINTS_TOPIC = "/peduncle/points"
+POSE_TOPIC = "/peduncle/pose"
+
+ARROW_M = 0.04  # the 3D arrow's length (shaft 0.03 + head 0.01); the 2D one is its projection
+POSE_COLOUR = Color(r=0.1, g=0.9, b=0.2, a=1.0)
+HEURISTIC_COLOUR = Color(r=0.6, g=0.6, b=0.6, a=0.8)
+TARGET_COLOUR = Color(r=1.0, g=0.6, b=0.0, a=1.0)
+OTHER_COLOUR = Color(r=0.2, g=0.6, b=1.0, a=1.0)
+CLUSTER_FILL = Color(r=0.1, g=0.9, b=0.2, a=0.3)
+LABEL_BACKGROUND = Color(r=0.0, g=0.0, b=0.0, a=0.6)
+
+# what the export needs of each dataset (no scores, counts, features or crops)
+_DETECTION_COLUMNS = [
+    "stamp_ns",
+    "pepper_index",
+    "is_target",
+    "cluster_size",
+    "point_stage",
+    "pose_position",
+    "pose_axis",
+    "heuristic_position",
+    "heuristic_axis",
+]
+_FRAME_COLUMNS = [
+    "recording",
+    "stamp_ns",
+    "frame_id",
+    "width",
+    "height",
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "distortion_model",
+    "distortion",
+    "world_frame",
+    "world_from_camera_rotation",
+    "world_from_camera_translation",
+]
+Cluster = tuple[np.ndarray, np.ndarray]  # a final cluster: xyz (camera frame), pixels (row, col)
+_BATCH_ROWS = 16  # rows decoded at a time within a row group
+
+
+def layout_path() -> Path:
+    """The Foxglove layout for the export's topics (import it in Foxglove: Layouts > Import)."""
+    return Path(str(resources.files("peduncle.data") / LAYOUT))
 
 
 def _stamp(ns: int) -> Timestamp:
@@ -44,19 +132,197 @@ def _arrow_pose(position, axis) -> FgPose:
     )
 
 
-def point_cloud(xyz: np.ndarray, ns: int) -> PointCloud:
+def point_cloud(xyz: np.ndarray, ns: int, frame_id: str = FRAME_ID) -> PointCloud:
     fields = [
         PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32)
         for i, n in enumerate("xyz")
     ]
     return PointCloud(
         timestamp=_stamp(ns),
-        frame_id=FRAME_ID,
+        frame_id=frame_id,
         pose=FgPose(orientation=Quaternion(w=1.0)),
         point_stride=12,
         fields=fields,
         data=np.asarray(xyz, "<f4").tobytes(),
     )
+
+
+def camera_calibration(frame: dict, frame_id: str) -> CameraCalibration | None:
+    """The frame's stored calibration; None without intrinsics (colour-only images)."""
+    if not all(frame.get(c) for c in ("fx", "fy")):
+        return None
+    fx, fy, cx, cy = (float(frame[c]) for c in ("fx", "fy", "cx", "cy"))
+    return CameraCalibration(
+        timestamp=_stamp(frame["stamp_ns"]),
+        frame_id=frame_id,
+        width=frame["width"],
+        height=frame["height"],
+        distortion_model=frame.get("distortion_model") or "",
+        D=list(frame.get("distortion") or []),
+        K=[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        P=[fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    )
+
+
+def frame_transform(frame: dict, frame_id: str) -> FrameTransform | None:
+    """World <- camera of the frame as ingest stored it; None when the recording had none."""
+    world = world_transform(frame)
+    if world is None:
+        return None
+    t, q = world.translation, quaternion_from_matrix(world.rotation)
+    return FrameTransform(
+        timestamp=_stamp(frame["stamp_ns"]),
+        parent_frame_id=world.world_frame,
+        child_frame_id=frame_id,
+        translation=Vector3(x=t[0], y=t[1], z=t[2]),
+        rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
+    )
+
+
+def project(xyz: np.ndarray, k: Intrinsics) -> np.ndarray:
+    """Image coordinates (n, 2) of camera-frame points in Foxglove's convention (pixel centres
+    at +0.5); NaN for points at or behind the camera."""
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    z = xyz[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.column_stack([k.fx * xyz[:, 0] / z + k.cx, k.fy * xyz[:, 1] / z + k.cy]) + 0.5
+    uv[z <= 0] = np.nan
+    return uv
+
+
+def _p2(uv) -> Point2:
+    return Point2(x=float(uv[0]), y=float(uv[1]))
+
+
+def arrow_segments(position, axis, k: Intrinsics) -> list[Point2] | None:
+    """A LINE_LIST of the pose's 3D arrow projected: shaft, then the head's two strokes; None
+    when an end is behind the camera."""
+    base = np.asarray(position, np.float64)
+    base_uv, tip_uv = project(np.stack([base, base + ARROW_M * np.asarray(axis)]), k)
+    if not (np.all(np.isfinite(base_uv)) and np.all(np.isfinite(tip_uv))):
+        return None
+    d = tip_uv - base_uv
+    n = float(np.linalg.norm(d))
+    if n < 1e-6:  # the axis points at the camera: only the foot (a circle) shows it
+        return None
+    back, head = -d / n, max(0.25 * n, 4.0)
+    segs = [base_uv, tip_uv]
+    for a in (np.radians(25), -np.radians(25)):
+        c, s = np.cos(a), np.sin(a)
+        segs += [
+            tip_uv,
+            tip_uv + head * np.array([c * back[0] - s * back[1], s * back[0] + c * back[1]]),
+        ]
+    return [_p2(p) for p in segs]
+
+
+def cluster_outline(pixel_rc: np.ndarray) -> list[Point2]:
+    """The convex hull of the cluster's pixels (row, col), as a closed polygon through the
+    pixels' centres."""
+    cols_rows = np.ascontiguousarray(np.asarray(pixel_rc, np.float32)[:, ::-1])
+    hull = cv2.convexHull(cols_rows).reshape(-1, 2)
+    return [_p2(p + 0.5) for p in hull]
+
+
+def image_annotations(
+    ns: int,
+    dets: list[dict],
+    boxes: dict[int, dict],
+    clusters: dict[int, Cluster],
+    k: Intrinsics | None,
+) -> ImageAnnotations:
+    """One frame's overlay: RoI boxes with labels, clusters' outlines, projected pose arrows."""
+    ts = _stamp(ns)
+    points, circles, texts = [], [], []
+    for d in sorted(dets, key=lambda d: d["pepper_index"]):
+        i = d["pepper_index"]
+        colour = TARGET_COLOUR if d["is_target"] else OTHER_COLOUR
+        box = boxes.get(i)
+        if box is not None:  # half-open pixel box: its edges are pixel borders
+            x0, y0, x1, y1 = (float(box[c]) for c in ("x0", "y0", "x1", "y1"))
+            corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+            points.append(
+                PointsAnnotation(
+                    timestamp=ts,
+                    type=PointsAnnotation.LINE_LOOP,
+                    points=[_p2(c) for c in corners],
+                    outline_color=colour,
+                    thickness=2.0,
+                )
+            )
+            found = f"{d['cluster_size']} pts" if d["pose_position"] is not None else "no pose"
+            texts.append(
+                TextAnnotation(
+                    timestamp=ts,
+                    position=Point2(x=x0 + 2.0, y=y0 - 4.0 if y0 >= 18 else y0 + 16.0),
+                    text=f"{i}{' target' if d['is_target'] else ''}: {found}",
+                    font_size=14.0,
+                    text_color=colour,
+                    background_color=LABEL_BACKGROUND,
+                )
+            )
+        cluster = clusters.get(i)
+        if cluster is not None and len(cluster[1]):
+            points.append(
+                PointsAnnotation(
+                    timestamp=ts,
+                    type=PointsAnnotation.LINE_LOOP,
+                    points=cluster_outline(cluster[1]),
+                    outline_color=POSE_COLOUR,
+                    fill_color=CLUSTER_FILL,
+                    thickness=1.0,
+                )
+            )
+        if k is None:
+            continue
+        for prefix, c in (("heuristic", HEURISTIC_COLOUR), ("pose", POSE_COLOUR)):
+            if d[f"{prefix}_position"] is None:
+                continue
+            foot = project(d[f"{prefix}_position"], k)[0]
+            if not np.all(np.isfinite(foot)):
+                continue
+            circles.append(
+                CircleAnnotation(
+                    timestamp=ts, position=_p2(foot), diameter=6.0, thickness=2.0, outline_color=c
+                )
+            )
+            segs = arrow_segments(d[f"{prefix}_position"], d[f"{prefix}_axis"], k)
+            if segs:
+                points.append(
+                    PointsAnnotation(
+                        timestamp=ts,
+                        type=PointsAnnotation.LINE_LIST,
+                        points=segs,
+                        outline_color=c,
+                        thickness=2.0,
+                    )
+                )
+    return ImageAnnotations(timestamp=ts, circles=circles, points=points, texts=texts)
+
+
+def scene_update(ns: int, dets: list[dict], frame_id: str) -> SceneUpdate:
+    entities = []
+    for d in dets:
+        for prefix, colour in (("pose", POSE_COLOUR), ("heuristic", HEURISTIC_COLOUR)):
+            if d[f"{prefix}_position"] is not None:
+                arrow = ArrowPrimitive(
+                    pose=_arrow_pose(d[f"{prefix}_position"], d[f"{prefix}_axis"]),
+                    shaft_length=0.03,
+                    shaft_diameter=0.003,
+                    head_length=0.01,
+                    head_diameter=0.008,
+                    color=colour,
+                )
+                entities.append(
+                    SceneEntity(
+                        timestamp=_stamp(ns),
+                        frame_id=frame_id,
+                        id=f"{prefix}-{d['pepper_index']}",
+                        arrows=[arrow],
+                    )
+                )
+    return SceneUpdate(entities=entities)
 
 
 def mcap_path(storage: Storage, trip: str, model: str) -> str:
@@ -69,86 +335,168 @@ def ply_folder(storage: Storage, trip: str, model: str) -> str:
     return storage.export_path(trip, f"{model}-ply")
 
 
+def _stream(
+    storage: Storage, name: str, columns: list[str], parts, rows, what: str
+) -> Iterator[dict]:
+    """Rows of a dataset one Parquet row group at a time (ingest writes 16 frames to a group):
+    `parts` picks the part files (partition columns), `rows` the rows (file columns). A scanner
+    over a whole part would pre-buffer every row group of it, or with pre-buffering off still
+    hold several (measured: a 256 MiB part of 8 groups peaked at 352 and 128 MiB, one group at a
+    time at 64)."""
+    opts = ds.ParquetFragmentScanOptions(pre_buffer=False, page_checksum_verification=True)
+    try:
+        for fragment in storage.dataset(name).get_fragments(filter=parts):
+            for group in fragment.split_by_row_group(rows):  # statistics skip groups
+                for batch in group.to_batches(
+                    columns=columns,
+                    filter=rows,
+                    batch_size=_BATCH_ROWS,
+                    batch_readahead=0,
+                    fragment_scan_options=opts,
+                ):
+                    yield from batch.to_pylist()
+    except (pa.ArrowException, OSError) as exc:
+        raise DatasetError(f"dataset {name}: reading {what}: {exc}") from exc
+
+
+def _clusters(
+    storage: Storage, trip: str, key: str, rec: str, dets: list[dict]
+) -> dict[int, dict[int, Cluster]]:
+    """Per stamp and pepper the final cluster of a recording's detections."""
+    stages = {(d["stamp_ns"], d["pepper_index"]): d["point_stage"] for d in dets}
+    out = {}
+    cols = ["stamp_ns", "pepper_index", "xyz", "pixel_row", "pixel_col"]
+    rows = pc.field("recording_sha256") == key
+    for p in _stream(storage, POINTS, cols, pc.field("trip") == trip, rows, f"points of {rec}"):
+        k = (p["stamp_ns"], p["pepper_index"])
+        if stages.get(k) is None:
+            continue
+        keep = np.asarray(stages[k]) == 5
+        if 3 * len(keep) != len(p["xyz"]):
+            raise ValueError(
+                f"detections of {rec} at stamp {k[0]} pepper {k[1]}: point_stage has "
+                f"{len(keep)} values but the points row has {len(p['xyz']) // 3} points"
+            )
+        xyz = np.asarray(p["xyz"], np.float32).reshape(-1, 3)[keep]
+        rc = np.column_stack([np.asarray(p["pixel_row"]), np.asarray(p["pixel_col"])])[keep]
+        out.setdefault(k[0], {})[k[1]] = (xyz, rc)
+    return out
+
+
+def _export_recording(
+    storage: Storage, writer: Writer, trip: str, model: str, key: str, rec: str
+) -> int:
+    """Write one recording's frames with detections; returns how many."""
+    sel = (pc.field("trip") == trip) & (pc.field("recording_sha256") == key)  # trip: partitions
+    dets = storage.read(
+        DETECTIONS, columns=_DETECTION_COLUMNS, filter=sel & (pc.field("model") == model)
+    ).to_pylist()
+    boxes: dict[int, dict[int, dict]] = {}
+    for r in storage.read(
+        ROIS, columns=["stamp_ns", "pepper_index", "roi_box"], filter=sel
+    ).to_pylist():
+        boxes.setdefault(r["stamp_ns"], {})[r["pepper_index"]] = r["roi_box"]
+    clusters = _clusters(storage, trip, key, rec, dets)
+    by_frame: dict[int, list[dict]] = {}
+    for d in dets:
+        d.pop("point_stage")  # the clusters hold what the export needs of it
+        by_frame.setdefault(d["stamp_ns"], []).append(d)
+    stamps = sorted(by_frame)
+    meta = {
+        f["stamp_ns"]: f
+        for f in storage.read(FRAMES, columns=_FRAME_COLUMNS, filter=sel).to_pylist()
+    }
+    images = _stream(
+        storage,
+        FRAMES,
+        ["stamp_ns", "colour", "colour_format"],
+        pc.field("trip") == trip,
+        (pc.field("recording_sha256") == key)
+        & pc.field("stamp_ns").isin([ns for ns in stamps if ns in meta]),
+        f"colour images of {rec}",
+    )
+    pending: dict[int, dict] = {}  # images read ahead (only if a part is not in stamp order)
+    for ns in stamps:
+        frame = meta.get(ns)
+        while frame is not None and ns not in pending:
+            row = next(images, None)
+            if row is None:
+                break
+            pending[row["stamp_ns"]] = row
+        image = pending.pop(ns, None)
+        write_frame(writer, ns, by_frame[ns], frame, image, boxes.get(ns, {}), clusters.get(ns, {}))
+    return len(stamps)
+
+
+def write_frame(
+    writer: Writer,
+    ns: int,
+    dets: list[dict],
+    frame: dict | None,
+    image: dict | None,
+    boxes: dict[int, dict],
+    clusters: dict[int, Cluster],
+) -> None:
+    """All topics of one frame, at its colour stamp; `boxes` and `clusters` by pepper index."""
+    frame_id = (frame or {}).get("frame_id") or FRAME_ID
+
+    def write(topic: str, message) -> None:
+        writer.write_message(topic, message, log_time=ns, publish_time=ns)
+
+    if frame is not None:
+        calibration = camera_calibration(frame, frame_id)
+        if calibration is not None:
+            write(CALIBRATION_TOPIC, calibration)
+        transform = frame_transform(frame, frame_id)
+        if transform is not None:
+            write(TF_TOPIC, transform)
+    if image is not None:
+        write(
+            IMAGE_TOPIC,
+            CompressedImage(
+                timestamp=_stamp(ns),
+                frame_id=frame_id,
+                data=image["colour"],
+                format=image["colour_format"],
+            ),
+        )
+        k = None
+        if frame is not None and all(frame.get(c) for c in ("fx", "fy")):
+            k = Intrinsics(frame["fx"], frame["fy"], frame["cx"], frame["cy"])
+        write(ANNOTATIONS_TOPIC, image_annotations(ns, dets, boxes, clusters, k))
+    xyz = (
+        np.concatenate([c[0] for c in clusters.values()])
+        if clusters
+        else np.zeros((0, 3), np.float32)
+    )
+    write(POINTS_TOPIC, point_cloud(xyz, ns, frame_id))
+    write(POSE_TOPIC, scene_update(ns, dets, frame_id))
+
+
 def export_trip(storage: Storage, trip: str, model: str) -> tuple[str, int]:
     """Write the detections of `model` on `trip` as an MCAP (`mcap_path`); returns where it is
     (as `Storage.location` names it) and the frames written."""
     sel = (pc.field("trip") == trip) & (pc.field("model") == model)
-    dets = storage.read(DETECTIONS, filter=sel).to_pylist()
-    if not dets:
+    index = storage.read(
+        DETECTIONS, columns=["recording", "recording_sha256", "stamp_ns"], filter=sel
+    ).to_pylist()
+    if not index:
         raise ValueError(
             f"no detections of model {model} on trip {trip} in {storage.location(storage.base)}"
         )
-    frames = {
-        (f["recording"], f["stamp_ns"]): f
-        for f in storage.read(
-            FRAMES,
-            columns=["recording", "stamp_ns", "colour", "colour_format"],
-            filter=pc.field("trip") == trip,
-        ).to_pylist()
-    }
-    points = {
-        (p["recording"], p["stamp_ns"], p["pepper_index"]): p
-        for p in storage.read(
-            POINTS,
-            columns=["recording", "stamp_ns", "pepper_index", "xyz"],
-            filter=pc.field("trip") == trip,
-        ).to_pylist()
-    }
-    by_frame: dict[tuple[str, int], list[dict]] = {}
-    for d in dets:
-        by_frame.setdefault((d["recording"], d["stamp_ns"]), []).append(d)
+    first: dict[str, tuple[int, str]] = {}
+    for r in index:  # recordings in time order, so the MCAP is (nearly) in log-time order
+        key = r["recording_sha256"]
+        first[key] = min(
+            first.get(key, (r["stamp_ns"], r["recording"])), (r["stamp_ns"], r["recording"])
+        )
+    n = 0
     with storage.atomic_write(mcap_path(storage, trip, model)) as fh:
         writer = Writer(fh)
-        for (rec, ns), ds in sorted(by_frame.items(), key=lambda kv: kv[0][1]):
-            frame = frames.get((rec, ns))
-            if frame is not None:
-                writer.write_message(
-                    "/camera/color/compressed",
-                    CompressedImage(
-                        timestamp=_stamp(ns),
-                        frame_id=FRAME_ID,
-                        data=frame["colour"],
-                        format=frame["colour_format"],
-                    ),
-                    log_time=ns,
-                    publish_time=ns,
-                )
-            cluster, entities = [], []
-            for d in ds:
-                p = points.get((rec, ns, d["pepper_index"]))
-                if p is not None and d["point_stage"] is not None:
-                    xyz = np.asarray(p["xyz"], np.float32).reshape(-1, 3)
-                    cluster.append(xyz[np.asarray(d["point_stage"]) == 5])
-                for prefix, colour in (
-                    ("pose", Color(r=0.1, g=0.9, b=0.2, a=1.0)),
-                    ("heuristic", Color(r=0.6, g=0.6, b=0.6, a=0.8)),
-                ):
-                    if d[f"{prefix}_position"] is not None:
-                        arrow = ArrowPrimitive(
-                            pose=_arrow_pose(d[f"{prefix}_position"], d[f"{prefix}_axis"]),
-                            shaft_length=0.03,
-                            shaft_diameter=0.003,
-                            head_length=0.01,
-                            head_diameter=0.008,
-                            color=colour,
-                        )
-                        entities.append(
-                            SceneEntity(
-                                timestamp=_stamp(ns),
-                                frame_id=FRAME_ID,
-                                id=f"{prefix}-{d['pepper_index']}",
-                                arrows=[arrow],
-                            )
-                        )
-            xyz = np.concatenate(cluster) if cluster else np.zeros((0, 3), np.float32)
-            writer.write_message(
-                "/peduncle/points", point_cloud(xyz, ns), log_time=ns, publish_time=ns
-            )
-            writer.write_message(
-                "/peduncle/pose", SceneUpdate(entities=entities), log_time=ns, publish_time=ns
-            )
+        for key, (_, rec) in sorted(first.items(), key=lambda kv: kv[1]):
+            n += _export_recording(storage, writer, trip, model, key, rec)
         writer.finish()
-    return storage.location(mcap_path(storage, trip, model)), len(by_frame)
+    return storage.location(mcap_path(storage, trip, model)), n
 
 
 def ply_bytes(xyz: np.ndarray) -> bytes:

@@ -4,6 +4,9 @@ Tool frame (camera coordinates, a right-handed rotation whose columns are the to
 x = the peduncle axis (the principal direction of the cluster, pointing up and away from the
 fruit), z = the approach direction (from the camera towards the cut point, made perpendicular to
 the axis), y = z x x. The blade lies in the tool's y-z plane, so it cuts across the peduncle.
+
+`in_frame` carries a pose into another frame (the robot's world / base frame, through the frame's
+world <- camera transform from /tf) so the arm can be sent there without knowing the camera.
 """
 
 from __future__ import annotations
@@ -15,10 +18,14 @@ import numpy as np
 from .geometry import quaternion_from_matrix
 
 
+class TransformError(ValueError):
+    """A stored transform that is not a rigid transform."""
+
+
 class Pose(NamedTuple):
-    position: np.ndarray  # (3,) metres, camera frame
+    position: np.ndarray  # (3,) metres, in the frame it was computed in (the camera's)
     axis: np.ndarray  # (3,) unit peduncle axis
-    rotation: np.ndarray  # (3, 3) tool frame
+    rotation: np.ndarray  # (3, 3) tool frame: its axes as columns, in the same frame
     quaternion: np.ndarray  # (x, y, z, w)
 
 
@@ -65,3 +72,41 @@ def heuristic_pose(pepper_top_centre: np.ndarray, up: np.ndarray, height_m: floa
     face; cut `height_m` above it, vertically."""
     up = np.asarray(up, np.float64) / np.linalg.norm(up)
     return tool_frame(np.asarray(pepper_top_centre, np.float64) + height_m * up, up)
+
+
+def in_frame(pose: Pose, rotation: np.ndarray, translation: np.ndarray) -> Pose:
+    """`pose` expressed in a parent frame, given parent <- pose frame as a rotation (3, 3) and a
+    translation (3,): position R p + t, axis R a, tool frame R T (still a rotation)."""
+    r = np.asarray(rotation, np.float64).reshape(3, 3)
+    t = np.asarray(translation, np.float64).reshape(3)
+    rot = r @ pose.rotation
+    return Pose(r @ pose.position + t, r @ pose.axis, rot, quaternion_from_matrix(rot))
+
+
+class WorldTransform(NamedTuple):
+    """A frame's world <- camera transform as ingest stored it."""
+
+    world_frame: str
+    rotation: np.ndarray  # (3, 3)
+    translation: np.ndarray  # (3,)
+
+
+def world_transform(frame: dict | None) -> WorldTransform | None:
+    """The world <- camera transform of a `frames` row; None when the recording had none (or
+    the frame is gone). A stored one that is not a rigid transform is a TransformError naming the
+    frame and the field: a pose through it would be silently wrong."""
+    if frame is None or frame.get("world_from_camera_rotation") is None:
+        return None
+    where = f"frames row of {frame.get('recording')} at stamp {frame.get('stamp_ns')}"
+    rot, trans = frame["world_from_camera_rotation"], frame.get("world_from_camera_translation")
+    if len(rot) != 9:
+        raise TransformError(f"{where}: world_from_camera_rotation has {len(rot)} values, not 9")
+    if trans is None or len(trans) != 3:
+        n = "no" if trans is None else len(trans)
+        raise TransformError(f"{where}: world_from_camera_translation has {n} values, not 3")
+    if not frame.get("world_frame"):
+        raise TransformError(f"{where}: a world_from_camera transform but no world_frame")
+    r = np.asarray(rot, np.float64).reshape(3, 3)
+    if not (np.allclose(r.T @ r, np.eye(3), atol=1e-6) and np.linalg.det(r) > 0):
+        raise TransformError(f"{where}: world_from_camera_rotation is not a rotation matrix")
+    return WorldTransform(frame["world_frame"], r, np.asarray(trans, np.float64))

@@ -7,6 +7,7 @@ import pyarrow.compute as pc
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from scipy.spatial.transform import Rotation
 
 from peduncle import build as B
 from peduncle import detect as D
@@ -17,6 +18,7 @@ from peduncle.config import PipelineConfig
 from peduncle.export import export_ply, export_trip, mcap_path, ply_folder
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.method import STEPS
+from peduncle.sim.trip import OPTICAL_FRAME, WORLD_FRAME
 from peduncle.storage import Storage
 
 TINY = [
@@ -88,6 +90,93 @@ def test_detect_rows(trained, kind):
     assert depthless > 0  # the tiny trip has peduncle pixels without depth: the test can fail
 
 
+def test_detections_carry_world_poses_in_the_recordings_frames(trained):
+    storage, cfg, refs = trained
+    D.detect(storage, refs["pfh-svm"], cfg)
+    rows = storage.read("detections", filter=pc.field("model") == refs["pfh-svm"]).to_pylist()
+    frames = {
+        f["stamp_ns"]: f
+        for f in storage.read(
+            "frames",
+            columns=[
+                "stamp_ns",
+                "frame_id",
+                "world_frame",
+                "world_from_camera_rotation",
+                "world_from_camera_translation",
+            ],
+        ).to_pylist()
+    }
+    posed = 0
+    for r in rows:
+        f = frames[r["stamp_ns"]]
+        # the frame ids the simulator wrote on /tf and in the image headers
+        assert r["camera_frame_id"] == f["frame_id"] == OPTICAL_FRAME
+        assert r["world_frame_id"] == f["world_frame"] == WORLD_FRAME
+        if r["pose_position"] is None:
+            assert r["world_pose_position"] is None and r["world_pose_quaternion"] is None
+            continue
+        posed += 1
+        rot = Rotation.from_matrix(np.reshape(f["world_from_camera_rotation"], (3, 3)))
+        t = np.asarray(f["world_from_camera_translation"])
+        assert np.allclose(r["world_pose_position"], rot.apply(r["pose_position"]) + t)
+        assert np.allclose(r["world_pose_axis"], rot.apply(r["pose_axis"]))
+        q = (rot * Rotation.from_quat(r["pose_quaternion"])).as_quat()
+        q = q if q[3] >= 0 else -q
+        assert np.allclose(r["world_pose_quaternion"], q, atol=1e-9)
+        # the axis was oriented up in the camera frame through the same transform: up in the world
+        assert r["world_pose_axis"][2] > -0.2
+    assert posed > 0
+
+
+def test_no_transform_no_world_pose(trained, tmp_path):
+    import shutil
+
+    storage, cfg, refs = trained
+    copy = Storage(tmp_path / "copy")
+    shutil.copytree(storage.root, copy.root)
+    # the frames part as if the recording had no /tf
+    frames = copy.read("frames").to_pylist()
+    for f in frames:
+        f.update(world_frame=None, world_from_camera_rotation=None)
+        f.update(world_from_camera_translation=None)
+    (key,) = copy.keys("frames")
+    copy.replace("frames", key, frames, cultivar=frames[0]["cultivar"], trip=frames[0]["trip"])
+    part = copy.read(
+        "rois", columns=["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
+    ).to_pylist()[0]
+    plan = D.plan_detect(copy, refs["pfh-svm"], cfg)
+    s = D.detect_part(copy, cfg, plan, part)
+    assert not s.errors
+    rows = copy.read("detections", filter=pc.field("model") == refs["pfh-svm"]).to_pylist()
+    assert rows and any(r["pose_position"] is not None for r in rows)
+    for r in rows:
+        assert r["camera_frame_id"] == OPTICAL_FRAME and r["world_frame_id"] is None
+        assert r["world_pose_position"] is None and r["world_pose_axis"] is None
+
+
+def test_a_broken_stored_transform_is_an_error_naming_the_frame(trained, tmp_path):
+    import shutil
+
+    storage, cfg, refs = trained
+    copy = Storage(tmp_path / "copy")
+    shutil.copytree(storage.root, copy.root)
+    frames = copy.read("frames").to_pylist()
+    frames[1]["world_from_camera_rotation"] = [1.0, 0.0, 0.0]
+    (key,) = copy.keys("frames")
+    copy.replace("frames", key, frames, cultivar=frames[0]["cultivar"], trip=frames[0]["trip"])
+    part = copy.read(
+        "rois", columns=["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
+    ).to_pylist()[0]
+    s = D.detect_part(copy, cfg, D.plan_detect(copy, refs["pfh-svm"], cfg), part)
+    assert s.parts_built == 0
+    assert any(
+        f"{frames[1]['recording']} at stamp {frames[1]['stamp_ns']}" in e
+        and "world_from_camera_rotation" in e
+        for e in s.errors
+    )
+
+
 def test_depthless_positives_are_labelled_pixels_without_a_point():
     crop = np.array([[1, 1, 2], [1, 0, 2]], np.uint8)
     roi = {"labels_crop": encode_png(crop)}
@@ -147,6 +236,9 @@ def test_foxglove_export_and_ply(trained, tmp_path):
             topics[channel.topic] = schema.name
     assert topics == {
         "/camera/color/compressed": "foxglove.CompressedImage",
+        "/camera/color/calibration": "foxglove.CameraCalibration",
+        "/tf": "foxglove.FrameTransform",
+        "/peduncle/annotations": "foxglove.ImageAnnotations",
         "/peduncle/points": "foxglove.PointCloud",
         "/peduncle/pose": "foxglove.SceneUpdate",
     }

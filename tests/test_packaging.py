@@ -62,4 +62,5 @@ def test_schemas_templates_and_data_ship_inside(wheel):
     assert {f"peduncle/schemas/{s}" for s in schemas} <= wheel
     assert "peduncle/report/templates/report.html.j2" in wheel
     assert "peduncle/data/greenhouse.toml" in wheel
+    assert "peduncle/data/foxglove_layout.json" in wheel
     assert "peduncle_flows/field_trip.py" in wheel

@@ -98,7 +98,7 @@ def print_trained(r: TrainResult, seconds: float) -> None:
 
 def cmd_detect(args: argparse.Namespace) -> int:
     from ..detect import DetectError, detect
-    from ..export import detected_trips, export_ply, export_trip
+    from ..export import detected_trips, export_ply, export_trip, layout_path
 
     cfg = options.config(args)
     storage = options.storage(args)
@@ -126,7 +126,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
     for trip in [args.trip] if args.trip else trips:
         if not args.no_export:
             where, n = export_trip(storage, trip, name)
-            console.print(f"Foxglove: {where} ({n} frames)")
+            console.print(f"Foxglove: {where} ({n} frames; layout {layout_path()})")
         if args.ply:
             where, n = export_ply(storage, trip, name)
             console.print(f"PLY: {n} files in {where}")
