@@ -11,9 +11,10 @@ temporary folders whose lock is free (their writer died). Creating the temporary
 clean-up and the commit (rename into place, LATEST) run under the model's lock
 (``models/.locks/<name>.lock``), so two processes saving one model do not trip over each other.
 
-URL roots (object stores have no rename of folders, nor locks): the files are written locally,
-uploaded one by one with the manifest last, then LATEST is replaced; a crash leaves a version
-without a manifest, which is invisible and overwritten by the next save.
+URL roots (object stores have no rename of folders): the files are written to a local temporary
+folder, then, under the model's lock (a lock object on S3 roots: `Storage.lock`), uploaded one by
+one with the manifest last, and LATEST is replaced; a crash leaves a version without a manifest,
+which is invisible and overwritten by the next save. Nothing of the model stays on the local disk.
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ def save(
     manifest: dict[str, Any],
 ) -> str:
     """Write an artefact with `write(local_folder)` and its manifest; point LATEST at it.
-    Returns the version's folder in the storage root."""
+    Returns the version's folder as the user names it (`Storage.location`: a URL on URL
+    roots, which `Storage`'s methods also take)."""
     check_name("model name", name)
     check_name("model version", version)
     manifest_bytes = json.dumps(
@@ -59,12 +61,14 @@ def save(
     final = storage.models_path(name, version)
     with tempfile.TemporaryDirectory(prefix="peduncle-model-") as tmp:
         write(Path(tmp))
-        storage.delete_file(f"{final}/{MANIFEST}")  # the old version is gone before it changes
-        for f in sorted(p for p in Path(tmp).rglob("*") if p.is_file()):
-            storage.write_bytes(f"{final}/{f.relative_to(tmp).as_posix()}", f.read_bytes())
-    storage.write_bytes(f"{final}/{MANIFEST}", manifest_bytes)
-    storage.write_bytes(storage.models_path(name, LATEST), (version + "\n").encode())
-    return final
+        # two saves of one model (the same version, or LATEST) take turns, as on a local root
+        with storage.lock(MODELS, name):
+            storage.delete_file(f"{final}/{MANIFEST}")  # the old version is gone before it changes
+            for f in sorted(p for p in Path(tmp).rglob("*") if p.is_file()):
+                storage.write_bytes(f"{final}/{f.relative_to(tmp).as_posix()}", f.read_bytes())
+            storage.write_bytes(f"{final}/{MANIFEST}", manifest_bytes)
+            storage.write_bytes(storage.models_path(name, LATEST), (version + "\n").encode())
+    return storage.location(final)
 
 
 def _save_local(

@@ -28,24 +28,41 @@ the key elsewhere) run under an exclusive ``fcntl.flock`` on ``<root>/datasets/.
 (models: ``<root>/models/.locks/<name>.lock``), so two runs on the same root never interleave
 them. Each writer also holds a lock on its own temporary file while it writes; the next write
 deletes the temporary files whose lock is free (their writer died: SIGKILL, power loss). On URL
-roots there are no locks (an object store has none) and temporary files older than a day are
-deleted instead. A damaged part on disk is reported by ``read`` as a ``DatasetError`` naming the
-file.
+roots temporary files older than a day are deleted instead. A damaged part on disk is reported by
+``read`` as a ``DatasetError`` naming the file.
+
+Concurrent writers (S3 roots, ``s3://``): an object store has no ``flock``, so the same lock is an
+object, ``<root>/<area>/.locks/<name>.lock``, holding its owner (host, pid, a token) and an
+expiry. It is created with a conditional put (``If-None-Match: *``: exactly one writer creates
+it), renewed by its holder every third of `LOCK_TTL_S` (``If-Match`` its own ETag), and deleted on
+release (``If-Match`` again, so a holder never deletes a lock that was taken from it). A writer
+that finds the lock held waits (up to `LOCK_WAIT_S`, then `LockError` naming the holder); a lock
+whose owner died (its pid is gone on this host, or it was not renewed before its expiry) is taken
+over by a put ``If-Match`` the stale lock's ETag, so of two writers taking it over one wins. So
+any number of processes on any number of machines may write one S3 root at once: their commits to
+one dataset (and saves of one model) take turns, as on a local root. Clocks must agree to well
+within `LOCK_TTL_S`. Other URL roots (``memory://``, ``gs://``, ...) serialise the commits of one
+process only: run one writing process per root there.
 """
 
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import re
 import shutil
+import socket
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, BinaryIO
+from urllib.parse import parse_qs, urlsplit
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -66,6 +83,9 @@ _FRESH_TMP_S = 2.0  # a live writer locks its new temporary file within microsec
 _TEMP_PID = re.compile(r"\.(\d+)-[0-9a-f]{8}\.tmp$")  # the writer's pid in a `temp_name`
 _SPOOL_BYTES = 64 << 20  # URL roots: a file being written stays in memory up to this size
 LOCKS_DIR = ".locks"
+LOCK_TTL_S = 60.0  # S3 roots: a lock not renewed for this long is stale (its owner died)
+LOCK_WAIT_S = 600.0  # how long a writer waits for another's lock before `LockError`
+_LOCK_POLL_S = (0.02, 0.5)  # first and longest pause between looks at a held lock
 # PNG/JPEG bytes do not compress: store them plain and spend zstd only on the small columns
 _BINARY_COMPRESSION = "none"
 _OTHER_COMPRESSION = "zstd"
@@ -73,6 +93,11 @@ _OTHER_COMPRESSION = "zstd"
 
 class DatasetError(ValueError):
     """A dataset on disk cannot be read (a damaged or foreign part); the message names it."""
+
+
+class LockError(RuntimeError):
+    """A dataset's or model's lock stayed held by another writer (the message names the lock
+    and its holder), or was taken from this writer while it held it."""
 
 
 # --------------------------------------------------------------------------- file systems
@@ -181,6 +206,85 @@ def remove_abandoned(path: str, remove: Callable[[str], object], min_age_s: floa
         os.close(fd)
 
 
+# ---- lock objects (S3 roots): helpers of `Storage.lock`
+
+_PROCESS_LOCKS: dict[str, threading.Lock] = {}
+_PROCESS_LOCKS_GUARD = threading.Lock()
+
+
+def _process_lock(location: str) -> threading.Lock:
+    """This process's lock of one lock location (URL roots), shared by its `Storage`s."""
+    with _PROCESS_LOCKS_GUARD:
+        return _PROCESS_LOCKS.setdefault(location, threading.Lock())
+
+
+def _pid_namespace() -> str:
+    """Which pid numbering this process's pid belongs to (containers sharing a host name
+    number their processes apart); "" where unknown."""
+    try:
+        return os.readlink("/proc/self/ns/pid")
+    except OSError:
+        return ""
+
+
+def _iso(t: float) -> str:
+    return datetime.fromtimestamp(t, UTC).isoformat(timespec="seconds")
+
+
+def _bucket_key(path: str) -> dict[str, str]:
+    bucket, _, key = path.lstrip("/").partition("/")
+    return {"Bucket": bucket, "Key": key}
+
+
+def _put(s3: Any, path: str, body: bytes, **condition: str) -> str:
+    """A conditional put (``IfNoneMatch="*"`` / ``IfMatch=etag``); returns the new ETag."""
+    return s3.call_s3("put_object", **_bucket_key(path), Body=body, **condition)["ETag"]
+
+
+def _refused(exc: BaseException) -> bool:
+    """Whether an S3 request failed on its condition (another writer's lock is there, or it
+    changed or went since it was read) rather than on the store."""
+    if isinstance(exc, (FileExistsError, FileNotFoundError)):
+        return True
+    cause = exc.__cause__
+    response = getattr(cause, "response", None) or {}
+    code = str(response.get("Error", {}).get("Code", ""))
+    # 409 ConditionalRequestConflict: a concurrent conditional write of the same key on AWS
+    return code in {"PreconditionFailed", "412", "ConditionalRequestConflict", "409", "NoSuchKey"}
+
+
+def _stale(held: dict | None) -> bool:
+    """Whether a lock's owner is gone: its expiry passed without a renewal, or it was a
+    process of this host (and pid namespace) that has exited; an unreadable record is stale."""
+    try:
+        expires, pid = float(held["expires"]), int(held["pid"])
+    except (TypeError, KeyError, ValueError):
+        return True
+    if time.time() > expires:
+        return True
+    if held.get("host") == socket.gethostname() and held.get("pid_namespace") == _pid_namespace():
+        if pid == os.getpid():
+            return False  # ours, left by a release that failed: it expires
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except OSError:
+            return False  # alive, another user's
+    return False
+
+
+def _describe(held: dict | None) -> str:
+    if not held:
+        return "an unreadable lock record"
+    expires = held.get("expires")
+    until = _iso(float(expires)) if isinstance(expires, int | float) else "?"
+    return (
+        f"pid {held.get('pid', '?')} on {held.get('host', '?')}, last renewed "
+        f"{held.get('renewed', '?')}, expires {until}"
+    )
+
+
 def partition_filter(cultivar: str | None, trip: str | None):
     """A pyarrow filter on the cultivar and trip partition columns (None: any)."""
     expr = None
@@ -214,6 +318,8 @@ class Storage:
         self.fs, self.base = resolve_filesystem(self.root)
         self.local = isinstance(self.fs, pafs.LocalFileSystem)
         self._swept: set[str] = set()  # datasets whose every partition was swept of orphans
+        self.lock_ttl_s, self.lock_wait_s = LOCK_TTL_S, LOCK_WAIT_S
+        self._s3: Any = None  # S3 roots: the s3fs client of the lock objects (made on first use)
 
     def __repr__(self) -> str:
         return f"Storage({self.root!r})"
@@ -228,7 +334,20 @@ class Storage:
         """`path` as the user names it: a local path, or the URL of an object."""
         if self.local:
             return path
-        return f"{self.root.split('://', 1)[0]}://{path.lstrip('/')}"
+        return f"{self.scheme}://{path.lstrip('/')}"
+
+    @property
+    def scheme(self) -> str:
+        return self.root.split("://", 1)[0] if "://" in self.root else "file"
+
+    def fs_path(self, path: str) -> str:
+        """A path in the root's filesystem from itself or from its `location` (a URL), so the
+        paths this class hands out as locations (reports, model folders) come back in."""
+        prefix = f"{self.scheme}://"
+        if self.local or not path.startswith(prefix):
+            return path
+        rest = path[len(prefix) :]
+        return "/" + rest if self.base.startswith("/") else rest
 
     def dataset_path(self, name: str) -> str:
         return self.path(DATASETS, name)
@@ -268,6 +387,7 @@ class Storage:
         previous file (or none). Local roots: a locked temporary file beside it, renamed into
         place (`atomic_file`); URL roots: spooled here, uploaded under a temporary name beside
         it, then moved into place."""
+        path = self.fs_path(path)
         if self.local:
             with atomic_file(path) as fh:
                 yield fh
@@ -291,27 +411,30 @@ class Storage:
             fh.write(data)
 
     def read_bytes(self, path: str) -> bytes:
-        with self.fs.open_input_stream(path) as fh:
+        with self.fs.open_input_stream(self.fs_path(path)) as fh:
             return fh.read()
 
     def is_file(self, path: str) -> bool:
-        return self.fs.get_file_info(path).type == pafs.FileType.File
+        return self.fs.get_file_info(self.fs_path(path)).type == pafs.FileType.File
 
     def list_dir(self, path: str) -> list[pafs.FileInfo]:
         """The entries of one folder (none when it does not exist), sorted by name."""
         try:
-            infos = self.fs.get_file_info(pafs.FileSelector(path, allow_not_found=True))
+            infos = self.fs.get_file_info(
+                pafs.FileSelector(self.fs_path(path), allow_not_found=True)
+            )
         except (FileNotFoundError, NotADirectoryError):
             return []
         return sorted(infos, key=lambda i: i.base_name)
 
     def delete_file(self, path: str) -> None:
-        self._delete_quietly(path)
+        self._delete_quietly(self.fs_path(path))
 
     @contextmanager
     def local_folder(self, path: str) -> Iterator[Path]:
         """A folder of the root as a local folder, to read with libraries that want a path
         (torch, numpy): the folder itself on a local root, a temporary copy of it otherwise."""
+        path = self.fs_path(path)
         if self.local:
             yield Path(path)
             return
@@ -326,21 +449,192 @@ class Storage:
 
     # ---- locks and orphans
 
+    def lock_path(self, area: str, name: str) -> str:
+        return f"{self.path(area)}/{LOCKS_DIR}/{check_name('lock', name)}.lock"
+
     @contextmanager
     def lock(self, area: str, name: str) -> Iterator[None]:
-        """Exclusive lock of one dataset's or model's commits, ``<root>/<area>/.locks/<name>.lock``
-        (local roots; a no-op on URL roots, which have no locks)."""
-        if not self.local:
-            yield
+        """Exclusive lock of one dataset's or model's commits, ``<root>/<area>/.locks/<name>.lock``:
+        an ``flock`` on local roots, a lock object on S3 roots (`_object_lock`), and on other URL
+        roots a lock of this process only. Waits for another holder up to `lock_wait_s`."""
+        path = self.lock_path(area, name)
+        if self.local:
+            os.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX)
+                yield
+            finally:
+                os.close(fd)  # releases the lock
             return
-        directory = f"{self.path(area)}/{LOCKS_DIR}"
-        os.makedirs(directory, exist_ok=True)
-        fd = os.open(f"{directory}/{check_name('lock', name)}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        # threads of one process queue here, so only one of them polls the store
+        mine = _process_lock(self.location(path))
+        if not mine.acquire(timeout=self.lock_wait_s):
+            raise LockError(
+                f"{self.location(path)}: held by another thread of this process for over "
+                f"{self.lock_wait_s:.0f} s"
+            )
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
+            if self._s3_client() is None:
+                yield
+            else:
+                with self._object_lock(path, f"{area}/{name}"):
+                    yield
+        finally:
+            mine.release()
+
+    # ---- S3 lock objects (conditional puts)
+
+    def _s3_client(self) -> Any:
+        """The s3fs filesystem that makes the conditional requests of lock objects on an S3 root
+        (configured as pyarrow is: AWS_ENDPOINT_URL, AWS_* credentials, the root URL's
+        ``endpoint_override`` / ``region``); None on other roots."""
+        if self._s3 is not None or self.local:
+            return self._s3
+        handler = getattr(self.fs, "handler", None)
+        wrapped = getattr(handler, "fs", None)  # an fsspec filesystem in a PyFileSystem
+        if wrapped is not None:
+            protocols = (
+                wrapped.protocol if isinstance(wrapped.protocol, tuple) else (wrapped.protocol,)
+            )
+            if "s3" in protocols:
+                self._s3 = wrapped
+            return self._s3
+        if self.fs.type_name != "s3":
+            return None
+        try:
+            import s3fs
+        except ImportError as exc:
+            raise LockError(
+                f"{self.root}: the locks of an S3 root need s3fs (pip install 'peduncle[s3]')"
+            ) from exc
+        query = parse_qs(urlsplit(self.root).query)
+        client: dict[str, Any] = {"region_name": getattr(self.fs, "region", None) or None}
+        if "endpoint_override" in query:
+            endpoint = query["endpoint_override"][0]
+            scheme = query.get("scheme", ["https"])[0]
+            client["endpoint_url"] = endpoint if "://" in endpoint else f"{scheme}://{endpoint}"
+        if "region" in query:
+            client["region_name"] = query["region"][0]
+        keys = {}
+        if "access_key" in query and "secret_key" in query:
+            keys = {"key": query["access_key"][0], "secret": query["secret_key"][0]}
+        self._s3 = s3fs.S3FileSystem(
+            skip_instance_cache=True,
+            client_kwargs={k: v for k, v in client.items() if v},
+            **keys,
+        )
+        return self._s3
+
+    def _lock_body(self, path: str, holds: str, token: str) -> bytes:
+        now = time.time()
+        return json.dumps(
+            {
+                "lock": self.location(path),
+                "holds": holds,
+                "token": token,
+                "host": socket.gethostname(),
+                "pid_namespace": _pid_namespace(),
+                "pid": os.getpid(),
+                "renewed": _iso(now),
+                "expires": now + self.lock_ttl_s,
+            }
+        ).encode()
+
+    @contextmanager
+    def _object_lock(self, path: str, holds: str) -> Iterator[None]:
+        """Hold the lock object `path` (see the module's docstring) while the block runs; a
+        thread renews it every third of `lock_ttl_s`."""
+        s3 = self._s3_client()
+        token = uuid.uuid4().hex
+        etag = self._acquire(s3, path, holds, token)
+        state: dict[str, Any] = {"etag": etag, "lost": False, "by": None}
+        stop = threading.Event()
+
+        def renew() -> None:
+            while not stop.wait(self.lock_ttl_s / 3):
+                try:
+                    state["etag"] = _put(
+                        s3, path, self._lock_body(path, holds, token), IfMatch=state["etag"]
+                    )
+                except OSError as exc:
+                    if _refused(exc):  # taken over (or deleted): we were thought dead
+                        state["lost"] = True
+                        try:
+                            state["by"] = self._holder(s3, path)[0]
+                        except OSError:
+                            pass
+                        return
+                    # a network error: try again; the lock holds until its expiry
+
+        renewer = threading.Thread(target=renew, name=f"lock {holds}", daemon=True)
+        renewer.start()
+        try:
             yield
         finally:
-            os.close(fd)  # releases the lock
+            stop.set()
+            renewer.join()
+            if not state["lost"]:
+                try:
+                    s3.call_s3("delete_object", **_bucket_key(path), IfMatch=state["etag"])
+                except OSError:
+                    pass  # gone or taken over; a lock left behind expires
+        if state["lost"]:
+            by = f"by {_describe(state['by'])}" if state["by"] is not None else "and deleted"
+            raise LockError(
+                f"{self.location(path)}: this writer's lock on {holds} was taken over while it "
+                f"held it ({by}), as if it had not been renewed for {self.lock_ttl_s:.0f} s "
+                "(was the process paused?); another writer may have committed meanwhile: rerun "
+                "this step"
+            )
+
+    def _acquire(self, s3: Any, path: str, holds: str, token: str) -> str:
+        """Create the lock object or take over a stale one; wait while a live writer holds it.
+        Returns its ETag."""
+        deadline = time.monotonic() + self.lock_wait_s
+        pause = _LOCK_POLL_S[0]
+        while True:
+            try:
+                return _put(s3, path, self._lock_body(path, holds, token), IfNoneMatch="*")
+            except OSError as exc:
+                if not _refused(exc):
+                    raise
+            held, etag = self._holder(s3, path)
+            if etag is None:
+                continue  # released meanwhile
+            if _stale(held):
+                try:  # replaces exactly the stale lock: of two writers taking it over, one wins
+                    return _put(s3, path, self._lock_body(path, holds, token), IfMatch=etag)
+                except OSError as exc:
+                    if not _refused(exc):
+                        raise
+                continue
+            if time.monotonic() > deadline:
+                raise LockError(
+                    f"{self.location(path)}: {holds} is locked by another writer "
+                    f"({_describe(held)}); waited {self.lock_wait_s:.0f} s. Another run is "
+                    f"committing to it on this root: rerun when it ends. A lock whose writer "
+                    f"died is taken over once it expires ({self.lock_ttl_s:.0f} s after its last "
+                    "renewal)"
+                )
+            time.sleep(pause)
+            pause = min(pause * 2, _LOCK_POLL_S[1])
+
+    @staticmethod
+    def _holder(s3: Any, path: str) -> tuple[dict | None, str | None]:
+        """(the lock object's owner record, its ETag); (None, None) when there is none. The ETag
+        is read first: the record is then as new or newer, and a takeover `If-Match` that ETag
+        fails if the lock changed in between."""
+        try:
+            etag = s3.call_s3("head_object", **_bucket_key(path))["ETag"]
+            body = s3.cat_file(path)
+        except FileNotFoundError:
+            return None, None
+        try:
+            held = json.loads(body)
+            return (held if isinstance(held, dict) else {}), etag
+        except ValueError:
+            return {}, etag  # not a lock's record: stale
 
     def _hold(self, tmp: str) -> int | None:
         """Create the temporary file `tmp` and lock it for as long as this writer lives."""
@@ -371,9 +665,15 @@ class Storage:
                 removed += 1
         return removed
 
+    def _setup_lock(self, name: str) -> AbstractContextManager[None]:
+        """The lock around sweeping and creating a temporary file: the dataset's on local roots
+        (a sweep must not take a file its writer has not locked yet), none on URL roots (the
+        sweep deletes day-old files only), where then only commits take the lock object."""
+        return self.lock(DATASETS, name) if self.local else nullcontext()
+
     def sweep(self, name: str) -> int:
         """Delete the orphaned temporary files of every partition of a dataset."""
-        with self.lock(DATASETS, name):
+        with self._setup_lock(name):
             removed = sum(self._sweep(d) for d in self._partition_dirs(name))
         self._swept.add(name)
         return removed
@@ -395,7 +695,7 @@ class Storage:
         tmp = f"{directory}/.{key}.{uuid.uuid4().hex[:8]}{_TMP_SUFFIX}"
         if name not in self._swept:
             self.sweep(name)
-        with self.lock(DATASETS, name):
+        with self._setup_lock(name):
             self.fs.create_dir(directory, recursive=True)
             self._sweep(directory)
             held = self._hold(tmp)

@@ -47,3 +47,59 @@ def sim_trip(tmp_path_factory):
         ),
     )
     return out
+
+
+S3_ENV = {  # how a user points pyarrow and s3fs at an S3 endpoint (docs/storage.md)
+    "AWS_ACCESS_KEY_ID": "testing",
+    "AWS_SECRET_ACCESS_KEY": "testing",
+    "AWS_DEFAULT_REGION": "us-east-1",
+    "AWS_EC2_METADATA_DISABLED": "true",
+}
+
+
+@pytest.fixture(scope="session")
+def s3_server():
+    """A real S3 endpoint on localhost (moto's server mode) for the session: its URL. Skipped
+    when moto's server or s3fs is not installed (the `test` and `s3` extras)."""
+    try:
+        import s3fs  # noqa: F401 - the locks of an S3 root use it
+        from moto.server import ThreadedMotoServer
+    except ImportError as exc:
+        pytest.skip(f"S3 tests need moto[server] and s3fs (pip install -e '.[test,s3]'): {exc}")
+    import logging
+
+    logging.getLogger("werkzeug").setLevel(logging.WARNING)  # not a line per request
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    host, port = server.get_host_and_port()
+    try:
+        yield f"http://{host}:{port}"
+    finally:
+        server.stop()
+
+
+@pytest.fixture
+def s3_root(s3_server, monkeypatch):
+    """A fresh bucket on `s3_server` and this process's environment pointed at it: the storage
+    root ``s3://<bucket>/peduncle``. The environment is in ``s3_root.env`` for subprocesses."""
+    import uuid
+
+    import boto3
+
+    env = {**S3_ENV, "AWS_ENDPOINT_URL": s3_server}
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    for k in ("AWS_PROFILE", "AWS_SESSION_TOKEN", "PEDUNCLE_STORAGE"):
+        monkeypatch.delenv(k, raising=False)
+    bucket = f"peduncle-{uuid.uuid4().hex[:12]}"
+    boto3.client("s3", endpoint_url=s3_server).create_bucket(Bucket=bucket)
+    return S3Root(f"s3://{bucket}/peduncle", bucket, env)
+
+
+class S3Root(str):
+    """A storage root URL with its bucket and the environment that reaches it."""
+
+    def __new__(cls, url: str, bucket: str, env: dict[str, str]):
+        self = super().__new__(cls, url)
+        self.bucket, self.env = bucket, env
+        return self

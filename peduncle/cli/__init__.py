@@ -21,9 +21,14 @@ def main(argv: list[str] | None = None) -> int:
     """Parse `argv` (default: the process's arguments), run the command, return its exit status:
     0 done, 1 the step failed (its message says why), 2 bad input (argparse's usage errors
     too)."""
+    from ..storage import LockError
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError) as exc:
         print_error(exc)
         return 2
+    except LockError as exc:  # another writer holds the dataset or model: the step failed
+        print_error(exc)
+        return 1

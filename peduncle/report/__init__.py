@@ -47,6 +47,8 @@ __all__ = ["HEADLINE_COLUMNS", "ReportError", "ReportPaths", "write_reports"]
 
 @dataclass(frozen=True)
 class ReportPaths:
+    """Where the files went, as `Storage.location` names them (a URL on a URL root)."""
+
     html: list[str]  # one per cultivar, then all.html
     summary_json: str
     csv: str
@@ -221,4 +223,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     csv_path = storage.report_path(trip, "headline.csv")
     storage.write_bytes(csv_path, tables.csv_bytes(csv_rows))
     _drop_stale(storage, storage.report_path(trip), html_paths)
-    return ReportPaths(html=html_paths, summary_json=summary_path, csv=csv_path)
+    # as the user names them: URLs on a URL root (`Storage`'s methods take them back)
+    return ReportPaths(
+        html=[storage.location(p) for p in html_paths],
+        summary_json=storage.location(summary_path),
+        csv=storage.location(csv_path),
+    )
