@@ -75,6 +75,11 @@ def write_report(storage: str | None, config: dict[str, Any], trip: str) -> list
     return [str(p) for p in paths.html]
 
 
+@task(name="report (unlabelled)", **TRANSIENT_RETRIES, task_run_name="report {trip} (unlabelled)")
+def write_unlabelled_report(storage: str | None, trip: str) -> list[str]:
+    return report.write_unlabelled_reports(Storage(storage), trip).html
+
+
 def _train(
     storage: str | None,
     cfg: dict[str, Any],
@@ -115,7 +120,14 @@ def _detect_evaluate_report(
             export(storage, trip, name)
     reports = {}
     for trip in trips:
-        if evaluate(storage, cfg, trip):
+        if report.is_unlabelled(Storage(storage), trip):
+            get_run_logger().info(
+                "trip %s has no annotations yet: a detections-only report (evaluated when its "
+                "labels arrive)",
+                trip,
+            )
+            reports[trip] = write_unlabelled_report(storage, trip)
+        elif evaluate(storage, cfg, trip):
             reports[trip] = write_report(storage, cfg, trip)
         else:
             split = cfg["evaluation"]["split"]

@@ -164,6 +164,12 @@ def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, p
         return [r["labels"] is not None for r in rows if r["trip"] == trip]
 
     assert all(labelled("trip-a")) and all(labelled("trip-b")) and not any(labelled("trip-c"))
+    # ingested, detected and reported as not yet labelled
+    assert set(first["reports"]) == {"trip-a", "trip-b", "trip-c"}
+    unlabelled = json.loads((root / "reports" / "trip-c" / "summary.json").read_text())
+    assert unlabelled["labelled"] is False
+    assert unlabelled["cultivars"]["ducati"]["models"]["pfh-svm-all"]["targets"] == 2
+    assert "not yet labelled" in (root / "reports" / "trip-c" / "ducati.html").read_text()
     built = {
         r["trip"]: r["build_hash"]
         for r in s.read("rois", columns=["trip", "build_hash"]).to_pylist()
@@ -180,3 +186,5 @@ def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, p
     assert rebuilt["trip-c"] != built["trip-c"]
     rows = s.read("rois", columns=["trip", "labels_crop"]).to_pylist()
     assert all(r["labels_crop"] is not None for r in rows if r["trip"] == "trip-c")
+    labelled_now = json.loads((root / "reports" / "trip-c" / "summary.json").read_text())
+    assert "labelled" not in labelled_now and "f1_filtered" in json.dumps(labelled_now)

@@ -63,14 +63,20 @@ def metrics_table(rows: list[dict], split: str) -> Table:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from ..report import ReportError, write_reports
+    from ..report import ReportError, is_unlabelled, write_reports, write_unlabelled_reports
 
     cfg = options.config(args)
+    storage = options.storage(args)
     try:
-        paths = write_reports(options.storage(args), cfg, args.trip)
+        if is_unlabelled(storage, args.trip):
+            console.print(f"trip {args.trip} has no annotations yet: a detections-only report")
+            paths = write_unlabelled_reports(storage, args.trip)
+        else:
+            paths = write_reports(storage, cfg, args.trip)
     except ReportError as exc:
         print_error(exc)
         return 1
     for p in [*paths.html, paths.summary_json, paths.csv]:
-        console.print(f"wrote {p}")
+        if p:
+            console.print(f"wrote {p}")
     return 0

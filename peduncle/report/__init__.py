@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import jinja2
+import pyarrow.compute as pc
 
 from .. import evaluation
 from ..config import PipelineConfig
@@ -42,7 +43,14 @@ from .data import (
 from .examples import example_frames
 from .tables import HEADLINE_COLUMNS
 
-__all__ = ["HEADLINE_COLUMNS", "ReportError", "ReportPaths", "write_reports"]
+__all__ = [
+    "HEADLINE_COLUMNS",
+    "ReportError",
+    "ReportPaths",
+    "is_unlabelled",
+    "write_reports",
+    "write_unlabelled_reports",
+]
 
 
 @dataclass(frozen=True)
@@ -228,4 +236,85 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         html=[storage.location(p) for p in html_paths],
         summary_json=storage.location(summary_path),
         csv=storage.location(csv_path),
+    )
+
+
+# ------------------------------------------------------------------------ trips without labels
+
+
+def is_unlabelled(storage: Storage, trip: str) -> bool:
+    """Whether a trip has RoIs but none of them carries an annotation (its labels have not
+    arrived): it gets the detections-only report."""
+    if not storage.keys(ROIS):
+        return False
+    t = storage.read(ROIS, columns=["labels_crop"], filter=pc.field("trip") == trip)
+    return t.num_rows > 0 and t.column(0).null_count == t.num_rows
+
+
+def write_unlabelled_reports(storage: Storage, trip: str) -> ReportPaths:
+    """The report of a trip whose frames have no annotations yet: per cultivar (and all), each
+    model's RoIs and how many got a cutting pose; `summary.json` says ``"labelled": false``.
+    The next run after the labels arrive replaces it with the full report."""
+    try:
+        trip = check_partition_value("trip", trip)
+        require(storage, DETECTIONS, trip)
+        dets = storage.read(
+            DETECTIONS,
+            columns=["cultivar", "model", "recording", "stamp_ns", "is_target", "cluster_size"]
+            + ["pose_position"],
+            filter=pc.field("trip") == trip,
+        ).to_pylist()
+    except (ValueError, DatasetError, SchemaError, OSError) as exc:
+        raise ReportError(f"report for trip {trip!r} in {storage.root}: {exc}") from exc
+    cultivars = sorted({d["cultivar"] for d in dets})
+    pages = [*cultivars, ALL_CULTIVARS]
+    template = _environment().get_template("unlabelled.html.j2")
+    summary: dict[str, Any] = {"trip": trip, "labelled": False, "cultivars": {}}
+    html_paths = []
+    for cultivar in pages:
+        mine = [d for d in dets if _on_page(d, cultivar)]
+        rows = []
+        for model in sorted({d["model"] for d in mine}):
+            of = [d for d in mine if d["model"] == model]
+            targets = [d for d in of if d["is_target"]]
+            posed = [d for d in targets if d["pose_position"] is not None]
+            sizes = sorted(d["cluster_size"] for d in posed)
+            rows.append(
+                {
+                    "model": model,
+                    "rois": len(of),
+                    "targets": len(targets),
+                    "with_pose": len(posed),
+                    "share": len(posed) / len(targets) if targets else None,
+                    "median_cluster": sizes[len(sizes) // 2] if sizes else None,
+                }
+            )
+        ctx = {
+            "trip": trip,
+            "title": "all cultivars" if cultivar == ALL_CULTIVARS else cultivar,
+            "pages": pages,
+            "all_name": ALL_CULTIVARS,
+            "rows": rows,
+            "frames": len({(d["recording"], d["stamp_ns"]) for d in mine}),
+            "recordings": sorted({d["recording"] for d in mine}),
+            "storage_root": storage.root,
+        }
+        path = storage.report_path(trip, f"{cultivar}.html")
+        storage.write_bytes(path, template.render(**ctx).encode())
+        html_paths.append(path)
+        summary["cultivars"][cultivar] = {
+            "report": f"{cultivar}.html",
+            "models": {r["model"]: {k: v for k, v in r.items() if k != "model"} for r in rows},
+        }
+    summary_path = storage.report_path(trip, "summary.json")
+    data = json.dumps(clean(summary), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    storage.write_bytes(summary_path, data.encode())
+    csv_path = storage.report_path(trip, "headline.csv")
+    if storage.is_file(csv_path):  # a headline from before the labels were removed is stale
+        storage.delete_file(csv_path)
+    _drop_stale(storage, storage.report_path(trip), html_paths)
+    return ReportPaths(
+        html=[storage.location(p) for p in html_paths],
+        summary_json=storage.location(summary_path),
+        csv="",
     )
