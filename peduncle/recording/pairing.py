@@ -75,6 +75,20 @@ class CalibrationLookup:
         return self._items[i], True
 
 
+def slerp(q0: Sequence[float], q1: Sequence[float], f: float) -> np.ndarray:
+    """Spherical linear interpolation of unit quaternions (x, y, z, w), the short way round."""
+    a = np.asarray(q0, float) / np.linalg.norm(q0)
+    b = np.asarray(q1, float) / np.linalg.norm(q1)
+    dot = float(a @ b)
+    if dot < 0:  # q and -q are one rotation: take the nearer
+        b, dot = -b, -dot
+    if dot > 0.9995:  # nearly equal: a normalised lerp is exact to float precision
+        q = a + f * (b - a)
+        return q / np.linalg.norm(q)
+    theta = np.arccos(dot)
+    return (np.sin((1 - f) * theta) * a + np.sin(f * theta) * b) / np.sin(theta)
+
+
 @dataclass(frozen=True)
 class Pose:
     world_frame: str
@@ -86,7 +100,9 @@ class TransformTree:
     """Transforms by (parent, child) edge over time; the pose of a frame in its tree's root.
 
     ``/tf_static`` and ``/tf`` look the same here: an edge with a single transform holds at
-    every time. For an edge with several, the one nearest in time is used.
+    every time. For an edge with several, the transform at a stamp is interpolated between the
+    two around it (the camera moves between /tf messages, often 10-50 ms apart); before the
+    first or after the last it is that one.
     """
 
     def __init__(self, transforms: Sequence[Transform]) -> None:
@@ -104,13 +120,18 @@ class TransformTree:
     def __bool__(self) -> bool:
         return bool(self._parent)
 
-    def _nearest(self, items: list[Transform], stamps: list[int], ns: int) -> Transform:
+    def _at(self, items: list[Transform], stamps: list[int], ns: int):
+        """(rotation 3x3, translation) of an edge at `ns`: interpolated between the transforms
+        before and after it (translation linearly, rotation by slerp), the first or last one
+        outside their span (no extrapolation)."""
         i = bisect.bisect_left(stamps, ns)
-        if i == 0:
-            return items[0]
-        if i == len(items):
-            return items[-1]
-        return items[i] if stamps[i] - ns < ns - stamps[i - 1] else items[i - 1]
+        if i == len(items) or i == 0 or stamps[i] == ns:
+            t = items[min(i, len(items) - 1)]
+            return quaternion_matrix(t.rotation), np.asarray(t.translation, float)
+        a, b = items[i - 1], items[i]
+        f = (ns - stamps[i - 1]) / (stamps[i] - stamps[i - 1])
+        trans = (1 - f) * np.asarray(a.translation, float) + f * np.asarray(b.translation, float)
+        return quaternion_matrix(slerp(a.rotation, b.rotation, f)), trans
 
     def pose(self, frame: str, stamp_ns: int) -> Pose | None:
         """Root-from-`frame` at `stamp_ns`, or None when `frame` is not in the tree."""
@@ -122,10 +143,9 @@ class TransformTree:
         node = frame
         while node in self._parent:
             parent, items, stamps = self._parent[node]
-            t = self._nearest(items, stamps, stamp_ns)
-            r = quaternion_matrix(t.rotation)
+            r, t = self._at(items, stamps, stamp_ns)
             # parent_from_node composed with node_from_frame
-            trans = r @ trans + np.asarray(t.translation)
+            trans = r @ trans + t
             rot = r @ rot
             if parent in seen:  # a cycle: no root to speak of
                 return None

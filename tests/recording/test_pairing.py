@@ -70,9 +70,30 @@ def test_transform_chain_composes_to_the_root():
             Transform(200, "base", "cam", (0.0, 2.0, 0.0), ident),
         ]
     )
-    pose = tree.pose("cam", 190)
+    pose = tree.pose("cam", 190)  # cam at y = 1.9 in base, interpolated
     assert pose.world_frame == "world"
-    assert np.allclose(pose.translation, [1.0 - 2.0, 0.0, 0.0])  # base rotated 90 deg about z
+    assert np.allclose(pose.translation, [1.0 - 1.9, 0.0, 0.0])  # base rotated 90 deg about z
     assert np.allclose(pose.rotation @ [1, 0, 0], [0, 1, 0])
-    assert np.allclose(tree.pose("cam", 120).translation, [0.0, 0.0, 0.0])
+    assert np.allclose(tree.pose("cam", 120).translation, [1.0 - 1.2, 0.0, 0.0])
+    assert np.allclose(tree.pose("cam", 50).translation, [0.0, 0.0, 0.0])  # before: the first
+    assert np.allclose(tree.pose("cam", 900).translation, [-1.0, 0.0, 0.0])  # after: the last
     assert tree.pose("elsewhere", 0) is None
+
+
+def test_transforms_are_interpolated_between_messages():
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rots = Rotation.from_euler("zyx", [[10, -20, 5], [100, 30, -40]], degrees=True)
+    q = rots.as_quat()  # x, y, z, w as /tf
+    tree = TransformTree(
+        [
+            Transform(1_000, "world", "cam", (0.0, 0.0, 0.0), tuple(q[0])),
+            Transform(3_000, "world", "cam", (2.0, -4.0, 1.0), tuple(-q[1])),  # -q: same rotation
+        ]
+    )
+    for ns in (1_000, 1_500, 2_000, 2_999, 3_000):
+        f = (ns - 1_000) / 2_000
+        pose = tree.pose("cam", ns)
+        expected = Slerp([0, 1], rots)([f])[0].as_matrix()
+        assert np.allclose(pose.rotation, expected, atol=1e-9)
+        assert np.allclose(pose.translation, [2.0 * f, -4.0 * f, 1.0 * f])
