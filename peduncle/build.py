@@ -24,7 +24,7 @@ from .config import PipelineConfig
 from .datasets import FRAMES, POINTS, ROIS, SPLITS
 from .features import roi_features
 from .geometry import Intrinsics, backproject, peduncle_box, up_direction
-from .hashing import sha256_json, sha256_text
+from .hashing import bytes_sha256, sha256_json, sha256_text
 from .pepper import (
     PepperInstance,
     PepperModel,
@@ -218,28 +218,29 @@ def frame_parts(
     storage: Storage, cultivar: str | None = None, trip: str | None = None
 ) -> list[dict]:
     """One entry per frames part (recording): cultivar, trip, recording, recording_sha256, and
-    `labels`: a digest of its frames' annotations and fruit boxes (what build reads besides
-    the pixels, which the recording's sha256 already fixes)."""
-    cols = [*FRAME_KEY, "stamp_ns", "labels", "pepper_boxes"]
+    `frames_digest`: a digest of its frames' annotations, fruit boxes and camera rotations (what
+    build reads besides the pixels, which the recording's sha256 already fixes: the rotation
+    gives each RoI its up direction, and an ingest that reads /tf anew may change it)."""
+    cols = [*FRAME_KEY, "stamp_ns", "labels", "pepper_boxes", "world_from_camera_rotation"]
     t = storage.read(FRAMES, columns=cols, filter=partition_filter(cultivar, trip))
     seen: dict[str, dict] = {}
-    labels: dict[str, list] = {}
+    inputs: dict[str, list] = {}
     for r in t.to_pylist():
         seen.setdefault(r["recording_sha256"], {k: r[k] for k in FRAME_KEY})
-        digest = sha256_text(r["labels"].hex(), 16) if r["labels"] else None
-        labels.setdefault(r["recording_sha256"], []).append(
-            (r["stamp_ns"], digest, r["pepper_boxes"])
+        digest = bytes_sha256(r["labels"])[:16] if r["labels"] else None
+        inputs.setdefault(r["recording_sha256"], []).append(
+            (r["stamp_ns"], digest, r["pepper_boxes"], r["world_from_camera_rotation"])
         )
     for key, part in seen.items():
-        part["labels"] = sha256_json(sorted(labels[key], key=lambda x: x[0]), 16)
+        part["frames_digest"] = sha256_json(sorted(inputs[key], key=lambda x: x[0]), 16)
     return sorted(seen.values(), key=lambda r: (r["cultivar"], r["trip"], r["recording"]))
 
 
 def part_hash(build: str, part: dict) -> str:
     """The `build_hash` a part's rois and points carry: the build's own hash with where the
-    recording sits (cultivar, trip, name) and its labels, so re-ingesting it into another
-    trip, under another name or with new annotations rebuilds it."""
-    facts = {k: part[k] for k in ("cultivar", "trip", "recording", "labels")}
+    recording sits (cultivar, trip, name) and its frames' digest, so re-ingesting it into
+    another trip, under another name or with new annotations rebuilds it."""
+    facts = {k: part[k] for k in ("cultivar", "trip", "recording", "frames_digest")}
     return sha256_json({"build": build, **facts}, 16)
 
 

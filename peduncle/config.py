@@ -2,13 +2,16 @@
 
 Every parameter of the method (blueprint: RoI, 3D peduncle box, filtering, clustering) lives here,
 with the study's values as defaults. Each block validates itself on creation, so a bad value fails
-before any work starts. A `PipelineConfig` can be loaded from TOML and overridden with
-``section.field=value`` strings (the command line's ``--set``).
+before any work starts; values are coerced and type-checked by pydantic (``camera.width=640.7``
+or ``camera.fx=abc`` is an error naming the field). A `PipelineConfig` is loaded from TOML, then
+``PEDUNCLE_<SECTION>__<FIELD>`` environment variables, then ``section.field=value`` strings (the
+command line's ``--set``; ``a,b`` for a list).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -17,6 +20,7 @@ from typing import Any
 
 DEFAULT_STORAGE = "storage"
 STORAGE_ENV = "PEDUNCLE_STORAGE"
+ENV_PREFIX = "PEDUNCLE_"  # PEDUNCLE_<SECTION>__<FIELD>=value: a config override
 
 
 def _positive(name: str, value: float) -> None:
@@ -385,37 +389,85 @@ class PipelineConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PipelineConfig:
-        kwargs = {}
+        """A config from nested {section: {field: value}}: unknown sections and fields are
+        errors, values are coerced to their field's type (a TOML or JSON number, "0.5", a list
+        for a tuple) and checked, and every problem is named in one line each (ValueError)."""
+        import pydantic
+
         known = {f.name: f for f in fields(cls)}
         for section, values in data.items():
             if section not in known:
                 raise ValueError(f"unknown config section {section!r} (known: {sorted(known)})")
-            block_cls = type(getattr(cls(), section))
-            block_fields = {f.name for f in fields(block_cls)}
+            if not isinstance(values, dict):
+                raise ValueError(f"config section [{section}] must be a table of fields")
+            block_fields = {f.name for f in fields(type(getattr(cls(), section)))}
             unknown = set(values) - block_fields
             if unknown:
                 raise ValueError(f"unknown field(s) in [{section}]: {sorted(unknown)}")
-            kwargs[section] = block_cls(**values)
-        return cls(**kwargs)
+        try:
+            return _adapter().validate_python(data)
+        except pydantic.ValidationError as exc:
+            raise ValueError(_describe(exc)) from None
 
     @classmethod
     def load(
         cls, path: str | Path | None = None, overrides: list[str] | None = None
     ) -> PipelineConfig:
+        """The defaults, then `path`'s TOML, then ``PEDUNCLE_<SECTION>__<FIELD>`` environment
+        variables, then `overrides` (``section.field=value``, the command line's ``--set``)."""
         data: dict[str, dict[str, Any]] = {}
         if path is not None:
             with open(path, "rb") as fh:
                 data = tomllib.load(fh)
-        for item in overrides or []:
+        env = [
+            f"{k[len(ENV_PREFIX) :].lower().replace('__', '.', 1)}={v}"
+            for k, v in sorted(os.environ.items())
+            if k.startswith(ENV_PREFIX) and "__" in k
+        ]
+        for item in [*env, *(overrides or [])]:
             key, sep, raw = item.partition("=")
             section, dot, name = key.strip().partition(".")
             if not sep or not dot:
                 raise ValueError(f"override {item!r} must look like section.field=value")
-            data.setdefault(section, {})[name] = _parse_value(raw.strip())
+            value = _parse_value(raw.strip())
+            if isinstance(value, str) and _is_tuple_field(section, name):
+                value = [v.strip() for v in value.split(",") if v.strip()]  # a,b -> ["a", "b"]
+            data.setdefault(section, {})[name] = value
         return cls.from_dict(data)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+@functools.cache
+def _adapter():  # noqa: ANN202 - a pydantic TypeAdapter; built once (about 50 ms)
+    import pydantic
+
+    return pydantic.TypeAdapter(PipelineConfig)
+
+
+def config_json_schema() -> dict[str, Any]:
+    """The JSON schema of a config (every section and field with its type and default)."""
+    return _adapter().json_schema()
+
+
+def _describe(exc: Any) -> str:
+    """A pydantic ValidationError as one line per problem, each naming its field's path."""
+    lines = []
+    for err in exc.errors():
+        where = ".".join(str(p) for p in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        got = "" if err["type"] == "value_error" else f" (got {err.get('input')!r})"
+        lines.append(f"config {where}: {msg}{got}")
+    return "; ".join(lines)
+
+
+def _is_tuple_field(section: str, name: str) -> bool:
+    block = {f.name: f for f in fields(PipelineConfig)}.get(section)
+    if block is None:
+        return False
+    types = {f.name: str(f.type) for f in fields(block.default_factory())}
+    return types.get(name, "").startswith("tuple")
 
 
 def _parse_value(raw: str) -> Any:

@@ -45,3 +45,42 @@ def test_storage_root(monkeypatch):
     monkeypatch.setenv("PEDUNCLE_STORAGE", "/data/p")
     assert storage_root() == "/data/p"
     assert storage_root("s3://bucket/x") == "s3://bucket/x"
+
+
+def test_values_are_coerced_and_type_checked():
+    # each of these was a TypeError traceback, a silent tuple of characters, or accepted
+    with pytest.raises(ValueError, match=r"^config camera\.fx: .*valid number.*'abc'"):
+        PipelineConfig.load(None, ["camera.fx=abc"])
+    with pytest.raises(ValueError, match=r"config camera\.width: .*fractional part"):
+        PipelineConfig.load(None, ["camera.width=640.7"])
+    assert PipelineConfig.load(None, ["ingest.cultivars=ducati"]).ingest.cultivars == ("ducati",)
+    cfg = PipelineConfig.load(None, ["ingest.cultivars=ducati, mercuno", "camera.width=320"])
+    assert cfg.ingest.cultivars == ("ducati", "mercuno") and cfg.camera.width == 320
+    assert PipelineConfig.load(None, ["ingest.cultivars=['a', 'b']"]).ingest.cultivars == ("a", "b")
+    # JSON round trip (what a flow's parameters become): lists back to tuples
+    assert PipelineConfig.from_dict({"ingest": {"cultivars": ["x"]}}).ingest.cultivars == ("x",)
+    # a block's own check still runs, named by its section
+    with pytest.raises(ValueError, match=r"config filter: filter\.cluster_tolerance_m must be > 0"):
+        PipelineConfig.load(None, ["filter.cluster_tolerance_m=0"])
+    with pytest.raises(ValueError, match=r"config camera\.fx:.*; config filter\.threshold:"):
+        PipelineConfig.from_dict({"filter": {"threshold": "x"}, "camera": {"fx": [1]}})
+
+
+def test_environment_overrides_sit_between_the_file_and_set(tmp_path, monkeypatch):
+    path = tmp_path / "cfg.toml"
+    path.write_text("[filter]\nthreshold = 0.3\n")
+    monkeypatch.setenv("PEDUNCLE_FILTER__THRESHOLD", "0.4")
+    monkeypatch.setenv("PEDUNCLE_FILTER__MIN_CLUSTER_POINTS", "9")
+    assert PipelineConfig.load(path).filter.threshold == 0.4
+    assert PipelineConfig.load(path).filter.min_cluster_points == 9
+    assert PipelineConfig.load(path, ["filter.threshold=0.5"]).filter.threshold == 0.5
+    monkeypatch.setenv("PEDUNCLE_FILTER__TRESHOLD", "0.4")
+    with pytest.raises(ValueError, match=r"unknown field.*treshold"):
+        PipelineConfig.load()
+
+
+def test_json_schema_names_every_section():
+    from peduncle.config import config_json_schema
+
+    schema = config_json_schema()
+    assert set(schema["properties"]) == {f for f in PipelineConfig().to_dict()}

@@ -33,11 +33,15 @@ def test_flow_maps_over_recordings_and_reports_failures(trip, prefect_harness):
 def test_retry_condition_only_for_io_errors():
     from prefect.states import Completed, Failed
 
-    from peduncle_flows.ingest import _retry_io
+    from peduncle_flows.runners import retry_io
 
-    assert _retry_io(None, None, Failed(data=OSError("share gone"))) is True
-    assert _retry_io(None, None, Failed(data=ValueError("bad recording"))) is False
-    assert _retry_io(None, None, Completed(data=1)) is False
+    assert retry_io(None, None, Failed(data=OSError("share gone"))) is True
+    assert retry_io(None, None, Failed(data=TimeoutError("slow store"))) is True
+    assert retry_io(None, None, Failed(data=ValueError("bad recording"))) is False
+    # the input itself is wrong: a retry meets it again
+    assert retry_io(None, None, Failed(data=FileNotFoundError("typo'd inbox"))) is False
+    assert retry_io(None, None, Failed(data=PermissionError("read-only"))) is False
+    assert retry_io(None, None, Completed(data=1)) is False
 
 
 def test_the_package_never_imports_prefect():

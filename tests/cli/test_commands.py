@@ -96,7 +96,7 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
     assert main(["detect", "--model", "colour-only-all", "--storage", store, "--ply"]) == 0
     err = capsys.readouterr().err
     assert "detected with colour-only-all@" in err
-    assert "Foxglove: " in err and "colour-only-all.mcap (3 frames)" in err
+    assert "Foxglove: " in err and "colour-only-all.mcap (3 frames; layout " in err
     assert "PLY: " in err and "colour-only-all-ply" in err
     # up to date: nothing detected again, and --no-export writes nothing
     rc = main(["detect", "--model", "colour-only-all", "--storage", store, "--no-export"])
