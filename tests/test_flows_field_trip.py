@@ -143,9 +143,8 @@ def test_field_trip_on_dask_equals_the_local_runner(field_trip_run, sim_trip, tm
 def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, prefect_harness):
     import shutil
 
-    from peduncle_flows.field_trip import field_trip_flow
-
     from peduncle.sim.trip import TripSpec, write_trip
+    from peduncle_flows.field_trip import field_trip_flow
 
     inbox, root = tmp_path / "inbox", tmp_path / "storage"
     cfg = PipelineConfig.load(None, FAST).to_dict()
