@@ -37,5 +37,10 @@ if ! "$VENV/bin/python" -c "import torch" 2>/dev/null; then
     $PIP install "$TORCH_SPEC"
 fi
 echo "[setup] installing peduncle${1:+[$1]}"
-$PIP install -e ".${1:+[$1]}"
+# the installed torch, whatever it is, stays: without this pin a dependency's loose torch
+# requirement lets pip's resolver weigh a CUDA build (several GB of nvidia-* wheels)
+TORCH_PIN="$(mktemp)"
+trap 'rm -f "$TORCH_PIN"' EXIT
+"$VENV/bin/python" -c "import torch; print('torch==' + torch.__version__)" >"$TORCH_PIN"
+$PIP install -e ".${1:+[$1]}" -c "$TORCH_PIN"
 "$VENV/bin/python" -c "import open3d, torch, mcap, prefect; print('[setup] ok: torch', torch.__version__, '| open3d', open3d.__version__, '| prefect', prefect.__version__)"
