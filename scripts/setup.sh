@@ -42,5 +42,5 @@ echo "[setup] installing peduncle${1:+[$1]}"
 TORCH_PIN="$(mktemp)"
 trap 'rm -f "$TORCH_PIN"' EXIT
 "$VENV/bin/python" -c "import torch; print('torch==' + torch.__version__)" >"$TORCH_PIN"
-$PIP install -e ".${1:+[$1]}" -c "$TORCH_PIN"
+$PIP install -e ".${1:+[$1]}" -c "$TORCH_PIN" -c scripts/constraints.txt
 "$VENV/bin/python" -c "import open3d, torch, mcap, prefect; print('[setup] ok: torch', torch.__version__, '| open3d', open3d.__version__, '| prefect', prefect.__version__)"
