@@ -179,11 +179,7 @@ def write_rosbag2(
         if trip_facts:
             for key, value in metadata.get("field_trip", {}).items():
                 writer.set_custom_data(TRIP_PREFIX + key, value)
-        conns = {}
-        for topic, msgtype, log_time, msg in messages:
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
-            writer.write(conns[topic], log_time, store.serialize_cdr(msg, msgtype))
+        _write_messages(writer, store, messages, store.serialize_cdr)
     return out
 
 
@@ -200,9 +196,14 @@ def write_rosbag1(
     messages, _ = _rebuilt(mcap_path, store, depth_topic, pack)
     out.parent.mkdir(parents=True, exist_ok=True)
     with Ros1Writer(out) as writer:
-        conns = {}
-        for topic, msgtype, log_time, msg in messages:
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
-            writer.write(conns[topic], log_time, store.serialize_ros1(msg, msgtype))
+        _write_messages(writer, store, messages, store.serialize_ros1)
     return out
+
+
+def _write_messages(writer, store, messages, serialize) -> None:  # noqa: ANN001 - rosbags' types
+    """Each (topic, type, log time, message) through `writer`, one connection per topic."""
+    conns = {}
+    for topic, msgtype, log_time, msg in messages:
+        if topic not in conns:
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
+        writer.write(conns[topic], log_time, serialize(msg, msgtype))
