@@ -91,20 +91,6 @@ def find_trips(
     return trips
 
 
-def find_inputs(
-    inbox: str | None = None,
-    paths: list[str] | None = None,
-    annotations: str | None = None,
-    ground_truth: str | None = None,
-) -> TripInputs:
-    """Every recording of `find_trips` as one set of inputs (a single trip folder, or paths)."""
-    trips = find_trips(inbox, paths, annotations, ground_truth)
-    if len(trips) > 1:
-        names = ", ".join(t.name or "(given paths)" for t in trips)
-        raise ValueError(f"inbox {inbox} holds {len(trips)} trips ({names}): process each")
-    return trips[0] if trips else TripInputs((), annotations, ground_truth)
-
-
 def _ingested(storage: Storage) -> dict[str, str]:
     """recording_sha256 -> trip of every ingested recording."""
     if not storage.keys(FRAMES):

@@ -10,7 +10,7 @@ from peduncle.storage import Storage
 
 
 def test_find_inputs_of_an_inbox(sim_trip, tmp_path):
-    found = F.find_inputs(str(sim_trip))
+    (found,) = F.find_trips(str(sim_trip))
     assert len(found.recordings) == 1 and found.recordings[0].endswith(".mcap")
     assert found.annotations == str(sim_trip / "annotations")
     assert found.ground_truth == str(sim_trip / "ground_truth")
@@ -18,17 +18,17 @@ def test_find_inputs_of_an_inbox(sim_trip, tmp_path):
     flat = tmp_path / "flat"
     flat.mkdir()
     shutil.copy(found.recordings[0], flat)
-    bare = F.find_inputs(str(flat))
+    (bare,) = F.find_trips(str(flat))
     assert len(bare.recordings) == 1 and bare.annotations is None and bare.ground_truth is None
     with pytest.raises(FileNotFoundError, match="no such directory"):
-        F.find_inputs(str(tmp_path / "missing"))
+        F.find_trips(str(tmp_path / "missing"))
     with pytest.raises(ValueError, match="inbox"):
-        F.find_inputs()
+        F.find_trips()
 
 
 def test_new_recordings_and_their_trips(sim_trip, tmp_path):
     s = Storage(tmp_path / "s")
-    hashes = F.content_hashes(F.find_inputs(str(sim_trip)).recordings)
+    hashes = F.content_hashes(F.find_trips(str(sim_trip))[0].recordings)
     assert F.pending_recordings(s, hashes) == (list(hashes), [])
     assert F.trips_of(s, hashes) == []
     ingest_paths([sim_trip / "recordings"], s, IngestOptions())
@@ -90,8 +90,6 @@ def test_an_inbox_of_trip_folders(sim_trip, tmp_path):
     assert [t.name for t in trips] == ["trip-a", "trip-b"]
     assert trips[0].annotations == str(inbox / "trip-a" / "annotations")
     assert trips[1].annotations is None and len(trips[1].recordings) == 1
-    with pytest.raises(ValueError, match="2 trips"):
-        F.find_inputs(str(inbox))  # the single-trip view refuses to merge them
     # a trip folder given directly keeps its recordings' own trip name
     (single,) = F.find_trips(str(inbox / "trip-a"))
     assert single.name is None and single.recordings == trips[0].recordings
