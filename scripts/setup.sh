@@ -41,6 +41,6 @@ echo "[setup] installing peduncle${1:+[$1]}"
 # requirement lets pip's resolver weigh a CUDA build (several GB of nvidia-* wheels)
 TORCH_PIN="$(mktemp)"
 trap 'rm -f "$TORCH_PIN"' EXIT
-"$VENV/bin/python" -c "import torch; print('torch==' + torch.__version__)" >"$TORCH_PIN"
+"$VENV/bin/python" -c "import torch; print('torch==' + torch.__version__)" >"$TORCH_PIN" 2>/dev/null
 $PIP install -e ".${1:+[$1]}" -c "$TORCH_PIN" -c scripts/constraints.txt
 "$VENV/bin/python" -c "import open3d, torch, mcap, prefect; print('[setup] ok: torch', torch.__version__, '| open3d', open3d.__version__, '| prefect', prefect.__version__)"
