@@ -84,19 +84,34 @@ class DatasetSchema:
         return cls(data["name"], int(data["version"]), part, cols)
 
     @property
-    def file_schema(self) -> pa.Schema:
-        """The schema of each Parquet file: every column except the partition columns."""
-        meta = {
+    def _metadata(self) -> dict[bytes, bytes]:
+        return {
             b"peduncle.schema": self.name.encode(),
             b"peduncle.schema_version": str(self.version).encode(),
         }
+
+    @property
+    def file_schema(self) -> pa.Schema:
+        """What a writer hands over (rows, tables): every column except the partition columns,
+        which come from the part's partition."""
         return pa.schema(
             [
                 pa.field(n, t, nullable=null)
                 for n, t, null in self.columns
                 if n not in self.partitioning
             ],
-            metadata=meta,
+            metadata=self._metadata,
+        )
+
+    @property
+    def part_schema(self) -> pa.Schema:
+        """What each Parquet part holds: `file_schema`, then the partition columns again (their
+        values are in the path too). Stored in the file so that Polars reads them with the
+        file's type, string, not as the date or number a value looks like (`peduncle.storage`);
+        last, so the other columns keep their places. Parts written before that lack them."""
+        fields = {n: pa.field(n, t, nullable=null) for n, t, null in self.columns}
+        return pa.schema(
+            [*self.file_schema, *(fields[p] for p in self.partitioning)], metadata=self._metadata
         )
 
     @property

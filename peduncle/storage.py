@@ -20,6 +20,28 @@ re-ingesting gives the same rows, never duplicates. Readers (pyarrow, DuckDB, Po
 the hidden ``.*.tmp`` files and read the tree as is. Each write is checked against the dataset's
 schema (`peduncle.schema`).
 
+Partition values read as strings everywhere. Left to themselves, DuckDB and Polars take a trip
+named by its date (``trip=2026-03-02``) for a DATE (and ``42`` for a number): in Polars
+``pl.col("trip") == "2026-03-02"`` then raises. Two things keep them strings, each needed by one
+reader with its usual call (``read_parquet('<dataset>/**/*.parquet', hive_partitioning=true)``,
+``pl.scan_parquet(..., hive_partitioning=True)``):
+
+- the partition columns are also stored in each part, as strings, after the other columns
+  (`DatasetSchema.part_schema`): Polars takes a column's type from the file when the file has
+  it (DuckDB does not: its Hive columns override the file's);
+- a partition value DuckDB would cast (one starting with a digit, or ``epoch``, ``inf``,
+  ``infinity``) has its first character percent-encoded in the path, ``trip=%32026-03-02``
+  (`partition_segment`): DuckDB infers the type before decoding, so it reads VARCHAR, and every
+  Hive reader decodes the value back to ``2026-03-02`` (Polars decodes first, hence the column).
+
+`read` gives the partition columns as strings from the path (for every part alike). A part
+written before this (partition columns in the path only, unencoded directories) still reads:
+`read` takes them from its path, and the next write of its key moves it to the new directory.
+The datasets' schema versions did not change (same columns, same types). pyarrow's and pandas's
+own discovery (``pq.read_table(<dataset>)``, ``pd.read_parquet``) infer dictionary partition
+columns that clash with the stored strings: give them the partitioning,
+``partitioning=ds.HivePartitioning(pa.schema([("trip", pa.string()), ...]))``, or use `read`.
+
 Other files (`atomic_write`): written under a hidden temporary name beside the target and renamed
 into place when complete (on URL roots: spooled locally, uploaded, then moved).
 
@@ -77,6 +99,8 @@ DATASETS, MODELS, REPORTS, EXPORTS = "datasets", "models", "reports", "exports"
 _SAFE_VALUE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # fullmatch: no "/", no "\n", no ".."
 _MAX_VALUE_CHARS = 128
 _KEY = re.compile(r"[0-9a-f]{16,64}")
+# letter-led values DuckDB's Hive reader casts to a DATE (case-insensitively): `partition_segment`
+_DUCKDB_DATE_WORDS = frozenset({"epoch", "inf", "infinity"})
 _TMP_SUFFIX = ".tmp"
 _STALE_TMP_S = 24 * 3600  # URL roots (no locks): temporary files this old are orphans
 _FRESH_TMP_S = 2.0  # a live writer locks its new temporary file within microseconds
@@ -127,6 +151,21 @@ def check_partition_value(name: str, value: Any) -> str:
             f"{_MAX_VALUE_CHARS} characters)"
         )
     return value
+
+
+def partition_segment(name: str, value: Any) -> str:
+    """The directory ``name=value`` of one partition value (checked: `check_partition_value`).
+
+    A value DuckDB's Hive reader would take for a date or a number (one starting with a digit,
+    such as ``2026-03-02`` or ``42``, or one of its date words ``epoch``, ``inf``,
+    ``infinity``) has its first character percent-encoded: ``trip=%32026-03-02``. DuckDB infers
+    a partition's type before it decodes the value, so it reads a string; it, Polars, pyarrow
+    and Spark decode it back to ``2026-03-02``.
+    """
+    value = check_partition_value(name, value)
+    if value[0].isdigit() or value.lower() in _DUCKDB_DATE_WORDS:
+        value = f"%{ord(value[0]):02X}{value[1:]}"
+    return f"{name}={value}"
 
 
 @contextmanager
@@ -371,7 +410,7 @@ class Storage:
                 f"dataset {name} is partitioned by {list(schema.partitioning)}, "
                 f"got {sorted(partition)}"
             )
-        parts = [f"{p}={check_partition_value(p, partition[p])}" for p in schema.partitioning]
+        parts = [partition_segment(p, partition[p]) for p in schema.partitioning]
         path = "/".join([self.dataset_path(name), *parts])
         if self.local:  # belt and braces: the directory must lie inside the dataset
             inside = os.path.realpath(self.dataset_path(name))
@@ -453,16 +492,24 @@ class Storage:
         return f"{self.path(area)}/{LOCKS_DIR}/{check_name('lock', name)}.lock"
 
     @contextmanager
-    def lock(self, area: str, name: str) -> Iterator[None]:
+    def lock(
+        self, area: str, name: str, on_wait: Callable[[], object] | None = None
+    ) -> Iterator[None]:
         """Exclusive lock of one dataset's or model's commits, ``<root>/<area>/.locks/<name>.lock``:
         an ``flock`` on local roots, a lock object on S3 roots (`_object_lock`), and on other URL
-        roots a lock of this process only. Waits for another holder up to `lock_wait_s`."""
+        roots a lock of this process only. Waits for another holder up to `lock_wait_s` (local
+        roots: for as long as it is held), calling `on_wait` first (local roots)."""
         path = self.lock_path(area, name)
         if self.local:
             os.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
             try:
-                fcntl.flock(fd, fcntl.LOCK_EX)
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    if on_wait is not None:
+                        on_wait()
+                    fcntl.flock(fd, fcntl.LOCK_EX)
                 yield
             finally:
                 os.close(fd)  # releases the lock
@@ -691,6 +738,7 @@ class Storage:
             raise ValueError(f"bad part key {key!r} (want 16-64 lowercase hex digits)")
         schema = load_schema(name)
         directory = self.partition_path(name, partition)
+        values = {p: check_partition_value(p, partition[p]) for p in schema.partitioning}
         final = f"{directory}/{key}.parquet"
         tmp = f"{directory}/.{key}.{uuid.uuid4().hex[:8]}{_TMP_SUFFIX}"
         if name not in self._swept:
@@ -699,7 +747,7 @@ class Storage:
             self.fs.create_dir(directory, recursive=True)
             self._sweep(directory)
             held = self._hold(tmp)
-        part = PartWriter(schema, self.fs, tmp)
+        part = PartWriter(schema, self.fs, tmp, values)
         try:
             yield part
             part.close()
@@ -783,9 +831,10 @@ class Storage:
     def dataset(self, name: str) -> ds.Dataset:
         schema = load_schema(name)
         files = self._part_files(name)
-        part = (
-            ds.partitioning(
-                pa.schema([pa.field(p, pa.string()) for p in schema.partitioning]), flavor="hive"
+        part = (  # strings, percent-decoded ("uri": `partition_segment`)
+            ds.HivePartitioning(
+                pa.schema([pa.field(p, pa.string()) for p in schema.partitioning]),
+                segment_encoding="uri",
             )
             if schema.partitioning
             else None
@@ -809,16 +858,16 @@ class Storage:
 
         Raises DatasetError naming the file when a part is damaged or does not hold the
         dataset's schema (a part lacking a required column would otherwise read as nulls). A part
-        written before a schema version added a nullable column reads that column as nulls.
+        written before a schema version added a nullable column reads that column as nulls; one
+        written before the partition columns were stored in the files takes them from its path.
         """
+        schema = load_schema(name)
+        # the layouts of a sound part: today's, and the one before partition columns were stored
+        layouts = [{f.name: f.type for f in s} for s in (schema.part_schema, schema.file_schema)]
         try:
             dataset = self.dataset(name)
-            expected = {f.name: f.type for f in load_schema(name).file_schema}
             for fragment in dataset.get_fragments():  # footers only: a foreign part is refused
-                found = {f.name: f.type for f in fragment.physical_schema}
-                if found.keys() != expected.keys() or any(
-                    not t.equals(expected[n]) for n, t in found.items()
-                ):
+                if {f.name: f.type for f in fragment.physical_schema} not in layouts:
                     self.check_part(name, fragment.path)
             table = dataset.to_table(columns=columns, filter=filter)
         except (pa.ArrowException, OSError) as exc:
@@ -830,7 +879,8 @@ class Storage:
 
     def check_part(self, name: str, path: str) -> None:
         """Read one part whole and check it against the schema; DatasetError when it fails."""
-        expected = load_schema(name).file_schema
+        schema = load_schema(name)
+        expected = schema.part_schema
         try:
             with self.fs.open_input_file(path) as fh:
                 table = pq.ParquetFile(fh, page_checksum_verification=True).read()
@@ -842,7 +892,9 @@ class Storage:
         problem = None
         for f in expected:
             if f.name not in table.column_names:
-                if f.nullable:  # added by a later schema version: reads as nulls
+                # added by a later schema version: reads as nulls; a partition column of a part
+                # written before they were stored in the files: read from the path
+                if f.nullable or f.name in schema.partitioning:
                     continue
                 problem = f"it has no column {f.name}"
             elif not table.schema.field(f.name).type.equals(f.type):
@@ -865,18 +917,26 @@ class Storage:
 
 
 class PartWriter:
-    """Streams checked record batches into one temporary Parquet file."""
+    """Streams checked record batches into one temporary Parquet file: the rows' columns, then
+    the part's `partition` values as columns (`DatasetSchema.part_schema`)."""
 
-    def __init__(self, schema: DatasetSchema, fs: pafs.FileSystem, path: str) -> None:
+    def __init__(
+        self,
+        schema: DatasetSchema,
+        fs: pafs.FileSystem,
+        path: str,
+        partition: dict[str, str] | None = None,
+    ) -> None:
         self.schema = schema
         self.fs, self.path = fs, path
+        self.partition = partition or {}
         self.rows = 0
         self._writer: pq.ParquetWriter | None = None
         self._stream = None
 
     def _open(self) -> pq.ParquetWriter:
         if self._writer is None:
-            fschema = self.schema.file_schema
+            fschema = self.schema.part_schema
             compression = {
                 f.name: (_BINARY_COMPRESSION if pa.types.is_binary(f.type) else _OTHER_COMPRESSION)
                 for f in fschema
@@ -900,10 +960,18 @@ class PartWriter:
             self.write_table(self.schema.table(rows))
 
     def write_table(self, table: pa.Table) -> None:
+        """Write a table of the dataset's `file_schema` (checked), with the partition columns."""
         self.schema.check(table)
         if table.num_rows:
-            self._open().write_table(table)
+            self._open().write_table(self._with_partition(table))
             self.rows += table.num_rows
+
+    def _with_partition(self, table: pa.Table) -> pa.Table:
+        fields = self.schema.part_schema
+        for p in self.schema.partitioning:
+            values = pa.array([self.partition[p]] * table.num_rows, fields.field(p).type)
+            table = table.append_column(fields.field(p), values)
+        return table
 
     def close(self) -> None:
         if self._writer is not None:
