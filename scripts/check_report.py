@@ -44,8 +44,9 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     bad = 0
     with tempfile.TemporaryDirectory() as profile:
-        for html in paths.html:
-            shot = out / f"{Path(html).stem}.png"
+        # the trip's pages, the storage's index and one trend page
+        for html in [*paths.html, paths.index, *paths.trends[:1]]:
+            shot = out / f"{Path(html).parent.name}-{Path(html).stem}.png"
             subprocess.run(
                 [browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
                  f"--user-data-dir={profile}", f"--screenshot={shot}",

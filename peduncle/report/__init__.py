@@ -1,5 +1,7 @@
 """Reports for agronomists: per trip, one self-contained HTML page per cultivar and one across
-cultivars, a machine-readable ``summary.json`` and a ``headline.csv``.
+cultivars, a machine-readable ``summary.json`` and a ``headline.csv``; per storage root, an index
+of every reported trip (``reports/index.html``) and a trend page per cultivar over every trip
+(``reports/_trends/<cultivar>.html``).
 
 Everything comes from the datasets (``metrics``, ``pose_errors``, ``detections``, ``rois``,
 ``points``) of one storage root, on the held-out split (``evaluation.split``). Files go to
@@ -7,15 +9,20 @@ Everything comes from the datasets (``metrics``, ``pose_errors``, ``detections``
 are PNG with fixed metadata; example frames are chosen without randomness), so rerunning a flow
 rewrites the same bytes. Each file is written whole or not at all (`Storage.write_bytes`).
 
-The parts: `data` reads the trip's results, `text` words them, `tables` lays out the tables and
-``headline.csv``, `plots` draws the figures, `examples` picks and draws example frames, and the
-page itself is ``templates/report.html.j2``.
+The parts: `data` reads the trip's results, `text` words them, `tables` lays out the tables
+(the breakdown by site too) and ``headline.csv``, `plots` draws the figures, `examples` picks and
+draws example frames, `trends` gathers each model's figures over trips, `index` lists what the
+reports folder holds and makes the bars of links between the pages; the pages themselves are
+``templates/*.html.j2``. Every report run, full or detections-only, rewrites the index (and a full
+one every trend page), so callers need nothing more than `write_reports` or
+`write_unlabelled_reports`.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import jinja2
@@ -28,7 +35,7 @@ from ..detectors import ALL_CULTIVARS, display_name
 from ..method import PUBLISHED
 from ..schema import SchemaError
 from ..storage import DatasetError, Storage, check_partition_value
-from . import plots, tables, text
+from . import index, plots, tables, text, trends
 from .data import (
     ReportError,
     clean,
@@ -36,9 +43,13 @@ from .data import (
     pose_errors,
     previous_trip,
     read_hardness,
+    reported_trips,
     require,
+    root_location,
     survivors,
+    trip_dates,
     trip_metrics,
+    trip_rois,
 )
 from .examples import example_frames
 from .tables import HEADLINE_COLUMNS
@@ -60,6 +71,8 @@ class ReportPaths:
     html: list[str]  # one per cultivar, then all.html
     summary_json: str
     csv: str
+    index: str = ""  # reports/index.html: every reported trip, every trend page
+    trends: list[str] = field(default_factory=list)  # reports/_trends/<cultivar>.html
 
 
 def write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
@@ -96,8 +109,9 @@ def _environment() -> jinja2.Environment:
 
 
 def _drop_stale(storage: Storage, directory: str, keep: list[str]) -> None:
-    """Delete pages of cultivars no longer in the trip's metrics, so the folder holds exactly
-    what this run wrote (a rerun after re-evaluation then matches a fresh run)."""
+    """Delete the pages in `directory` this run did not write (cultivars no longer in the
+    metrics), so the folder holds exactly what it wrote (a rerun after re-evaluation then
+    matches a fresh run)."""
     for info in storage.list_dir(directory):
         if info.base_name.endswith(".html") and info.path not in keep:
             storage.delete_file(info.path)
@@ -106,6 +120,94 @@ def _drop_stale(storage: Storage, directory: str, keep: list[str]) -> None:
 def _on_page(row: dict, cultivar: str) -> bool:
     """Whether a row belongs to a cultivar's page (every row belongs to the all-cultivars one)."""
     return cultivar == ALL_CULTIVARS or row["cultivar"] == cultivar
+
+
+def _estimates(
+    cfg: PipelineConfig,
+    models: list[dict],
+    counts: list[dict],
+    errors: list[dict],
+    keep: Callable[[dict], bool],
+) -> tuple[dict[str, dict], dict[str, dict]]:
+    """`evaluation.estimates` of each model over the detections and pose errors `keep` takes
+    (a page's, or one site's of a page)."""
+    return evaluation.estimates(
+        {
+            m["model"]: (
+                [d for d in counts if d["model"] == m["model"] and keep(d)],
+                [e for e in errors if e["model"] == m["model"] and keep(e)],
+            )
+            for m in models
+        },
+        cfg,
+        {m["model"]: m.get("filtered_operating_threshold") for m in models},
+    )
+
+
+def _by_site(
+    cfg: PipelineConfig,
+    cultivar: str,
+    models: list[dict],
+    held_out: list[dict],
+    counts: list[dict],
+    errors: list[dict],
+) -> list[dict]:
+    """A page's breakdown by site (`tables.site_rows`): each site's figures worked out as the
+    page's own are, over that site's frames only."""
+    sites = tables.site_of(held_out)
+    rows = tables.site_counts(held_out, cultivar)
+    figures = {
+        r["site"]: _estimates(
+            cfg,
+            models,
+            counts,
+            errors,
+            lambda d, site=r["site"]: _on_page(d, cultivar) and tables.frame_site(d, sites) == site,
+        )[0]
+        for r in rows
+    }
+    return tables.site_rows(rows, figures, models)
+
+
+def _write_trends(storage: Storage, split: str, summaries: dict[str, dict]) -> list[str]:
+    """Every trend page (`trends`): one per cultivar in the metrics, all cultivars last; the
+    pages of cultivars gone from the metrics are removed."""
+    by_cultivar = trends.trend_rows(storage, split, summaries)
+    cultivars = index.page_order(by_cultivar)
+    template = _environment().get_template("trend.html.j2")
+    paths = []
+    with plots.pinned_style():
+        for cultivar in cultivars:
+            sections = [
+                {**s, "plot": plots.trend_plot(s["rows"])}
+                for s in trends.sections(by_cultivar[cultivar])
+            ]
+            ctx = {
+                "title": text.page_title(cultivar),
+                "split": split,
+                "trips": sorted({r["trip"] for s in sections for r in s["rows"]}),
+                "sections": sections,
+                "nav": index.trend_nav(cultivars, cultivar),
+                "storage_root": root_location(storage),
+            }
+            path = index.trend_path(storage, cultivar)
+            storage.write_bytes(path, template.render(**ctx).encode())
+            paths.append(path)
+    _drop_stale(storage, index.trend_path(storage), paths)
+    return paths
+
+
+def _write_index(storage: Storage) -> str:
+    """``reports/index.html`` from what the reports folder now holds (`index`)."""
+    ctx = {
+        "nav": index.index_nav(),
+        "trips": index.trip_entries(storage, reported_trips(storage)),
+        "trends": index.trend_entries(storage),
+        "storage_root": root_location(storage),
+    }
+    path = index.index_path(storage)
+    storage.write_bytes(path, _environment().get_template("index.html.j2").render(**ctx).encode())
+    return path
 
 
 def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
@@ -117,24 +219,27 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     dets = survivors(storage, trip, split)
     counts = frame_detections(storage, trip, split)
     errors = pose_errors(storage, trip, split)
+    rois = trip_rois(storage, trip)
+    held_out = [r for r in rois if r["split"] == split]
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
+    pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
     hardness = read_hardness(storage)
     template = _environment().get_template("report.html.j2")
     config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
     summary: dict[str, Any] = {
         "trip": trip,
         "split": split,
-        "storage": storage.root,
+        "storage": root_location(storage),
+        "sites": sorted({r["site"] or tables.NO_SITE for r in rois}),
+        "dates": trip_dates(storage, trip),
         "previous_trip": previous,
         "published": PUBLISHED,
         "cultivars": {},
     }
     html_paths, csv_rows = [], []
     with plots.pinned_style():
-        for cultivar in [*cultivars, ALL_CULTIVARS]:
+        for cultivar in pages:
             models = [r for r in rows if r["cultivar"] == cultivar]
-            if not models:
-                continue
             mine = [d for d in dets if _on_page(d, cultivar)]
             best = text.best_model(models)
             summary_text, changes = text.summary_sentences(
@@ -145,21 +250,16 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             rules = tables.hardness_rows(hardness, cultivar)
             poses = tables.pose_table(models)
             losses = tables.loss_table(mine, models)
-            figures, comparisons = evaluation.estimates(
-                {
-                    m["model"]: (
-                        [d for d in counts if d["model"] == m["model"] and _on_page(d, cultivar)],
-                        [e for e in errors if e["model"] == m["model"] and _on_page(e, cultivar)],
-                    )
-                    for m in models
-                },
-                cfg,
-                {m["model"]: m.get("filtered_operating_threshold") for m in models},
+            figures, comparisons = _estimates(
+                cfg, models, counts, errors, lambda r, c=cultivar: _on_page(r, c)
             )
+            by_site = _by_site(cfg, cultivar, models, held_out, counts, errors)
             ctx = {
+                "nav": index.trip_nav(pages, cultivar, trend=True),
+                "sites": by_site,
                 "trip": trip,
                 "cultivar": cultivar,
-                "title": "all cultivars" if cultivar == ALL_CULTIVARS else cultivar,
+                "title": text.page_title(cultivar),
                 "split": split,
                 "cultivars": cultivars,
                 "summary": summary_text,
@@ -187,7 +287,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 "detect_configs": tables.detect_configs(models, mine),
                 "recordings": sorted({d["recording"] for d in mine}),
                 "config_json": config_json,
-                "storage_root": storage.root,
+                "storage_root": root_location(storage),
                 "blade_mm": 1000.0 * cfg.evaluation.blade_width_m,
                 "min_cut_angle": cfg.evaluation.min_cut_angle_deg,
                 "travel_mm": 1000.0 * cfg.evaluation.blade_travel_m,
@@ -212,6 +312,16 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                     for m in models
                 },
                 "comparisons": comparisons,
+                "by_site": {
+                    r["site"]: {
+                        **{k: r[k] for k in ("frames", "rois", "targets")},
+                        "models": {
+                            m["model"]: {k: v for k, v in m.items() if k not in ("model", "system")}
+                            for m in r["models"]
+                        },
+                    }
+                    for r in by_site
+                },
                 "pepper_detector": pepper,
                 "single_cue_rules": rules,
                 "since_previous": {
@@ -231,11 +341,15 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     csv_path = storage.report_path(trip, "headline.csv")
     storage.write_bytes(csv_path, tables.csv_bytes(csv_rows))
     _drop_stale(storage, storage.report_path(trip), html_paths)
+    # after this trip's summary: the trends take its intervals, the index lists it
+    trend_paths = _write_trends(storage, split, reported_trips(storage))
     # as the user names them: URLs on a URL root (`Storage`'s methods take them back)
     return ReportPaths(
         html=[storage.location(p) for p in html_paths],
         summary_json=storage.location(summary_path),
         csv=storage.location(csv_path),
+        index=storage.location(_write_index(storage)),
+        trends=[storage.location(p) for p in trend_paths],
     )
 
 
@@ -264,12 +378,22 @@ def write_unlabelled_reports(storage: Storage, trip: str) -> ReportPaths:
             + ["pose_position"],
             filter=pc.field("trip") == trip,
         ).to_pylist()
+        rois = trip_rois(storage, trip)
+        dates = trip_dates(storage, trip)
     except (ValueError, DatasetError, SchemaError, OSError) as exc:
         raise ReportError(f"report for trip {trip!r} in {storage.root}: {exc}") from exc
     cultivars = sorted({d["cultivar"] for d in dets})
     pages = [*cultivars, ALL_CULTIVARS]
     template = _environment().get_template("unlabelled.html.j2")
-    summary: dict[str, Any] = {"trip": trip, "labelled": False, "cultivars": {}}
+    sites = tables.site_of(rois)
+    summary: dict[str, Any] = {
+        "trip": trip,
+        "labelled": False,
+        "storage": root_location(storage),
+        "sites": sorted(set(sites.values())),
+        "dates": dates,
+        "cultivars": {},
+    }
     html_paths = []
     for cultivar in pages:
         mine = [d for d in dets if _on_page(d, cultivar)]
@@ -289,15 +413,29 @@ def write_unlabelled_reports(storage: Storage, trip: str) -> ReportPaths:
                     "median_cluster": sizes[len(sizes) // 2] if sizes else None,
                 }
             )
+        posed = [d for d in mine if d["is_target"] and d["pose_position"] is not None]
+        by_site = [
+            {
+                **c,
+                "with_pose": {
+                    r["model"]: sum(
+                        d["model"] == r["model"] and tables.frame_site(d, sites) == c["site"]
+                        for d in posed
+                    )
+                    for r in rows
+                },
+            }
+            for c in tables.site_counts(rois, cultivar)
+        ]
         ctx = {
+            "nav": index.trip_nav(pages, cultivar, trend=False),
             "trip": trip,
-            "title": "all cultivars" if cultivar == ALL_CULTIVARS else cultivar,
-            "pages": pages,
-            "all_name": ALL_CULTIVARS,
+            "title": text.page_title(cultivar),
             "rows": rows,
+            "sites": by_site,
             "frames": len({(d["recording"], d["stamp_ns"]) for d in mine}),
             "recordings": sorted({d["recording"] for d in mine}),
-            "storage_root": storage.root,
+            "storage_root": root_location(storage),
         }
         path = storage.report_path(trip, f"{cultivar}.html")
         storage.write_bytes(path, template.render(**ctx).encode())
@@ -305,6 +443,7 @@ def write_unlabelled_reports(storage: Storage, trip: str) -> ReportPaths:
         summary["cultivars"][cultivar] = {
             "report": f"{cultivar}.html",
             "models": {r["model"]: {k: v for k, v in r.items() if k != "model"} for r in rows},
+            "by_site": {c["site"]: {k: v for k, v in c.items() if k != "site"} for c in by_site},
         }
     summary_path = storage.report_path(trip, "summary.json")
     data = json.dumps(clean(summary), indent=2, sort_keys=True, allow_nan=False) + "\n"
@@ -313,8 +452,12 @@ def write_unlabelled_reports(storage: Storage, trip: str) -> ReportPaths:
     if storage.is_file(csv_path):  # a headline from before the labels were removed is stale
         storage.delete_file(csv_path)
     _drop_stale(storage, storage.report_path(trip), html_paths)
+    # the trends need labelled trips' metrics: unchanged by this one, listed as they are
+    trend_paths = [index.trend_path(storage, c) for c in index.trend_cultivars(storage)]
     return ReportPaths(
         html=[storage.location(p) for p in html_paths],
         summary_json=storage.location(summary_path),
         csv="",
+        index=storage.location(_write_index(storage)),
+        trends=[storage.location(p) for p in trend_paths],
     )

@@ -1,16 +1,18 @@
 """Reading one trip's results from the storage root: its metrics, the previous trip's, the
-detections' filter counts and the pose errors (held-out split only)."""
+detections' filter counts, the pose errors (held-out split only), its RoIs' sites; and what the
+reports folder already holds (every trip's ``summary.json``)."""
 
 from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 import pyarrow.compute as pc
 
-from ..datasets import DETECTIONS, METRICS, POSE_ERRORS
-from ..storage import Storage
+from ..datasets import DETECTIONS, FRAMES, METRICS, POSE_ERRORS, ROIS
+from ..storage import REPORTS, Storage, check_partition_value
 
 
 class ReportError(RuntimeError):
@@ -92,7 +94,7 @@ def frame_detections(storage: Storage, trip: str, split: str) -> list[dict]:
     return rows.to_pylist()
 
 
-HARDNESS_FILE = "sim-hardness.json"  # `peduncle sim-hardness --json <storage>/reports/...`
+HARDNESS_FILE = "sim-hardness.json"  # `peduncle sim-hardness --out <storage>/reports/...`
 
 
 def read_hardness(storage: Storage) -> dict | None:
@@ -105,3 +107,44 @@ def read_hardness(storage: Storage) -> dict | None:
         return json.loads(storage.read_bytes(path))
     except ValueError as exc:
         raise ReportError(f"{storage.location(path)}: not JSON ({exc})") from exc
+
+
+def root_location(storage: Storage) -> str:
+    """The storage root as the pages name it: absolute for a local root (a page is read from
+    anywhere, and a copied folder must still say where its data lives), a URL as given."""
+    return storage.root if "://" in storage.root else str(Path(storage.root).resolve())
+
+
+def trip_rois(storage: Storage, trip: str) -> list[dict]:
+    """The trip's RoIs (every split): their frame, site, whether each is a target, split."""
+    if not storage.keys(ROIS):
+        return []
+    cols = ["cultivar", "recording", "stamp_ns", "site", "is_target", "split"]
+    return storage.read(ROIS, columns=cols, filter=eq("trip", trip)).to_pylist()
+
+
+def trip_dates(storage: Storage, trip: str) -> list[str]:
+    """The dates the trip's frames name (none known: no frames dataset, or no date given)."""
+    if not storage.keys(FRAMES):
+        return []
+    dates = storage.read(FRAMES, columns=["date"], filter=eq("trip", trip)).column("date")
+    return sorted({d for d in dates.to_pylist() if d})
+
+
+def reported_trips(storage: Storage) -> dict[str, dict]:
+    """Every ``reports/<trip>/summary.json`` in the storage, by trip: what has a report, from
+    this run or earlier ones (a damaged summary is reported, not silently left out)."""
+    out = {}
+    for info in storage.list_dir(storage.path(REPORTS)):
+        try:  # index.html, _trends/, sim-hardness.json: not trip folders
+            trip = check_partition_value("trip", info.base_name)
+        except ValueError:
+            continue
+        path = storage.report_path(trip, "summary.json")
+        if not storage.is_file(path):
+            continue
+        try:
+            out[trip] = json.loads(storage.read_bytes(path))
+        except ValueError as exc:
+            raise ReportError(f"{storage.location(path)}: not JSON ({exc})") from exc
+    return out

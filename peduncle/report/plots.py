@@ -156,3 +156,47 @@ def cut_plot(models: list[dict]) -> str | None:
     ax.set_xlabel("estimated cut success (% of target fruit)")
     ax.grid(axis="x", alpha=0.3)
     return figure_uri(fig)
+
+
+TREND_PANELS = (  # ((column, label, style) per series, the panel's y label)
+    (
+        (
+            ("raw_f1_at_operating", "F1 before filtering", "--s"),
+            ("filtered_f1_at_operating", "F1 after filtering", "-o"),
+        ),
+        "F1 (validation threshold)",
+    ),
+    (
+        (
+            ("pose_cut_success_rate", "cut success", "-o"),
+            ("heuristic_cut_success_rate", "old rule", ":^"),
+        ),
+        "estimated cut success",
+    ),
+)
+
+
+def trend_plot(rows: list[dict]) -> str:
+    """A model's headline figures over trips (`trends.trend_rows`, in date order): F1 before
+    and after the filter, and cut success beside the old rule's, each with the 95% interval of
+    its trip's report as a bar where there is one."""
+    fig = Figure(figsize=(8.0, 3.2), layout="constrained")
+    x = np.arange(len(rows), dtype=np.float64)
+    for i, (series, ylabel) in enumerate(TREND_PANELS):
+        ax = fig.add_subplot(1, 2, i + 1)
+        for j, (column, label, style) in enumerate(series):
+            colour = PALETTE[2 * i + j]
+            xs = x + (j - 0.5) * 0.08  # side by side: the intervals must not hide each other
+            y = [np.nan if r[column] is None else r[column] for r in rows]
+            ax.plot(xs, y, style, color=colour, label=label, ms=4, lw=1.4)
+            for xi, r in zip(xs, rows, strict=True):
+                ci = r.get(f"{column}_ci95")
+                if ci and None not in ci:
+                    ax.vlines(xi, ci[0], ci[1], color=colour, lw=1.0, alpha=0.7)
+        ax.set_xticks(x, [r["trip"] for r in rows], rotation=30, ha="right", fontsize=7)
+        ax.set_xlim(-0.5, len(rows) - 0.5)
+        ax.set_ylim(0, 1.02)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
+    return figure_uri(fig)

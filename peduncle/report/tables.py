@@ -1,4 +1,5 @@
-"""The rows of the page's tables, of ``summary.json``'s model entries and of ``headline.csv``."""
+"""The rows of the page's tables (the breakdown by site among them), of ``summary.json``'s model
+entries and of ``headline.csv``."""
 
 from __future__ import annotations
 
@@ -260,11 +261,93 @@ def model_summary(m: dict) -> dict:
     return out
 
 
+# headline.csv's cells to what the figures mean (a spreadsheet shows what the page shows)
+COUNT_COLUMNS = {"train_frames", "frames", "fruit_seen", "targets", "peduncles_found"}
+COUNT_COLUMNS |= {"truth_targets", "points_per_s"}  # throughput: whole points per second
+MEASURE_SUFFIXES = ("_mm_median", "_deg_median")  # millimetres and degrees: one decimal
+
+
+def csv_cell(column: str, value: object) -> str:
+    """One ``headline.csv`` cell: counts as integers, millimetres and degrees to 0.1, the
+    rest (F1, precision, recall, AP, rates, thresholds) to 3 decimals; empty when missing."""
+    if value is None:
+        return ""
+    if isinstance(value, str):
+        return value
+    if column in COUNT_COLUMNS:
+        return str(round(value))
+    digits = 1 if column.endswith(MEASURE_SUFFIXES) else 3
+    return f"{value:.{digits}f}"
+
+
 def csv_bytes(rows: list[dict]) -> bytes:
     """``headline.csv``: the headline columns, one line per row (empty cells: missing)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(HEADLINE_COLUMNS)
     for r in rows:
-        w.writerow(["" if r.get(c) is None else r.get(c) for c in HEADLINE_COLUMNS])
+        w.writerow([csv_cell(c, r.get(c)) for c in HEADLINE_COLUMNS])
     return buf.getvalue().encode()
+
+
+# ------------------------------------------------------------------------------ by site
+
+NO_SITE = "no site recorded"  # RoIs of recordings whose metadata named no site
+
+
+def site_of(rois: list[dict]) -> dict[tuple, str]:
+    """Each frame's site, by (cultivar, recording, stamp_ns): how detections and pose errors
+    (which do not store the site) find theirs."""
+    return {(r["cultivar"], r["recording"], r["stamp_ns"]): r["site"] or NO_SITE for r in rois}
+
+
+def frame_site(row: dict, sites: dict[tuple, str]) -> str:
+    return sites.get((row["cultivar"], row["recording"], row["stamp_ns"]), NO_SITE)
+
+
+def site_counts(rois: list[dict], cultivar: str) -> list[dict]:
+    """Per site of the page's RoIs, by name: frames with a RoI, RoIs, target RoIs."""
+    mine = [r for r in rois if cultivar in (ALL_CULTIVARS, r["cultivar"])]
+    out = []
+    for site in sorted({r["site"] or NO_SITE for r in mine}):
+        at = [r for r in mine if (r["site"] or NO_SITE) == site]
+        out.append(
+            {
+                "site": site,
+                "frames": len({(r["cultivar"], r["recording"], r["stamp_ns"]) for r in at}),
+                "rois": len(at),
+                "targets": sum(bool(r["is_target"]) for r in at),
+            }
+        )
+    return out
+
+
+SITE_FIGURES = ["bootstrap_frames", "f1_raw", "f1_raw_ci95", "f1_filtered", "f1_filtered_ci95"]
+SITE_FIGURES += ["cut_success", "cut_success_ci95"]
+
+
+def site_rows(
+    counts: list[dict], figures: dict[str, dict[str, dict]], models: list[dict]
+) -> list[dict]:
+    """The breakdown by site: each site's counts (`site_counts`) and, per model, the figures at
+    the operating thresholds with their intervals (`figures`: site -> model ->
+    `evaluation.estimates`' figures; missing where the site has no detections of the model)."""
+    return [
+        {
+            **c,
+            "models": [
+                {
+                    "model": m["model"],
+                    "system": f"{display_name(m['model_kind'])} — {m['model']}",
+                    **dict.fromkeys(SITE_FIGURES),
+                    **{
+                        k: v
+                        for k, v in figures.get(c["site"], {}).get(m["model"], {}).items()
+                        if k in SITE_FIGURES
+                    },
+                }
+                for m in models
+            ],
+        }
+        for c in counts
+    ]

@@ -33,6 +33,11 @@ def thousands(value: Any) -> str:
     return "–" if value is None else f"{value:,.0f}"
 
 
+def page_title(cultivar: str) -> str:
+    """What a page (or a link to it) calls its cultivar."""
+    return "all cultivars" if cultivar == ALL_CULTIVARS else cultivar
+
+
 def best_model(models: list[dict]) -> dict:
     """The model a grower would use, chosen on the validation split (never on the figures the
     report shows): the highest validation F1 after the filter, then the raw one, then by name;

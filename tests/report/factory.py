@@ -1,6 +1,7 @@
 """A tiny synthetic storage for the report tests: rows written straight into the datasets the
-report reads (metrics, pose_errors, detections, rois, points), two trips, three models (two of
-them training-set size variants), two cultivars."""
+report reads (metrics, pose_errors, detections, rois, points): three trips (two with detections,
+one with metrics only), three models (two of them training-set size variants), two cultivars,
+two sites."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ from peduncle.config import PipelineConfig
 from peduncle.schema import load_schema
 from peduncle.storage import Storage
 
-TRIP, PREVIOUS = "2026-03-02", "2026-02-01"
+TRIP, PREVIOUS, LATER = "2026-03-02", "2026-02-01", "2026-03-09"
+UNLABELLED = "2026-03-16"  # detections, no annotations yet (`trips_storage` only)
 MODELS = {  # name: (kind, train frames, filtered F1, cut success)
     "miniinception-all-41f": ("miniinception", 41, 0.62, 0.5),
     "miniinception-all-74f": ("miniinception", 74, 0.71, 0.75),
@@ -23,6 +25,7 @@ MODELS = {  # name: (kind, train frames, filtered F1, cut success)
 }
 CULTIVARS = ("ducati", "mercuno")
 TARGETS = 4  # target RoIs per cultivar
+SITES = ("north", "south")  # recording r0 (the first target) at the first, r1 at the second
 HOSTILE = "<script>alert(1)</script>"  # recording names are free text: must come out escaped
 CFG = PipelineConfig.load(None, ["evaluation.examples=2"])
 
@@ -118,14 +121,17 @@ def write_metrics(storage: Storage, trip: str, models: list[str], scale: float) 
         storage.replace("metrics", _key("m", trip, model), rows, trip=trip, model=model)
 
 
-def write_trip(storage: Storage) -> None:
+def write_trip(storage: Storage, trip: str, labelled: bool = True) -> None:
+    """A trip's RoIs, points, detections and pose errors (`labelled` False: no annotations, the
+    detections-only report's case)."""
     h, w, x0, y0 = 30, 24, 300, 200
     fx = fy = 615.0
     cx, cy = 320.0, 240.0
     for ci, cultivar in enumerate(CULTIVARS):
-        recording = f"{cultivar}{HOSTILE if ci == 0 else ''}_r0"
         rois, points, dets = [], [], {m: [] for m in MODELS}
         for t in range(TARGETS):
+            site = min(t, 1)  # north: one target, found; south: three, one found
+            recording = f"{cultivar}{HOSTILE if ci == 0 else ''}_r{site}"
             stamp = 1_772_440_000_000_000_000 + t * 100_000_000
             rng = np.random.default_rng(t)
             colour = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
@@ -136,6 +142,7 @@ def write_trip(storage: Storage) -> None:
                 _row(
                     "rois",
                     **key,
+                    site=SITES[site],
                     is_target=True,
                     roi_box={"x0": x0, "y0": y0, "x1": x0 + w, "y1": y0 + h},
                     width=640,
@@ -145,7 +152,7 @@ def write_trip(storage: Storage) -> None:
                     cx=cx,
                     cy=cy,
                     colour_crop=png(colour),
-                    labels_crop=png(labels),
+                    labels_crop=png(labels) if labelled else None,
                     pepper_crop=png(np.zeros((h, w), np.uint8)),
                     up=[0.0, -1.0, 0.0],
                     split="test",
@@ -198,17 +205,25 @@ def write_trip(storage: Storage) -> None:
                         heuristic_position=[pos[0] + 0.005, pos[1] + 0.01, z],
                         heuristic_axis=[0.0, -1.0, 0.0],
                         grid=[0.0, 1.0],
-                        raw_tp=[n, 0],
-                        raw_fp=[0, 0],
-                        raw_fn=[0, n],
+                        # counts that differ from frame to frame: intervals with a width
+                        raw_tp=[n - t, 0],
+                        raw_fp=[t + 1, 0],
+                        raw_fn=[t, n],
+                        filtered_tp=[n - t if found else 0, 0],
+                        filtered_fp=[1, 0],
+                        filtered_fn=[t if found else n, n],
                         score_seconds=0.01,
                     )
                 )
-        storage.replace("rois", _key("r", cultivar), rois, cultivar=cultivar, trip=TRIP)
-        storage.replace("points", _key("p", cultivar), points, cultivar=cultivar, trip=TRIP)
+        where = {"cultivar": cultivar, "trip": trip}
+        storage.replace("rois", _key("r", trip, cultivar), rois, **where)
+        storage.replace("points", _key("p", trip, cultivar), points, **where)
         for model, rows in dets.items():
-            part = {"cultivar": cultivar, "trip": TRIP, "model": model}
-            storage.replace("detections", _key("d", cultivar, model), rows, **part)
+            storage.replace(
+                "detections", _key("d", trip, cultivar, model), rows, **where, model=model
+            )
+    if not labelled:
+        return  # no truth to measure poses against either
     for model in MODELS:
         errors = [
             {
@@ -228,19 +243,27 @@ def write_trip(storage: Storage) -> None:
                 "heuristic_cut_success": False,
             }
             for d in storage.read("detections").to_pylist()
-            if d["model"] == model
+            if d["model"] == model and d["trip"] == trip
         ]
-        storage.replace("pose_errors", _key("e", model), errors, trip=TRIP, model=model)
+        storage.replace("pose_errors", _key("e", trip, model), errors, trip=trip, model=model)
+
+
+def write_frames(storage: Storage, trip: str, date: str) -> None:
+    """One frames row naming the trip's date (the report reads nothing else from frames)."""
+    row = _row("frames", recording="r0", stamp_ns=0, date=date, site=SITES[0])
+    storage.replace("frames", _key("f", trip), [row], cultivar=CULTIVARS[0], trip=trip)
 
 
 def make_storage(root) -> Storage:
-    """The trip with every model's results, and an earlier trip with results for one model
-    only (no size variant)."""
+    """Two trips a week apart with every model's results (the later one a little better), and
+    an earlier trip with results for one model only (no size variant, no detections)."""
     storage = Storage(root)
-    write_trip(storage)
+    for trip in (TRIP, LATER):
+        write_trip(storage, trip)
     write_metrics(storage, TRIP, list(MODELS), 1.0)
+    write_metrics(storage, LATER, list(MODELS), 1.1)
     write_metrics(storage, PREVIOUS, ["pfh-svm-all"], 0.8)
     rules = {"every RoI pixel is peduncle": {"f1": 0.08}, "a cue": {"f1": 0.2}}
-    hardness = {"seed": 1, "results": dict.fromkeys(CULTIVARS, rules)}  # sim-hardness --json
+    hardness = {"seed": 1, "results": dict.fromkeys(CULTIVARS, rules)}  # sim-hardness --out
     storage.write_bytes(storage.path("reports", "sim-hardness.json"), json.dumps(hardness).encode())
     return storage

@@ -4,18 +4,21 @@ from __future__ import annotations
 
 import math
 import shutil
+from types import SimpleNamespace
 
 import pytest
 
 from peduncle.report import ReportError, write_reports
-from peduncle.report.data import clean, previous_trip
+from peduncle.report.data import clean, previous_trip, reported_trips, root_location
 from peduncle.storage import Storage
 
 from .factory import CFG, PREVIOUS, TRIP
 
 
 def test_errors_are_clear(store, tmp_path):
-    with pytest.raises(ReportError, match="2030-01-01.*trips with metrics: 2026-02-01, 2026-03-02"):
+    with pytest.raises(
+        ReportError, match="2030-01-01.*trips with metrics: 2026-02-01, 2026-03-02, 2026-03-09"
+    ):
         write_reports(store, CFG, "2030-01-01")
     with pytest.raises(ReportError, match="metrics.*missing"):
         write_reports(Storage(tmp_path / "empty"), CFG, TRIP)
@@ -40,3 +43,21 @@ def test_previous_trip(store):
         ("pfh-svm-all", c) for c in ("all", "ducati", "mercuno")
     }
     assert previous_trip(store, PREVIOUS, "test") == (None, [])
+
+
+def test_root_location_is_absolute(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert root_location(Storage("storage")) == str(tmp_path.resolve() / "storage")
+    assert root_location(SimpleNamespace(root="s3://bucket/prefix")) == "s3://bucket/prefix"
+
+
+def test_reported_trips(tmp_path):
+    s = Storage(tmp_path / "s")
+    s.write_bytes(s.report_path("2026-01-01", "summary.json"), b'{"trip": "2026-01-01"}')
+    s.write_bytes(s.report_path("2026-01-02", "all.html"), b"no summary: not listed")
+    s.write_bytes(s.path("reports", "_trends", "all.html"), b"not a trip")
+    s.write_bytes(s.path("reports", "sim-hardness.json"), b"{}")
+    assert reported_trips(s) == {"2026-01-01": {"trip": "2026-01-01"}}
+    s.write_bytes(s.report_path("2026-01-03", "summary.json"), b"{not json")
+    with pytest.raises(ReportError, match="2026-01-03/summary.json: not JSON"):
+        reported_trips(s)

@@ -1,12 +1,23 @@
 """The tables (`peduncle.report.tables`): headline.csv, training-set size variants, filter
-losses."""
+losses, the breakdown by site."""
 
 from __future__ import annotations
 
 import csv
+import json
+import re
+from pathlib import Path
 
 from peduncle.report import HEADLINE_COLUMNS
-from peduncle.report.tables import csv_bytes, loss_table, size_variants
+from peduncle.report.tables import (
+    NO_SITE,
+    csv_bytes,
+    csv_cell,
+    loss_table,
+    site_counts,
+    site_rows,
+    size_variants,
+)
 
 from .factory import CULTIVARS, MODELS, TRIP
 
@@ -20,6 +31,23 @@ def test_headline_csv(reports):
         (c, m) for c in ("all", *CULTIVARS) for m in MODELS
     )
     assert {r["trip"] for r in body} == {TRIP}
+    # figures rounded to what they mean: no 17-digit floats
+    text = {"trip", "cultivar", "model", "model_kind", "model_version", "split"}
+    numbers = [v for r in body for k, v in r.items() if k not in text and v]
+    assert len(numbers) > 100 and all(re.fullmatch(r"\d+(\.\d{1,3})?", v) for v in numbers)
+    row = next(r for r in body if r["model"] == "miniinception-all-74f" and r["cultivar"] == "all")
+    assert row["filtered_best_f1"] == "0.710" and row["pepper_precision"] == "0.800"
+    assert row["pose_cut_point_error_mm_median"] == "5.0" and row["points_per_s"] == "12345"
+    assert row["frames"] == "4" and row["train_frames"] == "74"
+
+
+def test_csv_cells():
+    assert csv_cell("filtered_f1_at_operating", 0.1 + 0.2) == "0.300"
+    assert csv_cell("raw_recall_at_operating", 2 / 3) == "0.667"
+    assert csv_cell("pose_cut_point_error_mm_median", 12.345678) == "12.3"
+    assert csv_cell("heuristic_axis_error_deg_median", 7.06) == "7.1"
+    assert csv_cell("points_per_s", 12345.678) == "12346" and csv_cell("targets", 4) == "4"
+    assert csv_cell("model", "pfh-svm-all") == "pfh-svm-all" and csv_cell("raw_ap", None) == ""
 
 
 def test_csv_missing_values_are_empty_cells():
@@ -81,3 +109,43 @@ def test_loss_table_counts_points_left_per_step():
         (0, 0.0),
         (0, None),
     ]
+
+
+def test_site_counts_and_rows():
+    rois = [
+        {"cultivar": "a", "recording": "r0", "stamp_ns": 1, "site": "north", "is_target": True},
+        {"cultivar": "a", "recording": "r0", "stamp_ns": 1, "site": "north", "is_target": False},
+        {"cultivar": "a", "recording": "r1", "stamp_ns": 2, "site": None, "is_target": True},
+        {"cultivar": "b", "recording": "r2", "stamp_ns": 3, "site": "north", "is_target": True},
+    ]
+    assert site_counts(rois, "a") == [
+        {"site": NO_SITE, "frames": 1, "rois": 1, "targets": 1},
+        {"site": "north", "frames": 1, "rois": 2, "targets": 1},
+    ]
+    assert site_counts(rois, "all")[1] == {"site": "north", "frames": 2, "rois": 3, "targets": 2}
+    models = [{"model": "pfh-svm-all", "model_kind": "pfh-svm"}]
+    figures = {"north": {"pfh-svm-all": {"f1_raw": 0.5, "f1_raw_ci95": [0.4, 0.6], "other": 1}}}
+    rows = site_rows(site_counts(rois, "a"), figures, models)
+    (none,), (north,) = (r["models"] for r in rows)
+    assert none["f1_raw"] is None and none["cut_success_ci95"] is None  # no detections there
+    assert north["f1_raw"] == 0.5 and north["f1_raw_ci95"] == [0.4, 0.6] and "other" not in north
+    assert north["system"] == "PFH-SVM — pfh-svm-all"
+
+
+def test_site_breakdown_on_the_page_and_in_the_summary(reports):
+    summary = json.loads(Path(reports.summary_json).read_text())
+    assert summary["sites"] == ["north", "south"]
+    by_site = summary["cultivars"]["ducati"]["by_site"]
+    assert {s: (v["frames"], v["rois"], v["targets"]) for s, v in by_site.items()} == {
+        "north": (1, 1, 1),
+        "south": (3, 3, 3),
+    }
+    # north: its one target found, south: one of three (the factory's detections)
+    cuts = {s: v["models"]["pfh-svm-all"]["cut_success"] for s, v in by_site.items()}
+    assert cuts == {"north": 1.0, "south": 1 / 3}
+    assert summary["cultivars"]["all"]["by_site"]["south"]["frames"] == 6
+    html = Path(reports.html[0]).read_text()
+    section = html[html.index('<section id="sites">') : html.index('<section id="figures">')]
+    assert section.count('rowspan="3">north</td>') == 1 and 'rowspan="3">south</td>' in section
+    assert "100% [100-100%]" in section and "33%" in section
+    assert "Not broken down by site" in section  # and why

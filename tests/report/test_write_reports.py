@@ -19,6 +19,7 @@ from .factory import CFG, PREVIOUS, TRIP
 SECTIONS = [
     "summary",
     "estimates",
+    "sites",
     "figures",
     "pr",
     "size",
@@ -45,6 +46,7 @@ def test_files_and_sections(store, reports):
         assert html.count('<div class="example">') == CFG.evaluation.examples
         assert "miniinception-all-74f" in html and "0.631" in html  # ours beside the study's
     ducati = Path(reports.html[0]).read_text()
+    assert f"Storage root: <code>{Path(store.base).resolve()}</code>" in ducati  # absolute
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in ducati
     assert "Since the previous trip (2026-02-01)" in ducati
     assert "0.27 → 0.35" in ducati  # pfh-svm-all's filtered F1 (validation threshold), trip to trip
@@ -59,6 +61,7 @@ def test_files_and_sections(store, reports):
 def test_summary_json(store, reports):
     summary = json.loads(Path(reports.summary_json).read_text())
     assert summary["trip"] == TRIP and summary["previous_trip"] == PREVIOUS
+    assert summary["storage"] == str(Path(store.base).resolve())
     assert set(summary["cultivars"]) == {"ducati", "mercuno", "all"}
     duc = summary["cultivars"]["ducati"]
     assert duc["best_model"] == "miniinception-all-74f"
@@ -104,11 +107,20 @@ def _chromium() -> str | None:
     return None
 
 
+PAGES = {  # page: (its path among the ReportPaths, window height, least screenshot bytes)
+    "trip": (lambda paths: paths.html[0], 3000, 50_000),
+    "index": (lambda paths: paths.index, 1000, 20_000),
+    "trend": (lambda paths: paths.trends[0], 3000, 50_000),
+}
+
+
 @pytest.mark.skipif(
     _chromium() is None, reason="no chromium on this machine: browser check skipped"
 )
-def test_renders_in_a_browser(reports, tmp_path):
-    shot = tmp_path / "report.png"
+@pytest.mark.parametrize("page", PAGES)
+def test_renders_in_a_browser(reports, tmp_path, page):
+    path, height, least = PAGES[page]
+    shot = tmp_path / f"{page}.png"
     subprocess.run(
         [
             _chromium(),
@@ -118,14 +130,14 @@ def test_renders_in_a_browser(reports, tmp_path):
             "--hide-scrollbars",
             f"--user-data-dir={tmp_path / 'profile'}",
             f"--screenshot={shot}",
-            "--window-size=1280,3000",
-            Path(reports.html[0]).as_uri(),
+            f"--window-size=1280,{height}",
+            Path(path(reports)).as_uri(),
         ],
         check=True,
         capture_output=True,
         timeout=60,
     )
-    assert shot.stat().st_size > 50_000
+    assert shot.stat().st_size > least
     img = cv2.imread(str(shot))
-    assert img is not None and img.shape[:2] == (3000, 1280)
+    assert img is not None and img.shape[:2] == (height, 1280)
     assert float(img.std()) > 10.0  # not blank: text, tables and plots drawn

@@ -1,0 +1,111 @@
+"""The index of a storage root's reports, ``<storage>/reports/index.html``, and the bars of links
+atop every page.
+
+The index is built from what the reports folder holds, not from this run: every
+``reports/<trip>/summary.json`` (a trip's cultivars, sites, dates, whether it was labelled, the
+best model's figures) and the trend pages in ``reports/_trends/``. So it lists the trips that
+earlier runs reported too, and every report run, full or detections-only, rewrites it. Every
+link is relative (``<trip>/<cultivar>.html``, ``_trends/<cultivar>.html``, ``../index.html``)
+and points at a file that exists, so ``reports/`` can be copied elsewhere whole.
+"""
+
+from __future__ import annotations
+
+from ..detectors import ALL_CULTIVARS
+from ..storage import REPORTS, Storage
+from .text import page_title
+
+INDEX = "index.html"
+# reports/_trends/<cultivar>.html: a trip's name is a slug, which never starts with "_", so no
+# trip's folder can collide with it (nor with index.html: a slug has no ".")
+TRENDS = "_trends"
+TRIP_FILES = ("summary.json", "headline.csv")
+
+
+def index_path(storage: Storage) -> str:
+    return storage.path(REPORTS, INDEX)
+
+
+def trend_path(storage: Storage, cultivar: str = "") -> str:
+    """``reports/_trends/[<cultivar>.html]``."""
+    return storage.path(REPORTS, TRENDS, *([f"{cultivar}.html"] if cultivar else []))
+
+
+def page_order(cultivars: list[str] | set[str]) -> list[str]:
+    """Cultivars by name, the all-cultivars page last (as a trip's pages are written)."""
+    return sorted(cultivars, key=lambda c: (c == ALL_CULTIVARS, c))
+
+
+def _link(title: str, href: str | None) -> dict:
+    return {"title": title, "href": href}  # href None: the page itself (shown, not linked)
+
+
+def index_nav() -> list[dict]:
+    """The bar atop the index: itself only (every other page is in its tables)."""
+    return [_link("all trips", None)]
+
+
+def trip_nav(pages: list[str], current: str, trend: bool) -> list[dict]:
+    """The bar atop a trip's page: the index, the trip's pages, this cultivar's trend page (a
+    labelled trip's cultivars always have one)."""
+    nav = [_link("all trips", f"../{INDEX}")]
+    nav += [_link(page_title(p), None if p == current else f"{p}.html") for p in pages]
+    if trend:
+        nav.append(_link(f"trend: {page_title(current)}", f"../{TRENDS}/{current}.html"))
+    return nav
+
+
+def trend_nav(cultivars: list[str], current: str) -> list[dict]:
+    """The bar atop a trend page: the index and every cultivar's trend page."""
+    nav = [_link("all trips", f"../{INDEX}")]
+    return nav + [
+        _link(f"trend: {page_title(c)}", None if c == current else f"{c}.html") for c in cultivars
+    ]
+
+
+def _best(summary: dict) -> dict | None:
+    """The best model's figures across cultivars, from a labelled trip's summary."""
+    page = summary.get("cultivars", {}).get(ALL_CULTIVARS, {})
+    if "best_model" not in page:
+        return None
+    figures = page.get("models", {}).get(page["best_model"], {})
+    keep = ("f1_filtered", "f1_filtered_ci95", "cut_success", "cut_success_ci95")
+    return {"model": page["best_model"], **{k: figures.get(k) for k in keep}}
+
+
+def trip_entries(storage: Storage, summaries: dict[str, dict]) -> list[dict]:
+    """The index's rows, newest trip first (trip names sort by date): dates, cultivars, sites,
+    labelled or not, the best model's headline, and links to those of its files that exist."""
+    out = []
+    for trip in sorted(summaries, reverse=True):
+        s = summaries[trip]
+        pages = page_order(s.get("cultivars", {}))
+        present = {i.base_name for i in storage.list_dir(storage.report_path(trip))}
+        links = [_link(page_title(c), f"{trip}/{c}.html") for c in pages if f"{c}.html" in present]
+        files = [_link(f, f"{trip}/{f}") for f in TRIP_FILES if f in present]
+        out.append(
+            {
+                "trip": trip,
+                "dates": s.get("dates") or [],
+                "labelled": s.get("labelled", True),  # only detections-only summaries say so
+                "cultivars": [c for c in pages if c != ALL_CULTIVARS],
+                "sites": s.get("sites"),  # None: reported before sites were recorded
+                "pages": links,
+                "files": files,
+                "best": _best(s),
+            }
+        )
+    return out
+
+
+def trend_cultivars(storage: Storage) -> list[str]:
+    """The cultivars with a page in ``reports/_trends/`` (all cultivars last)."""
+    pages = storage.list_dir(trend_path(storage))
+    return page_order(
+        [i.base_name[: -len(".html")] for i in pages if i.base_name.endswith(".html")]
+    )
+
+
+def trend_entries(storage: Storage) -> list[dict]:
+    """The index's links to the trend pages."""
+    return [_link(page_title(c), f"{TRENDS}/{c}.html") for c in trend_cultivars(storage)]

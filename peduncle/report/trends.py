@@ -1,0 +1,69 @@
+"""The trend pages: one per cultivar (and one across cultivars) at
+``<storage>/reports/_trends/<cultivar>.html``, a section per model with its headline figures over
+every trip of the metrics dataset, in date order (trip names sort by date, the rule of "since the
+previous trip"), as a table and a plot.
+
+The figures are the ones the trip pages lead with (section 2: at the operating thresholds chosen
+on validation): F1 before and after the filter, precision and recall after it, cut success
+beside the old rule's, the typical cut-point error; all from the metrics dataset, so a trip that
+was evaluated but never reported is on the trend too. The metrics store no intervals: the 95%
+intervals are those each trip's own report computed (the bootstrap over that trip's frames, kept
+in its ``summary.json``), shown only where that report is of the same split and model version. A
+trip never reported, or evaluated again with a newer model since its report, shows its figure
+without one (rerun its report to get it): no report rereads and resamples every trip.
+
+`write_reports` rewrites every trend page (the trip it reports may change any of them), and
+removes those of cultivars no longer in the metrics.
+"""
+
+from __future__ import annotations
+
+from ..datasets import METRICS
+from ..detectors import display_name
+from ..storage import Storage
+from .data import clean, eq
+
+FIGURES = {  # metrics column: where its interval is in a trip's summary.json model entry
+    "raw_f1_at_operating": "f1_raw_ci95",
+    "filtered_f1_at_operating": "f1_filtered_ci95",
+    "pose_cut_success_rate": "cut_success_ci95",
+    "heuristic_cut_success_rate": "heuristic_cut_success_ci95",
+}
+COLUMNS = ["trip", "model", "cultivar", "model_kind", "model_version", "frames", "targets"]
+COLUMNS += [*FIGURES, "filtered_precision_at_operating", "filtered_recall_at_operating"]
+COLUMNS += ["pose_cut_point_error_mm_median"]
+
+
+def trend_rows(storage: Storage, split: str, summaries: dict[str, dict]) -> dict[str, dict]:
+    """cultivar -> model -> its metrics rows (`COLUMNS`) over trips in date order, each with
+    the intervals its trip's report computed (``<column>_ci95``, None where there is none) and
+    the link to that report's page from a trend page (``report``, None without one)."""
+    if not storage.keys(METRICS):
+        return {}
+    rows = storage.read(METRICS, columns=COLUMNS, filter=eq("split", split)).to_pylist()
+    out: dict[str, dict[str, list[dict]]] = {}
+    for r in sorted(clean(rows), key=lambda r: (r["cultivar"], r["model"], r["trip"])):
+        summary = summaries.get(r["trip"], {})
+        page = summary.get("cultivars", {}).get(r["cultivar"], {})
+        if summary.get("split") != split:  # a detections-only report, or another split's
+            page = {}
+        entry = page.get("models", {}).get(r["model"], {})
+        same = entry.get("model_version") == r["model_version"]
+        for column, interval in FIGURES.items():
+            r[f"{column}_ci95"] = entry.get(interval) if same else None
+        r["report"] = f"../{r['trip']}/{r['cultivar']}.html" if page else None
+        out.setdefault(r["cultivar"], {}).setdefault(r["model"], []).append(r)
+    return out
+
+
+def sections(by_model: dict[str, list[dict]]) -> list[dict]:
+    """A trend page's sections, one per model by name (the plot is drawn by the caller)."""
+    return [
+        {
+            "model": model,
+            "kind": display_name(rows[-1]["model_kind"]),
+            "rows": rows,
+            "versions": len({r["model_version"] for r in rows}),
+        }
+        for model, rows in sorted(by_model.items())
+    ]
