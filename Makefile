@@ -34,7 +34,7 @@ setup-test:
 # single-cue rule beats F1 0.35 (docs/simulator.md): a finding the reports quote, so the job goes on.
 # Its seed is one the simulator's hardness changes were not tried on.
 demo: setup
-	-$(VENV)/bin/peduncle sim-hardness --frames 10 --seed 4711 --json $(DEMO_STORAGE)/reports/sim-hardness.json
+	-$(VENV)/bin/peduncle sim-hardness --frames 10 --seed 4711 --out $(DEMO_STORAGE)/reports/sim-hardness.json
 	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-02 --cultivar all --site all --recordings $(DEMO_RECORDINGS) --frames-per-recording $(DEMO_FRAMES) --seed 7 --date 2026-03-02
 	$(VENV)/bin/peduncle simulate $(DEMO_INBOX)/2026-03-09 --cultivar all --site all --recordings $(DEMO_HELD_OUT_RECORDINGS) --frames-per-recording $(DEMO_HELD_OUT_FRAMES) --seed 8 --date 2026-03-09
 	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --models $(DEMO_MODELS) $(DEMO_SIZES) --storage $(DEMO_STORAGE)

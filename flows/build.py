@@ -45,12 +45,12 @@ def build_flow(
     fruit_labels: str | None = None,
     with_features: bool = True,
     split: str | None = None,
-    config: dict[str, Any] | None = None,
+    config: PipelineConfig | None = None,
 ) -> dict[str, Any]:
     """Build every recording not built yet (or changed). One task at a time by default: Open3D's
     feature computation already uses every core."""
     logger = get_run_logger()
-    cfg = (PipelineConfig.from_dict(config) if config else PipelineConfig()).to_dict()
+    cfg = (config or PipelineConfig()).to_dict()
     options = {
         "cultivar": cultivar,
         "trip": trip,

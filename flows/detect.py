@@ -41,12 +41,12 @@ def detect_flow(
     storage: str | None = None,
     cultivar: str | None = None,
     trip: str | None = None,
-    config: dict[str, Any] | None = None,
+    config: PipelineConfig | None = None,
 ) -> dict[str, Any]:
     """Detect with `model` (NAME or NAME@VERSION) on every recording not yet done (or changed).
     One task at a time by default: scoring already uses both cores."""
     logger = get_run_logger()
-    cfg = (PipelineConfig.from_dict(config) if config else PipelineConfig()).to_dict()
+    cfg = (config or PipelineConfig()).to_dict()
     the_plan = plan(storage, model, cfg, cultivar, trip)
     parts = [
         f.result()

@@ -15,9 +15,17 @@ pass paths, names and small summaries.
 
 from __future__ import annotations
 
+import csv
+import io
+import re
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from prefect import flow, get_run_logger, task
+from prefect.artifacts import create_link_artifact, create_table_artifact
 
 from peduncle import evaluation, fieldtrip, report
 from peduncle.config import PipelineConfig
@@ -27,7 +35,7 @@ from peduncle.storage import Storage
 from .build import build_flow
 from .detect import detect_flow
 from .ingest import ingest_flow
-from .runners import TRANSIENT_RETRIES, dask_cluster, on
+from .runners import TRANSIENT_RETRIES, dask_cluster, on, storage_slot
 from .train import train_flow
 
 
@@ -72,12 +80,74 @@ def evaluate(storage: str | None, config: dict[str, Any], trip: str) -> int:
 @task(name="report", **TRANSIENT_RETRIES, task_run_name="report {trip}")
 def write_report(storage: str | None, config: dict[str, Any], trip: str) -> list[str]:
     paths = report.write_reports(Storage(storage), PipelineConfig.from_dict(config), trip)
+    publish(Storage(storage), trip, paths)
     return [str(p) for p in paths.html]
 
 
 @task(name="report (unlabelled)", **TRANSIENT_RETRIES, task_run_name="report {trip} (unlabelled)")
 def write_unlabelled_report(storage: str | None, trip: str) -> list[str]:
-    return report.write_unlabelled_reports(Storage(storage), trip).html
+    paths = report.write_unlabelled_reports(Storage(storage), trip)
+    publish(Storage(storage), trip, paths)
+    return paths.html
+
+
+def _link(location: str) -> str:
+    """A storage location as a link the UI can open (local paths as file:// URLs)."""
+    return location if "://" in location else Path(location).resolve().as_uri()
+
+
+def _artifact_key(*parts: str) -> str:
+    """Prefect artifact keys: lowercase letters, digits and dashes."""
+    return re.sub(r"[^a-z0-9-]+", "-", "-".join(parts).lower()).strip("-")
+
+
+def publish(storage: Storage, trip: str, paths: report.ReportPaths) -> None:
+    """The run's artifacts in the Prefect UI: a link to each report page, and the headline
+    figures as a table."""
+    if paths.index:
+        create_link_artifact(
+            link=_link(paths.index),
+            link_text="every trip's reports",
+            key="report-index",
+            description="The reports index of the storage root: every trip, every trend page",
+        )
+    for page in paths.html:
+        create_link_artifact(
+            link=_link(page),
+            link_text=f"{trip}: {Path(page).name}",
+            key=_artifact_key("report", trip, Path(page).stem),
+            description=f"Report page {Path(page).name} of trip {trip}",
+        )
+    if paths.csv:
+        text = storage.read_bytes(storage.fs_path(paths.csv)).decode()
+        create_table_artifact(
+            table=list(csv.DictReader(io.StringIO(text))),
+            key=_artifact_key("headline", trip),
+            description=f"Headline figures of trip {trip} ({Path(paths.csv).name})",
+        )
+
+
+class Steps:
+    """One line per step of a run (what it did, in how long, how fast): logged when the step
+    ends, so the terminal and the Prefect UI show the run's progress, and returned with the
+    run's result (the command line prints them as a table)."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, Any]] = []
+
+    @contextmanager
+    def step(self, name: str) -> Iterator[dict[str, Any]]:
+        row: dict[str, Any] = {"step": name, "done": "", "items": 0, "unit": ""}
+        t0 = time.perf_counter()
+        yield row
+        row["seconds"] = round(time.perf_counter() - t0, 3)
+        rate = (
+            f" ({row['items'] / row['seconds']:.1f} {row['unit']}/s)"
+            if row["unit"] and row["seconds"] > 0
+            else ""
+        )
+        get_run_logger().info("step %s: %s in %.1f s%s", name, row["done"], row["seconds"], rate)
+        self.rows.append(row)
 
 
 def _train(
@@ -86,22 +156,33 @@ def _train(
     specs: list[fieldtrip.ModelSpec],
     seed: int,
     dask: str | None,
+    steps: Steps,
 ) -> None:
     """One train subflow per (cultivar, training-set size), for the kinds that need it."""
     groups: dict[tuple[str, int | None], list[str]] = {}
     for s in specs:
         groups.setdefault((s.cultivar, s.train_frames), []).append(s.kind)
     for (cultivar, frames), kinds in groups.items():
-        on(train_flow, dask)(
-            storage=storage,
-            cultivar=cultivar,
-            train_frames=frames,
-            seed=seed,
-            models=kinds,
-            parallel=dask is not None,  # on Dask: one model per worker
-            share_cores=dask is None,
-            config=cfg,
-        )
+        with steps.step(f"train {cultivar}" + (f" {frames} frames" if frames else "")) as st:
+            results = on(train_flow, dask)(
+                storage=storage,
+                cultivar=cultivar,
+                train_frames=frames,
+                seed=seed,
+                models=kinds,
+                parallel=dask is not None,  # on Dask: one model per worker
+                share_cores=dask is None,
+                config=cfg,
+            )
+            st["done"] = ", ".join(
+                f"{r['ref']} (validation F1 {_fmt(r['validation'].get('f1'))})"
+                for r in results.values()
+            )
+            st.update(items=len(results), unit="models")
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
 
 
 def _detect_evaluate_report(
@@ -110,33 +191,43 @@ def _detect_evaluate_report(
     models: list[str],
     trips: list[str],
     dask: str | None,
+    steps: Steps,
     cultivar: str | None = None,
 ) -> dict[str, list[str]]:
     for name in models:
         for trip in trips:
-            on(detect_flow, dask)(
-                model=name, storage=storage, cultivar=cultivar, trip=trip, config=cfg
-            )
-            export(storage, trip, name)
+            with steps.step(f"detect {trip} {name}") as st:
+                d = on(detect_flow, dask)(
+                    model=name, storage=storage, cultivar=cultivar, trip=trip, config=cfg
+                )
+                export(storage, trip, name)
+                st["done"] = (
+                    f"{d['parts_built']} recording(s) ({d['parts_up_to_date']} up to date), "
+                    f"{d['rois']} RoIs, {d['poses']} poses, {len(d['errors'])} errors"
+                )
+                st.update(items=d["rois"], unit="RoIs")
     reports = {}
     for trip in trips:
-        if report.is_unlabelled(Storage(storage), trip):
-            get_run_logger().info(
-                "trip %s has no annotations yet: a detections-only report (evaluated when its "
-                "labels arrive)",
-                trip,
-            )
-            reports[trip] = write_unlabelled_report(storage, trip)
-        elif evaluate(storage, cfg, trip):
-            reports[trip] = write_report(storage, cfg, trip)
-        else:
-            split = cfg["evaluation"]["split"]
-            get_run_logger().warning(
-                "trip %s has no %s-split RoIs to evaluate: no report (all its recordings are "
-                "training data; use --split test for a held-out trip)",
-                trip,
-                split,
-            )
+        with steps.step(f"evaluate and report {trip}") as st:
+            if report.is_unlabelled(Storage(storage), trip):
+                get_run_logger().info(
+                    "trip %s has no annotations yet: a detections-only report (evaluated when "
+                    "its labels arrive)",
+                    trip,
+                )
+                reports[trip] = write_unlabelled_report(storage, trip)
+            elif n := evaluate(storage, cfg, trip):
+                reports[trip] = write_report(storage, cfg, trip)
+                st.update(items=n, unit="metrics rows")
+            else:
+                split = cfg["evaluation"]["split"]
+                get_run_logger().warning(
+                    "trip %s has no %s-split RoIs to evaluate: no report (all its recordings "
+                    "are training data; use --split test for a held-out trip)",
+                    trip,
+                    split,
+                )
+            st["done"] = f"{len(reports.get(trip, []))} report page(s)"
     return reports
 
 
@@ -154,7 +245,7 @@ def field_trip_flow(
     train_frames: list[int] | None = None,
     size_models: list[str] | None = None,
     seed: int = 0,
-    config: dict[str, Any] | None = None,
+    config: PipelineConfig | None = None,
     task_runner: str = "local",
     dask_address: str | None = None,
     dask_workers: int = 2,
@@ -163,20 +254,28 @@ def field_trip_flow(
     by its folder), or `paths`; an inbox without recordings is a run with nothing new.
     Recordings already ingested are skipped, unless their annotations changed since (they
     are ingested again, and build and detection redo those recordings only). `split`: put
-    the trip's new recordings in this split
-    (e.g. test, for a held-out trip). `train`: retrain even if models exist (else only missing
-    ones are trained). `models`: kinds (default both); `train_frames`: also train size variants
-    (e.g. [41, 74]) for the training-set-size comparison, of the `size_models` kinds (default:
-    every kind of `models`). `task_runner`: local or dask (a
-    scheduler at `dask_address`, else a local cluster of `dask_workers` processes)."""
-    with dask_cluster(task_runner, dask_address, dask_workers) as dask:
-        logger = get_run_logger()
-        cfg = (PipelineConfig.from_dict(config) if config else PipelineConfig()).to_dict()
+    the trip's new recordings in this split (e.g. test, for a held-out trip). `train`: retrain
+    even if models exist (else only missing ones are trained). `models`: kinds (default both);
+    `train_frames`: also train size variants (e.g. [41, 74]) for the training-set-size
+    comparison, of the `size_models` kinds (default: every kind of `models`). `config`: the
+    pipeline config (default: the study's values). `task_runner`: local or dask (a scheduler at
+    `dask_address`, else a local cluster of `dask_workers` processes). Runs on one storage root
+    take turns (`storage_slot`)."""
+    logger = get_run_logger()
+    cfg = (config or PipelineConfig()).to_dict()
+    steps = Steps()
+    with steps.step("find trips") as st:  # reads only: an empty inbox writes nothing
         plans = find_trips(storage, inbox, paths, annotations, ground_truth_dir)
         hashes = {f: h for p in plans for f, h in p["hashes"].items()}
-        if not hashes:
-            logger.info("nothing new: no recordings in %s", inbox or paths)
-            return {"trips": [], "trained": [], "reports": {}, "nothing_new": True}
+        st["done"] = f"{len(plans)} trip(s), {len(hashes)} recording(s)"
+        st.update(items=len(hashes), unit="recordings")
+    if not hashes:
+        logger.info("nothing new: no recordings in %s", inbox or paths)
+        return {"trips": [], "trained": [], "reports": {}, "nothing_new": True, "steps": steps.rows}
+    with (
+        storage_slot(storage, logger),
+        dask_cluster(task_runner, dask_address, dask_workers) as dask,
+    ):
         for p in plans:
             logger.info(
                 "trip %s: %d recording(s): %d new, %d relabelled, %d already ingested",
@@ -187,13 +286,18 @@ def field_trip_flow(
                 len(p["done"]) - len(p["relabel"]),
             )
             if p["new"] or p["relabel"]:
-                on(ingest_flow, dask)(
-                    paths=p["new"] + p["relabel"],
-                    storage=storage,
-                    annotations=p["annotations"],
-                    trip=trip or p["name"],
-                    ingest_config=cfg["ingest"],
-                )
+                with steps.step(f"ingest {p['name'] or 'recordings'}") as st:
+                    done = on(ingest_flow, dask)(
+                        paths=p["new"] + p["relabel"],
+                        storage=storage,
+                        annotations=p["annotations"],
+                        trip=trip or p["name"],
+                        ingest_config=cfg["ingest"],
+                    )
+                    frames = sum(s["frames"] for s in done)
+                    failed = sum(s["status"] != "ok" for s in done)
+                    st["done"] = f"{len(done)} recording(s), {failed} failed, {frames} frames"
+                    st.update(items=frames, unit="frames")
             if p["ground_truth"]:
                 ground_truth(storage, p["ground_truth"], cfg)
         if not any(p["new"] or p["relabel"] for p in plans):
@@ -202,16 +306,33 @@ def field_trip_flow(
         if not trips:
             raise RuntimeError("no recording of this run could be ingested (see the ingest errors)")
         fruit_labels = next((p["ground_truth"] for p in plans if p["ground_truth"]), None)
-        on(build_flow, dask)(storage=storage, fruit_labels=fruit_labels, split=split, config=cfg)
+        with steps.step("build") as st:
+            b = on(build_flow, dask)(
+                storage=storage, fruit_labels=fruit_labels, split=split, config=cfg
+            )
+            st["done"] = _built(b)
+            st.update(items=b["frames"], unit="frames")
         specs = fieldtrip.model_specs(models, "all", train_frames, size_models)
         needed = fieldtrip.to_train(Storage(storage), specs, train)
         if needed:
             logger.info("training %s", ", ".join(s.name for s in needed))
-            _train(storage, cfg, needed, seed, dask)
-        reports = _detect_evaluate_report(storage, cfg, [s.name for s in specs], trips, dask)
+            _train(storage, cfg, needed, seed, dask, steps)
+        reports = _detect_evaluate_report(storage, cfg, [s.name for s in specs], trips, dask, steps)
         for trip_name, html in reports.items():
             logger.info("report for %s: %s", trip_name, ", ".join(html))
-        return {"trips": trips, "trained": [s.name for s in needed], "reports": reports}
+        return {
+            "trips": trips,
+            "trained": [s.name for s in needed],
+            "reports": reports,
+            "steps": steps.rows,
+        }
+
+
+def _built(b: dict[str, Any]) -> str:
+    return (
+        f"{b['parts_built']} recording(s) ({b['parts_up_to_date']} up to date), "
+        f"{b['frames']} frames, {b['rois']} RoIs, {len(b['errors'])} frame errors"
+    )
 
 
 @flow(name="reprocess-cultivar", log_prints=True)
@@ -221,7 +342,7 @@ def reprocess_cultivar_flow(
     retrain: bool = False,
     models: list[str] | None = None,
     seed: int = 0,
-    config: dict[str, Any] | None = None,
+    config: PipelineConfig | None = None,
     task_runner: str = "local",
     dask_address: str | None = None,
     dask_workers: int = 2,
@@ -229,20 +350,33 @@ def reprocess_cultivar_flow(
     """Everything for one cultivar from its frames onward: rebuild what changed, retrain the
     cultivar's own models if asked, detect with the latest model for the cultivar (its own, else
     the all-cultivar one), evaluate and report every trip it appears in."""
-    cfg = (PipelineConfig.from_dict(config) if config else PipelineConfig()).to_dict()
+    cfg = (config or PipelineConfig()).to_dict()
     trips = fieldtrip.cultivar_trips(Storage(storage), cultivar)
     if not trips:
         raise ValueError(f"no frames of cultivar {cultivar!r} in {Storage(storage).root}")
-    with dask_cluster(task_runner, dask_address, dask_workers) as dask:
-        logger = get_run_logger()
-        on(build_flow, dask)(storage=storage, cultivar=cultivar, config=cfg)
+    logger = get_run_logger()
+    steps = Steps()
+    with (
+        storage_slot(storage, logger),
+        dask_cluster(task_runner, dask_address, dask_workers) as dask,
+    ):
+        with steps.step(f"build {cultivar}") as st:
+            b = on(build_flow, dask)(storage=storage, cultivar=cultivar, config=cfg)
+            st["done"] = _built(b)
+            st.update(items=b["frames"], unit="frames")
         own = fieldtrip.model_specs(models, cultivar)
         if retrain:
-            _train(storage, cfg, own, seed, dask)
+            _train(storage, cfg, own, seed, dask, steps)
         names = [fieldtrip.latest_model(Storage(storage), s.kind, cultivar) for s in own]
         missing = [s.kind for s, n in zip(own, names, strict=True) if n is None]
         if missing:
             raise ValueError(f"no trained {', '.join(missing)} model for {cultivar}: use retrain")
         logger.info("reprocessing %s on trip(s) %s with %s", cultivar, trips, names)
-        reports = _detect_evaluate_report(storage, cfg, names, trips, dask, cultivar)
-        return {"cultivar": cultivar, "trips": trips, "models": names, "reports": reports}
+        reports = _detect_evaluate_report(storage, cfg, names, trips, dask, steps, cultivar)
+        return {
+            "cultivar": cultivar,
+            "trips": trips,
+            "models": names,
+            "reports": reports,
+            "steps": steps.rows,
+        }

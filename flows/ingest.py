@@ -9,6 +9,7 @@ runs its tasks on Dask workers against shared storage.
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -43,14 +44,14 @@ def ingest_flow(
     site: str | None = None,
     trip: str | None = None,
     strict: bool = False,
-    ingest_config: dict[str, Any] | None = None,
+    ingest_config: IngestConfig | None = None,
 ) -> list[dict[str, Any]]:
     """Ingest every recording under `paths` (files or directories). One task at a time by
     default: each task already encodes on a thread per core."""
     logger = get_run_logger()
     files = [str(p) for p in recordings.expand_paths(paths)]
     options = {
-        "ingest": dict(ingest_config or {}),
+        "ingest": asdict(ingest_config or IngestConfig()),
         "annotations": annotations,
         "cultivar": cultivar,
         "site": site,
@@ -79,6 +80,9 @@ def ingest_flow(
         sum(s["frames"] for s in summaries),
         len(failed),
     )
+    for s in summaries:
+        if s.get("damage"):  # recovered: the readable messages were ingested
+            logger.warning("%s: damaged, recovered what was readable: %s", s["file"], s["damage"])
     for s in failed:
         logger.warning("failed: %s", s["error"])
     return summaries

@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from peduncle.storage import DATASETS, Storage
+
 RUNNERS = ("local", "dask")
 # errors of the inputs themselves: a retry meets them again
 _PERMANENT_OS_ERRORS = (
@@ -67,3 +69,22 @@ def on(subflow, address: str | None):  # noqa: ANN001, ANN201 - a Prefect Flow i
     from prefect_dask import DaskTaskRunner
 
     return subflow.with_options(task_runner=DaskTaskRunner(address=address))
+
+
+RUN_LOCK = "runs"  # <root>/datasets/.locks/runs.lock: held by the flow run writing the root
+RUN_WAIT_S = 6 * 3600.0  # a run waits this long for the one before it, then fails (LockError)
+
+
+@contextmanager
+def storage_slot(storage: str | None, logger) -> Iterator[None]:  # noqa: ANN001 - a run logger
+    """Hold the storage root's run lock for the whole run, so two runs on one root (two
+    schedules, a schedule and a run from the command line) take turns instead of interleaving
+    their steps; the datasets' own locks already keep each commit whole. The lock is the
+    storage's (`Storage.lock`: an ``flock`` on local roots, a lock object on S3), so a run that
+    dies (SIGKILL, power loss) frees it at once (local) or when its lease runs out (S3); the
+    deployments also run one flow run at a time each (`serve.py`)."""
+    root = Storage(storage)
+    root.lock_wait_s = RUN_WAIT_S
+    waiting = lambda: logger.info("storage %s is in use by another run: waiting", root.root)  # noqa: E731
+    with root.lock(DATASETS, RUN_LOCK, on_wait=waiting):
+        yield

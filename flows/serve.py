@@ -1,5 +1,7 @@
 """Serve the deployments: `field-trip/nightly` on a cron schedule, `reprocess-cultivar/on-demand`
-to trigger with parameters. Needs a Prefect server (`prefect server start`) and
+to trigger with parameters. Each deployment runs one flow run at a time, and every run holds
+its storage root's global concurrency limit (`runners.storage_slot`), so two runs never write
+one root at once. Needs a Prefect server (`prefect server start`) and
 PREFECT_API_URL pointing at it; see the README.
 
     python -m peduncle_flows.serve --inbox /data/inbox --storage /data/peduncle --cron "0 2 * * *"
@@ -19,6 +21,7 @@ def deployments(inbox: str, storage: str | None, cron: str, timezone: str) -> li
         name="nightly",
         schedule={"cron": cron, "timezone": timezone},
         parameters={"inbox": inbox, "storage": storage},
+        concurrency_limit=1,  # a run that falls due while one is running waits for it
         description="Process the inbox's trip folders (new recordings, annotations that "
         "arrived since): ingest, build, train if needed, detect, evaluate, report.",
         tags=["peduncle"],
@@ -26,6 +29,7 @@ def deployments(inbox: str, storage: str | None, cron: str, timezone: str) -> li
     on_demand = reprocess_cultivar_flow.to_deployment(
         name="on-demand",
         parameters={"storage": storage},
+        concurrency_limit=1,
         description="Reprocess one cultivar (parameter cultivar; retrain: true to retrain).",
         tags=["peduncle"],
     )

@@ -83,14 +83,14 @@ def train_flow(
     seed: int = 0,
     models: list[str] | None = None,
     parallel: bool = False,
-    config: dict[str, Any] | None = None,
+    config: PipelineConfig | None = None,
     share_cores: bool = True,
 ) -> dict[str, dict[str, Any]]:
     """Train `models` (detector kinds; default the registry's defaults) for `cultivar`; returns
     each model's result by kind."""
     logger = get_run_logger()
     kinds = [detectors.get(k).kind for k in models or detectors.default_kinds()]
-    cfg = PipelineConfig.from_dict(config) if config else PipelineConfig()
+    cfg = config or PipelineConfig()
     args = (cultivar, train_frames, epochs, seed)
     results: dict[str, dict[str, Any]] = {}
     if parallel:

@@ -125,7 +125,7 @@ class IngestConfig:
     colour_topic: str | None = None
     depth_topic: str | None = None
     info_topic: str | None = None
-    pair_tolerance_ns: int = 20_000_000  # colour/depth stamps paired when within 20 ms
+    pair_tolerance_ms: float = 20.0  # colour/depth stamps paired when this close
     # an image whose header claims more pixels is refused before anything is allocated
     max_image_pixels: int = 50_000_000
     # an optional allow-list of cultivars a recording may name (a typo is then an error, not a
@@ -133,10 +133,14 @@ class IngestConfig:
     cultivars: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        if self.pair_tolerance_ns < 0:
-            raise ValueError("ingest.pair_tolerance_ns must be >= 0")
+        if self.pair_tolerance_ms < 0:
+            raise ValueError("ingest.pair_tolerance_ms must be >= 0")
         _positive("ingest.max_image_pixels", self.max_image_pixels)
         object.__setattr__(self, "cultivars", tuple(str(c) for c in self.cultivars))
+
+    @property
+    def pair_tolerance_ns(self) -> int:
+        return round(self.pair_tolerance_ms * 1e6)
 
 
 @dataclass(frozen=True)
@@ -437,6 +441,12 @@ class PipelineConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+# pydantic (the validation here, and Prefect's of a flow's typed `config` parameter) refuses
+# unknown fields instead of dropping them: a misspelt field is an error wherever it comes from
+for _section in (PipelineConfig, *(f.default_factory for f in fields(PipelineConfig))):
+    _section.__pydantic_config__ = {"extra": "forbid"}
 
 
 @functools.cache

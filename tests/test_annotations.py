@@ -222,6 +222,15 @@ def test_ingest_images_end_to_end_and_idempotent(tmp_path):
     assert Storage(str(tmp_path / "s2")).read("frames").num_rows == 0
 
 
+def test_ingest_images_command_exits_1_when_some_images_failed(tmp_path, capsys):
+    d = _images(tmp_path)
+    labels = _via_csv(tmp_path / "l.csv", [("gone.png", FRUIT_POLY, {"Type": "fruit"})])
+    argv = ["ingest-images", str(d), "--labels", str(labels), "--cultivar", "ducati"]
+    assert main([*argv, "--trip", "lab", "--storage", str(tmp_path / "st"), "--json"]) == 1
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["errors"] == 1 and summary["missing_images"] == ["gone.png"]
+
+
 @pytest.mark.skipif(not (REAL / "labels_via.csv").exists(), reason="no ../shared/real-greenhouse")
 def test_real_greenhouse_frames(tmp_path):
     store = str(tmp_path / "st")

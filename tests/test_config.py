@@ -9,7 +9,7 @@ def test_defaults_are_the_papers_values():
     assert (cfg.filter.min_cluster_points, cfg.filter.max_cluster_points) == (5, 25_000)
     assert cfg.peduncle_box.h_offset_m == 0.050
     assert cfg.roi.shift_up_fraction == 0.5
-    assert cfg.ingest.pair_tolerance_ns == 20_000_000
+    assert cfg.ingest.pair_tolerance_ms == 20.0 and cfg.ingest.pair_tolerance_ns == 20_000_000
 
 
 def test_bad_values_fail_on_creation():

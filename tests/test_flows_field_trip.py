@@ -122,6 +122,7 @@ def test_deployments_schedule_and_parameters():
     assert schedule.schedule.timezone == "Europe/Berlin"
     assert nightly.parameters == {"inbox": "/data/inbox", "storage": "/data/store"}
     assert not on_demand.schedules and on_demand.parameters == {"storage": "/data/store"}
+    assert nightly.concurrency_limit == 1 and on_demand.concurrency_limit == 1
 
 
 def test_field_trip_on_dask_equals_the_local_runner(field_trip_run, sim_trip, tmp_path):
@@ -187,3 +188,62 @@ def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, p
     assert all(r["labels_crop"] is not None for r in rows if r["trip"] == "trip-c")
     labelled_now = json.loads((root / "reports" / "trip-c" / "summary.json").read_text())
     assert "labelled" not in labelled_now and "f1_filtered" in json.dumps(labelled_now)
+
+
+def test_the_run_reports_its_steps_and_leaves_report_and_headline_artifacts(field_trip_run):
+    from prefect.artifacts import Artifact
+
+    root, _, result = field_trip_run
+    steps = {s["step"]: s for s in result["steps"]}
+    assert {"find trips", "build"} <= set(steps) and any(k.startswith("detect ") for k in steps)
+    assert steps["build"]["unit"] == "frames" and steps["build"]["items"] > 0
+    (trip,) = result["reports"]
+    headline = Artifact.get(f"headline-{trip}")
+    assert headline is not None and headline.type == "table"
+    assert "f1" in headline.data.lower()  # the headline.csv's columns
+    link = Artifact.get(f"report-{trip}-all")
+    assert link is not None and link.type == "markdown"  # Prefect stores links as markdown
+    # (the latest version of the key: this module's runs all write this trip's report)
+    assert "](file:///" in link.data and f"/reports/{trip}/all.html)" in link.data
+
+
+def test_the_config_parameter_is_typed_and_refuses_unknown_fields():
+    from prefect.exceptions import ParameterTypeError
+
+    from peduncle_flows.field_trip import field_trip_flow
+
+    schema = field_trip_flow.parameters.model_dump()
+    assert "PipelineConfig" in json.dumps(schema["properties"]["config"])
+    assert "CameraConfig" in schema["definitions"]
+    ok = field_trip_flow.validate_parameters({"config": {"camera": {"fx": "600"}}})
+    assert ok["config"].camera.fx == 600.0
+    with pytest.raises(ParameterTypeError, match="nope"):
+        field_trip_flow.validate_parameters({"config": {"camera": {"nope": 1}}})
+
+
+def test_two_runs_on_one_storage_take_turns(tmp_path):
+    """The second run waits (and says so) until the first one's run lock is released."""
+    import logging
+    import threading
+    import time
+
+    from peduncle_flows.runners import storage_slot
+
+    order, logs = [], []
+    logger = logging.getLogger("test-slot")
+    logger.addHandler(handler := logging.Handler())
+    handler.emit = lambda record: logs.append(record.getMessage())
+    logger.setLevel(logging.INFO)
+
+    def second_run():
+        with storage_slot(str(tmp_path), logger):
+            order.append("second")
+
+    with storage_slot(str(tmp_path), logger):
+        t = threading.Thread(target=second_run)
+        t.start()
+        time.sleep(0.5)
+        order.append("first done")
+    t.join(10)
+    assert order == ["first done", "second"]
+    assert any("in use by another run: waiting" in m for m in logs)

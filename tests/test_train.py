@@ -264,8 +264,8 @@ def test_cli_train(storage, capsys):
         ]
     )
     assert rc == 0
-    err = capsys.readouterr().err
-    assert "trained pfh-svm-all@" in err and "validation F1" in err and "artefact:" in err
+    out = capsys.readouterr().out
+    assert "trained pfh-svm-all@" in out and "validation F1" in out and "artefact:" in out
     rc = main(
         [
             *sum((["--set", f] for f in FAST), []),

@@ -1,7 +1,8 @@
 """The `peduncle` command line (console script ``peduncle = "peduncle.cli:main"``).
 
 - `parser`: the argparse parser, every sub-command and option;
-- `console`: the rich console (stderr), progress bars, printing helpers;
+- `console`: the consoles (results on stdout, progress and messages on stderr), `--json`
+  summaries, exit codes;
 - `options`: parsed arguments -> config, storage, comma lists;
 - commands by pipeline step, each a thin `cmd_*` over a `peduncle` function: `sim` (simulate,
   sim-hardness), `data` (ingest, ingest-images, build), `models` (train, detect), `results`
@@ -11,24 +12,27 @@
 
 from __future__ import annotations
 
-from .console import print_error
-from .parser import build_parser
+from .console import ExitCode, json_mode, print_error
+from .parser import build_parser, merge_common
 
 __all__ = ["build_parser", "main"]
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse `argv` (default: the process's arguments), run the command, return its exit status:
-    0 done, 1 the step failed (its message says why), 2 bad input (argparse's usage errors
-    too)."""
+    """Parse `argv` (default: the process's arguments), run the command, return its exit status
+    (`ExitCode`: 0 done, 1 some inputs failed or the step could not finish, 2 bad usage or
+    input, 3 nothing to do)."""
     from ..storage import LockError
 
-    args = build_parser().parse_args(argv)
+    args = merge_common(build_parser().parse_args(argv))
+    json_mode(args.json)
     try:
-        return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
+        return int(args.func(args))
+    except (ValueError, FileNotFoundError, NotADirectoryError) as exc:  # the input's fault
         print_error(exc)
-        return 2
+        return ExitCode.BAD_INPUT
     except LockError as exc:  # another writer holds the dataset or model: the step failed
         print_error(exc)
-        return 1
+        return ExitCode.SOME_FAILED
+    finally:
+        json_mode(False)

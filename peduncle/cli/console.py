@@ -1,16 +1,59 @@
-"""The command line's output: the rich console (stderr), its progress bars, and printing helpers.
+"""The command line's output and exit codes.
 
-Messages, progress and summaries go to stderr (`console`); tables meant to be read or piped
-(sim-hardness, ingest) go to stdout (`print_table`).
+Results (tables, the summary line of what was done, the paths written) go to stdout (`out`), so
+they can be piped; progress bars, warnings and errors go to stderr (`console`). With ``--json``
+stdout holds one JSON document, the command's summary (`emit`), and the human-readable results
+move to stderr.
+
+Exit codes, the same for every command (`ExitCode`): 0 done; 1 done, but some inputs failed (a
+recording, a frame, an image) or the step could not finish (a lock held, no training data); 2 bad
+usage or input (an unknown option, a bad config value, a missing file or name); 3 nothing to do
+(no recordings found, an empty inbox).
 """
 
 from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import sys
+from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 console = Console(stderr=True)
+out = Console(soft_wrap=True)  # results; stderr under --json (`json_mode`)
+
+
+class ExitCode(enum.IntEnum):
+    DONE = 0
+    SOME_FAILED = 1
+    BAD_INPUT = 2
+    NOTHING_TO_DO = 3
+
+
+EXIT_CODES_HELP = (
+    "exit status: 0 done; 1 done, but some inputs failed (or a check failed, or the step "
+    "could not finish); "
+    "2 bad usage or input; 3 nothing to do"
+)
+
+
+def json_mode(on: bool) -> None:
+    """``--json``: stdout is kept for the JSON summary; results are printed on stderr."""
+    out.file = sys.stderr if on else None  # None: whatever sys.stdout is when printing
+
+
+def emit(args: Any, summary: Any) -> None:
+    """The command's summary (a dict or a dataclass) as JSON on stdout, when ``--json`` was
+    given."""
+    if getattr(args, "json", False):
+        if dataclasses.is_dataclass(summary):
+            summary = dataclasses.asdict(summary)
+        sys.stdout.write(json.dumps(summary, indent=2, default=str) + "\n")
+        sys.stdout.flush()
 
 
 def progress() -> Progress:
@@ -28,12 +71,11 @@ def progress() -> Progress:
 
 def print_error(exc: object) -> None:
     """``error: <exc>`` in red on `console`."""
-    console.print(f"[red]error:[/red] {exc}")
+    console.print(f"[red]error:[/red] {exc}", soft_wrap=True)
 
 
 def print_table(table: Table, min_width: int | None = None) -> None:
-    """`table` on stdout, on a console at least `min_width` columns wide if given."""
-    out = Console()
-    if min_width is not None:
-        out = Console(width=max(out.width, min_width))
-    out.print(table)
+    """`table` on `out`, at least `min_width` columns wide if given (rich would fold it to a
+    narrow terminal's width, or to 80 columns in a pipe)."""
+    width = out.width if min_width is None else max(out.width, min_width)
+    out.print(table, width=width, soft_wrap=False)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -12,7 +13,7 @@ from rich.table import Table
 
 from ..config import PipelineConfig
 from . import options
-from .console import console, print_error, print_table, progress
+from .console import ExitCode, console, emit, out, print_error, print_table, progress
 
 if TYPE_CHECKING:
     from ..build import BuildSummary
@@ -43,10 +44,10 @@ def ingest_options(args: argparse.Namespace, cfg: PipelineConfig) -> IngestOptio
         colour_topic=args.colour_topic or cfg.ingest.colour_topic,
         depth_topic=args.depth_topic or cfg.ingest.depth_topic,
         info_topic=args.info_topic or cfg.ingest.info_topic,
-        pair_tolerance_ns=(
-            round(args.pair_tolerance_ms * 1e6)
+        pair_tolerance_ms=(
+            args.pair_tolerance_ms
             if args.pair_tolerance_ms is not None
-            else cfg.ingest.pair_tolerance_ns
+            else cfg.ingest.pair_tolerance_ms
         ),
     )
     return IngestOptions(
@@ -91,7 +92,17 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         )
     elapsed = time.perf_counter() - start
     print_ingest(summaries, storage.root, elapsed)
-    return 1 if any(not s.ok for s in summaries) else 0
+    emit(
+        args,
+        {
+            "storage": storage.root,
+            "recordings": [s.to_dict() for s in summaries],
+            "failed": sum(not s.ok for s in summaries),
+            "frames": sum(s.frames for s in summaries),
+            "seconds": elapsed,
+        },
+    )
+    return ExitCode.SOME_FAILED if any(not s.ok for s in summaries) else ExitCode.DONE
 
 
 def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> None:
@@ -120,7 +131,7 @@ def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> N
     frames = sum(s.frames for s in summaries)
     mb = sum(s.bytes for s in summaries) / 1e6
     failed = sum(not s.ok for s in summaries)
-    console.print(
+    out.print(
         f"{len(summaries)} recording(s), {failed} failed: {frames} frames written, "
         f"{sum(s.paired for s in summaries)} paired, "
         f"{sum(s.unpaired_colour + s.unpaired_depth for s in summaries)} unpaired messages, "
@@ -163,11 +174,12 @@ def cmd_ingest_images(args: argparse.Namespace) -> int:
             progress=lambda n, total: bar.update(task, completed=n, total=total),
         )
     print_images(s, storage.root, args.dir)
-    return 0
+    emit(args, {"storage": storage.root, **s.to_dict()})
+    return ExitCode.SOME_FAILED if s.errors else ExitCode.DONE
 
 
 def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
-    console.print(
+    out.print(
         f"{s.images} image(s) into {root} ({s.cultivar}/{s.trip}): {s.labelled} labelled "
         f"({s.with_peduncle} with a peduncle, {s.peduncle_regions} peduncle region(s), "
         f"{s.pepper_boxes} pepper box(es)), {s.unlabelled} without labels, {s.errors} error(s) "
@@ -216,16 +228,17 @@ def cmd_build(args: argparse.Namespace) -> int:
             )
         except BuildError as exc:
             print_error(exc)
-            return 1
+            return ExitCode.SOME_FAILED
     print_build(s)
-    return 0
+    emit(args, {"storage": storage.root, **dataclasses.asdict(s)})
+    return ExitCode.SOME_FAILED if s.errors else ExitCode.DONE
 
 
 def print_build(s: BuildSummary) -> None:
     for e in s.errors:
         console.print(f"[yellow]skipped: {e}", soft_wrap=True)
     rest = max(s.seconds - s.feature_seconds, 1e-9)
-    console.print(
+    out.print(
         f"built {s.parts_built} recording(s) ({s.parts_up_to_date} up to date, {s.parts_deleted} stale parts removed): "
         f"{s.frames} frames, {s.rois} RoIs ({s.rois_with_points} with points, {s.points} points), "
         f"{len(s.errors)} frame errors; pepper model {s.pepper_model}; {s.seconds:.1f} s "

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from typing import TYPE_CHECKING
 
 from rich.progress import Progress
 
 from . import options
-from .console import console, print_error, progress
+from .console import ExitCode, console, emit, out, print_error, progress
 
 if TYPE_CHECKING:
     from ..config import PipelineConfig
@@ -63,9 +64,10 @@ def cmd_train(args: argparse.Namespace) -> int:
             r = train(args.model, storage, cfg, request, BarProgress(bar, args.model))
     except TrainError as exc:
         print_error(exc)
-        return 1
+        return ExitCode.SOME_FAILED
     print_trained(r, time.perf_counter() - start)
-    return 0
+    emit(args, {"storage": storage.root, "ref": r.ref, **dataclasses.asdict(r)})
+    return ExitCode.DONE
 
 
 def validation_headline(r: TrainResult) -> str:
@@ -89,7 +91,7 @@ def validation_headline(r: TrainResult) -> str:
 
 
 def print_trained(r: TrainResult, seconds: float) -> None:
-    console.print(
+    out.print(
         f"trained {r.ref} on {r.train_frames} frame(s) ({r.train_items} {r.items}) in "
         f"{seconds:.1f} s: {validation_headline(r)}\nartefact: {r.path}",
         soft_wrap=True,
@@ -119,24 +121,36 @@ def cmd_detect(args: argparse.Namespace) -> int:
             )
         except DetectError as exc:
             print_error(exc)
-            return 1
+            return ExitCode.SOME_FAILED
     print_detected(s, cfg)
     name = s.model.split("@")[0]
     trips = detected_trips(storage, name)
+    exports: dict[str, dict[str, str]] = {}
     for trip in [args.trip] if args.trip else trips:
         if not args.no_export:
             where, n = export_trip(storage, trip, name)
-            console.print(f"Foxglove: {where} ({n} frames; layout {layout_path()})")
+            out.print(f"Foxglove: {where} ({n} frames; layout {layout_path()})")
+            exports.setdefault(trip, {})["foxglove"] = where
         if args.ply:
             where, n = export_ply(storage, trip, name)
-            console.print(f"PLY: {n} files in {where}")
-    return 0 if not s.errors else 1
+            out.print(f"PLY: {n} files in {where}")
+            exports.setdefault(trip, {})["ply"] = where
+    emit(
+        args,
+        {
+            "storage": storage.root,
+            **dataclasses.asdict(s),
+            "points_per_s": s.points_per_s,
+            "exports": exports,
+        },
+    )
+    return ExitCode.SOME_FAILED if s.errors else ExitCode.DONE
 
 
 def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
     for e in s.errors:
         console.print(f"[yellow]skipped: {e}", soft_wrap=True)
-    console.print(
+    out.print(
         f"detected with {s.model}: {s.parts_built} recording(s) ({s.parts_up_to_date} up to date), "
         f"{s.rois} RoIs, {s.poses} cutting poses, {s.points} points scored at {s.points_per_s:,.0f} points/s; "
         f"filter {s.rois / max(s.filter_seconds, 1e-9):.1f} RoIs/s at {cfg.filter.threshold_grid_size} thresholds"

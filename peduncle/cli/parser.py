@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from .. import detectors, package_version
-from . import data, models, options, results, run, sim, study
+from . import catalog, data, models, options, results, run, sim, study
+from .console import EXIT_CODES_HELP
 
 DESCRIPTION = "The `peduncle` command line."
 # what add_subparsers returns (argparse's own, private, class)
@@ -82,7 +83,7 @@ def _add_sim(sub: Subcommands) -> None:
         default=0.35,
         help="the F1 no single-cue rule may exceed (exit status 1 above it)",
     )
-    h.add_argument("--json", help="write the figures here")
+    h.add_argument("--out", metavar="PATH", help="also write the figures to this JSON file")
     h.set_defaults(func=sim.cmd_sim_hardness)
 
 
@@ -100,7 +101,6 @@ def _add_data(sub: Subcommands) -> None:
     i.add_argument("--trip", type=options.slug("trip"), help="override the recordings' trip name")
     i.add_argument("--date", help="trip date (the trip name when there is no trip)")
     i.add_argument("--robot", help="override the recordings' robot name")
-    i.add_argument("--storage", help=STORAGE_HELP)
     i.add_argument(
         "--strict",
         action="store_true",
@@ -112,7 +112,7 @@ def _add_data(sub: Subcommands) -> None:
     i.add_argument(
         "--pair-tolerance-ms",
         type=float,
-        help="colour/depth stamp pairing tolerance (default 20 ms)",
+        help="colour/depth stamp pairing tolerance in ms (default: ingest.pair_tolerance_ms, 20)",
     )
     i.add_argument("--workers", type=int, default=0, help="encoder threads (default: cores)")
     i.set_defaults(func=data.cmd_ingest)
@@ -130,7 +130,6 @@ def _add_data(sub: Subcommands) -> None:
     g.add_argument("--trip", type=options.slug("trip"), required=True, help="the images' trip name")
     g.add_argument("--site", type=options.slug("site"), help="the images' site")
     g.add_argument("--date", help="the images' date (YYYY-MM-DD)")
-    g.add_argument("--storage", help=STORAGE_HELP)
     g.add_argument(
         "--strict",
         action="store_true",
@@ -161,7 +160,6 @@ def _add_data(sub: Subcommands) -> None:
     b.add_argument(
         "--trip", type=options.slug("trip"), help="only this trip's recordings (default: all)"
     )
-    b.add_argument("--storage", help=STORAGE_HELP)
     b.add_argument(
         "--fruit-labels",
         help="simulator ground_truth/ directory: fruit pixels to train the pepper model",
@@ -194,7 +192,6 @@ def _add_models(sub: Subcommands) -> None:
         type=options.slug("trip"),
         help="only this trip's RoIs, and export only it (default: every trip)",
     )
-    d.add_argument("--storage", help=STORAGE_HELP)
     d.add_argument("--no-export", action="store_true", help="skip the Foxglove MCAP per trip")
     d.add_argument(
         "--ply", action="store_true", help="also write a PLY of each RoI's final cluster"
@@ -218,7 +215,6 @@ def _add_models(sub: Subcommands) -> None:
     t.add_argument(
         "--seed", type=int, default=0, help="seed of the frame selection and of training"
     )
-    t.add_argument("--storage", help=STORAGE_HELP)
     t.set_defaults(func=models.cmd_train)
 
 
@@ -234,7 +230,6 @@ def _add_results(sub: Subcommands) -> None:
     )
     ev.add_argument("--model", help="a model name (default: every model detected with)")
     ev.add_argument("--ground-truth", help="a simulated trip's ground_truth/ folder to read first")
-    ev.add_argument("--storage", help=STORAGE_HELP)
     ev.set_defaults(func=results.cmd_evaluate)
 
     rp = sub.add_parser("report", help="HTML reports, summary.json and CSV for one trip")
@@ -244,7 +239,6 @@ def _add_results(sub: Subcommands) -> None:
         required=True,
         help="the trip to report on (run evaluate for it first)",
     )
-    rp.add_argument("--storage", help=STORAGE_HELP)
     rp.set_defaults(func=results.cmd_report)
 
 
@@ -305,7 +299,6 @@ def _add_run(sub: Subcommands) -> None:
             help=f"detector kinds (default: {' '.join(detectors.default_kinds())})",
         )
         f.add_argument("--seed", type=int, default=0, help="training seed")
-        f.add_argument("--storage", help=STORAGE_HELP)
         f.add_argument(
             "--task-runner",
             choices=("local", "dask"),
@@ -339,7 +332,6 @@ def _add_study(sub: Subcommands) -> None:
         help="the comparative study: learning curves over sizes and seeds, choices on a "
         "development trip, a test trip touched once -> study report",
     )
-    s.add_argument("--storage", help=STORAGE_HELP)
     s.add_argument(
         "--sizes",
         type=int,
@@ -392,20 +384,90 @@ def _add_study(sub: Subcommands) -> None:
     s.set_defaults(func=study.cmd_study)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The whole command line; each sub-command sets `func`, its command function."""
-    p = argparse.ArgumentParser(prog="peduncle", description=DESCRIPTION)
-    p.add_argument("--version", action=VersionAction, help="print the version and exit")
-    p.add_argument("--config", help="pipeline config (TOML)")
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless it has none (None, False, []) or the
+    help already says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            action.option_strings
+            and not (default is None or default is False or default == [])
+            and default is not argparse.SUPPRESS
+            and "default" not in text
+        ):
+            shown = " ".join(map(str, default)) if isinstance(default, list | tuple) else default
+            text += f" (default: {shown})"
+        return text
+
+
+def _add_common(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    """--config, --set, --storage, --json: on the top-level parser (dests ``top_*``) and on every
+    command, so they may stand before or after the command (`merge_common` joins them)."""
+    p.add_argument(
+        "--config", dest=f"{prefix}config", metavar="FILE", help="pipeline config (TOML)"
+    )
     p.add_argument(
         "--set",
+        dest=f"{prefix}set",
         action="append",
         default=[],
         metavar="SECTION.FIELD=VALUE",
-        help="override one config value (repeatable)",
+        help="override one config value (repeatable; a,b for a list)",
     )
-    sub = p.add_subparsers(dest="command", required=True)
+    p.add_argument("--storage", dest=f"{prefix}storage", metavar="ROOT", help=STORAGE_HELP)
+    p.add_argument(
+        "--json",
+        dest=f"{prefix}json",
+        action="store_true",
+        help="print a JSON summary of what was done on stdout (tables and messages on stderr)",
+    )
+
+
+def _subparsers(p: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    return [c for a in p._actions if isinstance(a, Subcommands) for c in a.choices.values()]
+
+
+def _leaves(p: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """The parsers that run a command (``run`` itself does not: its flows do)."""
+    children = _subparsers(p)
+    return [leaf for c in children for leaf in _leaves(c)] if children else [p]
+
+
+def merge_common(args: argparse.Namespace) -> argparse.Namespace:
+    """The common options given before the command, joined with those given after it (these
+    win; both lists of --set are applied, the top-level ones first)."""
+    args.config = args.config or args.top_config
+    args.set = [*args.top_set, *args.set]
+    args.storage = args.storage or args.top_storage
+    args.json = args.json or args.top_json
+    for name in ("top_config", "top_set", "top_storage", "top_json"):
+        delattr(args, name)
+    return args
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole command line; each command sets `func`, its command function."""
+    p = argparse.ArgumentParser(
+        prog="peduncle",
+        description=DESCRIPTION,
+        epilog=EXIT_CODES_HELP,
+        formatter_class=HelpFormatter,
+    )
+    p.add_argument("--version", action=VersionAction, help="print the version and exit")
+    _add_common(p, prefix="top_")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     # in this order in the help's command list
-    for add in (_add_sim, _add_data, _add_models, _add_results, _add_run, _add_study):
+    adders = (_add_sim, _add_data, _add_models, _add_results, catalog.add_commands, _add_run)
+    for add in (*adders, _add_study):
         add(sub)
+    stack = [p]
+    while stack:  # every parser formats its help alike
+        parser = stack.pop()
+        parser.formatter_class = HelpFormatter
+        stack += _subparsers(parser)
+    for leaf in _leaves(p):
+        _add_common(leaf)
+        leaf.epilog = EXIT_CODES_HELP
     return p

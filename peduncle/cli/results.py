@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from rich.table import Table
 
 from . import options
-from .console import console, print_error
+from .console import ExitCode, console, emit, out, print_error, print_table
 
 METRICS_COLUMNS = (
     "trip",
@@ -33,9 +34,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         rows = evaluate(storage, cfg, trip=args.trip, model=args.model)
     except EvaluationError as exc:
         print_error(exc)
-        return 1
-    console.print(metrics_table(rows, cfg.evaluation.split))
-    return 0
+        return ExitCode.SOME_FAILED
+    print_table(metrics_table(rows, cfg.evaluation.split))
+    emit(args, {"storage": storage.root, "split": cfg.evaluation.split, "metrics": rows})
+    return ExitCode.DONE
 
 
 def _figure(v: float | None) -> str:
@@ -75,8 +77,9 @@ def cmd_report(args: argparse.Namespace) -> int:
             paths = write_reports(storage, cfg, args.trip)
     except ReportError as exc:
         print_error(exc)
-        return 1
-    for p in [*paths.html, paths.summary_json, paths.csv]:
+        return ExitCode.SOME_FAILED
+    for p in [*paths.html, paths.summary_json, paths.csv, paths.index, *paths.trends]:
         if p:
-            console.print(f"wrote {p}")
-    return 0
+            out.print(f"wrote {p}")
+    emit(args, {"storage": storage.root, "trip": args.trip, **dataclasses.asdict(paths)})
+    return ExitCode.DONE

@@ -8,13 +8,19 @@ so the rest of the command line, and the ``peduncle`` package, never import Pref
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import os
+import sys
+from pathlib import Path
+
+from rich.table import Table
 
 from . import options
-from .console import console
+from .console import ExitCode, console, emit, out, print_table
 
 
-def field_trip_plan(args: argparse.Namespace) -> list:
+def field_trip_inputs(args: argparse.Namespace) -> list:
     """The trips `run field-trip` would process, checked before Prefect starts (a typo'd
     inbox fails here in a second, not after a server start and retries)."""
     from .. import fieldtrip
@@ -25,38 +31,50 @@ def field_trip_plan(args: argparse.Namespace) -> list:
             f"--trip names one trip, but inbox {args.inbox} holds {len(trips)} trip folders "
             "(each folder names its own trip)"
         )
-    storage = options.storage(args)
-    return [fieldtrip.plan_trip(storage, t) for t in trips]
+    return trips
 
 
-def print_plan(plans: list, args: argparse.Namespace) -> None:
-    """--dry-run: trips, recordings and models the run would train (nothing is written)."""
+def print_plan(trips: list, args: argparse.Namespace) -> dict:
+    """--dry-run: trips, recordings and models the run would train (nothing is written);
+    returns the same as a summary."""
     from .. import fieldtrip
 
+    storage = options.storage(args)
+    plans = [fieldtrip.plan_trip(storage, t) for t in trips]  # hashes every recording
     if not any(p.recordings for p in plans):
         console.print(f"nothing new: no recordings in {args.inbox or args.paths}")
     for p in plans:
-        console.print(
+        out.print(
             f"[bold]trip {args.trip or p.name or '(named by its recordings)'}[/bold] "
             f"({p.folder or 'given paths'}): {len(p.recordings)} recording(s), {len(p.new)} new, "
             f"{len(p.relabel)} with new annotations; annotations {p.annotations or 'none'}, "
             f"ground truth {p.ground_truth or 'none'}"
         )
         for f in p.new + p.relabel:
-            console.print(f"  ingest {f}" + (" (annotations changed)" if f in p.relabel else ""))
+            out.print(f"  ingest {f}" + (" (annotations changed)" if f in p.relabel else ""))
     specs = fieldtrip.model_specs(args.models, "all", args.train_frames, args.size_models)
-    needed = fieldtrip.to_train(options.storage(args), specs, args.train)
-    console.print("train: " + (", ".join(s.name for s in needed) or "nothing (all exist)"))
-    console.print("then: build, detect, evaluate and report the trips (incremental)")
+    needed = fieldtrip.to_train(storage, specs, args.train)
+    out.print("train: " + (", ".join(s.name for s in needed) or "nothing (all exist)"))
+    out.print("then: build, detect, evaluate and report the trips (incremental)")
+    return {
+        "dry_run": True,
+        "trips": [p.to_dict() for p in plans],
+        "train": [s.name for s in needed],
+    }
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     cfg = options.config(args).to_dict()
     if args.flow == "field-trip":
-        plans = field_trip_plan(args)
+        trips = field_trip_inputs(args)
         if args.dry_run:
-            print_plan(plans, args)
-            return 0
+            summary = print_plan(trips, args)
+            emit(args, summary)
+            return (
+                ExitCode.DONE
+                if any(t["recordings"] for t in summary["trips"])
+                else ExitCode.NOTHING_TO_DO
+            )
     else:
         from .. import fieldtrip
 
@@ -73,7 +91,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         "dask_workers": args.dask_workers,
     }
     if args.flow == "field-trip":
-        result = field_trip_flow(
+        state = field_trip_flow(
             inbox=args.inbox,
             paths=args.paths or None,
             storage=args.storage,
@@ -85,30 +103,65 @@ def cmd_run(args: argparse.Namespace) -> int:
             size_models=args.size_models,
             seed=args.seed,
             config=cfg,
+            return_state=True,
             **runner,
         )
     else:
-        result = reprocess_cultivar_flow(
+        state = reprocess_cultivar_flow(
             cultivar=args.cultivar,
             storage=args.storage,
             retrain=args.retrain,
             models=args.models,
             seed=args.seed,
             config=cfg,
+            return_state=True,
             **runner,
         )
+    run_id = state.state_details.flow_run_id
+    console.print(f"flow run {run_id}: {ui_link(run_id)}", soft_wrap=True)
+    result = state.result()  # raises the flow's error, if it failed
+    print_steps(result["steps"])
+    print_reports(result["reports"])
+    emit(args, {"flow_run_id": str(run_id), **result})
     if result.get("nothing_new"):
         console.print(f"nothing new: no recordings in {args.inbox or args.paths}")
-    print_reports(result["reports"])
-    return 0
+        return ExitCode.NOTHING_TO_DO
+    return ExitCode.DONE
+
+
+def ui_link(run_id: object) -> str:
+    """How to open a flow run in the Prefect UI: its URL on a Prefect server, or how to start
+    one on the ephemeral run's database."""
+    from prefect.settings import PREFECT_API_URL, PREFECT_UI_URL
+
+    path = f"/runs/flow-run/{run_id}"
+    if PREFECT_API_URL.value():
+        return f"open {PREFECT_UI_URL.value()}{path}"
+    return (
+        "kept in the local Prefect database: run `prefect server start` and open "
+        f"http://127.0.0.1:4200{path}"
+    )
+
+
+def print_steps(steps: list[dict]) -> None:
+    """The run's steps: what each did, in how long, how fast (stdout)."""
+    table = Table(title="steps")
+    for col in ("step", "done", "seconds", "rate"):
+        table.add_column(col, justify="right" if col in ("seconds", "rate") else "left")
+    for s in steps:
+        rate = (
+            f"{s['items'] / s['seconds']:.1f} {s['unit']}/s" if s["unit"] and s["seconds"] else ""
+        )
+        table.add_row(s["step"], s["done"], f"{s['seconds']:.1f}", rate)
+    print_table(table, min_width=120)
 
 
 def print_reports(reports: dict[str, list[str]]) -> None:
-    """The HTML reports a flow wrote, by trip."""
+    """The HTML reports a flow wrote, by trip (stdout)."""
     for trip, html in reports.items():
-        console.print(f"[bold]reports for {trip}:[/bold]")
+        out.print(f"[bold]reports for {trip}:[/bold]")
         for path in html:
-            console.print(f"  {path}")
+            out.print(f"  {path}")
 
 
 def bench_argv(args: argparse.Namespace) -> list[str]:
@@ -118,6 +171,12 @@ def bench_argv(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    from peduncle_benchmarks.__main__ import DEFAULT_OUT
     from peduncle_benchmarks.__main__ import main as bench_main
 
-    return bench_main(bench_argv(args))
+    if not args.json:
+        return bench_main(bench_argv(args))
+    with contextlib.redirect_stdout(sys.stderr):  # the figures' table; stdout keeps the JSON
+        rc = bench_main(bench_argv(args))
+    emit(args, json.loads(Path(args.out or DEFAULT_OUT).read_text()))
+    return rc

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from ..config import PipelineConfig
 from . import options
-from .console import console, print_table, progress
+from .console import ExitCode, console, emit, out, print_table, progress
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -40,11 +40,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         summary = write_trip(args.out, spec, cfg.camera, cfg.annotation, on_frame=tick)
     elapsed = time.perf_counter() - start
-    console.print(
+    out.print(
         f"wrote {summary.frames} frames in {len(summary.recordings)} recordings to "
         f"{args.out} in {elapsed:.1f} s ({summary.frames / elapsed:.2f} frames/s)"
     )
-    return 0
+    emit(
+        args,
+        {
+            "out": str(Path(args.out).resolve()),
+            "frames": summary.frames,
+            "recordings": [str(r) for r in summary.recordings],
+            "seconds": elapsed,
+        },
+    )
+    return ExitCode.DONE
 
 
 def _hardness_results(args: argparse.Namespace, cfg: PipelineConfig, n_rec: int) -> dict[str, dict]:
@@ -106,29 +115,27 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
         if f1 > worst:
             worst, worst_at = f1, f"{name} ({cultivar})"
     print_table(table)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(
-            json.dumps(
-                {
-                    "seed": args.seed,
-                    "frames_per_cultivar": n,
-                    "fitted_on": {"seed": fit_seed, "frames_per_cultivar": n},
-                    "limit_f1": args.limit,
-                    "seconds": elapsed,
-                    "results": results,
-                },
-                indent=2,
-            )
-        )
+    summary = {
+        "seed": args.seed,
+        "frames_per_cultivar": n,
+        "fitted_on": {"seed": fit_seed, "frames_per_cultivar": n},
+        "limit_f1": args.limit,
+        "worst": {"f1": worst, "rule": worst_at},
+        "seconds": elapsed,
+        "results": results,
+    }
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(summary, indent=2))
+    emit(args, summary)
     if worst > args.limit:
         console.print(
             f"[red]a single-cue rule reaches F1 {worst:.3f} > {args.limit}: the scenes are too easy"
         )
         console.print(f"[red]worst: {worst_at}")
-        return 1
-    console.print(
+        return ExitCode.SOME_FAILED
+    out.print(
         f"every single-cue rule stays at or below F1 {args.limit} (worst {worst:.3f}, {worst_at}; "
         f"{elapsed:.0f} s)"
     )
-    return 0
+    return ExitCode.DONE

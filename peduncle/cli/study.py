@@ -10,7 +10,7 @@ from rich.progress import Progress
 
 from ..study import StudyConfig, StudyError, StudyProgress
 from . import options
-from .console import console, print_error, progress
+from .console import ExitCode, emit, out, print_error, progress
 
 DEFAULTS = StudyConfig()  # the parser's help quotes these
 
@@ -77,11 +77,11 @@ def cmd_study(args: argparse.Namespace) -> int:
             result = run_study(cfg, storage, pipeline, out=args.out, progress=BarProgress(bar))
     except StudyError as exc:
         print_error(exc)
-        return 1
+        return ExitCode.SOME_FAILED
     s = result.summary
     for kind, h in s["headline"]["models"].items():
         t = h["test"]
-        console.print(
+        out.print(
             f"{kind}: chosen on {s['protocol']['choices_from']} at {h['train_frames']} frames, "
             f"seed {h['seed']}; test F1 raw {_f(t['f1_raw'])}, filtered {_f(t['f1_filtered'])} "
             f"{_f(t['f1_filtered_ci95'])}",
@@ -89,12 +89,13 @@ def cmd_study(args: argparse.Namespace) -> int:
         )
     comp = s["headline"]["comparison"]
     if comp and comp.get("f1_filtered"):
-        console.print(f"chosen against chosen, filtered F1: {comp['f1_filtered']['verdict']}")
+        out.print(f"chosen against chosen, filtered F1: {comp['f1_filtered']['verdict']}")
     run = result.run
-    console.print(
+    out.print(
         f"{run['models_trained']} model(s) trained, {run['models_reused']} reused; "
         f"{time.perf_counter() - start:.0f} s",
     )
     for p in result.paths.values():
-        console.print(f"wrote {p}")
-    return 0
+        out.print(f"wrote {p}")
+    emit(args, {"summary": s, "paths": result.paths})
+    return ExitCode.DONE

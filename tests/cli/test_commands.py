@@ -43,7 +43,7 @@ def test_simulate_and_hardness(tmp_path, capsys):
                 "2",
                 "--frames-per-recording",
                 "2",
-                "--json",
+                "--out",
                 str(js),
                 "--limit",
                 "1",  # this simulator's scenes fall to some single-cue rules (docs/simulator.md)
@@ -84,29 +84,36 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
         ["ingest", str(sim_trip / "recordings"), "--annotations", str(sim_trip / "annotations")]
         + ["--storage", store]
     )
-    assert rc == 0 and "1 recording(s), 0 failed: 3 frames written" in capsys.readouterr().err
+    assert rc == 0 and "1 recording(s), 0 failed: 3 frames written" in capsys.readouterr().out
     assert main(["build", "--storage", store]) == 1  # no pepper model, no fruit labels
     assert "give --fruit-labels" in capsys.readouterr().err
     rc = main(["build", "--storage", store, "--fruit-labels", str(sim_trip / "ground_truth")])
-    assert rc == 0 and "built 1 recording(s) (0 up to date" in capsys.readouterr().err
+    assert rc == 0 and "built 1 recording(s) (0 up to date" in capsys.readouterr().out
+    # --json: stdout holds one JSON document, the human summary moves to stderr
+    assert main(["build", "--json", "--storage", store]) == 0
+    captured = capsys.readouterr()
+    built = json.loads(captured.out)
+    assert (built["parts_built"], built["parts_up_to_date"], built["storage"]) == (0, 1, store)
+    assert "built 0 recording(s) (1 up to date" in captured.err
     assert main(["train", "--model", "colour-only", "--storage", store]) == 0
-    assert "trained colour-only-all@" in capsys.readouterr().err
+    assert "trained colour-only-all@" in capsys.readouterr().out
     assert main(["detect", "--model", "nope-all", "--storage", store]) == 1
     assert "error:" in capsys.readouterr().err
     assert main(["detect", "--model", "colour-only-all", "--storage", store, "--ply"]) == 0
-    err = capsys.readouterr().err
+    err = capsys.readouterr().out
     assert "detected with colour-only-all@" in err
     assert "Foxglove: " in err and "colour-only-all.mcap (3 frames; layout " in err
     assert "PLY: " in err and "colour-only-all-ply" in err
     # up to date: nothing detected again, and --no-export writes nothing
     rc = main(["detect", "--model", "colour-only-all", "--storage", store, "--no-export"])
-    err = capsys.readouterr().err
+    err = capsys.readouterr().out
     assert rc == 0 and "0 recording(s) (1 up to date)" in err and "Foxglove" not in err
     rc = main(
         [*every, "evaluate", "--storage", store, "--ground-truth", str(sim_trip / "ground_truth")]
     )
-    err = capsys.readouterr().err
-    assert rc == 0 and "ground truth: 3 frames from" in err and "metrics (all split)" in err
+    captured = capsys.readouterr()
+    assert rc == 0 and "ground truth: 3 frames from" in captured.err
+    assert "metrics (all split)" in captured.out
     metrics = Storage(store).read("metrics", columns=["model", "cultivar"]).to_pylist()
     assert {(m["model"], m["cultivar"]) for m in metrics} == {
         ("colour-only-all", "all"),
@@ -116,10 +123,11 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
     assert "no detections in" in capsys.readouterr().err
     trip = "2026-03-02"
     assert main([*every, "report", "--trip", trip, "--storage", store]) == 0
-    err = capsys.readouterr().err.replace("\n", "")  # rich folds long paths
-    assert err.count("wrote ") == 4
+    err = capsys.readouterr().out.replace("\n", "")  # rich folds long paths
+    assert err.count("wrote ") == 4 + 1 + 2  # the trip's, the index, 2 trend pages
     for name in ("ducati.html", "all.html", "summary.json", "headline.csv"):
         assert f"wrote {Storage(store).report_path(trip, name)}" in err
+    assert f"wrote {Storage(store).path('reports', 'index.html')}" in err
     assert main(["report", "--trip", "nope", "--storage", store]) == 1
 
 
@@ -139,9 +147,9 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr("peduncle.fieldtrip.cultivar_trips", lambda storage, c: ["t1"])
 
     def fake(name):
-        def flow(**kwargs):
+        def flow(return_state, **kwargs):
             calls[name] = kwargs
-            return {"reports": {"t1": ["/r/t1/all.html", "/r/t1/ducati.html"]}}
+            return FakeState({"reports": {"t1": ["/r/t1/all.html", "/r/t1/ducati.html"]}})
 
         return flow
 
@@ -167,11 +175,13 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys, tmp_path):
         "dask_address": None,
         "dask_workers": 2,
     }
-    assert capsys.readouterr().err.splitlines() == [
+    captured = capsys.readouterr()
+    assert captured.out.splitlines()[-3:] == [
         "reports for t1:",
         "  /r/t1/all.html",
         "  /r/t1/ducati.html",
     ]
+    assert "flow run 0000: " in captured.err and "/runs/flow-run/0000" in captured.err
     args = ["run", "reprocess-cultivar", "--cultivar", "ducati", "--retrain", "--seed", "3"]
     assert main([*args, "--task-runner", "dask", "--dask-workers", "4"]) == 0
     got = calls["reprocess"]
@@ -189,6 +199,33 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys, tmp_path):
     assert main(["run", "field-trip", "--inbox", "in"]) == 0
     assert calls["field-trip"]["paths"] is None  # no paths: None, not []
     capsys.readouterr()
+
+
+class FakeState:
+    """What a flow called with ``return_state=True`` gives the command."""
+
+    def __init__(self, result: dict) -> None:
+        self.state_details = type("Details", (), {"flow_run_id": "0000"})
+        self._result = {"steps": [], **result}
+
+    def result(self) -> dict:
+        return self._result
+
+
+def test_run_prints_its_steps_and_exits_3_when_nothing_is_new(monkeypatch, capsys, tmp_path):
+    (tmp_path / "in" / "recordings").mkdir(parents=True)
+    (tmp_path / "in" / "recordings" / "r.mcap").write_bytes(b"recorded")
+    step = {"step": "build", "done": "1 recording(s)", "items": 6, "unit": "frames", "seconds": 2.0}
+    result = {"reports": {}, "steps": [step]}
+    monkeypatch.setattr(field_trip, "field_trip_flow", lambda **kw: FakeState(result))
+    args = ["run", "field-trip", "--inbox", str(tmp_path / "in"), "--storage", str(tmp_path / "s")]
+    assert main(args) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "build" in x)
+    assert "1 recording(s)" in line and "2.0" in line and "3.0 frames/s" in line
+    result.update(nothing_new=True, steps=[])
+    assert main([*args, "--json"]) == 3
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["nothing_new"] is True and summary["flow_run_id"] == "0000"
 
 
 def test_run_checks_its_inputs_before_the_flow_starts(monkeypatch, capsys, tmp_path):
@@ -211,7 +248,7 @@ def test_run_checks_its_inputs_before_the_flow_starts(monkeypatch, capsys, tmp_p
     assert called == []
     # --dry-run: the plan, nothing run or written
     assert main(["run", "field-trip", *inbox, "--dry-run", *store]) == 0
-    err = capsys.readouterr().err
+    err = capsys.readouterr().out
     assert "trip t-a" in err and "trip t-b" in err and "1 new" in err
     assert "train: miniinception-all, pfh-svm-all" in err
     assert called == [] and not (tmp_path / "s").exists()

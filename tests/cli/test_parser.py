@@ -32,6 +32,9 @@ COMMANDS = [
     "train",
     "evaluate",
     "report",
+    "models",
+    "trips",
+    "sql",
     "run",
     "bench",
     "study",
@@ -56,17 +59,17 @@ def test_the_commands_and_their_options():
         name: sorted(o for a in _actions(sp) for o in a.option_strings if o.startswith("--"))
         for name, sp in _parsers(p)
     }
-    storage = ["--storage"]
+    storage = ["--config", "--json", "--set", "--storage"]  # every command's common options
     runs = ["--dask-address", "--dask-workers", "--help", "--models", "--seed", "--task-runner"]
     assert options == {
-        "peduncle": ["--config", "--help", "--set", "--version"],
+        "peduncle": sorted([*storage, "--help", "--version"]),
         "peduncle simulate": sorted(
             ["--help", "--cultivar", "--site", "--recordings", "--frames-per-recording"]
-            + ["--seed", "--date", "--trip", "--colour"]
+            + ["--seed", "--date", "--trip", "--colour", *storage]
         ),
         "peduncle sim-hardness": sorted(
             ["--help", "--cultivar", "--site", "--frames", "--frames-per-recording", "--seed"]
-            + ["--limit", "--json"]
+            + ["--limit", "--out", *storage]
         ),
         "peduncle ingest": sorted(
             ["--help", "--annotations", "--cultivar", "--site", "--trip", "--date", "--robot"]
@@ -89,6 +92,9 @@ def test_the_commands_and_their_options():
         ),
         "peduncle evaluate": sorted(["--help", "--trip", "--model", "--ground-truth", *storage]),
         "peduncle report": sorted(["--help", "--trip", *storage]),
+        "peduncle models": sorted(["--help", "--name", *storage]),
+        "peduncle trips": sorted(["--help", "--trip", "--quick", *storage]),
+        "peduncle sql": sorted(["--help", "--csv", *storage]),
         "peduncle run": ["--help"],
         "peduncle run field-trip": sorted(
             runs
@@ -96,7 +102,7 @@ def test_the_commands_and_their_options():
             + ["--size-models", "--dry-run"]
         ),
         "peduncle run reprocess-cultivar": sorted(runs + [*storage, "--cultivar", "--retrain"]),
-        "peduncle bench": ["--help", "--only", "--out", "--quick"],
+        "peduncle bench": sorted(["--help", "--only", "--out", "--quick", *storage]),
         "peduncle study": sorted(
             [*storage, "--help", "--sizes", "--seeds", "--models", "--epochs", "--out", "--quick"]
             + ["--dev-frames", "--test-frames", "--trip-frames-per-recording", "--cultivar"]
@@ -117,7 +123,7 @@ def test_defaults_and_choices():
     )
     assert (a.date, a.trip, a.colour, a.config, a.set) == ("2026-03-02", None, "raw", None, [])
     a = p.parse_args(["sim-hardness"])
-    assert (a.frames, a.frames_per_recording, a.seed, a.limit, a.json) == (50, 5, 12345, 0.35, None)
+    assert (a.frames, a.frames_per_recording, a.seed, a.limit, a.out) == (50, 5, 12345, 0.35, None)
     a = p.parse_args(["ingest", "x.mcap"])
     assert (a.paths, a.workers, a.strict, a.pair_tolerance_ms) == (["x.mcap"], 0, False, None)
     a = p.parse_args(["ingest-images", "d", "--labels", "l.csv", "--cultivar", "c", "--trip", "t"])
@@ -169,8 +175,55 @@ def test_usage_errors_exit_2(capsys):
     with pytest.raises(SystemExit) as exc:
         main([])
     assert exc.value.code == 2
-    assert "the following arguments are required: command" in capsys.readouterr().err
+    assert "the following arguments are required: COMMAND" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main(["train", "--model", "nope"])
     assert exc.value.code == 2
     assert "invalid choice: 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--set", "a.b=1", "--storage", "s", "--json", "ingest", "x.mcap", "--set", "c.d=2"],
+        ["ingest", "x.mcap", "--set", "a.b=1", "--storage", "s", "--json", "--set", "c.d=2"],
+    ],
+)
+def test_common_options_before_or_after_the_command(argv):
+    from peduncle.cli.parser import merge_common
+
+    a = merge_common(build_parser().parse_args(argv))
+    assert (a.storage, a.json, a.config) == ("s", True, None)
+    assert sorted(a.set) == ["a.b=1", "c.d=2"]
+    assert not any(k.startswith("top_") for k in vars(a))
+
+
+def test_the_command_wins_over_the_top_level_and_both_sets_apply_in_order():
+    from peduncle.cli.parser import merge_common
+
+    argv = ["--storage", "top", "--set", "x.y=1", "build", "--storage", "mine", "--set", "x.y=2"]
+    a = merge_common(build_parser().parse_args(argv))
+    assert (a.storage, a.set) == ("mine", ["x.y=1", "x.y=2"])
+
+
+def test_help_shows_defaults_and_exit_codes(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "seed of the frame selection and of training (default: 0)" in text
+    assert "exit status: 0 done;" in text and "3 nothing to do" in text
+
+
+def test_a_bad_config_value_after_the_command_exits_2_naming_the_field(tmp_path, capsys):
+    assert main(["simulate", str(tmp_path / "t"), "--set", "camera.fx=abc"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "camera.fx" in err
+
+
+def test_set_after_the_command_reaches_the_config():
+    from peduncle.cli import options
+    from peduncle.cli.parser import merge_common
+
+    argv = ["ingest", "x.mcap", "--set", "ingest.pair_tolerance_ms=30"]
+    cfg = options.config(merge_common(build_parser().parse_args(argv)))
+    assert cfg.ingest.pair_tolerance_ms == 30.0 and cfg.ingest.pair_tolerance_ns == 30_000_000

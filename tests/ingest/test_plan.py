@@ -41,9 +41,7 @@ def test_pair_tolerance_is_configurable(tmp_path, storage):
     path = F.write(tmp_path / "far.mcap", frames)
     with pytest.raises(RecordingError, match="none paired within 20 ms"):
         ingest_recording(path, storage)
-    s = ingest_recording(
-        path, storage, IngestOptions(ingest=IngestConfig(pair_tolerance_ns=30_000_000))
-    )
+    s = ingest_recording(path, storage, IngestOptions(ingest=IngestConfig(pair_tolerance_ms=30)))
     assert s.frames == 3
 
 

@@ -173,10 +173,10 @@ def test_cli_ingest_summary_and_exit_code(tmp_path, capsys):
     (tmp_path / "in" / "b.mcap").write_bytes(b"nope")
     store = str(tmp_path / "st")
     rc = main(["ingest", str(tmp_path / "in"), "--storage", store, "--site", "cleveland"])
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
     assert rc == 1
-    assert "2 recording(s), 1 failed: 2 frames written, 2 paired" in err
-    assert "b.mcap: not an MCAP file" in err
+    assert "2 recording(s), 1 failed: 2 frames written, 2 paired" in captured.out  # the result
+    assert "b.mcap: not an MCAP file" in captured.err  # a problem
     rows = Storage(store).read("frames")
     assert set(rows.column("site").to_pylist()) == {"cleveland"}
     assert main(["ingest", str(tmp_path / "in" / "a.mcap"), "--storage", store]) == 0

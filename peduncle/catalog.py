@@ -1,0 +1,466 @@
+"""What a storage root holds, for people and scripts: its models (`models`), its trips and how far
+each step got for them (`trips`), and SQL over its datasets (`sql`). Read only; plain data out.
+
+A step's state for a trip is ``done`` (its output is there and would not change if the steps up
+to it were rerun now), ``stale`` (there, but a rerun would change it: a newer model version,
+another build configuration, or a step before it that is stale) or ``missing``. Build and
+detection are judged with the functions the steps themselves use (`build.frame_parts`,
+`build.part_hash`, `detect.plan_detect`); metrics and reports by the model versions they were
+computed from (they carry no hash of their inputs).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from datetime import UTC
+from typing import Any
+
+import pyarrow.compute as pc
+
+from . import artefacts, detectors
+from .build import build_hash, frame_parts, part_hash
+from .config import PipelineConfig
+from .datasets import ALL, DETECTIONS, FRAMES, METRICS, POINTS, ROIS, SPLITS
+from .detect import DetectError, plan_detect
+from .pepper_model import PEPPER_MODEL
+from .schema import load_schema
+from .storage import Storage, partition_filter
+
+DONE, STALE, MISSING = "done", "stale", "missing"
+SQL_EXTRA = "pip install 'peduncle[sql]'"
+
+
+class CatalogError(ValueError):
+    """A question the storage root cannot answer: an unknown model or trip, a bad query."""
+
+
+class NothingStored(CatalogError):
+    """The storage root holds nothing to ask about (no datasets to query)."""
+
+
+# ------------------------------------------------------------------------------------ models
+
+
+@dataclass
+class ModelVersion:
+    """One stored version of a model: what it was trained on and how it did on validation."""
+
+    version: str
+    latest: bool
+    kind: str | None
+    created: str | None  # when it was trained (else when its manifest was written), UTC
+    trained_on: dict[str, Any]  # cultivar, seed, frames, trips, splits, epochs: what it holds
+    validation: dict[str, Any]  # thresholds, F1, AP on validation (held out, for the pepper)
+    path: str
+
+
+@dataclass
+class ModelInfo:
+    name: str
+    kind: str | None
+    latest: str | None  # the version LATEST points at
+    versions: list[ModelVersion] = field(default_factory=list)
+
+
+def _lengths(facts: dict) -> dict:
+    """A split's facts with lists (recordings) as their lengths."""
+    return {k: len(v) if isinstance(v, list) else v for k, v in facts.items()}
+
+
+def trained_on(manifest: dict) -> dict[str, Any]:
+    """What a manifest says the model was trained on (keys it lacks are left out)."""
+    frames = manifest.get("train_frames") or {}
+    pepper = manifest.get("trained_on") or {}  # the pepper model's own section
+    facts = {
+        "cultivar": manifest.get("cultivar"),
+        "seed": manifest.get("seed"),
+        "epochs": (manifest.get("training") or {}).get("epochs"),
+        "frames": {k: frames[k] for k in ("requested", "used", "available") if k in frames}
+        or ({"used": pepper["frames"]} if "frames" in pepper else None),
+        "trips": sorted({f[1] for f in frames.get("frames", [])}) or None,
+        "splits": {s: _lengths(v) for s, v in (manifest.get("split") or {}).items()} or None,
+        "pixels": pepper.get("pixels"),
+        "recordings": len(pepper["frames_parts"]) if "frames_parts" in pepper else None,
+        "fruit_labels": pepper.get("fruit_labels"),
+    }
+    return {k: v for k, v in facts.items() if v is not None}
+
+
+def validation_figures(manifest: dict) -> dict[str, Any]:
+    """A manifest's validation figures: its own section's numbers (thresholds, F1, AP, ...),
+    or the pepper model's threshold and held-out figures."""
+    figures = {
+        k: v
+        for k, v in (manifest.get("validation") or {}).items()
+        if v is None or isinstance(v, int | float)
+    }
+    if "held_out" in manifest:
+        figures.update({f"held_out_{k}": v for k, v in manifest["held_out"].items()})
+        figures["threshold"] = manifest.get("threshold")
+    return figures
+
+
+def _created(storage: Storage, path: str, manifest: dict) -> str | None:
+    if manifest.get("trained_at"):
+        return str(manifest["trained_at"])
+    for info in storage.list_dir(path):
+        if info.base_name == artefacts.MANIFEST and info.mtime is not None:
+            return info.mtime.astimezone(UTC).isoformat(timespec="seconds")
+    return None
+
+
+def _folders(storage: Storage, path: str) -> list[str]:
+    return [
+        i.base_name
+        for i in storage.list_dir(path)
+        if i.type.name == "Directory" and not i.base_name.startswith(".")
+    ]
+
+
+def latest_version(storage: Storage, name: str) -> str | None:
+    path = artefacts.resolve(storage, name)
+    return None if path is None else path.rsplit("/", 1)[-1]
+
+
+def models(storage: Storage, name: str | None = None) -> list[ModelInfo]:
+    """Every stored model (or only `name`), its versions oldest first; CatalogError for an
+    unknown `name`."""
+    names = _folders(storage, storage.models_path())
+    if name is not None:
+        if name not in names:
+            raise CatalogError(
+                f"no model {name!r} in {storage.location(storage.models_path())} "
+                f"(models: {', '.join(names) or 'none'})"
+            )
+        names = [name]
+    out = []
+    for n in names:
+        latest = latest_version(storage, n)
+        info = ModelInfo(n, None, latest)
+        for v in _folders(storage, storage.models_path(n)):
+            path = artefacts.resolve(storage, n, v)
+            if path is None:  # no manifest: a version being written, or a crash's leftover
+                continue
+            manifest = artefacts.read_manifest(storage, path)
+            kind = manifest.get("kind") or ("pepper" if n == PEPPER_MODEL else None)
+            info.versions.append(
+                ModelVersion(
+                    v,
+                    v == latest,
+                    kind,
+                    _created(storage, path, manifest),
+                    trained_on(manifest),
+                    validation_figures(manifest),
+                    storage.location(path),
+                )
+            )
+        if not info.versions:
+            continue
+        info.versions.sort(key=lambda m: (m.created or "", m.version))
+        info.kind = next((m.kind for m in info.versions if m.latest), info.versions[-1].kind)
+        out.append(info)
+    return out
+
+
+def detector_names(storage: Storage) -> list[str]:
+    """The stored models that are detectors (``<kind>-<cultivar>[-<N>f]``), not the pepper's."""
+    out = []
+    for n in _folders(storage, storage.models_path()):
+        try:
+            detectors.ModelName.parse(n)
+        except ValueError:
+            continue
+        out.append(n)
+    return out
+
+
+# ------------------------------------------------------------------------------------- trips
+
+
+@dataclass
+class TripInfo:
+    """A trip: what was recorded, its split, and each step's state (`DONE`, `STALE`, `MISSING`)."""
+
+    trip: str
+    cultivars: list[str]
+    sites: list[str]
+    recordings: int
+    frames: dict[str, int]  # total, labelled, unlabelled
+    splits: dict[str, int]  # split -> recordings
+    build: dict[str, Any]  # state, parts, up_to_date, stale, missing, features
+    models: dict[str, dict[str, dict[str, Any]]]  # model -> detections / metrics / report
+
+
+def _read(storage: Storage, name: str, columns: list[str], trip: str | None) -> list[dict]:
+    return storage.read(name, columns=columns, filter=partition_filter(None, trip)).to_pylist()
+
+
+def _frames(storage: Storage, trip: str | None) -> dict[str, dict]:
+    """Per trip: cultivars, sites, recordings, frames, labelled frames (labels read in Arrow,
+    never as Python bytes)."""
+    cols = ["cultivar", "trip", "site", "recording_sha256"]
+    t = storage.read(FRAMES, columns=[*cols, "labels"], filter=partition_filter(None, trip))
+    labelled = pc.is_valid(t.column("labels")).to_pylist()
+    out: dict[str, dict] = defaultdict(_no_frames)
+    for r, lab in zip(t.select(cols).to_pylist(), labelled, strict=True):
+        f = out[r["trip"]]
+        f["cultivars"].add(r["cultivar"])
+        f["sites"] |= {r["site"]} - {None}
+        f["recordings"].add(r["recording_sha256"])
+        f["n"] += 1
+        f["labelled"] += lab
+    return dict(out)
+
+
+def _no_frames() -> dict:
+    return {"cultivars": set(), "sites": set(), "recordings": set(), "n": 0, "labelled": 0}
+
+
+def _build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dict[str, dict]:
+    """Per trip: how many of its recordings' rois/points parts carry the build hash the build
+    step would give them now (with or without features: `--no-features`), as `plan_build`
+    decides, without its side effects (splits, training a pepper model)."""
+    parts = frame_parts(storage, trip=trip)
+    pepper = latest_version(storage, PEPPER_MODEL)
+    hashes = {wf: build_hash(cfg, pepper, wf) for wf in (True, False)} if pepper else {}
+    stored = {
+        name: {
+            r["recording_sha256"]: r["build_hash"]
+            for r in _read(storage, name, ["recording_sha256", "build_hash"], trip)
+        }
+        for name in (ROIS, POINTS)
+    }
+    out: dict[str, dict] = {}
+    for p in parts:
+        s = out.setdefault(p["trip"], {"parts": 0, "up_to_date": 0, "stale": 0, "missing": 0})
+        s["parts"] += 1
+        key = p["recording_sha256"]
+        if key not in stored[ROIS]:
+            s["missing"] += 1
+            continue
+        for wf, bh in hashes.items():
+            want = part_hash(bh, p)
+            if stored[ROIS][key] == want and stored[POINTS].get(key, want) == want:
+                s["up_to_date"] += 1
+                s.setdefault("features", set()).add(wf)
+                break
+        else:
+            s["stale"] += 1
+    for s in out.values():
+        features = s.pop("features", set())
+        s["features"] = None if len(features) != 1 else features.pop()
+        s["state"] = (
+            DONE
+            if s["up_to_date"] == s["parts"]
+            else MISSING
+            if s["missing"] == s["parts"]
+            else STALE
+        )
+    return out
+
+
+def _to_detect(
+    storage: Storage, cfg: PipelineConfig, names: list[str], quick: bool
+) -> dict[str, set[str] | str]:
+    """Per stored model: the recordings `plan_detect` would (re)detect with its LATEST version,
+    or why it cannot tell (the model does not load). Nothing under `quick` (no model loaded)."""
+    if quick:
+        return {}
+    out: dict[str, set[str] | str] = {}
+    for name in names:
+        try:
+            out[name] = {p["recording_sha256"] for p in plan_detect(storage, name, cfg).todo}
+        except DetectError as exc:
+            out[name] = str(exc)  # no RoIs, or a model that does not load
+    return out
+
+
+def _versions(rows: list[dict]) -> list[str]:
+    return sorted({r["model_version"] for r in rows})
+
+
+def _detections_state(
+    rows: list[dict], roi_parts: set[str], latest: str | None, todo: set[str] | str | None
+) -> dict[str, Any]:
+    """One trip's detections of one model against its LATEST version."""
+    versions = _versions(rows)
+    out: dict[str, Any] = {"versions": versions, "latest": latest}
+    if not rows:
+        return {**out, "state": MISSING}
+    out["made_with"] = (
+        "latest" if versions == [latest] else "older" if latest not in versions else "mixed"
+    )
+    if latest is None:
+        return {**out, "state": STALE, "detail": "the model is no longer stored"}
+    done = {r["recording_sha256"] for r in rows}
+    if isinstance(todo, str):
+        return {**out, "state": STALE, "detail": todo}
+    if isinstance(todo, set):  # exact: what detect would redo
+        redo = len(roi_parts & todo)
+    else:  # quick: coverage and versions only
+        older = {r["recording_sha256"] for r in rows if r["model_version"] != latest}
+        redo = len((roi_parts - done) | (older & roi_parts))
+    out["recordings"] = len(done)
+    if redo:
+        out["detail"] = f"{redo} of {len(roi_parts)} recordings to (re)detect"
+    return {**out, "state": STALE if redo else DONE}
+
+
+def _follow(before: dict, versions: list[str]) -> dict[str, Any]:
+    """A step computed from the one `before` (metrics from detections, the report from
+    metrics): missing without output, done when it was made from the same versions and the step
+    before is done, else stale."""
+    if not versions:
+        return {"state": MISSING, "versions": []}
+    same = before["state"] != MISSING and versions == before.get("versions")
+    state = DONE if same and before["state"] == DONE else STALE
+    return {"state": state, "versions": versions}
+
+
+def _report_versions(storage: Storage, trip: str) -> dict[str, list[str]] | None:
+    """Model -> versions the trip's ``summary.json`` reports on (None: no report). A report of
+    an unlabelled trip names no version: its models map to ["?"]."""
+    try:
+        summary = json.loads(storage.read_bytes(storage.report_path(trip, "summary.json")))
+    except (OSError, ValueError):
+        return None
+    out: dict[str, set[str]] = defaultdict(set)
+    for c in (summary.get("cultivars") or {}).values():
+        for model, facts in (c.get("models") or {}).items():
+            out[model].add(str(facts.get("model_version") or "?"))
+    return {m: sorted(v) for m, v in out.items()}
+
+
+def trips(
+    storage: Storage,
+    cfg: PipelineConfig = PipelineConfig(),
+    trip: str | None = None,
+    quick: bool = False,
+) -> list[TripInfo]:
+    """Every trip of the storage root (or only `trip`; CatalogError when it has none of it),
+    sorted by name. `quick`: judge detections by model version and coverage only, without
+    loading the models (`_to_detect`), so a changed filter or pose config is not seen."""
+    frames = _frames(storage, trip)
+    rois = _read(storage, ROIS, ["trip", "recording_sha256"], trip)
+    dets = _read(storage, DETECTIONS, ["trip", "model", "model_version", "recording_sha256"], trip)
+    split = cfg.evaluation.split
+    mets = [
+        r
+        for r in _read(storage, METRICS, ["trip", "model", "model_version", "split"], trip)
+        if r["split"] == split
+    ]
+    names = set(frames) | {r["trip"] for r in rois + dets + mets}
+    if trip is not None and trip not in names:
+        known = sorted(set(storage.read(FRAMES, columns=["trip"]).column("trip").to_pylist()))
+        raise CatalogError(
+            f"no trip {trip!r} in {storage.root} (trips: {', '.join(known) or 'none'})"
+        )
+    builds = _build_states(storage, cfg, trip)
+    splits: dict[str, Counter] = defaultdict(Counter)
+    for r in _read(storage, SPLITS, ["trip", "split"], trip):
+        splits[r["trip"]][r["split"]] += 1
+    stored = detector_names(storage)
+    latest = {n: latest_version(storage, n) for n in stored}
+    todo = _to_detect(storage, cfg, [n for n in stored if latest[n]], quick)
+    out = []
+    for t in sorted(names):
+        f = frames.get(t) or _no_frames()
+        roi_parts = {r["recording_sha256"] for r in rois if r["trip"] == t}
+        mine = [d for d in dets if d["trip"] == t]
+        reported = _report_versions(storage, t) or {}
+        build = builds.get(t, {"state": MISSING, "parts": 0})
+        steps = {}
+        for m in sorted(set(stored) | {d["model"] for d in mine + mets if d["trip"] == t}):
+            detections = _detections_state(
+                [d for d in mine if d["model"] == m], roi_parts, latest.get(m), todo.get(m)
+            )
+            if detections["state"] == DONE and build["state"] != DONE:  # its RoIs will change
+                detections.update(state=STALE, detail=f"the build is {build['state']}")
+            metrics = _follow(
+                detections, _versions([r for r in mets if (r["trip"], r["model"]) == (t, m)])
+            )
+            report = _follow(metrics, reported.get(m, []))
+            if "?" in report["versions"] and metrics["state"] != MISSING:  # unlabelled: no version
+                report["state"] = metrics["state"]
+            steps[m] = {"detections": detections, "metrics": metrics, "report": report}
+        out.append(
+            TripInfo(
+                t,
+                sorted(f["cultivars"]),
+                sorted(f["sites"]),
+                len(f["recordings"]),
+                {"total": f["n"], "labelled": f["labelled"], "unlabelled": f["n"] - f["labelled"]},
+                dict(sorted(splits[t].items())),
+                build,
+                steps,
+            )
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------------- sql
+
+
+def dataset_views(storage: Storage) -> dict[str, str]:
+    """The DuckDB view of every dataset that has parts: name -> its query. Hive partitioned,
+    the partition columns typed VARCHAR (so parts written before they were stored in the files
+    read as strings too) and first, as `Storage.read` gives them; the files' columns united by
+    name (a part written before a schema version added a column reads it as NULL)."""
+    views = {}
+    for name in ALL:
+        if not storage.keys(name):
+            continue
+        parts = load_schema(name).partitioning
+        glob = f"{storage.dataset_path(name)}/**/*.parquet".replace("'", "''")
+        options = ["union_by_name=true", f"hive_partitioning={str(bool(parts)).lower()}"]
+        columns = "*"
+        if parts:
+            types = ", ".join(f"'{p}': 'VARCHAR'" for p in parts)
+            options.append(f"hive_types={{{types}}}")
+            columns = f"{', '.join(parts)}, * EXCLUDE ({', '.join(parts)})"
+        views[name] = f"SELECT {columns} FROM read_parquet('{glob}', {', '.join(options)})"
+    return views
+
+
+@dataclass
+class SqlResult:
+    columns: list[str]
+    rows: list[tuple]
+
+
+def sql(storage: Storage, query: str) -> SqlResult:
+    """Run `query` with DuckDB (embedded, in memory) over the datasets, each a view named after
+    it. Only the datasets' folder can be read; nothing can be written (DuckDB's external
+    access is off after the views are made). CatalogError for a URL root, a root with no
+    datasets (`NothingStored`) or a failing query; ImportError (naming the extra) without DuckDB."""
+    if not storage.local:
+        raise CatalogError(
+            f"peduncle sql reads a local storage root only, not {storage.root} (DuckDB would "
+            "need its httpfs extension, which is not installed): copy the datasets to a local "
+            "folder, or query them with DuckDB and httpfs yourself"
+        )
+    try:
+        import duckdb
+    except ImportError as exc:
+        raise ImportError(f"peduncle sql needs DuckDB: {SQL_EXTRA}") from exc
+    views = dataset_views(storage)
+    if not views:
+        raise NothingStored(f"no datasets in {storage.root} to query")
+    con = duckdb.connect(":memory:")
+    try:
+        for name, source in views.items():
+            con.execute(f'CREATE VIEW "{name}" AS {source}')
+        folder = storage.path("datasets").replace("'", "''")
+        con.execute(f"SET allowed_directories=['{folder}/']")
+        con.execute("SET enable_external_access=false")
+        try:
+            cur = con.execute(query)
+        except duckdb.Error as exc:
+            raise CatalogError(f"{exc} (views: {', '.join(views)})") from exc
+        if cur.description is None:  # a statement without a result
+            return SqlResult([], [])
+        return SqlResult([d[0] for d in cur.description], cur.fetchall())
+    finally:
+        con.close()

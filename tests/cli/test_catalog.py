@@ -1,0 +1,113 @@
+"""`peduncle models`, `trips` and `sql`: results on stdout (JSON parsed back), messages on
+stderr, exit codes 0 / 1 / 2 / 3."""
+
+import argparse
+import csv
+import io
+import json
+import sys
+
+import pytest
+
+from peduncle.cli import catalog, main
+from peduncle.cli.console import ExitCode
+from tests.catalog_store import SETTINGS, TRIP, stored
+
+
+@pytest.fixture(scope="module")
+def store(sim_trip, tmp_path_factory):
+    return stored(sim_trip, tmp_path_factory.getbasetemp() / "catalog-store")
+
+
+def run(argv: list[str], capsys) -> tuple[int, str, str]:
+    rc = main(argv)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_every_option_has_help():
+    p = argparse.ArgumentParser(prog="peduncle")
+    catalog.add_commands(p.add_subparsers(dest="command", required=True))
+    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == {"models", "trips", "sql"}
+    for name, p in sub.choices.items():
+        for action in p._actions:
+            assert action.help, f"{name} {action.option_strings or action.dest} has no help"
+
+
+def test_models(store, capsys):
+    storage, first = store
+    rc, out, err = run(["models", "--storage", storage.root, "--json"], capsys)
+    assert rc == ExitCode.DONE
+    models = {m["name"]: m for m in json.loads(out)}
+    assert set(models) == {"pepper-hsv", *first}
+    svm = models["pfh-svm-all"]
+    assert [v["latest"] for v in svm["versions"]].count(True) == 1
+    assert svm["latest"] in {v["version"] for v in svm["versions"]}
+    assert models["pfh-svm-all-2f"]["versions"][0]["trained_on"]["frames"]["used"] == 2
+    rc, out, _ = run(["models", "--storage", storage.root, "--name", "colour-only-all"], capsys)
+    assert rc == ExitCode.DONE and "colour-only-all" in out and "(LATEST)" in out
+    assert "pfh-svm-all" not in out
+
+
+def test_models_unknown_and_none(store, capsys, tmp_path):
+    storage, _ = store
+    rc, out, err = run(["models", "--storage", storage.root, "--name", "nope"], capsys)
+    assert rc == ExitCode.BAD_INPUT and not out and "nope" in err
+    rc, out, err = run(["models", "--storage", str(tmp_path), "--json"], capsys)
+    assert rc == ExitCode.NOTHING_TO_DO and not out and "no models" in err
+
+
+def test_trips(store, capsys):
+    storage, _ = store
+    settings = [a for s in SETTINGS for a in ("--set", s)]
+    rc, out, _ = run(["trips", "--storage", storage.root, "--json", *settings], capsys)
+    assert rc == ExitCode.DONE
+    (trip,) = json.loads(out)
+    assert trip["trip"] == TRIP and trip["frames"]["labelled"] == 3
+    assert trip["build"]["state"] == "done"
+    steps = trip["models"]
+    assert steps["colour-only-all"]["report"]["state"] == "done"
+    assert steps["pfh-svm-all"]["detections"]["made_with"] == "older"
+    assert steps["pfh-svm-all-2f"]["detections"]["state"] == "missing"
+    argv = ["trips", "--storage", storage.root, "--trip", TRIP, "--quick", *settings]
+    rc, out, _ = run(argv, capsys)
+    assert rc == ExitCode.DONE and TRIP in out and "stale (older version)" in out
+
+
+def test_trips_unknown_and_none(store, capsys, tmp_path):
+    storage, _ = store
+    rc, out, err = run(["trips", "--storage", storage.root, "--trip", "2026-01-01"], capsys)
+    assert rc == ExitCode.BAD_INPUT and not out and "2026-01-01" in err
+    rc, out, err = run(["trips", "--storage", str(tmp_path)], capsys)
+    assert rc == ExitCode.NOTHING_TO_DO and not out and "no trips" in err
+
+
+def test_sql(store, capsys):
+    storage, _ = store
+    query = f"SELECT trip, recording, colour FROM frames WHERE trip = '{TRIP}' ORDER BY stamp_ns"
+    rc, out, err = run(["sql", query, "--storage", storage.root, "--json"], capsys)
+    assert rc == ExitCode.DONE and "3 row(s)" in err
+    rows = json.loads(out)
+    assert len(rows) == 3 and list(rows[0]) == ["trip", "recording", "colour"]
+    assert rows[0]["trip"] == TRIP and rows[0]["colour"].endswith(" bytes>")  # not the bytes
+    rc, out, _ = run(["sql", query, "--storage", storage.root, "--csv"], capsys)
+    got = list(csv.reader(io.StringIO(out)))
+    assert got[0] == ["trip", "recording", "colour"] and len(got) == 4 and got[1][0] == TRIP
+    rc, out, _ = run(["sql", "SELECT count(*) AS n FROM rois", "--storage", storage.root], capsys)
+    assert rc == ExitCode.DONE and " n " in out
+
+
+def test_sql_errors(store, capsys, tmp_path, monkeypatch):
+    storage, _ = store
+    rc, out, err = run(["sql", "SELECT * FROM nope", "--storage", storage.root], capsys)
+    assert rc == ExitCode.BAD_INPUT and not out and "nope" in err
+    rc, out, err = run(["sql", "SELECT 1", "--storage", "memory://catalog-cli"], capsys)
+    assert rc == ExitCode.BAD_INPUT and "local storage root" in err
+    rc, out, err = run(["sql", "SELECT 1", "--storage", str(tmp_path)], capsys)
+    assert rc == ExitCode.NOTHING_TO_DO and not out
+    rc, out, err = run(["sql", "SELECT 1", "--storage", storage.root, "--json", "--csv"], capsys)
+    assert rc == ExitCode.BAD_INPUT
+    monkeypatch.setitem(sys.modules, "duckdb", None)  # as if it were not installed
+    rc, out, err = run(["sql", "SELECT 1", "--storage", storage.root], capsys)
+    assert rc == ExitCode.SOME_FAILED and "pip install 'peduncle[sql]'" in err

@@ -1,0 +1,140 @@
+"""What a storage root holds: its models, its trips and each step's state, SQL over it."""
+
+import pyarrow.parquet as pq
+import pytest
+
+from peduncle import catalog as C
+from peduncle.config import PipelineConfig
+from peduncle.storage import Storage
+from tests.catalog_store import CFG, SETTINGS, TRIP, stored
+
+
+@pytest.fixture(scope="module")
+def store(sim_trip, tmp_path_factory):
+    return stored(sim_trip, tmp_path_factory.getbasetemp() / "catalog-store")
+
+
+def test_models_versions_training_and_validation(store):
+    storage, first = store
+    found = {m.name: m for m in C.models(storage)}
+    assert set(found) == {"pepper-hsv", *first}
+    svm = found["pfh-svm-all"]
+    assert svm.kind == "pfh-svm" and len(svm.versions) == 2
+    assert [v.latest for v in svm.versions].count(True) == 1
+    assert svm.latest != first["pfh-svm-all"]  # retrained with another seed
+    assert {v.version for v in svm.versions} == {svm.latest, first["pfh-svm-all"]}
+    latest = next(v for v in svm.versions if v.latest)
+    assert latest.version == svm.latest and latest.trained_on["seed"] == 1
+    on = next(v for v in found["pfh-svm-all-2f"].versions).trained_on
+    assert on["cultivar"] == "all" and on["trips"] == [TRIP]
+    assert on["frames"] == {"requested": 2, "used": 2, "available": 3}
+    assert on["splits"]["train"]["recordings"] == 1 and on["splits"]["train"]["frames"] == 2
+    colour = found["colour-only-all"].versions[0]
+    assert (
+        colour.created and colour.created.startswith("20") and colour.path.endswith(colour.version)
+    )
+    assert all(isinstance(v, int | float | None) for v in colour.validation.values())
+    pepper = found["pepper-hsv"].versions[0]
+    assert pepper.kind == "pepper" and "threshold" in pepper.validation
+    assert pepper.trained_on["recordings"] == 1 and pepper.trained_on["frames"] == {"used": 3}
+    assert pepper.created
+
+
+def test_one_model_and_an_unknown_one(store, tmp_path):
+    storage, _ = store
+    assert [m.name for m in C.models(storage, "colour-only-all")] == ["colour-only-all"]
+    with pytest.raises(C.CatalogError, match="no model 'nope'.*colour-only-all"):
+        C.models(storage, "nope")
+    assert C.models(Storage(tmp_path / "empty")) == []
+
+
+@pytest.mark.parametrize("quick", [False, True])
+def test_trip_and_its_steps(store, quick):
+    storage, first = store
+    (t,) = C.trips(storage, CFG, quick=quick)
+    assert (t.trip, t.cultivars, t.sites, t.recordings) == (TRIP, ["ducati"], ["cleveland"], 1)
+    assert t.frames == {"total": 3, "labelled": 3, "unlabelled": 0}
+    assert t.splits == {"train": 1}
+    assert t.build["state"] == C.DONE and t.build["features"] is True
+    assert set(t.models) == set(first)
+    done = t.models["colour-only-all"]
+    assert [done[s]["state"] for s in ("detections", "metrics", "report")] == [C.DONE] * 3
+    assert done["detections"]["made_with"] == "latest"
+    older = t.models["pfh-svm-all"]
+    assert older["detections"]["made_with"] == "older"
+    assert older["detections"]["versions"] == [first["pfh-svm-all"]]
+    assert [older[s]["state"] for s in ("detections", "metrics", "report")] == [C.STALE] * 3
+    assert older["report"]["versions"] == [first["pfh-svm-all"]]
+    missing = t.models["pfh-svm-all-2f"]
+    assert [missing[s]["state"] for s in ("detections", "metrics", "report")] == [C.MISSING] * 3
+    assert C.trips(storage, CFG, TRIP, quick=quick)[0] == t
+
+
+def test_another_config_makes_steps_stale(store):
+    storage, _ = store
+    roi = PipelineConfig.load(None, [*SETTINGS, "roi.scale=1.5"])  # the build hash changes
+    (t,) = C.trips(storage, roi)
+    assert t.build["state"] == C.STALE and t.build["stale"] == 1
+    assert t.models["colour-only-all"]["detections"]["state"] == C.STALE  # RoIs to rebuild
+    # another filter: detect would redo it (exact), which model versions alone do not show
+    other = PipelineConfig.load(None, [*SETTINGS, "filter.min_cluster_points=7"])
+    (exact,) = C.trips(storage, other)
+    assert exact.build["state"] == C.DONE
+    assert exact.models["colour-only-all"]["detections"]["state"] == C.STALE
+    assert exact.models["colour-only-all"]["metrics"]["state"] == C.STALE  # follows its input
+    (quick,) = C.trips(storage, other, quick=True)
+    assert quick.models["colour-only-all"]["detections"]["state"] == C.DONE
+
+
+def test_unknown_trip_and_empty_storage(store, tmp_path):
+    storage, _ = store
+    with pytest.raises(C.CatalogError, match=f"no trip '2026-01-01'.*trips: {TRIP}"):
+        C.trips(storage, CFG, "2026-01-01")
+    assert C.trips(Storage(tmp_path / "empty"), CFG) == []
+
+
+def test_sql_over_the_datasets(store):
+    storage, _ = store
+    r = C.sql(
+        storage,
+        f"SELECT typeof(trip), trip, count(*) FROM frames WHERE trip = '{TRIP}' GROUP BY ALL",
+    )
+    assert r.columns[1] == "trip" and r.rows == [("VARCHAR", TRIP, 3)]
+    views = C.dataset_views(storage)
+    assert {"frames", "rois", "points", "detections", "metrics", "splits"} <= set(views)
+    r = C.sql(
+        storage, "SELECT model, count(DISTINCT model_version) FROM detections GROUP BY 1 ORDER BY 1"
+    )
+    assert r.rows == [("colour-only-all", 1), ("pfh-svm-all", 1)]
+    assert C.sql(storage, "SELECT * FROM splits").columns[:2] == ["cultivar", "trip"]
+    with pytest.raises(C.CatalogError, match="views: frames"):
+        C.sql(storage, "SELECT * FROM nope")
+    with pytest.raises(C.CatalogError):  # read only: nothing written, nothing else read
+        C.sql(storage, f"COPY (SELECT 1) TO '{storage.root}/x.csv'")
+    with pytest.raises(C.CatalogError):
+        C.sql(storage, "SELECT * FROM read_csv('/etc/hostname')")
+
+
+def test_sql_refuses_url_roots_and_says_when_empty(tmp_path):
+    with pytest.raises(C.CatalogError, match="local storage root only"):
+        C.sql(Storage("memory://catalog-test"), "SELECT 1")
+    with pytest.raises(C.NothingStored):
+        C.sql(Storage(tmp_path), "SELECT 1")
+
+
+def test_sql_reads_parts_written_before_partition_columns_were_stored(tmp_path):
+    storage = Storage(tmp_path)
+    storage.replace(
+        "splits",
+        "ab" * 16,
+        [{"recording": "r", "split": "test", "seed": 0}],
+        cultivar="ducati",
+        trip=TRIP,
+    )
+    (new,) = (tmp_path / "datasets" / "splits").rglob("*.parquet")
+    old = tmp_path / "datasets" / "splits" / "cultivar=ducati" / f"trip={TRIP}" / new.name
+    old.parent.mkdir()
+    pq.write_table(pq.read_table(new, partitioning=None).drop_columns(["cultivar", "trip"]), old)
+    new.unlink()
+    r = C.sql(storage, "SELECT typeof(trip), trip, cultivar FROM splits")
+    assert r.rows == [("VARCHAR", TRIP, "ducati")]
