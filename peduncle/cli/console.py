@@ -77,5 +77,7 @@ def print_error(exc: object) -> None:
 def print_table(table: Table, min_width: int | None = None) -> None:
     """`table` on `out`, at least `min_width` columns wide if given (rich would fold it to a
     narrow terminal's width, or to 80 columns in a pipe)."""
-    width = out.width if min_width is None else max(out.width, min_width)
-    out.print(table, width=width, soft_wrap=False)
+    if min_width is None or out.width >= min_width:
+        out.print(table, soft_wrap=False)
+    else:  # a console is never printed wider than itself: a wider one on the same file
+        Console(file=out.file, width=min_width).print(table)

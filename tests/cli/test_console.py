@@ -1,0 +1,38 @@
+"""The command line's output: results on stdout (stderr under --json), tables never folded to a
+pipe's 80 columns when a width is asked for."""
+
+import json
+
+from rich.table import Table
+
+from peduncle.cli import console
+
+
+def _wide_table() -> Table:
+    table = Table()
+    for i in range(6):
+        table.add_column(f"column number {i}")
+    table.add_row(*(f"value-{i}-" + "x" * 12 for i in range(6)))
+    return table
+
+
+def test_a_table_keeps_its_width_in_a_pipe(capsys):
+    console.print_table(_wide_table(), min_width=160)
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 5 and max(map(len, lines)) > 80  # one line per row, not wrapped
+
+
+def test_json_mode_moves_results_to_stderr_and_emits_json_on_stdout(capsys):
+    args = type("Args", (), {"json": True})
+    console.json_mode(True)
+    try:
+        console.out.print("a result")
+        console.emit(args, {"b": 1, "a": [1, 2]})
+    finally:
+        console.json_mode(False)
+    captured = capsys.readouterr()
+    assert json.loads(captured.out) == {"b": 1, "a": [1, 2]}
+    assert list(json.loads(captured.out)) == ["b", "a"]  # the summary's own order
+    assert "a result" in captured.err
+    console.out.print("back on stdout")
+    assert "back on stdout" in capsys.readouterr().out
