@@ -28,6 +28,11 @@ def _positive(name: str, value: float) -> None:
         raise ValueError(f"{name} must be > 0, got {value!r}")
 
 
+def _within(name: str, value: float, low: float, high: float) -> None:
+    if not low <= value <= high:  # NaN fails too
+        raise ValueError(f"{name} must be between {low:g} and {high:g}, got {value!r}")
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """Eye-in-hand RGB-D camera (RealSense D435-like colour intrinsics at 640x480)."""
@@ -71,7 +76,9 @@ class RoiConfig:
     scale: float = 1.0  # RoI size relative to the pepper box
 
     def __post_init__(self) -> None:
-        _positive("roi.scale", self.scale)
+        # a RoI far off its pepper finds no peduncle: build would replace every RoI with none
+        _within("roi.shift_up_fraction", self.shift_up_fraction, -1.0, 2.0)
+        _within("roi.scale", self.scale, 0.1, 4.0)
 
 
 @dataclass(frozen=True)
@@ -95,11 +102,12 @@ class FilterConfig:
     threshold_grid_size: int = 50  # thresholds for the PR curve after filtering
 
     def __post_init__(self) -> None:
+        _within("filter.threshold", self.threshold, 0.0, 1.0)  # every detector scores in 0..1
         _positive("filter.cluster_tolerance_m", self.cluster_tolerance_m)
         if not 1 <= self.min_cluster_points <= self.max_cluster_points:
             raise ValueError("filter: need 1 <= min_cluster_points <= max_cluster_points")
-        if self.threshold_grid_size < 2:
-            raise ValueError("filter.threshold_grid_size must be >= 2")
+        # each threshold keeps an array per RoI: a million would exhaust memory, not refine
+        _within("filter.threshold_grid_size", self.threshold_grid_size, 2, 10_000)
 
 
 @dataclass(frozen=True)
@@ -133,8 +141,7 @@ class IngestConfig:
     cultivars: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        if self.pair_tolerance_ms < 0:
-            raise ValueError("ingest.pair_tolerance_ms must be >= 0")
+        _within("ingest.pair_tolerance_ms", self.pair_tolerance_ms, 0.0, 1000.0)
         _positive("ingest.max_image_pixels", self.max_image_pixels)
         object.__setattr__(self, "cultivars", tuple(str(c) for c in self.cultivars))
 
@@ -444,9 +451,10 @@ class PipelineConfig:
 
 
 # pydantic (the validation here, and Prefect's of a flow's typed `config` parameter) refuses
-# unknown fields instead of dropping them: a misspelt field is an error wherever it comes from
+# unknown fields instead of dropping them (a misspelt field is an error wherever it comes from),
+# and NaN or infinity for any number
 for _section in (PipelineConfig, *(f.default_factory for f in fields(PipelineConfig))):
-    _section.__pydantic_config__ = {"extra": "forbid"}
+    _section.__pydantic_config__ = {"extra": "forbid", "allow_inf_nan": False}
 
 
 @functools.cache

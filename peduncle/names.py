@@ -13,6 +13,9 @@ import re
 
 _SLUG = re.compile(r"[a-z0-9][a-z0-9_-]*")
 MAX_SLUG_CHARS = 64
+# names that mean something already: "all" is every cultivar together (the all-cultivar models,
+# the reports' aggregate page and metrics rows), so no cultivar may be called that
+RESERVED = {"cultivar": frozenset({"all"})}
 
 
 def slugify(value: str) -> str:
@@ -25,7 +28,12 @@ def is_slug(value: object) -> bool:
 
 
 def check_slug(what: str, value: object) -> str:
-    """`value` if it is a slug, else ValueError naming `what` and a suggestion."""
+    """`value` if it is a slug (and not a name `RESERVED` for `what`), else ValueError naming
+    `what` and a suggestion."""
+    if value in RESERVED.get(what, ()):
+        raise ValueError(
+            f"{what} {value!r} is reserved: it means every {what} together (models, reports)"
+        )
     if is_slug(value):
         return value
     hint = slugify(value) if value is not None else ""

@@ -84,3 +84,28 @@ def test_json_schema_names_every_section():
 
     schema = config_json_schema()
     assert set(schema["properties"]) == {f for f in PipelineConfig().to_dict()}
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("roi.shift_up_fraction=-100", "roi.shift_up_fraction"),  # would build no RoI at all
+        ("filter.threshold=-5", "filter.threshold"),  # scores are 0..1
+        ("filter.threshold_grid_size=1000000000", "filter.threshold_grid_size"),  # memory
+        ("ingest.pair_tolerance_ms=nan", "ingest.pair_tolerance_ms"),
+        ("ingest.max_image_pixels=inf", "ingest.max_image_pixels"),
+        ("camera.fx=inf", "camera.fx"),
+        ("miniinception.threads=1.5", "miniinception.threads"),
+    ],
+)
+def test_values_out_of_range_are_refused_naming_the_field(override, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        PipelineConfig.load(None, [override])
+
+
+def test_a_cultivar_may_not_be_called_all():
+    from peduncle.names import check_slug
+
+    with pytest.raises(ValueError, match="reserved"):
+        check_slug("cultivar", "all")
+    assert check_slug("trip", "all") == "all"  # only the cultivar's aggregate is called so

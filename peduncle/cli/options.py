@@ -23,12 +23,14 @@ def storage(args: argparse.Namespace) -> Storage:
     return Storage(args.storage)
 
 
-def slug(what: str):  # noqa: ANN201 - an argparse type
-    """An argparse type: a name that must be a slug (`peduncle.names`), checked before any
-    work starts."""
+def slug(what: str, also: tuple[str, ...] = ()):  # noqa: ANN201 - an argparse type
+    """An argparse type: a name that must be a slug (`peduncle.names`), or one of `also`
+    (``all`` where every cultivar is meant), checked before any work starts."""
     from ..names import check_slug
 
     def parse(value: str) -> str:
+        if value in also:
+            return value
         try:
             return check_slug(what, value)
         except ValueError as exc:

@@ -202,7 +202,7 @@ def _add_models(sub: Subcommands) -> None:
     t.add_argument("--model", required=True, choices=detectors.kinds(), help="the detector kind")
     t.add_argument(
         "--cultivar",
-        type=options.slug("cultivar"),
+        type=options.slug("cultivar", also=("all",)),
         default="all",
         help="a cultivar in storage, or all (one model for every one)",
     )

@@ -108,7 +108,7 @@ def test_quaternion_round_trip(q):
     width=st.integers(0, 2000),
     height=st.integers(0, 2000),
     shift=st.floats(0, 2),
-    scale=st.floats(0.01, 5),
+    scale=st.floats(0.1, 4),  # RoiConfig's range
 )
 def test_roi_is_always_inside_the_image(x0, y0, w, h, width, height, shift, scale):
     roi = roi_from_pepper_box(
