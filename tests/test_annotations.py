@@ -261,3 +261,33 @@ def test_real_greenhouse_frames(tmp_path):
     assert counts[1] > 500 and counts[0] > 0 and counts[2] > 0.9 * m.size
     m1 = cv2.imdecode(np.frombuffer(one["labels"], np.uint8), cv2.IMREAD_UNCHANGED)
     assert (m1 == 2).all()  # a fruit with no visible peduncle: nothing positive
+
+
+@pytest.mark.parametrize("file_name", ["images/a.png", "../../a.png", "C:\\labelling\\a.png"])
+def test_a_label_file_name_with_a_folder_finds_its_image(tmp_path, file_name):
+    d = _images(tmp_path)
+    coco = {
+        "images": [{"id": 1, "file_name": file_name, "width": 60, "height": 50}],
+        "categories": [{"id": 1, "name": "fruit"}, {"id": 2, "name": "peduncle"}],
+        "annotations": [
+            {"id": 1, "image_id": 1, "category_id": 1, "segmentation": [[10, 20, 30, 20, 30, 40]]},
+            {"id": 2, "image_id": 1, "category_id": 2, "segmentation": [[19, 5, 21, 5, 21, 19]]},
+        ],
+    }
+    (tmp_path / "coco.json").write_text(json.dumps(coco))
+    st = Storage(str(tmp_path / "st"))
+    s = ingest_images(d, tmp_path / "coco.json", st, cultivar="ducati", trip="lab")
+    assert (s.labelled, s.with_peduncle, s.errors, s.missing_images) == (1, 1, 0, [])
+
+
+def test_two_labelled_images_with_one_file_name_are_refused(tmp_path):
+    d = _images(tmp_path)
+    labels = _via_csv(
+        tmp_path / "l.csv",
+        [
+            ("day1/a.png", FRUIT_POLY, {"Type": "fruit"}),
+            ("day2/a.png", FRUIT_POLY, {"Type": "fruit"}),
+        ],
+    )
+    with pytest.raises(LabelError, match="two labelled images are named a.png"):
+        ingest_images(d, labels, Storage(str(tmp_path / "st")), cultivar="ducati", trip="lab")

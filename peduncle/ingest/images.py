@@ -9,13 +9,13 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import cv2
 import numpy as np
 
-from ..annotations import LabelError, LabelMapping, rasterise, read_labels
+from ..annotations import ImageLabels, LabelError, LabelMapping, rasterise, read_labels
 from ..codecs import encode_png
 from ..config import AnnotationConfig
 from ..datasets import FRAMES, INGEST_ERRORS
@@ -59,6 +59,23 @@ def _image_format(data: bytes) -> str | None:
     return None
 
 
+def by_image_name(labels: dict[str, ImageLabels], labels_file: Path) -> dict[str, ImageLabels]:
+    """Labels keyed by the image's file name, which is how the images are found in their one
+    folder: COCO's ``file_name`` often carries the annotator's folder (``images/a.png``), VIA's
+    a relative path (``../a.png``). Two labelled images with one file name are a LabelError
+    (which of them is this folder's is unknowable)."""
+    out: dict[str, ImageLabels] = {}
+    for name, item in labels.items():
+        base = PurePosixPath(name.replace("\\", "/")).name
+        if base in out:
+            raise LabelError(
+                f"{labels_file}: two labelled images are named {base} "
+                f"({out[base].filename!r} and {name!r}): give each folder its own labels file"
+            )
+        out[base] = item
+    return out
+
+
 def ingest_images(
     directory: str | Path,
     labels_file: str | Path,
@@ -88,12 +105,13 @@ def ingest_images(
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory}: no such directory")
     summary = ImagesSummary(str(directory), str(labels_file), cultivar, trip)
-    labels = read_labels(labels_file, mapping)  # LabelError: the whole file is unusable
+    # LabelError: the whole file is unusable
+    labels = by_image_name(read_labels(labels_file, mapping), labels_file)
     files = sorted(
         p for p in directory.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
     )
     by_name = {p.name: p for p in files}
-    summary.missing_images = sorted(n for n in labels if Path(n).name not in by_name)
+    summary.missing_images = sorted(n for n in labels if n not in by_name)
     labels_sha = file_sha256(labels_file)
     general = [
         Problem("labels", f"{labels_file}: labels name {n}, which is not in {directory}")
