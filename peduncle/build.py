@@ -324,6 +324,13 @@ def plan_build(
         }
         for name in (ROIS, POINTS)
     }
+    # a RoI with depth has a points row (pepper_points set): its recording's points part must
+    # be there (one deleted by hand or lost is rebuilt); colour-only recordings have none
+    with_points = {
+        r["recording_sha256"]
+        for r in storage.read(ROIS, columns=["recording_sha256", "pepper_points"]).to_pylist()
+        if r["pepper_points"] is not None
+    }
     for p in parts:
         p["build_hash"] = part_hash(bh, p)
     todo = [
@@ -331,6 +338,7 @@ def plan_build(
         for p in parts
         if done[ROIS].get(p["recording_sha256"]) != p["build_hash"]
         or done[POINTS].get(p["recording_sha256"], p["build_hash"]) != p["build_hash"]
+        or (p["recording_sha256"] in with_points and p["recording_sha256"] not in done[POINTS])
     ]
     stale = {}
     if cultivar is None and trip is None:  # only a whole build knows which parts are gone

@@ -159,6 +159,17 @@ def test_incremental(built, trip):
     )
 
 
+def test_a_lost_points_part_is_rebuilt(built):
+    storage, _ = built
+    before = storage.read("points", columns=["recording_sha256", "stamp_ns", "n_points"])
+    key = before.column("recording_sha256")[0].as_py()
+    assert storage.delete_key("points", key) == 1  # deleted by hand, or lost with a disk
+    again = B.build(storage)
+    assert (again.parts_built, again.parts_up_to_date) == (1, 3)
+    after = storage.read("points", columns=["recording_sha256", "stamp_ns", "n_points"])
+    assert sorted(after.to_pylist(), key=str) == sorted(before.to_pylist(), key=str)
+
+
 def test_new_annotations_or_a_new_trip_rebuild_that_recording_only(built, trip):
     storage, _ = built
     rec = sorted((trip / "recordings").glob("*.mcap"))[0]
