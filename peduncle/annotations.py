@@ -35,6 +35,10 @@ class LabelError(ValueError):
     """A labels file (or one of its regions) cannot be read; the message says where."""
 
 
+MAX_COORD_PX = 100_000  # far beyond any camera's image: a coordinate past it is a broken file
+_SIZES = {"rect": ("width", "height"), "circle": ("r",), "ellipse": ("rx", "ry")}
+
+
 @dataclass
 class Region:
     shape: str  # polygon | rect | circle | ellipse | mask
@@ -43,6 +47,24 @@ class Region:
     params: dict[str, float] = field(default_factory=dict)  # rect / circle / ellipse
     mask: np.ndarray | None = None  # decoded RLE (COCO)
     where: str = ""  # for messages: file and row/annotation id
+
+    def __post_init__(self) -> None:
+        """Geometry a rasteriser can draw: finite pixels within `MAX_COORD_PX`, sizes >= 0
+        (a polygon at 1e300 or NaN was stored as a peduncle after 13 s of rasterising)."""
+        values = np.concatenate(
+            [
+                np.ravel(self.points) if self.points is not None else np.empty(0),
+                np.array(list(self.params.values()), np.float64),
+            ]
+        )
+        if not np.all(np.isfinite(values)) or np.any(np.abs(values) > MAX_COORD_PX):
+            raise LabelError(
+                f"{self.where}: {self.shape} coordinates must be finite pixel values within "
+                f"+-{MAX_COORD_PX:,}"
+            )
+        for name in _SIZES.get(self.shape, ()):
+            if self.params[name] < 0:
+                raise LabelError(f"{self.where}: {self.shape} {name} must be >= 0")
 
 
 @dataclass
@@ -97,6 +119,15 @@ def _json_field(text: str, where: str) -> Any:
 
 
 def _via_region(shape: dict, attrs: dict, mapping: LabelMapping, where: str) -> Region:
+    try:
+        return _via_shape(shape, attrs, mapping, where)
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, LabelError):
+            raise
+        raise LabelError(f"{where}: bad region geometry ({type(exc).__name__}: {exc})") from exc
+
+
+def _via_shape(shape: dict, attrs: dict, mapping: LabelMapping, where: str) -> Region:
     name = shape.get("name")
     label = attrs.get(mapping.type_attribute) if isinstance(attrs, dict) else None
     if isinstance(label, dict):  # VIA checkbox attribute: {"fruit": true}

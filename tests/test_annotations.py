@@ -291,3 +291,27 @@ def test_two_labelled_images_with_one_file_name_are_refused(tmp_path):
     )
     with pytest.raises(LabelError, match="two labelled images are named a.png"):
         ingest_images(d, labels, Storage(str(tmp_path / "st")), cultivar="ducati", trip="lab")
+
+
+@pytest.mark.parametrize(
+    "shape, problem",
+    [
+        (
+            {"name": "polygon", "all_points_x": [1e300, 2, "Infinity"], "all_points_y": [1, 2, 3]},
+            "finite",
+        ),
+        ({"name": "polygon", "all_points_x": [1, 2, 3], "all_points_y": [1, "NaN", 3]}, "finite"),
+        ({"name": "circle", "cx": 5, "cy": 5, "r": -5}, "r must be >= 0"),
+        ({"name": "ellipse", "cx": 5, "cy": 5, "rx": 1e12, "ry": 2}, "finite"),
+        ({"name": "rect", "x": 1, "width": 2, "height": 2}, "bad region geometry"),
+        (
+            {"name": "polygon", "all_points_x": ["a", "b", "c"], "all_points_y": [1, 2, 3]},
+            "bad region",
+        ),
+    ],
+)
+def test_broken_region_geometry_is_a_label_error_naming_the_row(tmp_path, shape, problem):
+    labels = _via_csv(tmp_path / "l.csv", [("a.png", shape, {"Type": "peduncle"})])
+    with pytest.raises(LabelError, match=problem) as exc:
+        read_labels(labels)
+    assert "l.csv" in str(exc.value)
