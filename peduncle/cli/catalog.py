@@ -14,7 +14,6 @@ import dataclasses
 import sys
 from typing import Any
 
-from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
@@ -67,11 +66,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     q.set_defaults(func=cmd_sql)
 
 
-def _error(exc: object) -> None:
-    """`print_error`, the message as plain text ("peduncle[sql]" is no markup)."""
-    print_error(escape(str(exc)))
-
-
 def _table(title: str | None, header: tuple[str, ...], rows: list[list[str]], keep: int) -> Table:
     """Rows as a table whose first `keep` columns (names, versions) are never cut short (the
     others wrap); cells are plain text, not markup."""
@@ -97,7 +91,7 @@ def cmd_models(args: argparse.Namespace) -> int:
     try:
         found = catalog.models(storage, args.name)
     except catalog.CatalogError as exc:
-        _error(exc)
+        print_error(exc)
         return ExitCode.BAD_INPUT
     if not found:
         console.print(f"no models in {storage.location(storage.models_path())}")
@@ -146,7 +140,7 @@ def cmd_trips(args: argparse.Namespace) -> int:
     try:
         found = catalog.trips(storage, cfg, args.trip, quick=args.quick)
     except catalog.CatalogError as exc:
-        _error(exc)
+        print_error(exc)
         return ExitCode.BAD_INPUT
     if not found:
         console.print(f"no trips in {storage.root}")
@@ -188,18 +182,18 @@ def _cell(value: Any) -> Any:
 def cmd_sql(args: argparse.Namespace) -> int:
     storage = options.storage(args)
     if args.json and args.csv:
-        _error("give --json or --csv, not both")
+        print_error("give --json or --csv, not both")
         return ExitCode.BAD_INPUT
     try:
         result = catalog.sql(storage, args.query)
     except ImportError as exc:
-        _error(exc)
+        print_error(exc)
         return ExitCode.SOME_FAILED
     except catalog.NothingStored as exc:
         console.print(str(exc))
         return ExitCode.NOTHING_TO_DO
     except catalog.CatalogError as exc:
-        _error(exc)
+        print_error(exc)
         return ExitCode.BAD_INPUT
     rows = [[_cell(v) for v in r] for r in result.rows]
     if args.json:

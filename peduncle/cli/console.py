@@ -16,13 +16,16 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import re
 import sys
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")  # all but tab and newline
 console = Console(stderr=True)
 out = Console(soft_wrap=True)  # results; stderr under --json (`json_mode`)
 
@@ -69,9 +72,16 @@ def progress() -> Progress:
     )
 
 
+def plain(value: object) -> str:
+    """Text from data (file names, recording names, error messages) made safe to print: no rich
+    markup (a name like ``[/]`` would raise MarkupError or eat text) and no control characters
+    (a file named with ``\\x1b[2J`` would clear the terminal)."""
+    return escape(_CONTROL.sub("?", str(value)))
+
+
 def print_error(exc: object) -> None:
     """``error: <exc>`` in red on `console`."""
-    console.print(f"[red]error:[/red] {exc}", soft_wrap=True)
+    console.print(f"[red]error:[/red] {plain(exc)}", soft_wrap=True)
 
 
 def print_table(table: Table, min_width: int | None = None) -> None:

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from ..config import PipelineConfig
 from . import options
-from .console import ExitCode, console, emit, out, print_error, print_table, progress
+from .console import ExitCode, console, emit, out, plain, print_error, print_table, progress
 
 if TYPE_CHECKING:
     from ..build import BuildSummary
@@ -76,7 +76,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         current = {"task": None, "t0": 0.0}
 
         def on_start(path: Path) -> None:
-            current["task"] = bar.add_task(path.stem[:40], total=None, rate="")
+            current["task"] = bar.add_task(plain(path.stem[:40]), total=None, rate="")
             current["t0"] = time.perf_counter()
 
         def on_frames(done: int, total: int) -> None:
@@ -112,7 +112,7 @@ def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> N
         table.add_column(col, justify="right" if col not in ("recording", "status") else "left")
     for s in summaries:
         table.add_row(
-            s.recording,
+            plain(s.recording),
             f"{s.cultivar}/{s.trip}" if s.cultivar else "-",
             str(s.frames),
             str(s.paired),
@@ -125,9 +125,9 @@ def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> N
     print_table(table, min_width=150)
     for s in summaries:
         if s.damage:
-            console.print(f"[yellow]{s.file}: {s.damage}", soft_wrap=True)
+            console.print(f"[yellow]{plain(s.file)}: {plain(s.damage)}", soft_wrap=True)
         if not s.ok:
-            console.print(f"[red]failed:[/red] {s.error}", soft_wrap=True)
+            console.print(f"[red]failed:[/red] {plain(s.error)}", soft_wrap=True)
     frames = sum(s.frames for s in summaries)
     mb = sum(s.bytes for s in summaries) / 1e6
     failed = sum(not s.ok for s in summaries)
@@ -191,7 +191,8 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
             "--fruit / --peduncle)"
         )
     if s.missing_images:
-        console.print(f"[yellow]labelled but not in {directory}: {', '.join(s.missing_images)}")
+        missing = plain(", ".join(s.missing_images))
+        console.print(f"[yellow]labelled but not in {plain(directory)}: {missing}")
 
 
 def cmd_build(args: argparse.Namespace) -> int:
@@ -236,7 +237,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 def print_build(s: BuildSummary) -> None:
     for e in s.errors:
-        console.print(f"[yellow]skipped: {e}", soft_wrap=True)
+        console.print(f"[yellow]skipped: {plain(e)}", soft_wrap=True)
     rest = max(s.seconds - s.feature_seconds, 1e-9)
     out.print(
         f"built {s.parts_built} recording(s) ({s.parts_up_to_date} up to date, {s.parts_deleted} stale parts removed): "

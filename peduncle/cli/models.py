@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 from rich.progress import Progress
 
 from . import options
-from .console import ExitCode, console, emit, out, print_error, progress
+from .console import ExitCode, console, emit, out, plain, print_error, progress
 
 if TYPE_CHECKING:
     from ..config import PipelineConfig
@@ -149,7 +149,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
 
 def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
     for e in s.errors:
-        console.print(f"[yellow]skipped: {e}", soft_wrap=True)
+        console.print(f"[yellow]skipped: {plain(e)}", soft_wrap=True)
     out.print(
         f"detected with {s.model}: {s.parts_built} recording(s) ({s.parts_up_to_date} up to date), "
         f"{s.rois} RoIs, {s.poses} cutting poses, {s.points} points scored at {s.points_per_s:,.0f} points/s; "

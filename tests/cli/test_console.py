@@ -36,3 +36,12 @@ def test_json_mode_moves_results_to_stderr_and_emits_json_on_stdout(capsys):
     assert "a result" in captured.err
     console.out.print("back on stdout")
     assert "back on stdout" in capsys.readouterr().out
+
+
+def test_names_from_data_print_as_they_are_without_markup_or_control_characters(capsys):
+    name = "[/] [red]x \x1b[2J"
+    console.out.print("recording " + console.plain(name))
+    out = capsys.readouterr().out
+    assert "[/] [red]x ?[2J" in out and "\x1b" not in out
+    console.print_error(ValueError("peduncle[sql] needs [/bold]"))
+    assert "peduncle[sql] needs [/bold]" in capsys.readouterr().err
