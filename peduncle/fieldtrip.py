@@ -20,6 +20,7 @@ from .ingest.plan import annotation_index
 from .ingest.recordings import RECORDING_SUFFIXES, ROSBAG2_METADATA, expand_paths, recording_stem
 from .names import check_slug
 from .recording.bags import recording_sha256
+from .recording.reader import RecordingError
 from .storage import Storage
 
 
@@ -99,9 +100,19 @@ def _ingested(storage: Storage) -> dict[str, str]:
     return dict(zip(t.column(0).to_pylist(), t.column(1).to_pylist(), strict=True))
 
 
+UNREADABLE = "unreadable"  # the hash of what is no recording file (a FIFO, a dangling link)
+
+
 def content_hashes(files: tuple[str, ...]) -> dict[str, str]:
-    """file -> sha256 of its bytes (what the frames dataset keys recordings by)."""
-    return {f: recording_sha256(f) for f in files}
+    """file -> sha256 of its bytes (what the frames dataset keys recordings by); `UNREADABLE`
+    for an entry that cannot be read (it is then new: ingest records it as failed)."""
+    out = {}
+    for f in files:
+        try:
+            out[f] = recording_sha256(f)
+        except RecordingError:
+            out[f] = UNREADABLE
+    return out
 
 
 def pending_recordings(storage: Storage, hashes: dict[str, str]) -> tuple[list[str], list[str]]:

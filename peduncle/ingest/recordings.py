@@ -125,7 +125,9 @@ def find_recordings(directory: Path) -> list[Path]:
     bags = sorted(m.parent for m in directory.rglob(ROSBAG2_METADATA))
     found = list(bags)
     for f in directory.rglob("*"):
-        if f.suffix in RECORDING_SUFFIXES and f.is_file():
+        # not only regular files: a FIFO, a dangling link or a folder named like a recording
+        # is listed too, so that ingest reports it as failed instead of passing over it
+        if f.suffix in RECORDING_SUFFIXES and f not in bags:
             if not any(b in f.parents for b in bags):  # a rosbag2 directory's own storage
                 found.append(f)
     return sorted(found)
@@ -143,7 +145,7 @@ def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
                     f"directories with {ROSBAG2_METADATA})"
                 )
             out += found
-        elif p.exists():
+        elif p.exists() or p.is_symlink():  # ingest reports what cannot be read
             out.append(p)
         else:
             raise FileNotFoundError(f"{p}: no such file or directory")

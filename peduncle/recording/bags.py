@@ -91,9 +91,29 @@ def recording_format(path: str) -> str:
     )
 
 
+def check_recording_path(path: str | Path) -> None:
+    """RecordingError unless `path` is a regular file or a rosbag2 directory: a FIFO would block
+    its reader for ever, and a dangling link or a folder named like a recording has nothing to
+    read; each is then one failed recording, and the others go on."""
+    p = Path(path)
+    if p.is_file() or (p.is_dir() and (p / ROSBAG2_METADATA).is_file()):
+        return
+    if p.is_symlink() and not p.exists():
+        what = "a dangling symbolic link"
+    elif p.is_dir():
+        what = f"a directory without {ROSBAG2_METADATA}, so not a rosbag2 recording"
+    elif not p.exists():
+        what = "no such file"
+    else:
+        what = "not a regular file (a FIFO, socket or device)"
+    raise RecordingError(f"{path}: {what}: not read")
+
+
 def recording_sha256(path: str) -> str:
     """The content hash of a recording: its file's sha256; for a rosbag2 directory, a sha256 of
-    the names and bytes of every file in it (metadata.yaml and the storage files)."""
+    the names and bytes of every file in it (metadata.yaml and the storage files).
+    RecordingError for what is neither (`check_recording_path`)."""
+    check_recording_path(path)
     p = Path(path)
     if not p.is_dir():
         from ..hashing import file_sha256

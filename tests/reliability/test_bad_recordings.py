@@ -619,3 +619,42 @@ def test_bad_annotations(kind, write_mask, match, frames, fresh, tmp_path):
     assert r["summary"].labelled == N - 1
     labels = {row["stamp_ns"]: row["labels"] for row in r["rows"]}
     assert labels[frames[1].stamp_ns] is None
+
+
+# --------------------------------------------------------------------------- bad inbox entries
+
+
+def test_entries_that_are_no_recording_file_fail_alone_and_never_block(tmp_path):
+    """A FIFO (it blocked the reader for ever), a dangling link and a folder named like a
+    recording are each one failed recording; the good recording beside them is ingested, and
+    the field trip's plan hashes none of them."""
+    import os
+    import threading
+
+    from peduncle import fieldtrip
+    from peduncle.ingest.recordings import ingest_paths
+    from peduncle.storage import Storage
+
+    inbox = tmp_path / "trip" / "recordings"
+    F.write(inbox / "good.mcap", F.make_frames(2))
+    os.mkfifo(inbox / "pipe.mcap")
+    (inbox / "gone.mcap").symlink_to(tmp_path / "nowhere.mcap")
+    (inbox / "folder.mcap").mkdir()
+    done = []
+
+    def run():
+        done.append(ingest_paths([inbox], Storage(str(tmp_path / "st"))))
+        (trip,) = fieldtrip.find_trips(str(tmp_path / "trip"), None)
+        done.append(fieldtrip.content_hashes(trip.recordings))
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(60)
+    assert len(done) == 2, "a FIFO blocked ingest or the plan"
+    summaries, hashes = done
+    status = {s.file.rsplit("/", 1)[-1]: (s.status, s.error or "") for s in summaries}
+    assert status["good.mcap"][0] == "ok"
+    assert "not a regular file" in status["pipe.mcap"][1]
+    assert "dangling symbolic link" in status["gone.mcap"][1]
+    assert "not a rosbag2 recording" in status["folder.mcap"][1]
+    assert sum(h == fieldtrip.UNREADABLE for h in hashes.values()) == 3
