@@ -1,7 +1,8 @@
 """What a storage root holds, for people and scripts: its models (`models`), its trips and how far
 each step got for them (`trips`), and SQL over its datasets (`sql`). Read only; plain data out.
 
-A step's state for a trip is ``done`` (its output is there and would not change if the steps up
+A step's state for a trip is ``n/a`` for the metrics and report of a trip with no recording in
+the evaluated split (training data), else ``done`` (its output is there and would not change if the steps up
 to it were rerun now), ``stale`` (there, but a rerun would change it: a newer model version,
 another build configuration, or a step before it that is stale) or ``missing``. Build and
 detection are judged with the functions the steps themselves use (`build.frame_parts`,
@@ -29,6 +30,7 @@ from .schema import load_schema
 from .storage import Storage, partition_filter
 
 DONE, STALE, MISSING = "done", "stale", "missing"
+NOT_APPLICABLE = "n/a"  # metrics and report of a trip with no recording in the evaluated split
 SQL_EXTRA = "pip install 'peduncle[sql]'"
 
 
@@ -384,6 +386,10 @@ def trips(
             report = _follow(metrics, reported.get(m, []))
             if "?" in report["versions"] and metrics["state"] != MISSING:  # unlabelled: no version
                 report["state"] = metrics["state"]
+            if split != "all" and not splits[t][split] and metrics["state"] == MISSING:
+                why = f"no {split}-split recordings: the trip is training data"
+                metrics = {"state": NOT_APPLICABLE, "versions": [], "detail": why}
+                report = {**metrics, "versions": report["versions"]}
             steps[m] = {"detections": detections, "metrics": metrics, "report": report}
         out.append(
             TripInfo(

@@ -86,6 +86,15 @@ def test_another_config_makes_steps_stale(store):
     assert quick.models["colour-only-all"]["detections"]["state"] == C.DONE
 
 
+def test_a_trip_without_the_evaluated_split_has_no_metrics_to_miss(store):
+    storage, _ = store
+    test_split = PipelineConfig.load(None, [*SETTINGS, "evaluation.split=test"])
+    (t,) = C.trips(storage, test_split, quick=True)  # its one recording is training data
+    steps = t.models["pfh-svm-all-2f"]
+    assert (steps["metrics"]["state"], steps["report"]["state"]) == (C.NOT_APPLICABLE,) * 2
+    assert "training data" in steps["metrics"]["detail"]
+
+
 def test_unknown_trip_and_empty_storage(store, tmp_path):
     storage, _ = store
     with pytest.raises(C.CatalogError, match=f"no trip '2026-01-01'.*trips: {TRIP}"):

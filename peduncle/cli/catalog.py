@@ -25,7 +25,8 @@ WIDE = 140  # the tables' least width: a pipe's 80 columns would fold every cell
 # shown in --help: how each step's state is decided
 STATES_HELP = (
     "states: done (there, and a rerun of the steps up to it would not change it), stale (a "
-    "rerun would change it), missing. Build and detections are checked as build and detect "
+    "rerun would change it), missing, n/a (metrics and report of a trip with no recording in "
+    "the evaluated split: training data). Build and detections are checked as build and detect "
     "check them; metrics and the report by the model versions they were made from"
 )
 
