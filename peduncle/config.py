@@ -428,8 +428,13 @@ class PipelineConfig:
         variables, then `overrides` (``section.field=value``, the command line's ``--set``)."""
         data: dict[str, dict[str, Any]] = {}
         if path is not None:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
+            try:
+                with open(path, "rb") as fh:
+                    data = tomllib.load(fh)
+            except OSError as exc:
+                raise ValueError(f"config {path}: {exc.strerror or exc}") from None
+            except tomllib.TOMLDecodeError as exc:
+                raise ValueError(f"config {path}: not valid TOML ({exc})") from None
         env = [
             f"{k[len(ENV_PREFIX) :].lower().replace('__', '.', 1)}={v}"
             for k, v in sorted(os.environ.items())

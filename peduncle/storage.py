@@ -356,6 +356,8 @@ class Storage:
         self.root = storage_root(None if root is None else str(root))
         self.fs, self.base = resolve_filesystem(self.root)
         self.local = isinstance(self.fs, pafs.LocalFileSystem)
+        if self.local and os.path.exists(self.base) and not os.path.isdir(self.base):
+            raise ValueError(f"storage root {self.root} is a file, not a folder")
         self._swept: set[str] = set()  # datasets whose every partition was swept of orphans
         self.lock_ttl_s, self.lock_wait_s = LOCK_TTL_S, LOCK_WAIT_S
         self._s3: Any = None  # S3 roots: the s3fs client of the lock objects (made on first use)

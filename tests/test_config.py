@@ -109,3 +109,13 @@ def test_a_cultivar_may_not_be_called_all():
     with pytest.raises(ValueError, match="reserved"):
         check_slug("cultivar", "all")
     assert check_slug("trip", "all") == "all"  # only the cultivar's aggregate is called so
+
+
+def test_a_config_that_is_no_toml_file_is_an_error_naming_it(tmp_path):
+    with pytest.raises(ValueError, match=f"config {tmp_path}: Is a directory"):
+        PipelineConfig.load(tmp_path)
+    (bad := tmp_path / "bad.toml").write_text("camera = [\n")
+    with pytest.raises(ValueError, match="bad.toml: not valid TOML"):
+        PipelineConfig.load(bad)
+    with pytest.raises(ValueError, match="no-such.toml: No such file"):
+        PipelineConfig.load(tmp_path / "no-such.toml")

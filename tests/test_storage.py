@@ -168,3 +168,9 @@ def test_a_column_added_by_a_later_schema_version(tmp_path, monkeypatch):
     schema(tmp_path / "v3", 3, [{"name": "needed", "type": "float64", "nullable": False}])
     with pytest.raises(DatasetError, match="has no column needed"):
         s.read("splits")
+
+
+def test_a_storage_root_that_is_a_file_is_refused(tmp_path):
+    (f := tmp_path / "passwd").write_text("root:x:0:0")
+    with pytest.raises(ValueError, match="is a file, not a folder"):
+        Storage(str(f))
