@@ -19,7 +19,7 @@ from rich.text import Text
 
 from .. import catalog
 from . import options
-from .console import ExitCode, console, emit, print_error, print_table
+from .console import ExitCode, console, emit, plain, print_error, print_table
 
 WIDE = 140  # the tables' least width: a pipe's 80 columns would fold every cell
 # shown in --help: how each step's state is decided
@@ -89,11 +89,7 @@ def _figures(d: dict, keys: tuple[str, ...]) -> str:
 
 def cmd_models(args: argparse.Namespace) -> int:
     storage = options.storage(args)
-    try:
-        found = catalog.models(storage, args.name)
-    except catalog.CatalogError as exc:
-        print_error(exc)
-        return ExitCode.BAD_INPUT
+    found = catalog.models(storage, args.name)  # CatalogError: a ValueError, main's exit 2
     if not found:
         console.print(f"no models in {storage.location(storage.models_path())}")
         return ExitCode.NOTHING_TO_DO
@@ -138,11 +134,7 @@ def _step(s: dict) -> str:
 def cmd_trips(args: argparse.Namespace) -> int:
     storage = options.storage(args)
     cfg = options.config(args)
-    try:
-        found = catalog.trips(storage, cfg, args.trip, quick=args.quick)
-    except catalog.CatalogError as exc:
-        print_error(exc)
-        return ExitCode.BAD_INPUT
+    found = catalog.trips(storage, cfg, args.trip, quick=args.quick)  # CatalogError: exit 2
     if not found:
         console.print(f"no trips in {storage.root}")
         return ExitCode.NOTHING_TO_DO
@@ -190,12 +182,9 @@ def cmd_sql(args: argparse.Namespace) -> int:
     except ImportError as exc:
         print_error(exc)
         return ExitCode.SOME_FAILED
-    except catalog.NothingStored as exc:
-        console.print(str(exc))
+    except catalog.NothingStored as exc:  # other CatalogErrors: main's exit 2
+        console.print(plain(exc))
         return ExitCode.NOTHING_TO_DO
-    except catalog.CatalogError as exc:
-        print_error(exc)
-        return ExitCode.BAD_INPUT
     rows = [[_cell(v) for v in r] for r in result.rows]
     if args.json:
         emit(args, [dict(zip(result.columns, r, strict=True)) for r in rows])
