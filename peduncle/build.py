@@ -174,21 +174,21 @@ def build_frame(
                 t0 = time.perf_counter()
                 n, f = roi_features(depth_m, roi, k, cfg.features)
                 feature_s += time.perf_counter() - t0
-                normals, fpfh = n.ravel().tolist(), f.ravel().tolist()
-            point_rows.append(
+                normals, fpfh = n, f
+            point_rows.append(  # numpy arrays, not lists: the schema builds the list columns
                 {
                     "recording": row["recording"],
                     "recording_sha256": row["recording_sha256"],
                     "stamp_ns": row["stamp_ns"],
                     "pepper_index": inst.index,
                     "n_points": len(xyz),
-                    "xyz": xyz.ravel().tolist(),
-                    "pixel_row": rows.tolist(),
-                    "pixel_col": cols.tolist(),
-                    "rgb": rgb[rows, cols].ravel().tolist(),
-                    "hsv": hsv[rows, cols].ravel().tolist(),
-                    "label": labels[rows, cols].tolist() if labels is not None else None,
-                    "is_pepper": is_pepper[rows, cols].tolist(),
+                    "xyz": xyz,
+                    "pixel_row": rows,
+                    "pixel_col": cols,
+                    "rgb": rgb[rows, cols],
+                    "hsv": hsv[rows, cols],
+                    "label": labels[rows, cols] if labels is not None else None,
+                    "is_pepper": is_pepper[rows, cols],
                     "normals": normals,
                     "fpfh": fpfh,
                     "split": split,

@@ -42,6 +42,7 @@ from .pose import (
     in_frame,
     world_transform,
 )
+from .schema import table_rows
 from .storage import Storage, partition_filter
 
 # 2: the old rule at the estimated fruit top, not the visible centre; 3: labelled peduncle pixels
@@ -129,6 +130,22 @@ def _counts_lists(prefix: str, cs: list[Counts] | None) -> dict:
     }
 
 
+# what every detection reads of a `points` row (a detector's spec names what it adds)
+POINT_BASE = ("stamp_ns", "pepper_index", "xyz", "pixel_row", "pixel_col", "is_pepper", "label")
+_ARRAYS = ("xyz", "pixel_row", "pixel_col", "is_pepper", "label", "hsv", "fpfh", "normals", "rgb")
+
+
+def read_points(storage: Storage, recording_sha256: str, kind: str) -> dict[tuple, dict]:
+    """A recording's points rows for a detector of `kind`, by (stamp_ns, pepper_index): only
+    the columns it reads, list columns as numpy arrays."""
+    cols = [*POINT_BASE, *detectors.get(kind).point_columns]
+    sel = pc.field("recording_sha256") == recording_sha256
+    rows = table_rows(
+        storage.read(POINTS, columns=cols, filter=sel), tuple(set(cols) & set(_ARRAYS))
+    )
+    return {(p["stamp_ns"], p["pepper_index"]): p for p in rows}
+
+
 def point_arrays(p: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A `points` row's xyz (n, 3), pepper verdicts and labels (zeros when unlabelled)."""
     xyz = np.asarray(p["xyz"], np.float32).reshape(-1, 3)
@@ -195,8 +212,8 @@ def detect_roi(
         depthless = depthless_positives(roi, labels)
         out.update(
             n_points=len(xyz),
-            point_scores=scores.tolist(),
-            point_stage=stage.tolist(),
+            point_scores=scores,
+            point_stage=stage,
             cluster_size=len(result.cluster),
             depthless_positives=depthless,
             **_pose_lists(pose, "pose"),
@@ -216,7 +233,7 @@ def detect_roi(
         raw = None
         if pixel_scores is not None:
             survivors["threshold"] = int((pixel_scores >= threshold).sum())
-            out["pixel_scores"] = pixel_scores.ravel().tolist()
+            out["pixel_scores"] = pixel_scores.ravel()
             if labels is not None:
                 raw = [counts(pixel_scores >= t, labels) for t in grid]
         out.update(
@@ -329,9 +346,7 @@ def detect_part(
         storage.read(ROIS, filter=sel).to_pylist(),
         key=lambda r: (r["stamp_ns"], r["pepper_index"]),
     )
-    points = {
-        (p["stamp_ns"], p["pepper_index"]): p for p in storage.read(POINTS, filter=sel).to_pylist()
-    }
+    points = read_points(storage, key, model.kind)
     frames = frame_transforms(storage, key)
     try:
         worlds = {ns: world_transform(f) for ns, f in frames.items()}

@@ -14,6 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 
 SCHEMAS_ENV = "PEDUNCLE_SCHEMAS"
@@ -122,7 +123,7 @@ class DatasetSchema:
         """Rows (dicts; partition columns ignored) as a checked table of the file schema."""
         schema = self.file_schema
         try:  # column by column: several times faster than from_pylist for wide binary rows
-            arrays = [pa.array([r.get(f.name) for r in rows], type=f.type) for f in schema]
+            arrays = [_column([r.get(f.name) for r in rows], f.type) for f in schema]
             table = pa.Table.from_arrays(arrays, schema=schema)
         except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
             raise SchemaError(f"{self.name} v{self.version}: {exc}") from exc
@@ -148,6 +149,37 @@ class DatasetSchema:
                     f"{self.name} v{self.version}: column {f.name} has "
                     f"{col.null_count} null(s) but is not nullable"
                 )
+
+
+def _column(values: list, typ: pa.DataType) -> pa.Array:
+    """One column; a list column whose values are numpy arrays is built from their
+    concatenation (a points row holds ~10^5 numbers: as Python lists they cost more than the
+    features themselves). Arrow's safe cast still refuses what does not fit the type."""
+    if not (pa.types.is_list(typ) and any(isinstance(v, np.ndarray) for v in values)):
+        return pa.array(values, type=typ)
+    parts = [None if v is None else np.asarray(v).ravel() for v in values]
+    offsets = np.zeros(len(parts) + 1, np.int32)
+    np.cumsum([0 if a is None else len(a) for a in parts], out=offsets[1:])
+    present = [a for a in parts if a is not None]
+    flat = np.concatenate(present) if present else np.zeros(0, np.float32)
+    child = pa.array(flat, type=typ.value_type)
+    mask = pa.array([a is None for a in parts], pa.bool_())
+    return pa.ListArray.from_arrays(pa.array(offsets), child, mask=mask, type=typ)
+
+
+def table_rows(table: pa.Table, arrays: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """A table's rows as dicts, with the list columns named in `arrays` as numpy arrays (views
+    into the table; None where null) instead of Python lists."""
+    names = [n for n in table.column_names if n not in arrays]
+    rows = table.select(names).to_pylist()
+    for name in arrays:
+        col = table.column(name).combine_chunks()
+        offsets = col.offsets.to_numpy()
+        values = col.values.to_numpy(zero_copy_only=False)
+        valid = col.is_valid().to_numpy(zero_copy_only=False)
+        for i, row in enumerate(rows):
+            row[name] = values[offsets[i] : offsets[i + 1]] if valid[i] else None
+    return rows
 
 
 def schemas_dir() -> Path:

@@ -23,8 +23,8 @@ import pyarrow.compute as pc
 
 from . import artefacts, detectors, package_version
 from .config import PipelineConfig
-from .datasets import POINTS, ROIS
-from .detect import box3d, depthless_positives, point_arrays, threshold_grid
+from .datasets import ROIS
+from .detect import box3d, depthless_positives, point_arrays, read_points, threshold_grid
 from .filtering import filter_curve
 from .metrics import pr_curve
 from .splits import VALIDATION
@@ -120,10 +120,7 @@ def filtered_threshold(
             (r for r in rois if r["recording_sha256"] == sha),
             key=lambda r: (r["stamp_ns"], r["pepper_index"]),
         )
-        points = {
-            (p["stamp_ns"], p["pepper_index"]): p
-            for p in storage.read(POINTS, filter=pc.field("recording_sha256") == sha).to_pylist()
-        }
+        points = read_points(storage, sha, detector.kind)
         try:
             scores = detector.score(mine, points)
         except detectors.ScoringError:  # e.g. points built without features: not this part

@@ -39,6 +39,8 @@ class DetectorSpec:
     needs_depth: bool  # scores 3D points only (no score for a RoI without depth)
     scores: str  # "pixels" or "points": what its validation figures count
     default: bool = True  # trained and run by the field trip unless models are named
+    # `points` columns its scoring reads beyond those every detection reads (`detect.POINT_BASE`)
+    point_columns: tuple[str, ...] = ()
 
     def implementation(self) -> ModuleType:
         return importlib.import_module(self.module)
@@ -57,7 +59,11 @@ def register(spec: DetectorSpec) -> DetectorSpec:
 register(
     DetectorSpec("miniinception", "MiniInception", f"{__name__}.miniinception", False, "pixels")
 )
-register(DetectorSpec("pfh-svm", "PFH-SVM", f"{__name__}.pfh_svm", True, "points"))
+register(
+    DetectorSpec(
+        "pfh-svm", "PFH-SVM", f"{__name__}.pfh_svm", True, "points", point_columns=("hsv", "fpfh")
+    )
+)
 register(
     DetectorSpec(
         "colour-only", "Colour only (HSV naive Bayes)", f"{__name__}.colour", False, "pixels", False
