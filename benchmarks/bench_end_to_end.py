@@ -13,7 +13,7 @@ seconds per frame at 1x, 2x and 4x, the 2x and 4x ones beside 1x, so their ratio
 of the per-frame cost (1.0: flat). The notes split each size into its steps and fit
 t(frames) = fixed + marginal * frames, so a per-frame cost that falls with size (fixed costs
 spread over more frames) can be told from one that rises (work that grows faster than the
-data).
+data). `notes.profile` is the share of each step in the 4x run, and of build's normals + FPFH.
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ def pipeline(paths: list[Path], annotations: Path, root: Path, models: Path, tr)
         raise RuntimeError(f"end-to-end run failed: {bad[:3]}")
     out["seconds"] = dict(zip(STEPS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True))
     out["total"] = t4 - t0
+    out["build_features"] = built.feature_seconds  # normals + FPFH (Open3D), inside build
     out["frames"] = sum(s.frames for s in ing)
     out["rois"] = built.rois
     out["points"] = built.points
@@ -160,6 +161,9 @@ def run(quick: bool = False) -> list[Record]:
         for k in SIZES
     }
     hi = max(SIZES)
+    features_hi = float(np.median([r["build_features"] for r in runs[hi]]))
+    profile = {f"{s}_share": steps[hi][s] / med[hi] for s in STEPS}
+    profile["build_features_share"] = features_hi / med[hi]  # part of build's share
     ingest_s, ingest_spread = median_spread([r["seconds"]["ingest"] for r in runs[hi]])
     common = {"frames_per_recording": frames_per_recording, "seed": spec.seed}
     records = [
@@ -179,6 +183,7 @@ def run(quick: bool = False) -> list[Record]:
                 "excluded": "simulation and training (models copied in before the timing)",
                 "baseline_spread": ingest_spread,
                 "sizes": sizes_notes,
+                "profile": profile,
                 **growth,
             },
         )

@@ -14,6 +14,10 @@
   difference from fp32 on the same crops; usable only within SCORE_TOLERANCE of fp32.
   (`torch.compile` is not offered: it compiles once per input size, and the RoIs come in dozens
   of sizes; at one size it measured 0.9x of eager here.)
+- Training: MiniInception's training step (augmentation, forward, backward, AdamW) in images
+  per second over the annotated RoI crops, in the precision training uses by default
+  (`engine.train_in_bf16`: bf16 where the CPU has it natively), beside the fp32 step on the
+  same samples; the share of the epoch that is data preparation (augmentation) in notes.
 - PFH-SVM: the fast exact decision function (torch, float64 blocks) in points/s, beside
   scikit-learn's own ``SVC.decision_function`` on the same points and the same fitted model,
   with the largest difference between the two.
@@ -39,9 +43,7 @@ from peduncle.models.svm import SvmModel
 
 from .common import Record, repeat_times, timed, trained
 
-# one step of the 50-threshold PR grid (1/49): within it, no threshold's decisions can move by
-# more than one grid step
-SCORE_TOLERANCE = 0.02
+SCORE_TOLERANCE = E.SCORE_TOLERANCE  # a faster mode must keep the scores within it
 
 
 def matmul_peak_gflops(n: int = 2048, repeats: int = 5, dtype=torch.float32) -> float:
@@ -171,13 +173,72 @@ def _cnn(quick: bool) -> list[Record]:
             runs=repeats,
             notes={
                 "mode": "bf16",
-                "used_by_default": False,
+                "used_by_default": loaded.bf16,
                 "fp32_spread": dense_spread,
                 "achieved_gflops": executed / bf16_s / 1e9,
                 "bf16_matmul_peak_gflops": peak_bf16,
                 **bf16_diff,
             },
         ),
+    ]
+
+
+def _training(quick: bool) -> list[Record]:
+    from peduncle.detectors.miniinception import load_samples
+    from peduncle.training_data import annotated_rois
+
+    tr = trained(quick)
+    cfg = tr.cfg.miniinception
+    rows = annotated_rois(tr.storage, "all", cfg.include_non_target)
+    samples = load_samples(tr.storage, rows, cfg, keep_crop=False)
+    repeats = 1 if quick else 3
+    default_bf16 = E.train_in_bf16(cfg)
+
+    def epoch_s(bf16: bool) -> tuple[float, float]:
+        c = dataclasses.replace(cfg, bf16=bf16)
+        model = E.new_model(0)
+        opt = torch.optim.AdamW(model.parameters(), lr=c.lr)
+        weights = E.class_weights(samples, c)
+        seeds = iter(range(1000))
+        return timed(
+            lambda: E.train_epoch(
+                model, opt, samples, weights, c, np.random.default_rng(next(seeds))
+            ),
+            repeats=repeats,
+        )
+
+    def augment_all() -> None:
+        rng = np.random.default_rng(0)
+        for s in samples:
+            E.augment(s.image, s.target, cfg, rng)
+
+    with E.torch_threads(cfg.threads):
+        fp32_s, fp32_spread = epoch_s(False)
+        bf16_s, bf16_spread = epoch_s(True)
+        augment_s, _ = timed(augment_all, repeats=repeats)
+    default_s, default_spread = (bf16_s, bf16_spread) if default_bf16 else (fp32_s, fp32_spread)
+    pixels = [s.image.shape[0] * s.image.shape[1] for s in samples]
+    return [
+        Record(
+            "models.miniinception_train_images_per_s",
+            len(samples) / default_s,
+            "images/s",
+            baseline=len(samples) / fp32_s,
+            baseline_name="fp32 training step",
+            spread=default_spread,
+            runs=repeats,
+            notes={
+                "precision": "bf16" if default_bf16 else "fp32",
+                "native_bf16": E.native_bf16(),
+                "bf16_images_per_s": len(samples) / bf16_s,
+                "fp32_spread": fp32_spread,
+                "samples": len(samples),
+                "batch_size": cfg.batch_size,
+                "mean_working_pixels": float(np.mean(pixels)),
+                "augmentation_share_of_epoch": augment_s / fp32_s,
+                "threads": cfg.threads,
+            },
+        )
     ]
 
 
@@ -232,4 +293,4 @@ def _svm(quick: bool) -> list[Record]:
 
 
 def run(quick: bool = False) -> list[Record]:
-    return _cnn(quick) + _svm(quick)
+    return _cnn(quick) + _training(quick) + _svm(quick)

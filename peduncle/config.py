@@ -265,6 +265,10 @@ class MiniInceptionConfig:
     # (oneDNN emulates bf16 there: 2.4x slower than fp32 on an AVX-512 Ice Lake); true / false
     # force it
     bf16: bool | None = None
+    # score in bfloat16 autocast. None (the default): where the CPU computes bf16 natively and
+    # the trained model's bf16 scores stayed within 0.02 of fp32 on its validation crops
+    # (checked at training, in the manifest's "scoring"); fp32 elsewhere. true / false force it
+    score_bf16: bool | None = None
     score_batch: int = 4  # crops of one canvas size per forward pass when scoring
     patch_batch: int = 64  # patches per forward pass in the patch-by-patch baseline
 
@@ -279,8 +283,9 @@ class MiniInceptionConfig:
             _positive(f"miniinception.{f}", getattr(self, f))
         if self.weight_decay < 0:
             raise ValueError("miniinception.weight_decay must be >= 0")
-        if not (self.bf16 is None or isinstance(self.bf16, bool)):
-            raise ValueError("miniinception.bf16 must be true, false or left unset (auto)")
+        for f in ("bf16", "score_bf16"):
+            if not (getattr(self, f) is None or isinstance(getattr(self, f), bool)):
+                raise ValueError(f"miniinception.{f} must be true, false or left unset (auto)")
         if self.class_weighting not in ("balanced", "sqrt", "none"):
             raise ValueError("miniinception.class_weighting must be 'balanced', 'sqrt' or 'none'")
         if not 0 <= self.flip_prob <= 1:

@@ -1,5 +1,6 @@
 """Training entry points on a small built trip: artefacts, manifests, naming, loading, CLI."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -304,3 +305,18 @@ def test_the_filtered_threshold_is_chosen_on_validation_through_the_filter(
     model = detectors.load(storage, svm_result.ref)
     raw, filtered = D.operating_thresholds(model, cfg)
     assert rows[0]["threshold"] == pytest.approx(raw) and filtered == v["filtered_threshold"]
+
+
+def test_miniinception_records_its_bf16_check_and_detection_follows_it(storage, cfg, monkeypatch):
+    forced = dataclasses.replace(
+        cfg, miniinception=dataclasses.replace(cfg.miniinception, score_bf16=True)
+    )
+    r = train("miniinception", storage, forced, seed=0)
+    check = json.loads((folder(storage, r.ref) / "manifest.json").read_text())["scoring"]["bf16"]
+    assert 0 <= check["max_score_difference"] <= 1 and check["crops"] > 0
+    assert check["within_tolerance"] is (check["max_score_difference"] <= 0.02)
+    loaded = detectors.load(storage, r.ref)
+    assert loaded.bf16 is True  # forced in the model's own config
+    monkeypatch.setattr(E, "native_bf16", lambda: True)
+    auto = MI.MiniInceptionDetector(loaded.model, cfg.miniinception, loaded.manifest, "")
+    assert auto.bf16 is check["within_tolerance"]  # unset: the check decides where native

@@ -52,10 +52,15 @@ class MiniInceptionDetector(PixelDetector):
     manifest: dict[str, Any]
     path: str
 
+    @property
+    def bf16(self) -> bool:
+        """Whether scoring runs in bf16 (`engine.score_in_bf16`, with the training's check)."""
+        return engine.score_in_bf16(self.cfg, self.manifest.get("scoring", {}).get("bf16"))
+
     def score_crops(self, crops: list[np.ndarray]) -> list[np.ndarray]:
         """P(peduncle) per pixel of RGB crops (dense mode)."""
         with engine.torch_threads(self.cfg.threads, deterministic=False):
-            return engine.score_crops(self.model, crops, self.cfg)
+            return engine.score_crops(self.model, crops, self.cfg, bf16=self.bf16)
 
 
 def load_samples(
@@ -120,6 +125,12 @@ def fit(
             "step_losses": fitted.step_losses,
         },
     }
+
+    if val and mcfg.score_bf16 is not False and (mcfg.score_bf16 or engine.native_bf16()):
+        progress.stage("checking bf16 scoring against fp32")
+        folded = fold_batchnorm(fitted.model.eval())
+        with engine.torch_threads(mcfg.threads, deterministic=False):
+            manifest["scoring"] = {"bf16": engine.bf16_check(folded, [s.crop for s in val], mcfg)}
 
     def save(directory: Path) -> None:
         torch.save(fitted.model.state_dict(), directory / WEIGHTS_FILE)

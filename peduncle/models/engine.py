@@ -78,6 +78,34 @@ def train_in_bf16(cfg: MiniInceptionConfig) -> bool:
     return native_bf16() if cfg.bf16 is None else cfg.bf16
 
 
+# A faster scoring mode must keep the scores within one step of the 50-threshold grid (1/49):
+# then no threshold's decisions move by more than one grid step
+SCORE_TOLERANCE = 0.02
+
+
+def score_in_bf16(cfg: MiniInceptionConfig, check: dict | None) -> bool:
+    """The scoring precision: cfg.score_bf16 when set, else bf16 where it is native and the
+    model's `bf16_check` stayed within SCORE_TOLERANCE."""
+    if cfg.score_bf16 is not None:
+        return cfg.score_bf16
+    return native_bf16() and bool((check or {}).get("within_tolerance"))
+
+
+def bf16_check(model: MiniInception, crops: Sequence[np.ndarray], cfg: MiniInceptionConfig) -> dict:
+    """How far bf16 scores are from fp32 on `crops` (a trained model's validation crops)."""
+    ref = score_crops(model, crops, cfg)
+    low = score_crops(model, crops, cfg, bf16=True)
+    d = max(
+        (float(np.abs(a - b).max()) for a, b in zip(ref, low, strict=True) if a.size), default=0.0
+    )
+    return {
+        "max_score_difference": d,
+        "tolerance": SCORE_TOLERANCE,
+        "within_tolerance": d <= SCORE_TOLERANCE,
+        "crops": len(crops),
+    }
+
+
 # ------------------------------------------------------------------------------------ samples
 
 
@@ -294,8 +322,8 @@ def score_crops(
 ) -> list[np.ndarray]:
     """Dense mode: P(peduncle) per pixel (float32, crop size) of each RGB crop, by the
     padding-skipping forward pass. Crops whose working images round up to one canvas size
-    share passes (`score_batch` at a time); `bf16` runs the network in bfloat16 autocast (an
-    option; the pipeline scores in fp32)."""
+    share passes (`score_batch` at a time); `bf16` runs the network in bfloat16 autocast
+    (detection decides with `score_in_bf16`)."""
     net = fold_batchnorm(model)
     shapes = [working_shape(*c.shape[:2], cfg) for c in crops]
 

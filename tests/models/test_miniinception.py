@@ -357,3 +357,28 @@ def test_training_precision_is_bf16_only_where_the_cpu_has_it(monkeypatch):
             assert fitted.precision == ("bf16" if expected else "fp32")
     with pytest.raises(ValueError, match="miniinception.bf16"):
         MiniInceptionConfig(bf16="yes")
+
+
+def test_scoring_precision_is_bf16_only_where_native_and_checked(monkeypatch):
+    passed, failed = {"within_tolerance": True}, {"within_tolerance": False}
+    for native in (False, True):
+        monkeypatch.setattr(E, "native_bf16", lambda native=native: native)
+        auto = MiniInceptionConfig()
+        assert E.score_in_bf16(auto, passed) is native
+        assert E.score_in_bf16(auto, failed) is False
+        assert E.score_in_bf16(auto, None) is False  # a model trained before the check
+        assert E.score_in_bf16(MiniInceptionConfig(score_bf16=True), failed) is True
+        assert E.score_in_bf16(MiniInceptionConfig(score_bf16=False), passed) is False
+    with pytest.raises(ValueError, match="miniinception.score_bf16"):
+        MiniInceptionConfig(score_bf16="yes")
+
+
+def test_bf16_check_measures_the_largest_score_difference():
+    m = _randomised(7)
+    crops = [np.random.default_rng(i).integers(0, 256, (30, 40, 3), np.uint8) for i in range(2)]
+    check = E.bf16_check(m, crops, CFG)
+    fp32 = E.score_crops(m, crops, CFG)
+    bf16 = E.score_crops(m, crops, CFG, bf16=True)
+    worst = max(float(np.abs(a - b).max()) for a, b in zip(fp32, bf16, strict=True))
+    assert check["max_score_difference"] == pytest.approx(worst)
+    assert check["within_tolerance"] is (worst <= E.SCORE_TOLERANCE) and check["crops"] == 2
