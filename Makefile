@@ -40,8 +40,11 @@ demo: setup
 	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-02 --models $(DEMO_MODELS) $(DEMO_SIZES) --storage $(DEMO_STORAGE)
 	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --models $(DEMO_MODELS) $(DEMO_SIZES) --storage $(DEMO_STORAGE)
 
+# tests run in TEST_WORKERS processes (pytest-xdist), a file's tests in one of them (their
+# module fixtures are built once); TEST_WORKERS=0 runs them in this process
+TEST_WORKERS ?= 2
 test: setup-test
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" -n $(TEST_WORKERS) --dist loadfile
 
 lint: setup-test
 	$(VENV)/bin/ruff check .

@@ -18,7 +18,7 @@
   per second over the annotated RoI crops, in the precision training uses by default
   (`engine.train_in_bf16`: bf16 where the CPU has it natively), beside the fp32 step on the
   same samples; the share of the epoch that is data preparation (augmentation) in notes.
-- PFH-SVM: the fast exact decision function (torch, float64 blocks) in points/s, beside
+- PFH-SVM: the fast decision function (torch: float32 kernel, float64 sums) in points/s, beside
   scikit-learn's own ``SVC.decision_function`` on the same points and the same fitted model,
   with the largest difference between the two.
 """

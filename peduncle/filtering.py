@@ -9,18 +9,20 @@ single-linkage Euclidean clustering). `filter_curve` gives the outcome at every 
 grid without redoing what does not depend on the threshold: steps 2-4 are one mask, and the 3 mm
 neighbour graph among the surviving points is built once. Its maximum spanning forest, with each
 edge weighted by the lower score of its two points, has at every threshold t exactly the
-clusters of the points scoring >= t (a property of maximum spanning forests), so each threshold
-costs one connected-components pass over at most N - 1 edges.
+clusters of the points scoring >= t (a property of maximum spanning forests), so one sweep
+from the highest threshold down, joining points and forest edges as they pass it, gives every
+threshold's clusters.
 """
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from .config import FilterConfig
@@ -101,6 +103,77 @@ def filter_peduncle(
     return FilterResult(kept, cluster)
 
 
+def _largest_per_threshold(
+    s: np.ndarray,
+    forest: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    thresholds: np.ndarray,
+    pos: np.ndarray,
+    neg: np.ndarray,
+    cfg: FilterConfig,
+) -> list[tuple[int, int, int]]:
+    """(size, positives, negatives) of the cluster step 5 keeps at each threshold.
+
+    One sweep from the highest threshold down: points join as their score passes it and forest
+    edges as their weight does (union-find with each cluster's size, counts and lowest point
+    index), so every threshold costs only what changed since the last. The largest cluster
+    within the size bounds wins, ties to the one whose first point comes first (DBSCAN's
+    numbering); a heap holds the candidates, stale entries dropped as they surface.
+    """
+    n = len(s)
+    parent = list(range(n))
+    size, first = [1] * n, list(range(n))
+    n_pos, n_neg = pos.astype(int).tolist(), neg.astype(int).tolist()
+    by_score = np.argsort(-s, kind="stable").tolist()
+    edges: list = []
+    if forest is not None:
+        order = np.argsort(-forest[2], kind="stable")
+        rows, cols, weights = (a[order].tolist() for a in forest)
+        edges = list(zip(rows, cols, weights, strict=True))
+    heap: list[tuple[int, int, int]] = []  # (-size, first index, root)
+    scores = s.tolist()
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    out: dict[int, tuple[int, int, int]] = {}
+    p = e = 0
+    for k in np.argsort(-thresholds, kind="stable").tolist():
+        t = thresholds[k]
+        while p < n and scores[by_score[p]] >= t:
+            i = by_score[p]
+            heapq.heappush(heap, (-1, i, i))
+            p += 1
+        while e < len(edges) and edges[e][2] >= t:
+            a, b = find(edges[e][0]), find(edges[e][1])
+            e += 1
+            if a == b:
+                continue
+            if size[a] < size[b]:
+                a, b = b, a
+            parent[b] = a
+            size[a] += size[b]
+            first[a] = min(first[a], first[b])
+            n_pos[a] += n_pos[b]
+            n_neg[a] += n_neg[b]
+            heapq.heappush(heap, (-size[a], first[a], a))
+        result = (0, 0, 0)
+        while heap:
+            neg_size, f, r = heap[0]
+            if parent[r] != r or size[r] != -neg_size or first[r] != f:
+                heapq.heappop(heap)  # merged into another cluster, or grown since
+            elif -neg_size > cfg.max_cluster_points:
+                heapq.heappop(heap)  # too large, and clusters only grow as t falls
+            else:
+                if -neg_size >= cfg.min_cluster_points:
+                    result = (-neg_size, n_pos[r], n_neg[r])
+                break
+        out[k] = result
+    return [out[k] for k in range(len(thresholds))]
+
+
 @dataclass
 class CurveResult:
     thresholds: np.ndarray
@@ -141,37 +214,15 @@ def filter_curve(
             top = float(w.max()) + 1.0
             g = coo_matrix((top - w, (pairs[:, 0], pairs[:, 1])), shape=(len(cand), len(cand)))
             f = minimum_spanning_tree(g).tocoo()
-            forest = (f.row, f.col, top - f.data)
-    raw, filtered, sizes = [], [], []
-    for t in np.asarray(thresholds, np.float64):
-        above = scores >= t
-        raw.append(
-            Counts(int((above & pos).sum()), int((above & neg).sum()), int((~above & pos).sum()))
-        )
-        active = s >= t
-        members = np.zeros(0, np.int64)
-        if active.any():
-            if forest is not None:
-                keep = forest[2] >= t
-                g = coo_matrix(
-                    (np.ones(int(keep.sum())), (forest[0][keep], forest[1][keep])),
-                    shape=(len(cand),) * 2,
-                )
-                _, comp = connected_components(g, directed=False)
-            else:
-                comp = np.arange(len(cand))
-            # relabel clusters by their first (lowest-index) point, the order DBSCAN numbers
-            # them in, so that ties between equal-size clusters break the same way
-            idx = np.flatnonzero(active)
-            first = np.full(comp.max() + 1, len(comp))
-            np.minimum.at(first, comp[idx], idx)
-            rank = np.empty_like(first)
-            rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-            relabelled = np.where(active, rank[comp], -1)
-            best = largest_cluster(relabelled, cfg)
-            if best is not None:
-                members = cand[relabelled == best]
-        tp = int(pos[members].sum())
-        filtered.append(Counts(tp, int(neg[members].sum()), n_pos - tp))
-        sizes.append(len(members))
+            # each edge's weight again from its points (top - (top - w) may round past w)
+            forest = (f.row, f.col, np.minimum(s[f.row], s[f.col]))
+    ts = np.asarray(thresholds, np.float64)
+    # raw counts: points scoring >= t, by binary search in the sorted scores of each class
+    pos_s, neg_s = np.sort(scores[pos]), np.sort(scores[neg])
+    tp_raw = len(pos_s) - np.searchsorted(pos_s, ts, "left")
+    fp_raw = len(neg_s) - np.searchsorted(neg_s, ts, "left")
+    raw = [Counts(int(a), int(b), n_pos - int(a)) for a, b in zip(tp_raw, fp_raw, strict=True)]
+    best = _largest_per_threshold(s, forest, ts, pos[cand], neg[cand], cfg)
+    filtered = [Counts(tp, fp, n_pos - tp) for _, tp, fp in best]
+    sizes = [n for n, _, _ in best]
     return CurveResult(np.asarray(thresholds, np.float64), raw, filtered, np.asarray(sizes))

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
+from pathlib import Path
 
 _PREFECT_HOME = tempfile.mkdtemp(prefix="peduncle-prefect-")
 os.environ.setdefault("PREFECT_HOME", _PREFECT_HOME)
@@ -19,6 +21,43 @@ from hypothesis import settings  # noqa: E402
 settings.register_profile("ci", derandomize=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+# ---------------------------------------------------------------- the reliability suite's counts
+
+
+def pytest_sessionfinish(session):
+    out = getattr(session.config, "workeroutput", None)
+    if out is not None:  # a pytest-xdist worker: hand its counts to the controller
+        from tests.reliability import counts
+
+        out["reliability_counts"] = json.dumps(counts.export())
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):  # noqa: ARG001 - pytest-xdist's controller
+    data = getattr(node, "workeroutput", {}).get("reliability_counts")
+    if data:
+        from tests.reliability import counts
+
+        counts.merge(json.loads(data))
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ARG001
+    from tests.reliability import counts
+
+    if not counts.COUNTS["kinds"] or hasattr(config, "workerinput"):
+        return
+    report = counts.report()
+    target = os.environ.get("PEDUNCLE_RELIABILITY_COUNTS") or str(
+        Path(str(config._tmp_path_factory.getbasetemp())) / "reliability-counts.json"
+    )
+    Path(target).write_text(json.dumps(report, indent=2))
+    terminalreporter.write_line(
+        f"reliability: {report['damage_kinds']} damage kinds, {report['files_generated']} files, "
+        f"{report['crashes']} crashes, {report['silent_data_loss']} silent data loss "
+        f"({report['outcomes']}) -> {target}"
+    )
 
 
 @pytest.fixture(scope="session")

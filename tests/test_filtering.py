@@ -146,3 +146,26 @@ def test_euclidean_clusters_tolerance():
     xyz = np.array([[0, 0, 0], [0.0025, 0, 0], [0.0100, 0, 0]], float)
     labels = euclidean_clusters(xyz, 0.003)
     assert labels[0] == labels[1] != labels[2]
+
+
+@pytest.mark.parametrize(("min_points", "max_points"), [(5, 25_000), (1, 40), (30, 120), (1, 1)])
+def test_curve_keeps_the_size_bounds_and_tie_breaks_of_the_filter(min_points, max_points):
+    """Clusters of equal sizes (ties go to the first point's cluster) and bounds that rule the
+    largest out, against Open3D's DBSCAN at every threshold."""
+    rng = np.random.default_rng(min_points + max_points)
+    blobs = [sphere([0.012 * i, 0.02, 0.41], 0.003, 60, rng) for i in range(4)]
+    xyz = np.concatenate([*blobs, rng.uniform([-0.02, 0.0, 0.39], [0.05, 0.04, 0.43], (200, 3))])
+    xyz = xyz.astype(np.float32)
+    scores = np.round(rng.uniform(0, 1, len(xyz)), 1)  # many equal scores: ties at thresholds
+    labels = rng.integers(0, 3, len(xyz))
+    is_pepper = np.zeros(len(xyz), bool)
+    box = peduncle_box(np.array([[0.0, 0.04, 0.41], [0.04, 0.05, 0.42]]), UP)
+    grid = np.union1d(np.linspace(0, 1, 50), np.round(np.linspace(0, 1, 11), 1))
+    cfg = FilterConfig(min_cluster_points=min_points, max_cluster_points=max_points)
+    curve = filter_curve(xyz, scores, is_pepper, box, labels, grid, cfg)
+    for i, t in enumerate(grid):
+        members = filter_peduncle(xyz, scores, is_pepper, box, cfg, threshold=t).cluster
+        tp = int((labels[members] == 1).sum())
+        want = Counts(tp, int((labels[members] == 2).sum()), int((labels == 1).sum()) - tp)
+        assert curve.filtered[i] == want, t
+        assert curve.cluster_sizes[i] == len(members), t

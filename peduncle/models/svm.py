@@ -10,8 +10,9 @@ intercept, gamma, scaler mean and scale) and evaluates the *exact* decision func
 
     f(x) = sum_i alpha_i * exp(-gamma * |z - sv_i|^2) + b,    z = (x - mean) / scale
 
-in float64 blocks of points with matrix products (|z|^2 + |sv|^2 - 2 z.sv), in torch, which
-matches scikit-learn's ``decision_function`` to ~1e-12 and runs an order of magnitude faster.
+in blocks of points with matrix products (|z|^2 + |sv|^2 - 2 z.sv), in torch: the kernel in
+float32, its weighted sum in float64, which matches scikit-learn's ``decision_function`` to
+~1e-6 (float64 throughout gave ~1e-12 at 0.55x the speed) and runs several times faster.
 Saved as ``.npz`` (no pickle); loading gives bit-identical scores.
 """
 
@@ -62,9 +63,11 @@ class SvmModel:
     def decision_function(
         self, features: np.ndarray, batch: int = 8192, threads: int | None = None
     ) -> np.ndarray:
-        """Exact RBF decision values (float64) of raw (unstandardised) features (n, 36)."""
-        z = torch.from_numpy(np.ascontiguousarray(self.standardise(features)))
-        sv = torch.from_numpy(self.support_vectors)
+        """RBF decision values (float64) of raw (unstandardised) features (n, 36): the kernel in
+        float32 (about 1.8x faster than float64 here), its weighted sum in float64; within
+        1e-5 of scikit-learn's (tested), a thousandth of a grid step on the score scale."""
+        z = torch.from_numpy(np.ascontiguousarray(self.standardise(features), np.float32))
+        sv = torch.from_numpy(np.ascontiguousarray(self.support_vectors, np.float32))
         alpha = torch.from_numpy(self.dual_coef)
         sv_sq = (sv * sv).sum(1)
         out = torch.empty(len(z), dtype=torch.float64)
@@ -77,7 +80,7 @@ class SvmModel:
                     zb = z[i : i + batch]
                     d2 = (zb * zb).sum(1, keepdim=True) + sv_sq - 2.0 * (zb @ sv.T)
                     k = torch.exp(d2.clamp_(min=0.0).mul_(-self.gamma))
-                    out[i : i + batch] = k @ alpha + self.intercept
+                    out[i : i + batch] = k.double() @ alpha + self.intercept
         finally:
             torch.set_num_threads(old)
         return out.numpy()

@@ -1,16 +1,8 @@
-"""Fixtures of the reliability suite, and the counts it reports.
-
-The counts (damage kinds tried, files generated, crashes, silent data loss, ...) are written to
-``<pytest basetemp>/reliability-counts.json`` (or ``$PEDUNCLE_RELIABILITY_COUNTS``) and printed
-at the end of the run.
-"""
+"""Fixtures of the reliability suite (its counts: `counts`)."""
 
 from __future__ import annotations
 
-import json
-import os
 import shutil
-from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -20,45 +12,6 @@ from peduncle.storage import Storage
 from tests.recording import factory as F
 
 from . import damage as DM
-
-COUNTS: dict = {"kinds": set(), "files": 0, "crashes": [], "silent_loss": [], "outcomes": Counter()}
-
-
-def record(kind: str, files: int = 1, outcome: str | None = None) -> None:
-    COUNTS["kinds"].add(kind)
-    COUNTS["files"] += files
-    if outcome:
-        COUNTS["outcomes"][outcome] += files
-
-
-def _report() -> dict:
-    kinds = sorted(k for k in COUNTS["kinds"] if not k.startswith("control:"))
-    return {
-        "damage_kinds": len(kinds),
-        "files_generated": COUNTS["files"],
-        "crashes": len(COUNTS["crashes"]),
-        "silent_data_loss": len(COUNTS["silent_loss"]),
-        "outcomes": dict(sorted(COUNTS["outcomes"].items())),
-        "kinds": kinds,
-        "crash_details": COUNTS["crashes"][:20],
-        "silent_loss_details": COUNTS["silent_loss"][:20],
-    }
-
-
-def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ARG001
-    if not COUNTS["kinds"]:
-        return
-    report = _report()
-    target = os.environ.get("PEDUNCLE_RELIABILITY_COUNTS") or str(
-        Path(str(config._tmp_path_factory.getbasetemp())) / "reliability-counts.json"
-    )
-    Path(target).write_text(json.dumps(report, indent=2))
-    terminalreporter.write_line(
-        f"reliability: {report['damage_kinds']} damage kinds, {report['files_generated']} files, "
-        f"{report['crashes']} crashes, {report['silent_data_loss']} silent data loss "
-        f"({report['outcomes']}) -> {target}"
-    )
-
 
 FRAMES = 6
 

@@ -18,7 +18,7 @@ from peduncle.recording.reader import RecordingError
 from peduncle.storage import Storage
 from tests.recording import factory as F
 
-from .conftest import COUNTS, record
+from .counts import COUNTS, record
 
 
 def snapshot(root: Path) -> dict[str, str]:

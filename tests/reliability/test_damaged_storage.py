@@ -21,7 +21,7 @@ from peduncle.storage import DatasetError, Storage, check_partition_value
 from tests.recording import factory as F
 
 from . import damage as DM
-from .conftest import record
+from .counts import record
 from .helpers import expect_clear, leftovers
 
 
