@@ -35,7 +35,7 @@ from .pepper import (
 )
 from .pepper_model import PEPPER_MODEL, PepperModelError, load_pepper_model, train_pepper_model
 from .roi import Box, roi_from_pepper_box
-from .splits import assign_splits
+from .splits import assign_splits, split_key
 from .storage import Storage, partition_filter
 
 BUILD_VERSION = 1
@@ -247,7 +247,7 @@ def part_hash(build: str, part: dict) -> str:
 def update_splits(
     storage: Storage, parts: list[dict], cfg: PipelineConfig, forced: str | None = None
 ) -> dict[str, str]:
-    """Assign splits to new recordings, per (cultivar, trip); returns recording -> split."""
+    """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split."""
     stored = storage.read(SPLITS).to_pylist()
     result = {}
     groups: dict[tuple[str, str], list[str]] = {}
@@ -267,7 +267,7 @@ def update_splits(
                 for r, s in sorted(assigned.items())
             ]
             storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
-        result.update(assigned)
+        result.update({split_key(cultivar, trip, r): s for r, s in assigned.items()})
     return result
 
 
@@ -278,7 +278,7 @@ class BuildPlan:
     pepper_model: str
     build_hash: str  # of the configuration and pepper model; each part's adds its own facts
     with_features: bool
-    splits: dict[str, str]  # recording -> split
+    splits: dict[str, str]  # split_key(cultivar, trip, recording) -> split
     todo: list[dict]  # frames parts (`frame_parts`, with their `build_hash`) to build
     up_to_date: int
     stale_keys: dict[str, list[str]]  # dataset -> part keys whose frames are gone
@@ -381,7 +381,7 @@ def build_part(
                 row,
                 model,
                 cfg,
-                plan.splits[part["recording"]],
+                plan.splits[split_key(part["cultivar"], part["trip"], part["recording"])],
                 part["build_hash"],
                 plan.with_features,
             )

@@ -48,7 +48,7 @@ from .metrics import (
 )
 from .pose import tool_frame
 from .sim.truth import TruthError, fruit_boxes, read_truth
-from .storage import Storage
+from .storage import Storage, partition_filter
 
 ALL = detectors.ALL_CULTIVARS  # the metrics' cultivar for every cultivar together
 DETECTION_COLUMNS = [
@@ -94,14 +94,25 @@ def _key(*parts: str) -> str:
 
 
 def ingest_ground_truth(
-    storage: Storage, directory: str | Path, cfg: PipelineConfig = PipelineConfig()
+    storage: Storage,
+    directory: str | Path,
+    cfg: PipelineConfig = PipelineConfig(),
+    trip: str | None = None,
 ) -> int:
     """The simulator's per-frame truth (`ground_truth/*.parquet` of a simulated trip) into the
-    `ground_truth` dataset, one part per recording; recordings must be ingested (for the trip).
-    The visible fruit's boxes (from the part and instance labels) are kept for scoring the
+    `ground_truth` dataset, one part per ingested recording (of `trip`, if given) whose name and
+    stamps the truth rows carry. The visible fruit's boxes (from the part and instance labels) are kept for scoring the
     pepper detector. Returns the rows written."""
-    frames = storage.read(FRAMES, columns=["recording", "trip"]).to_pylist()
-    trip_of = {f["recording"]: f["trip"] for f in frames}
+    # a truth row belongs to the ingested frame with its recording name and stamp: names repeat
+    # across trips (both may hold a run_000), and a recording copied into two trips has both
+    frames = storage.read(
+        FRAMES,
+        columns=["cultivar", "trip", "recording", "stamp_ns"],
+        filter=partition_filter(None, trip),
+    )
+    homes: dict[tuple[str, int], set[tuple[str, str]]] = {}
+    for f in frames.to_pylist():
+        homes.setdefault((f["recording"], f["stamp_ns"]), set()).add((f["cultivar"], f["trip"]))
     cols = [
         "recording",
         "stamp_ns",
@@ -121,11 +132,12 @@ def ingest_ground_truth(
     except TruthError as exc:
         raise EvaluationError(str(exc)) from exc
     for path, rows in truth:
-        by_recording: dict[str, list[dict]] = {}
+        parts: dict[tuple[str, str, str], list[dict]] = {}
         for r in rows:
-            if r["recording"] in trip_of:
-                by_recording.setdefault(r["recording"], []).append(r)
-        for recording, group in by_recording.items():
+            for cultivar, trip in sorted(homes.get((r["recording"], r["stamp_ns"]), ())):
+                if cultivar == r["cultivar"]:
+                    parts.setdefault((cultivar, trip, r["recording"]), []).append(r)
+        for (cultivar, trip, recording), group in parts.items():
             out = [
                 {
                     "recording": recording,
@@ -140,12 +152,15 @@ def ingest_ground_truth(
                 }
                 for r in group
             ]
+            where = {"cultivar": cultivar, "trip": trip}
+            # parts were once keyed by the name alone, so another trip's run_000 replaced them
+            legacy = (
+                f"{storage.partition_path(GROUND_TRUTH, where)}/{_key('truth', recording)}.parquet"
+            )
+            if storage.is_file(legacy):
+                storage.delete_file(legacy)
             written += storage.replace(
-                GROUND_TRUTH,
-                _key("truth", recording),
-                out,
-                cultivar=group[0]["cultivar"],
-                trip=trip_of[recording],
+                GROUND_TRUTH, _key("truth", cultivar, trip, recording), out, **where
             )
     return written
 

@@ -19,7 +19,7 @@ from .datasets import FRAMES, SPLITS
 from .metrics import Counts
 from .pepper import PepperModel, best_f1_threshold, rgb_to_hsv
 from .sim.truth import TruthError, fruit_mask, fruit_masks
-from .splits import TRAIN
+from .splits import TRAIN, split_key
 from .storage import Storage
 
 PEPPER_MODEL = "pepper-hsv"
@@ -37,15 +37,19 @@ def train_pepper_model(
         masks = fruit_masks(fruit_labels)
     except TruthError as exc:
         raise PepperModelError(f"fruit labels: {exc}") from exc
-    frames = storage.read(FRAMES, columns=["recording", "recording_sha256", "stamp_ns", "colour"])
-    splits = {
-        r["recording"]: r["split"]
-        for r in storage.read(SPLITS, columns=["recording", "split"]).to_pylist()
+    frames = storage.read(
+        FRAMES, columns=["cultivar", "trip", "recording", "recording_sha256", "stamp_ns", "colour"]
+    )
+    splits = {  # by (cultivar, trip, name): another trip's run_000 may be held out
+        split_key(r["cultivar"], r["trip"], r["recording"]): r["split"]
+        for r in storage.read(
+            SPLITS, columns=["cultivar", "trip", "recording", "split"]
+        ).to_pylist()
     }
     rng = np.random.default_rng(seed)
     train_x, train_y, held_out, used = [], [], Counts(0, 0, 0), set()
     held = []
-    for rec, sha, ns, colour in zip(
+    for cultivar, trip, rec, sha, ns, colour in zip(
         *(frames.column(c).to_pylist() for c in frames.column_names), strict=True
     ):
         png = masks.get((rec, ns))
@@ -54,7 +58,7 @@ def train_pepper_model(
         rgb = decode_colour(colour, f"{rec} @ {ns}")
         fruit = fruit_mask(png, f"{rec} @ {ns}")
         hsv = rgb_to_hsv(rgb).reshape(-1, 3)
-        if splits.get(rec, TRAIN) == TRAIN:
+        if splits.get(split_key(cultivar, trip, rec), TRAIN) == TRAIN:
             used.add(sha)
             train_x.append(hsv)
             train_y.append(fruit.ravel())

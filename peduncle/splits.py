@@ -17,6 +17,12 @@ TRAIN, VALIDATION, TEST = "train", "validation", "test"
 SPLITS = (TRAIN, VALIDATION, TEST)
 
 
+def split_key(cultivar: str, trip: str, recording: str) -> str:
+    """A recording's identity in a split assignment: a name is unique only within its cultivar
+    and trip (two trips may both hold a run_000, one of them held out for testing)."""
+    return f"{cultivar}/{trip}/{recording}"
+
+
 def _order(seed: int, name: str) -> str:
     return sha256_text(f"{seed}:{name}")
 

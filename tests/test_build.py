@@ -15,6 +15,7 @@ from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.pepper_model import PEPPER_MODEL
 from peduncle.roi import Box, roi_from_pepper_box
 from peduncle.sim.trip import TripSpec, write_trip
+from peduncle.splits import split_key
 from peduncle.storage import Storage
 
 
@@ -126,7 +127,12 @@ def test_splits_by_recording_are_disjoint_and_stable(built, trip):
     stored = {r["recording"]: r["split"] for r in storage.read("splits").to_pylist()}
     assert stored == {k: next(iter(v)) for k, v in per_recording.items()}
     parts = B.frame_parts(storage)
-    assert B.update_splits(storage, parts, PipelineConfig()) == stored  # unchanged on rerun
+    again = B.update_splits(storage, parts, PipelineConfig())  # unchanged on rerun
+    assert again == {
+        split_key(r["cultivar"], r["trip"], r["recording"]): r["split"]
+        for r in storage.read("splits").to_pylist()
+    }
+    assert sorted(again.values()) == sorted(stored.values())
 
 
 def test_incremental(built, trip):

@@ -29,7 +29,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     storage = options.storage(args)
     try:
         if args.ground_truth:
-            n = ingest_ground_truth(storage, args.ground_truth, cfg)
+            n = ingest_ground_truth(storage, args.ground_truth, cfg, trip=args.trip)
             console.print(f"ground truth: {n} frames from {args.ground_truth}")
         rows = evaluate(storage, cfg, trip=args.trip, model=args.model)
     except EvaluationError as exc:

@@ -1,0 +1,58 @@
+"""A recording is known by its cultivar, trip and name (or its content), never by its name
+alone: two trips may both hold a `run_000`, one of them held out for testing."""
+
+from __future__ import annotations
+
+import pytest
+
+from peduncle import build as B
+from peduncle import evaluation as E
+from peduncle.datasets import GROUND_TRUTH, ROIS, SPLITS
+from peduncle.ingest.recordings import IngestOptions, ingest_paths
+from peduncle.sim.trip import TripSpec, write_trip
+from peduncle.storage import Storage
+
+from .counts import record
+
+
+@pytest.fixture(scope="module")
+def two_trips(tmp_path_factory):
+    """Two simulated trips whose recordings have the same name (same date, other seeds: other
+    pixels and stamps), ingested as trips b-train and a-heldout (the held-out one built as test)."""
+    base = tmp_path_factory.mktemp("identity")
+    trips = {}
+    for seed, name in ((1, "b-train"), (2, "a-heldout")):
+        spec = TripSpec(cultivars=("ducati",), recordings=1, frames_per_recording=2, seed=seed)
+        write_trip(base / name, spec)
+        trips[name] = base / name
+    storage = Storage(base / "storage")
+    for name, split in (("b-train", None), ("a-heldout", "test")):
+        folder = trips[name]
+        opts = IngestOptions(annotations=str(folder / "annotations"), trip=name)
+        assert all(s.ok for s in ingest_paths([folder / "recordings"], storage, opts))
+        B.build(storage, fruit_labels=trips["b-train"] / "ground_truth", forced_split=split)
+    return storage, trips
+
+
+def test_the_same_name_in_two_trips_keeps_each_trips_split(two_trips):
+    storage, _ = two_trips
+    splits = {(r["trip"], r["split"]) for r in storage.read(SPLITS).to_pylist()}
+    assert splits == {("b-train", "train"), ("a-heldout", "test")}
+    rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
+    assert rois == splits  # before: every a-heldout RoI said "train" (test data for training)
+    record("same-name-two-trips-splits", outcome="ok")
+
+
+def test_ground_truth_of_two_trips_with_the_same_names_keeps_both(two_trips):
+    storage, trips = two_trips
+    for folder in trips.values():
+        E.ingest_ground_truth(storage, folder / "ground_truth")
+    truth = storage.read(GROUND_TRUTH, columns=["trip", "recording", "stamp_ns"]).to_pylist()
+    frames = storage.read("frames", columns=["trip", "recording", "stamp_ns"]).to_pylist()
+    key = lambda r: (r["trip"], r["recording"], r["stamp_ns"])  # noqa: E731
+    # before: one part per name, so the second trip's truth replaced the first's
+    assert sorted(map(key, truth)) == sorted(map(key, frames))
+    E.ingest_ground_truth(storage, trips["a-heldout"] / "ground_truth", trip="a-heldout")
+    again = storage.read(GROUND_TRUTH, columns=["trip", "recording", "stamp_ns"]).to_pylist()
+    assert sorted(map(key, again)) == sorted(map(key, truth))  # a rerun replaces, never adds
+    record("same-name-two-trips-truth", outcome="ok")
