@@ -295,7 +295,7 @@ def field_trip_flow(
                         ingest_config=cfg["ingest"],
                     )
                     frames = sum(s["frames"] for s in done)
-                    failed = sum(s["status"] != "ok" for s in done)
+                    failed = sum(s["status"] == "failed" for s in done)
                     st["done"] = f"{len(done)} recording(s), {failed} failed, {frames} frames"
                     st.update(items=frames, unit="frames")
             if p["ground_truth"]:

@@ -58,11 +58,22 @@ def ingest_flow(
         "trip": trip,
         "strict": strict,
     }
-    futures = ingest_one.map(files, storage=unmapped(storage), options=unmapped(options))
+    repeats = recordings.repeated_contents(files)  # the same bytes twice: the first name wins
+    unique = [f for f in files if f not in repeats]
+    futures = dict(
+        zip(
+            unique,
+            ingest_one.map(unique, storage=unmapped(storage), options=unmapped(options)),
+            strict=True,
+        )
+    )
     summaries = []
-    for path, fut in zip(files, futures, strict=True):
+    for path in files:
+        if path in repeats:
+            summaries.append(recordings.duplicate_summary(path, repeats[path]).to_dict())
+            continue
         try:
-            summaries.append(fut.result())
+            summaries.append(futures[path].result())
         except Exception as exc:  # noqa: BLE001 - retries spent: report it, keep the others
             summaries.append(
                 recordings.IngestSummary(
@@ -73,7 +84,7 @@ def ingest_flow(
                     errors=1,
                 ).to_dict()
             )
-    failed = [s for s in summaries if s["status"] != "ok"]
+    failed = [s for s in summaries if s["status"] == "failed"]
     logger.info(
         "ingested %d recording(s): %d frames, %d failed",
         len(summaries),
@@ -83,6 +94,7 @@ def ingest_flow(
     for s in summaries:
         if s.get("damage"):  # recovered: the readable messages were ingested
             logger.warning("%s: damaged, recovered what was readable: %s", s["file"], s["damage"])
-    for s in failed:
-        logger.warning("failed: %s", s["error"])
+    for s in summaries:
+        if s["status"] != "ok":
+            logger.warning("%s: %s", s["status"], s["error"])
     return summaries

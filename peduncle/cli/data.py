@@ -97,12 +97,12 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         {
             "storage": storage.root,
             "recordings": [s.to_dict() for s in summaries],
-            "failed": sum(not s.ok for s in summaries),
+            "failed": sum(s.failed for s in summaries),
             "frames": sum(s.frames for s in summaries),
             "seconds": elapsed,
         },
     )
-    return ExitCode.SOME_FAILED if any(not s.ok for s in summaries) else ExitCode.DONE
+    return ExitCode.SOME_FAILED if any(s.failed for s in summaries) else ExitCode.DONE
 
 
 def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> None:
@@ -120,19 +120,24 @@ def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> N
             str(s.skipped),
             str(s.errors),
             str(s.labelled),
-            "[green]ok" if s.ok else "[red]failed",
+            {"ok": "[green]ok", "failed": "[red]failed"}.get(s.status, f"[yellow]{s.status}"),
         )
     print_table(table, min_width=150)
     for s in summaries:
         if s.damage:
             console.print(f"[yellow]{plain(s.file)}: {plain(s.damage)}", soft_wrap=True)
-        if not s.ok:
+        if s.failed:
             console.print(f"[red]failed:[/red] {plain(s.error)}", soft_wrap=True)
+        elif not s.ok:
+            console.print(f"[yellow]{s.status}:[/yellow] {plain(s.error)}", soft_wrap=True)
     frames = sum(s.frames for s in summaries)
     mb = sum(s.bytes for s in summaries) / 1e6
-    failed = sum(not s.ok for s in summaries)
+    failed = sum(s.failed for s in summaries)
+    repeated = sum(s.status == "duplicate" for s in summaries)
     out.print(
-        f"{len(summaries)} recording(s), {failed} failed: {frames} frames written, "
+        f"{len(summaries)} recording(s), {failed} failed"
+        + (f", {repeated} duplicate(s) not ingested again" if repeated else "")
+        + f": {frames} frames written, "
         f"{sum(s.paired for s in summaries)} paired, "
         f"{sum(s.unpaired_colour + s.unpaired_depth for s in summaries)} unpaired messages, "
         f"{sum(s.skipped for s in summaries)} skipped, {sum(s.errors for s in summaries)} errors; "

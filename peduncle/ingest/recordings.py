@@ -75,7 +75,7 @@ class IngestSummary:
     file: str
     recording: str
     sha256: str | None = None
-    status: str = "ok"  # ok | failed
+    status: str = "ok"  # ok | failed | duplicate (the same bytes as an earlier file: not written)
     error: str | None = None
     cultivar: str | None = None
     site: str | None = None
@@ -103,6 +103,10 @@ class IngestSummary:
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+    @property
+    def failed(self) -> bool:
+        return self.status == "failed"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -357,6 +361,34 @@ def ingest_safely(
         )
 
 
+def repeated_contents(files: Iterable[str | Path]) -> dict[str, str]:
+    """Each file whose bytes an earlier file of `files` has -> that first file. The first name
+    wins: a frames part is keyed by the content, so a second copy under another name (a
+    backup, one file in two folders) would replace the first's rows and lose its labels."""
+    first: dict[str, str] = {}
+    repeats = {}
+    for f in map(str, files):
+        try:
+            sha = recording_sha256(f)
+        except (RecordingError, OSError):
+            continue  # its own ingest says what is wrong with it
+        if sha in first:
+            repeats[f] = first[sha]
+        else:
+            first[sha] = f
+    return repeats
+
+
+def duplicate_summary(path: str | Path, first: str | Path) -> IngestSummary:
+    return IngestSummary(
+        file=str(path),
+        recording=recording_stem(path),
+        status="duplicate",
+        error=f"{path}: the same bytes as {first}: not ingested again "
+        f"(its frames are recording {recording_stem(first)})",
+    )
+
+
 def ingest_paths(
     paths: Iterable[str | Path],
     storage: Storage,
@@ -365,13 +397,19 @@ def ingest_paths(
     progress: Callable[[int, int], None] | None = None,
     on_done: Callable[[IngestSummary], None] | None = None,
 ) -> list[IngestSummary]:
-    """Every recording of `paths` (files or directories); one failure never stops the rest."""
+    """Every recording of `paths` (files or directories), each content once (`repeated_contents`);
+    one failure never stops the rest."""
     out = []
-    for p in expand_paths(paths):
+    files = expand_paths(paths)
+    repeats = repeated_contents(files)
+    for p in files:
         if on_start:
             on_start(p)
         try:
-            s = ingest_safely(p, storage, opts, progress)
+            if str(p) in repeats:
+                s = duplicate_summary(p, repeats[str(p)])
+            else:
+                s = ingest_safely(p, storage, opts, progress)
         except OSError as exc:
             s = IngestSummary(
                 file=str(p),

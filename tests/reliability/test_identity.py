@@ -3,10 +3,15 @@ alone: two trips may both hold a `run_000`, one of them held out for testing."""
 
 from __future__ import annotations
 
+import json
+import shutil
+from pathlib import Path
+
 import pytest
 
 from peduncle import build as B
 from peduncle import evaluation as E
+from peduncle.cli import main
 from peduncle.datasets import GROUND_TRUTH, ROIS, SPLITS
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.sim.trip import TripSpec, write_trip
@@ -56,3 +61,23 @@ def test_ground_truth_of_two_trips_with_the_same_names_keeps_both(two_trips):
     again = storage.read(GROUND_TRUTH, columns=["trip", "recording", "stamp_ns"]).to_pylist()
     assert sorted(map(key, again)) == sorted(map(key, truth))  # a rerun replaces, never adds
     record("same-name-two-trips-truth", outcome="ok")
+
+
+def test_the_same_bytes_under_two_names_are_ingested_once_and_said_so(tmp_path, capsys):
+    write_trip(tmp_path / "trip", TripSpec(cultivars=("ducati",), recordings=1, seed=1))
+    recordings = tmp_path / "trip" / "recordings"
+    [original] = recordings.glob("*.mcap")
+    shutil.copy(original, recordings / "zz_backup_copy.mcap")
+    storage = tmp_path / "storage"
+    args = ["ingest", str(recordings), "--annotations", str(tmp_path / "trip" / "annotations")]
+    assert main([*args, "--storage", str(storage)]) == 0
+    assert "1 duplicate(s) not ingested again" in capsys.readouterr().out
+    frames = Storage(storage).read("frames", columns=["recording", "labels"]).to_pylist()
+    # before: the copy's rows replaced the original's, unlabelled, under the copy's name
+    assert {r["recording"] for r in frames} == {original.stem}
+    assert all(r["labels"] is not None for r in frames)
+    assert main([*args, "--storage", str(storage), "--json"]) == 0  # a rerun: the same rule
+    said = json.loads(capsys.readouterr().out)
+    status = {Path(r["file"]).name: r["status"] for r in said["recordings"]}
+    assert status == {original.name: "ok", "zz_backup_copy.mcap": "duplicate"}
+    record("same-bytes-two-names", outcome="ok")
