@@ -135,6 +135,11 @@ POINT_BASE = ("stamp_ns", "pepper_index", "xyz", "pixel_row", "pixel_col", "is_p
 _ARRAYS = ("xyz", "pixel_row", "pixel_col", "is_pepper", "label", "hsv", "fpfh", "normals", "rgb")
 
 
+def point_key(row: dict) -> tuple[int, int]:
+    """What joins a RoI to its points row (within a recording)."""
+    return row["stamp_ns"], row["pepper_index"]
+
+
 def read_points(storage: Storage, recording_sha256: str, kind: str) -> dict[tuple, dict]:
     """A recording's points rows for a detector of `kind`, by (stamp_ns, pepper_index): only
     the columns it reads, list columns as numpy arrays."""
@@ -143,7 +148,7 @@ def read_points(storage: Storage, recording_sha256: str, kind: str) -> dict[tupl
     rows = table_rows(
         storage.read(POINTS, columns=cols, filter=sel), tuple(set(cols) & set(_ARRAYS))
     )
-    return {(p["stamp_ns"], p["pepper_index"]): p for p in rows}
+    return {point_key(p): p for p in rows}
 
 
 def point_arrays(p: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -347,6 +352,13 @@ def detect_part(
         key=lambda r: (r["stamp_ns"], r["pepper_index"]),
     )
     points = read_points(storage, key, model.kind)
+    lost = [r for r in rois if r["pepper_points"] is not None and point_key(r) not in points]
+    if lost:  # a RoI with depth has a points row: without it a point detector scores nothing
+        out.errors.append(
+            f"{part['recording']}: {len(lost)} of {len(rois)} RoIs have depth but no points rows "
+            "(the points part is missing or from another build): run build, then detect again"
+        )
+        return out
     frames = frame_transforms(storage, key)
     try:
         worlds = {ns: world_transform(f) for ns, f in frames.items()}
@@ -356,7 +368,7 @@ def detect_part(
         return out
     rows = []
     for i, r in enumerate(rois):
-        k = (r["stamp_ns"], r["pepper_index"])
+        k = point_key(r)
         if spec.needs_depth and k not in scores.points:
             continue  # a RoI without depth: nothing a point detector can score
         frame, world = frames.get(r["stamp_ns"]), worlds.get(r["stamp_ns"])

@@ -270,3 +270,20 @@ def test_detect_flow_matches_plain_detect(trained, tmp_path, prefect_harness):
         for s in (storage.root, copy)
     )
     assert a.equals(b)
+
+
+def test_a_lost_points_part_is_an_error_not_zero_rois(trained, tmp_path):
+    import shutil
+
+    storage, cfg, refs = trained
+    copy = Storage(tmp_path / "copy")
+    shutil.copytree(storage.root, copy.root)
+    (key,) = copy.keys("points")
+    assert copy.delete_key("points", key) == 1  # lost with a disk, or deleted by hand
+    for k in copy.keys("detections"):  # so that every model detects again
+        copy.delete_key("detections", k)
+    for kind in ("pfh-svm", "miniinception"):
+        s = D.detect(copy, refs[kind], cfg)
+        # before: PFH-SVM wrote a part of 0 RoIs and said nothing
+        assert s.parts_built == 0 and s.rois == 0
+        assert any("no points rows" in e and "run build" in e for e in s.errors), s.errors
