@@ -74,7 +74,8 @@ def export(storage: str | None, trip: str, model: str) -> str:
 
 @task(name="evaluate", **TRANSIENT_RETRIES, task_run_name="evaluate {trip}")
 def evaluate(storage: str | None, config: dict[str, Any], trip: str) -> int:
-    return len(evaluation.evaluate(Storage(storage), PipelineConfig.from_dict(config), trip=trip))
+    cfg, logger = PipelineConfig.from_dict(config), get_run_logger()
+    return len(evaluation.evaluate(Storage(storage), cfg, trip=trip, on_warning=logger.warning))
 
 
 @task(name="report", **TRANSIENT_RETRIES, task_run_name="report {trip}")

@@ -19,7 +19,8 @@ keyed by trip, model and split, so a rerun replaces them.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterable
+from collections import Counter
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -515,10 +516,12 @@ def evaluate(
     cfg: PipelineConfig,
     trip: str | None = None,
     model: str | None = None,
+    on_warning: Callable[[str], None] | None = None,
 ) -> list[dict]:
     """Evaluate every (trip, model) of the detections dataset (or the ones asked for), each
     whole (all its cultivars); write their `metrics` and `pose_errors` parts; return the
-    metrics rows."""
+    metrics rows. A cultivar with RoIs of the split but no detections of a model gets no row
+    for it: `on_warning` hears of each."""
     if not storage.keys(DETECTIONS):
         raise EvaluationError(f"no detections in {storage.root}: run detect first")
     flt = None
@@ -563,7 +566,16 @@ def evaluate(
         errors = pose_error_rows(dets, truth, cfg, positives)
         facts = _model_facts(storage, model_name, dets[0]["model_version"])
         rows = [metrics_row(dets, errors, ALL, split, facts, pepper.get(ALL))]
-        for c in sorted({d["cultivar"] for d in dets}):
+        detected = {d["cultivar"] for d in dets}
+        unscored = Counter(r["cultivar"] for r in fruit if r["cultivar"] not in detected)
+        for c, n in sorted(unscored.items()):
+            if on_warning:
+                on_warning(
+                    f"trip {trip_name}, model {model_name}: cultivar {c} has {n} RoI(s) of the "
+                    f"{split} split but no detections (colour-only frames for a point detector, "
+                    "or detect not run for them): no metrics row for it"
+                )
+        for c in sorted(detected):
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
             rows.append(metrics_row(mine, theirs, c, split, facts, pepper.get(c)))

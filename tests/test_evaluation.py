@@ -308,3 +308,21 @@ def test_evaluate_refuses_counts_over_different_grids(evaluated, tmp_path):
     copy.replace("detections", D.part_key(first["recording_sha256"], ref), part, **partition)
     with pytest.raises(E.EvaluationError, match="different model versions"):
         E.evaluate(copy, PipelineConfig.load(None, ["evaluation.split=all"]))
+
+
+def test_a_cultivar_without_detections_is_said_not_dropped_silently(evaluated, tmp_path):
+    import shutil
+
+    from peduncle import detect as D
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    held = [r for r in copy.read("detections").to_pylist() if r["trip"] == "2026-03-09"]
+    gone = {r["recording_sha256"] for r in held if r["cultivar"] == "mercuno"}
+    for sha in gone:  # as if mercuno's points were lost and detect skipped it
+        assert copy.delete_key("detections", D.part_key(sha, ref)) == 1
+    heard = []
+    rows = E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
+    assert {r["cultivar"] for r in rows} == {"all", "ducati"}
+    assert len(heard) == 1 and "cultivar mercuno" in heard[0] and "no detections" in heard[0]

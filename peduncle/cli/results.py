@@ -8,7 +8,7 @@ import dataclasses
 from rich.table import Table
 
 from . import options
-from .console import ExitCode, console, emit, out, print_error, print_table
+from .console import ExitCode, console, emit, out, plain, print_error, print_table
 
 METRICS_COLUMNS = (
     "trip",
@@ -31,7 +31,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if args.ground_truth:
             n = ingest_ground_truth(storage, args.ground_truth, cfg, trip=args.trip)
             console.print(f"ground truth: {n} frames from {args.ground_truth}")
-        rows = evaluate(storage, cfg, trip=args.trip, model=args.model)
+        rows = evaluate(
+            storage,
+            cfg,
+            trip=args.trip,
+            model=args.model,
+            on_warning=lambda w: console.print(f"[yellow]{plain(w)}", soft_wrap=True),
+        )
     except EvaluationError as exc:
         print_error(exc)
         return ExitCode.SOME_FAILED
