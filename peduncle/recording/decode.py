@@ -77,6 +77,9 @@ def _get(msg: Any, name: str, default: Any = None) -> Any:
     return getattr(msg, name, default)
 
 
+MAX_STAMP_NS = 2**63  # int64 nanoseconds: until the year 2262
+
+
 def stamp_ns(t: Any) -> int:
     """A time from ROS 2 (sec/nanosec), protobuf Timestamp (seconds/nanos) or Foxglove JSON
     (sec/nsec)."""
@@ -88,7 +91,10 @@ def stamp_ns(t: Any) -> int:
             nsec = _get(t, n)
             if nsec is None and n != "nsec":
                 continue
-            return int(sec) * 1_000_000_000 + int(nsec or 0)
+            ns = int(sec) * 1_000_000_000 + int(nsec or 0)
+            if not 0 <= ns < MAX_STAMP_NS:  # the datasets store stamps as int64 nanoseconds
+                raise FrameError(f"timestamp {sec} s {nsec or 0} ns is out of range")
+            return ns
     raise FrameError(f"unreadable timestamp {t!r}")
 
 

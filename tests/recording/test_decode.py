@@ -114,3 +114,10 @@ def test_quaternion_matrix_is_a_rotation():
     assert np.allclose(r[1:, 1:], [[math.cos(0.6), -math.sin(0.6)], [math.sin(0.6), math.cos(0.6)]])
     with pytest.raises(D.FrameError):
         D.quaternion_matrix((0.0, 0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("sec", [10**12, -1, 2**63 // 10**9 + 1])
+def test_a_timestamp_beyond_int64_nanoseconds_is_a_frame_error(sec):
+    with pytest.raises(D.FrameError, match="out of range"):
+        D.stamp_ns({"sec": sec, "nsec": 0})
+    assert D.stamp_ns({"sec": 1_700_000_000, "nsec": 5}) == 1_700_000_000_000_000_005

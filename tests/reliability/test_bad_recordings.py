@@ -12,6 +12,7 @@ import copy
 import cv2
 import numpy as np
 import pytest
+from mcap.writer import CompressionType
 
 from peduncle.config import IngestConfig
 from peduncle.ingest.recordings import IngestOptions
@@ -658,3 +659,25 @@ def test_entries_that_are_no_recording_file_fail_alone_and_never_block(tmp_path)
     assert "dangling symbolic link" in status["gone.mcap"][1]
     assert "not a rosbag2 recording" in status["folder.mcap"][1]
     assert sum(h == fieldtrip.UNREADABLE for h in hashes.values()) == 3
+
+
+def test_a_foxglove_timestamp_beyond_int64_skips_that_frame(fresh, tmp_path):
+    # once an OverflowError when the stamp reached the frames dataset. Frames 2 s apart, and the
+    # seconds of frame 1's messages rewritten in place (same width: 9999999999 s is past 2262)
+    frames = F.make_frames(FRAMES, seed=21, period_ns=2_000_000_000)
+    spec = F.Spec(family="json", use_chunking=False, compression=CompressionType.NONE)
+    path = F.write(tmp_path / "overflow.mcap", frames, spec)
+    sec = str(frames[1].stamp_ns // 10**9).encode()
+    data = path.read_bytes()
+    assert len(sec) == 10 and data.count(b'"sec": ' + sec) >= 2
+    path.write_bytes(data.replace(b'"sec": ' + sec, b'"sec": 9999999999'))
+    check_ingest(
+        "json-timestamp-overflows-int64",
+        path,
+        [f for i, f in enumerate(frames) if i != 1],
+        fresh,
+        expect="skip",
+        match="out of range",
+        level="frame",
+        n_frames=N - 1,
+    )
