@@ -30,6 +30,7 @@ from prefect.artifacts import create_link_artifact, create_table_artifact
 from peduncle import evaluation, fieldtrip, report
 from peduncle.config import PipelineConfig
 from peduncle.export import export_trip
+from peduncle.ingest import recordings
 from peduncle.storage import Storage
 
 from .build import build_flow
@@ -52,6 +53,12 @@ def find_trips(
         fieldtrip.plan_trip(Storage(storage), t).to_dict()
         for t in fieldtrip.find_trips(inbox, paths, annotations, ground_truth)
     ]
+
+
+@task(name="refuse unnamed files", **TRANSIENT_RETRIES)
+def refuse_unnamed(storage: str | None, unnamed: dict[str, str]) -> list[str]:
+    """Record each file whose name is not UTF-8 in ingest_errors; their errors."""
+    return [recordings.record_unnamed(Storage(storage), f, sha).error for f, sha in unnamed.items()]
 
 
 @task(name="trips of this run", **TRANSIENT_RETRIES)
@@ -270,6 +277,9 @@ def field_trip_flow(
         hashes = {f: h for p in plans for f, h in p["hashes"].items()}
         st["done"] = f"{len(plans)} trip(s), {len(hashes)} recording(s)"
         st.update(items=len(hashes), unit="recordings")
+    unnamed = {f: h for p in plans for f, h in p["unnamed"].items()}
+    for error in refuse_unnamed(storage, unnamed) if unnamed else []:
+        logger.warning("failed: %s", error)
     if not hashes:
         logger.info("nothing new: no recordings in %s", inbox or paths)
         return {"trips": [], "trained": [], "reports": {}, "nothing_new": True, "steps": steps.rows}

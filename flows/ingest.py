@@ -18,6 +18,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 
 from peduncle.config import IngestConfig
 from peduncle.ingest import recordings
+from peduncle.names import utf8_path
 from peduncle.storage import Storage
 
 from .runners import TRANSIENT_RETRIES
@@ -59,7 +60,9 @@ def ingest_flow(
         "strict": strict,
     }
     repeats = recordings.repeated_contents(files)  # the same bytes twice: the first name wins
-    unique = [f for f in files if f not in repeats]
+    # a name that is not UTF-8 cannot be a task's parameter: refused here, as the task would
+    unnamed = {f for f in files if not utf8_path(f)}
+    unique = [f for f in files if f not in repeats and f not in unnamed]
     futures = dict(
         zip(
             unique,
@@ -71,6 +74,10 @@ def ingest_flow(
     for path in files:
         if path in repeats:
             summaries.append(recordings.duplicate_summary(path, repeats[path]).to_dict())
+            continue
+        if path in unnamed:
+            refused = recordings.ingest_safely(path, Storage(storage), _options(options))
+            summaries.append(refused.to_dict())
             continue
         try:
             summaries.append(futures[path].result())

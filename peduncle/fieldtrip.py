@@ -18,7 +18,7 @@ from . import artefacts, detectors
 from .datasets import FRAMES
 from .ingest.plan import annotation_index
 from .ingest.recordings import RECORDING_SUFFIXES, ROSBAG2_METADATA, expand_paths, recording_stem
-from .names import check_slug
+from .names import check_slug, shown_path, utf8_path
 from .recording.bags import recording_sha256
 from .recording.reader import RecordingError
 from .storage import Storage
@@ -160,6 +160,7 @@ class TripPlan:
     folder: str | None
     recordings: list[str]
     hashes: dict[str, str]  # file -> sha256
+    unnamed: dict[str, str]  # shown_path -> sha256 of each file whose name is not UTF-8
     new: list[str]  # not ingested yet
     relabel: list[str]  # ingested, but their annotations changed since
     done: list[str]  # ingested before (relabel included)
@@ -171,14 +172,19 @@ class TripPlan:
 
 
 def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
-    hashes = content_hashes(trip.recordings)  # read each file once
+    # a file name that is not UTF-8 cannot travel in a flow's parameters: the flow records it
+    # (`recordings.record_unnamed`) under its shown name and goes on with the others
+    named = tuple(f for f in trip.recordings if utf8_path(f))
+    unnamed = content_hashes(tuple(f for f in trip.recordings if not utf8_path(f)))
+    hashes = content_hashes(named)  # read each file once
     new, done = pending_recordings(storage, hashes)
     relabel = relabelled(storage, {f: hashes[f] for f in done}, trip.annotations)
     return TripPlan(
         trip.name,
         trip.folder,
-        list(trip.recordings),
+        list(named),
         hashes,
+        {shown_path(f): sha for f, sha in unnamed.items()},
         new,
         relabel,
         done,

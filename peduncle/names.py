@@ -9,7 +9,9 @@ case-insensitive disk), and a name is always a safe path segment.
 
 from __future__ import annotations
 
+import os
 import re
+from pathlib import Path
 
 _SLUG = re.compile(r"[a-z0-9][a-z0-9_-]*")
 MAX_SLUG_CHARS = 64
@@ -42,3 +44,13 @@ def check_slug(what: str, value: object) -> str:
         f"(starting with a letter or digit, at most {MAX_SLUG_CHARS} characters)"
         + (f", e.g. {hint!r}" if hint and hint != value else "")
     )
+
+
+def shown_path(path: str | Path) -> str:
+    """A path as text any encoder takes (Parquet, JSON, Prefect's API): bytes of the file name
+    that are not UTF-8, which Python keeps as surrogates, as ``\\xNN`` escapes."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
+def utf8_path(path: str | Path) -> bool:
+    return shown_path(path) == str(path)

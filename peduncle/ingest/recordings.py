@@ -31,6 +31,7 @@ from typing import Any
 from ..codecs import PNG_COMPRESSION
 from ..config import IngestConfig
 from ..datasets import FRAMES, INGEST_ERRORS
+from ..names import shown_path
 from ..recording import decode as D
 from ..recording.bags import ROSBAG2_METADATA, recording_format, recording_sha256, recording_size
 from ..recording.reader import Decoders, RecordingError, Scan, walk
@@ -115,6 +116,22 @@ class IngestSummary:
 RECORDING_SUFFIXES = (".mcap", ".bag")
 
 
+NOT_UTF8 = "the file name is not valid UTF-8 (its bytes are shown as \\x escapes): rename the file"
+
+
+def record_unnamed(storage: Storage, shown: str, sha: str) -> IngestSummary:
+    """A recording refused for its file name (`shown`: `shown_path` of it) in ingest_errors,
+    where the path itself cannot go (a flow's parameters, JSON): its failed summary."""
+    error = f"{shown}: {NOT_UTF8}"
+    stem = recording_stem(shown)
+    storage.replace(
+        INGEST_ERRORS, sha, error_rows([Problem("recording", error)], shown, stem, sha, None)
+    )
+    return IngestSummary(
+        file=shown, recording=stem, sha256=sha, status="failed", error=error, errors=1
+    )
+
+
 def recording_stem(path: str | Path) -> str:
     """A recording's name: a file's stem, a rosbag2 directory's whole name (dots and all)."""
     p = Path(path)
@@ -170,13 +187,16 @@ def ingest_recording(
     """
     t0 = time.perf_counter()
     path = str(path)
-    stem = recording_stem(path)
-    summary = IngestSummary(file=path, recording=stem)
+    shown = shown_path(path)  # what summaries and ingest_errors say (a name may not be UTF-8)
+    stem = recording_stem(shown)
+    summary = IngestSummary(file=shown, recording=stem)
     scan = Scan(path)
     facts = None
     try:
         summary.sha256 = sha = recording_sha256(path)
         summary.bytes = recording_size(path)
+        if shown != path:  # the name would be the recording's, in every dataset and report
+            raise RecordingError(f"{shown}: {NOT_UTF8}")
         fmt = recording_format(path)
         plan = plan_recording(
             path, scan, opts.ingest, opts.trip_overrides, annotation_index(opts.annotations, stem)
@@ -186,7 +206,7 @@ def ingest_recording(
             storage.replace(
                 INGEST_ERRORS,
                 summary.sha256,
-                error_rows([Problem("recording", str(exc))], path, stem, summary.sha256, facts),
+                error_rows([Problem("recording", str(exc))], shown, stem, summary.sha256, facts),
             )
         raise
     facts = plan.facts
@@ -352,8 +372,8 @@ def ingest_safely(
         return ingest_recording(path, storage, opts, progress)
     except RecordingError as exc:
         return IngestSummary(
-            file=str(path),
-            recording=recording_stem(path),
+            file=shown_path(path),
+            recording=recording_stem(shown_path(path)),
             status="failed",
             error=str(exc),
             errors=1,
@@ -380,8 +400,9 @@ def repeated_contents(files: Iterable[str | Path]) -> dict[str, str]:
 
 
 def duplicate_summary(path: str | Path, first: str | Path) -> IngestSummary:
+    path, first = shown_path(path), shown_path(first)
     return IngestSummary(
-        file=str(path),
+        file=path,
         recording=recording_stem(path),
         status="duplicate",
         error=f"{path}: the same bytes as {first}: not ingested again "
@@ -412,10 +433,10 @@ def ingest_paths(
                 s = ingest_safely(p, storage, opts, progress)
         except OSError as exc:
             s = IngestSummary(
-                file=str(p),
-                recording=recording_stem(p),
+                file=shown_path(p),
+                recording=recording_stem(shown_path(p)),
                 status="failed",
-                error=f"{p}: I/O error: {exc}",
+                error=f"{shown_path(p)}: I/O error: {shown_path(str(exc))}",
                 errors=1,
             )
         out.append(s)

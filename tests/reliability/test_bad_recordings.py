@@ -8,6 +8,7 @@ nothing lost silently, and strict mode turning every recorded problem into an er
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,6 +21,7 @@ from tests.recording import factory as F
 
 from . import damage as DM
 from .conftest import FRAMES
+from .counts import record
 from .helpers import check_ingest
 
 # --------------------------------------------------------------------------- byte damage
@@ -681,3 +683,37 @@ def test_a_foxglove_timestamp_beyond_int64_skips_that_frame(fresh, tmp_path):
         level="frame",
         n_frames=N - 1,
     )
+
+
+def test_a_file_name_that_is_not_utf8_fails_alone_and_is_recorded(frames, tmp_path, capsys):
+    # once: the CLI stopped on "surrogates not allowed" and the Prefect flow on its parameters
+    import os
+
+    from flows.field_trip import refuse_unnamed
+    from peduncle import fieldtrip
+    from peduncle.cli import main
+    from peduncle.storage import Storage
+
+    inbox = tmp_path / "trip" / "recordings"
+    inbox.mkdir(parents=True)
+    DM.write_ros2(inbox / "good.mcap", DM.ros2_messages(frames), DM.META)
+    bad = os.fsdecode(bytes(inbox) + b"/\xff\xfebad.mcap")
+    DM.write_ros2(Path(bad), DM.ros2_messages(frames[:2]), DM.META)
+    shown = str(inbox) + "/\\xff\\xfebad.mcap"
+    store = tmp_path / "store"
+    assert main(["ingest", str(inbox), "--storage", str(store)]) == 1  # one failed
+    said = capsys.readouterr()
+    assert "rename the file" in said.out + said.err
+    storage = Storage(str(store))
+    assert {r["recording"] for r in storage.read("frames").to_pylist()} == {"good"}
+    [row] = storage.read("ingest_errors").to_pylist()
+    assert row["file"] == shown and "not valid UTF-8" in row["reason"]
+    # the field-trip flow: planned without it (no parameter can carry it), then recorded
+    (trip,) = fieldtrip.find_trips(str(tmp_path / "trip"), None)
+    plan = fieldtrip.plan_trip(Storage(str(tmp_path / "store2")), trip)
+    assert [Path(f).name for f in plan.recordings] == ["good.mcap"]
+    assert list(plan.unnamed) == [shown]
+    assert "rename the file" in refuse_unnamed.fn(str(tmp_path / "store2"), plan.unnamed)[0]
+    errors = Storage(str(tmp_path / "store2")).read("ingest_errors").to_pylist()
+    assert [e["file"] for e in errors] == [shown]
+    record("file-name-not-utf8", outcome="error")
