@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from .config import AnnotationConfig
+from .recording.decode import MAX_IMAGE_PIXELS
 from .roi import Box, mask_box
 
 FRUIT = "fruit"
@@ -207,38 +208,65 @@ def read_via_json(
     return out
 
 
-def _rle_decode(rle: dict, where: str) -> np.ndarray:
+def _rle_decode(rle: dict, where: str, image_size: tuple | None = None) -> np.ndarray:
+    """An uncompressed COCO RLE as a (h, w) mask, checked before anything is allocated: its
+    size against the image's (w, h) when the file gives it, and against MAX_IMAGE_PIXELS (a
+    200-byte RLE can claim a 60000 x 60000 mask)."""
     counts, size = rle.get("counts"), rle.get("size")
     if isinstance(counts, str):
         raise LabelError(
             f"{where}: compressed RLE segmentation is not supported (export "
             "polygons or uncompressed RLE)"
         )
-    if not isinstance(counts, list) or not size or len(size) != 2:
+    if not isinstance(counts, list) or not isinstance(size, list) or len(size) != 2:
         raise LabelError(f"{where}: malformed RLE segmentation")
-    h, w = int(size[0]), int(size[1])
+    try:
+        h, w = int(size[0]), int(size[1])
+        runs = [int(n) for n in counts]
+    except (TypeError, ValueError, OverflowError):
+        raise LabelError(f"{where}: RLE size and counts must be whole numbers") from None
+    if h <= 0 or w <= 0 or any(n < 0 for n in runs):
+        raise LabelError(f"{where}: RLE size {size} or a count is not positive")
+    if image_size is not None and None not in image_size and (w, h) != tuple(image_size):
+        raise LabelError(f"{where}: RLE mask is {w}x{h}, the image {image_size[0]}x{image_size[1]}")
+    if h * w > MAX_IMAGE_PIXELS:
+        raise LabelError(f"{where}: RLE mask of {w}x{h} is larger than any image ingested")
+    if sum(runs) != h * w:
+        raise LabelError(f"{where}: RLE counts cover {sum(runs)} pixels, the mask has {h * w}")
     flat = np.zeros(h * w, np.uint8)
     pos, value = 0, 0
-    for n in counts:
-        n = int(n)
+    for n in runs:
         if value:
             flat[pos : pos + n] = 1
         pos += n
         value ^= 1
-    if pos != h * w:
-        raise LabelError(f"{where}: RLE counts cover {pos} pixels, the mask has {h * w}")
     return flat.reshape(w, h).T  # COCO RLE runs down the columns
 
 
+def _entries(path: Path, data: dict, section: str, required: tuple[str, ...]) -> list[dict]:
+    """A COCO section's entries, each an object with the `required` fields (else LabelError
+    naming the file, section and entry)."""
+    entries = data.get(section, [])
+    if not isinstance(entries, list):
+        raise LabelError(f"{path}: {section} must be a list")
+    for i, e in enumerate(entries):
+        if not isinstance(e, dict):
+            raise LabelError(f"{path}: {section}[{i}] is {type(e).__name__}, not an object")
+        missing = [f for f in required if f not in e]
+        if missing:
+            raise LabelError(f"{path}: {section}[{i}] has no {', '.join(missing)}")
+    return entries
+
+
 def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
-    cats = {c["id"]: str(c.get("name")) for c in data.get("categories", [])}
+    cats = {c["id"]: str(c.get("name")) for c in _entries(path, data, "categories", ("id",))}
     images = {}
     out: dict[str, ImageLabels] = {}
-    for im in data["images"]:
-        item = ImageLabels(im["file_name"], width=im.get("width"), height=im.get("height"))
+    for im in _entries(path, data, "images", ("id", "file_name")):
+        item = ImageLabels(str(im["file_name"]), width=im.get("width"), height=im.get("height"))
         images[im["id"]] = item
         out[item.filename] = item
-    for ann in data["annotations"]:
+    for ann in _entries(path, data, "annotations", ()):
         where = f"{path}: annotation {ann.get('id')}"
         item = images.get(ann.get("image_id"))
         if item is None:
@@ -248,7 +276,8 @@ def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
         label = cats[ann["category_id"]]
         seg = ann.get("segmentation")
         if isinstance(seg, dict):
-            item.regions.append(Region("mask", label, mask=_rle_decode(seg, where), where=where))
+            mask = _rle_decode(seg, where, (item.width, item.height))
+            item.regions.append(Region("mask", label, mask=mask, where=where))
             continue
         if not seg:
             if ann.get("bbox"):

@@ -177,6 +177,7 @@ def cmd_ingest_images(args: argparse.Namespace) -> int:
             annotation=annotation,
             strict=args.strict,
             progress=lambda n, total: bar.update(task, completed=n, total=total),
+            max_pixels=cfg.ingest.max_image_pixels,
         )
     print_images(s, storage.root, args.dir)
     emit(args, {"storage": storage.root, **s.to_dict()})

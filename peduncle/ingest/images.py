@@ -21,6 +21,7 @@ from ..config import AnnotationConfig
 from ..datasets import FRAMES, INGEST_ERRORS
 from ..hashing import bytes_sha256, file_sha256
 from ..names import check_slug
+from ..recording.decode import MAX_IMAGE_PIXELS, FrameError, check_encoded
 from ..recording.reader import RecordingError
 from ..storage import Storage
 from .problems import Problem, error_rows, strict_failure
@@ -89,6 +90,7 @@ def ingest_images(
     annotation: AnnotationConfig = AnnotationConfig(),
     strict: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    max_pixels: int = MAX_IMAGE_PIXELS,
 ) -> ImagesSummary:
     """Colour images with polygon labels into the frames dataset (depth and intrinsics null).
 
@@ -119,9 +121,21 @@ def ingest_images(
     ]
     ignored: Counter = Counter()
 
+    first: dict[str, Path] = {}  # sha256 -> the first image with those bytes
+
     def build(path: Path) -> tuple[dict | None, str, list[Problem]]:
         data = path.read_bytes()
         sha = bytes_sha256(data)
+        if first.setdefault(sha, path) != path:  # a part is keyed by the bytes: first name wins
+            return (
+                None,
+                sha,
+                [Problem("frame", f"{path}: the same bytes as {first[sha]}: not ingested again")],
+            )
+        try:  # the header's size, before decoding allocates it
+            check_encoded(data, str(path), max_pixels)
+        except FrameError as exc:
+            return None, sha, [Problem("frame", str(exc))]
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if image is None:
             return None, sha, [Problem("frame", f"{path}: not a readable image")]
@@ -187,6 +201,7 @@ def ingest_images(
         for path in files:
             _, _, problems = build(path)
             found += problems
+        first.clear()
         if found:
             raise RecordingError(strict_failure(str(labels_file), found).args[0])
         summary.labelled = summary.with_peduncle = summary.peduncle_regions = 0
@@ -194,6 +209,9 @@ def ingest_images(
         ignored.clear()
     for n, path in enumerate(files, start=1):
         row, sha, problems = build(path)
+        if first[sha] != path:  # a duplicate: its problem goes with the labels file's
+            general += problems
+            continue
         if row is not None:
             storage.replace(FRAMES, sha, [row], cultivar=cultivar, trip=trip)
             summary.images += 1
