@@ -161,7 +161,19 @@ def _via_shape(shape: dict, attrs: dict, mapping: LabelMapping, where: str) -> R
     )
 
 
+# a polygon of 20,000 points is a field of ~200 kB, past the csv module's 128 kB default
+CSV_FIELD_LIMIT = 1 << 26
+
+
 def read_via_csv(path: Path, mapping: LabelMapping = LabelMapping()) -> dict[str, ImageLabels]:
+    csv.field_size_limit(max(csv.field_size_limit(), CSV_FIELD_LIMIT))
+    try:
+        return _read_via_csv(path, mapping)
+    except csv.Error as exc:
+        raise LabelError(f"{path}: not readable as CSV: {exc}") from None
+
+
+def _read_via_csv(path: Path, mapping: LabelMapping) -> dict[str, ImageLabels]:
     out: dict[str, ImageLabels] = {}
     with open(path, newline="", encoding="utf-8-sig") as fh:
         reader = csv.DictReader(fh)
@@ -243,6 +255,17 @@ def _rle_decode(rle: dict, where: str, image_size: tuple | None = None) -> np.nd
     return flat.reshape(w, h).T  # COCO RLE runs down the columns
 
 
+def _numbers(values: Any, n: int | None, where: str) -> np.ndarray:
+    """`values` as a flat float array (of `n` numbers, if given), else LabelError naming them."""
+    try:
+        out = np.asarray(values, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise LabelError(f"{where}: {str(values)[:60]} is not a list of numbers") from None
+    if n is not None and out.size != n:
+        raise LabelError(f"{where}: {out.size} numbers, want {n}")
+    return out
+
+
 def _entries(path: Path, data: dict, section: str, required: tuple[str, ...]) -> list[dict]:
     """A COCO section's entries, each an object with the `required` fields (else LabelError
     naming the file, section and entry)."""
@@ -281,15 +304,17 @@ def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
             continue
         if not seg:
             if ann.get("bbox"):
-                x, y, w, h = (float(v) for v in ann["bbox"])
+                x, y, w, h = _numbers(ann["bbox"], 4, f"{where}: bbox")
                 item.regions.append(
                     Region(
                         "rect", label, params={"x": x, "y": y, "width": w, "height": h}, where=where
                     )
                 )
             continue
+        if not isinstance(seg, list):
+            raise LabelError(f"{where}: segmentation is {type(seg).__name__}, not polygons or RLE")
         for k, poly in enumerate(seg):
-            pts = np.asarray(poly, dtype=np.float64)
+            pts = _numbers(poly, None, f"{where}: polygon {k}")
             if pts.size < 6 or pts.size % 2:
                 raise LabelError(
                     f"{where}: polygon {k} has {pts.size} coordinates (want an "

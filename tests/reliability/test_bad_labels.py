@@ -125,3 +125,52 @@ def test_a_coco_file_of_the_wrong_shape_is_one_error_naming_the_entry(tmp_path, 
     with pytest.raises(LabelError, match=match):
         read_labels(path)
     record(f"coco-shape-{match.split()[0].strip('^').lower()}", outcome="error")
+
+
+@pytest.mark.parametrize(
+    ("annotation", "match"),
+    [
+        ({"bbox": ["x", 1, 2, 3]}, "bbox: .* is not a list of numbers"),
+        ({"bbox": [1, 2]}, "bbox: 2 numbers, want 4"),
+        ({"segmentation": 5}, "segmentation is int"),
+        ({"segmentation": [["a", "b", "c", "d", "e", "f"]]}, "polygon 0: .* not a list of numbers"),
+    ],
+)
+def test_a_coco_region_that_is_not_numbers_is_one_error(tmp_path, annotation, match):
+    path = tmp_path / "coco.json"
+    ann = {"id": 7, "image_id": 1, "category_id": 1, **annotation}
+    coco = {
+        "images": [{"id": 1, "file_name": "a.png", "width": 50, "height": 40}],
+        "categories": [{"id": 1, "name": "peduncle"}],
+        "annotations": [ann],
+    }
+    path.write_text(json.dumps(coco))
+    with pytest.raises(LabelError, match=f"annotation 7: {match}"):
+        read_labels(path)
+    kind = f"coco-region-{next(iter(annotation))}-{match.split()[0].strip(':')}"
+    record(kind, outcome="error")
+
+
+def test_a_via_csv_polygon_of_20000_points_reads(tmp_path):
+    # once: "field larger than field limit (131072)" from the csv module, a traceback
+    import csv
+
+    shape = {"name": "polygon", "all_points_x": list(range(20_000)), "all_points_y": [5] * 20_000}
+    path = tmp_path / "v.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            [
+                "filename",
+                "file_size",
+                "file_attributes",
+                "region_count",
+                "region_id",
+                "region_shape_attributes",
+                "region_attributes",
+            ]
+        )
+        w.writerow(["a.png", 1, "{}", 1, 0, json.dumps(shape), json.dumps({"Type": "peduncle"})])
+    [region] = read_labels(path)["a.png"].regions
+    assert region.points.shape == (20_000, 2)
+    record("via-csv-polygon-20000-points", outcome="ok")
