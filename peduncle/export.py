@@ -61,6 +61,7 @@ from mcap_protobuf.writer import Writer
 
 from .datasets import DETECTIONS, FRAMES, POINTS, ROIS
 from .geometry import Intrinsics, quaternion_from_matrix
+from .hashing import sha256_text
 from .pose import tool_frame, world_transform
 from .storage import DatasetError, Storage
 
@@ -509,6 +510,17 @@ def ply_bytes(xyz: np.ndarray) -> bytes:
     return header + xyz.tobytes()
 
 
+PLY_NAME_CHARS = 100  # of the recording's name in a PLY's: file names stop at 255 bytes
+
+
+def ply_name(recording: str, stamp_ns: int, pepper_index: int) -> str:
+    """``<recording>_<stamp_ns>_<pepper index>.ply``, a long name cut and made unique by a hash."""
+    if len(recording.encode()) > PLY_NAME_CHARS:
+        cut = recording.encode()[: PLY_NAME_CHARS - 13].decode(errors="ignore")
+        recording = f"{cut}-{sha256_text(recording, 12)}"
+    return f"{recording}_{stamp_ns}_{pepper_index}.ply"
+
+
 def export_ply(storage: Storage, trip: str, model: str) -> tuple[str, int]:
     """One PLY of the final cluster per RoI with one (in `ply_folder`); returns where they are
     and the files written."""
@@ -532,7 +544,7 @@ def export_ply(storage: Storage, trip: str, model: str) -> tuple[str, int]:
             continue
         xyz = np.asarray(points[key], np.float32).reshape(-1, 3)[np.asarray(d["point_stage"]) == 5]
         if len(xyz):
-            storage.write_bytes(f"{directory}/{key[0]}_{key[1]}_{key[2]}.ply", ply_bytes(xyz))
+            storage.write_bytes(f"{directory}/{ply_name(*key)}", ply_bytes(xyz))
             n += 1
     return storage.location(directory), n
 

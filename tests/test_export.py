@@ -216,3 +216,13 @@ def test_images_and_points_are_streamed_not_read_whole(exported, monkeypatch):
             for _, c, m in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_messages()
         ]
     assert sorted(again) == sorted((t, ns) for t, ms in messages.items() for ns, _, _ in ms)
+
+
+def test_a_ply_name_fits_a_file_name_whatever_the_recording_is_called():
+    from peduncle.export import ply_name
+
+    assert ply_name("r00", 5, 1) == "r00_5_1.ply"
+    long_a, long_b = "a" * 240, "a" * 239 + "b"  # once: OSError "File name too long"
+    names = {ply_name(n, 1_700_000_000_000_000_000, 12) for n in (long_a, long_b)}
+    assert len(names) == 2 and all(len(n.encode()) < 255 for n in names)
+    assert len(ply_name("é" * 200, 1, 0).encode()) < 255  # cut on a character, not a byte
