@@ -208,7 +208,13 @@ def read_via_json(
         regions = entry.get("regions") or []
         if isinstance(regions, dict):  # VIA 1.x
             regions = list(regions.values())
+        if not isinstance(regions, list):
+            raise LabelError(f"{path}: {entry['filename']} regions must be a list")
         for i, r in enumerate(regions):
+            if not isinstance(r, dict):
+                raise LabelError(
+                    f"{path}: {entry['filename']} region {i} is {type(r).__name__}, not an object"
+                )
             item.regions.append(
                 _via_region(
                     r.get("shape_attributes") or {},

@@ -174,3 +174,16 @@ def test_a_via_csv_polygon_of_20000_points_reads(tmp_path):
     [region] = read_labels(path)["a.png"].regions
     assert region.points.shape == (20_000, 2)
     record("via-csv-polygon-20000-points", outcome="ok")
+
+
+@pytest.mark.parametrize(
+    ("regions", "match"),
+    [([5], "region 0 is int"), ("abc", "regions must be a list")],
+)
+def test_a_via_json_region_that_is_not_an_object_is_one_error(tmp_path, regions, match):
+    path = tmp_path / "via.json"
+    entry = {"filename": "a.png", "size": 1, "regions": regions, "file_attributes": {}}
+    path.write_text(json.dumps({"a.png1": entry}))
+    with pytest.raises(LabelError, match=f"a.png {match}"):
+        read_labels(path)
+    record(f"via-json-{match.split()[-1]}-region", outcome="error")
