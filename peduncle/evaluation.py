@@ -511,6 +511,14 @@ def _trip_rois(storage: Storage, split: str) -> dict[str, list[dict]]:
     return out
 
 
+def _evaluated(storage: Storage, flt: Any) -> set[tuple[str, str, str]]:
+    """The (trip, model, split) of every stored metrics part (matching `flt`)."""
+    if not storage.keys(METRICS):
+        return set()
+    rows = storage.read(METRICS, columns=["trip", "model", "split"], filter=flt).to_pylist()
+    return {(r["trip"], r["model"], r["split"]) for r in rows}
+
+
 def evaluate(
     storage: Storage,
     cfg: PipelineConfig,
@@ -530,12 +538,19 @@ def evaluate(
             e = pc.field(col) == val
             flt = e if flt is None else flt & e
     table = storage.read(DETECTIONS, columns=DETECTION_COLUMNS, filter=flt)
-    if not table.num_rows:
-        raise EvaluationError(f"no detections for trip={trip} model={model} in {storage.root}")
     groups: dict[tuple[str, str], list[dict]] = {}
     for d in table.to_pylist():
         groups.setdefault((d["trip"], d["model"]), []).append(d)
     split = cfg.evaluation.split
+    # metrics of a (trip, model) with no detections left (its recordings moved to another trip,
+    # or its detections were removed) would go on being reported: drop them
+    for trip_name, model_name, its_split in _evaluated(storage, flt):
+        if (trip_name, model_name) not in groups:
+            key = _key("metrics", trip_name, model_name, its_split)
+            storage.delete_key(METRICS, key)
+            storage.delete_key(POSE_ERRORS, key)
+    if not groups:
+        raise EvaluationError(f"no detections for trip={trip} model={model} in {storage.root}")
     rois = _trip_rois(storage, split)
     truths: dict[str, dict] = {}
     peppers: dict[str, dict[str, Counts | None]] = {}

@@ -326,3 +326,24 @@ def test_a_cultivar_without_detections_is_said_not_dropped_silently(evaluated, t
     rows = E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
     assert {r["cultivar"] for r in rows} == {"all", "ducati"}
     assert len(heard) == 1 and "cultivar mercuno" in heard[0] and "no detections" in heard[0]
+
+
+def test_metrics_of_a_trip_left_without_detections_are_dropped(evaluated, tmp_path):
+    import shutil
+
+    from peduncle import detect as D
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    everything = PipelineConfig.load(None, ["evaluation.split=all"])
+    E.evaluate(copy, everything)
+    trips = lambda: {r["trip"] for r in copy.read("metrics").to_pylist()}  # noqa: E731
+    assert trips() == {"2026-03-02", "2026-03-09"}
+    for r in copy.read("detections").to_pylist():  # as if its recordings moved to another trip
+        if r["trip"] == "2026-03-09":
+            copy.delete_key("detections", D.part_key(r["recording_sha256"], ref))
+    E.evaluate(copy, everything)
+    assert trips() == {"2026-03-02"}  # before: the moved trip's figures stayed, reported
+    with pytest.raises(E.EvaluationError, match="no detections for trip=2026-03-09"):
+        E.evaluate(copy, everything, trip="2026-03-09")
