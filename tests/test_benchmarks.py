@@ -58,7 +58,8 @@ def test_svm_benchmark_matches_sklearn():
     (rec,) = bench_models._svm(quick=True)
     check_record(rec.to_dict())
     assert rec.name == "models.svm_fast_decision"
-    assert rec.notes["max_abs_difference"] < 1e-6  # the fast decision function is exact
+    # float32 kernel, float64 sums: ~2e-6 of scikit-learn's, a ten-thousandth of a grid step
+    assert rec.notes["max_abs_difference"] < 1e-5
 
 
 def test_a_failing_suite_exits_1_and_is_recorded(tmp_path, monkeypatch):

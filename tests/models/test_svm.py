@@ -1,4 +1,4 @@
-"""PFH-SVM: the fast exact decision function against scikit-learn, save/load, fitting."""
+"""PFH-SVM: the fast decision function (float32 kernel, float64 sums) against scikit-learn, save/load, fitting."""
 
 import numpy as np
 import pytest
