@@ -16,6 +16,7 @@ import pytest
 from peduncle.annotations import LabelError, read_labels
 from peduncle.ingest.images import ingest_images
 from peduncle.storage import Storage
+from tests.test_annotations import PED_POLY, _via_csv
 
 from .counts import record
 
@@ -30,16 +31,7 @@ def _images(tmp_path):
 
 
 def _via(tmp_path, names):
-    path = tmp_path / "labels.csv"
-    header = "filename,file_size,file_attributes,region_count,region_id,"
-    header += "region_shape_attributes,region_attributes\n"
-    rows = [
-        f'{n},1,"{{}}",1,0,"{{""name"":""polygon"",""all_points_x"":[5,20,20,5],'
-        f'""all_points_y"":[5,5,20,20]}}","{{""Type"":""peduncle""}}"\n'
-        for n in names
-    ]
-    path.write_text(header + "".join(rows))
-    return path
+    return _via_csv(tmp_path / "labels.csv", [(n, PED_POLY, {"Type": "peduncle"}) for n in names])
 
 
 def _png_claiming(width: int, height: int) -> bytes:
@@ -153,24 +145,8 @@ def test_a_coco_region_that_is_not_numbers_is_one_error(tmp_path, annotation, ma
 
 def test_a_via_csv_polygon_of_20000_points_reads(tmp_path):
     # once: "field larger than field limit (131072)" from the csv module, a traceback
-    import csv
-
     shape = {"name": "polygon", "all_points_x": list(range(20_000)), "all_points_y": [5] * 20_000}
-    path = tmp_path / "v.csv"
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(
-            [
-                "filename",
-                "file_size",
-                "file_attributes",
-                "region_count",
-                "region_id",
-                "region_shape_attributes",
-                "region_attributes",
-            ]
-        )
-        w.writerow(["a.png", 1, "{}", 1, 0, json.dumps(shape), json.dumps({"Type": "peduncle"})])
+    path = _via_csv(tmp_path / "v.csv", [("a.png", shape, {"Type": "peduncle"})])
     [region] = read_labels(path)["a.png"].regions
     assert region.points.shape == (20_000, 2)
     record("via-csv-polygon-20000-points", outcome="ok")
