@@ -25,9 +25,11 @@ from .runners import TRANSIENT_RETRIES
 
 
 @task(**TRANSIENT_RETRIES, task_run_name="ingest {path}")
-def ingest_one(path: str, storage: str | None, options: dict[str, Any]) -> dict[str, Any]:
+def ingest_one(
+    path: str, storage: str | None, options: dict[str, Any], sha256: str | None = None
+) -> dict[str, Any]:
     opts = _options(options)
-    return recordings.ingest_safely(path, Storage(storage), opts).to_dict()
+    return recordings.ingest_safely(path, Storage(storage), opts, sha256=sha256).to_dict()
 
 
 def _options(options: dict[str, Any]) -> recordings.IngestOptions:
@@ -59,14 +61,19 @@ def ingest_flow(
         "trip": trip,
         "strict": strict,
     }
-    repeats = recordings.repeated_contents(files)  # the same bytes twice: the first name wins
+    hashes, repeats = recordings.content_hashes(files)  # the same bytes twice: first name wins
     # a name that is not UTF-8 cannot be a task's parameter: refused here, as the task would
     unnamed = {f for f in files if not utf8_path(f)}
     unique = [f for f in files if f not in repeats and f not in unnamed]
     futures = dict(
         zip(
             unique,
-            ingest_one.map(unique, storage=unmapped(storage), options=unmapped(options)),
+            ingest_one.map(
+                unique,
+                storage=unmapped(storage),
+                options=unmapped(options),
+                sha256=[hashes.get(f) for f in unique],
+            ),
             strict=True,
         )
     )

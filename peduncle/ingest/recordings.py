@@ -179,11 +179,13 @@ def ingest_recording(
     storage: Storage,
     opts: IngestOptions = IngestOptions(),
     progress: Callable[[int, int], None] | None = None,
+    sha256: str | None = None,
 ) -> IngestSummary:
     """Ingest one recording into the frames dataset (replacing its rows); returns its summary.
 
     Raises RecordingError when the recording as a whole cannot be ingested (after recording
     that in ingest_errors, unless strict) and OSError for I/O trouble (worth a retry).
+    `sha256`: its content hash when the caller has it already (`content_hashes`).
     """
     t0 = time.perf_counter()
     path = str(path)
@@ -193,7 +195,7 @@ def ingest_recording(
     scan = Scan(path)
     facts = None
     try:
-        summary.sha256 = sha = recording_sha256(path)
+        summary.sha256 = sha = sha256 or recording_sha256(path)
         summary.bytes = recording_size(path)
         if shown != path:  # the name would be the recording's, in every dataset and report
             raise RecordingError(f"{shown}: {NOT_UTF8}")
@@ -365,11 +367,12 @@ def ingest_safely(
     storage: Storage,
     opts: IngestOptions = IngestOptions(),
     progress: Callable[[int, int], None] | None = None,
+    sha256: str | None = None,
 ) -> IngestSummary:
     """ingest_recording, with a failed recording returned as a summary instead of raised."""
     t0 = time.perf_counter()
     try:
-        return ingest_recording(path, storage, opts, progress)
+        return ingest_recording(path, storage, opts, progress, sha256)
     except RecordingError as exc:
         return IngestSummary(
             file=shown_path(path),
@@ -381,22 +384,24 @@ def ingest_safely(
         )
 
 
-def repeated_contents(files: Iterable[str | Path]) -> dict[str, str]:
-    """Each file whose bytes an earlier file of `files` has -> that first file. The first name
-    wins: a frames part is keyed by the content, so a second copy under another name (a
-    backup, one file in two folders) would replace the first's rows and lose its labels."""
+def content_hashes(files: Iterable[str | Path]) -> tuple[dict[str, str], dict[str, str]]:
+    """({file: sha256} of the readable files, {repeat: first}): each file whose bytes an earlier
+    file of `files` has -> that first file. The first name wins: a frames part is keyed by the
+    content, so a second copy under another name (a backup, one file in two folders) would
+    replace the first's rows and lose its labels."""
+    hashes: dict[str, str] = {}
     first: dict[str, str] = {}
     repeats = {}
     for f in map(str, files):
         try:
-            sha = recording_sha256(f)
+            hashes[f] = sha = recording_sha256(f)
         except (RecordingError, OSError):
             continue  # its own ingest says what is wrong with it
         if sha in first:
             repeats[f] = first[sha]
         else:
             first[sha] = f
-    return repeats
+    return hashes, repeats
 
 
 def duplicate_summary(path: str | Path, first: str | Path) -> IngestSummary:
@@ -418,11 +423,11 @@ def ingest_paths(
     progress: Callable[[int, int], None] | None = None,
     on_done: Callable[[IngestSummary], None] | None = None,
 ) -> list[IngestSummary]:
-    """Every recording of `paths` (files or directories), each content once (`repeated_contents`);
+    """Every recording of `paths` (files or directories), each content once (`content_hashes`);
     one failure never stops the rest."""
     out = []
     files = expand_paths(paths)
-    repeats = repeated_contents(files)
+    hashes, repeats = content_hashes(files)
     for p in files:
         if on_start:
             on_start(p)
@@ -430,7 +435,7 @@ def ingest_paths(
             if str(p) in repeats:
                 s = duplicate_summary(p, repeats[str(p)])
             else:
-                s = ingest_safely(p, storage, opts, progress)
+                s = ingest_safely(p, storage, opts, progress, hashes.get(str(p)))
         except OSError as exc:
             s = IngestSummary(
                 file=shown_path(p),
