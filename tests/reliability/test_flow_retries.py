@@ -15,12 +15,12 @@ def test_transient_oserror_is_retried_and_the_run_succeeds(tmp_path, monkeypatch
     calls: dict[str, int] = {}
     real = recordings.ingest_safely
 
-    def flaky(path, storage, opts, progress=None):
+    def flaky(path, storage, opts, progress=None, sha256=None):
         name = str(path).rsplit("/", 1)[-1]
         calls[name] = calls.get(name, 0) + 1
         if name == "a.mcap" and calls[name] == 1:
             raise OSError("transient: the share went away")
-        return real(path, storage, opts, progress)
+        return real(path, storage, opts, progress, sha256)
 
     monkeypatch.setattr(recordings, "ingest_safely", flaky)
     # the flow's own task, its retries and retry condition kept; only the delay shortened
@@ -42,12 +42,12 @@ def test_a_persistent_oserror_fails_that_recording_only(tmp_path, monkeypatch, p
     calls: dict[str, int] = {}
     real = recordings.ingest_safely
 
-    def broken(path, storage, opts, progress=None):
+    def broken(path, storage, opts, progress=None, sha256=None):
         name = str(path).rsplit("/", 1)[-1]
         calls[name] = calls.get(name, 0) + 1
         if name == "a.mcap":
             raise OSError("disk gone for good")
-        return real(path, storage, opts, progress)
+        return real(path, storage, opts, progress, sha256)
 
     monkeypatch.setattr(recordings, "ingest_safely", broken)
     monkeypatch.setattr(
