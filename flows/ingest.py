@@ -61,7 +61,7 @@ def ingest_flow(
         "trip": trip,
         "strict": strict,
     }
-    hashes, repeats = recordings.content_hashes(files)  # the same bytes twice: first name wins
+    hashes, repeats = recordings.hashes_and_repeats(files)  # the same bytes twice: first name wins
     # a name that is not UTF-8 cannot be a task's parameter: refused here, as the task would
     unnamed = {f for f in files if not utf8_path(f)}
     unique = [f for f in files if f not in repeats and f not in unnamed]

@@ -185,7 +185,7 @@ def ingest_recording(
 
     Raises RecordingError when the recording as a whole cannot be ingested (after recording
     that in ingest_errors, unless strict) and OSError for I/O trouble (worth a retry).
-    `sha256`: its content hash when the caller has it already (`content_hashes`).
+    `sha256`: its content hash when the caller has it already (`hashes_and_repeats`).
     """
     t0 = time.perf_counter()
     path = str(path)
@@ -384,7 +384,7 @@ def ingest_safely(
         )
 
 
-def content_hashes(files: Iterable[str | Path]) -> tuple[dict[str, str], dict[str, str]]:
+def hashes_and_repeats(files: Iterable[str | Path]) -> tuple[dict[str, str], dict[str, str]]:
     """({file: sha256} of the readable files, {repeat: first}): each file whose bytes an earlier
     file of `files` has -> that first file. The first name wins: a frames part is keyed by the
     content, so a second copy under another name (a backup, one file in two folders) would
@@ -423,11 +423,11 @@ def ingest_paths(
     progress: Callable[[int, int], None] | None = None,
     on_done: Callable[[IngestSummary], None] | None = None,
 ) -> list[IngestSummary]:
-    """Every recording of `paths` (files or directories), each content once (`content_hashes`);
+    """Every recording of `paths` (files or directories), each content once (`hashes_and_repeats`);
     one failure never stops the rest."""
     out = []
     files = expand_paths(paths)
-    hashes, repeats = content_hashes(files)
+    hashes, repeats = hashes_and_repeats(files)
     for p in files:
         if on_start:
             on_start(p)
