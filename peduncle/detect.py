@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 
 from . import detectors
@@ -132,7 +133,6 @@ def _counts_lists(prefix: str, cs: list[Counts] | None) -> dict:
 
 # what every detection reads of a `points` row (a detector's spec names what it adds)
 POINT_BASE = ("stamp_ns", "pepper_index", "xyz", "pixel_row", "pixel_col", "is_pepper", "label")
-_ARRAYS = ("xyz", "pixel_row", "pixel_col", "is_pepper", "label", "hsv", "fpfh", "normals", "rgb")
 
 
 def point_key(row: dict) -> tuple[int, int]:
@@ -145,10 +145,9 @@ def read_points(storage: Storage, recording_sha256: str, kind: str) -> dict[tupl
     the columns it reads, list columns as numpy arrays."""
     cols = [*POINT_BASE, *detectors.get(kind).point_columns]
     sel = pc.field("recording_sha256") == recording_sha256
-    rows = table_rows(
-        storage.read(POINTS, columns=cols, filter=sel), tuple(set(cols) & set(_ARRAYS))
-    )
-    return {point_key(p): p for p in rows}
+    table = storage.read(POINTS, columns=cols, filter=sel)
+    lists = tuple(f.name for f in table.schema if pa.types.is_list(f.type))
+    return {point_key(p): p for p in table_rows(table, lists)}
 
 
 def point_arrays(p: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
