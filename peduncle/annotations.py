@@ -375,6 +375,7 @@ def region_mask(region: Region, width: int, height: int) -> np.ndarray:
 class Rasterised:
     mask: np.ndarray | None  # uint8 0/1/2, None when no fruit or peduncle region
     pepper_boxes: list[Box]
+    fruit: np.ndarray | None  # bool: the fruit regions' pixels, None when there is none
     peduncles: int
     fruits: int
     ignored: Counter  # region types that map to neither
@@ -388,6 +389,7 @@ def rasterise(
     margin_px: int = AnnotationConfig.peduncle_margin_px,
 ) -> Rasterised:
     peduncle = np.zeros((height, width), bool)
+    fruit = np.zeros((height, width), bool)
     boxes: list[Box] = []
     ignored: Counter = Counter()
     n_ped = n_fruit = 0
@@ -402,11 +404,12 @@ def rasterise(
             n_ped += 1
         else:
             n_fruit += 1
+            fruit |= pixels
             box = mask_box(pixels)
             if box is not None:
                 boxes.append(box)
     if not n_ped and not n_fruit:
-        return Rasterised(None, boxes, 0, 0, ignored)
+        return Rasterised(None, boxes, None, 0, 0, ignored)
     mask = np.full((height, width), 2, np.uint8)
     if margin_px > 0 and peduncle.any():
         size = 2 * margin_px + 1
@@ -416,4 +419,4 @@ def rasterise(
         mask[ring.astype(bool)] = 0
     mask[peduncle] = 1
     boxes.sort()
-    return Rasterised(mask, boxes, n_ped, n_fruit, ignored)
+    return Rasterised(mask, boxes, fruit if n_fruit else None, n_ped, n_fruit, ignored)

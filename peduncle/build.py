@@ -284,6 +284,11 @@ class BuildPlan:
     stale_keys: dict[str, list[str]]  # dataset -> part keys whose frames are gone
 
 
+def _has_fruit_polygons(storage: Storage) -> bool:
+    """Whether some frame carries its own fruit labels (what the pepper model can train on)."""
+    return storage.read(FRAMES, columns=["fruit"], filter=pc.field("fruit").is_valid()).num_rows > 0
+
+
 def plan_build(
     storage: Storage,
     cfg: PipelineConfig = PipelineConfig(),
@@ -306,10 +311,11 @@ def plan_build(
     splits = update_splits(storage, parts, cfg, forced_split)
     loaded = None if retrain_pepper else load_pepper_model(storage)
     if loaded is None:
-        if fruit_labels is None:
+        if fruit_labels is None and not _has_fruit_polygons(storage):
             raise BuildError(
                 f"no pepper model in {storage.location(storage.models_path(PEPPER_MODEL))}: "
-                "give --fruit-labels (a simulated trip's ground_truth directory) to train one"
+                "give --fruit-labels (a simulated trip's ground_truth directory), or ingest "
+                "labelled images with fruit regions (ingest-images), to train one"
             )
         try:
             loaded = train_pepper_model(storage, cfg, fruit_labels, cfg.split.seed)

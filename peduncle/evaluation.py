@@ -400,6 +400,13 @@ def _curve_columns(
     tp, fp, fn = _summed(dets, prefix, len(grid))
     curve = pr_curve(grid, tp, fp, fn + missed)
     precision, recall, f1 = at_threshold(curve, t)
+    if not curve.positives:  # nothing labelled peduncle: recall, F1 and AP are undefined, not 0
+        return {
+            **empty,
+            f"{kind}_precision": curve.precision.tolist(),
+            f"{kind}_precision_at_operating": precision,
+            f"{kind}_positives": 0,
+        }
     return {
         f"{kind}_precision": curve.precision.tolist(),
         f"{kind}_recall": curve.recall.tolist(),
@@ -606,15 +613,21 @@ FRAME = ("recording", "stamp_ns")  # the bootstrap's unit: a frame (its RoIs mov
 
 
 def frame_counts(
-    dets: list[dict], prefix: str, frames: list[tuple], threshold: float | None = None
+    dets: list[dict],
+    prefix: str,
+    frames: list[tuple],
+    threshold: float | None = None,
+    pixels: bool = False,
 ) -> np.ndarray:
-    """(n_frames, 3) summed tp, fp, fn of each frame's point RoIs at the grid threshold nearest
-    `threshold` (default: the rows' raw operating threshold); a frame without such RoIs counts
-    nothing."""
+    """(n_frames, 3) summed tp, fp, fn of each frame's point RoIs (`pixels`: its colour-only
+    RoIs, pixel counts) at the grid threshold nearest `threshold` (default: the rows' raw
+    operating threshold); a frame without such RoIs counts nothing."""
     index = {f: i for i, f in enumerate(frames)}
     out = np.zeros((len(frames), 3), np.int64)
     for d in dets:
-        if d["n_points"] == 0 or d[f"{prefix}_tp"] is None:
+        # a colour-only RoI has pixel counts in raw_* and no filtered ones (no points)
+        mine = d["filtered_tp"] is None if pixels else d["n_points"] > 0
+        if not mine or d[f"{prefix}_tp"] is None:
             continue
         t = d["threshold"] if threshold is None else threshold
         k = grid_index(d["grid"], t)
@@ -679,13 +692,15 @@ def estimates(
                 frame_counts(dets, "filtered", frames, filtered_thresholds.get(model)) + missed,
                 f1_of_counts,
             ),
+            "f1_pixel": (frame_counts(dets, "raw", frames, pixels=True), f1_of_counts),
             "cut_success": (frame_cuts(errors, frames), _rate),
             "heuristic_cut_success": (frame_cuts(errors, frames, "heuristic_"), _rate),
         }
         out, samples[model] = {"bootstrap_frames": len(frames)}, {}
         for name, (c, stat) in per.items():
-            if name.endswith("cut_success") and not c[:, 1].any():
-                out[name] = out[f"{name}_ci95"] = None  # no truth: nothing to say
+            # no truth to cut against, or no labelled peduncle pixel: nothing to say
+            if not c[:, 1].any() if name.endswith("cut_success") else not c[:, [0, 2]].any():
+                out[name] = out[f"{name}_ci95"] = None
                 continue
             samples[model][name] = stat(c[idx].sum(axis=1))
             out[name] = float(stat(c.sum(axis=0)))
@@ -694,7 +709,7 @@ def estimates(
     pairs = {}
     for a, b in itertools.combinations(sorted(by_model), 2):
         pair = {}
-        for name in ("f1_raw", "f1_filtered", "cut_success"):
+        for name in ("f1_raw", "f1_filtered", "f1_pixel", "cut_success"):
             if name not in samples[a] or name not in samples[b]:
                 continue
             lo, hi = ci95(samples[a][name] - samples[b][name])

@@ -1,19 +1,21 @@
 """The pepper detector's colour model as a stored artefact: fitted on fruit labels, versioned
 like the detectors (``models/pepper-hsv/<version>``), loaded by build.
 
-The labels are a simulated trip's ground truth (fruit pixels of each frame); the fit uses the
-training recordings' frames and reports pixel precision / recall on the others.
+The labels are the fruit polygons of labelled images (the frames' ``fruit`` column) or a
+simulated trip's ground truth (fruit pixels of each frame); the fit uses the training
+recordings' frames and reports pixel precision / recall on the others.
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from . import artefacts
-from .codecs import decode_colour
+from .codecs import decode_colour, decode_png
 from .config import PipelineConfig
 from .datasets import FRAMES, SPLITS
 from .metrics import Counts
@@ -30,16 +32,20 @@ class PepperModelError(RuntimeError):
 
 
 def train_pepper_model(
-    storage: Storage, cfg: PipelineConfig, fruit_labels: str | Path, seed: int = 0
+    storage: Storage, cfg: PipelineConfig, fruit_labels: str | Path | None = None, seed: int = 0
 ) -> tuple[PepperModel, str]:
-    """Fit the HSV naive Bayes on the training recordings' fruit pixels; held-out pixel P/R."""
+    """Fit the HSV naive Bayes on the training recordings' fruit pixels; held-out pixel P/R.
+
+    A frame's fruit pixels are its own fruit polygons (the frames dataset's ``fruit`` column,
+    from `ingest-images` labels), else the simulator's truth in `fruit_labels` (a trip's
+    ground_truth directory) for that recording and stamp.
+    """
     try:
-        masks = fruit_masks(fruit_labels)
+        masks = fruit_masks(fruit_labels) if fruit_labels is not None else {}
     except TruthError as exc:
         raise PepperModelError(f"fruit labels: {exc}") from exc
-    frames = storage.read(
-        FRAMES, columns=["cultivar", "trip", "recording", "recording_sha256", "stamp_ns", "colour"]
-    )
+    columns = ["cultivar", "trip", "recording", "recording_sha256", "stamp_ns", "colour", "fruit"]
+    frames = storage.read(FRAMES, columns=columns)
     splits = {  # by (cultivar, trip, name): another trip's run_000 may be held out
         split_key(r["cultivar"], r["trip"], r["recording"]): r["split"]
         for r in storage.read(
@@ -48,27 +54,44 @@ def train_pepper_model(
     }
     rng = np.random.default_rng(seed)
     train_x, train_y, held_out, used = [], [], Counts(0, 0, 0), set()
-    held = []
-    for cultivar, trip, rec, sha, ns, colour in zip(
-        *(frames.column(c).to_pylist() for c in frames.column_names), strict=True
+    held, labels_digest = [], hashlib.sha256()
+    for cultivar, trip, rec, sha, ns, colour, own in zip(
+        *(frames.column(c).to_pylist() for c in columns), strict=True
     ):
-        png = masks.get((rec, ns))
-        if png is None:
+        where = f"{cultivar}/{trip}/{rec} @ {ns}"
+        if own is not None:
+            png, fruit = own, decode_png(own, np.uint8, f"fruit polygons of {where}") > 0
+        elif (png := masks.get((rec, ns))) is not None:
+            fruit = fruit_mask(png, where)
+        else:
             continue
-        rgb = decode_colour(colour, f"{rec} @ {ns}")
-        fruit = fruit_mask(png, f"{rec} @ {ns}")
+        rgb = decode_colour(colour, where)
+        if fruit.shape != rgb.shape[:2]:
+            raise PepperModelError(
+                f"{where}: fruit labels are {fruit.shape[1]}x{fruit.shape[0]}, "
+                f"the frame is {rgb.shape[1]}x{rgb.shape[0]}"
+            )
         hsv = rgb_to_hsv(rgb).reshape(-1, 3)
         if splits.get(split_key(cultivar, trip, rec), TRAIN) == TRAIN:
             used.add(sha)
+            labels_digest.update(hashlib.sha256(png).digest())
             train_x.append(hsv)
             train_y.append(fruit.ravel())
         else:
             held.append((hsv, fruit.ravel()))
     if not train_x:
         raise PepperModelError(
-            f"fruit labels in {fruit_labels} match no training frame of the frames dataset"
+            "no training frame has fruit labels: "
+            + (f"those in {fruit_labels} match none, and " if fruit_labels is not None else "")
+            + "no frame has fruit polygons (ingest-images with fruit regions)"
         )
     x, y = np.concatenate(train_x), np.concatenate(train_y)
+    if y.all() or not y.any():
+        raise PepperModelError(
+            f"the fruit labels of the {len(train_x)} training frame(s) mark "
+            + ("every" if y.all() else "no")
+            + " pixel as fruit: the pepper model needs both"
+        )
     per_class = cfg.pepper.train_pixels // 2
     pos, neg = np.flatnonzero(y), np.flatnonzero(~y)
     pick = np.concatenate(
@@ -89,24 +112,33 @@ def train_pepper_model(
         held_out = held_out + Counts(
             int((pred & fruit).sum()), int((pred & ~fruit).sum()), int((~pred & fruit).sum())
         )
+    # the labels' digest too: re-ingested images keep their bytes (part key) but not their labels
     version = artefacts.content_version(
-        {"data": sorted(used), "cfg": asdict(cfg.pepper), "seed": seed}
+        {
+            "data": sorted(used),
+            "labels": labels_digest.hexdigest(),
+            "cfg": asdict(cfg.pepper),
+            "seed": seed,
+        }
     )
     manifest = {
         "trained_on": {
             "frames_parts": sorted(used),
             "frames": len(train_x),
             "pixels": int(len(pick)),
-            "fruit_labels": str(fruit_labels),
+            "fruit_labels": str(fruit_labels) if fruit_labels is not None else None,
+            "labels_sha256": labels_digest.hexdigest(),
         },
         "config": asdict(cfg.pepper),
         "seed": seed,
         "threshold": model.threshold,
-        "held_out": {
+        "held_out": {  # no figures without held-out frames (not zeros)
             "frames": len(held),
-            "precision": held_out.precision,
-            "recall": held_out.recall,
-            "f1": held_out.f1,
+            **(
+                {"precision": held_out.precision, "recall": held_out.recall, "f1": held_out.f1}
+                if held
+                else {}
+            ),
         },
     }
     artefacts.save(storage, PEPPER_MODEL, version, model.save, manifest)

@@ -334,6 +334,22 @@ def partition_filter(cultivar: str | None, trip: str | None):
     return expr
 
 
+def _layout_problem(schema: DatasetSchema, physical: pa.Schema) -> str | None:
+    """Why a part's columns (from its footer) do not fit the dataset's schema, or None. A
+    column a later schema version added (nullable) may be absent and reads as nulls; so may a
+    partition column of a part written before they were stored in the files (read from the
+    path)."""
+    have = {f.name: f.type for f in physical}
+    for f in schema.part_schema:
+        if f.name not in have:
+            if not (f.nullable or f.name in schema.partitioning):
+                return f"it has no column {f.name}"
+        elif not have[f.name].equals(f.type):
+            return f"its column {f.name} is {have[f.name]}, not {f.type}"
+    extra = sorted(set(have) - set(schema.part_schema.names))
+    return f"it has columns the schema does not: {', '.join(extra)}" if extra else None
+
+
 def check_name(what: str, value: str) -> str:
     """`value` as one path segment under the root (a model name, a version, a file name):
     ValueError for anything that could lead elsewhere or hide as a temporary file."""
@@ -864,12 +880,10 @@ class Storage:
         written before the partition columns were stored in the files takes them from its path.
         """
         schema = load_schema(name)
-        # the layouts of a sound part: today's, and the one before partition columns were stored
-        layouts = [{f.name: f.type for f in s} for s in (schema.part_schema, schema.file_schema)]
         try:
             dataset = self.dataset(name)
             for fragment in dataset.get_fragments():  # footers only: a foreign part is refused
-                if {f.name: f.type for f in fragment.physical_schema} not in layouts:
+                if _layout_problem(schema, fragment.physical_schema):
                     self.check_part(name, fragment.path)
             table = dataset.to_table(columns=columns, filter=filter)
         except (pa.ArrowException, OSError) as exc:
@@ -891,23 +905,19 @@ class Storage:
                 f"dataset {name}: {path} is damaged (not a readable Parquet file: {exc}); "
                 "delete it and re-run the step that wrote it"
             ) from exc
-        problem = None
-        for f in expected:
-            if f.name not in table.column_names:
-                # added by a later schema version: reads as nulls; a partition column of a part
-                # written before they were stored in the files: read from the path
-                if f.nullable or f.name in schema.partitioning:
-                    continue
-                problem = f"it has no column {f.name}"
-            elif not table.schema.field(f.name).type.equals(f.type):
-                problem = f"its column {f.name} is {table.schema.field(f.name).type}, not {f.type}"
-            elif not f.nullable and table.column(f.name).null_count:
-                problem = f"its column {f.name} has nulls"
-            if problem:
-                raise DatasetError(
-                    f"dataset {name}: {path} does not hold the dataset's schema ({problem}); "
-                    "delete it and re-run the step that wrote it"
-                )
+        problem = _layout_problem(schema, table.schema) or next(
+            (
+                f"its column {f.name} has nulls"
+                for f in expected
+                if not f.nullable and f.name in table.column_names and table.column(f.name).null_count
+            ),
+            None,
+        )
+        if problem:
+            raise DatasetError(
+                f"dataset {name}: {path} does not hold the dataset's schema ({problem}); "
+                "delete it and re-run the step that wrote it"
+            )
 
     def _diagnose(self, name: str, exc: Exception | None) -> DatasetError:
         for path in self._part_files(name):

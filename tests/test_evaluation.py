@@ -85,6 +85,46 @@ def test_no_truth_gives_no_cut_figure():
     assert figures["m"]["cut_success"] is None and figures["m"]["cut_success_ci95"] is None
 
 
+def pixel_det(frame: int, tp: int, fp: int, fn: int) -> dict:
+    """A colour-only RoI: pixel counts in raw_*, no points, no filtered counts."""
+    d = det(frame, tp, fp, fn)
+    return {**d, "n_points": 0, "filtered_tp": None, "filtered_fp": None, "filtered_fn": None}
+
+
+def test_colour_only_rois_get_a_pixel_f1_with_an_interval():
+    dets = [pixel_det(i, tp=4, fp=2, fn=i % 3) for i in range(10)]
+    f = E.estimates({"m": (dets, [])}, CFG)[0]["m"]
+    tp, fp, fn = 40, 20, sum(i % 3 for i in range(10))
+    assert f["f1_pixel"] == pytest.approx(2 * tp / (2 * tp + fp + fn))
+    lo, hi = f["f1_pixel_ci95"]
+    assert lo <= f["f1_pixel"] <= hi and hi > lo
+    # no point RoI: no point F1 (not a 0 with a [0, 0] interval)
+    assert f["f1_raw"] is None and f["f1_filtered"] is None and f["f1_raw_ci95"] is None
+    # point RoIs: no pixel F1
+    assert E.estimates({"m": ([det(0, 1, 0, 0)], [])}, CFG)[0]["m"]["f1_pixel"] is None
+
+
+def test_frames_without_a_labelled_peduncle_have_no_f1_not_zero():
+    rows = [
+        {
+            **pixel_det(i, tp=0, fp=3, fn=0),
+            "is_target": True,
+            "model_kind": "miniinception",
+            "model_version": "v",
+            "pixel_scores": [0.9],
+            "pose_position": None,
+            "detect_hash": "h",
+            "score_seconds": 0.0,
+        }
+        for i in range(3)
+    ]
+    row = E.metrics_row(rows, [], "greenhouse", "test", {})
+    assert row["pixel_positives"] == 0 and row["pixel_rois"] == 3
+    assert row["pixel_best_f1"] is None and row["pixel_ap"] is None
+    assert row["pixel_f1_at_operating"] is None and row["pixel_precision_at_operating"] == 0.0
+    assert E.estimates({"m": (rows, [])}, CFG)[0]["m"]["f1_pixel"] is None
+
+
 def test_intervals_narrow_with_more_frames():
     rng = np.random.default_rng(0)
 

@@ -55,7 +55,7 @@ def test_checked_on_write(tmp_path):
     st = Storage(str(tmp_path))
     with pytest.raises(SchemaError, match="colour has 1 null"):
         st.replace("frames", KEY, [_row(colour=None)], cultivar="c", trip="t")
-    with pytest.raises(SchemaError, match="frames v1"):
+    with pytest.raises(SchemaError, match=r"frames v\d+: "):
         st.replace("frames", KEY, [_row(width="wide")], cultivar="c", trip="t")
     schema = load_schema("frames")
     bad = pa.table({n: pa.array([], type=pa.string()) for n in schema.file_schema.names})
@@ -162,7 +162,9 @@ def test_a_column_added_by_a_later_schema_version(tmp_path, monkeypatch):
     s.replace("splits", "a" * 32, [{"k": 1}, {"k": 2}], c="x")
     # version 2 adds a nullable column: the old part reads it as nulls
     schema(tmp_path / "v2", 2, [{"name": "added", "type": "float64"}])
-    t = s.read("splits")
+    with monkeypatch.context() as m:  # judged from its footer, not read whole on every read
+        m.setattr(Storage, "check_part", lambda *a: pytest.fail("an old part was read whole"))
+        t = s.read("splits")
     assert t.column("added").to_pylist() == [None, None] and t.column("k").to_pylist() == [1, 2]
     # a required one cannot be made up: the part is named
     schema(tmp_path / "v3", 3, [{"name": "needed", "type": "float64", "nullable": False}])

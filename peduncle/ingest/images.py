@@ -144,7 +144,7 @@ def ingest_images(
         colour = data if fmt else encode_png(image)
         item = labels.get(path.name)
         problems: list[Problem] = []
-        mask_bytes, boxes = None, None
+        mask_bytes, boxes, fruit = None, None, None
         if item is not None:
             try:
                 if item.width and item.height and (item.width, item.height) != (width, height):
@@ -155,6 +155,8 @@ def ingest_images(
                 r = rasterise(item, width, height, mapping, annotation.peduncle_margin_px)
                 ignored.update(r.ignored)
                 boxes = [b._asdict() for b in r.pepper_boxes]
+                if r.fruit is not None:  # what the pepper model can be trained on
+                    fruit = encode_png(r.fruit.astype(np.uint8))
                 if r.mask is not None:
                     mask_bytes = encode_png(r.mask)
                     summary.labelled += 1
@@ -163,7 +165,7 @@ def ingest_images(
                     summary.pepper_boxes += len(r.pepper_boxes)
             except LabelError as exc:
                 problems.append(Problem("labels", str(exc)))
-                boxes = None
+                boxes = fruit = None
         if mask_bytes is None:
             summary.unlabelled += 1
         row = {
@@ -190,6 +192,7 @@ def ingest_images(
             "depth_nonfinite_px": None,
             "labels": mask_bytes,
             "pepper_boxes": boxes,
+            "fruit": fruit,
             "world_frame": None,
             "world_from_camera_rotation": None,
             "world_from_camera_translation": None,
