@@ -62,8 +62,17 @@ def refuse_unnamed(storage: str | None, unnamed: dict[str, str]) -> list[str]:
 
 
 @task(name="trips of this run", **TRANSIENT_RETRIES)
-def trips_of(storage: str | None, hashes: dict[str, str]) -> list[str]:
-    return fieldtrip.trips_of(Storage(storage), hashes)
+def trips_of(storage: str | None, hashes: dict[str, str], before: list[str]) -> list[str]:
+    """The trips the run's recordings are in now, and those they were in before it (one that
+    lost a recording to another trip is evaluated and reported again)."""
+    return sorted(set(fieldtrip.trips_of(Storage(storage), hashes)) | set(before))
+
+
+@task(name="retire trip", **TRANSIENT_RETRIES, task_run_name="retire {trip}")
+def retire_trip(storage: str | None, trip: str) -> int:
+    """A trip left without recordings: its figures and reports go (they describe data that is
+    now in other trips)."""
+    return evaluation.drop_trip(Storage(storage), trip)
 
 
 @task(name="read ground truth", **TRANSIENT_RETRIES)
@@ -202,6 +211,16 @@ def _detect_evaluate_report(
     steps: Steps,
     cultivar: str | None = None,
 ) -> dict[str, list[str]]:
+    emptied = [t for t in trips if not fieldtrip.trip_has_frames(Storage(storage), t)]
+    for trip in emptied:
+        with steps.step(f"retire {trip}") as st:
+            get_run_logger().warning(
+                "trip %s has no recordings left (they moved to other trips): its metrics and "
+                "reports are removed",
+                trip,
+            )
+            st["done"] = f"{retire_trip(storage, trip)} metrics part(s) removed"
+    trips = [t for t in trips if t not in emptied]
     for name in models:
         for trip in trips:
             with steps.step(f"detect {trip} {name}") as st:
@@ -296,6 +315,15 @@ def field_trip_flow(
                 len(p["relabel"]),
                 len(p["done"]) - len(p["relabel"]),
             )
+            kept = fieldtrip.kept_elsewhere(fieldtrip.TripPlan(**p), trip or p["name"])
+            for f, where in kept.items():
+                logger.warning(
+                    "%s is already ingested into trip %s (the same bytes): it stays there "
+                    "(`peduncle ingest FILE --trip %s` moves it)",
+                    f,
+                    where,
+                    trip or p["name"],
+                )
             if p["new"] or p["relabel"]:
                 with steps.step(f"ingest {p['name'] or 'recordings'}") as st:
                     done = on(ingest_flow, dask)(
@@ -313,7 +341,9 @@ def field_trip_flow(
                 ground_truth(storage, p["ground_truth"], cfg)
         if not any(p["new"] or p["relabel"] for p in plans):
             logger.info("nothing new to ingest: the later steps resume what is unfinished")
-        trips = trips_of(storage, hashes)
+        trips = trips_of(
+            storage, hashes, sorted({t for p in plans for t in p["stored_in"].values()})
+        )
         if not trips:
             raise RuntimeError("no recording of this run could be ingested (see the ingest errors)")
         fruit_labels = next((p["ground_truth"] for p in plans if p["ground_truth"]), None)

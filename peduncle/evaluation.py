@@ -401,12 +401,7 @@ def _curve_columns(
     curve = pr_curve(grid, tp, fp, fn + missed)
     precision, recall, f1 = at_threshold(curve, t)
     if not curve.positives:  # nothing labelled peduncle: recall, F1 and AP are undefined, not 0
-        return {
-            **empty,
-            f"{kind}_precision": curve.precision.tolist(),
-            f"{kind}_precision_at_operating": precision,
-            f"{kind}_positives": 0,
-        }
+        return {**empty, f"{kind}_precision_at_operating": precision, f"{kind}_positives": 0}
     return {
         f"{kind}_precision": curve.precision.tolist(),
         f"{kind}_recall": curve.recall.tolist(),
@@ -526,6 +521,21 @@ def _evaluated(storage: Storage, flt: Any) -> set[tuple[str, str, str]]:
     return {(r["trip"], r["model"], r["split"]) for r in rows}
 
 
+def _drop(storage: Storage, trip: str, model: str, split: str) -> None:
+    key = _key("metrics", trip, model, split)
+    storage.delete_key(METRICS, key)
+    storage.delete_key(POSE_ERRORS, key)
+
+
+def drop_trip(storage: Storage, trip: str) -> int:
+    """Remove every metrics and pose-errors part of `trip` (a trip left without recordings:
+    all of them moved to other trips); how many (model, split) parts there were."""
+    stale = _evaluated(storage, pc.field("trip") == trip)
+    for t, model, split in stale:
+        _drop(storage, t, model, split)
+    return len(stale)
+
+
 def evaluate(
     storage: Storage,
     cfg: PipelineConfig,
@@ -553,9 +563,7 @@ def evaluate(
     # or its detections were removed) would go on being reported: drop them
     for trip_name, model_name, its_split in _evaluated(storage, flt):
         if (trip_name, model_name) not in groups:
-            key = _key("metrics", trip_name, model_name, its_split)
-            storage.delete_key(METRICS, key)
-            storage.delete_key(POSE_ERRORS, key)
+            _drop(storage, trip_name, model_name, its_split)
     if not groups:
         raise EvaluationError(f"no detections for trip={trip} model={model} in {storage.root}")
     rois = _trip_rois(storage, split)

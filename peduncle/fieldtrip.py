@@ -115,12 +115,15 @@ def content_hashes(files: tuple[str, ...]) -> dict[str, str]:
     return out
 
 
-def pending_recordings(storage: Storage, hashes: dict[str, str]) -> tuple[list[str], list[str]]:
-    """(new, already ingested) of {file: sha256}: a recording whose bytes are in the frames
-    dataset is done, so a rerun after a crash goes on with the rest."""
+def stored_trips(storage: Storage, hashes: dict[str, str]) -> dict[str, str]:
+    """file -> the trip its bytes are ingested into, for the files of {file: sha256} that are
+    (the others are new; a rerun after a crash goes on with them)."""
     done = _ingested(storage)
-    new = [f for f, sha in hashes.items() if sha not in done]
-    return new, [f for f in hashes if f not in new]
+    return {f: done[sha] for f, sha in hashes.items() if sha in done}
+
+
+def trip_has_frames(storage: Storage, trip: str) -> bool:
+    return storage.read(FRAMES, columns=["trip"], filter=pc.field("trip") == trip).num_rows > 0
 
 
 def relabelled(storage: Storage, hashes: dict[str, str], annotations: str | None) -> list[str]:
@@ -164,6 +167,7 @@ class TripPlan:
     new: list[str]  # not ingested yet
     relabel: list[str]  # ingested, but their annotations changed since
     done: list[str]  # ingested before (relabel included)
+    stored_in: dict[str, str]  # file -> the trip it is ingested into, for each of `done`
     annotations: str | None
     ground_truth: str | None
 
@@ -177,7 +181,8 @@ def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
     named = tuple(f for f in trip.recordings if utf8_path(f))
     unnamed = content_hashes(tuple(f for f in trip.recordings if not utf8_path(f)))
     hashes = content_hashes(named)  # read each file once
-    new, done = pending_recordings(storage, hashes)
+    stored = stored_trips(storage, hashes)
+    done = [f for f in hashes if f in stored]
     relabel = relabelled(storage, {f: hashes[f] for f in done}, trip.annotations)
     return TripPlan(
         trip.name,
@@ -185,9 +190,10 @@ def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
         list(named),
         hashes,
         {shown_path(f): sha for f, sha in unnamed.items()},
-        new,
+        [f for f in hashes if f not in stored],
         relabel,
         done,
+        stored,
         trip.annotations,
         trip.ground_truth,
     )
@@ -204,6 +210,16 @@ def cultivar_trips(storage: Storage, cultivar: str) -> list[str]:
         return []
     t = storage.read(FRAMES, columns=["cultivar", "trip"]).to_pylist()
     return sorted({r["trip"] for r in t if r["cultivar"] == cultivar})
+
+
+def kept_elsewhere(plan: TripPlan, trip: str | None) -> dict[str, str]:
+    """file -> its trip, for the plan's files already ingested into another trip than `trip`
+    (the trip this run puts the plan's recordings in) that stay there: the same bytes are one
+    recording, kept where they were first ingested. A relabelled one is ingested again, into
+    `trip`, and moves."""
+    if trip is None:
+        return {}
+    return {f: t for f, t in plan.stored_in.items() if t != trip and f not in plan.relabel}
 
 
 @dataclass(frozen=True)

@@ -29,11 +29,12 @@ def test_find_inputs_of_an_inbox(sim_trip, tmp_path):
 def test_new_recordings_and_their_trips(sim_trip, tmp_path):
     s = Storage(tmp_path / "s")
     hashes = F.content_hashes(F.find_trips(str(sim_trip))[0].recordings)
-    assert F.pending_recordings(s, hashes) == (list(hashes), [])
+    assert F.stored_trips(s, hashes) == {}
     assert F.trips_of(s, hashes) == []
     ingest_paths([sim_trip / "recordings"], s, IngestOptions())
-    assert F.pending_recordings(s, hashes) == ([], list(hashes))
     (trip,) = F.trips_of(s, hashes)
+    assert F.stored_trips(s, hashes) == dict.fromkeys(hashes, trip)
+    assert F.trip_has_frames(s, trip) and not F.trip_has_frames(s, "elsewhere")
     assert F.cultivar_trips(s, "ducati") == [trip] and F.cultivar_trips(s, "mercuno") == []
 
 
@@ -123,3 +124,22 @@ def test_annotations_that_arrive_later_are_found(sim_trip, tmp_path):
     m[0, 0] = 2 if m[0, 0] != 2 else 1
     cv2.imwrite(str(mask), m)
     assert F.relabelled(s, hashes, str(trip / "annotations")) == [rec]
+
+
+def test_a_recording_in_a_second_trips_folder_stays_where_it_was_unless_relabelled():
+    plan = F.TripPlan(
+        name="trip-b",
+        folder="inbox/trip-b",
+        recordings=["a.mcap", "b.mcap", "c.mcap"],
+        hashes={"a.mcap": "1", "b.mcap": "2", "c.mcap": "3"},
+        unnamed={},
+        new=["c.mcap"],
+        relabel=["b.mcap"],
+        done=["a.mcap", "b.mcap"],
+        stored_in={"a.mcap": "trip-a", "b.mcap": "trip-a"},
+        annotations="inbox/trip-b/annotations",
+        ground_truth=None,
+    )
+    assert F.kept_elsewhere(plan, "trip-b") == {"a.mcap": "trip-a"}  # b moves: relabelled
+    assert F.kept_elsewhere(plan, "trip-a") == {}
+    assert F.kept_elsewhere(plan, None) == {}  # loose paths name their own trip

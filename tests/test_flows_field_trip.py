@@ -189,6 +189,27 @@ def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, p
     labelled_now = json.loads((root / "reports" / "trip-c" / "summary.json").read_text())
     assert "labelled" not in labelled_now and "f1_filtered" in json.dumps(labelled_now)
 
+    # another night's inbox: trip-a's recording as it was (it stays in trip-a), and trip-b's
+    # with corrected labels, which is ingested again into trip-e: trip-b is left empty
+    import cv2
+
+    later = tmp_path / "inbox-2"
+    for src, dst in (("trip-a", "trip-d"), ("trip-b", "trip-e")):
+        shutil.copytree(inbox / src / "recordings", later / dst / "recordings")
+    shutil.copytree(inbox / "trip-b" / "annotations", later / "trip-e" / "annotations")
+    mask_path = sorted((later / "trip-e" / "annotations").rglob("*.png"))[0]
+    mask = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED)
+    mask[0, 0] = 2 if mask[0, 0] != 2 else 0
+    cv2.imwrite(str(mask_path), mask)
+    third = field_trip_flow(inbox=str(later), storage=str(root), config=cfg)
+    assert third["trips"] == ["trip-a", "trip-b", "trip-e"]
+    trips = {t: set() for t in ("frames", "detections", "metrics")}
+    for name in trips:
+        trips[name] = set(s.read(name, columns=["trip"]).column(0).to_pylist())
+    assert trips["frames"] == trips["detections"] == trips["metrics"]  # nothing left behind
+    assert "trip-b" not in trips["frames"] and {"trip-a", "trip-e"} <= trips["frames"]
+    assert "trip-d" not in trips["frames"]
+
 
 def test_the_run_reports_its_steps_and_leaves_report_and_headline_artifacts(field_trip_run):
     from prefect.artifacts import Artifact
