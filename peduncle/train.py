@@ -57,12 +57,25 @@ def train(
     request: TrainRequest = TrainRequest(),
     progress: TrainProgress | None = None,
 ) -> TrainResult:
-    """Train detector `kind` as `request` says; save it; return where and how well."""
+    """Train detector `kind` as `request` says; save it; return where and how well.
+
+    A fine-tune (`request.init_from`, with `freeze`, `lr_scale`, and `trip_weights`) is for
+    detectors whose module says ``FINE_TUNABLE = True`` (MiniInception); ValueError for the
+    others. Its artefact has the usual name (``<kind>-<cultivar>[-<N>f]``, so it becomes that
+    name's latest) and a version of its own: the detector's version facts include the parent's
+    version and the options."""
     spec = detectors.get(kind)
     name = detectors.model_name(kind, request.cultivar, request.train_frames)
     start = time.perf_counter()
     progress = progress or TrainProgress()
-    fitted = spec.implementation().fit(storage, cfg, request, progress)
+    implementation = spec.implementation()
+    asked = request.fine_tuning_options()
+    if asked and not getattr(implementation, "FINE_TUNABLE", False):
+        raise ValueError(
+            f"{kind} takes no {', '.join(asked)}: only {' and '.join(fine_tunable_kinds())} "
+            "can be fine-tuned (init_from, freeze, lr_scale) or weighted by trip"
+        )
+    fitted = implementation.fit(storage, cfg, request, progress)
     progress.stage("choosing the filtered threshold on validation")
     validation = {**fitted.validation, **filtered_threshold(storage, fitted.detector, cfg, request)}
     version = artefacts.content_version(
@@ -92,6 +105,15 @@ def train(
         fitted.items,
         fitted.details,
     )
+
+
+def fine_tunable_kinds() -> list[str]:
+    """The detector kinds that take `TrainRequest.init_from` (and its options)."""
+    return [
+        k
+        for k in detectors.kinds()
+        if getattr(detectors.get(k).implementation(), "FINE_TUNABLE", False)
+    ]
 
 
 def _library_versions() -> dict:

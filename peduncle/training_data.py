@@ -13,7 +13,8 @@ callbacks, the result of a fit, and the facts a manifest records about the data.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+import math
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ import pyarrow.compute as pc
 
 from .codecs import decode_colour, decode_png
 from .datasets import ROIS
-from .detectors import ALL_CULTIVARS
+from .detectors import ALL_CULTIVARS, parse_ref
 from .hashing import sha256_json
 from .splits import TRAIN, VALIDATION
 from .storage import Storage
@@ -58,12 +59,103 @@ class TrainError(RuntimeError):
     """Training cannot start: no annotated data, too few frames for the request."""
 
 
+class InitFromError(ValueError):
+    """The artefact a fine-tune starts from (`TrainRequest.init_from`) is missing or is not one
+    the detector can start from; the message names it."""
+
+
+# The learning rate of a fine-tune, as a fraction of the config's (`TrainRequest.lr_scale`
+# unset). The parent already sits in a good minimum: the one-cycle schedule's full peak (1e-3
+# with AdamW) would first throw it out of it, and a small new training set would then overwrite
+# what it learnt; a tenth, the usual transfer-learning step down, adapts it instead.
+FINE_TUNE_LR_SCALE = 0.1
+
+
 @dataclass(frozen=True)
 class TrainRequest:
+    """What to train. The fine-tuning fields (`init_from`, `freeze`, `lr_scale`) and the trip
+    weights are for detectors that support them (MiniInception); the train step refuses them
+    for the others."""
+
     cultivar: str = ALL_CULTIVARS
     train_frames: int | None = None  # None: every annotated training frame
     epochs: int | None = None  # iterative detectors only; None: the config's
     seed: int = 0
+    init_from: str | None = None  # fine-tune: start from this artefact ('name[@version]')
+    freeze: int = 0  # fine-tune: the first N stages of the network keep the parent's weights
+    lr_scale: float | None = None  # fine-tune: x the config's lr; None: FINE_TUNE_LR_SCALE
+    # (trip, weight) pairs, sorted by trip (a mapping is taken too): the loss weight of the
+    # training RoIs from that trip; trips not named weigh 1
+    trip_weights: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.init_from is not None:
+            if not isinstance(self.init_from, str):
+                raise ValueError(
+                    f"init_from must be 'name' or 'name@version', not {self.init_from!r}"
+                )
+            parse_ref(self.init_from)  # ValueError: not name[@version]
+        if isinstance(self.freeze, bool) or not isinstance(self.freeze, int) or self.freeze < 0:
+            raise ValueError(f"freeze must be a whole number >= 0, got {self.freeze!r}")
+        if self.lr_scale is not None:
+            if isinstance(self.lr_scale, bool) or not isinstance(self.lr_scale, int | float):
+                raise ValueError(f"lr_scale must be a number > 0, got {self.lr_scale!r}")
+            if not (math.isfinite(self.lr_scale) and self.lr_scale > 0):
+                raise ValueError(f"lr_scale must be a finite number > 0, got {self.lr_scale!r}")
+            object.__setattr__(self, "lr_scale", float(self.lr_scale))
+        if self.init_from is None and (self.freeze or self.lr_scale is not None):
+            raise ValueError("freeze and lr_scale apply to fine-tuning only: give init_from too")
+        object.__setattr__(self, "trip_weights", _trip_weights(self.trip_weights))
+
+    @property
+    def learning_rate_scale(self) -> float:
+        """The factor on the config's learning rate: lr_scale, else FINE_TUNE_LR_SCALE for a
+        fine-tune and 1 from scratch."""
+        if self.lr_scale is not None:
+            return self.lr_scale
+        return FINE_TUNE_LR_SCALE if self.init_from is not None else 1.0
+
+    @property
+    def trip_weight(self) -> dict[str, float]:
+        return dict(self.trip_weights)
+
+    def fine_tuning_options(self) -> list[str]:
+        """The options beyond plain training this request uses (for a detector without them)."""
+        return [
+            flag
+            for flag, used in (
+                ("init_from", self.init_from is not None),
+                ("freeze", bool(self.freeze)),
+                ("lr_scale", self.lr_scale is not None),
+                ("trip_weights", bool(self.trip_weights)),
+            )
+            if used
+        ]
+
+
+def _trip_weights(value: object) -> tuple[tuple[str, float], ...]:
+    if value is None:
+        return ()
+    try:
+        pairs = list(value.items() if isinstance(value, Mapping) else value)  # type: ignore[arg-type]
+    except TypeError:
+        raise ValueError(f"trip_weights must be (trip, weight) pairs, not {value!r}") from None
+    out: dict[str, float] = {}
+    for pair in pairs:
+        try:
+            trip, weight = pair
+        except (TypeError, ValueError):
+            raise ValueError(f"a trip weight is a (trip, weight) pair, not {pair!r}") from None
+        if not isinstance(trip, str) or not trip:
+            raise ValueError(f"a trip weight names a trip, not {trip!r}")
+        if isinstance(weight, bool) or not isinstance(weight, int | float):
+            raise ValueError(f"trip {trip!r}: the weight must be a number, not {weight!r}")
+        if not (math.isfinite(weight) and weight >= 0):
+            raise ValueError(f"trip {trip!r}: the weight must be finite and >= 0, got {weight!r}")
+        if trip in out:
+            raise ValueError(f"trip {trip!r} is weighted twice")
+        out[trip] = float(weight)
+    return tuple(sorted(out.items()))
 
 
 class TrainProgress:

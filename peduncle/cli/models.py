@@ -51,13 +51,38 @@ class BarProgress:
         )
 
 
+def trip_weight(text: str) -> tuple[str, float]:
+    """``--trip-weight TRIP=W`` -> (TRIP, W): W a finite number >= 0."""
+    trip, sep, weight = text.rpartition("=")
+    try:
+        value = float(weight)
+    except ValueError:
+        value = float("nan")
+    if not (sep and trip) or not (value >= 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give TRIP=W, W a finite number >= 0 (e.g. 2026-03-09=2)"
+        )
+    return trip, value
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from ..train import train
     from ..training_data import TrainError, TrainRequest
 
     cfg = options.config(args)
     storage = options.storage(args)
-    request = TrainRequest(args.cultivar, args.train_frames, args.epochs, args.seed)
+    # a bad value (freeze < 0, a trip weighted twice, --freeze without --init-from) or a
+    # missing or wrong parent raises ValueError: main's exit 2
+    request = TrainRequest(
+        args.cultivar,
+        args.train_frames,
+        args.epochs,
+        args.seed,
+        init_from=args.init_from,
+        freeze=args.freeze,
+        lr_scale=args.lr_scale,
+        trip_weights=tuple(args.trip_weight or ()),
+    )
     start = time.perf_counter()
     try:
         with progress() as bar:
@@ -91,8 +116,15 @@ def validation_headline(r: TrainResult) -> str:
 
 
 def print_trained(r: TrainResult, seconds: float) -> None:
+    parent = r.details.get("init_from")
+    tuned = ""
+    if parent:
+        frozen = r.details.get("frozen") or []
+        tuned = f" (fine-tuned from {parent}" + (
+            f", {', '.join(frozen)} frozen)" if frozen else ")"
+        )
     out.print(
-        f"trained {r.ref} on {r.train_frames} frame(s) ({r.train_items} {r.items}) in "
+        f"trained {r.ref}{tuned} on {r.train_frames} frame(s) ({r.train_items} {r.items}) in "
         f"{seconds:.1f} s: {validation_headline(r)}\nartefact: {r.path}",
         soft_wrap=True,
     )

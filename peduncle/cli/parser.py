@@ -215,6 +215,33 @@ def _add_models(sub: Subcommands) -> None:
     t.add_argument(
         "--seed", type=int, default=0, help="seed of the frame selection and of training"
     )
+    t.add_argument(
+        "--init-from",
+        metavar="NAME[@VERSION]",
+        help="fine-tune: start from this MiniInception artefact's weights (default: random)",
+    )
+    t.add_argument(
+        "--freeze",
+        type=int,
+        default=0,
+        metavar="N",
+        help="fine-tune: keep the first N of MiniInception's 8 conv stages (conv1 .. conv8) "
+        "as the parent's, batch-norm statistics included (default 0)",
+    )
+    t.add_argument(
+        "--lr-scale",
+        type=float,
+        metavar="X",
+        help="fine-tune: learning rate = miniinception.lr x X (default 0.1)",
+    )
+    t.add_argument(
+        "--trip-weight",
+        type=models.trip_weight,
+        action="append",
+        metavar="TRIP=W",
+        help="MiniInception: the training RoIs of TRIP count W times in the loss (default 1; "
+        "repeatable)",
+    )
     t.set_defaults(func=models.cmd_train)
 
 

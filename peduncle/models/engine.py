@@ -35,7 +35,7 @@ import torch.nn.functional as F
 
 from ..config import MiniInceptionConfig
 from ..metrics import NEGATIVE, POSITIVE, pr_summary
-from .miniinception import GEOMETRY, MiniInception, fold_batchnorm, forward_zero_padded
+from .miniinception import GEOMETRY, STAGES, MiniInception, fold_batchnorm, forward_zero_padded
 
 IGNORE = 255  # target value of unlabelled pixels (the loss's ignore_index)
 MEAN, STD = 0.5, 0.25  # input normalisation: (rgb / 255 - MEAN) / STD; padding is 0 = mid-grey
@@ -119,6 +119,9 @@ class Sample:
     labels: np.ndarray | None = None
     crop: np.ndarray | None = None  # the crop-size RGB (kept for validation scoring)
     key: tuple = ()
+    # how much the sample's labelled pixels count in the training loss (its trip's weight,
+    # `--trip-weight`): 1 is the plain loss, 0 leaves the sample out (`weighted_loss_fn`)
+    weight: float = 1.0
 
 
 def working_shape(h: int, w: int, cfg: MiniInceptionConfig) -> tuple[int, int]:
@@ -170,12 +173,13 @@ def make_sample(
 
 def class_weights(samples: Sequence[Sample], cfg: MiniInceptionConfig) -> torch.Tensor:
     """Loss weights of (not peduncle, peduncle): inverse pixel frequency ("balanced") or its
-    square root ("sqrt"), capped at max_class_weight; or none."""
+    square root ("sqrt"), capped at max_class_weight; or none. A sample's pixels are counted
+    `sample.weight` times, as the loss counts them."""
     if cfg.class_weighting == "none":
         return torch.ones(2)
     counts = np.zeros(2)
     for s in samples:
-        counts += np.bincount(s.target[s.target != IGNORE], minlength=2)[:2]
+        counts += s.weight * np.bincount(s.target[s.target != IGNORE], minlength=2)[:2]
     counts = np.maximum(counts, 1)
     w = counts.sum() / (2 * counts)
     if cfg.class_weighting == "sqrt":
@@ -298,6 +302,21 @@ def loss_fn(logits: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -
     return F.cross_entropy(logits, target.long(), weight=weights, ignore_index=IGNORE)
 
 
+def weighted_loss_fn(
+    logits: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, pixel_weights: torch.Tensor
+) -> torch.Tensor:
+    """`loss_fn` with each labelled pixel's term also multiplied by `pixel_weights` (its
+    sample's weight), over the same denominator as `loss_fn` (the class weights of the labelled
+    pixels, without the sample weights): weight 1 everywhere is `loss_fn` (to float rounding),
+    a sample of weight W counts W times, and a batch of weight-0 samples contributes nothing
+    (a weighted mean per batch instead would make the weights act only within mixed batches)."""
+    t = target.long()
+    labelled = t != IGNORE
+    per_pixel = F.cross_entropy(logits, t, weight=weights, ignore_index=IGNORE, reduction="none")
+    denominator = (weights[torch.where(labelled, t, 0)] * labelled).sum()
+    return (per_pixel * pixel_weights).sum() / denominator
+
+
 def score_from_logits(logits: torch.Tensor) -> torch.Tensor:
     """P(peduncle) = softmax's class-1 probability, as sigmoid of the logit difference."""
     return torch.sigmoid(logits[:, 1] - logits[:, 0])
@@ -369,6 +388,37 @@ class FitResult:
     class_weights: list[float]
     seconds: float
     precision: str = "fp32"  # of the training steps: "bf16" or "fp32"
+    frozen: tuple[str, ...] = ()  # the stages kept as they started (`freeze`)
+    lr: float = 0.0  # the one-cycle schedule's peak learning rate
+
+
+def check_freeze(n: int) -> None:
+    """ValueError unless `freeze(model, n)` can freeze that many stages (0..8)."""
+    if not 0 <= n < len(STAGES):
+        raise ValueError(
+            f"freeze {n}: MiniInception has {len(STAGES) - 1} stages before its fully connected "
+            f"layer ({', '.join(STAGES[:-1])}); freeze 0..{len(STAGES) - 1}"
+        )
+
+
+def freeze(model: MiniInception, n: int) -> tuple[str, ...]:
+    """Freeze the first `n` of the network's stages (`STAGES`; fc is never frozen): their
+    parameters stop taking gradients; `train_mode` keeps their batch norms in eval mode. The
+    frozen stages' names."""
+    check_freeze(n)
+    frozen = STAGES[:n]
+    for name in frozen:
+        getattr(model, name).requires_grad_(False)
+    return frozen
+
+
+def train_mode(model: MiniInception, frozen: Sequence[str] = ()) -> None:
+    """Training mode, except the `frozen` stages: in eval mode their batch norms normalise with
+    the running statistics they started with and do not update them, so a frozen stage stays
+    exactly the function (and the state) it was."""
+    model.train()
+    for name in frozen:
+        getattr(model, name).eval()
 
 
 def train_epoch(
@@ -381,10 +431,14 @@ def train_epoch(
     scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
     on_step: Callable[[float], None] | None = None,
     augmentation: bool = True,
+    frozen: Sequence[str] = (),
 ) -> list[float]:
-    """One pass over `samples` in a seeded order, seeded augmentation; the step losses."""
-    model.train()
+    """One pass over `samples` in a seeded order, seeded augmentation; the step losses.
+    Samples' weights other than 1 weight the loss (`weighted_loss_fn`); `frozen` stages stay
+    in eval mode (`train_mode`)."""
+    train_mode(model, frozen)
     bf16 = train_in_bf16(cfg)
+    weighted = any(s.weight != 1.0 for s in samples)
     order = rng.permutation(len(samples))
     losses = []
     for i in range(0, len(order), cfg.batch_size):
@@ -397,6 +451,8 @@ def train_epoch(
         ]
         if all(bool((t == IGNORE).all()) for _, t in pairs):
             continue  # nothing labelled in this batch (all flipped/zoomed away)
+        if weighted and not any(samples[j].weight for j in idx):
+            continue  # only weight-0 samples: nothing to learn from (the draws are made)
         # mixed precision: the convolutions in bfloat16 where native, the loss in float32;
         # scoring (validation, detection) stays float32
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -406,7 +462,18 @@ def train_epoch(
             [upsample(grid[b : b + 1], *t.shape).flatten(2) for b, (_, t) in enumerate(pairs)], 2
         )
         target = torch.from_numpy(np.concatenate([t.ravel() for _, t in pairs]))[None]
-        loss = loss_fn(logits, target, weights)
+        if weighted:
+            pixel_weights = torch.from_numpy(
+                np.concatenate(
+                    [
+                        np.full(t.size, samples[j].weight, np.float32)
+                        for j, (_, t) in zip(idx, pairs, strict=True)
+                    ]
+                )
+            )[None]
+            loss = weighted_loss_fn(logits, target, weights, pixel_weights)
+        else:  # the plain loss, bit for bit as before weights existed
+            loss = loss_fn(logits, target, weights)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
@@ -429,9 +496,14 @@ def evaluate(model: MiniInception, samples: Sequence[Sample], cfg: MiniInception
     )
 
 
-def new_model(seed: int) -> MiniInception:
+def new_model(seed: int, init_state: dict[str, torch.Tensor] | None = None) -> MiniInception:
+    """A seeded random MiniInception, or one holding `init_state` (a trained model's
+    `state_dict`: fine-tuning starts from it)."""
     torch.manual_seed(seed)
-    return MiniInception().to(memory_format=torch.channels_last)
+    model = MiniInception().to(memory_format=torch.channels_last)
+    if init_state is not None:
+        model.load_state_dict(init_state)
+    return model
 
 
 def fit(
@@ -443,20 +515,35 @@ def fit(
     checkpoint_dir: Path | None = None,
     on_step: Callable[[int, float], None] | None = None,
     on_epoch: Callable[[EpochLog], None] | None = None,
+    *,
+    init_state: dict[str, torch.Tensor] | None = None,
+    freeze_stages: int = 0,
+    lr_scale: float = 1.0,
 ) -> FitResult:
     """Train for `epochs` (default cfg.epochs); keep (and checkpoint) the epoch with the best
-    validation F1 (without validation data: the last epoch)."""
+    validation F1 (without validation data: the last epoch).
+
+    Fine-tuning: start from `init_state` (a trained model's weights) instead of seeded random
+    ones, keep its first `freeze_stages` stages as they are (`freeze`), and scale the learning
+    rate by `lr_scale` (the one-cycle schedule's peak is cfg.lr * lr_scale)."""
     if not train:
         raise ValueError("no training samples")
+    if not any(s.weight for s in train):
+        raise ValueError("every training sample has weight 0")
+    if not (math.isfinite(lr_scale) and lr_scale > 0):
+        raise ValueError(f"lr_scale must be > 0, got {lr_scale}")
     epochs = epochs or cfg.epochs
     start = time.perf_counter()
     with torch_threads(cfg.threads):
-        model = new_model(seed)
+        model = new_model(seed, init_state)
+        frozen = freeze(model, freeze_stages)
         weights = class_weights(train, cfg)
-        optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        lr = cfg.lr * lr_scale
+        trainable = [p for p in model.parameters() if p.requires_grad]
+        optimiser = torch.optim.AdamW(trainable, lr=lr, weight_decay=cfg.weight_decay)
         steps = epochs * math.ceil(len(train) / cfg.batch_size)
         scheduler = torch.optim.lr_scheduler.OneCycleLR(
-            optimiser, max_lr=cfg.lr, total_steps=steps, pct_start=0.15
+            optimiser, max_lr=lr, total_steps=steps, pct_start=0.15
         )
         history, step_losses = [], []
         best_state, best_epoch, best_val = None, -1, None
@@ -472,6 +559,7 @@ def fit(
                 rng,
                 scheduler,
                 on_step=(lambda v, e=epoch: on_step(e, v)) if on_step else None,
+                frozen=frozen,
             )
             step_losses += losses
             val = evaluate(model, validation, cfg) if validation else {}
@@ -503,4 +591,6 @@ def fit(
         weights.tolist(),
         time.perf_counter() - start,
         "bf16" if train_in_bf16(cfg) else "fp32",
+        frozen,
+        lr,
     )

@@ -136,6 +136,12 @@ class MiniInception(nn.Module):
         return F.linear(f, self.fc.weight.flatten(1), self.fc.bias)
 
 
+# The network's stages in forward order: the paper's 8 convolutional layers (two of them
+# Inception modules), then the fully connected layer. The unit of freezing when fine-tuning
+# (`engine.freeze`: the first N stages, so at most the 8 before fc).
+STAGES = ("conv1", "conv2", "conv3", "inception4", "inception5", "conv6", "conv7", "conv8", "fc")
+
+
 def _receptive_field() -> tuple[int, int]:
     """(receptive field, stride) of MiniInception, by walking its layers."""
     r, s = 1, 1

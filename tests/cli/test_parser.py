@@ -88,7 +88,19 @@ def test_the_commands_and_their_options():
             ["--help", "--model", "--cultivar", "--trip", *storage, "--no-export", "--ply"]
         ),
         "peduncle train": sorted(
-            ["--help", "--model", "--cultivar", "--train-frames", "--epochs", "--seed", *storage]
+            [
+                "--help",
+                "--model",
+                "--cultivar",
+                "--train-frames",
+                "--epochs",
+                "--seed",
+                "--init-from",
+                "--freeze",
+                "--lr-scale",
+                "--trip-weight",
+                *storage,
+            ]
         ),
         "peduncle evaluate": sorted(["--help", "--trip", "--model", "--ground-truth", *storage]),
         "peduncle report": sorted(["--help", "--trip", *storage]),
