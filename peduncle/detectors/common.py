@@ -27,11 +27,20 @@ def save_config(directory: Path, cfg: PipelineConfig) -> None:
     (directory / CONFIG_FILE).write_text(json.dumps(cfg.to_dict(), indent=2))
 
 
+# fields renamed since models were first saved: (section, old name) -> (new name, scale)
+RENAMED_FIELDS = {("ingest", "pair_tolerance_ns"): ("pair_tolerance_ms", 1e-6)}
+
+
 def load_config(folder: Path) -> PipelineConfig:
     data = json.loads((folder / CONFIG_FILE).read_text())
     if isinstance(data.get("miniinception"), dict):
         # saved before `resize` existed: those models were trained on stretched crops
         data["miniinception"].setdefault("resize", "stretch")
+    for (section, old), (new, scale) in RENAMED_FIELDS.items():
+        block = data.get(section)
+        if isinstance(block, dict) and old in block:  # a model saved before the rename
+            value = block.pop(old)
+            block.setdefault(new, value * scale if isinstance(value, int | float) else value)
     return PipelineConfig.from_dict(data)
 
 
