@@ -1,9 +1,6 @@
 """The pepper model trained from a user's own fruit polygons (ingest-images), not only from the
 simulator's truth."""
 
-import json
-
-import cv2
 import numpy as np
 import pytest
 
@@ -14,46 +11,11 @@ from peduncle.ingest.images import ingest_images
 from peduncle.pepper_model import PEPPER_MODEL, load_pepper_model
 from peduncle.storage import Storage
 
-HEADER = "filename,file_size,file_attributes,region_count,region_id,region_shape_attributes,region_attributes\n"
-
-
-def _polygon(name, rid, count, xs, ys, kind):
-    shape = json.dumps({"name": "polygon", "all_points_x": xs, "all_points_y": ys})
-    attrs = json.dumps({"Type": kind})
-    return f'{name},1,{{}},{count},{rid},"{shape.replace(chr(34), 2 * chr(34))}","{attrs.replace(chr(34), 2 * chr(34))}"\n'
-
-
-def _images(folder, n, fruit_kind="fruit", shift=0, seed=0):
-    """n leafy-green images, each with one red fruit (a square) whose polygon is labelled."""
-    rng = np.random.default_rng(seed)
-    folder.mkdir(parents=True, exist_ok=True)
-    rows = [HEADER]
-    for i in range(n):
-        img = np.empty((96, 128, 3), np.uint8)
-        img[...] = (40, 140, 50)  # BGR leaf green
-        img = np.clip(img + rng.normal(0, 12, img.shape), 0, 255).astype(np.uint8)
-        x0, y0 = 30 + 10 * i, 30
-        img[y0 : y0 + 40, x0 : x0 + 40] = (30, 30, 200)  # BGR red fruit
-        cv2.imwrite(str(folder / f"im{i}.png"), img)
-        xs = [x0 + shift, x0 + 39 + shift, x0 + 39 + shift, x0 + shift]
-        ys = [y0, y0, y0 + 39, y0 + 39]
-        rows.append(_polygon(f"im{i}.png", 0, 2, xs, ys, fruit_kind))
-        rows.append(
-            _polygon(
-                f"im{i}.png",
-                1,
-                2,
-                [x0 + 19, x0 + 21, x0 + 21, x0 + 19],
-                [10, 10, 29, 29],
-                "peduncle",
-            )
-        )
-    (folder / "labels.csv").write_text("".join(rows))
-    return folder
+from .colour_images import write_labelled_images
 
 
 def test_build_trains_the_pepper_model_on_the_images_own_fruit_polygons(tmp_path):
-    images = _images(tmp_path / "img", 4)
+    images = write_labelled_images(tmp_path / "img", 4)
     storage = Storage(tmp_path / "st")
     ingest_images(images, images / "labels.csv", storage, cultivar="greenhouse", trip="t1")
     frames = storage.read("frames").to_pylist()
@@ -71,14 +33,16 @@ def test_build_trains_the_pepper_model_on_the_images_own_fruit_polygons(tmp_path
     assert model.log_odds_hsv(red) > model.threshold > model.log_odds_hsv(green)
 
     # the same image bytes with other labels: another pepper model version (not a collision)
-    _images(tmp_path / "img", 4, shift=5)
+    write_labelled_images(tmp_path / "img", 4, shift=5)
     ingest_images(images, images / "labels.csv", storage, cultivar="greenhouse", trip="t1")
     B.build(storage, retrain_pepper=True)
     assert load_pepper_model(storage)[1] != version
 
 
 def test_without_any_fruit_labels_build_says_how_to_get_a_pepper_model(tmp_path):
-    images = _images(tmp_path / "img", 1, fruit_kind="leaf")  # no region maps to fruit
+    images = write_labelled_images(
+        tmp_path / "img", 1, fruit_kind="leaf"
+    )  # no region maps to fruit
     storage = Storage(tmp_path / "st")
     ingest_images(images, images / "labels.csv", storage, cultivar="greenhouse", trip="t1")
     assert storage.read("frames").column("fruit").to_pylist() == [None]

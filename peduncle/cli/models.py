@@ -187,3 +187,47 @@ def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
         f"{s.rois} RoIs, {s.poses} cutting poses, {s.points} points scored at {s.points_per_s:,.0f} points/s; "
         f"filter {s.rois / max(s.filter_seconds, 1e-9):.1f} RoIs/s at {cfg.filter.threshold_grid_size} thresholds"
     )
+
+
+def cmd_domain_gap(args: argparse.Namespace) -> int:
+    """`peduncle domain-gap`: a model on another domain's labelled colour frames (read-only)."""
+    from ..domain_gap import DomainGapError, measure
+
+    cfg = options.config(args)
+    storage = options.storage(args)
+    try:
+        with console.status(f"scoring {args.model} on trip {args.trip}"):
+            g = measure(storage, args.model, args.trip, cfg)
+    except DomainGapError as exc:
+        print_error(exc)
+        return ExitCode.BAD_INPUT
+
+    def f(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    ci = f" [{f(g.f1_ci95[0])}, {f(g.f1_ci95[1])}]" if g.f1_ci95 else ""
+    out.print(
+        f"{plain(g.model)} on trip {plain(g.trip)}: {g.frames} frame(s), {g.rois} RoI(s), "
+        f"{g.positives} labelled peduncle pixel(s)"
+    )
+    if g.trained_on_trip:
+        console.print(
+            "[yellow]the model was trained on some of these frames: not a held-out figure"
+        )
+    chosen = "its validation threshold" if g.threshold_from_validation else "filter.threshold"
+    out.print(
+        f"  at {chosen} {f(g.threshold)}: F1 {f(g.f1)}{ci} "
+        f"(precision {f(g.precision)}, recall {f(g.recall)})"
+    )
+    out.print(
+        f"  best over the grid (optimistic): F1 {f(g.best_f1)} at {f(g.best_threshold)}, "
+        f"AP {f(g.ap)}; every RoI pixel peduncle: F1 {f(g.baseline_f1)}"
+    )
+    for name, d in g.colour.items():
+        out.print(
+            f"  colour distance, {name.replace('_', ' ')} (JS, 0 same .. 1 disjoint): "
+            f"hue {d['hue']:.3f}, saturation {d['saturation']:.3f}, value {d['value']:.3f}, "
+            f"mean {d['mean']:.3f}"
+        )
+    emit(args, {"storage": storage.root, **g.to_dict()})
+    return ExitCode.DONE

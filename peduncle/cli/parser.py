@@ -58,6 +58,20 @@ def _add_sim(sub: Subcommands) -> None:
         default="raw",
         help="colour messages: raw (sensor_msgs/Image, rgb8) or jpeg (CompressedImage)",
     )
+    s.add_argument(
+        "--view",
+        choices=("closeup", "wide"),
+        default="closeup",
+        help="closeup: the eye-in-hand camera before picking (640x480, one target fruit); "
+        "wide: a stretch of the row 0.4-1.0 m away (1280x720, many fruit, all peduncles labelled)",
+    )
+    s.add_argument(
+        "--appearance",
+        default="auto",
+        metavar="EFFECTS",
+        help="real-camera effects: auto (real for wide views, none for close-ups), none, real, "
+        "all, or a comma list of leaf-texture, backlight, blur, noise, cast, jpeg",
+    )
     s.set_defaults(func=sim.cmd_simulate)
 
     h = sub.add_parser(
@@ -243,6 +257,22 @@ def _add_models(sub: Subcommands) -> None:
         "repeatable)",
     )
     t.set_defaults(func=models.cmd_train)
+
+    g = sub.add_parser(
+        "domain-gap",
+        help="a colour model on another domain's labelled frames (e.g. real images after "
+        "simulation): pixel F1, AP, colour distance (read-only)",
+    )
+    g.add_argument(
+        "--model", required=True, help="NAME or NAME@VERSION (miniinception, colour-only)"
+    )
+    g.add_argument(
+        "--trip",
+        required=True,
+        type=options.slug("trip"),
+        help="an ingested and built trip of labelled colour frames (ingest-images, build)",
+    )
+    g.set_defaults(func=models.cmd_domain_gap)
 
 
 def _add_results(sub: Subcommands) -> None:

@@ -102,6 +102,7 @@ def test_the_commands_and_their_options():
                 *storage,
             ]
         ),
+        "peduncle domain-gap": sorted(["--help", "--model", "--trip", *storage]),
         "peduncle evaluate": sorted(["--help", "--trip", "--model", "--ground-truth", *storage]),
         "peduncle report": sorted(["--help", "--trip", *storage]),
         "peduncle models": sorted(["--help", "--name", *storage]),
