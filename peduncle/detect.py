@@ -65,6 +65,7 @@ class DetectSummary:
     poses: int = 0
     score_seconds: float = 0.0
     filter_seconds: float = 0.0
+    without_depth: int = 0  # RoIs a point detector cannot score (colour-only frames): no row
     errors: list[str] = field(default_factory=list)
 
     @property
@@ -369,7 +370,8 @@ def detect_part(
     for i, r in enumerate(rois):
         k = point_key(r)
         if spec.needs_depth and k not in scores.points:
-            continue  # a RoI without depth: nothing a point detector can score
+            out.without_depth += 1  # a RoI without depth: nothing a point detector can score
+            continue
         frame, world = frames.get(r["stamp_ns"]), worlds.get(r["stamp_ns"])
         fields = detect_roi(
             r,
@@ -434,7 +436,15 @@ def detect(
     summary = DetectSummary(model=plan.model, parts_up_to_date=plan.up_to_date)
     for part in plan.todo:
         s = detect_part(storage, cfg, plan, part, model, on_roi)
-        for f in ("parts_built", "rois", "points", "poses", "score_seconds", "filter_seconds"):
+        for f in (
+            "parts_built",
+            "rois",
+            "points",
+            "poses",
+            "score_seconds",
+            "filter_seconds",
+            "without_depth",
+        ):
             setattr(summary, f, getattr(summary, f) + getattr(s, f))
         summary.errors += s.errors
     return summary

@@ -287,3 +287,25 @@ def test_a_lost_points_part_is_an_error_not_zero_rois(trained, tmp_path):
         # before: PFH-SVM wrote a part of 0 RoIs and said nothing
         assert s.parts_built == 0 and s.rois == 0
         assert any("no points rows" in e and "run build" in e for e in s.errors), s.errors
+
+
+def test_a_point_model_on_colour_only_frames_says_it_needs_depth(trained, tmp_path):
+    import shutil
+
+    from peduncle.ingest.images import ingest_images
+    from peduncle.training_data import TrainError, TrainRequest
+
+    from .colour_images import write_labelled_images
+
+    storage, cfg, refs = trained
+    copy = Storage(tmp_path / "copy")
+    shutil.copytree(storage.root, copy.root)
+    images = write_labelled_images(tmp_path / "img", 2)
+    ingest_images(images, images / "labels.csv", copy, cultivar="greenhouse", trip="images")
+    B.build(copy, cfg, trip="images")
+    s = D.detect(copy, refs["pfh-svm"], cfg, trip="images")
+    # before: "1 recording(s), 0 RoIs" and nothing said
+    assert s.rois == 0 and s.without_depth == 2
+    assert D.detect(copy, refs["miniinception"], cfg, trip="images").without_depth == 0
+    with pytest.raises(TrainError, match="PFH-SVM needs 3D points.*colour-only frames"):
+        T.train("pfh-svm", copy, cfg, TrainRequest(cultivar="greenhouse"))

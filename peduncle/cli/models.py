@@ -182,6 +182,12 @@ def cmd_detect(args: argparse.Namespace) -> int:
 def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
     for e in s.errors:
         console.print(f"[yellow]skipped: {plain(e)}", soft_wrap=True)
+    if s.without_depth:
+        console.print(
+            f"[yellow]{s.without_depth} RoI(s) without depth (colour-only frames) not scored: "
+            f"{plain(s.model)} scores 3D points; use a miniinception or colour-only model there",
+            soft_wrap=True,
+        )
     out.print(
         f"detected with {s.model}: {s.parts_built} recording(s) ({s.parts_up_to_date} up to date), "
         f"{s.rois} RoIs, {s.poses} cutting poses, {s.points} points scored at {s.points_per_s:,.0f} points/s; "

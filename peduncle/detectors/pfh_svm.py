@@ -195,7 +195,16 @@ def fit(
         x, y = x[keep], y[keep]
         train_rows = [r for r, k in zip(train_rows, keep_row, strict=True) if k]
     if not train_rows:
-        raise TrainError("no annotated training points (build with depth and annotations)")
+        raise TrainError(
+            "no annotated training points: PFH-SVM needs 3D points, from frames with depth "
+            "(RGB-D recordings)"
+            + (
+                f"; the {len(chosen)} annotated training frame(s) have none (colour-only "
+                "frames: train miniinception or colour-only on them)"
+                if chosen
+                else " and annotations"
+            )
+        )
     progress.stage(
         f"fitting the SVM ({int((y == 1).sum())} peduncle / {int((y == 2).sum())} other points)"
     )
