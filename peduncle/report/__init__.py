@@ -1,7 +1,9 @@
 """Reports for agronomists: per trip, one self-contained HTML page per cultivar and one across
 cultivars, a machine-readable ``summary.json`` and a ``headline.csv``; per storage root, an index
 of every reported trip (``reports/index.html``) and a trend page per cultivar over every trip
-(``reports/_trends/<cultivar>.html``).
+(``reports/_trends/<cultivar>.html``). A colour-only page (RoIs without depth, from images) says
+what cannot be measured without depth and shows the pixel-wise figures in place of the
+point-wise ones (`tables.depth_coverage`).
 
 Everything comes from the datasets (``metrics``, ``pose_errors``, ``detections``, ``rois``,
 ``points``) of one storage root, on the held-out split (``evaluation.split``). Files go to
@@ -242,8 +244,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             models = [r for r in rows if r["cultivar"] == cultivar]
             mine = [d for d in dets if _on_page(d, cultivar)]
             best = text.best_model(models)
+            depth = tables.depth_coverage([d for d in counts if _on_page(d, cultivar)], models)
             summary_text, changes = text.summary_sentences(
-                cultivar, trip, split, models, previous, previous_rows
+                cultivar, trip, split, models, previous, previous_rows, depth
             )
             sizes = tables.size_variants(models)
             pepper = tables.pepper_row(models)
@@ -271,7 +274,8 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 "hardness": rules,
                 "best_filtered": figures.get(best["model"], {}).get("f1_filtered"),
                 "comparisons": tables.comparison_lines(comparisons),
-                "has_pixel": any(m["pixel_best_f1"] is not None for m in models),
+                "depth": depth,
+                "unvalidated": [m["model"] for m in models if not text.validated(m)],
                 "pr_plot": plots.pr_plot(models),
                 "sizes": sizes,
                 "size_plot": plots.size_plot(sizes) if sizes else None,
@@ -298,6 +302,8 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             summary["cultivars"][cultivar] = {
                 "report": f"{cultivar}.html",
                 "best_model": best["model"],
+                # which RoIs had depth: a colour-only page has pixel-wise figures only
+                "depth": depth,
                 "heuristic_cut_success_rate": poses[-1]["success"],
                 "models": {
                     m["model"]: {
@@ -305,6 +311,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                         **figures.get(m["model"], {}),
                         # the best over the threshold grid: chosen on the test data itself
                         "oracle_f1_filtered": m["filtered_best_f1"],
+                        "oracle_f1_pixel": m.get("pixel_best_f1"),
                         # what chose the best model (the validation split)
                         "validation_f1": m.get("validation_f1"),
                         "validation_filtered_f1": m.get("validation_filtered_f1"),
@@ -329,12 +336,13 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                         "filtered_f1_at_operating": p["filtered_f1_at_operating"],
                         "filtered_best_f1": p["filtered_best_f1"],
                         "pose_cut_success_rate": p["pose_cut_success_rate"],
+                        "pixel_f1_at_operating": p.get("pixel_f1_at_operating"),
                     }
                     for p in previous_rows
                     if p["cultivar"] == cultivar
                 },
             }
-            csv_rows += [{"trip": trip, **m} for m in models]
+            csv_rows += [{"trip": trip, **tables.headline_values(m)} for m in models]
     summary_path = storage.report_path(trip, "summary.json")
     data = json.dumps(clean(summary), indent=2, sort_keys=True, allow_nan=False) + "\n"
     storage.write_bytes(summary_path, data.encode())

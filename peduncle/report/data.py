@@ -59,7 +59,7 @@ def trip_metrics(storage: Storage, trip: str, split: str) -> list[dict]:
 def previous_trip(storage: Storage, trip: str, split: str) -> tuple[str | None, list[dict]]:
     """The latest trip before this one (trip names sort by date) and its metrics rows."""
     cols = ["trip", "model", "cultivar", "split", "filtered_f1_at_operating", "filtered_best_f1"]
-    cols.append("pose_cut_success_rate")
+    cols += ["pose_cut_success_rate", "pixel_f1_at_operating"]
     rows = storage.read(METRICS, columns=cols, filter=eq("split", split)).to_pylist()
     earlier = sorted({r["trip"] for r in rows if r["trip"] < trip})
     if not earlier:
@@ -83,11 +83,14 @@ def pose_errors(storage: Storage, trip: str, split: str) -> list[dict]:
 
 
 COUNT_COLUMNS = ["cultivar", "model", "recording", "stamp_ns", "n_points", "threshold", "grid"]
+COUNT_COLUMNS += ["pepper_index", "is_target"]
 COUNT_COLUMNS += [f"{p}_{c}" for p in ("raw", "filtered") for c in ("tp", "fp", "fn")]
 
 
 def frame_detections(storage: Storage, trip: str, split: str) -> list[dict]:
-    """Per detection: its frame and its counts over the threshold grid (for the intervals)."""
+    """Per detection: its frame and its counts over the threshold grid (for the intervals; a
+    colour-only RoI's are pixel counts, with no filtered ones), its RoI and whether it is a
+    target (for `tables.depth_coverage`)."""
     rows = storage.read(
         DETECTIONS, columns=COUNT_COLUMNS, filter=eq("trip", trip) & eq("split", split)
     )

@@ -1,5 +1,6 @@
 """Example frames: target RoIs picked without randomness (a mix of cuts that succeed and fail)
-and drawn with each model's kept points, its cutting pose and the old rule's."""
+and drawn with each model's kept points, its cutting pose and the old rule's; a colour-only RoI
+(no depth: no points, no pose) with the pixels its model marked peduncle."""
 
 from __future__ import annotations
 
@@ -42,6 +43,12 @@ def pick_examples(keys: list[tuple], success: dict[tuple, bool], n: int) -> list
     return sorted(_spread(good, n_good) + _spread(bad, n_bad))
 
 
+def _crop_shape(roi: dict) -> tuple[int, int]:
+    """A RoI's crop size in pixels (rows, columns), from its box."""
+    box = roi["roi_box"]
+    return box["y1"] - box["y0"], box["x1"] - box["x0"]
+
+
 def _when(stamp_ns: int) -> str:
     """A frame's stamp for people: UTC date and time to the millisecond."""
     t = datetime.fromtimestamp(stamp_ns // 1_000_000 / 1000.0, tz=UTC)
@@ -73,15 +80,30 @@ def _arrow(img: np.ndarray, pos: Any, axis: Any, k: dict, scale: float, bgr: tup
     return True
 
 
+def marked_pixels(det: dict, shape: tuple[int, int]) -> np.ndarray | None:
+    """A colour-only RoI's pixels its model marked peduncle (score at or above the row's raw
+    operating threshold, the one its pixel counts are taken at), as a mask of the crop's
+    `shape`; None for a RoI scored point-wise (or scores of another size)."""
+    scores = det.get("pixel_scores")
+    if scores is None or det.get("point_stage") is not None or len(scores) != shape[0] * shape[1]:
+        return None
+    return np.asarray(scores, np.float64).reshape(shape) >= det["threshold"]
+
+
 def draw_example(roi: dict, points: dict | None, det: dict) -> str:
     """One model's view of one RoI, as a PNG data URI: the crop scaled up, the annotated
-    peduncle's outline, the points the filter kept and both cutting poses as arrows."""
+    peduncle's outline, the points the filter kept and both cutting poses as arrows; on a
+    colour-only RoI, the pixels the model marked peduncle instead (`marked_pixels`)."""
     colour = cv2.imdecode(np.frombuffer(roi["colour_crop"], np.uint8), cv2.IMREAD_COLOR)
     if colour is None:
         raise ReportError(f"rois: colour crop of {roi['recording']} does not decode")
     h, w = colour.shape[:2]
     scale = EXAMPLE_HEIGHT_PX / max(h, 1)
     img = cv2.resize(colour, (max(1, round(w * scale)), EXAMPLE_HEIGHT_PX), cv2.INTER_LINEAR)
+    marked = marked_pixels(det, (h, w))
+    if marked is not None:  # half-tone magenta: the crop stays visible underneath
+        big = cv2.resize(marked.astype(np.uint8), img.shape[1::-1], cv2.INTER_NEAREST) > 0
+        img[big] = (img[big] // 2 + np.asarray(POINT_BGR, np.uint8) // 2).astype(np.uint8)
     box = roi["roi_box"]
     if roi["labels_crop"] is not None:  # the annotated peduncle, as a thin outline
         labels = cv2.imdecode(np.frombuffer(roi["labels_crop"], np.uint8), cv2.IMREAD_UNCHANGED)
@@ -161,6 +183,8 @@ def example_frames(
         "pose_axis",
         "heuristic_position",
         "heuristic_axis",
+        "threshold",
+        "pixel_scores",
     ]
     dets = storage.read(DETECTIONS, columns=det_cols, filter=near & eq("is_target", True))
     det = {
@@ -186,11 +210,14 @@ def example_frames(
             if d is None:
                 continue
             e = err.get((m["model"], *k))
+            marked = marked_pixels(d, _crop_shape(roi))
             panels.append(
                 {
                     "model": m["model"],
                     "image": draw_example(roi, pts.get(k), d),
                     "cluster": d["cluster_size"],
+                    # colour-only RoI: pixels marked peduncle (None: scored point-wise)
+                    "pixels": None if marked is None else int(marked.sum()),
                     "has_pose": d["pose_position"] is not None,
                     "success": None if e is None else e["cut_success"],
                     "heuristic_success": None if e is None else e["heuristic_cut_success"],

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from ..detectors import ALL_CULTIVARS
 from ..storage import REPORTS, Storage
+from .tables import WITH_DEPTH
 from .text import page_title
 
 INDEX = "index.html"
@@ -64,13 +65,20 @@ def trend_nav(cultivars: list[str], current: str) -> list[dict]:
 
 
 def _best(summary: dict) -> dict | None:
-    """The best model's figures across cultivars, from a labelled trip's summary."""
+    """The best model's figures across cultivars, from a labelled trip's summary (a colour-only
+    trip's: pixel F1, no filtered F1 or cut success; a summary from before the depth
+    coverage was kept is taken as one with depth)."""
     page = summary.get("cultivars", {}).get(ALL_CULTIVARS, {})
     if "best_model" not in page:
         return None
     figures = page.get("models", {}).get(page["best_model"], {})
     keep = ("f1_filtered", "f1_filtered_ci95", "cut_success", "cut_success_ci95")
-    return {"model": page["best_model"], **{k: figures.get(k) for k in keep}}
+    keep += ("f1_pixel", "f1_pixel_ci95")
+    return {
+        "model": page["best_model"],
+        "depth": page.get("depth", {}).get("kind", WITH_DEPTH),
+        **{k: figures.get(k) for k in keep},
+    }
 
 
 def trip_entries(storage: Storage, summaries: dict[str, dict]) -> list[dict]:

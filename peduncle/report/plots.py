@@ -37,30 +37,40 @@ def figure_uri(fig: Figure) -> str:
     return png_uri(buf.getvalue())
 
 
+CURVES = (  # (stage, line style, colour, legend): the pixel-wise curve of colour-only RoIs last
+    ("raw", "--", PALETTE[0], "before filtering"),
+    ("filtered", "-", PALETTE[1], "after filtering"),
+    ("pixel", "-.", PALETTE[2], "pixel-wise, colour-only RoIs"),
+)
+
+
 def pr_plot(models: list[dict]) -> str:
-    """Precision-recall curves before and after filtering, one panel per model."""
+    """Precision-recall curves, one panel per model: point-wise before and after filtering
+    (RoIs with depth), pixel-wise (colour-only RoIs: no filter), each where it exists; a
+    curve with nothing labelled peduncle (no recall) is not drawn, and a panel with no curve
+    says so."""
     n = len(models)
     cols = min(n, 2)
     rows = math.ceil(n / cols)
     fig = Figure(figsize=(4.6 * cols, 3.8 * rows), layout="constrained")
     for i, m in enumerate(models):
         ax = fig.add_subplot(rows, cols, i + 1)
-        for stage, style in (("raw", "--"), ("filtered", "-")):
-            p, r = m[f"{stage}_precision"], m[f"{stage}_recall"]
-            if p is None:
+        drawn = 0
+        for stage, style, colour, name in CURVES:
+            p, r, f1 = (m.get(f"{stage}_{c}") for c in ("precision", "recall", "f1"))
+            if p is None or r is None or f1 is None or m.get(f"{stage}_best_f1") is None:
                 continue
             ax.plot(
                 r,
                 p,
                 style,
-                color=PALETTE[0 if stage == "raw" else 1],
+                color=colour,
                 lw=1.6,
-                label=f"{'before' if stage == 'raw' else 'after'} filtering "
-                f"(best F1 {m[f'{stage}_best_f1']:.2f})",
+                label=f"{name} (best F1 {m[f'{stage}_best_f1']:.2f})",
             )
-            f1 = np.asarray(m[f"{stage}_f1"], np.float64)
-            j = int(np.argmax(f1))
-            ax.plot([r[j]], [p[j]], "o", color=PALETTE[0 if stage == "raw" else 1], ms=5)
+            j = int(np.argmax(np.asarray(f1, np.float64)))
+            ax.plot([r[j]], [p[j]], "o", color=colour, ms=5)
+            drawn += 1
         for level in (0.2, 0.4, 0.6, 0.8):  # iso-F1 lines help read the curves
             rr = np.linspace(level / (2 - level) + 1e-6, 1, 100)
             ax.plot(rr, level * rr / (2 * rr - level), ":", color="#bbbbbb", lw=0.8)
@@ -70,8 +80,26 @@ def pr_plot(models: list[dict]) -> str:
         ax.set_ylabel("precision")
         ax.set_title(f"{display_name(m['model_kind'])} — {m['model']}", fontsize=10)
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower left", fontsize=8)
+        if drawn:
+            ax.legend(loc="lower left", fontsize=8)
+        else:
+            ax.text(
+                0.5,
+                0.5,
+                "nothing labelled peduncle:\nno curve",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+                color="#777777",
+            )
     return figure_uri(fig)
+
+
+SIZE_SERIES = (  # (size_variants' column, style, legend)
+    ("filtered_f1", "-o", "after filtering"),
+    ("raw_f1", "--s", "before filtering"),
+    ("pixel_f1", "-.^", "pixel-wise, colour-only RoIs"),
+)
 
 
 def size_plot(sizes: list[dict]) -> str:
@@ -83,10 +111,11 @@ def size_plot(sizes: list[dict]) -> str:
     for i, g in enumerate(groups):
         pts = [s for s in sizes if s["group"] == g]
         x = [s["train_frames"] for s in pts]
-        for stage, style in (("filtered_f1", "-o"), ("raw_f1", "--s")):
-            y = [np.nan if s[stage] is None else s[stage] for s in pts]
-            label = f"{g}, {'after' if stage == 'filtered_f1' else 'before'} filtering"
-            ax.plot(x, y, style, color=PALETTE[i % len(PALETTE)], label=label, ms=5)
+        for stage, style, what in SIZE_SERIES:
+            y = [np.nan if s.get(stage) is None else s[stage] for s in pts]
+            if all(np.isnan(y)):  # a colour-only page has no point-wise F1, a depth one no pixel
+                continue
+            ax.plot(x, y, style, color=PALETTE[i % len(PALETTE)], label=f"{g}, {what}", ms=5)
     pub = [p for p in PUBLISHED if p["train_frames"]]
     ax.plot(
         [p["train_frames"] for p in pub],
@@ -163,6 +192,7 @@ TREND_PANELS = (  # ((column, label, style) per series, the panel's y label)
         (
             ("raw_f1_at_operating", "F1 before filtering", "--s"),
             ("filtered_f1_at_operating", "F1 after filtering", "-o"),
+            ("pixel_f1_at_operating", "pixel F1 (colour-only RoIs)", "-.^"),
         ),
         "F1 (validation threshold)",
     ),
@@ -178,17 +208,22 @@ TREND_PANELS = (  # ((column, label, style) per series, the panel's y label)
 
 def trend_plot(rows: list[dict]) -> str:
     """A model's headline figures over trips (`trends.trend_rows`, in date order): F1 before
-    and after the filter, and cut success beside the old rule's, each with the 95% interval of
-    its trip's report as a bar where there is one."""
+    and after the filter and pixel-wise (colour-only RoIs), and cut success beside the old
+    rule's, each with the 95% interval of its trip's report as a bar where there is one; a
+    series with no figure on any trip is left out (a panel with none says so)."""
     fig = Figure(figsize=(8.0, 3.2), layout="constrained")
     x = np.arange(len(rows), dtype=np.float64)
     for i, (series, ylabel) in enumerate(TREND_PANELS):
         ax = fig.add_subplot(1, 2, i + 1)
+        drawn = 0
         for j, (column, label, style) in enumerate(series):
             colour = PALETTE[2 * i + j]
             xs = x + (j - 0.5) * 0.08  # side by side: the intervals must not hide each other
-            y = [np.nan if r[column] is None else r[column] for r in rows]
+            y = [np.nan if r.get(column) is None else r[column] for r in rows]
+            if all(np.isnan(y)):
+                continue
             ax.plot(xs, y, style, color=colour, label=label, ms=4, lw=1.4)
+            drawn += 1
             for xi, r in zip(xs, rows, strict=True):
                 ci = r.get(f"{column}_ci95")
                 if ci and None not in ci:
@@ -198,5 +233,16 @@ def trend_plot(rows: list[dict]) -> str:
         ax.set_ylim(0, 1.02)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower left")
+        if drawn:
+            ax.legend(fontsize=7, loc="lower left")
+        else:
+            ax.text(
+                0.5,
+                0.5,
+                "not measured on these trips",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+                color="#777777",
+            )
     return figure_uri(fig)

@@ -1,5 +1,6 @@
 """The rows of the page's tables (the breakdown by site among them), of ``summary.json``'s model
-entries and of ``headline.csv``."""
+entries and of ``headline.csv``; and which of a page's RoIs have depth (`depth_coverage`): a
+colour-only page is measured pixel-wise only."""
 
 from __future__ import annotations
 
@@ -44,7 +45,14 @@ HEADLINE_COLUMNS = [
     "filtered_best_f1",
     "raw_ap",
     "filtered_ap",
+    # colour-only RoIs (no depth): pixel-wise, at the raw operating threshold; no filter
+    "pixel_f1_at_operating",
+    "pixel_precision_at_operating",
+    "pixel_recall_at_operating",
     "pixel_best_f1",
+    "pixel_ap",
+    "point_rois",
+    "pixel_rois",
     "points_per_s",
     "pose_cut_success_rate",
     "heuristic_cut_success_rate",
@@ -68,7 +76,8 @@ def headline_rows(models: list[dict]) -> list[dict]:
             "train_frames": m["train_frames"],
             "raw_f1": m["raw_best_f1"],
             "filtered_f1": m["filtered_best_f1"],
-            "points_per_s": m["points_per_s"],
+            # no point scored (colour-only RoIs): no throughput in points/s, not 0
+            "points_per_s": headline_values(m)["points_per_s"],
             "pixel_f1": m["pixel_best_f1"],
         }
         for m in models
@@ -81,7 +90,8 @@ def headline_rows(models: list[dict]) -> list[dict]:
 
 def estimate_rows(models: list[dict], figures: dict[str, dict]) -> list[dict]:
     """Each model's figures at its operating thresholds (chosen on validation), with intervals,
-    precision and recall beside F1; then the old rule's cut success (it has no F1)."""
+    precision and recall beside F1 (point-wise over the RoIs with depth, pixel-wise over the
+    colour-only ones); then the old rule's cut success (it has no F1)."""
     rows = [
         {
             "system": f"{display_name(m['model_kind'])} — {m['model']}",
@@ -137,10 +147,19 @@ def hardness_rows(hardness: dict | None, cultivar: str) -> list[dict]:
     return sorted(rows, key=lambda r: (-r["f1"], r["rule"]))
 
 
+FIGURE_NAMES = {  # `evaluation.estimates`' figures as the page names them
+    "f1_raw": "F1 raw",
+    "f1_filtered": "F1 filtered",
+    "f1_pixel": "pixel F1 (colour-only RoIs)",
+    "cut_success": "cut success",
+}
+
+
 def comparison_lines(comparisons: dict[str, dict]) -> list[dict]:
-    """The paired differences between models, one line per pair and figure."""
+    """The paired differences between models, one line per pair and figure (only the figures
+    both models have: pixel F1 alone on a colour-only page)."""
     return [
-        {"pair": pair, "figure": name.replace("_", " "), **c}
+        {"pair": pair, "figure": FIGURE_NAMES.get(name, name.replace("_", " ")), **c}
         for pair, figures in comparisons.items()
         for name, c in figures.items()
     ]
@@ -174,6 +193,7 @@ def size_variants(models: list[dict]) -> list[dict]:
                     "raw_f1": v["raw_f1_at_operating"],
                     "filtered_f1": v["filtered_f1_at_operating"],
                     "oracle_filtered_f1": v["filtered_best_f1"],
+                    "pixel_f1": v.get("pixel_f1_at_operating"),
                     "cut_success": v["pose_cut_success_rate"],
                 }
             )
@@ -182,7 +202,8 @@ def size_variants(models: list[dict]) -> list[dict]:
 
 def loss_table(dets: list[dict], models: list[dict]) -> list[dict]:
     """Points left after each filter step at the operating threshold, summed over RoIs with
-    depth, per model."""
+    depth, per model that scored one (a pixel detector on colour-only RoIs put nothing through
+    the filter, and a column of zeros would say otherwise): none on a colour-only page."""
     out = []
     for m in models:
         mine = [d for d in dets if d["model"] == m["model"] and d["n_points"] > 0]
@@ -195,7 +216,7 @@ def loss_table(dets: list[dict], models: list[dict]) -> list[dict]:
             steps.append({"step": STEP_LABELS[k], "points": v, "kept": kept})
             prev = v
         out.append({"model": m["model"], "rois": len(mine), "steps": steps})
-    return out
+    return [r for r in out if r["rois"]]
 
 
 def heuristic_reference(models: list[dict]) -> dict:
@@ -206,7 +227,8 @@ def heuristic_reference(models: list[dict]) -> dict:
 
 
 def pose_table(models: list[dict]) -> list[dict]:
-    """Cut success and pose errors (median, 90th percentile) per model, then the old rule."""
+    """Cut success and pose errors (median, 90th percentile) per model that scored a RoI with
+    depth, then the old rule."""
 
     def row(name: str, m: dict, who: str) -> dict:
         out = {"who": name, "success": m[f"{who}_cut_success_rate"]}
@@ -214,7 +236,9 @@ def pose_table(models: list[dict]) -> list[dict]:
             out[q] = (m[f"{who}_{q}_median"], m[f"{who}_{q}_p90"])
         return out
 
-    rows = [row(f"{display_name(m['model_kind'])} — {m['model']}", m, "pose") for m in models]
+    # a model that scored no RoI with depth (colour-only ones only) has no pose to show
+    with_points = [m for m in models if m.get("point_rois") != 0]
+    rows = [row(f"{display_name(m['model_kind'])} — {m['model']}", m, "pose") for m in with_points]
     rows.append(row(OLD_RULE, heuristic_reference(models), "heuristic"))
     return rows
 
@@ -246,10 +270,16 @@ def versions(models: list[dict]) -> list[dict]:
     return out
 
 
+def headline_values(m: dict) -> dict:
+    """A metrics row as ``summary.json`` and ``headline.csv`` give it: no throughput where no
+    point was scored (colour-only RoIs: evaluation stores 0 points/s), rather than a 0."""
+    return {**m, "points_per_s": None} if m.get("point_rois") == 0 else m
+
+
 def model_summary(m: dict) -> dict:
     """A model's entry in ``summary.json``: the headline columns and every pose error."""
     keep = [c for c in HEADLINE_COLUMNS if c not in ("trip", "cultivar", "model")]
-    out = {c: m.get(c) for c in keep}
+    out = {c: headline_values(m).get(c) for c in keep}
     out.update(
         {
             f"{who}_{q}_{s}": m[f"{who}_{q}_{s}"]
@@ -264,6 +294,7 @@ def model_summary(m: dict) -> dict:
 # headline.csv's cells to what the figures mean (a spreadsheet shows what the page shows)
 COUNT_COLUMNS = {"train_frames", "frames", "fruit_seen", "targets", "peduncles_found"}
 COUNT_COLUMNS |= {"truth_targets", "points_per_s"}  # throughput: whole points per second
+COUNT_COLUMNS |= {"point_rois", "pixel_rois"}
 MEASURE_SUFFIXES = ("_mm_median", "_deg_median")  # millimetres and degrees: one decimal
 
 
@@ -323,7 +354,7 @@ def site_counts(rois: list[dict], cultivar: str) -> list[dict]:
 
 
 SITE_FIGURES = ["bootstrap_frames", "f1_raw", "f1_raw_ci95", "f1_filtered", "f1_filtered_ci95"]
-SITE_FIGURES += ["cut_success", "cut_success_ci95"]
+SITE_FIGURES += ["f1_pixel", "f1_pixel_ci95", "cut_success", "cut_success_ci95"]
 
 
 def site_rows(
@@ -351,3 +382,44 @@ def site_rows(
         }
         for c in counts
     ]
+
+
+# ------------------------------------------------------------------------------ depth
+
+COLOUR_ONLY, MIXED, WITH_DEPTH = "colour-only", "mixed", "with depth"
+
+
+def depth_coverage(dets: list[dict], models: list[dict]) -> dict:
+    """Which of a page's RoIs have depth, from its detections of every model (`dets`: rows
+    with cultivar, recording, stamp_ns, pepper_index, is_target, n_points, filtered_tp): a RoI
+    with points was scored point-wise (filter, pose); a colour-only one (no points, no filtered
+    counts) pixel-wise only. ``kind``: `COLOUR_ONLY` (no RoI with depth), `MIXED` or
+    `WITH_DEPTH`. Without detections (metrics kept, detections gone), the metrics' counts of
+    point and pixel RoIs decide and the counts are the largest over the models."""
+
+    def key(d: dict) -> tuple:
+        return (d["cultivar"], d["recording"], d["stamp_ns"], d["pepper_index"])
+
+    if dets:
+        depth = {key(d): bool(d["is_target"]) for d in dets if d["n_points"] > 0}
+        colour = {
+            key(d): bool(d["is_target"])
+            for d in dets
+            if d["n_points"] == 0 and d["filtered_tp"] is None
+        }
+        with_depth, without = len(depth), len(colour)
+        targets_without = sum(colour.values())
+    else:
+        with_depth = max((m.get("point_rois") or 0 for m in models), default=0)
+        without = max((m.get("pixel_rois") or 0 for m in models), default=0)
+        targets_without = None
+    kind = COLOUR_ONLY if without and not with_depth else MIXED if without else WITH_DEPTH
+    return {
+        "kind": kind,
+        "colour_only": kind == COLOUR_ONLY,
+        "points": kind != COLOUR_ONLY,  # point-wise figures, filter and poses to show
+        "pixels": kind != WITH_DEPTH,  # pixel-wise figures to show
+        "rois_with_depth": with_depth,
+        "rois_without_depth": without,
+        "targets_without_depth": targets_without,
+    }

@@ -50,6 +50,60 @@ def best_model(models: list[dict]) -> dict:
     return max(models, key=key)
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
+def validated(m: dict) -> bool:
+    """Whether a model has validation figures (its thresholds were chosen on validation)."""
+    return m.get("validation_filtered_f1") is not None or m.get("validation_f1") is not None
+
+
+def _chosen(best: dict) -> str:
+    """How the summary names the best model: chosen on validation, or on nothing (no model
+    had validation figures: then the last by name, and the page says so)."""
+    name = f"{display_name(best['model_kind'])} ({best['model']})"
+    if not validated(best):
+        return f"The detector {name} (no model has validation figures to choose by)"
+    return f"The detector that did best on the validation recordings, {name},"
+
+
+def _colour_only_sentences(who: str, trip: str, split: str, best: dict) -> list[str]:
+    """The summary of a colour-only page: what was measured (pixels inside the RoIs), nothing
+    about points, poses or cuts."""
+    out = [
+        f"This report covers {who} on trip {trip}, using the images held out from training "
+        f"(the {split} split): {_count(best['frames'], 'colour image')} without depth "
+        f"(colour-only), with {_count(best['fruit_seen'], 'fruit region')} of interest, "
+        f"{best['targets']} of them target fruit.",
+        "Without depth there are no 3D points: no peduncle was located in 3D, no cutting pose "
+        'was estimated and no cut could be checked (see "What cannot be measured without '
+        'depth" above).',
+    ]
+    f1, oracle = best.get("pixel_f1_at_operating"), best.get("pixel_best_f1")
+    p, r = best.get("pixel_precision_at_operating"), best.get("pixel_recall_at_operating")
+    if f1 is None:
+        out.append(
+            f"{_chosen(best)} was run on these regions of interest, but none of their pixels is "
+            "labelled peduncle, so pixel-wise F1 and recall are undefined here."
+        )
+    else:
+        chosen = " (chosen on the validation recordings)" if validated(best) else ""
+        bound = (
+            ""
+            if oracle is None
+            else f"; {oracle:.2f} at the best threshold for this trip, an optimistic bound"
+        )
+        out.append(
+            f"{_chosen(best)} picks out the peduncle's pixels inside the fruit's regions of "
+            f"interest with a pixel-wise F1 (1 is perfect) of {f1:.2f} at its operating "
+            f"threshold{chosen}, precision {num(p, 2)} and recall {num(r, 2)}{bound}. "
+            "Pixel-wise figures are not comparable with the published study's (0.30 to 0.63), "
+            "which are point-wise after its 3D filter."
+        )
+    return out
+
+
 def summary_sentences(
     cultivar: str,
     trip: str,
@@ -57,19 +111,68 @@ def summary_sentences(
     models: list[dict],
     previous: str | None,
     previous_rows: list[dict],
+    coverage: dict | None = None,
 ) -> tuple[list[str], list[str]]:
-    """The plain-language summary and the 'since the previous trip' sentences."""
+    """The plain-language summary and the 'since the previous trip' sentences; `coverage`
+    (`tables.depth_coverage`) words a colour-only page for what was measured, and a mixed one
+    says which fruit had no depth."""
     best = best_model(models)
     who = "all cultivars together" if cultivar == ALL_CULTIVARS else f"cultivar {cultivar}"
-    name = f"{display_name(best['model_kind'])} ({best['model']})"
+    kind = (coverage or {}).get("kind")
+    if kind == "colour-only":
+        out = _colour_only_sentences(who, trip, split, best)
+    else:
+        out = _depth_sentences(who, trip, split, best, coverage or {})
+    if previous is None:
+        changes = ["This is the first trip with results in this storage: nothing to compare with."]
+    else:
+        before = {r["model"]: r for r in previous_rows if r["cultivar"] == cultivar}
+        changes = []
+        for m in models:
+            p = before.get(m["model"])
+            if p is None:
+                changes.append(f"{m['model']} has no results for trip {previous} to compare with.")
+                continue
+            parts = []
+            f1, before_f1 = m["filtered_f1_at_operating"], p.get("filtered_f1_at_operating")
+            if f1 is not None and before_f1 is not None:
+                parts.append(f"filtered F1 {before_f1:.2f} → {f1:.2f} ({f1 - before_f1:+.2f})")
+            f1, before_f1 = m.get("pixel_f1_at_operating"), p.get("pixel_f1_at_operating")
+            if f1 is not None and before_f1 is not None:
+                parts.append(f"pixel F1 {before_f1:.2f} → {f1:.2f} ({f1 - before_f1:+.2f})")
+            if m["pose_cut_success_rate"] is not None and p["pose_cut_success_rate"] is not None:
+                d = 100.0 * (m["pose_cut_success_rate"] - p["pose_cut_success_rate"])
+                parts.append(
+                    f"estimated cut success {pct(p['pose_cut_success_rate'])} → "
+                    f"{pct(m['pose_cut_success_rate'])} ({d:+.0f} points)"
+                )
+            changes.append(
+                f"{m['model']}: " + ("; ".join(parts) if parts else "no comparable figures") + "."
+            )
+        if not before:
+            changes = [f"The previous trip ({previous}) has no results for {who}."]
+        else:
+            changes.insert(0, f"Since the previous trip ({previous}):")
+    return out, changes
+
+
+def _depth_sentences(who: str, trip: str, split: str, best: dict, coverage: dict) -> list[str]:
+    """The summary of a page whose RoIs have depth (all, or some: a mixed page also says what
+    the colour-only ones gave)."""
     out = [
         f"This report covers {who} on trip {trip}, using the frames held out from training "
         f"(the {split} split): {best['frames']} camera close-ups in which the robot saw "
         f"{best['fruit_seen']} fruit, {best['targets']} of them the fruit it was sent to pick.",
-        f"The detector that did best on the validation recordings, {name}, located a peduncle "
-        "(the stalk to cut) on "
+        f"{_chosen(best)} located a peduncle (the stalk to cut) on "
         f"{best['peduncles_found']} of those {best['targets']} fruit.",
     ]
+    if coverage.get("kind") == "mixed":
+        n, k = coverage["rois_without_depth"], coverage.get("targets_without_depth")
+        targets = "" if not k else f", {k} of them target fruit (which could get no pose),"
+        out.append(
+            f"{n} of the regions of interest{targets} have no depth (colour-only): they are "
+            "measured pixel-wise only."
+        )
     cut, old = best["pose_cut_success_rate"], best["heuristic_cut_success_rate"]
     if cut is None or not best["truth_targets"]:
         out.append(
@@ -103,31 +206,10 @@ def summary_sentences(
             "published study measured 0.30 to 0.63 (its best thresholds) on real greenhouse "
             "data. Our figures come from this trip's own recordings."
         )
-    if previous is None:
-        changes = ["This is the first trip with results in this storage: nothing to compare with."]
-    else:
-        before = {r["model"]: r for r in previous_rows if r["cultivar"] == cultivar}
-        changes = []
-        for m in models:
-            p = before.get(m["model"])
-            if p is None:
-                changes.append(f"{m['model']} has no results for trip {previous} to compare with.")
-                continue
-            parts = []
-            f1, before_f1 = m["filtered_f1_at_operating"], p.get("filtered_f1_at_operating")
-            if f1 is not None and before_f1 is not None:
-                parts.append(f"filtered F1 {before_f1:.2f} → {f1:.2f} ({f1 - before_f1:+.2f})")
-            if m["pose_cut_success_rate"] is not None and p["pose_cut_success_rate"] is not None:
-                d = 100.0 * (m["pose_cut_success_rate"] - p["pose_cut_success_rate"])
-                parts.append(
-                    f"estimated cut success {pct(p['pose_cut_success_rate'])} → "
-                    f"{pct(m['pose_cut_success_rate'])} ({d:+.0f} points)"
-                )
-            changes.append(
-                f"{m['model']}: " + ("; ".join(parts) if parts else "no comparable figures") + "."
-            )
-        if not before:
-            changes = [f"The previous trip ({previous}) has no results for {who}."]
-        else:
-            changes.insert(0, f"Since the previous trip ({previous}):")
-    return out, changes
+    pixel = best.get("pixel_f1_at_operating")
+    if coverage.get("kind") == "mixed" and pixel is not None:
+        out.append(
+            f"Inside the regions of interest without depth, its pixel-wise F1 is {pixel:.2f} "
+            "at its operating threshold (section 2)."
+        )
+    return out

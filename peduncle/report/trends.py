@@ -5,7 +5,8 @@ previous trip"), as a table and a plot.
 
 The figures are the ones the trip pages lead with (section 2: at the operating thresholds chosen
 on validation): F1 before and after the filter, precision and recall after it, cut success
-beside the old rule's, the typical cut-point error; all from the metrics dataset, so a trip that
+beside the old rule's, the typical cut-point error, and for colour-only RoIs (no depth) the
+pixel-wise F1, precision and recall; all from the metrics dataset, so a trip that
 was evaluated but never reported is on the trend too. The metrics store no intervals: the 95%
 intervals are those each trip's own report computed (the bootstrap over that trip's frames, kept
 in its ``summary.json``), shown only where that report is of the same split and model version. A
@@ -28,10 +29,12 @@ FIGURES = {  # metrics column: where its interval is in a trip's summary.json mo
     "filtered_f1_at_operating": "f1_filtered_ci95",
     "pose_cut_success_rate": "cut_success_ci95",
     "heuristic_cut_success_rate": "heuristic_cut_success_ci95",
+    "pixel_f1_at_operating": "f1_pixel_ci95",
 }
 COLUMNS = ["trip", "model", "cultivar", "model_kind", "model_version", "frames", "targets"]
 COLUMNS += [*FIGURES, "filtered_precision_at_operating", "filtered_recall_at_operating"]
-COLUMNS += ["pose_cut_point_error_mm_median"]
+COLUMNS += ["pose_cut_point_error_mm_median", "point_rois", "pixel_rois"]
+COLUMNS += ["pixel_precision_at_operating", "pixel_recall_at_operating"]
 
 
 def trend_rows(storage: Storage, split: str, summaries: dict[str, dict]) -> dict[str, dict]:
@@ -57,13 +60,20 @@ def trend_rows(storage: Storage, split: str, summaries: dict[str, dict]) -> dict
 
 
 def sections(by_model: dict[str, list[dict]]) -> list[dict]:
-    """A trend page's sections, one per model by name (the plot is drawn by the caller)."""
-    return [
-        {
-            "model": model,
-            "kind": display_name(rows[-1]["model_kind"]),
-            "rows": rows,
-            "versions": len({r["model_version"] for r in rows}),
-        }
-        for model, rows in sorted(by_model.items())
-    ]
+    """A trend page's sections, one per model by name (the plot is drawn by the caller), with
+    the columns its trips have: point-wise ones (filter, cut) where some trip had RoIs with
+    depth, pixel-wise ones where some trip had colour-only RoIs."""
+    out = []
+    for model, rows in sorted(by_model.items()):
+        pixels = any(r.get("pixel_rois") for r in rows)
+        out.append(
+            {
+                "model": model,
+                "kind": display_name(rows[-1]["model_kind"]),
+                "rows": rows,
+                "versions": len({r["model_version"] for r in rows}),
+                "points": any(r.get("point_rois") for r in rows) or not pixels,
+                "pixels": pixels,
+            }
+        )
+    return out
