@@ -69,10 +69,13 @@ def trips_of(storage: str | None, hashes: dict[str, str], before: list[str]) -> 
 
 
 @task(name="retire trip", **TRANSIENT_RETRIES, task_run_name="retire {trip}")
-def retire_trip(storage: str | None, trip: str) -> int:
+def retire_trip(storage: str | None, config: dict[str, Any], trip: str) -> int:
     """A trip left without recordings: its figures and reports go (they describe data that is
     now in other trips)."""
-    return evaluation.drop_trip(Storage(storage), trip)
+    cfg = PipelineConfig.from_dict(config)
+    dropped = evaluation.drop_trip(Storage(storage), trip)
+    report.remove_reports(Storage(storage), cfg, trip)
+    return dropped
 
 
 @task(name="read ground truth", **TRANSIENT_RETRIES)
@@ -219,7 +222,7 @@ def _detect_evaluate_report(
                 "reports are removed",
                 trip,
             )
-            st["done"] = f"{retire_trip(storage, trip)} metrics part(s) removed"
+            st["done"] = f"{retire_trip(storage, cfg, trip)} metrics part(s) removed"
     trips = [t for t in trips if t not in emptied]
     for name in models:
         for trip in trips:

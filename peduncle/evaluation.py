@@ -464,7 +464,8 @@ def metrics_row(
         "pepper_fn": None if pepper is None else pepper.fn,
         "pepper_precision": None if pepper is None else pepper.precision,
         "pepper_recall": None if pepper is None else pepper.recall,
-        "points_per_s": sum(d["n_points"] for d in points) / score_s if score_s else 0.0,
+        # no point scored (colour-only RoIs): no throughput, not 0
+        "points_per_s": sum(d["n_points"] for d in points) / score_s if score_s else None,
         "detect_hashes": sorted({d["detect_hash"] for d in dets}),
     }
     for who, prefix in (("pose", ""), ("heuristic", "heuristic_")):

@@ -122,6 +122,7 @@ def test_frames_without_a_labelled_peduncle_have_no_f1_not_zero():
     assert row["pixel_positives"] == 0 and row["pixel_rois"] == 3
     assert row["pixel_best_f1"] is None and row["pixel_ap"] is None
     assert row["pixel_f1_at_operating"] is None and row["pixel_precision_at_operating"] == 0.0
+    assert row["points_per_s"] is None  # no point scored: no throughput (was 0.0)
     assert E.estimates({"m": (rows, [])}, CFG)[0]["m"]["f1_pixel"] is None
 
 

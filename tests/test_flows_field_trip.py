@@ -209,6 +209,10 @@ def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, p
     assert trips["frames"] == trips["detections"] == trips["metrics"]  # nothing left behind
     assert "trip-b" not in trips["frames"] and {"trip-a", "trip-e"} <= trips["frames"]
     assert "trip-d" not in trips["frames"]
+    # trip-b's reports went with its figures; the index lists the trips that are left
+    assert not list((root / "reports" / "trip-b").glob("*"))
+    index_page = (root / "reports" / "index.html").read_text()
+    assert "trip-e" in index_page and "trip-b" not in index_page
 
 
 def test_the_run_reports_its_steps_and_leaves_report_and_headline_artifacts(field_trip_run):

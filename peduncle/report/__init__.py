@@ -29,6 +29,7 @@ from typing import Any
 
 import jinja2
 import pyarrow.compute as pc
+import pyarrow.fs as pafs
 
 from .. import evaluation
 from ..config import PipelineConfig
@@ -61,6 +62,7 @@ __all__ = [
     "ReportError",
     "ReportPaths",
     "is_unlabelled",
+    "remove_reports",
     "write_reports",
     "write_unlabelled_reports",
 ]
@@ -469,3 +471,27 @@ def write_unlabelled_reports(storage: Storage, trip: str) -> ReportPaths:
         index=storage.location(_write_index(storage)),
         trends=[storage.location(p) for p in trend_paths],
     )
+
+
+def remove_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
+    """Delete the reports of a trip that has nothing left to report (its recordings moved to
+    other trips, its metrics dropped), then rewrite the trend pages and the index without it.
+    `html` lists the files removed."""
+    try:
+        trip = check_partition_value("trip", trip)
+        folder = storage.report_path(trip)
+        removed = [i.path for i in storage.list_dir(folder) if i.type == pafs.FileType.File]
+        for path in removed:
+            storage.delete_file(path)
+        trend_paths = _write_trends(storage, cfg.evaluation.split, reported_trips(storage))
+        return ReportPaths(
+            html=[storage.location(p) for p in removed],
+            summary_json="",
+            csv="",
+            index=storage.location(_write_index(storage)),
+            trends=[storage.location(p) for p in trend_paths],
+        )
+    except (DatasetError, SchemaError, OSError, ValueError) as exc:
+        raise ReportError(
+            f"removing the reports of trip {trip!r} in {storage.root}: {exc}"
+        ) from exc
