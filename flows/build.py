@@ -59,6 +59,8 @@ def build_flow(
         "forced_split": split,
     }
     the_plan = plan(storage, cfg, options)
+    if the_plan.kept_splits:
+        logger.warning(B.kept_splits_warning(the_plan, split))
     parts = [
         f.result()
         for f in build_one.map(unmapped(storage), unmapped(cfg), unmapped(the_plan), the_plan.todo)

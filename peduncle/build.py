@@ -11,6 +11,7 @@ before `rois`, so a `rois` part is the mark that its recording is fully built.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -59,6 +60,7 @@ class BuildSummary:
     seconds: float = 0.0
     feature_seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # done, but not what was asked
 
 
 # ---------------------------------------------------------------------------------- per frame
@@ -218,10 +220,11 @@ def frame_parts(
     storage: Storage, cultivar: str | None = None, trip: str | None = None
 ) -> list[dict]:
     """One entry per frames part (recording): cultivar, trip, recording, recording_sha256, and
-    `frames_digest`: a digest of its frames' annotations, fruit boxes and camera rotations (what
-    build reads besides the pixels, which the recording's sha256 already fixes: the rotation
-    gives each RoI its up direction, and an ingest that reads /tf anew may change it)."""
-    cols = [*FRAME_KEY, "stamp_ns", "labels", "pepper_boxes", "world_from_camera_rotation"]
+    `frames_digest`: a digest of its frames' annotations, fruit boxes, camera rotations and site
+    (what build reads or copies besides the pixels, which the recording's sha256 already fixes:
+    the rotation gives each RoI its up direction, and an ingest that reads /tf anew may change
+    it; the site goes into every RoI row, and a re-ingest may correct it)."""
+    cols = [*FRAME_KEY, "stamp_ns", "labels", "pepper_boxes", "world_from_camera_rotation", "site"]
     t = storage.read(FRAMES, columns=cols, filter=partition_filter(cultivar, trip))
     seen: dict[str, dict] = {}
     inputs: dict[str, list] = {}
@@ -229,7 +232,7 @@ def frame_parts(
         seen.setdefault(r["recording_sha256"], {k: r[k] for k in FRAME_KEY})
         digest = bytes_sha256(r["labels"])[:16] if r["labels"] else None
         inputs.setdefault(r["recording_sha256"], []).append(
-            (r["stamp_ns"], digest, r["pepper_boxes"], r["world_from_camera_rotation"])
+            (r["stamp_ns"], digest, r["pepper_boxes"], r["world_from_camera_rotation"], r["site"])
         )
     for key, part in seen.items():
         part["frames_digest"] = sha256_json(sorted(inputs[key], key=lambda x: x[0]), 16)
@@ -282,6 +285,8 @@ class BuildPlan:
     todo: list[dict]  # frames parts (`frame_parts`, with their `build_hash`) to build
     up_to_date: int
     stale_keys: dict[str, list[str]]  # dataset -> part keys whose frames are gone
+    # split_key -> the stored split of each recording a forced split did not move
+    kept_splits: dict[str, str] = field(default_factory=dict)
 
 
 def _has_fruit_polygons(storage: Storage) -> bool:
@@ -308,7 +313,21 @@ def plan_build(
             + (f" for cultivar={cultivar}" if cultivar else "")
             + (f" trip={trip}" if trip else "")
         )
+    before = {
+        split_key(r["cultivar"], r["trip"], r["recording"]): r["split"]
+        for r in storage.read(
+            SPLITS, columns=["cultivar", "trip", "recording", "split"]
+        ).to_pylist()
+    }
     splits = update_splits(storage, parts, cfg, forced_split)
+    # a stored split never changes (a recording cannot leave the test split by a later build)
+    kept = {
+        k: s
+        for p in parts
+        if (s := before.get(k := split_key(p["cultivar"], p["trip"], p["recording"])))
+        and forced_split is not None
+        and s != forced_split
+    }
     loaded = None if retrain_pepper else load_pepper_model(storage)
     if loaded is None:
         if fruit_labels is None and not _has_fruit_polygons(storage):
@@ -350,7 +369,7 @@ def plan_build(
     if cultivar is None and trip is None:  # only a whole build knows which parts are gone
         live = {p["recording_sha256"] for p in parts}
         stale = {name: sorted(set(storage.keys(name)) - live) for name in (ROIS, POINTS)}
-    return BuildPlan(version, bh, with_features, splits, todo, len(parts) - len(todo), stale)
+    return BuildPlan(version, bh, with_features, splits, todo, len(parts) - len(todo), stale, kept)
 
 
 @dataclass
@@ -414,6 +433,16 @@ def remove_stale(storage: Storage, plan: BuildPlan) -> int:
     )
 
 
+def kept_splits_warning(plan: BuildPlan, forced_split: str | None) -> str:
+    kept = Counter(plan.kept_splits.values())
+    return (
+        f"--split {forced_split}: {len(plan.kept_splits)} recording(s) already have a split "
+        f"({', '.join(f'{n} {s}' for s, n in sorted(kept.items()))}), which never changes: "
+        f"they stay there (e.g. {sorted(plan.kept_splits)[0]}); --split applies to new "
+        "recordings only (ingest them into another trip to hold them out)"
+    )
+
+
 def build(
     storage: Storage,
     cfg: PipelineConfig = PipelineConfig(),
@@ -440,6 +469,8 @@ def build(
         retrain_pepper=retrain_pepper,
     )
     summary = BuildSummary(pepper_model=plan.pepper_model, parts_up_to_date=plan.up_to_date)
+    if plan.kept_splits:
+        summary.warnings.append(kept_splits_warning(plan, forced_split))
     if on_start:
         keys = {p["recording_sha256"] for p in plan.todo}
         on_start(

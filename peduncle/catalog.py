@@ -465,6 +465,8 @@ def sql(storage: Storage, query: str) -> SqlResult:
             cur = con.execute(query)
         except duckdb.Error as exc:
             raise CatalogError(f"{exc} (views: {', '.join(views)})") from exc
+        if cur is None:  # "", ";" or only a comment: DuckDB runs nothing and returns None
+            raise CatalogError(f"the query {query!r} holds no SQL statement")
         if cur.description is None:  # a statement without a result
             return SqlResult([], [])
         return SqlResult([d[0] for d in cur.description], cur.fetchall())

@@ -158,10 +158,15 @@ class AnnotationConfig:
     # at its rasterised edge; a wider ring hides the halo a coarse detector paints around the
     # stalk (docs/evaluation.md, "Label margin", measures 0, 1 and 3)
     peduncle_margin_px: int = 1
+    # at most 50 px: the ring is a dilation by a (2m+1)^2 ellipse, so 3000 px ran for minutes on
+    # a 1280x720 image and 100000 px asked OpenCV for 40 GB; 50 px (0.1 s a 1280x720 image) is
+    # far past a hand-drawn outline's uncertainty
+    MAX_PEDUNCLE_MARGIN_PX = 50
 
     def __post_init__(self) -> None:
-        if self.peduncle_margin_px < 0:
-            raise ValueError("annotation.peduncle_margin_px must be >= 0")
+        _within(
+            "annotation.peduncle_margin_px", self.peduncle_margin_px, 0, self.MAX_PEDUNCLE_MARGIN_PX
+        )
 
 
 @dataclass(frozen=True)
@@ -433,6 +438,9 @@ class PipelineConfig:
         variables, then `overrides` (``section.field=value``, the command line's ``--set``)."""
         data: dict[str, dict[str, Any]] = {}
         if path is not None:
+            special = Path(path).exists() and not (Path(path).is_file() or Path(path).is_dir())
+            if special:  # a FIFO or a device: reading it would block or never end
+                raise ValueError(f"config {path}: not a regular file")
             try:
                 with open(path, "rb") as fh:
                     data = tomllib.load(fh)

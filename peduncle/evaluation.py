@@ -22,6 +22,7 @@ import itertools
 from collections import Counter
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -57,6 +58,7 @@ DETECTION_COLUMNS = [
     "trip",
     "model",
     "recording",
+    "recording_sha256",
     "stamp_ns",
     "pepper_index",
     "is_target",
@@ -495,6 +497,60 @@ def _model_facts(storage: Storage, model: str, version: str) -> dict[str, Any]:
     }
 
 
+def _detection_problems(
+    storage: Storage, trip: str, model: str, dets: list[dict], cfg: PipelineConfig
+) -> list[str]:
+    """Why the figures of these detections may not describe the data as it is: several model
+    versions mixed in one trip, or recordings rebuilt since they were detected (their
+    detect_hash is not the one detection would give them now)."""
+    from .detect import detect_hash, operating_thresholds
+
+    out = []
+    versions = Counter(d["model_version"] for d in dets)
+    if len(versions) > 1:
+        out.append(
+            f"trip {trip}, model {model}: detections of {len(versions)} model versions are mixed "
+            f"({', '.join(f'{v}: {n} RoIs' for v, n in sorted(versions.items()))}): run detect "
+            "again for the trip"
+        )
+    version = dets[0]["model_version"]
+    try:
+        manifest = artefacts.read_manifest(
+            storage, detectors.resolve_ref(storage, f"{model}@{version}")
+        )
+    except (LookupError, OSError, ValueError, KeyError):
+        return out  # the artefact is gone: nothing to compare with
+    v = manifest.get("validation", {})
+    model_thresholds = SimpleNamespace(
+        threshold=v.get("threshold"), filtered_threshold=v.get("filtered_threshold")
+    )
+    thresholds = operating_thresholds(model_thresholds, cfg)
+    built = {
+        r["recording_sha256"]: r["build_hash"]
+        for r in storage.read(
+            ROIS, columns=["recording_sha256", "build_hash"], filter=pc.field("trip") == trip
+        ).to_pylist()
+    }
+    stale = sorted(
+        {
+            d["recording"]
+            for d in dets
+            if d["model_version"] == version
+            and d["recording_sha256"] in built
+            and d["detect_hash"]
+            != detect_hash(version, thresholds, cfg, built[d["recording_sha256"]])
+        }
+    )
+    if stale:
+        out.append(
+            f"trip {trip}, model {model}: {len(stale)} recording(s) were rebuilt (or the filter "
+            f"or pose config changed) since they were detected ({', '.join(stale[:3])}"
+            + (", ..." if len(stale) > 3 else "")
+            + "): these figures are of the old detections; run detect, then evaluate"
+        )
+    return out
+
+
 def _pepper_by_cultivar(rois: list[dict], truth: dict, iou: float) -> dict[str, Counts | None]:
     """`pepper_counts` of every cultivar of the RoIs, and of all together."""
     out = {ALL: pepper_counts(rois, truth, iou)}
@@ -524,7 +580,7 @@ def _evaluated(storage: Storage, flt: Any) -> set[tuple[str, str, str]]:
 
 def _drop(storage: Storage, trip: str, model: str, split: str) -> None:
     key = _key("metrics", trip, model, split)
-    storage.delete_key(METRICS, key)
+    storage.delete_key(METRICS, key)  # metrics first: never metrics without their pose errors
     storage.delete_key(POSE_ERRORS, key)
 
 
@@ -577,8 +633,7 @@ def evaluate(
         key = _key("metrics", trip_name, model_name, split)
         if not dets:
             # nothing of this split (any more): drop what an earlier evaluation wrote
-            storage.delete_key(METRICS, key)
-            storage.delete_key(POSE_ERRORS, key)
+            _drop(storage, trip_name, model_name, split)
             continue
         if len({tuple(d["grid"]) for d in dets}) > 1:  # counts over different thresholds
             raise EvaluationError(
@@ -586,6 +641,9 @@ def evaluate(
                 "versions or detection configs: run detect again for the trip"
             )
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
+        for problem in _detection_problems(storage, trip_name, model_name, dets, cfg):
+            if on_warning:
+                on_warning(problem)
         if trip_name not in truths:  # the same for every model of the trip: read once
             truths[trip_name] = _truth(storage, trip_name)
             peppers[trip_name] = _pepper_by_cultivar(
@@ -610,8 +668,10 @@ def evaluate(
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
             rows.append(metrics_row(mine, theirs, c, split, facts, pepper.get(c)))
-        storage.replace(METRICS, key, rows, trip=trip_name, model=model_name)
+        # pose errors first: a metrics part (what `trips` and the report take as "evaluated")
+        # is then never there without its pose errors, even after an interrupted run
         storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)
+        storage.replace(METRICS, key, rows, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]
     return out
 

@@ -18,6 +18,9 @@ MAX_SLUG_CHARS = 64
 # names that mean something already: "all" is every cultivar together (the all-cultivar models,
 # the reports' aggregate page and metrics rows), so no cultivar may be called that
 RESERVED = {"cultivar": frozenset({"all"})}
+# a cultivar ending like a training-set size ("x-3f") would name the same model as cultivar x's
+# 3-frame variant (`<kind>-<cultivar>[-<N>f]`)
+_SIZE_SUFFIX = re.compile(r".*-[0-9]+f")
 
 
 def slugify(value: str) -> str:
@@ -35,6 +38,11 @@ def check_slug(what: str, value: object) -> str:
     if value in RESERVED.get(what, ()):
         raise ValueError(
             f"{what} {value!r} is reserved: it means every {what} together (models, reports)"
+        )
+    if what == "cultivar" and isinstance(value, str) and _SIZE_SUFFIX.fullmatch(value):
+        raise ValueError(
+            f"cultivar {value!r} ends like a training-set size (-<N>f): its models would take the "
+            "names of another cultivar's size variants; rename it (e.g. without the 'f')"
         )
     if is_slug(value):
         return value

@@ -89,6 +89,10 @@ class TrainRequest:
     trip_weights: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
+        if self.epochs is not None and (
+            isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 1
+        ):  # 0 used to mean "the config's" silently
+            raise ValueError(f"epochs must be a whole number >= 1, got {self.epochs!r}")
         if self.init_from is not None:
             if not isinstance(self.init_from, str):
                 raise ValueError(

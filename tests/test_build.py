@@ -183,7 +183,8 @@ def test_new_annotations_or_a_new_trip_rebuild_that_recording_only(built, trip):
     labelled = IngestOptions(annotations=str(trip / "annotations"))
 
     def rois_of_rec():
-        rows = storage.read("rois", columns=["recording_sha256", "trip", "labels_crop"]).to_pylist()
+        cols = ["recording_sha256", "trip", "site", "labels_crop"]
+        rows = storage.read("rois", columns=cols).to_pylist()
         return [r for r in rows if r["recording_sha256"] == key]
 
     assert all(r["labels_crop"] is not None for r in rois_of_rec())
@@ -197,6 +198,9 @@ def test_new_annotations_or_a_new_trip_rebuild_that_recording_only(built, trip):
         ingest_paths([rec], storage, IngestOptions(annotations=labelled.annotations, trip="moved"))
         assert B.build(storage).parts_built == 1
         assert {r["trip"] for r in rois_of_rec()} == {"moved"}  # not left under the old trip
+        ingest_paths([rec], storage, IngestOptions(annotations=labelled.annotations, site="giru"))
+        assert B.build(storage).parts_built == 1  # before: "up to date", the RoIs kept the old site
+        assert {r["site"] for r in rois_of_rec()} == {"giru"}
     finally:
         ingest_paths([rec], storage, labelled)
         B.build(storage)
@@ -228,7 +232,10 @@ def test_pepper_model_artefact(built):
     path = artefacts.resolve(storage, PEPPER_MODEL)
     manifest = artefacts.read_manifest(storage, path)
     assert manifest["version"] == summary.pepper_model
-    assert manifest["trained_on"]["frames"] > 0 and 0 <= manifest["held_out"]["precision"] <= 1
+    held = manifest["held_out"]
+    assert manifest["trained_on"]["frames"] > 0
+    # no held-out frame (every recording is training data): no figure, not a precision of 0
+    assert 0 <= held["precision"] <= 1 if held["frames"] else "precision" not in held
 
 
 def test_no_model_and_no_labels_is_a_clear_error(trip, tmp_path):
@@ -262,3 +269,14 @@ def test_colour_only_frames_give_rois_but_no_points(built, tmp_path):
     assert Box(**roi["pepper_box"]) == Box(55, 55, 106, 106)
     assert 1 in np.unique(decode_png(roi["labels_crop"], np.uint8, "labels"))
     assert storage.read("points", filter=pc.field("trip") == "images-1").num_rows == 0
+
+
+def test_a_forced_split_that_cannot_move_stored_recordings_says_so(built):
+    storage, _ = built
+    trip = B.frame_parts(storage)[0]["trip"]
+    before = storage.read("splits").to_pylist()
+    s = B.build(storage, trip=trip, forced_split="test")  # before: "up to date", nothing said
+    assert storage.read("splits").to_pylist() == before
+    (warning,) = s.warnings
+    assert "--split test" in warning and "never changes" in warning
+    assert B.build(storage, trip=trip).warnings == []

@@ -114,6 +114,11 @@ def test_a_cultivar_may_not_be_called_all():
 def test_a_config_that_is_no_toml_file_is_an_error_naming_it(tmp_path):
     with pytest.raises(ValueError, match=f"config {tmp_path}: Is a directory"):
         PipelineConfig.load(tmp_path)
+    import os
+
+    os.mkfifo(fifo := tmp_path / "fifo.toml")  # before: the read blocked for good
+    with pytest.raises(ValueError, match="fifo.toml: not a regular file"):
+        PipelineConfig.load(fifo)
     (bad := tmp_path / "bad.toml").write_text("camera = [\n")
     with pytest.raises(ValueError, match="bad.toml: not valid TOML"):
         PipelineConfig.load(bad)

@@ -388,3 +388,62 @@ def test_metrics_of_a_trip_left_without_detections_are_dropped(evaluated, tmp_pa
     assert trips() == {"2026-03-02"}  # before: the moved trip's figures stayed, reported
     with pytest.raises(E.EvaluationError, match="no detections for trip=2026-03-09"):
         E.evaluate(copy, everything, trip="2026-03-09")
+
+
+def test_pose_errors_are_committed_before_their_metrics(evaluated, tmp_path, monkeypatch):
+    """An interrupted evaluate must not leave a metrics part (what `trips` and the report take
+    as done) without its pose errors."""
+    import shutil
+
+    from peduncle.storage import Storage
+
+    storage, cfg, _ = evaluated
+    copy = Storage(tmp_path / "copy")
+    shutil.copytree(storage.root, copy.root)
+    order = []
+    real = Storage.replace
+
+    def spy(self, name, key, rows, **partition):
+        order.append((name, key))
+        return real(self, name, key, rows, **partition)
+
+    monkeypatch.setattr(Storage, "replace", spy)
+    E.evaluate(copy, cfg)
+    keys = {k for n, k in order if n == "metrics"}
+    assert keys
+    for k in keys:
+        assert order.index(("pose_errors", k)) < order.index(("metrics", k))
+
+
+def test_stale_or_mixed_detections_are_said(evaluated, tmp_path):
+    """Before: evaluate after a rebuild (without detecting again), or over two model versions,
+    wrote the old or mixed figures with no word."""
+    import shutil
+
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    heard = []
+    E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
+    assert heard == []  # fresh detections: nothing to say
+    rois = [r for r in copy.read("rois").to_pylist() if r["trip"] == "2026-03-09"]
+    sha = sorted({r["recording_sha256"] for r in rois})[0]
+    mine = [{**r, "build_hash": "0" * 16} for r in rois if r["recording_sha256"] == sha]
+    copy.replace("rois", sha, mine, cultivar=mine[0]["cultivar"], trip="2026-03-09")  # rebuilt
+    E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
+    assert len(heard) == 1 and "rebuilt" in heard[0] and mine[0]["recording"] in heard[0]
+    dets = [r for r in copy.read("detections").to_pylist() if r["recording_sha256"] == sha]
+    from peduncle import detect as D
+
+    copy.replace(
+        "detections",
+        D.part_key(sha, ref),
+        [{**d, "model_version": "vother"} for d in dets],
+        cultivar=dets[0]["cultivar"],
+        trip="2026-03-09",
+        model=ref,
+    )
+    heard.clear()
+    E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
+    assert any("2 model versions are mixed" in h for h in heard), heard

@@ -132,6 +132,8 @@ def test_the_request_validates_the_fine_tuning_fields():
         {"trip_weights": [("a", 1), ("a", 2)]},
         {"trip_weights": [("", 1)]},
         {"trip_weights": ["a=1"]},
+        {"epochs": 0},  # before: the config's epochs, silently
+        {"epochs": -3},
     ]
     for fields in bad:
         with pytest.raises(ValueError):

@@ -244,6 +244,8 @@ def cmd_build(args: argparse.Namespace) -> int:
 def print_build(s: BuildSummary) -> None:
     for e in s.errors:
         console.print(f"[yellow]skipped: {plain(e)}", soft_wrap=True)
+    for w in s.warnings:
+        console.print(f"[yellow]{plain(w)}", soft_wrap=True)
     rest = max(s.seconds - s.feature_seconds, 1e-9)
     out.print(
         f"built {s.parts_built} recording(s) ({s.parts_up_to_date} up to date, {s.parts_deleted} stale parts removed): "

@@ -102,6 +102,9 @@ def test_sql_errors(store, capsys, tmp_path, monkeypatch):
     storage, _ = store
     rc, out, err = run(["sql", "SELECT * FROM nope", "--storage", storage.root], capsys)
     assert rc == ExitCode.BAD_INPUT and not out and "nope" in err
+    for empty in ("", ";", "-- only a comment"):  # before: AttributeError, a traceback
+        rc, out, err = run(["sql", empty, "--storage", storage.root], capsys)
+        assert rc == ExitCode.BAD_INPUT and "holds no SQL statement" in err
     rc, out, err = run(["sql", "SELECT 1", "--storage", "memory://catalog-cli"], capsys)
     assert rc == ExitCode.BAD_INPUT and "local storage root" in err
     rc, out, err = run(["sql", "SELECT 1", "--storage", str(tmp_path)], capsys)

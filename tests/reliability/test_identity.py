@@ -13,6 +13,7 @@ from peduncle import build as B
 from peduncle import evaluation as E
 from peduncle.cli import main
 from peduncle.datasets import GROUND_TRUTH, ROIS, SPLITS
+from peduncle.ingest.images import ingest_images
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.sim.trip import TripSpec, write_trip
 from peduncle.storage import Storage
@@ -81,3 +82,19 @@ def test_the_same_bytes_under_two_names_are_ingested_once_and_said_so(tmp_path, 
     status = {Path(r["file"]).name: r["status"] for r in said["recordings"]}
     assert status == {original.name: "ok", "zz_backup_copy.mcap": "duplicate"}
     record("same-bytes-two-names", outcome="ok")
+
+
+@pytest.mark.parametrize("name", ["x-3f", "ducati-41f"])
+def test_a_cultivar_named_like_a_size_variant_is_refused(name, tmp_path):
+    """Before: cultivar x-3f's model and cultivar x's 3-frame model were both colour-only-x-3f."""
+    from peduncle.names import check_slug
+
+    with pytest.raises(ValueError, match="ends like a training-set size"):
+        check_slug("cultivar", name)
+    assert check_slug("cultivar", "x-3") == "x-3" and check_slug("site", name) == name
+    images = tmp_path / "img"
+    images.mkdir()
+    with pytest.raises(ValueError, match="training-set size"):
+        ingest_images(
+            images, images / "labels.csv", Storage(tmp_path / "s"), cultivar=name, trip="t"
+        )
