@@ -10,6 +10,14 @@ The mask follows the study's annotation rule (as the simulator's annotator does)
 (every peduncle polygon), 2 = surely not peduncle (everything farther than ``margin_px`` from any
 peduncle pixel), 0 = unlabelled (the ring of ``margin_px`` around the peduncles, where a
 hand-drawn outline is uncertain). Fruit polygons give the pepper boxes.
+
+What a labels file must hold (each a `LabelError` naming the file and entry, before anything is
+written): at least one image and one region (an empty file would leave every image
+unlabelled); no region listed twice for one image (the same VIA ``region_id``, or the same shape
+and attributes; the same COCO annotation id, or the same image, category and geometry); in COCO
+one id per ``file_name`` and one ``file_name`` per id. When rasterised, a region must lie within
+the image but for `edge_tolerance_px` (else a `LabelError` for that image: labels made for another
+image size); regions that draw no pixel are not counted as fruits or peduncles.
 """
 
 from __future__ import annotations
@@ -37,6 +45,10 @@ class LabelError(ValueError):
 
 
 MAX_COORD_PX = 100_000  # far beyond any camera's image: a coordinate past it is a broken file
+# how far a region's points may lie outside the image (VIA puts an edge vertex at x = width, a
+# click can land a pixel or so past the border); farther is labels made for another image size
+EDGE_TOLERANCE_PX = 2.0
+EDGE_TOLERANCE_FRACTION = 0.01  # of the image's width (x) or height (y), when larger
 _SIZES = {"rect": ("width", "height"), "circle": ("r",), "ellipse": ("rx", "ry")}
 
 
@@ -101,15 +113,64 @@ def read_labels(path: str | Path, mapping: LabelMapping = LabelMapping()) -> dic
     path = Path(path)
     if not path.exists():
         raise LabelError(f"{path}: no such labels file")
+    if not path.is_file():  # a FIFO would block the read forever, a directory fail later
+        raise LabelError(f"{path}: not a regular file (want a VIA CSV, VIA JSON or COCO JSON file)")
     if path.suffix.lower() == ".csv":
-        return read_via_csv(path, mapping)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8-sig"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise LabelError(f"{path}: neither CSV nor valid JSON: {exc}") from exc
-    if isinstance(data, dict) and "images" in data and "annotations" in data:
-        return read_coco(path, data)
-    return read_via_json(path, data, mapping)
+        out = read_via_csv(path, mapping)
+    else:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8-sig"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise LabelError(f"{path}: neither CSV nor valid JSON: {exc}") from exc
+        if isinstance(data, dict) and "images" in data and "annotations" in data:
+            out = read_coco(path, data)
+        else:
+            out = read_via_json(path, data, mapping)
+    # an empty file once replaced the labels of images already ingested with nothing
+    if not out:
+        raise LabelError(f"{path}: names no image: nothing to label the images with")
+    if not any(item.regions for item in out.values()):
+        raise LabelError(
+            f"{path}: names {len(out)} image(s) but holds no region: nothing to label them with"
+        )
+    return out
+
+
+def _canonical(*values: Any) -> str:
+    """One string for equal JSON values (key order aside): how a repeated region is told."""
+    return json.dumps(values, sort_keys=True, default=str)
+
+
+class _Repeats:
+    """Regions seen per image, by id and by content: a region listed twice (a careless merge of
+    two exports) would count every fruit box and peduncle twice."""
+
+    def __init__(self) -> None:
+        self.ids: dict[tuple[str, str], str] = {}
+        self.contents: dict[tuple[str, str], str] = {}
+
+    def check(self, image: str, region_id: Any, content: str | None, where: str, what: str) -> None:
+        """One region (each call another) of `image`, at `where`; `region_id` None: the format
+        has none; `content` None: nothing drawn to compare."""
+        has_id = region_id is not None and str(region_id).strip() != ""
+        name = f"{what} {region_id}" if has_id else what
+        if has_id:
+            key = (image, str(region_id).strip())
+            if key in self.ids:
+                raise LabelError(
+                    f"{where}: {image} {name} is listed twice (first at {self.ids[key]}): merge "
+                    "the exports without repeating their regions"
+                )
+            self.ids[key] = where
+        if content is None:
+            return
+        key = (image, content)
+        if key in self.contents:
+            raise LabelError(
+                f"{where}: {image} {name} repeats the region at {self.contents[key]} (the same "
+                "shape and type): merge the exports without repeating their regions"
+            )
+        self.contents[key] = where
 
 
 def _json_field(text: str, where: str) -> Any:
@@ -182,6 +243,7 @@ def _read_via_csv(path: Path, mapping: LabelMapping) -> dict[str, ImageLabels]:
             raise LabelError(
                 f"{path}: not a VIA CSV export (columns {reader.fieldnames}, want {sorted(need)})"
             )
+        repeats = _Repeats()
         for line, row in enumerate(reader, start=2):
             where = f"{path}:{line}"
             item = out.setdefault(row["filename"], ImageLabels(row["filename"]))
@@ -190,6 +252,8 @@ def _read_via_csv(path: Path, mapping: LabelMapping) -> dict[str, ImageLabels]:
                 continue  # an image without regions
             attrs = _json_field(row["region_attributes"], where)
             item.regions.append(_via_region(shape, attrs, mapping, where))
+            content = _canonical(shape, attrs)
+            repeats.check(row["filename"], row.get("region_id"), content, where, "region_id")
     return out
 
 
@@ -201,6 +265,7 @@ def read_via_json(
     if not isinstance(data, dict):
         raise LabelError(f"{path}: not a VIA JSON export nor COCO JSON")
     out: dict[str, ImageLabels] = {}
+    repeats = _Repeats()
     for key, entry in data.items():
         if not isinstance(entry, dict) or "filename" not in entry:
             raise LabelError(f"{path}: entry {key!r} is not a VIA image record")
@@ -215,14 +280,11 @@ def read_via_json(
                 raise LabelError(
                     f"{path}: {entry['filename']} region {i} is {type(r).__name__}, not an object"
                 )
-            item.regions.append(
-                _via_region(
-                    r.get("shape_attributes") or {},
-                    r.get("region_attributes") or {},
-                    mapping,
-                    f"{path}: {entry['filename']} region {i}",
-                )
-            )
+            where = f"{path}: {entry['filename']} region {i}"
+            shape, attrs = r.get("shape_attributes") or {}, r.get("region_attributes") or {}
+            item.regions.append(_via_region(shape, attrs, mapping, where))
+            # VIA JSON regions carry no id: an identical region object is the repeat
+            repeats.check(entry["filename"], None, _canonical(shape, attrs), where, "region")
     return out
 
 
@@ -291,10 +353,23 @@ def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
     cats = {c["id"]: str(c.get("name")) for c in _entries(path, data, "categories", ("id",))}
     images = {}
     out: dict[str, ImageLabels] = {}
+    ids: dict[str, Any] = {}  # file_name -> its image id
     for im in _entries(path, data, "images", ("id", "file_name")):
         item = ImageLabels(str(im["file_name"]), width=im.get("width"), height=im.get("height"))
+        if im["id"] in images:
+            raise LabelError(
+                f"{path}: image id {im['id']} is listed twice ({images[im['id']].filename!r} "
+                f"and {item.filename!r})"
+            )
+        # once: the second id's entry replaced the first's, and with it its annotations
+        if ids.setdefault(item.filename, im["id"]) != im["id"]:
+            raise LabelError(
+                f"{path}: {item.filename} is listed under image ids {ids[item.filename]} and "
+                f"{im['id']}: one image, one id (merging them could count regions twice)"
+            )
         images[im["id"]] = item
         out[item.filename] = item
+    repeats = _Repeats()
     for ann in _entries(path, data, "annotations", ()):
         where = f"{path}: annotation {ann.get('id')}"
         item = images.get(ann.get("image_id"))
@@ -303,6 +378,9 @@ def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
         if ann.get("category_id") not in cats:
             raise LabelError(f"{where}: category_id {ann.get('category_id')} is not in categories")
         label = cats[ann["category_id"]]
+        drawn = ann.get("segmentation") or ann.get("bbox")
+        content = _canonical(label, ann.get("segmentation"), ann.get("bbox")) if drawn else None
+        repeats.check(item.filename, ann.get("id"), content, where, "annotation")
         seg = ann.get("segmentation")
         if isinstance(seg, dict):
             mask = _rle_decode(seg, where, (item.width, item.height))
@@ -331,6 +409,45 @@ def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
 
 
 # --------------------------------------------------------------------------- rasterising
+
+
+def edge_tolerance_px(size: int) -> float:
+    """How far outside an image of `size` pixels (its width for x, height for y) a region's
+    points may lie: `EDGE_TOLERANCE_PX`, or `EDGE_TOLERANCE_FRACTION` of the size when larger."""
+    return max(EDGE_TOLERANCE_PX, EDGE_TOLERANCE_FRACTION * size)
+
+
+def _anchor_points(region: Region) -> np.ndarray:
+    """The points of a region that must lie in the image: polygon vertices, rectangle corners,
+    circle and ellipse centres (their outline may cross the border: a fruit cut by the edge)."""
+    if region.shape == "polygon":
+        return region.points.reshape(-1, 2)
+    p = region.params
+    if region.shape == "rect":
+        return np.array([[p["x"], p["y"]], [p["x"] + p["width"], p["y"] + p["height"]]])
+    if region.shape in ("circle", "ellipse"):
+        return np.array([[p["cx"], p["cy"]]])
+    return np.empty((0, 2))  # a COCO mask: its size is checked against the image's
+
+
+def check_within(region: Region, image: str, width: int, height: int) -> None:
+    """LabelError unless the region lies within the width x height image, but for
+    `edge_tolerance_px` (once: labels drawn on another resolution were clipped silently)."""
+    pts = _anchor_points(region)
+    if not pts.size:
+        return
+    tx, ty = edge_tolerance_px(width), edge_tolerance_px(height)
+    out = (
+        (pts[:, 0] < -tx) | (pts[:, 0] > width + tx) | (pts[:, 1] < -ty) | (pts[:, 1] > height + ty)
+    )
+    if out.any():
+        x, y = pts[np.argmax(out)]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        raise LabelError(
+            f"{region.where}: {region.shape} of {image} reaches ({x:g}, {y:g}) (it spans x "
+            f"{lo[0]:g}..{hi[0]:g}, y {lo[1]:g}..{hi[1]:g}), outside the {width}x{height} image "
+            f"(tolerance {tx:g} x {ty:g} px): labels made for another image size?"
+        )
 
 
 def region_mask(region: Region, width: int, height: int) -> np.ndarray:
@@ -376,9 +493,10 @@ class Rasterised:
     mask: np.ndarray | None  # uint8 0/1/2, None when no fruit or peduncle region
     pepper_boxes: list[Box]
     fruit: np.ndarray | None  # bool: the fruit regions' pixels, None when there is none
-    peduncles: int
-    fruits: int
+    peduncles: int  # peduncle regions that draw at least one pixel
+    fruits: int  # fruit regions that draw at least one pixel
     ignored: Counter  # region types that map to neither
+    empty: int = 0  # fruit and peduncle regions that draw no pixel (not counted above)
 
 
 def rasterise(
@@ -392,23 +510,26 @@ def rasterise(
     fruit = np.zeros((height, width), bool)
     boxes: list[Box] = []
     ignored: Counter = Counter()
-    n_ped = n_fruit = 0
+    n_ped = n_fruit = n_empty = 0
+    for region in labels.regions:  # every region first: a file for another size, not a mix
+        check_within(region, labels.filename, width, height)
     for region in labels.regions:
         kind = mapping.kind(region.label)
         if kind is None:
             ignored[region.label or "(no type)"] += 1
             continue
         pixels = region_mask(region, width, height)
+        if not pixels.any():  # once counted (a 1x1 image "with a peduncle" of no pixel)
+            n_empty += 1
+            continue
         if kind == PEDUNCLE:
             peduncle |= pixels
             n_ped += 1
         else:
             n_fruit += 1
             fruit |= pixels
-            box = mask_box(pixels)
-            if box is not None:
-                boxes.append(box)
-    if not n_ped and not n_fruit:
+            boxes.append(mask_box(pixels))
+    if not n_ped and not n_fruit and not n_empty:
         return Rasterised(None, boxes, None, 0, 0, ignored)
     mask = np.full((height, width), 2, np.uint8)
     if margin_px > 0 and peduncle.any():
@@ -419,4 +540,4 @@ def rasterise(
         mask[ring.astype(bool)] = 0
     mask[peduncle] = 1
     boxes.sort()
-    return Rasterised(mask, boxes, fruit if n_fruit else None, n_ped, n_fruit, ignored)
+    return Rasterised(mask, boxes, fruit if n_fruit else None, n_ped, n_fruit, ignored, n_empty)

@@ -41,7 +41,8 @@ class ImagesSummary:
     labelled: int = 0  # with a mask
     with_peduncle: int = 0
     pepper_boxes: int = 0
-    peduncle_regions: int = 0
+    peduncle_regions: int = 0  # that draw at least one pixel, as pepper_boxes
+    empty_regions: int = 0  # fruit / peduncle regions that draw no pixel of their image
     unlabelled: int = 0  # images the labels file does not mention (or gives no usable region)
     ignored_regions: dict[str, int] = field(default_factory=dict)
     missing_images: list[str] = field(default_factory=list)  # in the labels, not in DIR
@@ -95,9 +96,11 @@ def ingest_images(
     """Colour images with polygon labels into the frames dataset (depth and intrinsics null).
 
     One row (and one part, keyed by the image's sha256) per image of `directory`; re-importing
-    replaces the rows. Problems (unreadable images, bad regions, images the labels name but the
-    directory lacks) go to ingest_errors; with `strict` any problem raises before anything is
-    written.
+    replaces the rows. Problems (unreadable images, bad regions, regions outside their image,
+    images the labels name but the directory lacks, an image with the bytes or the stem of an
+    earlier one in sorted order, which is not ingested) go to ingest_errors; with `strict` any
+    problem raises before anything is written. A labels file that cannot be used whole (see
+    `peduncle.annotations`) raises LabelError before anything is written.
     """
     t0 = time.perf_counter()
     mapping = mapping or LabelMapping()
@@ -122,6 +125,7 @@ def ingest_images(
     ignored: Counter = Counter()
 
     first: dict[str, Path] = {}  # sha256 -> the first image with those bytes
+    stems: dict[str, Path] = {}  # recording name (the stem) -> the image ingested under it
 
     def build(path: Path) -> tuple[dict | None, str, list[Problem]]:
         data = path.read_bytes()
@@ -139,6 +143,21 @@ def ingest_images(
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if image is None:
             return None, sha, [Problem("frame", f"{path}: not a readable image")]
+        # a frame is known by (cultivar, trip, recording = stem, stamp 0): a.png and a.jpg would
+        # be one frame twice; the first in sorted order keeps the name
+        if stems.setdefault(path.stem, path) != path:
+            return (
+                None,
+                sha,
+                [
+                    Problem(
+                        "frame",
+                        f"{path}: the same name {path.stem!r} as {stems[path.stem]} (an image is "
+                        "known by its file name without the extension): not ingested; rename "
+                        "one of them",
+                    )
+                ],
+            )
         height, width = image.shape[:2]
         fmt = _image_format(data)
         colour = data if fmt else encode_png(image)
@@ -163,6 +182,7 @@ def ingest_images(
                     summary.with_peduncle += r.peduncles > 0
                     summary.peduncle_regions += r.peduncles
                     summary.pepper_boxes += len(r.pepper_boxes)
+                    summary.empty_regions += r.empty
             except LabelError as exc:
                 problems.append(Problem("labels", str(exc)))
                 boxes = fruit = None
@@ -205,10 +225,11 @@ def ingest_images(
             _, _, problems = build(path)
             found += problems
         first.clear()
+        stems.clear()
         if found:
             raise RecordingError(strict_failure(str(labels_file), found).args[0])
         summary.labelled = summary.with_peduncle = summary.peduncle_regions = 0
-        summary.pepper_boxes = summary.unlabelled = 0
+        summary.pepper_boxes = summary.unlabelled = summary.empty_regions = 0
         ignored.clear()
     for n, path in enumerate(files, start=1):
         row, sha, problems = build(path)
