@@ -422,7 +422,9 @@ def build_part(
     where = {"cultivar": part["cultivar"], "trip": part["trip"]}
     storage.replace(POINTS, key, point_rows, **where)
     storage.replace(ROIS, key, roi_rows, **where)
-    out.rois, out.rois_with_points = len(roi_rows), len(point_rows)
+    out.rois = len(roi_rows)
+    # a points row of 0 points (a RoI whose depth has no valid pixel) is no RoI with points
+    out.rois_with_points = sum(r["n_points"] > 0 for r in point_rows)
     out.points = sum(r["n_points"] for r in point_rows)
     return out
 

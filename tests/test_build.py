@@ -7,7 +7,7 @@ import pytest
 
 from peduncle import artefacts
 from peduncle import build as B
-from peduncle.codecs import decode_colour, decode_png
+from peduncle.codecs import decode_colour, decode_png, encode_png
 from peduncle.config import PipelineConfig, RoiConfig
 from peduncle.geometry import Intrinsics, backproject
 from peduncle.ingest.images import ingest_images
@@ -280,3 +280,20 @@ def test_a_forced_split_that_cannot_move_stored_recordings_says_so(built):
     (warning,) = s.warnings
     assert "--split test" in warning and "never changes" in warning
     assert B.build(storage, trip=trip).warnings == []
+
+
+def test_a_dead_depth_sensor_gives_no_rois_with_points(built, tmp_path):
+    """Before: "11 RoIs (11 with points, 0 points)" for frames whose depth is all zeros."""
+    import shutil
+
+    storage, _ = built
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    key = copy.keys("frames")[0]
+    rows = copy.read("frames", filter=pc.field("recording_sha256") == key).to_pylist()
+    for r in rows:
+        depth = decode_png(r["depth"], np.uint16, "depth")
+        r["depth"] = encode_png(np.zeros_like(depth))
+    copy.replace("frames", key, rows, cultivar=rows[0]["cultivar"], trip=rows[0]["trip"])
+    copy.delete_key("rois", key)  # the same recording bytes: rebuild it by hand
+    s = B.build(copy)
+    assert s.parts_built == 1 and s.rois > 0 and s.points == 0 and s.rois_with_points == 0

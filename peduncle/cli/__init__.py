@@ -12,10 +12,12 @@
 
 from __future__ import annotations
 
-from .console import ExitCode, json_mode, print_error
+from .console import ExitCode, emit_failure, json_mode, print_error
 from .parser import build_parser, merge_common
 
 __all__ = ["build_parser", "main"]
+
+INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command stopped by Ctrl-C
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,12 +29,18 @@ def main(argv: list[str] | None = None) -> int:
     args = merge_common(build_parser().parse_args(argv))
     json_mode(args.json)
     try:
-        return int(args.func(args))
-    except (ValueError, FileNotFoundError, NotADirectoryError) as exc:  # the input's fault
-        print_error(exc)
-        return ExitCode.BAD_INPUT
-    except LockError as exc:  # another writer holds the dataset or model: the step failed
-        print_error(exc)
-        return ExitCode.SOME_FAILED
+        try:
+            code = int(args.func(args))
+        except (ValueError, FileNotFoundError, NotADirectoryError) as exc:  # the input's fault
+            print_error(exc)
+            code = ExitCode.BAD_INPUT
+        except LockError as exc:  # another writer holds the dataset or model: the step failed
+            print_error(exc)
+            code = ExitCode.SOME_FAILED
+        except KeyboardInterrupt:  # every write is whole or not at all: a rerun goes on
+            print_error("interrupted: what was written before is kept; run the command again")
+            code = INTERRUPTED
+        emit_failure(code)
+        return code
     finally:
         json_mode(False)

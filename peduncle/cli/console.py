@@ -44,15 +44,30 @@ EXIT_CODES_HELP = (
 )
 
 
+# under --json: whether the command emitted its summary, and the errors it printed (a command
+# that fails before its summary still leaves one JSON document: `emit_failure`)
+_json = {"on": False, "emitted": False, "errors": []}
+
+
 def json_mode(on: bool) -> None:
     """``--json``: stdout is kept for the JSON summary; results are printed on stderr."""
     out.file = sys.stderr if on else None  # None: whatever sys.stdout is when printing
+    _json.update(on=on, emitted=False, errors=[])
+
+
+def emit_failure(code: int) -> None:
+    """Under ``--json``, for a command that ends without its summary: ``{"exit_code": ...,
+    "errors": [...]}`` on stdout, so that stdout is always one JSON document."""
+    if _json["on"] and not _json["emitted"]:
+        sys.stdout.write(json.dumps({"exit_code": int(code), "errors": _json["errors"]}) + "\n")
+        sys.stdout.flush()
 
 
 def emit(args: Any, summary: Any) -> None:
     """The command's summary (a dict or a dataclass) as JSON on stdout, when ``--json`` was
     given."""
     if getattr(args, "json", False):
+        _json["emitted"] = True
         if dataclasses.is_dataclass(summary):
             summary = dataclasses.asdict(summary)
         sys.stdout.write(json.dumps(summary, indent=2, default=str) + "\n")
@@ -82,6 +97,7 @@ def plain(value: object) -> str:
 def print_error(exc: object) -> None:
     """``error: <exc>`` in red on `console`."""
     console.print(f"[red]error:[/red] {plain(exc)}", soft_wrap=True)
+    _json["errors"].append(plain(exc))
 
 
 def print_table(table: Table, min_width: int | None = None) -> None:

@@ -189,7 +189,26 @@ def resolve_ref(storage: Storage, ref: str) -> str:
     name, version = parse_ref(ref)
     path = artefacts.resolve(storage, name, version)
     if path is None:
-        raise LookupError(f"no model {ref} in {storage.location(storage.models_path())}")
+        stored = sorted(
+            i.base_name
+            for i in storage.list_dir(storage.models_path(name))
+            if storage.is_file(f"{i.path}/{artefacts.MANIFEST}")
+        )
+        where = storage.location(storage.models_path())
+        if not stored:
+            raise LookupError(f"no model {ref} in {where}")
+        latest = storage.models_path(name, artefacts.LATEST)
+        why = (
+            f"version {version} is not stored"
+            if version
+            else f"its LATEST names {storage.read_bytes(latest).decode().strip()!r}, which is not stored"
+            if storage.is_file(latest)
+            else "it has no LATEST"
+        )
+        raise LookupError(
+            f"model {name} in {where}: {why} (stored versions: {', '.join(stored)}; "
+            f"give {name}@VERSION)"
+        )
     return path
 
 

@@ -45,3 +45,23 @@ def test_names_from_data_print_as_they_are_without_markup_or_control_characters(
     assert "[/] [red]x ?[2J" in out and "\x1b" not in out
     console.print_error(ValueError("peduncle[sql] needs [/bold]"))
     assert "peduncle[sql] needs [/bold]" in capsys.readouterr().err
+
+
+def test_a_failing_command_under_json_still_prints_one_json_document(tmp_path, capsys):
+    from peduncle.cli import main
+
+    rc = main(["--storage", str(tmp_path), "--json", "report", "--trip", "nosuch"])
+    doc = json.loads(capsys.readouterr().out)  # before: stdout was empty
+    assert rc == doc["exit_code"] != 0 and doc["errors"]
+
+
+def test_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
+    from peduncle.cli import main, results
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(results, "cmd_evaluate", interrupted)
+    rc = main(["--storage", str(tmp_path), "evaluate"])
+    err = capsys.readouterr().err
+    assert rc == 130 and "interrupted" in err and "Traceback" not in err

@@ -57,3 +57,21 @@ def test_the_registry_imports_no_torch_and_no_open3d():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_missing_version_is_named_with_the_stored_ones(tmp_path):
+    """Before: 'no model X' although `peduncle models` listed two versions of it."""
+    from peduncle.storage import Storage
+
+    storage = Storage(tmp_path)
+    folder = tmp_path / "models" / "colour-only-all"
+    (folder / "v1").mkdir(parents=True)
+    (folder / "v1" / "manifest.json").write_text('{"name": "colour-only-all", "version": "v1"}')
+    (folder / "LATEST").write_text("v0000000000ff")  # a hand edit, or a lost version folder
+    with pytest.raises(LookupError, match="LATEST names 'v0000000000ff'.*stored versions: v1"):
+        detectors.resolve_ref(storage, "colour-only-all")
+    with pytest.raises(LookupError, match="version v9 is not stored.*v1"):
+        detectors.resolve_ref(storage, "colour-only-all@v9")
+    assert detectors.resolve_ref(storage, "colour-only-all@v1").endswith("v1")
+    with pytest.raises(LookupError, match="no model nosuch-all"):
+        detectors.resolve_ref(storage, "nosuch-all")
