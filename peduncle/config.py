@@ -448,21 +448,31 @@ class PipelineConfig:
                 raise ValueError(f"config {path}: {exc.strerror or exc}") from None
             except tomllib.TOMLDecodeError as exc:
                 raise ValueError(f"config {path}: not valid TOML ({exc})") from None
+        env_names = sorted(k for k in os.environ if k.startswith(ENV_PREFIX) and "__" in k)
         env = [
-            f"{k[len(ENV_PREFIX) :].lower().replace('__', '.', 1)}={v}"
-            for k, v in sorted(os.environ.items())
-            if k.startswith(ENV_PREFIX) and "__" in k
+            f"{k[len(ENV_PREFIX) :].lower().replace('__', '.', 1)}={os.environ[k]}"
+            for k in env_names
         ]
-        for item in [*env, *(overrides or [])]:
-            key, sep, raw = item.partition("=")
-            section, dot, name = key.strip().partition(".")
-            if not sep or not dot:
-                raise ValueError(f"override {item!r} must look like section.field=value")
-            value = _parse_value(raw.strip())
-            if isinstance(value, str) and _is_tuple_field(section, name):
-                value = [v.strip() for v in value.split(",") if v.strip()]  # a,b -> ["a", "b"]
-            data.setdefault(section, {})[name] = value
-        return cls.from_dict(data)
+
+        def merged(items: list[str]) -> dict[str, dict[str, Any]]:
+            out = {section: dict(values) for section, values in data.items()}
+            for item in items:
+                key, sep, raw = item.partition("=")
+                section, dot, name = key.strip().partition(".")
+                if not sep or not dot:
+                    raise ValueError(f"override {item!r} must look like section.field=value")
+                value = _parse_value(raw.strip())
+                if isinstance(value, str) and _is_tuple_field(section, name):
+                    value = [v.strip() for v in value.split(",") if v.strip()]  # a,b -> [a, b]
+                out.setdefault(section, {})[name] = value
+            return out
+
+        try:
+            return cls.from_dict(merged([*env, *(overrides or [])]))
+        except ValueError as exc:
+            if env and _valid(cls, merged(list(overrides or []))):  # the environment's fault
+                raise ValueError(f"{exc} (from the environment: {', '.join(env_names)})") from None
+            raise
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -504,6 +514,14 @@ def _is_tuple_field(section: str, name: str) -> bool:
         return False
     types = {f.name: str(f.type) for f in fields(block.default_factory())}
     return types.get(name, "").startswith("tuple")
+
+
+def _valid(cls: type, data: dict[str, dict[str, Any]]) -> bool:
+    try:
+        cls.from_dict(data)
+    except ValueError:
+        return False
+    return True
 
 
 def _parse_value(raw: str) -> Any:

@@ -124,3 +124,17 @@ def test_a_config_that_is_no_toml_file_is_an_error_naming_it(tmp_path):
         PipelineConfig.load(bad)
     with pytest.raises(ValueError, match="no-such.toml: No such file"):
         PipelineConfig.load(tmp_path / "no-such.toml")
+
+
+def test_a_bad_environment_variable_is_named(monkeypatch):
+    """Before: 'unknown field(s) in [filter]' with nothing to look for without --config/--set."""
+    monkeypatch.setenv("PEDUNCLE_FILTER__TRESHOLD", "0.4")
+    with pytest.raises(
+        ValueError, match=r"treshold.*from the environment: PEDUNCLE_FILTER__TRESHOLD"
+    ):
+        PipelineConfig.load()
+    monkeypatch.delenv("PEDUNCLE_FILTER__TRESHOLD")
+    monkeypatch.setenv("PEDUNCLE_FILTER__THRESHOLD", "0.4")
+    with pytest.raises(ValueError) as bad_override:  # the override's fault: no env blamed
+        PipelineConfig.load(None, ["filter.threshold=abc"])
+    assert "environment" not in str(bad_override.value)
