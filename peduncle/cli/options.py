@@ -40,6 +40,17 @@ def slug(what: str, also: tuple[str, ...] = ()):  # noqa: ANN201 - an argparse t
     return parse
 
 
+def date(value: str) -> str:
+    """An argparse type: a calendar date written YYYY-MM-DD."""
+    from datetime import datetime
+
+    try:
+        datetime.strptime(value, "%Y-%m-%d")
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a date written YYYY-MM-DD") from None
+    return value
+
+
 def comma_list(value: str) -> tuple[str, ...]:
     """``"a, b,,c"`` -> ``("a", "b", "c")``."""
     return tuple(v.strip() for v in value.split(",") if v.strip())

@@ -113,7 +113,9 @@ def _add_data(sub: Subcommands) -> None:
     )
     i.add_argument("--site", type=options.slug("site"), help="override the recordings' site")
     i.add_argument("--trip", type=options.slug("trip"), help="override the recordings' trip name")
-    i.add_argument("--date", help="trip date (the trip name when there is no trip)")
+    i.add_argument(
+        "--date", type=options.date, help="trip date, YYYY-MM-DD (the trip name without --trip)"
+    )
     i.add_argument("--robot", help="override the recordings' robot name")
     i.add_argument(
         "--strict",
@@ -143,7 +145,7 @@ def _add_data(sub: Subcommands) -> None:
     )
     g.add_argument("--trip", type=options.slug("trip"), required=True, help="the images' trip name")
     g.add_argument("--site", type=options.slug("site"), help="the images' site")
-    g.add_argument("--date", help="the images' date (YYYY-MM-DD)")
+    g.add_argument("--date", type=options.date, help="the images' date (YYYY-MM-DD)")
     g.add_argument(
         "--strict",
         action="store_true",

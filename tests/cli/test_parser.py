@@ -30,6 +30,7 @@ COMMANDS = [
     "build",
     "detect",
     "train",
+    "domain-gap",
     "evaluate",
     "report",
     "models",
@@ -240,3 +241,19 @@ def test_set_after_the_command_reaches_the_config():
     argv = ["ingest", "x.mcap", "--set", "ingest.pair_tolerance_ms=30"]
     cfg = options.config(merge_common(build_parser().parse_args(argv)))
     assert cfg.ingest.pair_tolerance_ms == 30.0 and cfg.ingest.pair_tolerance_ns == 30_000_000
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["ingest", "x.mcap"],
+        ["ingest-images", "d", "--labels", "l.csv", "--cultivar", "c", "--trip", "t"],
+    ],
+)
+def test_a_date_that_is_no_date_is_refused_before_anything_runs(command, capsys):
+    """Before: 'not a date', 'yesterday' were stored as the frames' date."""
+    with pytest.raises(SystemExit) as exit_:
+        build_parser().parse_args([*command, "--date", "yesterday"])
+    assert exit_.value.code == 2 and "YYYY-MM-DD" in capsys.readouterr().err
+    args = build_parser().parse_args([*command, "--date", "2026-05-02"])
+    assert args.date == "2026-05-02"
