@@ -651,6 +651,14 @@ def evaluate(
             )
         truth, pepper = truths[trip_name], peppers[trip_name]
         fruit = rois.get(trip_name, [])
+        with_truth = {d["cultivar"] for d in dets if (d["recording"], d["stamp_ns"]) in truth}
+        without = sorted({d["cultivar"] for d in dets} - with_truth)
+        if with_truth and without and on_warning:  # the all row's cuts would be theirs alone
+            on_warning(
+                f"trip {trip_name}, model {model_name}: ground truth covers cultivar(s) "
+                f"{', '.join(sorted(with_truth))} only, not {', '.join(without)}: the pose "
+                "errors and cut success of every cultivar together are those of the first alone"
+            )
         positives = labelled_positives(storage, trip_name, missed_targets(dets, truth), fruit)
         errors = pose_error_rows(dets, truth, cfg, positives)
         facts = _model_facts(storage, model_name, dets[0]["model_version"])

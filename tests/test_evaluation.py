@@ -447,3 +447,19 @@ def test_stale_or_mixed_detections_are_said(evaluated, tmp_path):
     heard.clear()
     E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
     assert any("2 model versions are mixed" in h for h in heard), heard
+
+
+def test_ground_truth_of_some_cultivars_only_is_said(evaluated, tmp_path):
+    """Before: the all-cultivar cut success was ducati's alone, unflagged."""
+    import shutil
+
+    from peduncle.storage import Storage
+
+    storage, cfg, _ = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    truth = [r for r in copy.read("ground_truth").to_pylist() if r["trip"] == "2026-03-09"]
+    for rec in {r["recording"] for r in truth if r["cultivar"] == "mercuno"}:
+        assert copy.delete_key("ground_truth", E._key("truth", "mercuno", "2026-03-09", rec)) == 1
+    heard = []
+    E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
+    assert any("covers cultivar(s) ducati only, not mercuno" in h for h in heard), heard
