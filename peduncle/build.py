@@ -320,12 +320,15 @@ def plan_build(
         ).to_pylist()
     }
     splits = update_splits(storage, parts, cfg, forced_split)
-    # a stored split never changes (a recording cannot leave the test split by a later build)
+    # a stored split never changes (a recording cannot leave the test split by a later build):
+    # say so when a forced split names recordings (a trip or cultivar) that keep another one; a
+    # whole-storage build (the field-trip flow's) forces only its new recordings, by design
+    named = forced_split is not None and (trip is not None or cultivar is not None)
     kept = {
         k: s
         for p in parts
-        if (s := before.get(k := split_key(p["cultivar"], p["trip"], p["recording"])))
-        and forced_split is not None
+        if named
+        and (s := before.get(k := split_key(p["cultivar"], p["trip"], p["recording"])))
         and s != forced_split
     }
     loaded = None if retrain_pepper else load_pepper_model(storage)

@@ -280,6 +280,8 @@ def test_a_forced_split_that_cannot_move_stored_recordings_says_so(built):
     (warning,) = s.warnings
     assert "--split test" in warning and "never changes" in warning
     assert B.build(storage, trip=trip).warnings == []
+    # a whole-storage build (the field-trip flow's) forces only new recordings: nothing to say
+    assert B.build(storage, forced_split="test").warnings == []
 
 
 def test_a_dead_depth_sensor_gives_no_rois_with_points(built, tmp_path):
