@@ -47,7 +47,8 @@ def storage(tmp_path_factory):
     for trip, split in (("a", None), ("b", "train")):
         opts = IngestOptions(annotations=str(out / trip / "annotations"))
         ingest_paths([out / trip / "recordings"], s, opts)
-        B.build(s, fruit_labels=out / "a" / "ground_truth", forced_split=split)
+        # no FPFH: MiniInception reads colour crops only
+        B.build(s, fruit_labels=out / "a" / "ground_truth", forced_split=split, with_features=False)
     return s
 
 
