@@ -18,7 +18,8 @@ from prefect.task_runners import ThreadPoolTaskRunner
 
 from peduncle.config import IngestConfig
 from peduncle.ingest import recordings
-from peduncle.names import utf8_path
+from peduncle.ingest.plan import check_annotations
+from peduncle.names import shown_path, utf8_path
 from peduncle.storage import Storage
 
 from .runners import TRANSIENT_RETRIES
@@ -52,6 +53,8 @@ def ingest_flow(
     """Ingest every recording under `paths` (files or directories). One task at a time by
     default: each task already encodes on a thread per core."""
     logger = get_run_logger()
+    # a missing folder would leave every frame unlabelled: an error before anything is written
+    check_annotations(annotations, "annotations")
     files = [str(p) for p in recordings.expand_paths(paths)]
     options = {
         "ingest": asdict(ingest_config or IngestConfig()),
@@ -111,4 +114,36 @@ def ingest_flow(
     for s in summaries:
         if s["status"] != "ok":
             logger.warning("%s: %s", s["status"], s["error"])
+        if s.get("label_problems"):  # those frames are written without labels
+            logger.warning(
+                "%s: %d label problem(s), those frames written without labels: %s",
+                s["file"],
+                s["label_problems"],
+                "; ".join(s["label_problem_reasons"]),
+            )
+        if s.get("annotations_unmatched"):
+            logger.warning(
+                "%s: %d annotation mask(s) match no frame, e.g. %s",
+                s["file"],
+                s["annotations_unmatched"],
+                ", ".join(s["annotations_unmatched_files"]),
+            )
+        if s.get("labels_dropped"):
+            logger.warning(
+                "%s: %d labelled frame(s) of the replaced bytes are not in these bytes (or "
+                "their colour differs): unlabelled now",
+                s["recording"],
+                s["labels_dropped"],
+            )
+        for note in s.get("notes", []):  # labels kept, earlier bytes replaced
+            logger.info("%s: %s", s["recording"], note)
+    stems = [recordings.recording_stem(shown_path(f)) for f in files]
+    strays = recordings.stray_annotation_folders(annotations, stems, Storage(storage))
+    if strays:
+        logger.warning(
+            "%d annotation folder(s) match no recording (of this run or stored), their masks "
+            "label nothing: %s",
+            len(strays),
+            ", ".join(shown_path(f) for f in strays),
+        )
     return summaries

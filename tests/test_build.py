@@ -189,7 +189,11 @@ def test_new_annotations_or_a_new_trip_rebuild_that_recording_only(built, trip):
 
     assert all(r["labels_crop"] is not None for r in rois_of_rec())
     try:
-        ingest_paths([rec], storage, IngestOptions())  # the same bytes, without annotations
+        ingest_paths([rec], storage, IngestOptions())  # without annotations: labels kept
+        assert B.build(storage).parts_built == 0
+        empty = trip.parent / f"{trip.name}-no-labels"
+        (empty / rec.stem).mkdir(parents=True, exist_ok=True)  # its labels removed
+        ingest_paths([rec], storage, IngestOptions(annotations=str(empty)))
         assert B.build(storage).parts_built == 1
         assert all(r["labels_crop"] is None for r in rois_of_rec())
         ingest_paths([rec], storage, labelled)  # the annotations arrive: labelled again

@@ -64,8 +64,16 @@ def ingest_options(args: argparse.Namespace, cfg: PipelineConfig) -> IngestOptio
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
-    from ..ingest.recordings import expand_paths, ingest_paths
+    from ..ingest.plan import check_annotations
+    from ..ingest.recordings import (
+        expand_paths,
+        ingest_paths,
+        recording_stem,
+        stray_annotation_folders,
+    )
+    from ..names import shown_path
 
+    check_annotations(args.annotations, "--annotations")  # exit 2, before anything is written
     cfg = options.config(args)
     opts = ingest_options(args, cfg)
     storage = options.storage(args)
@@ -91,7 +99,11 @@ def cmd_ingest(args: argparse.Namespace) -> int:
             paths, storage, opts, on_start=on_start, progress=on_frames, on_done=on_done
         )
     elapsed = time.perf_counter() - start
-    print_ingest(summaries, storage.root, elapsed)
+    strays = stray_annotation_folders(
+        args.annotations, [recording_stem(shown_path(p)) for p in paths], storage
+    )
+    print_ingest(summaries, storage.root, elapsed, strays)
+    label_problems = sum(s.label_problems for s in summaries)
     emit(
         args,
         {
@@ -99,14 +111,31 @@ def cmd_ingest(args: argparse.Namespace) -> int:
             "recordings": [s.to_dict() for s in summaries],
             "failed": sum(s.failed for s in summaries),
             "frames": sum(s.frames for s in summaries),
+            "label_problems": label_problems,
+            "annotation_folders_unmatched": [shown_path(f) for f in strays],
             "seconds": elapsed,
         },
     )
-    return ExitCode.SOME_FAILED if any(s.failed for s in summaries) else ExitCode.DONE
+    # as ingest-images: a label that could not be used is an input that failed
+    failed = any(s.failed for s in summaries) or label_problems
+    return ExitCode.SOME_FAILED if failed else ExitCode.DONE
 
 
-def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> None:
-    """The recordings' table (stdout), their damage and failures, and the totals line."""
+def _some(items: list[str], total: int) -> str:
+    """A few of `items` (paths, reasons), and how many more there are of `total`."""
+    more = total - len(items[:SHOWN])
+    return "; ".join(plain(i) for i in items[:SHOWN]) + (f" (and {more} more)" if more > 0 else "")
+
+
+SHOWN = 3  # examples per warning line
+
+
+def print_ingest(
+    summaries: list[IngestSummary], root: str, elapsed: float, strays: list[str] = ()
+) -> None:
+    """The recordings' table (stdout); their damage, failures, label problems, unmatched masks
+    and what a re-ingest did to the stored frames; annotation folders matching no recording;
+    the totals line."""
     table = Table(title=f"ingest into {root}")
     for col in INGEST_COLUMNS:
         table.add_column(col, justify="right" if col not in ("recording", "status") else "left")
@@ -130,18 +159,51 @@ def print_ingest(summaries: list[IngestSummary], root: str, elapsed: float) -> N
             console.print(f"[red]failed:[/red] {plain(s.error)}", soft_wrap=True)
         elif not s.ok:
             console.print(f"[yellow]{s.status}:[/yellow] {plain(s.error)}", soft_wrap=True)
+        if s.label_problems:
+            console.print(
+                f"[yellow]{plain(s.file)}: {s.label_problems} label problem(s), those frames "
+                f"written without labels (ingest_errors): "
+                f"{_some(s.label_problem_reasons, s.label_problems)}",
+                soft_wrap=True,
+            )
+        if s.annotations_unmatched:
+            console.print(
+                f"[yellow]{plain(s.file)}: {s.annotations_unmatched} annotation mask(s) match no "
+                f"frame: {_some(s.annotations_unmatched_files, s.annotations_unmatched)}",
+                soft_wrap=True,
+            )
+        if s.labels_dropped:
+            console.print(
+                f"[yellow]{plain(s.recording)}: {s.labels_dropped} labelled frame(s) of the "
+                "replaced bytes are not in these bytes (or their colour differs): unlabelled "
+                "now; give --annotations to label them",
+                soft_wrap=True,
+            )
+        for note in s.notes:
+            console.print(f"[cyan]{plain(s.recording)}:[/cyan] {plain(note)}", soft_wrap=True)
+    if strays:
+        console.print(
+            f"[yellow]{len(strays)} annotation folder(s) match no recording (of this ingest or "
+            f"stored), their masks label nothing: {_some(list(strays), len(strays))}",
+            soft_wrap=True,
+        )
     frames = sum(s.frames for s in summaries)
     mb = sum(s.bytes for s in summaries) / 1e6
     failed = sum(s.failed for s in summaries)
     repeated = sum(s.status == "duplicate" for s in summaries)
+    label_problems = sum(s.label_problems for s in summaries)
+    kept = sum(s.labels_kept for s in summaries)
     out.print(
         f"{len(summaries)} recording(s), {failed} failed"
         + (f", {repeated} duplicate(s) not ingested again" if repeated else "")
         + f": {frames} frames written, "
         f"{sum(s.paired for s in summaries)} paired, "
         f"{sum(s.unpaired_colour + s.unpaired_depth for s in summaries)} unpaired messages, "
-        f"{sum(s.skipped for s in summaries)} skipped, {sum(s.errors for s in summaries)} errors; "
-        f"{elapsed:.1f} s ({frames / max(elapsed, 1e-9):.1f} frames/s, "
+        f"{sum(s.skipped for s in summaries)} skipped, {sum(s.errors for s in summaries)} errors"
+        + (f", {label_problems} label problem(s)" if label_problems else "")
+        + f"; {sum(s.labelled for s in summaries)} labelled"
+        + (f" ({kept} kept from the stored frames)" if kept else "")
+        + f"; {elapsed:.1f} s ({frames / max(elapsed, 1e-9):.1f} frames/s, "
         f"{mb / max(elapsed, 1e-9):.1f} MB/s)",
         soft_wrap=True,
     )

@@ -8,7 +8,8 @@ not encode is a problem and no row; a bad mask is a problem and a row without la
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
+import stat
 
 import cv2
 import numpy as np
@@ -20,8 +21,18 @@ from .problems import Problem
 
 
 def _mask(path: str, width: int, height: int) -> bytes:
-    """The PNG bytes of the annotation mask at `path`, once checked against its frame."""
-    data = Path(path).read_bytes()
+    """The PNG bytes of the annotation mask at `path`, once checked against its frame.
+
+    Only a regular file (or a link to one) is read: a FIFO would block the ingest for good
+    waiting for a writer, a device could be endless; both are refused from `os.stat`, unopened.
+    """
+    if not stat.S_ISREG(os.stat(path).st_mode):  # OSError (a dangling link): a labels problem
+        raise D.FrameError(f"annotation {path} is not a regular file")
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # swapped for a FIFO since: no hang
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise D.FrameError(f"annotation {path} is not a regular file")
+        data = fh.read()
     claimed = D.encoded_size(data)
     if claimed is None or data[:8] != b"\x89PNG\r\n\x1a\n":
         raise D.FrameError(f"annotation {path} is not a PNG image")

@@ -10,6 +10,9 @@ problems.
 
 from __future__ import annotations
 
+import os
+import re
+import unicodedata
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -17,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import IngestConfig
-from ..names import check_slug
+from ..names import check_slug, shown_path
 from ..recording import decode as D
 from ..recording.pairing import CalibrationLookup, Pairing, TransformTree, pair_by_stamp
 from ..recording.reader import Decoders, RecordingError, Scan, walk
@@ -179,8 +182,28 @@ def plan_recording(
     """Walk 1 over the recording at `path` (its damage recorded in `scan`): the plan of walk 2.
 
     `overrides`: the trip facts given on the command line; `annotations`: stamp -> mask path.
-    Raises RecordingError when the recording as a whole cannot be ingested.
+    Raises RecordingError when the recording as a whole cannot be ingested; its ``facts``
+    attribute holds the trip facts where the metadata or `overrides` tell them (else None), so
+    that the failure's ingest_errors rows say which cultivar and trip it was for.
     """
+    try:
+        return _plan(path, scan, config, overrides, annotations)
+    except RecordingError as exc:
+        if getattr(exc, "facts", None) is None:
+            try:
+                exc.facts = trip_facts(path, scan.metadata, overrides, config.cultivars)
+            except RecordingError:
+                exc.facts = None
+        raise
+
+
+def _plan(
+    path: str,
+    scan: Scan,
+    config: IngestConfig,
+    overrides: Mapping[str, str | None],
+    annotations: dict[int, str],
+) -> Plan:
     problems: list[Problem] = []
     topics, images, calibrations, transforms = _scan_headers(
         path, scan, problems, config.max_image_pixels
@@ -313,18 +336,81 @@ def _dedupe(items, topic: str, problems: list[Problem]):
     return out
 
 
-def annotation_index(annotations: str | None, stem: str) -> dict[int, str]:
-    """The annotators' masks of recording `stem`: stamp_ns -> its mask's path,
-    ``<annotations>/<stem>/<stamp_ns>.png``."""
+@dataclass(frozen=True)
+class RecordingAnnotations:
+    """One recording's annotation folder, ``<annotations>/<stem>/``."""
+
+    folder: str | None  # None: no folder for this recording (its stored labels stay as they are)
+    masks: dict[int, str]  # stamp_ns -> the mask's path
+    odd: tuple[str, ...] = ()  # PNG files whose name is no stamp (``<stamp_ns>.png``)
+
+
+_STAMP_NAME = re.compile(r"[0-9]+")
+
+
+def nfc(name: str) -> str:
+    """`name` in Unicode NFC: how recording names and annotation folders are compared (a folder
+    copied from macOS spells "é" as "e" and a combining accent, NFD)."""
+    return unicodedata.normalize("NFC", name)
+
+
+def check_annotations(
+    annotations: str | os.PathLike[str] | None, what: str = "annotations"
+) -> None:
+    """A given annotations folder must be a directory: FileNotFoundError / NotADirectoryError
+    naming it (`what`: how the caller calls it, e.g. ``--annotations``), before anything is
+    written. A missing folder would otherwise leave every frame unlabelled, silently."""
+    if annotations is None:
+        return
+    p = Path(annotations)
+    if not p.exists():
+        raise FileNotFoundError(f"{what} {shown_path(str(p))}: no such directory")
+    if not p.is_dir():
+        raise NotADirectoryError(f"{what} {shown_path(str(p))}: not a directory")
+
+
+def annotation_folder(annotations: str | os.PathLike[str] | None, stem: str) -> Path | None:
+    """The annotation folder of recording `stem`: ``<annotations>/<stem>``, else the one folder
+    whose name is the stem in Unicode NFC (`nfc`); None when there is none."""
     if not annotations:
-        return {}
-    directory = Path(annotations) / stem
-    if not directory.is_dir():
-        return {}
-    out = {}
-    for p in directory.glob("*.png"):
-        try:
-            out[int(p.stem)] = str(p)
-        except ValueError:
+        return None
+    root = Path(annotations)
+    exact = root / stem
+    if exact.is_dir():
+        return exact
+    want = nfc(stem)
+    try:
+        entries = sorted(root.iterdir())
+    except OSError:
+        return None
+    for entry in entries:
+        if nfc(entry.name) == want and entry.is_dir():
+            return entry
+    return None
+
+
+def recording_annotations(
+    annotations: str | os.PathLike[str] | None, stem: str
+) -> RecordingAnnotations:
+    """The annotators' masks of recording `stem`, ``<annotations>/<stem>/<stamp_ns>.png``
+    (`annotation_folder`; ``.PNG`` too). Not opened here: `encode` refuses what is not a
+    regular file. Hidden files (``._*`` from macOS) are passed over."""
+    directory = annotation_folder(annotations, stem)
+    if directory is None:
+        return RecordingAnnotations(None, {})
+    masks: dict[int, str] = {}
+    odd = []
+    for p in sorted(directory.iterdir()):
+        if p.suffix.lower() != ".png" or p.name.startswith("."):
             continue
-    return out
+        if _STAMP_NAME.fullmatch(p.stem):
+            masks[int(p.stem)] = str(p)
+        else:
+            odd.append(str(p))
+    return RecordingAnnotations(str(directory), masks, tuple(odd))
+
+
+def annotation_index(annotations: str | None, stem: str) -> dict[int, str]:
+    """The annotators' masks of recording `stem`: stamp_ns -> its mask's path
+    (`recording_annotations`)."""
+    return recording_annotations(annotations, stem).masks

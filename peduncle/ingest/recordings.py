@@ -11,7 +11,13 @@
    the GIL) while the reader goes on; rows stream into a temporary Parquet file that replaces
    the recording's part in one rename.
 
-Memory is bounded by the messages waiting for their partner, not by the recording's length.
+Re-ingesting a recording (``StoredFrames``): without an annotation folder for it, the labels
+its stored frames have are kept; a file with other bytes under the name of a stored recording
+of the same cultivar and trip replaces that part (removed once the new part is in place; a
+damaged copy lacking some of its frames does not).
+
+Memory is bounded by the messages waiting for their partner, not by the recording's length
+(and, on a re-ingest that keeps labels, by the stored masks, a few KB a frame).
 Problems with single frames are returned as rows of the ``ingest_errors`` dataset; problems with
 the recording as a whole raise ``RecordingError``; with ``strict`` any problem raises and nothing
 is written.
@@ -19,6 +25,7 @@ is written.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from collections import Counter, deque
@@ -28,6 +35,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
+import pyarrow.compute as pc
+
 from ..codecs import PNG_COMPRESSION
 from ..config import IngestConfig
 from ..datasets import FRAMES, INGEST_ERRORS
@@ -35,12 +45,20 @@ from ..names import shown_path
 from ..recording import decode as D
 from ..recording.bags import ROSBAG2_METADATA, recording_format, recording_sha256, recording_size
 from ..recording.reader import Decoders, RecordingError, Scan, walk
-from ..storage import Storage
+from ..storage import DatasetError, Storage, partition_filter
 from .encode import encode_frame
-from .plan import TRIP_FACTS, Job, annotation_index, plan_recording
+from .plan import (
+    TRIP_FACTS,
+    Job,
+    check_annotations,
+    nfc,
+    plan_recording,
+    recording_annotations,
+)
 from .problems import Problem, error_rows, strict_failure
 
 _BATCH_ROWS = 16
+SHOWN_FILES = 5  # file paths (and label problems) a summary names; its counts count them all
 
 
 @dataclass(frozen=True)
@@ -91,8 +109,16 @@ class IngestSummary:
     frames: int = 0  # rows written
     skipped: int = 0  # paired frames not written (errors)
     errors: int = 0  # rows of ingest_errors
-    labelled: int = 0
-    annotations_unmatched: int = 0
+    labelled: int = 0  # frames written with labels (labels_kept included)
+    labels_kept: int = 0  # of them: labels kept from the stored frames (no annotation folder)
+    label_problems: int = 0  # masks that could not be used (ingest_errors rows, level labels)
+    label_problem_reasons: list[str] = field(default_factory=list)  # the first SHOWN_FILES
+    annotations_unmatched: int = 0  # masks of the recording's folder that match no frame
+    annotations_unmatched_files: list[str] = field(default_factory=list)  # the first SHOWN_FILES
+    replaced: list[str] = field(default_factory=list)  # sha256 of the earlier bytes replaced
+    # labelled frames of the replaced bytes that are gone or differ, no annotation folder given
+    labels_dropped: int = 0
+    notes: list[str] = field(default_factory=list)  # what a re-ingest did to stored frames
     nonfinite_depth_px: int = 0
     out_of_range_depth_px: int = 0  # 32FC1 depth below 0 (set to 0) or beyond 65.535 m (clipped)
     calibration_after: int = 0  # frames whose only calibrations come after them
@@ -184,31 +210,41 @@ def ingest_recording(
     """Ingest one recording into the frames dataset (replacing its rows); returns its summary.
 
     Raises RecordingError when the recording as a whole cannot be ingested (after recording
-    that in ingest_errors, unless strict) and OSError for I/O trouble (worth a retry).
+    that in ingest_errors, unless strict) and OSError for I/O trouble (worth a retry); a given
+    annotations folder that is not a directory raises before anything is read or written.
     `sha256`: its content hash when the caller has it already (`hashes_and_repeats`).
+
+    Re-ingesting (`StoredFrames`): without an annotation folder for the recording, the labels its
+    stored frames already have are kept; a file with other bytes under the name of a stored
+    recording of the same cultivar and trip replaces that part once its own part is written.
     """
     t0 = time.perf_counter()
+    check_annotations(opts.annotations)
     path = str(path)
     shown = shown_path(path)  # what summaries and ingest_errors say (a name may not be UTF-8)
     stem = recording_stem(shown)
     summary = IngestSummary(file=shown, recording=stem)
     scan = Scan(path)
-    facts = None
+    annotations = recording_annotations(opts.annotations, stem)
     try:
         summary.sha256 = sha = sha256 or recording_sha256(path)
         summary.bytes = recording_size(path)
         if shown != path:  # the name would be the recording's, in every dataset and report
             raise RecordingError(f"{shown}: {NOT_UTF8}")
         fmt = recording_format(path)
-        plan = plan_recording(
-            path, scan, opts.ingest, opts.trip_overrides, annotation_index(opts.annotations, stem)
-        )
+        plan = plan_recording(path, scan, opts.ingest, opts.trip_overrides, annotations.masks)
     except RecordingError as exc:
         if not opts.strict and summary.sha256:
             storage.replace(
                 INGEST_ERRORS,
                 summary.sha256,
-                error_rows([Problem("recording", str(exc))], shown, stem, summary.sha256, facts),
+                error_rows(
+                    [Problem("recording", str(exc))],
+                    shown,
+                    stem,
+                    summary.sha256,
+                    getattr(exc, "facts", None),  # where known: a later good ingest drops it
+                ),
             )
         raise
     facts = plan.facts
@@ -227,9 +263,12 @@ def ingest_recording(
     summary.unpaired_depth = len(plan.pairing.unpaired_depth)
     summary.messages_lost = scan.messages_lost
     summary.damage = scan.damage.describe() if scan.damage else None
-    summary.annotations_unmatched = len(
-        set(annotation_index(opts.annotations, stem)) - {j.stamp_ns for j in plan.jobs}
+    planned = {j.stamp_ns for j in plan.jobs}
+    unmatched = sorted(
+        [p for stamp, p in annotations.masks.items() if stamp not in planned] + [*annotations.odd]
     )
+    summary.annotations_unmatched = len(unmatched)
+    summary.annotations_unmatched_files = unmatched[:SHOWN_FILES]
     summary.calibration_after = sum(not j.calibration_precedes for j in plan.jobs)
     if not plan.jobs:
         c, d = plan.counts[0], plan.counts[1]
@@ -245,6 +284,10 @@ def ingest_recording(
                 error_rows([*problems, Problem("recording", reason)], path, stem, sha, facts),
             )
         raise RecordingError(reason)
+    relabel = annotations.folder is not None  # else the stored labels stay
+    stored = stored_frames(storage, sha, stem, facts, keep_labels=not relabel)
+    if not opts.strict:  # a stored part that does not read is no problem of this file
+        problems.extend(stored.problems)
 
     constant = {
         "site": facts["site"],
@@ -256,110 +299,316 @@ def ingest_recording(
     }
     total = len(plan.jobs)
     done = 0
-    with (
-        storage.writer(FRAMES, sha, cultivar=facts["cultivar"], trip=facts["trip"]) as part,
-        ThreadPoolExecutor(max_workers=opts.threads, thread_name_prefix="ingest") as pool,
-    ):
-        inflight: deque[Future] = deque()
-        batch: list[dict] = []
+    written: set[int] = set()  # stamps
+    labelled: set[int] = set()
+    try:
+        with (
+            storage.writer(FRAMES, sha, cultivar=facts["cultivar"], trip=facts["trip"]) as part,
+            ThreadPoolExecutor(max_workers=opts.threads, thread_name_prefix="ingest") as pool,
+        ):
+            inflight: deque[Future] = deque()
+            batch: list[dict] = []
 
-        def drain(limit: int) -> None:
-            nonlocal done
-            while len(inflight) > limit:
-                row, found = inflight.popleft().result()
-                problems.extend(found)
-                done += 1
-                if row is None:
-                    summary.skipped += 1
-                else:
-                    row.update(constant)
-                    summary.nonfinite_depth_px += row["depth_nonfinite_px"] or 0
-                    summary.out_of_range_depth_px += row.pop("_out_of_range", 0)
-                    summary.labelled += row["labels"] is not None
-                    batch.append(row)
-                if opts.strict and found:
-                    raise strict_failure(path, found)
-                if len(batch) >= _BATCH_ROWS:
-                    part.write_rows(batch)
-                    batch.clear()
-                if progress:
-                    progress(done, total)
+            def drain(limit: int) -> None:
+                nonlocal done
+                while len(inflight) > limit:
+                    row, found = inflight.popleft().result()
+                    problems.extend(found)
+                    done += 1
+                    if row is None:
+                        summary.skipped += 1
+                    else:
+                        row.update(constant)
+                        if row["labels"] is None and not relabel:
+                            row["labels"] = stored.labels_for(row)
+                            summary.labels_kept += row["labels"] is not None
+                        summary.nonfinite_depth_px += row["depth_nonfinite_px"] or 0
+                        summary.out_of_range_depth_px += row.pop("_out_of_range", 0)
+                        summary.labelled += row["labels"] is not None
+                        written.add(row["stamp_ns"])
+                        if row["labels"] is not None:
+                            labelled.add(row["stamp_ns"])
+                        batch.append(row)
+                    if opts.strict and found:
+                        raise strict_failure(path, found)
+                    if len(batch) >= _BATCH_ROWS:
+                        part.write_rows(batch)
+                        batch.clear()
+                    if progress:
+                        progress(done, total)
 
-        pending: dict[int, Job] = {}
-        decoders = Decoders()
-        scan2 = Scan(path)
-        wanted = {plan.streams.colour, plan.streams.depth}
-        ordinals: Counter = Counter()
-        changed: set[int] = set()  # jobs whose messages no longer decode
-        # CRCs checked again: walk 2 must skip exactly the damage walk 1 skipped
-        for channel, schema, message in walk(path, scan2, topics=wanted):
-            ordinal = ordinals[channel.topic]
-            ordinals[channel.topic] += 1
-            hit = plan.by_ordinal.get((channel.topic, ordinal))
-            if hit is None:
-                continue
-            index, which, log_time, stamp = hit
-            job = plan.jobs[index]
-            try:  # it decoded in walk 1: failing now means the file changed under us
-                if message.log_time != log_time:
-                    raise D.FrameError(f"log time {message.log_time}, walk 1 read {log_time}")
-                msg = decoders.decoder(channel, schema)(message.data)
-                img = D.image_msg(msg, compressed=channel.schema_name in D.COMPRESSED_SCHEMAS)
-                if img.stamp_ns != stamp:
-                    raise D.FrameError(f"stamp {img.stamp_ns}, walk 1 read {stamp}")
-            except Exception as exc:  # noqa: BLE001 - recorded; the frame is skipped
-                if index not in changed:
-                    changed.add(index)
-                    problems.append(
-                        Problem(
-                            "frame",
-                            f"{channel.topic}: message changed on the second read: {exc}",
-                            channel.topic,
-                            job.stamp_ns,
-                            message.log_time,
+            pending: dict[int, Job] = {}
+            decoders = Decoders()
+            scan2 = Scan(path)
+            wanted = {plan.streams.colour, plan.streams.depth}
+            ordinals: Counter = Counter()
+            changed: set[int] = set()  # jobs whose messages no longer decode
+            # CRCs checked again: walk 2 must skip exactly the damage walk 1 skipped
+            for channel, schema, message in walk(path, scan2, topics=wanted):
+                ordinal = ordinals[channel.topic]
+                ordinals[channel.topic] += 1
+                hit = plan.by_ordinal.get((channel.topic, ordinal))
+                if hit is None:
+                    continue
+                index, which, log_time, stamp = hit
+                job = plan.jobs[index]
+                try:  # it decoded in walk 1: failing now means the file changed under us
+                    if message.log_time != log_time:
+                        raise D.FrameError(f"log time {message.log_time}, walk 1 read {log_time}")
+                    msg = decoders.decoder(channel, schema)(message.data)
+                    img = D.image_msg(msg, compressed=channel.schema_name in D.COMPRESSED_SCHEMAS)
+                    if img.stamp_ns != stamp:
+                        raise D.FrameError(f"stamp {img.stamp_ns}, walk 1 read {stamp}")
+                except Exception as exc:  # noqa: BLE001 - recorded; the frame is skipped
+                    if index not in changed:
+                        changed.add(index)
+                        problems.append(
+                            Problem(
+                                "frame",
+                                f"{channel.topic}: message changed on the second read: {exc}",
+                                channel.topic,
+                                job.stamp_ns,
+                                message.log_time,
+                            )
+                        )
+                    continue
+                if index in changed:
+                    continue
+                setattr(job, which, img)
+                pending[index] = job
+                if job.colour is not None and job.depth is not None:
+                    del pending[index]
+                    inflight.append(
+                        pool.submit(
+                            encode_frame, job, opts.png_compression, opts.ingest.max_image_pixels
                         )
                     )
-                continue
-            if index in changed:
-                continue
-            setattr(job, which, img)
-            pending[index] = job
-            if job.colour is not None and job.depth is not None:
-                del pending[index]
-                inflight.append(
-                    pool.submit(
-                        encode_frame, job, opts.png_compression, opts.ingest.max_image_pixels
+                    drain(2 * opts.threads + 2)
+            drain(0)
+            for index in changed:
+                pending.pop(index, None)
+                summary.skipped += 1
+            for job in pending.values():  # a message that walk 1 read and walk 2 did not
+                summary.skipped += 1
+                problems.append(
+                    Problem(
+                        "frame",
+                        "message vanished on the second read",
+                        job.colour_topic,
+                        job.stamp_ns,
                     )
                 )
-                drain(2 * opts.threads + 2)
-        drain(0)
-        for index in changed:
-            pending.pop(index, None)
-            summary.skipped += 1
-        for job in pending.values():  # a message that walk 1 read and walk 2 did not
-            summary.skipped += 1
-            problems.append(
-                Problem(
-                    "frame", "message vanished on the second read", job.colour_topic, job.stamp_ns
-                )
+            if opts.strict and problems:
+                raise strict_failure(path, problems)
+            if batch:
+                part.write_rows(batch)
+            summary.frames = part.rows
+            if not summary.frames:  # every paired frame was broken: the stored part stays
+                raise _NotWritten(f"no frame could be ingested ({summary.skipped} broken)")
+            broken = summary.skipped > 0 or any(p.level in ("frame", "damage") for p in problems)
+            refused = stored.refuse(written, broken)
+            if refused:  # a damaged copy: its part is not written, the earlier one stays
+                raise _NotWritten(refused)
+    except _NotWritten as exc:
+        reason = f"{path}: {exc}"
+        if not opts.strict:
+            storage.replace(
+                INGEST_ERRORS,
+                sha,
+                error_rows([*problems, Problem("recording", reason)], path, stem, sha, facts),
             )
-        if opts.strict and problems:
-            raise strict_failure(path, problems)
-        if batch:
-            part.write_rows(batch)
-        summary.frames = part.rows
+        raise RecordingError(reason) from None
+    # the new part is in place: the earlier bytes of this recording go (a crash before this
+    # leaves both parts, as a rerun would find and fix them)
+    for old in stored.earlier:
+        storage.delete_key(FRAMES, old)
+    summary.replaced = sorted(stored.earlier)
+    summary.notes = stored.notes(stem, written, summary.labels_kept)
+    summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
     summary.errors = len(problems)
-    if not summary.frames:  # every paired frame was broken
-        reason = f"{path}: no frame could be ingested ({summary.skipped} broken)"
-        storage.replace(
-            INGEST_ERRORS,
-            sha,
-            error_rows([*problems, Problem("recording", reason)], path, stem, sha, facts),
-        )
-        raise RecordingError(reason)
+    labels = [p for p in problems if p.level == "labels"]
+    summary.label_problems = len(labels)
+    summary.label_problem_reasons = [p.reason for p in labels[:SHOWN_FILES]]
     storage.replace(INGEST_ERRORS, sha, error_rows(problems, path, stem, sha, facts))
+    drop_stale_errors(storage, sha, shown, stem, facts, stored.earlier)
     summary.seconds = time.perf_counter() - t0
     return summary
+
+
+class _NotWritten(Exception):
+    """Raised inside the frames writer: its part is dropped, the dataset left as it was."""
+
+
+@dataclass
+class StoredFrames:
+    """What the frames dataset already holds of a recording about to be ingested (again).
+
+    - `labels`: the labelled frames of the same bytes, stamp -> labels: kept by an ingest without
+      an annotation folder for the recording (labels change only with annotations);
+    - `earlier`: other bytes of the same recording, by its identity (cultivar, trip and name,
+      NFC): sha256 -> their stamps; the new part replaces them (a re-export, a fixed copy);
+    - `earlier_labels`: their labelled frames, stamp -> (sha256 of the stored colour, labels):
+      kept for a new frame of that stamp with the very same colour bytes (the same frame);
+    - `problems`: stored parts that do not read (their labels cannot be kept).
+    """
+
+    labels: dict[int, bytes] = field(default_factory=dict)
+    earlier: dict[str, set[int]] = field(default_factory=dict)
+    earlier_labels: dict[int, tuple[bytes, bytes]] = field(default_factory=dict)
+    problems: list[Problem] = field(default_factory=list)
+
+    def labels_for(self, row: dict) -> bytes | None:
+        stamp = row["stamp_ns"]
+        if stamp in self.labels:
+            return self.labels[stamp]
+        hit = self.earlier_labels.get(stamp)
+        if hit is not None and hashlib.sha256(row["colour"]).digest() == hit[0]:
+            return hit[1]
+        return None
+
+    def refuse(self, written: set[int], incomplete: bool) -> str | None:
+        """Why the new part must not replace the earlier bytes, or None: a damaged copy (or one
+        with broken frames) lacking frames the earlier bytes have would lose them. A clean file
+        replaces whatever it is (another recording under the name, a trimmed one)."""
+        if not self.earlier or not incomplete:
+            return None
+        before = set().union(*self.earlier.values())
+        lost = before - written
+        if not lost:
+            return None
+        return (
+            f"damaged or with broken frames, these bytes hold {len(before) - len(lost)} of the "
+            f"{len(before)} frames stored from the earlier bytes of this recording "
+            f"({', '.join(k[:12] for k in sorted(self.earlier))}): they do not replace them, "
+            "the earlier part is kept (ingest a sound copy, or give this file another name to "
+            "keep both)"
+        )
+
+    def dropped(self, labelled: set[int]) -> int:
+        """Labelled frames of the earlier bytes that are not labelled now (not in the new bytes,
+        or with other colour): their labels go with the earlier part."""
+        return len(set(self.earlier_labels) - labelled)
+
+    def notes(self, stem: str, written: set[int], kept: int) -> list[str]:
+        out = []
+        if self.earlier:
+            before = set().union(*self.earlier.values())
+            gone = len(before - written)
+            out.append(
+                f"replaces the earlier bytes of {stem} "
+                f"({', '.join(k[:12] for k in sorted(self.earlier))}: {len(before)} frame(s)"
+                + (f", {gone} of them not in these bytes" if gone else "")
+                + ")"
+            )
+        if kept:
+            out.append(
+                f"kept the labels of {kept} frame(s) already stored "
+                "(no annotation folder for this recording)"
+            )
+        return out
+
+
+def stored_frames(
+    storage: Storage, sha: str, stem: str, facts: dict, keep_labels: bool
+) -> StoredFrames:
+    """`StoredFrames` of the recording `stem` with content `sha256` and its trip `facts`. Reads
+    the recording column of the trip's parts and, of this recording's parts only, the stamps,
+    labels and (where labels are to be kept) colour. A part that does not read is passed over
+    (the same bytes' one is a problem: its labels are lost); this ingest rewrites it."""
+    out = StoredFrames()
+    dataset = storage.dataset(FRAMES)
+    if not dataset.files:
+        return out
+    name = f"{sha}.parquet"
+    want = nfc(stem)
+    for fragment in dataset.get_fragments():
+        if fragment.path.rsplit("/", 1)[-1] != name:
+            continue
+        try:
+            if keep_labels:
+                t = fragment.to_table(columns=["stamp_ns", "labels"], schema=dataset.schema)
+                for stamp, labels in zip(
+                    t.column("stamp_ns").to_pylist(), t.column("labels").to_pylist(), strict=True
+                ):
+                    if labels is not None:
+                        out.labels[stamp] = labels
+        except FileNotFoundError:
+            continue  # moved or replaced by a concurrent run since the listing: not damaged
+        except (pa.ArrowException, OSError) as exc:
+            out.problems.append(
+                Problem(
+                    "labels",
+                    f"the stored part {storage.location(fragment.path)} of these bytes does not "
+                    f"read ({exc}): the labels it held, if any, are not kept",
+                )
+            )
+    in_trip = partition_filter(facts["cultivar"], facts["trip"])
+    for fragment in dataset.get_fragments(filter=in_trip):
+        key = fragment.path.rsplit("/", 1)[-1][: -len(".parquet")]
+        if key == sha:
+            continue
+        try:
+            names = fragment.to_table(columns=["recording", "source"], schema=dataset.schema)
+            if not any(  # an image of ingest-images with the recording's stem is another thing
+                nfc(n or "") == want and src != "images"
+                for n, src in set(
+                    zip(
+                        names.column("recording").to_pylist(),
+                        names.column("source").to_pylist(),
+                        strict=True,
+                    )
+                )
+            ):
+                continue
+            stamps = out.earlier.setdefault(key, set())
+            columns = ["stamp_ns", "labels", "colour"] if keep_labels else ["stamp_ns"]
+            for batch in fragment.to_batches(
+                columns=columns, schema=dataset.schema, batch_size=_BATCH_ROWS
+            ):
+                rows = batch.to_pylist()
+                stamps.update(r["stamp_ns"] for r in rows)
+                for r in rows:
+                    if keep_labels and r["labels"] is not None:
+                        digest = hashlib.sha256(r["colour"]).digest()
+                        out.earlier_labels[r["stamp_ns"]] = (digest, r["labels"])
+        except (pa.ArrowException, OSError):
+            continue  # damaged: not known to be this recording's; `peduncle build` names it
+    return out
+
+
+def drop_stale_errors(
+    storage: Storage, sha: str, file: str, stem: str, facts: dict, replaced: Iterable[str]
+) -> int:
+    """After a good ingest of `file` (recording `stem` of the trip in `facts`): remove the
+    ingest_errors parts it makes stale, returns how many.
+
+    - those of the earlier bytes it `replaced` (their frames are gone);
+    - those of other bytes whose ingest failed as a whole (level ``recording``) for the same
+      recording: the same name (NFC) in the same cultivar and trip. The name alone is not
+      enough: two trips may both hold a ``run_000``, and one trip's fixed recording must not
+      hide the other's failure. A failure that knew no cultivar or trip (the file could not be
+      read so far, no metadata and no --cultivar) counts only when it came from the same path.
+    """
+    stale = set(replaced)
+    try:
+        rows = storage.read(
+            INGEST_ERRORS,
+            columns=["recording_sha256", "file", "recording", "cultivar", "trip"],
+            filter=pc.field("level") == "recording",
+        ).to_pylist()
+    except DatasetError:
+        rows = []  # a damaged ingest_errors part: `peduncle sql` names it
+    trip = (facts["cultivar"], facts["trip"])
+    want = nfc(stem)
+    for r in rows:
+        if r["recording_sha256"] == sha:
+            continue
+        if r["cultivar"] is None or r["trip"] is None:
+            if r["file"] == file:
+                stale.add(r["recording_sha256"])
+        elif (r["cultivar"], r["trip"]) == trip and nfc(r["recording"] or "") == want:
+            stale.add(r["recording_sha256"])
+    return sum(storage.delete_key(INGEST_ERRORS, key) for key in sorted(stale))
 
 
 def ingest_safely(
@@ -424,7 +673,9 @@ def ingest_paths(
     on_done: Callable[[IngestSummary], None] | None = None,
 ) -> list[IngestSummary]:
     """Every recording of `paths` (files or directories), each content once (`hashes_and_repeats`);
-    one failure never stops the rest."""
+    one failure never stops the rest. A given annotations folder that is not a directory raises
+    (FileNotFoundError, NotADirectoryError) before anything is written."""
+    check_annotations(opts.annotations)
     out = []
     files = expand_paths(paths)
     hashes, repeats = hashes_and_repeats(files)
@@ -447,4 +698,31 @@ def ingest_paths(
         out.append(s)
         if on_done:
             on_done(s)
+    return out
+
+
+def stray_annotation_folders(
+    annotations: str | os.PathLike[str] | None, stems: Iterable[str], storage: Storage
+) -> list[str]:
+    """The folders of `annotations` with masks (``*.png``) whose name (NFC) is no recording of
+    `stems` (this ingest's) and none stored in the frames dataset: a typo, or masks of a
+    recording never ingested. Their masks label nothing, so the caller reports them."""
+    if annotations is None or not Path(annotations).is_dir():
+        return []
+    known = {nfc(s) for s in stems}
+    try:
+        stored = storage.read(FRAMES, columns=["recording"]).column("recording").unique()
+        known |= {nfc(s) for s in stored.to_pylist()}
+    except DatasetError:
+        pass  # a damaged part: build names it; this ingest's recordings still count
+    out = []
+    for entry in sorted(Path(annotations).iterdir()):
+        if entry.name.startswith(".") or nfc(entry.name) in known or not entry.is_dir():
+            continue
+        try:
+            if any(p.suffix.lower() == ".png" for p in entry.iterdir()):
+                out.append(str(entry))
+        except OSError:
+            continue  # unreadable: nothing of it can be a mask either
+
     return out
