@@ -71,6 +71,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     cfg = options.config(args)
     storage = options.storage(args)
+    options.check_known(storage, args)
     # a bad value (freeze < 0, a trip weighted twice, --freeze without --init-from) or a
     # missing or wrong parent raises ValueError: main's exit 2
     request = TrainRequest(
@@ -136,6 +137,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
 
     cfg = options.config(args)
     storage = options.storage(args)
+    options.check_known(storage, args)
     start = time.perf_counter()
     with progress() as bar:
         task = bar.add_task("detect", total=None, rate="")
@@ -152,8 +154,9 @@ def cmd_detect(args: argparse.Namespace) -> int:
                 storage, args.model, cfg, cultivar=args.cultivar, trip=args.trip, on_roi=on_roi
             )
         except DetectError as exc:
-            print_error(exc)
-            return ExitCode.SOME_FAILED
+            print_error(exc)  # an unknown model or version is bad input
+            unknown = isinstance(exc.__cause__, LookupError)
+            return ExitCode.BAD_INPUT if unknown else ExitCode.SOME_FAILED
     print_detected(s, cfg)
     name = s.model.split("@")[0]
     trips = detected_trips(storage, name)
@@ -201,6 +204,7 @@ def cmd_domain_gap(args: argparse.Namespace) -> int:
 
     cfg = options.config(args)
     storage = options.storage(args)
+    options.check_known(storage, args)
     try:
         with console.status(f"scoring {args.model} on trip {args.trip}"):
             g = measure(storage, args.model, args.trip, cfg)

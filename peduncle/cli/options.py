@@ -23,6 +23,27 @@ def storage(args: argparse.Namespace) -> Storage:
     return Storage(args.storage)
 
 
+def check_known(storage: Storage, args: argparse.Namespace) -> None:
+    """ValueError (exit 2) when `--trip` or `--cultivar` names nothing in the frames dataset,
+    naming the known ones (a typo would otherwise read as "run build first" or "no data")."""
+    from ..datasets import FRAMES
+
+    asked = {
+        what: getattr(args, what, None)
+        for what in ("trip", "cultivar")
+        if getattr(args, what, None) not in (None, "all")
+    }
+    if not asked:
+        return
+    rows = storage.read(FRAMES, columns=["trip", "cultivar"]).to_pylist()
+    for what, value in asked.items():
+        known = sorted({r[what] for r in rows})
+        if value not in known:
+            raise ValueError(
+                f"no {what} {value!r} in {storage.root} ({what}s: {', '.join(known) or 'none'})"
+            )
+
+
 def slug(what: str, also: tuple[str, ...] = ()):  # noqa: ANN201 - an argparse type
     """An argparse type: a name that must be a slug (`peduncle.names`), or one of `also`
     (``all`` where every cultivar is meant), checked before any work starts."""

@@ -27,6 +27,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     cfg = options.config(args)
     storage = options.storage(args)
+    options.check_known(storage, args)
     try:
         if args.ground_truth:
             n = ingest_ground_truth(storage, args.ground_truth, cfg, trip=args.trip)
@@ -75,6 +76,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     cfg = options.config(args)
     storage = options.storage(args)
+    options.check_known(storage, args)
     try:
         if is_unlabelled(storage, args.trip):
             console.print(f"trip {args.trip} has no annotations yet: a detections-only report")

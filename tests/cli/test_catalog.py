@@ -55,7 +55,8 @@ def test_models_unknown_and_none(store, capsys, tmp_path):
     rc, out, err = run(["models", "--storage", storage.root, "--name", "nope"], capsys)
     assert rc == ExitCode.BAD_INPUT and not out and "nope" in err
     rc, out, err = run(["models", "--storage", str(tmp_path), "--json"], capsys)
-    assert rc == ExitCode.NOTHING_TO_DO and not out and "no models" in err
+    assert rc == ExitCode.NOTHING_TO_DO and "no models" in err
+    assert json.loads(out) == {"exit_code": 3, "errors": []}  # stdout: one JSON document
 
 
 def test_trips(store, capsys):
@@ -114,3 +115,22 @@ def test_sql_errors(store, capsys, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "duckdb", None)  # as if it were not installed
     rc, out, err = run(["sql", "SELECT 1", "--storage", storage.root], capsys)
     assert rc == ExitCode.SOME_FAILED and "pip install 'peduncle[sql]'" in err
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["detect", "--model", "colour-only-all", "--trip", "nosuch"],
+        ["detect", "--model", "nosuch-all"],
+        ["evaluate", "--trip", "nosuch"],
+        ["report", "--trip", "nosuch"],
+        ["train", "--model", "colour-only", "--cultivar", "nosuch"],
+    ],
+)
+def test_an_unknown_name_is_bad_input_naming_the_known_ones(store, capsys, command):
+    """Before: exit 1, and "run build first" for a trip that does not exist."""
+    storage, _ = store
+    rc, _, err = run([*command, "--storage", storage.root], capsys)
+    assert rc == ExitCode.BAD_INPUT and "nosuch" in err
+    if "nosuch-all" not in command:
+        assert "(trips: " in err or "(cultivars: " in err

@@ -97,7 +97,7 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
     assert "built 0 recording(s) (1 up to date" in captured.err
     assert main(["train", "--model", "colour-only", "--storage", store]) == 0
     assert "trained colour-only-all@" in capsys.readouterr().out
-    assert main(["detect", "--model", "nope-all", "--storage", store]) == 1
+    assert main(["detect", "--model", "nope-all", "--storage", store]) == 2  # a missing name
     assert "error:" in capsys.readouterr().err
     assert main(["detect", "--model", "colour-only-all", "--storage", store, "--ply"]) == 0
     err = capsys.readouterr().out
@@ -128,7 +128,7 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
     for name in ("ducati.html", "all.html", "summary.json", "headline.csv"):
         assert f"wrote {Storage(store).report_path(trip, name)}" in err
     assert f"wrote {Storage(store).path('reports', 'index.html')}" in err
-    assert main(["report", "--trip", "nope", "--storage", store]) == 1
+    assert main(["report", "--trip", "nope", "--storage", store]) == 2  # no such trip
 
 
 def test_bench_passes_its_options_on():
