@@ -909,7 +909,9 @@ class Storage:
             (
                 f"its column {f.name} has nulls"
                 for f in expected
-                if not f.nullable and f.name in table.column_names and table.column(f.name).null_count
+                if not f.nullable
+                and f.name in table.column_names
+                and table.column(f.name).null_count
             ),
             None,
         )
