@@ -28,6 +28,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         date=args.date,
         trip=args.trip,
         colour=args.colour,
+        view=args.view,
+        appearance=args.appearance,
     )
     total = len(spec.cultivars) * spec.recordings * spec.frames_per_recording
     start = time.perf_counter()
@@ -75,6 +77,9 @@ def _hardness_results(args: argparse.Namespace, cfg: PipelineConfig, n_rec: int)
             args.seed,
             cfg,
             on_frame=lambda c: bar.update(tasks[c], advance=1),
+            # sim-hardness has no --view / --appearance yet: close-ups unless a caller sets them
+            view=getattr(args, "view", "closeup"),
+            appearance=getattr(args, "appearance", None),
         )
 
 

@@ -29,7 +29,8 @@ from ..geometry import Box3D, Intrinsics, backproject, fruit_top, peduncle_box, 
 from ..metrics import NEGATIVE, POSITIVE, Counts, counts, pr_curve
 from ..models.svm import SvmModel, fit_svm
 from ..pepper import PepperModel, rgb_to_hsv
-from ..roi import roi_from_pepper_box
+from ..roi import Box, roi_from_pepper_box
+from .appearance import Appearance
 from .generate import SimFrame, simulate_recording
 from .meshes import FRUIT
 
@@ -149,15 +150,21 @@ def depth_edges(depth_m: np.ndarray, windows: Iterable[int]) -> dict[int, np.nda
 
 
 def roi_sample(
-    frame: SimFrame, cfg: PipelineConfig, hcfg: HardnessConfig, source: tuple = ()
+    frame: SimFrame,
+    cfg: PipelineConfig,
+    hcfg: HardnessConfig,
+    source: tuple = (),
+    fruit: tuple[Box, int] | None = None,
 ) -> RoiSample | None:
-    """The frame's target RoI as the pipeline's build sees it (None: the RoI is empty).
+    """The frame's target RoI as the pipeline's build sees it (None: the RoI is empty), or the
+    RoI of another visible `fruit` (its box and instance id).
 
-    The 3D box comes from the visible target fruit's points (the ground-truth mask where the
-    pipeline has the pepper detector's), with build's depth-spread clean-up.
+    The 3D box comes from the visible fruit's points (the ground-truth mask where the pipeline
+    has the pepper detector's), with build's depth-spread clean-up.
     """
     h, w = frame.annotation.shape
-    roi = roi_from_pepper_box(frame.target_box, w, h, cfg.roi)
+    box, instance = fruit or (frame.target_box, frame.scene.target_fruit)
+    roi = roi_from_pepper_box(box, w, h, cfg.roi)
     if roi.empty:
         return None
     sl = roi.slices()
@@ -166,7 +173,7 @@ def roi_sample(
     depth_m = frame.rendered.depth_mm.astype(np.float32) / 1000.0
     xyz, pix = backproject(depth_m[sl], Intrinsics(k.fx, k.fy, k.cx - roi.x0, k.cy - roi.y0))
     up = up_direction(frame.scene.camera.rotation)
-    support, _ = backproject(depth_m, k, frame.rendered.instances == frame.scene.target_fruit)
+    support, _ = backproject(depth_m, k, frame.rendered.instances == instance)
     box = None
     if len(support):
         near = np.abs(support[:, 2] - np.median(support[:, 2])) <= cfg.pepper.max_depth_spread_m
@@ -185,6 +192,27 @@ def roi_sample(
         fpfh,
         box,
     )
+
+
+def roi_samples(
+    frame: SimFrame, cfg: PipelineConfig, hcfg: HardnessConfig, source: tuple = ()
+) -> list[RoiSample]:
+    """A close-up's target RoI; in a wide view the RoI of every visible fruit the pepper
+    detector would be asked to find (at least `pepper.min_area_px` pixels), each with its
+    instance id appended to `source`."""
+    if frame.scene.view != "wide":
+        s = roi_sample(frame, cfg, hcfg, source)
+        return [] if s is None else [s]
+    out = []
+    for f in frame.fruits:
+        if f["fruit_visible_pixels"] >= cfg.pepper.min_area_px:
+            box = Box(*f["box"])
+            s = roi_sample(
+                frame, cfg, hcfg, (*source, f["fruit_instance"]), (box, f["fruit_instance"])
+            )
+            if s is not None:
+                out.append(s)
+    return out
 
 
 def pepper_pixels(frame: SimFrame, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
@@ -566,12 +594,22 @@ def sim_frames(
     frames_per_recording: int,
     cfg: PipelineConfig,
     on_frame: Callable[[str], None] | None = None,
+    view: str = "closeup",
+    appearance: Appearance | None = None,
 ) -> Iterator[tuple[Source, SimFrame]]:
     """The frames of `recordings` simulated recordings (sites taken in turn), with their source."""
     for r in range(recordings):
         site = sites[r % len(sites)]
         for f in simulate_recording(
-            seed, cultivar, site, r, frames_per_recording, cfg.camera, cfg.annotation
+            seed,
+            cultivar,
+            site,
+            r,
+            frames_per_recording,
+            cfg.camera,
+            cfg.annotation,
+            view,
+            appearance,
         ):
             if on_frame:
                 on_frame(cultivar)
@@ -587,14 +625,13 @@ def rule_counts(
     """Fit every rule on `fit_frames`, then score it on `score_frames` (streamed: one RoI in
     memory at a time); also the number of fit RoIs. A frame in both is refused."""
     rng = np.random.default_rng(hcfg.seed)
-    fit_samples, hsv, fruit = [], [], []
+    fit_samples, hsv, fruit, fit_sources = [], [], [], set()
     for src, f in fit_frames:
         a, b = pepper_pixels(f, hcfg.pepper_pixels_per_frame, rng)
         hsv.append(a)
         fruit.append(b)
-        s = roi_sample(f, cfg, hcfg, src)
-        if s is not None:
-            fit_samples.append(s)
+        fit_sources.add(src)
+        fit_samples.extend(roi_samples(f, cfg, hcfg, src))
     if not hsv:
         raise FitError("no fit frames")
     models = fit_cue_models(fit_samples, (np.concatenate(hsv), np.concatenate(fruit)), cfg, hcfg)
@@ -604,16 +641,14 @@ def rule_counts(
     if models.errors:  # say why a model is missing
         why = "; ".join(f"{k}: {v}" for k, v in models.errors.items())
         fits = {n: (f, f"{e} ({why})" if e else e) for n, (f, e) in fits.items()}
-    fitted_on = {s.source for s in fit_samples}
     n_fit = len(fit_samples)
     del fit_samples
 
     def scored() -> Iterator[RoiSample]:
         for src, f in score_frames:
-            if src in fitted_on:
+            if src in fit_sources:
                 raise ValueError(f"frame {src} is both fitted on and scored")
-            s = roi_sample(f, cfg, hcfg, src)
-            if s is not None:
+            for s in roi_samples(f, cfg, hcfg, src):
                 yield add_cues(s, models, cfg)
 
     return score_rules(scored(), fits, cfg), n_fit
@@ -667,15 +702,23 @@ def hardness(
     cfg: PipelineConfig,
     on_frame: Callable[[str], None] | None = None,
     hcfg: HardnessConfig = HardnessConfig(),
+    view: str = "closeup",
+    appearance: Appearance | str | None = None,
 ) -> dict[str, dict[str, dict]]:
     """{cultivar: {rule: precision, recall, f1, tp, fp, fn, unit, threshold, fit, fit_error,
     fitted_on}} of every rule, scored on `recordings` simulated recordings per cultivar with
     `seed` (sites taken in turn) and fitted per cultivar on as many with seed + the config's
-    offset; `on_frame(cultivar)` after each frame simulated (fit and scored)."""
+    offset; `on_frame(cultivar)` after each frame simulated (fit and scored). `view` and
+    `appearance` as `peduncle simulate`'s; in wide views every visible fruit gives a RoI (and
+    `frames` under `fitted_on` counts the fit RoIs)."""
+    from .appearance import parse_appearance
+
     fit_seed = seed + hcfg.fit_seed_offset
+    if not isinstance(appearance, Appearance):
+        appearance = parse_appearance(appearance, view)
     results = {}
     for cultivar in cultivars:
-        sim = (sites, recordings, frames_per_recording, cfg, on_frame)
+        sim = (sites, recordings, frames_per_recording, cfg, on_frame, view, appearance)
         res, n_fit = rule_counts(
             sim_frames(fit_seed, cultivar, *sim), sim_frames(seed, cultivar, *sim), cfg, hcfg
         )

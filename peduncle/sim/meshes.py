@@ -8,6 +8,7 @@ material, which is what the renderer ray-casts.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 
@@ -38,6 +39,11 @@ MATERIALS = np.array(
 
 def grid_triangles(n_rows: int, n_cols: int, wrap: bool = False) -> np.ndarray:
     """Two triangles per cell of an (n_rows x n_cols) vertex grid, optionally wrapping columns."""
+    return _grid_triangles(n_rows, n_cols, wrap).copy()
+
+
+@cache
+def _grid_triangles(n_rows: int, n_cols: int, wrap: bool) -> np.ndarray:
     cols = n_cols if wrap else n_cols - 1
     r, c = np.meshgrid(np.arange(n_rows - 1), np.arange(cols), indexing="ij")
     r, c = r.ravel(), c.ravel()
@@ -177,6 +183,9 @@ class SceneMesh:
     part: list[np.ndarray] = field(default_factory=list)
     instance: list[np.ndarray] = field(default_factory=list)
     material: list[np.ndarray] = field(default_factory=list)
+    # per-vertex surface coordinates in metres (a leaf's along / across its midrib, before it
+    # is bent; zero elsewhere): the leaf texture of `sim.appearance` is drawn in them
+    uv: list[np.ndarray] = field(default_factory=list)
     _n_vertices: int = 0
     _next_instance: int = 1
 
@@ -193,6 +202,7 @@ class SceneMesh:
         part: int,
         instance: int,
         material: int | np.ndarray,
+        uv: np.ndarray | None = None,
     ) -> None:
         verts = np.asarray(verts, dtype=np.float32)
         albedo = np.broadcast_to(np.asarray(albedo, dtype=np.float32), verts.shape)
@@ -203,6 +213,9 @@ class SceneMesh:
         self.part.append(np.full(m, part, np.uint8))
         self.instance.append(np.full(m, instance, np.uint16))
         self.material.append(np.broadcast_to(np.asarray(material, np.uint8), (m,)))
+        self.uv.append(
+            np.zeros((len(verts), 2), np.float32) if uv is None else np.asarray(uv, np.float32)
+        )
         self._n_vertices += len(verts)
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -213,6 +226,7 @@ class SceneMesh:
             "part": np.concatenate(self.part),
             "instance": np.concatenate(self.instance),
             "material": np.concatenate(self.material),
+            "uv": np.concatenate(self.uv),
         }
         out["vertex_normals"] = vertex_normals(out["vertices"], out["triangles"])
         return out

@@ -86,9 +86,45 @@ def plant(data: dict[str, Any] | None = None) -> ParamSet:
     return ParamSet("plant", (data or _default())["plant"])
 
 
+def _table(name: str, data: dict[str, Any] | None) -> ParamSet:
+    table = (data or _default()).get(name)
+    if table is None:
+        raise ValueError(f"greenhouse parameters: missing [{name}] (needed for this option)")
+    return ParamSet(name, table)
+
+
+def wide(data: dict[str, Any] | None = None) -> ParamSet:
+    """The wide view's layout and camera ([wide])."""
+    return _table("wide", data)
+
+
+def appearance(data: dict[str, Any] | None = None) -> ParamSet:
+    """The levels of the appearance effects ([appearance])."""
+    return _table("appearance", data)
+
+
+def shifted(params: ParamSet, keys: tuple[str, ...], shift: tuple[float, float, float]) -> ParamSet:
+    """`params` with the HSV ranges of `keys` moved: hue + shift[0] (degrees), saturation and
+    value times shift[1] and shift[2] (clipped to 0..1)."""
+    dh, ks, kv = shift
+    values = dict(params.values)
+    for key in keys:
+        if key in values:
+            values[key] = [
+                [(h + dh) % 360.0, min(s * ks, 1.0), min(v * kv, 1.0)] for h, s, v in values[key]
+            ]
+    return ParamSet(params.name, values)
+
+
 def hsv_to_rgb(hsv: np.ndarray) -> np.ndarray:
     """HSV (H in degrees, S and V in 0..1) to RGB in 0..1; works on (..., 3) arrays."""
     hsv = np.asarray(hsv, dtype=np.float64)
+    if hsv.ndim == 1:  # one colour: the same arithmetic without building the table
+        h, s, v = hsv[0] / 60.0, hsv[1], hsv[2]
+        f = h - np.floor(h)
+        p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+        table = ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))
+        return np.array(table[int(np.floor(h)) % 6], dtype=np.float64)
     h, s, v = hsv[..., 0] / 60.0, hsv[..., 1], hsv[..., 2]
     i = np.floor(h).astype(int) % 6
     f = h - np.floor(h)

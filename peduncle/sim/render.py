@@ -17,7 +17,10 @@ import cv2
 import numpy as np
 import open3d as o3d
 
+from . import appearance as A
 from . import meshes as M
+from . import params as P
+from .params import ParamSet
 from .scene import Scene
 
 INVALID = np.uint32(0xFFFFFFFF)
@@ -47,7 +50,65 @@ def pixel_rays(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return np.broadcast_to(scene.camera.position, d_world.shape), d_world
 
 
-def render(scene: Scene, rng: np.random.Generator) -> RenderedFrame:
+def _barycentric(uv: np.ndarray) -> np.ndarray:
+    return np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]]).astype(np.float32)
+
+
+def _leaf_blades(mesh: dict, pid: np.ndarray) -> np.ndarray:
+    """Which hit triangles are leaf blades (not the petioles, also labelled leaf)."""
+    return (mesh["part"][pid] == M.LEAF) & (mesh["material"][pid] == M.LEAF_SURFACE)
+
+
+def _surface_uv(mesh: dict, pid: np.ndarray, prim_uv: np.ndarray) -> np.ndarray:
+    bary = _barycentric(prim_uv)
+    return np.einsum("nk,nkc->nc", bary, mesh["uv"][mesh["triangles"][pid]])
+
+
+def through_leaf_holes(
+    rc,
+    rays: np.ndarray,
+    t: np.ndarray,
+    prim: np.ndarray,
+    prim_uv: np.ndarray,
+    mesh: dict,
+    seed: int,
+    levels: ParamSet,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rays that hit a hole of a leaf go on to what lies behind it (once)."""
+    idx = np.flatnonzero(prim != INVALID)
+    pid = prim[idx].astype(np.int64)
+    blade = _leaf_blades(mesh, pid)
+    sel, pid = idx[blade], pid[blade]
+    if not sel.size:
+        return t, prim, prim_uv
+    holes = sel[
+        A.leaf_holes(_surface_uv(mesh, pid, prim_uv[sel]), mesh["instance"][pid], seed, levels)
+    ]
+    if not holes.size:
+        return t, prim, prim_uv
+    eps = np.float32(1e-4)
+    again = rays[holes].copy()
+    again[:, :3] += (t[holes] + eps)[:, None] * again[:, 3:]
+    hit = rc.cast_rays(o3d.core.Tensor(again))
+    t, prim, prim_uv = t.copy(), prim.copy(), prim_uv.copy()
+    p2 = hit["primitive_ids"].numpy()
+    t[holes] = np.where(p2 != INVALID, t[holes] + eps + hit["t_hit"].numpy(), np.inf)
+    prim[holes] = p2
+    prim_uv[holes] = hit["primitive_uvs"].numpy()
+    return t, prim, prim_uv
+
+
+def render(
+    scene: Scene,
+    rng: np.random.Generator,
+    appearance: A.Appearance | None = None,
+    levels: ParamSet | None = None,
+) -> RenderedFrame:
+    """Ray-cast, shade and expose the scene; `appearance` switches on the real-camera effects of
+    `sim.appearance` at `levels` (default: the `[appearance]` table). With none (the default)
+    the close-up renderer runs unchanged."""
+    look = appearance or A.Appearance()
+    lv = levels if levels is not None or look.plain else P.appearance()
     k = scene.camera.intrinsics
     h, w = k.height, k.width
     mesh = scene.mesh
@@ -61,10 +122,14 @@ def render(scene: Scene, rng: np.random.Generator) -> RenderedFrame:
     hit = rc.cast_rays(o3d.core.Tensor(rays))
     t = hit["t_hit"].numpy()
     prim = hit["primitive_ids"].numpy()
+    prim_uv = hit["primitive_uvs"].numpy()
+    if look.leaf_texture:
+        tex_seed = int(rng.integers(0, 2**31))
+        t, prim, prim_uv = through_leaf_holes(rc, rays, t, prim, prim_uv, mesh, tex_seed, lv)
     valid = prim != INVALID
     idx = np.flatnonzero(valid)
     pid = prim[idx].astype(np.int64)
-    uv = hit["primitive_uvs"].numpy()[idx]
+    uv = prim_uv[idx]
     bary = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]]).astype(np.float32)
     tri = mesh["triangles"][pid]
 
@@ -78,6 +143,12 @@ def render(scene: Scene, rng: np.random.Generator) -> RenderedFrame:
     n *= -np.sign(np.sum(n * view, axis=1, keepdims=True) + 1e-12)  # two-sided: face the camera
     albedo = interp(mesh["albedo"]) ** 2.2  # to linear
     mat = M.MATERIALS[mesh["material"][pid]]
+    if look.leaf_texture:
+        blade = np.flatnonzero(_leaf_blades(mesh, pid))
+        tex = A.leaf_texture(
+            _surface_uv(mesh, pid[blade], uv[blade]), mesh["instance"][pid[blade]], tex_seed, lv
+        )
+        albedo[blade] *= tex.albedo.astype(np.float32)
     points = rays[idx, :3] + t[idx, None] * rays[idx, 3:]
 
     light = scene.light
@@ -95,32 +166,61 @@ def render(scene: Scene, rng: np.random.Generator) -> RenderedFrame:
     half = sun[None, :] - view
     half /= np.linalg.norm(half, axis=1, keepdims=True)
     spec = mat[:, 0] * np.clip(np.sum(n * half, axis=1), 0, 1) ** mat[:, 1] * lit * (ndl > 0)
+    if look.leaf_texture:
+        spec[blade] *= tex.specular.astype(np.float32)
     # canopy darkening: the deeper inside the foliage, the less sky it sees
     sky_view = np.clip(0.55 + 0.45 * n[:, 2], 0.2, 1.0)
     lin = albedo * (
         light.ambient_rgb[None, :] * sky_view[:, None] + light.sun_rgb[None, :] * diffuse[:, None]
     )
     lin += spec[:, None] * light.sun_rgb[None, :]
+    sky_gain = A.draw(rng, lv, "sky_gain") if look.backlight else 1.0
+    if look.leaf_texture:  # a waxy leaf reflects the sky, most at grazing angles
+        facing = np.clip(-np.sum(n[blade] * view[blade], axis=1), 0.0, 1.0)
+        fresnel = 0.15 + 0.85 * (1.0 - facing) ** 3
+        sky = (light.sky_rgb**2.2 * 1.6 * sky_gain).astype(np.float32)
+        lin[blade] += (tex.sheen * fresnel * sky_view[blade]).astype(np.float32)[:, None] * sky
 
     image = np.empty((h * w, 3), np.float32)
     # sky / greenhouse roof where nothing is hit: brighter towards the top of the image
     rows = np.repeat(np.linspace(1.25, 0.85, h), w)
     image[:] = (light.sky_rgb[None, :] ** 2.2) * rows[:, None] * 1.6
+    if look.backlight:  # the roof and the gaps in the canopy, much brighter than the crop
+        image *= np.float32(sky_gain)
     image[idx] = lin
     image = image.reshape(h, w, 3)
 
-    # auto exposure on the centre of the frame, then white balance error and vignetting
-    centre = image[h // 4 : 3 * h // 4, w // 4 : 3 * w // 4]
-    lum = float(np.mean(centre @ np.array([0.2126, 0.7152, 0.0722], np.float32)))
-    gain = scene.exposure * 0.2 / max(lum, 1e-4)
+    if look.backlight:  # auto exposure on the whole frame's median: the gaps clip
+        lum_all = image[::4, ::4] @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+        target = A.draw(rng, lv, "exposure_median")
+        gain = scene.exposure * target / max(float(np.median(lum_all)), 1e-4)
+    else:
+        # auto exposure on the centre of the frame, then white balance error and vignetting
+        centre = image[h // 4 : 3 * h // 4, w // 4 : 3 * w // 4]
+        lum = float(np.mean(centre @ np.array([0.2126, 0.7152, 0.0722], np.float32)))
+        gain = scene.exposure * 0.2 / max(lum, 1e-4)
     image *= np.clip(gain, 0.3, 8.0) * (1.0 + rng.normal(0, 0.035, 3)).astype(np.float32)
+    if look.cast:
+        image *= A.cast_gains(rng, lv)
     yy, xx = np.mgrid[0:h, 0:w]
     r2 = ((xx - k.cx) / w) ** 2 + ((yy - k.cy) / h) ** 2
     image *= (1.0 - 0.35 * r2)[..., None].astype(np.float32)
+    if look.backlight:
+        image = A.veiling_glare(image, light.sky_rgb**2.2, lv, rng)
     srgb = np.clip(image, 0, 1) ** (1 / 2.2)
-    srgb = cv2.GaussianBlur(srgb, (0, 0), 0.6)
-    noise = rng.normal(0, 1, srgb.shape).astype(np.float32) * (0.006 + 0.018 * np.sqrt(srgb))
-    colour = np.clip((srgb + noise) * 255 + 0.5, 0, 255).astype(np.uint8)
+    if look.blur:
+        z = np.where(valid, t, 0).astype(np.float32).reshape(h, w)
+        srgb = A.lens_blur(srgb, z, lv, rng)
+    else:
+        srgb = cv2.GaussianBlur(srgb, (0, 0), 0.6)
+    if look.noise:
+        noisy = A.camera_noise(srgb, lv, rng)
+    else:
+        noise = rng.normal(0, 1, srgb.shape).astype(np.float32) * (0.006 + 0.018 * np.sqrt(srgb))
+        noisy = srgb + noise
+    colour = np.clip(noisy * 255 + 0.5, 0, 255).astype(np.uint8)
+    if look.jpeg:
+        colour = A.jpeg_round_trip(colour, lv["jpeg_quality"])
 
     # ground-truth images
     parts = np.zeros(h * w, np.uint8)
@@ -239,14 +339,24 @@ def block_match(z: np.ndarray, fb: float, window: int, rng: np.random.Generator)
 
 
 def annotation_mask(
-    parts: np.ndarray, instances: np.ndarray, target_peduncle: int, margin_px: int
+    parts: np.ndarray,
+    instances: np.ndarray,
+    target_peduncle: int,
+    margin_px: int,
+    positives: list[int] | None = None,
 ) -> np.ndarray:
     """The mask an annotator draws: 1 target peduncle, 2 surely not peduncle, 0 unlabelled.
 
     Unlabelled: every other peduncle (it may be a valid detection), and a thin ring around every
-    peduncle, where a hand-drawn outline is uncertain.
+    peduncle, where a hand-drawn outline is uncertain. With `positives` (wide views: the
+    peduncles of every visible fruit), those peduncle instances are 1 instead of the target's.
     """
-    positive = instances == target_peduncle
+    if positives is None:
+        positive = instances == target_peduncle
+    else:
+        positive = np.isin(instances, np.asarray(positives, instances.dtype)) & (
+            parts == M.PEDUNCLE
+        )
     any_peduncle = parts == M.PEDUNCLE
     mask = np.full(parts.shape, 2, np.uint8)
     if margin_px > 0:

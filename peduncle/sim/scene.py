@@ -7,7 +7,7 @@ looking at it as the eye-in-hand camera does just before picking.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +39,31 @@ class Camera:
 
 
 @dataclass
+class FruitTruth:
+    """One fruit of a wide view and its peduncle (world frame, metres)."""
+
+    fruit: int  # instance ids
+    peduncle: int
+    centre: np.ndarray
+    top: np.ndarray
+    centreline: np.ndarray  # fruit end first
+    radius: float  # of the peduncle
+    cut_point: np.ndarray
+    cut_axis: np.ndarray  # unit, pointing away from the fruit
+    colour: str
+    flat: bool
+    row: int  # 0: the row in front of the camera, 1, 2: the rows behind
+
+
+def cut_of(curve: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The true cut of a peduncle: its centreline's midpoint by arc length, and the unit tangent
+    there (pointing away from the fruit)."""
+    s = M.arc_length(curve)
+    i = int(np.searchsorted(s, s[-1] / 2))
+    return curve[i], _unit(curve[min(i + 1, len(curve) - 1)] - curve[max(i - 1, 0)])
+
+
+@dataclass
 class Scene:
     mesh: dict[str, np.ndarray]
     camera: Camera
@@ -54,10 +79,19 @@ class Scene:
     fruit_colour: str
     peduncle_flat: bool
     exposure: float
+    view: str = "closeup"
+    fruits: list[FruitTruth] = field(default_factory=list)  # wide views: every fruit
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of two 3-vectors, the same arithmetic without its overhead."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def _jitter_colours(
@@ -69,6 +103,8 @@ def _jitter_colours(
 
 
 class SceneBuilder:
+    fruit_grid = (40, 26)  # a fruit mesh's vertices around and from top to bottom
+
     def __init__(
         self, rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, plant: ParamSet
     ):
@@ -105,19 +141,19 @@ class SceneBuilder:
         rng, pl = self.rng, self.plant
         length = length or pl.uniform(rng, "leaf_length")
         width = length * pl.uniform(rng, "leaf_width_ratio")
-        verts, tris, across = M.leaf(
+        local, tris, across = M.leaf(
             length, width, droop=rng.uniform(0.05, 0.45), cup=rng.uniform(-0.25, 0.35)
         )
         # orient: midrib along `direction`, blade face tilted randomly about it
         d = _unit(direction)
-        side = np.cross(d, UP)
+        side = _cross3(d, UP)
         side = _unit(side) if np.linalg.norm(side) > 1e-6 else np.array([1.0, 0.0, 0.0])
         roll = rng.uniform(-0.9, 0.9)
-        normal = np.cross(side, d)
+        normal = _cross3(side, d)
         side_r = np.cos(roll) * side + np.sin(roll) * normal
-        normal_r = np.cross(side_r, d)
-        rot = np.stack([d, side_r, normal_r], axis=1)
-        verts = verts @ rot.T + origin
+        normal_r = _cross3(side_r, d)
+        rot = np.column_stack([d, side_r, normal_r])
+        verts = local @ rot.T + origin
         base = pl.hsv(rng, "leaf_hsv")
         albedo = _jitter_colours(rng, base, len(verts), 0.07)
         albedo *= (1.0 + 0.25 * np.exp(-((across / 0.15) ** 2)))[:, None]  # lighter midrib
@@ -130,6 +166,7 @@ class SceneBuilder:
             M.LEAF,
             instance or self.mesh.new_instance(),
             M.LEAF_SURFACE,
+            uv=local[:, :2],  # along and across the midrib, before bending: the leaf texture's
         )
 
     def add_fruit(
@@ -148,7 +185,7 @@ class SceneBuilder:
             dimple=0.0,
         )
         shape = M.FruitShape(**{**shape.__dict__, "dimple": rng.uniform(0.08, 0.2) * shape.radius})
-        verts, tris, polar = M.fruit(shape)
+        verts, tris, polar = M.fruit(shape, *self.fruit_grid)
         rot = M.rotation_from_z(axis, spin=rng.uniform(0, 2 * np.pi))
         if colour is None:
             mix = cv["colour_mix"]

@@ -33,7 +33,8 @@ from ..config import AnnotationConfig, CameraConfig
 from ..geometry import quaternion_from_matrix
 from ..recording.msgdefs import MSGDEFS
 from . import params as P
-from .generate import SimFrame, recording_rng, simulate_recording
+from .appearance import VIEWS, parse_appearance
+from .generate import SimFrame, recording_rng, simulate_recording, view_camera
 
 COLOUR_TOPIC = "/camera/color/image_raw"
 COLOUR_COMPRESSED_TOPIC = "/camera/color/image_raw/compressed"
@@ -56,6 +57,8 @@ class TripSpec:
     trip: str | None = None  # defaults to the date
     colour: str = "raw"  # raw | jpeg
     jpeg_quality: int = 90
+    view: str = "closeup"  # closeup | wide (sim/wide.py)
+    appearance: str = "auto"  # sim/appearance.py: auto, none, real, all or a comma list
 
     def __post_init__(self) -> None:
         for c in self.cultivars:
@@ -66,7 +69,25 @@ class TripSpec:
             raise ValueError("recordings and frames_per_recording must be >= 1")
         if self.colour not in ("raw", "jpeg"):
             raise ValueError(f"colour must be 'raw' or 'jpeg', got {self.colour!r}")
+        if self.view not in VIEWS:
+            raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {self.view!r}")
+        parse_appearance(self.appearance, self.view)  # raises on an unknown effect
         datetime.strptime(self.date, "%Y-%m-%d")
+
+    @property
+    def is_default_view(self) -> bool:
+        """Close-ups with their default look: what trips were before views existed."""
+        return self.view == "closeup" and self.appearance == "auto"
+
+    def as_dict(self) -> dict:
+        """The spec as trip.json holds it (view and appearance only where not the default, so a
+        close-up trip's trip.json is as before)."""
+        d = asdict(self)
+        if self.is_default_view:
+            del d["view"], d["appearance"]
+        else:
+            d["appearance"] = parse_appearance(self.appearance, self.view).describe()
+        return d
 
     @property
     def trip_name(self) -> str:
@@ -178,6 +199,8 @@ def write_recording(
 ) -> tuple[str, int]:
     """Simulate and write one recording with its annotations and ground truth; returns (stem, frames)."""
     stem = recording_stem(cultivar, site, spec, index)
+    camera = view_camera(spec.view, camera)
+    look = parse_appearance(spec.appearance, spec.view)
     timing = recording_rng(spec.seed, cultivar, site, 1000 + index)  # stamps: separate stream
     ns = _trip_start_ns(spec, index) + int(timing.integers(0, 60_000_000_000))
     gt_rows = []
@@ -196,10 +219,23 @@ def write_recording(
                 "recording": stem,
                 "source": "peduncle synthetic greenhouse",
                 "seed": str(spec.seed),
+                **(
+                    {}
+                    if spec.is_default_view
+                    else {"view": spec.view, "appearance": look.describe()}
+                ),
             },
         )
         for frame in simulate_recording(
-            spec.seed, cultivar, site, index, spec.frames_per_recording, camera, annotation
+            spec.seed,
+            cultivar,
+            site,
+            index,
+            spec.frames_per_recording,
+            camera,
+            annotation,
+            spec.view,
+            look,
         ):
             ns += int(timing.uniform(0.25, 0.4) * 1e9)  # a camera at ~3 Hz
             depth_ns = ns + int(timing.integers(0, 3_000_000))  # depth is stamped a few ms apart
@@ -275,6 +311,7 @@ def write_trip(
 ) -> TripSummary:
     """Simulate every recording of a trip: `spec.recordings` per cultivar, sites taken in turn."""
     out = Path(out)
+    camera = view_camera(spec.view, camera)
     summary = TripSummary(out=str(out))
     for cultivar in spec.cultivars:
         for i in range(spec.recordings):
@@ -285,7 +322,7 @@ def write_trip(
     with atomic_path(out / "trip.json") as tmp:
         tmp.write_text(
             json.dumps(
-                {"spec": asdict(spec), "camera": asdict(camera), **asdict(summary)}, indent=2
+                {"spec": spec.as_dict(), "camera": asdict(camera), **asdict(summary)}, indent=2
             )
         )
     return summary

@@ -66,7 +66,7 @@ def test_the_commands_and_their_options():
         "peduncle": sorted([*storage, "--help", "--version"]),
         "peduncle simulate": sorted(
             ["--help", "--cultivar", "--site", "--recordings", "--frames-per-recording"]
-            + ["--seed", "--date", "--trip", "--colour", *storage]
+            + ["--seed", "--date", "--trip", "--colour", "--view", "--appearance", *storage]
         ),
         "peduncle sim-hardness": sorted(
             ["--help", "--cultivar", "--site", "--frames", "--frames-per-recording", "--seed"]
@@ -155,7 +155,10 @@ def test_defaults_and_choices():
         for name, sp in _parsers(p)
     }
     assert choices["peduncle train"] == {"--model": kinds}
-    assert choices["peduncle simulate"] == {"--colour": ["raw", "jpeg"]}
+    assert choices["peduncle simulate"] == {
+        "--colour": ["raw", "jpeg"],
+        "--view": ["closeup", "wide"],
+    }
     assert choices["peduncle build"] == {"--split": ["train", "validation", "test"]}
     for flow in ("field-trip", "reprocess-cultivar"):
         assert choices[f"peduncle run {flow}"] == {
