@@ -104,6 +104,7 @@ def _jitter_colours(
 
 class SceneBuilder:
     fruit_grid = (40, 26)  # a fruit mesh's vertices around and from top to bottom
+    branch_grid = (16, 8)  # a branch tube's points along it and sides around it
 
     def __init__(
         self, rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, plant: ParamSet
@@ -292,13 +293,14 @@ class SceneBuilder:
         """A slightly sagging branch from `start` to `end`, optionally continuing past `end`."""
         d = end - start
         tip = end + _unit(d) * extend if extend > 0 else end
-        t = np.linspace(0, 1, 16)[:, None]
+        points, sides = self.branch_grid
+        t = np.linspace(0, 1, points)[:, None]
         line = start + (tip - start) * t
         # sag between the stem and `end` only, so the branch still passes through `end`
         t_end = np.linalg.norm(d) / max(np.linalg.norm(tip - start), 1e-9)
         line[:, 2] += self.rng.uniform(-0.03, 0.03) * np.sin(np.pi * np.clip(t[:, 0] / t_end, 0, 1))
         self.add_tube(
-            line, radius, self.plant, "stem_hsv", M.STEM, self.mesh.new_instance(), M.BARK, sides=8
+            line, radius, self.plant, "stem_hsv", M.STEM, self.mesh.new_instance(), M.BARK, sides
         )
         return tip
 

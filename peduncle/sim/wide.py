@@ -36,20 +36,7 @@ class WideBuilder(SceneBuilder):
     """A scene builder with coarser meshes: a fruit or a branch spans fewer pixels here."""
 
     fruit_grid = (28, 18)
-
-    def add_branch(
-        self, start: np.ndarray, end: np.ndarray, radius: float, extend: float = 0.0
-    ) -> np.ndarray:
-        d = end - start
-        tip = end + _unit(d) * extend if extend > 0 else end
-        t = np.linspace(0, 1, 8)[:, None]
-        line = start + (tip - start) * t
-        t_end = np.linalg.norm(d) / max(np.linalg.norm(tip - start), 1e-9)
-        line[:, 2] += self.rng.uniform(-0.03, 0.03) * np.sin(np.pi * np.clip(t[:, 0] / t_end, 0, 1))
-        self.add_tube(
-            line, radius, self.plant, "stem_hsv", M.STEM, self.mesh.new_instance(), M.BARK, sides=6
-        )
-        return tip
+    branch_grid = (8, 6)
 
 
 def wide_camera(camera: CameraConfig, wide: ParamSet | None = None) -> CameraConfig:
