@@ -72,6 +72,12 @@ def _add_sim(sub: Subcommands) -> None:
         help="real-camera effects: auto (real for wide views, none for close-ups), none, real, "
         "all, or a comma list of leaf-texture, backlight, blur, noise, cast, jpeg",
     )
+    s.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="empty OUT's recordings/, annotations/ and ground_truth/ first when they hold "
+        "another trip (by default such a folder is refused)",
+    )
     s.set_defaults(func=sim.cmd_simulate)
 
     h = sub.add_parser(

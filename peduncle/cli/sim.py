@@ -40,7 +40,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             done = bar.tasks[0].completed + 1
             bar.update(task, advance=1, rate=f"{done / (time.perf_counter() - start):.2f} frames/s")
 
-        summary = write_trip(args.out, spec, cfg.camera, cfg.annotation, on_frame=tick)
+        summary = write_trip(
+            args.out, spec, cfg.camera, cfg.annotation, on_frame=tick, overwrite=args.overwrite
+        )
     elapsed = time.perf_counter() - start
     out.print(
         f"wrote {summary.frames} frames in {len(summary.recordings)} recordings to "

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -302,15 +303,48 @@ def write_recording(
     return stem, len(gt_rows)
 
 
+TRIP_PARTS = ("recordings", "annotations", "ground_truth")  # what write_trip writes, and trip.json
+
+
+def _check_out(out: Path, spec: TripSpec, overwrite: bool) -> None:
+    held = [out / d for d in TRIP_PARTS if (out / d).is_dir() and any((out / d).iterdir())]
+    meta = out / "trip.json"
+    if meta.is_file():
+        try:
+            wanted = json.loads(json.dumps(spec.as_dict()))  # tuples as trip.json holds them
+            same = json.loads(meta.read_text()).get("spec") == wanted
+        except (OSError, ValueError):
+            same = False
+    else:
+        same = not held
+    if same:
+        return
+    if not overwrite:
+        raise ValueError(
+            f"{out} already holds another simulated trip ({meta if meta.is_file() else held[0]}): "
+            "its files would stay beside the new ones; give an empty folder, or --overwrite"
+        )
+    for d in held:
+        shutil.rmtree(d)
+    meta.unlink(missing_ok=True)
+
+
 def write_trip(
     out: str | Path,
     spec: TripSpec,
     camera: CameraConfig = CameraConfig(),
     annotation: AnnotationConfig = AnnotationConfig(),
     on_frame: Callable[[SimFrame], None] | None = None,
+    overwrite: bool = False,
 ) -> TripSummary:
-    """Simulate every recording of a trip: `spec.recordings` per cultivar, sites taken in turn."""
+    """Simulate every recording of a trip: `spec.recordings` per cultivar, sites taken in turn.
+
+    `out` must be empty, missing, or hold the same trip (the same spec: its files are written
+    again, byte for byte); a folder holding another trip is refused (its recordings would stay
+    beside the new ones, and an inbox run would ingest both) unless `overwrite` empties the
+    simulator's folders first."""
     out = Path(out)
+    _check_out(out, spec, overwrite)
     camera = view_camera(spec.view, camera)
     summary = TripSummary(out=str(out))
     for cultivar in spec.cultivars:

@@ -66,7 +66,8 @@ def test_the_commands_and_their_options():
         "peduncle": sorted([*storage, "--help", "--version"]),
         "peduncle simulate": sorted(
             ["--help", "--cultivar", "--site", "--recordings", "--frames-per-recording"]
-            + ["--seed", "--date", "--trip", "--colour", "--view", "--appearance", *storage]
+            + ["--seed", "--date", "--trip", "--colour", "--view", "--appearance"]
+            + ["--overwrite", *storage]
         ),
         "peduncle sim-hardness": sorted(
             ["--help", "--cultivar", "--site", "--frames", "--frames-per-recording", "--seed"]

@@ -137,3 +137,19 @@ def test_bad_spec():
         T.TripSpec(cultivars=("habanero",))
     with pytest.raises(ValueError, match="colour"):
         T.TripSpec(colour="bmp")
+
+
+def test_a_folder_holding_another_trip_is_refused_unless_overwritten(tmp_path):
+    """Before: seed 7's second recording and masks stayed beside seed 8's trip, and an inbox
+    run would have ingested both."""
+    from peduncle.sim.trip import TripSpec, write_trip
+
+    one = TripSpec(("ducati",), ("cleveland",), recordings=2, frames_per_recording=1, seed=7)
+    write_trip(tmp_path, one)
+    write_trip(tmp_path, one)  # the same trip again: its files rewritten, nothing refused
+    other = TripSpec(("ducati",), ("cleveland",), recordings=1, frames_per_recording=1, seed=8)
+    with pytest.raises(ValueError, match="already holds another simulated trip"):
+        write_trip(tmp_path, other)
+    assert len(list((tmp_path / "recordings").iterdir())) == 2  # nothing touched
+    write_trip(tmp_path, other, overwrite=True)
+    assert len(list((tmp_path / "recordings").iterdir())) == 1
