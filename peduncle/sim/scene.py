@@ -87,6 +87,17 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def drift_light(light: Light, rng: np.random.Generator) -> Light:
+    """A recording's light as one frame sees it: the sun's direction and colour and the ambient
+    drift a little from frame to frame."""
+    return Light(
+        sun_dir=_unit(light.sun_dir + rng.normal(0, 0.05, 3)),
+        sun_rgb=light.sun_rgb * rng.uniform(0.85, 1.15),
+        ambient_rgb=light.ambient_rgb * rng.uniform(0.9, 1.1),
+        sky_rgb=light.sky_rgb,
+    )
+
+
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """np.cross of two 3-vectors, the same arithmetic without its overhead."""
     return np.array(
@@ -485,13 +496,7 @@ def sample_scene(
     b.mesh.add(verts, tris, site.hsv(rng, "floor_hsv"), M.STRUCTURE, structure_inst, M.MATTE)
 
     # -- light: sun (direction and colour by site, drifting per frame) and sky ambient
-    light = light_base or sample_light(rng, site)
-    light = Light(
-        sun_dir=_unit(light.sun_dir + rng.normal(0, 0.05, 3)),
-        sun_rgb=light.sun_rgb * rng.uniform(0.85, 1.15),
-        ambient_rgb=light.ambient_rgb * rng.uniform(0.9, 1.1),
-        sky_rgb=light.sky_rgb,
-    )
+    light = drift_light(light_base or sample_light(rng, site), rng)
 
     # ground truth of the cut: the middle of the peduncle by arc length, axis along it
     s = M.arc_length(curve)

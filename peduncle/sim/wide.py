@@ -21,15 +21,22 @@ from ..config import CameraConfig
 from . import meshes as M
 from . import params as P
 from .params import ParamSet
-from .scene import UP, Camera, FruitTruth, Light, Scene, SceneBuilder, cut_of, sample_light
+from .scene import (
+    UP,
+    Camera,
+    FruitTruth,
+    Light,
+    Scene,
+    SceneBuilder,
+    _unit,
+    cut_of,
+    drift_light,
+    sample_light,
+)
 
 # HSV ranges of plant tissue: moved together by `[wide] plant_hsv_shift`, so the peduncle's green
 # keeps overlapping the leaves' and the stems'
 PLANT_GREENS = ("stem_hsv", "leaf_hsv", "peduncle_hsv", "calyx_hsv")
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
 
 
 class WideBuilder(SceneBuilder):
@@ -244,50 +251,38 @@ def sample_wide_scene(
     verts, tris = M.quad(np.array([[-6, -4, -1.2], [6, -4, -1.2], [6, 8, -1.2], [-6, 8, -1.2]]))
     b.mesh.add(verts, tris, site.hsv(rng, "floor_hsv"), M.STRUCTURE, structure, M.MATTE)
 
-    light = light_base or sample_light(rng, site)
-    light = Light(
-        sun_dir=_unit(light.sun_dir + rng.normal(0, 0.05, 3)),
-        sun_rgb=light.sun_rgb * rng.uniform(0.85, 1.15),
-        ambient_rgb=light.ambient_rgb * rng.uniform(0.9, 1.1),
-        sky_rgb=light.sky_rgb,
-    )
+    light = drift_light(light_base or sample_light(rng, site), rng)
     if not fruits:
         raise RuntimeError("wide view without fruit")
     # the target fields hold the first fruit for now: `generate` picks the target once it
     # knows what is visible
-    f = fruits[0]
     return Scene(
         mesh=b.mesh.arrays(),
         camera=camera,
         light=light,
-        target_fruit=f.fruit,
-        target_peduncle=f.peduncle,
-        peduncle_centreline=f.centreline,
-        peduncle_radius=f.radius,
-        cut_point=f.cut_point,
-        cut_axis=f.cut_axis,
-        fruit_centre=f.centre,
-        fruit_top=f.top,
-        fruit_colour=f.colour,
-        peduncle_flat=f.flat,
         exposure=float(rng.uniform(0.85, 1.2)),
         view="wide",
         fruits=fruits,
+        **_target_fields(fruits[0]),
     )
+
+
+def _target_fields(f: FruitTruth) -> dict:
+    """A scene's single-target ground-truth fields, of fruit `f`."""
+    return {
+        "target_fruit": f.fruit,
+        "target_peduncle": f.peduncle,
+        "peduncle_centreline": f.centreline,
+        "peduncle_radius": f.radius,
+        "cut_point": f.cut_point,
+        "cut_axis": f.cut_axis,
+        "fruit_centre": f.centre,
+        "fruit_top": f.top,
+        "fruit_colour": f.colour,
+        "peduncle_flat": f.flat,
+    }
 
 
 def with_target(scene: Scene, f: FruitTruth) -> Scene:
     """The scene with `f` as its target fruit (the single-target ground-truth fields)."""
-    return replace(
-        scene,
-        target_fruit=f.fruit,
-        target_peduncle=f.peduncle,
-        peduncle_centreline=f.centreline,
-        peduncle_radius=f.radius,
-        cut_point=f.cut_point,
-        cut_axis=f.cut_axis,
-        fruit_centre=f.centre,
-        fruit_top=f.top,
-        fruit_colour=f.colour,
-        peduncle_flat=f.flat,
-    )
+    return replace(scene, **_target_fields(f))
