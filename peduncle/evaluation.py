@@ -498,11 +498,12 @@ def _model_facts(storage: Storage, model: str, version: str) -> dict[str, Any]:
 
 
 def _detection_problems(
-    storage: Storage, trip: str, model: str, dets: list[dict], cfg: PipelineConfig
+    storage: Storage, trip: str, model: str, dets: list[dict], rois: list[dict], cfg: PipelineConfig
 ) -> list[str]:
     """Why the figures of these detections may not describe the data as it is: several model
     versions mixed in one trip, or recordings rebuilt since they were detected (their
-    detect_hash is not the one detection would give them now)."""
+    detect_hash is not the one detection would give them now, from the build hashes of the
+    trip's `rois`)."""
     from .detect import detect_hash, operating_thresholds
 
     out = []
@@ -525,12 +526,7 @@ def _detection_problems(
         threshold=v.get("threshold"), filtered_threshold=v.get("filtered_threshold")
     )
     thresholds = operating_thresholds(model_thresholds, cfg)
-    built = {
-        r["recording_sha256"]: r["build_hash"]
-        for r in storage.read(
-            ROIS, columns=["recording_sha256", "build_hash"], filter=pc.field("trip") == trip
-        ).to_pylist()
-    }
+    built = {r["recording_sha256"]: r["build_hash"] for r in rois}
     stale = sorted(
         {
             d["recording"]
@@ -561,8 +557,9 @@ def _pepper_by_cultivar(rois: list[dict], truth: dict, iou: float) -> dict[str, 
 
 
 def _trip_rois(storage: Storage, split: str) -> dict[str, list[dict]]:
-    """trip -> its RoIs' frames, pepper and RoI boxes (of the split evaluated)."""
-    cols = ["trip", "cultivar", "recording", "stamp_ns", "split", "pepper_box", "roi_box"]
+    """trip -> its RoIs' frames, pepper and RoI boxes, build hashes (of the split evaluated)."""
+    cols = ["trip", "cultivar", "recording", "recording_sha256", "stamp_ns", "split"]
+    cols += ["pepper_box", "roi_box", "build_hash"]
     out: dict[str, list[dict]] = {}
     for r in storage.read(ROIS, columns=cols).to_pylist():
         if split == ALL or r["split"] == split:
@@ -641,7 +638,8 @@ def evaluate(
                 "versions or detection configs: run detect again for the trip"
             )
         dets.sort(key=lambda d: (d["recording"], d["stamp_ns"], d["pepper_index"]))
-        for problem in _detection_problems(storage, trip_name, model_name, dets, cfg):
+        trip_rois = rois.get(trip_name, [])
+        for problem in _detection_problems(storage, trip_name, model_name, dets, trip_rois, cfg):
             if on_warning:
                 on_warning(problem)
         if trip_name not in truths:  # the same for every model of the trip: read once
@@ -650,7 +648,7 @@ def evaluate(
                 rois.get(trip_name, []), truths[trip_name], cfg.evaluation.fruit_match_iou
             )
         truth, pepper = truths[trip_name], peppers[trip_name]
-        fruit = rois.get(trip_name, [])
+        fruit = trip_rois
         with_truth = {d["cultivar"] for d in dets if (d["recording"], d["stamp_ns"]) in truth}
         without = sorted({d["cultivar"] for d in dets} - with_truth)
         if with_truth and without and on_warning:  # the all row's cuts would be theirs alone
