@@ -26,6 +26,7 @@ from .datasets import FRAMES, POINTS, ROIS, SPLITS
 from .features import roi_features
 from .geometry import Intrinsics, backproject, peduncle_box, up_direction
 from .hashing import bytes_sha256, sha256_json, sha256_text
+from .names import check_directory
 from .pepper import (
     PepperInstance,
     PepperModel,
@@ -305,7 +306,11 @@ def plan_build(
     forced_split: str | None = None,
     retrain_pepper: bool = False,
 ) -> BuildPlan:
-    """Assign splits, make sure a pepper model exists, and list the parts to (re)build."""
+    """Assign splits, make sure a pepper model exists, and list the parts to (re)build.
+    `fruit_labels`, when given, must be a directory (FileNotFoundError / NotADirectoryError
+    before anything is written), whether or not a pepper model is trained from it."""
+    if fruit_labels is not None:  # once ignored silently when a pepper model existed
+        check_directory(fruit_labels, "fruit labels")
     parts = frame_parts(storage, cultivar, trip)
     if not parts:
         raise BuildError(

@@ -48,6 +48,7 @@ from .metrics import (
     point_to_polyline,
     pr_curve,
 )
+from .names import check_directory
 from .pose import tool_frame
 from .sim.truth import TruthError, fruit_boxes, read_truth
 from .storage import Storage, partition_filter
@@ -105,7 +106,9 @@ def ingest_ground_truth(
     """The simulator's per-frame truth (`ground_truth/*.parquet` of a simulated trip) into the
     `ground_truth` dataset, one part per ingested recording (of `trip`, if given) whose name and
     stamps the truth rows carry. The visible fruit's boxes (from the part and instance labels) are kept for scoring the
-    pepper detector. Returns the rows written."""
+    pepper detector. Returns the rows written. A `directory` that is not one raises
+    FileNotFoundError / NotADirectoryError (bad input), one without truth files EvaluationError."""
+    check_directory(directory, "ground truth")
     # a truth row belongs to the ingested frame with its recording name and stamp: names repeat
     # across trips (both may hold a run_000), and a recording copied into two trips has both
     frames = storage.read(

@@ -16,7 +16,7 @@ import pyarrow.compute as pc
 
 from . import artefacts, detectors
 from .datasets import FRAMES
-from .ingest.plan import annotation_index
+from .ingest.plan import annotation_folder, annotation_index
 from .ingest.recordings import RECORDING_SUFFIXES, ROSBAG2_METADATA, expand_paths, recording_stem
 from .names import check_slug, shown_path, utf8_path
 from .recording.bags import recording_sha256
@@ -129,12 +129,17 @@ def trip_has_frames(storage: Storage, trip: str) -> bool:
 def relabelled(storage: Storage, hashes: dict[str, str], annotations: str | None) -> list[str]:
     """The ingested recordings of {file: sha256} whose annotations differ from what their
     frames hold: labels that arrived (or changed, or were removed) after the recording was
-    ingested. Only a recording with its own annotation folder is compared: a run without
-    annotations, or a folder not yet filled, leaves the labels as they are."""
+    ingested. Only a recording with its own annotation folder (`annotation_folder`: by name in
+    NFC, as ingest) is compared: a run without annotations, or a folder not yet filled, leaves
+    the labels as they are."""
     if not annotations or not hashes:
         return []
+    # the folder as ingest finds it: its name in Unicode NFC (a folder copied from macOS is in
+    # NFD); once its exact name only, so relabelled masks in an NFD folder were never seen
     by_sha = {
-        sha: f for f, sha in hashes.items() if (Path(annotations) / recording_stem(f)).is_dir()
+        sha: f
+        for f, sha in hashes.items()
+        if annotation_folder(annotations, recording_stem(f)) is not None
     }
     if not by_sha or not storage.keys(FRAMES):
         return []

@@ -21,6 +21,7 @@ RESERVED = {"cultivar": frozenset({"all"})}
 # a cultivar ending like a training-set size ("x-3f") would name the same model as cultivar x's
 # 3-frame variant (`<kind>-<cultivar>[-<N>f]`)
 _SIZE_SUFFIX = re.compile(r".*-[0-9]+f")
+_DATE = re.compile(r"[0-9]{4}-[0-9]{2}-[0-9]{2}")
 
 
 def slugify(value: str) -> str:
@@ -54,10 +55,36 @@ def check_slug(what: str, value: object) -> str:
     )
 
 
+def check_date(what: str, value: object) -> str:
+    """`value` if it is a calendar date written YYYY-MM-DD (``2026-03-02``), else ValueError
+    naming `what` (the option or field it came from). The frames' ``date`` column holds it."""
+    from datetime import datetime
+
+    try:
+        if not (isinstance(value, str) and _DATE.fullmatch(value)):
+            raise ValueError
+        datetime.strptime(value, "%Y-%m-%d")
+    except ValueError:
+        raise ValueError(f"{what} {value!r} is not a date written YYYY-MM-DD") from None
+    return value
+
+
 def shown_path(path: str | Path) -> str:
     """A path as text any encoder takes (Parquet, JSON, Prefect's API): bytes of the file name
     that are not UTF-8, which Python keeps as surrogates, as ``\\xNN`` escapes."""
     return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
+def check_directory(path: str | os.PathLike[str], what: str) -> Path:
+    """`path` if it is a directory, else FileNotFoundError / NotADirectoryError naming `what`
+    (how the caller calls it: ``--annotations``, ``--fruit-labels``) and the path: a folder
+    given by mistake must be said, not read as one holding nothing."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"{what} {shown_path(str(p))}: no such directory")
+    if not p.is_dir():
+        raise NotADirectoryError(f"{what} {shown_path(str(p))}: not a directory")
+    return p
 
 
 def utf8_path(path: str | Path) -> bool:

@@ -1,5 +1,7 @@
 """Build: RoIs, crops, 3D boxes and labelled points from the frames dataset."""
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pyarrow.compute as pc
@@ -249,6 +251,19 @@ def test_no_model_and_no_labels_is_a_clear_error(trip, tmp_path):
         B.build(storage)
     with pytest.raises(B.BuildError, match="no frames"):
         B.build(Storage(tmp_path / "empty"))
+
+
+def test_fruit_labels_that_are_no_folder_are_refused_even_with_a_pepper_model(built, tmp_path):
+    # once: with a pepper model stored, a mistyped --fruit-labels was ignored without a word
+    storage, _ = built
+    assert artefacts.resolve(storage, PEPPER_MODEL) is not None
+    before = sorted((p, p.stat().st_mtime_ns) for p in Path(storage.root).rglob("*"))
+    with pytest.raises(FileNotFoundError, match=r"fruit labels .*no-such-folder: no such dir"):
+        B.build(storage, fruit_labels=tmp_path / "no-such-folder")
+    (tmp_path / "a-file").write_text("")
+    with pytest.raises(NotADirectoryError, match=r"fruit labels .*a-file: not a directory"):
+        B.build(storage, fruit_labels=tmp_path / "a-file")
+    assert sorted((p, p.stat().st_mtime_ns) for p in Path(storage.root).rglob("*")) == before
 
 
 def test_colour_only_frames_give_rois_but_no_points(built, tmp_path):

@@ -274,6 +274,19 @@ def evaluated(sim_trip, tmp_path_factory):
     return storage, cfg, ref
 
 
+def test_a_ground_truth_folder_that_is_not_one_is_bad_input(evaluated, tmp_path):
+    # once: EvaluationError ("no Parquet files in ..."), which the command line exits 1 for, as
+    # for a run that could not finish; a path given wrong is bad input (exit 2)
+    storage, cfg, _ = evaluated
+    with pytest.raises(FileNotFoundError, match=r"ground truth .*nowhere: no such directory"):
+        E.ingest_ground_truth(storage, tmp_path / "nowhere", cfg)
+    (tmp_path / "a-file").write_text("")
+    with pytest.raises(NotADirectoryError, match=r"ground truth .*a-file: not a directory"):
+        E.ingest_ground_truth(storage, tmp_path / "a-file", cfg)
+    with pytest.raises(E.EvaluationError, match="no Parquet files"):  # a folder, but empty
+        E.ingest_ground_truth(storage, tmp_path, cfg)
+
+
 def test_evaluate_scores_only_the_split_asked_for(evaluated):
     storage, cfg, ref = evaluated
     rows = E.evaluate(storage, cfg)  # evaluation.split = test: the held-out trip only

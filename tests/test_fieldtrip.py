@@ -126,6 +126,35 @@ def test_annotations_that_arrive_later_are_found(sim_trip, tmp_path):
     assert F.relabelled(s, hashes, str(trip / "annotations")) == [rec]
 
 
+def test_relabelled_finds_an_annotation_folder_named_in_nfd(sim_trip, tmp_path):
+    # once: the folder was looked up by its exact name, so masks corrected in a folder copied
+    # from macOS (NFD: "o" + a combining accent) never counted as relabelled, while ingest
+    # (which compares names in NFC) did read them
+    import unicodedata
+
+    import cv2
+
+    nfc = unicodedata.normalize("NFC", "pimentón_000")
+    nfd = unicodedata.normalize("NFD", nfc)
+    assert nfc != nfd
+    (src,) = (sim_trip / "recordings").glob("*.mcap")
+    (tmp_path / "recordings").mkdir()
+    rec = str(tmp_path / "recordings" / f"{nfc}.mcap")
+    shutil.copy(src, rec)
+    annotations = tmp_path / "annotations"
+    shutil.copytree(sim_trip / "annotations" / src.stem, annotations / nfd)
+    s = Storage(tmp_path / "s")
+    (summary,) = ingest_paths([rec], s, IngestOptions(annotations=str(annotations)))
+    assert summary.labelled > 0  # ingest found the NFD folder
+    hashes = F.content_hashes((rec,))
+    assert F.relabelled(s, hashes, str(annotations)) == []
+    mask = sorted((annotations / nfd).glob("*.png"))[0]
+    m = cv2.imread(str(mask), cv2.IMREAD_UNCHANGED)
+    m[0, 0] = 2 if m[0, 0] != 2 else 1
+    cv2.imwrite(str(mask), m)
+    assert F.relabelled(s, hashes, str(annotations)) == [rec]
+
+
 def test_a_recording_in_a_second_trips_folder_stays_where_it_was_unless_relabelled():
     plan = F.TripPlan(
         name="trip-b",

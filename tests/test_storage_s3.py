@@ -211,12 +211,13 @@ def test_an_expired_lock_is_taken_over_and_a_live_one_of_another_host_is_not(s3_
 def test_a_long_commit_renews_its_lock_and_a_lost_one_is_reported(s3_root):
     s, other = Storage(s3_root), Storage(s3_root)
     for st in (s, other):
-        st.lock_ttl_s, st.lock_wait_s = 0.6, 0.3
+        # a TTL a loaded machine still renews within (renewals every 0.5 s, each a round trip)
+        st.lock_ttl_s, st.lock_wait_s = 1.5, 0.3
     path = s.lock_path(DATASETS, "frames")
     with s.lock(DATASETS, "frames"):
         first = _lock_record(s)["expires"]
-        time.sleep(1.5)  # over two TTLs: renewed meanwhile, so still not stale
-        assert _lock_record(s)["expires"] > first + 0.5
+        time.sleep(3.2)  # over two TTLs: renewed meanwhile, so still not stale
+        assert _lock_record(s)["expires"] > first + 1.5
         with pytest.raises(LockError, match="locked by another writer"):
             with other._object_lock(path, "datasets/frames"):  # as another process would
                 pass
@@ -228,7 +229,7 @@ def test_a_long_commit_renews_its_lock_and_a_lost_one_is_reported(s3_root):
             s._s3_client().pipe_file(
                 path, json.dumps({"host": "elsewhere", "pid": 7, "expires": 0}).encode()
             )
-            time.sleep(0.5)
+            time.sleep(1.2)  # over two renewal periods
     assert _lock_record(s)["host"] == "elsewhere"  # not deleted: it is the other writer's
 
 

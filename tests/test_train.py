@@ -320,3 +320,111 @@ def test_miniinception_records_its_bf16_check_and_detection_follows_it(storage, 
     monkeypatch.setattr(E, "native_bf16", lambda: True)
     auto = MI.MiniInceptionDetector(loaded.model, cfg.miniinception, loaded.manifest, "")
     assert auto.bf16 is check["within_tolerance"]  # unset: the check decides where native
+
+
+def _train_until_checkpointed(storage, tmpdir):
+    """`peduncle train --model miniinception` in a subprocess whose temporary folder is
+    `tmpdir`, once its checkpoint folder holds the best epoch's weights."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    tmpdir.mkdir()
+    argv = [sys.executable, "-m", "peduncle.cli", *sum((["--set", f] for f in FAST), [])]
+    argv += ["train", "--model", "miniinception", "--epochs", "2000"]
+    argv += ["--storage", str(storage.root)]
+    proc = subprocess.Popen(
+        argv,
+        env={**os.environ, "TMPDIR": str(tmpdir)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 180
+    while not list(tmpdir.glob(f"{MI.CHECKPOINT_PREFIX}*/best.pt")):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            out, err = proc.communicate()
+            pytest.fail(f"no checkpoint (exit {proc.returncode}): {err[-2000:]}")
+        time.sleep(0.05)
+    return proc
+
+
+def test_sigterm_during_training_removes_the_checkpoint_and_exits_143(storage, tmp_path):
+    # once: SIGTERM ended the process at once (exit -15), its peduncle-ckpt-* folder left in
+    # the temporary folder for good; now it unwinds as Ctrl-C does
+    import signal
+
+    tmpdir = tmp_path / "tmp"
+    proc = _train_until_checkpointed(storage, tmpdir)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err[-2000:]
+    assert "terminated:" in err and "Traceback" not in err
+    assert not list(tmpdir.glob(f"{MI.CHECKPOINT_PREFIX}*"))
+
+
+def test_a_checkpoint_a_killed_training_left_is_removed_by_the_next(
+    storage, cfg, tmp_path, monkeypatch
+):
+    # SIGKILL: nothing of the process runs, the folder stays (once: in the temporary folder for
+    # good); the trainer's flock on it goes with the process, and the next training removes it
+    import fcntl
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+    import time
+
+    tmpdir = tmp_path / "tmp"
+    tmpdir.mkdir()
+    code = (
+        "import time\n"
+        "from peduncle.detectors import miniinception as MI\n"
+        "with MI.checkpoint_folder() as ckpt:\n"
+        "    (ckpt / 'best.pt').write_bytes(b'weights')\n"
+        "    print(ckpt, flush=True)\n"
+        "    time.sleep(600)\n"
+    )
+    env = {**os.environ, "TMPDIR": str(tmpdir)}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True
+    )
+    killed = proc.stdout.readline().strip()
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert [str(p) for p in tmpdir.glob(f"{MI.CHECKPOINT_PREFIX}*")] == [killed]
+    old = time.time() - 2 * MI.STALE_CHECKPOINT_S
+    os.utime(killed, (old, old))
+    live = tmpdir / f"{MI.CHECKPOINT_PREFIX}live"  # another training, still running
+    live.mkdir()
+    os.utime(live, (old, old))
+    held = os.open(live, os.O_RDONLY)
+    fcntl.flock(held, fcntl.LOCK_EX)
+    young = tmpdir / f"{MI.CHECKPOINT_PREFIX}young"  # just made, not locked yet
+    young.mkdir()
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fit(train, val, mcfg, seed, epochs, checkpoint_dir, **kw):
+        seen["checkpoint"] = checkpoint_dir
+        seen["left"] = sorted(p.name for p in tmpdir.glob(f"{MI.CHECKPOINT_PREFIX}*"))
+        raise Stop  # the sweep has run; and a failed training removes its own folder
+
+    monkeypatch.setattr(E, "fit", fit)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmpdir))
+    try:
+        with pytest.raises(Stop):
+            train("miniinception", storage, cfg, seed=0)
+    finally:
+        os.close(held)
+    mine = seen["checkpoint"].name
+    assert seen["left"] == sorted([live.name, young.name, mine])
+    assert sorted(p.name for p in tmpdir.glob(f"{MI.CHECKPOINT_PREFIX}*")) == [
+        live.name,
+        young.name,
+    ]

@@ -265,7 +265,10 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
 
 def cmd_build(args: argparse.Namespace) -> int:
     from ..build import BuildError, build
+    from ..names import check_directory
 
+    if args.fruit_labels is not None:  # exit 2 naming the option, before anything is written
+        check_directory(args.fruit_labels, "--fruit-labels")
     cfg = options.config(args)
     storage = options.storage(args)
     start = time.perf_counter()

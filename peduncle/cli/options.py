@@ -62,14 +62,35 @@ def slug(what: str, also: tuple[str, ...] = ()):  # noqa: ANN201 - an argparse t
 
 
 def date(value: str) -> str:
-    """An argparse type: a calendar date written YYYY-MM-DD."""
-    from datetime import datetime
+    """An argparse type: a calendar date written YYYY-MM-DD (`peduncle.names.check_date`, which
+    also checks the dates of recordings' metadata)."""
+    from ..names import check_date
 
     try:
-        datetime.strptime(value, "%Y-%m-%d")
+        return check_date("date", value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{value!r} is not a date written YYYY-MM-DD") from None
-    return value
+
+
+def count(minimum: int, meaning: str = ""):  # noqa: ANN201 - an argparse type
+    """An argparse type: a whole number >= `minimum` (`meaning`: what a special value means,
+    e.g. ``0: one per core``, said in the error); a negative thread count would otherwise reach
+    the thread pool ("max_workers must be greater than 0", or a traceback)."""
+
+    def parse(value: str) -> int:
+        try:
+            n = int(value)
+        except ValueError:
+            n = None
+        if n is None or n < minimum:
+            raise argparse.ArgumentTypeError(
+                f"{value!r} is not a whole number >= {minimum}"
+                + (f" ({meaning})" if meaning else "")
+            )
+        return n
+
+    parse.__name__ = "count"
+    return parse
 
 
 def comma_list(value: str) -> tuple[str, ...]:

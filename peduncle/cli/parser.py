@@ -136,7 +136,12 @@ def _add_data(sub: Subcommands) -> None:
         type=float,
         help="colour/depth stamp pairing tolerance in ms (default: ingest.pair_tolerance_ms, 20)",
     )
-    i.add_argument("--workers", type=int, default=0, help="encoder threads (default: cores)")
+    i.add_argument(
+        "--workers",
+        type=options.count(0, "0: one per core"),
+        default=0,
+        help="encoder threads; 0: one per core (default: cores)",
+    )
     i.set_defaults(func=data.cmd_ingest)
 
     g = sub.add_parser(
@@ -372,7 +377,10 @@ def _add_run(sub: Subcommands) -> None:
         )
         f.add_argument("--dask-address", help="a Dask scheduler (tcp://host:8786)")
         f.add_argument(
-            "--dask-workers", type=int, default=2, help="local cluster size without an address"
+            "--dask-workers",
+            type=options.count(1),
+            default=2,
+            help="local cluster size without an address",
         )
     r.set_defaults(func=run.cmd_run)
 

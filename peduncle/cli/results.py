@@ -24,7 +24,10 @@ METRICS_COLUMNS = (
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from ..evaluation import EvaluationError, evaluate, ingest_ground_truth
+    from ..names import check_directory
 
+    if args.ground_truth is not None:  # exit 2 naming the option (was 1: "no Parquet files")
+        check_directory(args.ground_truth, "--ground-truth")
     cfg = options.config(args)
     storage = options.storage(args)
     options.check_known(storage, args)

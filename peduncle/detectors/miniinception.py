@@ -13,7 +13,12 @@ what it was trained on); the version hashes the parent's version and those optio
 
 from __future__ import annotations
 
+import fcntl
+import os
+import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -27,7 +32,7 @@ from ..datasets import ROIS
 from ..models import engine
 from ..models.miniinception import GEOMETRY, MiniInception, fold_batchnorm, parameter_count
 from ..splits import TRAIN, VALIDATION
-from ..storage import Storage
+from ..storage import Storage, remove_abandoned
 from ..training_data import (
     Fitted,
     InitFromError,
@@ -53,6 +58,10 @@ from .common import (
 KIND = "miniinception"
 WEIGHTS_FILE = "weights.pt"
 FINE_TUNABLE = True  # the train step passes init_from / freeze / lr_scale / trip_weights here
+CHECKPOINT_PREFIX = "peduncle-ckpt-"  # the best epoch's weights while training, in the temp dir
+# a folder whose flock is free is left this long after its last change: its trainer may have
+# made it and not locked it yet (microseconds); a killed trainer's goes at the next training
+STALE_CHECKPOINT_S = 60.0
 
 
 @dataclass
@@ -174,6 +183,36 @@ def weigh_by_trip(
     return dict(sorted(per_trip.items()))
 
 
+def sweep_checkpoints(directory: str | Path | None = None) -> int:
+    """Remove the checkpoint folders (`CHECKPOINT_PREFIX`) that killed trainings left in
+    `directory` (default: the system temporary folder): those whose flock no live trainer holds,
+    unchanged for `STALE_CHECKPOINT_S`. Returns how many were removed."""
+    root = Path(directory if directory is not None else tempfile.gettempdir())
+    removed = 0
+    for p in root.glob(f"{CHECKPOINT_PREFIX}*"):
+        if p.is_dir() and not p.is_symlink():
+            removed += remove_abandoned(
+                str(p), lambda d: shutil.rmtree(d, ignore_errors=True), STALE_CHECKPOINT_S
+            )
+    return removed
+
+
+@contextmanager
+def checkpoint_folder() -> Iterator[Path]:
+    """A temporary folder for the best epoch's checkpoint, removed when training ends, fails or
+    is interrupted (Ctrl-C; SIGTERM, which the command line unwinds alike). Its trainer holds
+    an flock on it, so that after a SIGKILL, when nothing of this process runs, the next
+    training's `sweep_checkpoints` removes it."""
+    sweep_checkpoints()
+    with tempfile.TemporaryDirectory(prefix=CHECKPOINT_PREFIX) as tmp:
+        held = os.open(tmp, os.O_RDONLY)
+        try:
+            fcntl.flock(held, fcntl.LOCK_EX)  # waits while a sweep looks at it
+            yield Path(tmp)
+        finally:
+            os.close(held)
+
+
 def fit(
     storage: Storage, cfg: PipelineConfig, request: TrainRequest, progress: TrainProgress
 ) -> Fitted:
@@ -196,14 +235,14 @@ def fit(
     val = load_samples(storage, val_rows, mcfg, keep_crop=True)
     rois_by_trip = weigh_by_trip(train, train_rows, request.trip_weight)
     progress.start(epochs * -(-len(train) // mcfg.batch_size))
-    with tempfile.TemporaryDirectory(prefix="peduncle-ckpt-") as ckpt:
+    with checkpoint_folder() as ckpt:
         fitted = engine.fit(
             train,
             val,
             mcfg,
             request.seed,
             epochs,
-            Path(ckpt),
+            ckpt,
             on_step=progress.step,
             on_epoch=progress.epoch,
             init_state=parent.state if parent else None,

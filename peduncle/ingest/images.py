@@ -20,7 +20,7 @@ from ..codecs import encode_png
 from ..config import AnnotationConfig
 from ..datasets import FRAMES, INGEST_ERRORS
 from ..hashing import bytes_sha256, file_sha256
-from ..names import check_slug
+from ..names import check_date, check_slug
 from ..recording.decode import MAX_IMAGE_PIXELS, FrameError, check_encoded
 from ..recording.reader import RecordingError
 from ..storage import Storage
@@ -100,21 +100,28 @@ def ingest_images(
     images the labels name but the directory lacks, an image with the bytes or the stem of an
     earlier one in sorted order, which is not ingested) go to ingest_errors; with `strict` any
     problem raises before anything is written. A labels file that cannot be used whole (see
-    `peduncle.annotations`) raises LabelError before anything is written.
+    `peduncle.annotations`) raises LabelError, a directory without images FileNotFoundError,
+    before anything is written.
     """
     t0 = time.perf_counter()
     mapping = mapping or LabelMapping()
     directory, labels_file = Path(directory), Path(labels_file)
     for name, value in (("cultivar", cultivar), ("trip", trip)):
         check_slug(name, value)
+    if date is not None:
+        check_date("date", date)
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory}: no such directory")
-    summary = ImagesSummary(str(directory), str(labels_file), cultivar, trip)
-    # LabelError: the whole file is unusable
-    labels = by_image_name(read_labels(labels_file, mapping), labels_file)
     files = sorted(
         p for p in directory.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
     )
+    if not files:  # as `ingest` of a directory without recordings: bad input, nothing written
+        raise FileNotFoundError(
+            f"{directory}: no images in this directory ({', '.join(IMAGE_SUFFIXES)} files)"
+        )
+    summary = ImagesSummary(str(directory), str(labels_file), cultivar, trip)
+    # LabelError: the whole file is unusable
+    labels = by_image_name(read_labels(labels_file, mapping), labels_file)
     by_name = {p.name: p for p in files}
     summary.missing_images = sorted(n for n in labels if n not in by_name)
     labels_sha = file_sha256(labels_file)

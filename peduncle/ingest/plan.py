@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import IngestConfig
-from ..names import check_slug, shown_path
+from ..names import check_date, check_directory, check_slug
 from ..recording import decode as D
 from ..recording.pairing import CalibrationLookup, Pairing, TransformTree, pair_by_stamp
 from ..recording.reader import Decoders, RecordingError, Scan, walk
@@ -38,8 +38,9 @@ def trip_facts(
     cultivars: Sequence[str],
 ) -> dict:
     """cultivar, site, trip, date, robot: `overrides` (the command line) first, then the
-    field_trip record. Cultivar, site and trip must be slugs (`peduncle.names`); the cultivar
-    one of `cultivars` unless that is empty (an optional allow-list)."""
+    field_trip record. Cultivar, site and trip must be slugs (`peduncle.names`), the date
+    YYYY-MM-DD (`check_date`); the cultivar one of `cultivars` unless that is empty (an optional
+    allow-list)."""
     meta = metadata.get(TRIP_METADATA, {})
 
     def pick(name: str) -> str | None:
@@ -63,6 +64,12 @@ def trip_facts(
         except ValueError as exc:
             where = "given" if overrides.get(name) else f"in the {TRIP_METADATA!r} metadata"
             raise RecordingError(f"{path}: {exc} ({where}; give --{name})") from exc
+    if facts["date"] is not None:  # stored in every frame's date column as it is
+        where = "given" if overrides.get("date") else f"the {TRIP_METADATA!r} metadata's"
+        try:
+            check_date("date", facts["date"])
+        except ValueError as exc:
+            raise RecordingError(f"{path}: {where} {exc}; give --date") from exc
     if cultivars and facts["cultivar"] not in cultivars:
         raise RecordingError(
             f"{path}: unknown cultivar {facts['cultivar']!r} (known: {', '.join(cultivars)}); "
@@ -360,13 +367,8 @@ def check_annotations(
     """A given annotations folder must be a directory: FileNotFoundError / NotADirectoryError
     naming it (`what`: how the caller calls it, e.g. ``--annotations``), before anything is
     written. A missing folder would otherwise leave every frame unlabelled, silently."""
-    if annotations is None:
-        return
-    p = Path(annotations)
-    if not p.exists():
-        raise FileNotFoundError(f"{what} {shown_path(str(p))}: no such directory")
-    if not p.is_dir():
-        raise NotADirectoryError(f"{what} {shown_path(str(p))}: not a directory")
+    if annotations is not None:
+        check_directory(annotations, what)
 
 
 def annotation_folder(annotations: str | os.PathLike[str] | None, stem: str) -> Path | None:

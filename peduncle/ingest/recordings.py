@@ -74,6 +74,13 @@ class IngestOptions:
     workers: int = 0  # encoder threads; 0: one per core
     png_compression: int = PNG_COMPRESSION
 
+    def __post_init__(self) -> None:
+        # a negative count reached the thread pool ("max_workers must be greater than 0")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
+            raise ValueError(
+                f"workers must be a whole number >= 0 (0: one per core), not {self.workers!r}"
+            )
+
     @property
     def threads(self) -> int:
         if self.workers:

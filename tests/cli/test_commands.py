@@ -89,6 +89,11 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
     assert "give --fruit-labels" in capsys.readouterr().err
     rc = main(["build", "--storage", store, "--fruit-labels", str(sim_trip / "ground_truth")])
     assert rc == 0 and "built 1 recording(s) (0 up to date" in capsys.readouterr().out
+    # a mistyped folder is bad input naming the option and the path (once: ignored, exit 0,
+    # now that a pepper model exists)
+    typo = str(tmp_path / "ground_trth")
+    assert main(["build", "--storage", store, "--fruit-labels", typo]) == 2
+    assert f"error: --fruit-labels {typo}: no such directory" in capsys.readouterr().err
     # --json: stdout holds one JSON document, the human summary moves to stderr
     assert main(["build", "--json", "--storage", store]) == 0
     captured = capsys.readouterr()
@@ -119,6 +124,9 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
         ("colour-only-all", "all"),
         ("colour-only-all", "ducati"),
     }
+    # once exit 1 ("no Parquet files"), as for a step that could not finish
+    assert main(["evaluate", "--storage", store, "--ground-truth", typo]) == 2
+    assert f"error: --ground-truth {typo}: no such directory" in capsys.readouterr().err
     assert main(["evaluate", "--storage", str(tmp_path / "empty")]) == 1
     assert "no detections in" in capsys.readouterr().err
     trip = "2026-03-02"
@@ -129,6 +137,33 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
         assert f"wrote {Storage(store).report_path(trip, name)}" in err
     assert f"wrote {Storage(store).path('reports', 'index.html')}" in err
     assert main(["report", "--trip", "nope", "--storage", store]) == 2  # no such trip
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["ingest", "x.mcap", "--workers", "-1"],
+        ["ingest", "x.mcap", "--workers", "two"],
+        ["run", "field-trip", "--inbox", "x", "--dask-workers", "0"],
+        ["run", "reprocess-cultivar", "--cultivar", "ducati", "--dask-workers", "-2"],
+    ],
+)
+def test_a_negative_worker_count_is_a_usage_error(argv, capsys):
+    # once: --workers -1 reached the thread pool ("max_workers must be greater than 0", exit 2
+    # as a ValueError, the option unnamed); 0 means one per core, as the help says
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    option = "--dask-workers" if "--dask-workers" in argv else "--workers"
+    assert exc.value.code == 2 and f"argument {option}: " in err and "whole number >=" in err
+
+
+def test_zero_workers_is_one_per_core_and_a_negative_count_is_refused_in_the_api_too():
+    from peduncle.ingest.recordings import IngestOptions
+
+    assert IngestOptions(workers=0).threads >= 1 and IngestOptions(workers=3).threads == 3
+    with pytest.raises(ValueError, match="workers must be a whole number >= 0"):
+        IngestOptions(workers=-1)
 
 
 def test_bench_passes_its_options_on():

@@ -65,3 +65,26 @@ def test_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
     rc = main(["--storage", str(tmp_path), "evaluate"])
     err = capsys.readouterr().err
     assert rc == 130 and "interrupted" in err and "Traceback" not in err
+
+
+def test_sigterm_unwinds_as_ctrl_c_does_and_exits_143(tmp_path, capsys, monkeypatch):
+    # once: SIGTERM's default action ended the process with no clean-up (exit -15); the real
+    # signal is sent in tests/test_train.py (a training's checkpoint folder is removed)
+    import signal
+
+    from peduncle.cli import Terminated, main, results
+
+    seen = {}
+
+    def terminated(args):
+        seen["handler"] = signal.getsignal(signal.SIGTERM)
+        raise Terminated
+
+    monkeypatch.setattr(results, "cmd_evaluate", terminated)
+    before = signal.getsignal(signal.SIGTERM)
+    rc = main(["--storage", str(tmp_path), "--json", "evaluate"])
+    captured = capsys.readouterr()
+    assert rc == 143 and "terminated" in captured.err and "Traceback" not in captured.err
+    assert json.loads(captured.out)["exit_code"] == 143
+    assert seen["handler"] is not signal.SIG_DFL  # while the command ran
+    assert signal.getsignal(signal.SIGTERM) is before  # and given back after it

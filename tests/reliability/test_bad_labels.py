@@ -452,3 +452,44 @@ def test_a_margin_past_50_px_is_refused(tmp_path, capsys):
     assert "between 0 and 50" in capsys.readouterr().err
     assert Storage(str(st)).read("frames").num_rows == 0
     record("margin-past-50-px", outcome="error")
+
+
+@pytest.mark.parametrize("content", ["nothing", "no-images"])
+def test_a_folder_without_images_is_bad_input_as_for_ingest(tmp_path, capsys, content):
+    # once: "0 image(s)", a "labels name a.png, which is not in DIR" row per labelled image
+    # written to ingest_errors, exit 1, as if images had failed; now as `peduncle ingest` of a
+    # folder without recordings: an error naming the folder, exit 2, nothing written
+    from peduncle.cli import main
+
+    d = tmp_path / "images"
+    d.mkdir()
+    if content == "no-images":
+        (d / "notes.txt").write_text("photos to follow")
+        (d / "sub").mkdir()
+    labels = _via(tmp_path, ["a.png"])
+    st = Storage(str(tmp_path / "st"))
+    with pytest.raises(FileNotFoundError, match="no images in this directory") as err:
+        ingest_images(d, labels, st, cultivar="ducati", trip="lab")
+    assert str(d) in str(err.value)
+    argv = ["ingest-images", str(d), "--labels", str(labels), "--cultivar", "ducati"]
+    assert main([*argv, "--trip", "lab", "--storage", st.root]) == 2
+    message = capsys.readouterr().err
+    assert f"error: {d}: no images in this directory (.png, .jpg" in message
+    assert main(["ingest", str(d), "--storage", st.root]) == 2  # the convention followed
+    assert "no recordings in this directory" in capsys.readouterr().err
+    assert st.read("frames").num_rows == st.read("ingest_errors").num_rows == 0
+    record(f"images-folder-with-{content}", outcome="error")
+
+
+def test_a_date_given_to_ingest_images_is_checked_as_the_option_is(tmp_path):
+    # the command line's --date is checked by its parser; the function (a notebook, a flow)
+    # once stored any text as the frames' date
+    d = _images(tmp_path)
+    st = Storage(str(tmp_path / "st"))
+    for bad in ("2026-13-45", "yesterday", "2026-3-2"):
+        with pytest.raises(ValueError, match=f"date '{bad}' is not a date written YYYY-MM-DD"):
+            ingest_images(d, _via(tmp_path, ["a.png"]), st, cultivar="ducati", trip="l", date=bad)
+    assert st.read("frames").num_rows == 0
+    ingest_images(d, _via(tmp_path, ["a.png"]), st, cultivar="ducati", trip="l", date="2026-05-02")
+    assert set(st.read("frames", columns=["date"]).column("date").to_pylist()) == {"2026-05-02"}
+    record("images-date-not-a-date", outcome="error")

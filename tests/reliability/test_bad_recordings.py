@@ -8,6 +8,7 @@ nothing lost silently, and strict mode turning every recorded problem into an er
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 
 import cv2
@@ -561,6 +562,35 @@ def test_any_cultivar_unless_an_allow_list_is_configured(frames, fresh, tmp_path
     check_ingest(
         "control:configured-cultivar", path, frames, fresh, expect="clean", n_frames=N, opts=opts
     )
+
+
+@pytest.mark.parametrize("date", ["2026-13-45", "yesterday", "02/03/2026", "2026-3-2"])
+def test_a_metadata_date_that_is_no_date_is_refused_unless_given(date, frames, fresh, tmp_path):
+    # once: stored as it was in every frame's date column (the --date option was checked)
+    meta = {**DM.META, "date": date}
+    path = DM.write_ros2(tmp_path / "dated.mcap", DM.ros2_messages(frames), meta)
+    r = check_ingest(
+        f"metadata-date-{date}",
+        path,
+        frames,
+        fresh,
+        expect="error",
+        match=rf"dated.mcap: the 'field_trip' metadata's date '{re.escape(date)}' is not a date "
+        "written YYYY-MM-DD; give --date",
+    )
+    assert r["errors"] and all("dated.mcap" in e["file"] for e in r["errors"])
+    # the command line's date wins over the metadata's, as for every trip fact
+    opts = IngestOptions(date="2026-03-02")
+    r = check_ingest(
+        "control:metadata-date-overridden",
+        path,
+        frames,
+        fresh,
+        expect="clean",
+        n_frames=N,
+        opts=opts,
+    )
+    assert {row["date"] for row in r["rows"]} == {"2026-03-02"}
 
 
 # --------------------------------------------------------------------------- annotations

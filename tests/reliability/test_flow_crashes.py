@@ -1,5 +1,5 @@
-"""SIGKILL the field-trip flow (``peduncle run field-trip``) at several points, then rerun: the
-storage root equals an uninterrupted run's (dataset rows, part files, model artefacts with equal
+"""SIGKILL the field-trip flow (``peduncle run field-trip``) at several points in turn, then rerun:
+the storage root equals an uninterrupted run's (dataset rows, part files, model artefacts with equal
 weights, reports, exports), no duplicate rows, no temporary files; two runs of the same trip at
 once on one root both succeed with that same result.
 
@@ -182,13 +182,19 @@ POINTS = {
 }
 
 
-@pytest.mark.parametrize("point", list(POINTS))
-def test_sigkill_then_rerun_equals_an_uninterrupted_run(point, sim_trip, reference, env, tmp_path):
+def test_sigkill_at_each_point_in_turn_then_rerun_equals_an_uninterrupted_run(
+    sim_trip, reference, env, tmp_path
+):
+    """One root, killed at each point in turn: each run resumes what the killed one before it
+    left, then dies at the next point; the last, uninterrupted rerun must leave what one
+    uninterrupted run leaves. (One chain instead of a kill and a full rerun per point: every
+    kill's leftovers must still be healed by a later run, at a third of the flow runs.)"""
     store = tmp_path / "storage"
-    p = _start(point, sim_trip, store, env)
-    _, err = p.communicate(timeout=300)
-    assert p.returncode == -9, err.decode()[-3000:]
-    assert POINTS[point](store), orphans(store)
+    for point, left_behind in POINTS.items():
+        p = _start(point, sim_trip, store, env)
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == -9, f"{point}: {err.decode()[-3000:]}"
+        assert left_behind(store), (point, orphans(store))
     assert cli(_args(sim_trip, store)) == 0  # the rerun, in this process
     diff = differences(state(store), reference)
     assert not diff, diff
