@@ -41,10 +41,12 @@ demo: setup
 	$(VENV)/bin/peduncle $(DEMO_SET) run field-trip --inbox $(DEMO_INBOX)/2026-03-09 --split test --models $(DEMO_MODELS) $(DEMO_SIZES) --storage $(DEMO_STORAGE)
 
 # tests run in TEST_WORKERS processes (pytest-xdist), a file's tests in one of them (their
-# module fixtures are built once); TEST_WORKERS=0 runs them in this process
+# module fixtures are built once); TEST_WORKERS=0 runs them in this process. TEST_SELECT picks
+# the tests: the default leaves out the slow ones; TEST_SELECT= runs every test (as CI does).
 TEST_WORKERS ?= 2
+TEST_SELECT ?= -m "not slow"
 test: setup-test
-	$(PY) -m pytest -q -m "not slow" -n $(TEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -q $(TEST_SELECT) -n $(TEST_WORKERS) --dist loadfile
 
 lint: setup-test
 	$(VENV)/bin/ruff check .
