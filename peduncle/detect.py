@@ -47,8 +47,9 @@ from .schema import table_rows
 from .storage import Storage, partition_filter
 
 # 2: the old rule at the estimated fruit top, not the visible centre; 3: labelled peduncle pixels
-# without depth count as false negatives; 4: the pose in the world frame and the frame ids
-DETECT_VERSION = 4
+# without depth count as false negatives; 4: the pose in the world frame and the frame ids;
+# 5: colour-only pixel counts per frame (each pixel once, the peduncle outside every RoI missed)
+DETECT_VERSION = 5
 
 
 class DetectError(RuntimeError):
@@ -66,6 +67,9 @@ class DetectSummary:
     score_seconds: float = 0.0
     filter_seconds: float = 0.0
     without_depth: int = 0  # RoIs a point detector cannot score (colour-only frames): no row
+    # labelled peduncle pixels of colour-only frames without any RoI, counted as false negatives
+    # of their recording's first RoI (said by the command line)
+    positives_without_roi: int = 0
     errors: list[str] = field(default_factory=list)
 
     @property
@@ -171,6 +175,31 @@ def _missed(cs: list[Counts], fn: int) -> list[Counts]:
     return [Counts(c.tp, c.fp, c.fn + fn) for c in cs] if fn else cs
 
 
+def frame_pixel_counts(
+    boxes: list[dict], scores: list[np.ndarray], labels: np.ndarray, grid: np.ndarray
+) -> list[list[Counts]]:
+    """The pixel counts of one frame's colour-only RoIs (`boxes`: their `roi_box`, `scores`:
+    their pixel scores) against the frame's labels, at every grid threshold, so that summing the
+    RoIs counts each labelled pixel of the frame once: a pixel inside several RoIs belongs to
+    the first and takes the highest of their scores (the frame's verdict on it); the labelled
+    peduncle pixels outside every RoI (a fruit that got no RoI, a stalk reaching past its RoI)
+    are false negatives of the first RoI at every threshold."""
+    best = np.full(labels.shape, -np.inf, np.float32)
+    owner = np.full(labels.shape, -1, np.int32)
+    for i, (b, s) in enumerate(zip(boxes, scores, strict=True)):
+        win = np.s_[b["y0"] : b["y1"], b["x0"] : b["x1"]]
+        np.maximum(best[win], s, out=best[win])
+        mine = owner[win]
+        mine[mine < 0] = i
+    outside = int(((owner < 0) & (labels == POSITIVE)).sum())
+    out = []
+    for i in range(len(boxes)):
+        m = owner == i
+        cs = [counts(best[m] >= t, labels[m]) for t in grid]
+        out.append(_missed(cs, outside) if i == 0 else cs)
+    return out
+
+
 def detect_roi(
     roi: dict,
     p: dict | None,
@@ -180,9 +209,11 @@ def detect_roi(
     grid: np.ndarray,
     cfg: PipelineConfig,
     world: WorldTransform | None = None,
+    pixel_counts: list[Counts] | None = None,
 ) -> dict:
     """Filter, curve and poses of one scored RoI, as the detections row's fields; the cutting
-    pose also in the world frame when the frame's `world` transform is known."""
+    pose also in the world frame when the frame's `world` transform is known. A colour-only
+    RoI's counts are `pixel_counts` where the frame's (`frame_pixel_counts`), else its crop's."""
     t0 = time.perf_counter()
     box = box3d(roi)
     up = np.asarray(roi["up"])
@@ -239,7 +270,9 @@ def detect_roi(
         if pixel_scores is not None:
             survivors["threshold"] = int((pixel_scores >= threshold).sum())
             out["pixel_scores"] = pixel_scores.ravel()
-            if labels is not None:
+            if pixel_counts is not None:
+                raw = pixel_counts
+            elif labels is not None:
                 raw = [counts(pixel_scores >= t, labels) for t in grid]
         out.update(
             **_counts_lists("raw", raw or [Counts(0, 0, 0)] * len(grid)),
@@ -325,6 +358,57 @@ def plan_detect(
     return DetectPlan(f"{name}@{version}", todo, len(parts) - len(todo))
 
 
+def pixel_counts_by_frame(
+    frames: list[dict], rois: list[dict], pixel_scores: dict[tuple, np.ndarray], grid: np.ndarray
+) -> dict:
+    """RoI key -> its pixel counts (`frame_pixel_counts`) for the RoIs of one recording's
+    labelled colour-only frames (`frames`: its rows' ``stamp_ns`` and ``labels``; a frame is
+    colour-only when none of its RoIs has depth; `pixel_scores` holds the RoIs scored per
+    pixel). In a recording without depth, the labelled peduncle pixels of the labelled frames
+    that have no RoI at all are false negatives too, of the recording's first RoI (no row of
+    their own to count them in; the bootstrap then resamples them with that RoI's frame), and
+    their number is under the key None. A frame with depth keeps per-RoI counts: its missed
+    fruit are counted from the truth."""
+    with_depth = {r["stamp_ns"] for r in rois if r.get("pepper_points") is not None}
+    mine: dict[int, list[dict]] = {}
+    for r in rois:
+        if point_key(r) in pixel_scores and r["stamp_ns"] not in with_depth:
+            mine.setdefault(r["stamp_ns"], []).append(r)
+    if not mine:
+        return {}
+    out: dict = {None: 0}
+    for f in frames:
+        if f["labels"] is None or f["stamp_ns"] in with_depth:
+            continue
+        labels = decode_png(f["labels"], np.uint8, f"labels of frame {f['stamp_ns']}")
+        group = mine.get(f["stamp_ns"])
+        if group is None:
+            if not with_depth:
+                out[None] += int((labels == POSITIVE).sum())
+            continue
+        boxes = [r["roi_box"] for r in group]
+        scores = [
+            pixel_scores[point_key(r)].reshape(b["y1"] - b["y0"], b["x1"] - b["x0"])
+            for r, b in zip(group, boxes, strict=True)
+        ]
+        for r, cs in zip(group, frame_pixel_counts(boxes, scores, labels, grid), strict=True):
+            out[point_key(r)] = cs
+    first = min((k for k in out if k is not None), default=None)
+    if first is not None:
+        out[first] = _missed(out[first], out[None])
+    return out
+
+
+def frame_labels(storage: Storage, flt: pc.Expression) -> dict[str, list[dict]]:
+    """recording_sha256 -> its frames' ``stamp_ns`` and ``labels`` (the frames `flt` selects)."""
+    out: dict[str, list[dict]] = {}
+    for f in storage.read(
+        FRAMES, columns=["recording_sha256", "stamp_ns", "labels"], filter=flt
+    ).to_pylist():
+        out.setdefault(f["recording_sha256"], []).append(f)
+    return out
+
+
 def detect_part(
     storage: Storage,
     cfg: PipelineConfig,
@@ -366,6 +450,13 @@ def detect_part(
     except (detectors.ScoringError, CodecError, TransformError) as exc:
         out.errors.append(str(exc))
         return out
+    try:
+        labelled = frame_labels(storage, sel) if scores.pixels else {}
+        by_frame = pixel_counts_by_frame(labelled.get(key, []), rois, scores.pixels, grid)
+    except CodecError as exc:
+        out.errors.append(f"{part['recording']}: {exc}")
+        return out
+    out.positives_without_roi = by_frame.pop(None, 0)
     rows = []
     for i, r in enumerate(rois):
         k = point_key(r)
@@ -382,6 +473,7 @@ def detect_part(
             grid,
             cfg,
             world,
+            by_frame.get(k),
         )
         rows.append(
             {
@@ -444,6 +536,7 @@ def detect(
             "score_seconds",
             "filter_seconds",
             "without_depth",
+            "positives_without_roi",
         ):
             setattr(summary, f, getattr(summary, f) + getattr(s, f))
         summary.errors += s.errors

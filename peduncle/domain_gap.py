@@ -24,7 +24,13 @@ from . import detectors
 from .codecs import decode_colour, decode_png
 from .config import PipelineConfig
 from .datasets import ROIS
-from .detect import operating_thresholds, threshold_grid
+from .detect import (
+    frame_labels,
+    operating_thresholds,
+    pixel_counts_by_frame,
+    point_key,
+    threshold_grid,
+)
 from .detectors.common import PixelDetector
 from .metrics import (
     at_threshold,
@@ -135,7 +141,7 @@ def measure(
     manifest = detector.manifest
     rows = storage.read(
         ROIS,
-        columns=["recording", "recording_sha256", "stamp_ns", "pepper_index"]
+        columns=["recording", "recording_sha256", "stamp_ns", "pepper_index", "roi_box"]
         + ["colour_crop", "labels_crop"],
         filter=(pc.field("trip") == trip) & pc.field("labels_crop").is_valid(),
     ).to_pylist()
@@ -157,9 +163,19 @@ def measure(
     frames = sorted({(r["recording"], r["stamp_ns"]) for r in rows})
     index = {f: i for i, f in enumerate(frames)}
     per_frame = np.zeros((len(frames), len(grid), 3), np.int64)
+    # counted as detection counts colour-only frames: each labelled pixel of a frame once, the
+    # peduncle outside every RoI a false negative (every RoI scored per pixel, depth or not)
+    by_key = {point_key(r): s for r, s in zip(rows, scores, strict=True)}
+    frame_rows = frame_labels(storage, pc.field("trip") == trip)
+    per_roi: dict = {}
+    for sha in sorted({r["recording_sha256"] for r in rows}):
+        mine = [r for r in rows if r["recording_sha256"] == sha]
+        per_roi |= pixel_counts_by_frame(frame_rows.get(sha, []), mine, by_key, grid)
+    per_roi.pop(None, None)  # how many were frames without a RoI: in the counts already
     for r, s, lab in zip(rows, scores, labels, strict=True):
         i = index[(r["recording"], r["stamp_ns"])]
-        per_frame[i] += [list(counts(s >= t, lab)) for t in grid]
+        cs = per_roi.get(point_key(r)) or [counts(s >= t, lab) for t in grid]
+        per_frame[i] += [list(c) for c in cs]
     tp, fp, fn = per_frame.sum(axis=0).T
     positives = int(tp[0] + fn[0])
     trained_parts = set(manifest.get("datasets", {}).get("rois", {}).get("parts", []))
@@ -181,7 +197,8 @@ def measure(
             curve.average_precision,
         )
         # at the grid's lowest threshold (0) every labelled pixel is called peduncle
-        gap.baseline_f1 = 2 * positives / (2 * positives + int(fp[0]))
+        # (the labelled peduncle outside every RoI stays a false negative there)
+        gap.baseline_f1 = float(f1_of_counts(np.array([tp[0], fp[0], fn[0]])))
         gap.precision, gap.recall, gap.f1 = at_threshold(curve, threshold)
         idx = bootstrap_samples(len(frames), cfg.evaluation.bootstrap_samples, cfg.evaluation.seed)
         k = grid_index(grid, threshold)

@@ -15,9 +15,11 @@ from peduncle import detectors
 from peduncle import train as T
 from peduncle.codecs import decode_png, encode_png
 from peduncle.config import PipelineConfig
+from peduncle.datasets import DETECTIONS, FRAMES
 from peduncle.export import export_ply, export_trip, mcap_path, ply_folder
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.method import STEPS
+from peduncle.metrics import counts
 from peduncle.sim.trip import OPTICAL_FRAME, WORLD_FRAME
 from peduncle.storage import Storage
 
@@ -185,6 +187,36 @@ def test_depthless_positives_are_labelled_pixels_without_a_point():
     assert D.depthless_positives({"labels_crop": None}, np.array([1], np.uint8)) == 0
 
 
+def test_frame_pixel_counts_count_each_labelled_pixel_of_the_frame_once():
+    """Two overlapping colour-only RoIs and a peduncle outside both: summed over the RoIs, the
+    counts equal the frame's own (the union scored by the highest score, the rest missed)."""
+    rng = np.random.default_rng(0)
+    labels = rng.choice(np.array([0, 1, 2], np.uint8), (12, 16), p=[0.2, 0.3, 0.5])
+    labels[10:, 14:] = 1  # a peduncle outside every RoI
+    boxes = [dict(x0=0, y0=0, x1=9, y1=8), dict(x0=5, y0=3, x1=14, y1=10)]
+    scores = [rng.random((b["y1"] - b["y0"], b["x1"] - b["x0"])) for b in boxes]
+    grid = np.linspace(0, 1, 11)
+    per_roi = D.frame_pixel_counts(boxes, scores, labels, grid)
+    best = np.full(labels.shape, -np.inf)
+    for b, sc in zip(boxes, scores, strict=True):
+        win = np.s_[b["y0"] : b["y1"], b["x0"] : b["x1"]]
+        best[win] = np.maximum(best[win], sc)
+    for k, t in enumerate(grid):
+        want = counts(best >= t, labels)  # outside every RoI: -inf, never predicted
+        got = [sum(c[k][i] for c in per_roi) for i in range(3)]
+        assert got == [want.tp, want.fp, want.fn]
+    outside = int((labels[10:, 14:] == 1).sum())
+    assert outside > 0 and per_roi[1][0].fn < per_roi[0][0].fn  # the first RoI holds them
+    # before: each crop counted alone, the overlap twice and the outside peduncle nowhere
+    crops = [
+        counts(sc >= 0.5, labels[b["y0"] : b["y1"], b["x0"] : b["x1"]])
+        for b, sc in zip(boxes, scores, strict=True)
+    ]
+    assert sum(c.tp + c.fp + c.fn for c in crops) != sum(
+        c[5].tp + c[5].fp + c[5].fn for c in per_roi
+    )
+
+
 def test_rerun_is_incremental_and_deterministic(trained):
     storage, cfg, refs = trained
     D.detect(storage, refs["pfh-svm"], cfg)
@@ -306,6 +338,13 @@ def test_a_point_model_on_colour_only_frames_says_it_needs_depth(trained, tmp_pa
     s = D.detect(copy, refs["pfh-svm"], cfg, trip="images")
     # before: "1 recording(s), 0 RoIs" and nothing said
     assert s.rois == 0 and s.without_depth == 2
-    assert D.detect(copy, refs["miniinception"], cfg, trip="images").without_depth == 0
+    m = D.detect(copy, refs["miniinception"], cfg, trip="images")
+    assert m.without_depth == 0 and m.rois == 2
+    # every labelled peduncle pixel of the colour-only frames is in the counts, once
+    rows = copy.read(DETECTIONS, filter=pc.field("model") == refs["miniinception"]).to_pylist()
+    rows = [r for r in rows if r["n_points"] == 0]
+    frames = copy.read(FRAMES, filter=pc.field("trip") == "images").to_pylist()
+    positives = sum(int((decode_png(f["labels"], np.uint8, "labels") == 1).sum()) for f in frames)
+    assert positives > 0 and sum(r["raw_tp"][0] + r["raw_fn"][0] for r in rows) == positives
     with pytest.raises(TrainError, match="PFH-SVM needs 3D points.*colour-only frames"):
         T.train("pfh-svm", copy, cfg, TrainRequest(cultivar="greenhouse"))

@@ -191,6 +191,12 @@ def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
             f"{plain(s.model)} scores 3D points; use a miniinception or colour-only model there",
             soft_wrap=True,
         )
+    if s.positives_without_roi:
+        console.print(
+            f"[yellow]{s.positives_without_roi} labelled peduncle pixel(s) in colour-only frames "
+            "without any RoI (no fruit found or outlined there): false negatives",
+            soft_wrap=True,
+        )
     out.print(
         f"detected with {s.model}: {s.parts_built} recording(s) ({s.parts_up_to_date} up to date), "
         f"{s.rois} RoIs, {s.poses} cutting poses, {s.points} points scored at {s.points_per_s:,.0f} points/s; "

@@ -68,7 +68,7 @@ def test_colour_only_page_says_what_cannot_be_measured(colour):
         assert "Colour-only: what cannot be measured without depth" in top
         for missing in ("5-step 3D filter", "3D cutting pose", "cut success", "PFH-SVM"):
             assert missing in top
-        assert "pixel-wise segmentation" in top and "not counted" in top
+        assert "pixel-wise segmentation" in top and "are <b>false negatives</b>" in top
         assert "0.000 [0.000, 0.000]" not in html  # no point F1 of nothing
         assert "<th>F1 raw</th>" not in _section(html, "estimates")
         # the sections that need depth: one line each, no table of zeros
