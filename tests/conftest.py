@@ -10,7 +10,8 @@ from pathlib import Path
 _PREFECT_HOME = tempfile.mkdtemp(prefix="peduncle-prefect-")
 os.environ.setdefault("PREFECT_HOME", _PREFECT_HOME)
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
+# the CLI tests' ephemeral servers: a loaded 2-core machine has taken over 90 s to start one
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "300")
 os.environ.setdefault("PREFECT_LOGGING_TO_API_ENABLED", "false")
 
 import pytest  # noqa: E402
@@ -65,7 +66,8 @@ def prefect_harness():
     """One Prefect test server for the whole session; only the flow tests ask for it."""
     from prefect.testing.utilities import prefect_test_harness
 
-    with prefect_test_harness(server_startup_timeout=90):
+    # a loaded 2-core machine has taken over 90 s to start it (migrations, uvicorn)
+    with prefect_test_harness(server_startup_timeout=300):
         yield
 
 

@@ -47,7 +47,7 @@ from peduncle.sim.trip import TripSpec, write_trip
 from peduncle.splits import TEST, TRAIN, VALIDATION
 from peduncle.storage import Storage
 
-pytestmark = pytest.mark.slow  # about 2-3 minutes on 2 cores: CI runs it with the rest
+pytestmark = pytest.mark.slow  # about 2-3 minutes on 2 cores: CI runs it after `make test`
 
 TRAIN_TRIP = TripSpec(
     cultivars=("ducati",),

@@ -34,6 +34,25 @@ class VersionAction(argparse.Action):
         parser.exit()
 
 
+def _add_view_options(p: argparse.ArgumentParser, wide: str) -> None:
+    """--view and --appearance (simulate, sim-hardness); `wide` ends --view's help on wide
+    views (the choices are sim.appearance.VIEWS, not imported here to keep the parser light)."""
+    p.add_argument(
+        "--view",
+        choices=("closeup", "wide"),
+        default="closeup",
+        help="closeup: the eye-in-hand camera before picking (640x480, one target fruit); "
+        f"wide: a stretch of the row 0.4-1.0 m away (1280x720, many fruit, {wide})",
+    )
+    p.add_argument(
+        "--appearance",
+        default="auto",
+        metavar="EFFECTS",
+        help="real-camera effects: auto (real for wide views, none for close-ups), none, real, "
+        "all, or a comma list of leaf-texture, backlight, blur, noise, cast, jpeg",
+    )
+
+
 def _add_sim(sub: Subcommands) -> None:
     """simulate, sim-hardness (`sim`)."""
     s = sub.add_parser(
@@ -58,20 +77,7 @@ def _add_sim(sub: Subcommands) -> None:
         default="raw",
         help="colour messages: raw (sensor_msgs/Image, rgb8) or jpeg (CompressedImage)",
     )
-    s.add_argument(
-        "--view",
-        choices=("closeup", "wide"),
-        default="closeup",
-        help="closeup: the eye-in-hand camera before picking (640x480, one target fruit); "
-        "wide: a stretch of the row 0.4-1.0 m away (1280x720, many fruit, all peduncles labelled)",
-    )
-    s.add_argument(
-        "--appearance",
-        default="auto",
-        metavar="EFFECTS",
-        help="real-camera effects: auto (real for wide views, none for close-ups), none, real, "
-        "all, or a comma list of leaf-texture, backlight, blur, noise, cast, jpeg",
-    )
+    _add_view_options(s, "all peduncles labelled")
     s.add_argument(
         "--overwrite",
         action="store_true",
@@ -104,6 +110,7 @@ def _add_sim(sub: Subcommands) -> None:
         help="the F1 no single-cue rule may exceed (exit status 1 above it)",
     )
     h.add_argument("--out", metavar="PATH", help="also write the figures to this JSON file")
+    _add_view_options(h, "the RoIs of every visible fruit")
     h.set_defaults(func=sim.cmd_sim_hardness)
 
 

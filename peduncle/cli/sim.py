@@ -79,16 +79,17 @@ def _hardness_results(args: argparse.Namespace, cfg: PipelineConfig, n_rec: int)
             args.seed,
             cfg,
             on_frame=lambda c: bar.update(tasks[c], advance=1),
-            # sim-hardness has no --view / --appearance yet: close-ups unless a caller sets them
-            view=getattr(args, "view", "closeup"),
-            appearance=getattr(args, "appearance", None),
+            view=args.view,
+            appearance=args.appearance,
         )
 
 
 def cmd_sim_hardness(args: argparse.Namespace) -> int:
+    from ..sim.appearance import parse_appearance
     from ..sim.hardness import HardnessConfig, best_rule, describe_fit
 
     cfg = options.config(args)
+    look = parse_appearance(args.appearance, args.view)  # an unknown effect: bad input, now
     per_rec = args.frames_per_recording
     n_rec = -(-args.frames // per_rec)
     fit_seed = args.seed + HardnessConfig().fit_seed_offset
@@ -96,8 +97,9 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
     results = _hardness_results(args, cfg, n_rec)
     elapsed = time.perf_counter() - start
     n = n_rec * per_rec
+    view = "" if args.view == "closeup" else f", {args.view} views"
     table = Table(
-        title=f"Trivial rules inside the RoI ({n} frames per cultivar, seed {args.seed})",
+        title=f"Trivial rules inside the RoI ({n} frames per cultivar{view}, seed {args.seed})",
         caption=f"fitted rules: fitted per cultivar on {n} frames of seed {fit_seed}",
     )
     table.add_column("cultivar")
@@ -125,6 +127,8 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
     summary = {
         "seed": args.seed,
         "frames_per_cultivar": n,
+        "view": args.view,
+        "appearance": look.describe(),
         "fitted_on": {"seed": fit_seed, "frames_per_cultivar": n},
         "limit_f1": args.limit,
         "worst": {"f1": worst, "rule": worst_at},

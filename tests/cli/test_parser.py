@@ -71,7 +71,7 @@ def test_the_commands_and_their_options():
         ),
         "peduncle sim-hardness": sorted(
             ["--help", "--cultivar", "--site", "--frames", "--frames-per-recording", "--seed"]
-            + ["--limit", "--out", *storage]
+            + ["--limit", "--out", "--view", "--appearance", *storage]
         ),
         "peduncle ingest": sorted(
             ["--help", "--annotations", "--cultivar", "--site", "--trip", "--date", "--robot"]
@@ -139,6 +139,7 @@ def test_defaults_and_choices():
     assert (a.date, a.trip, a.colour, a.config, a.set) == ("2026-03-02", None, "raw", None, [])
     a = p.parse_args(["sim-hardness"])
     assert (a.frames, a.frames_per_recording, a.seed, a.limit, a.out) == (50, 5, 12345, 0.35, None)
+    assert (a.view, a.appearance) == ("closeup", "auto")
     a = p.parse_args(["ingest", "x.mcap"])
     assert (a.paths, a.workers, a.strict, a.pair_tolerance_ms) == (["x.mcap"], 0, False, None)
     a = p.parse_args(["ingest-images", "d", "--labels", "l.csv", "--cultivar", "c", "--trip", "t"])
@@ -160,6 +161,10 @@ def test_defaults_and_choices():
         "--colour": ["raw", "jpeg"],
         "--view": ["closeup", "wide"],
     }
+    assert choices["peduncle sim-hardness"] == {"--view": ["closeup", "wide"]}
+    from peduncle.sim.appearance import VIEWS  # the parser spells them out, to stay light
+
+    assert list(VIEWS) == ["closeup", "wide"]
     assert choices["peduncle build"] == {"--split": ["train", "validation", "test"]}
     for flow in ("field-trip", "reprocess-cultivar"):
         assert choices[f"peduncle run {flow}"] == {

@@ -236,3 +236,24 @@ def test_fitted_rules_report_what_was_fitted(tiny):
     assert set(res["cylinder above the fruit top"]["fit"]) >= {"radius_m", "bottom_m", "height_m"}
     assert "mm" in H.describe_fit(res["cylinder above the fruit top"])
     assert H.best_rule(res)[1] == max(r["f1"] for r in res.values())
+
+
+def test_the_command_scores_wide_views(tmp_path):
+    """`sim-hardness --view wide`: one fit and one scored wide frame (every visible fruit a
+    RoI), a small SVM; the figures name the view and the effects (`auto`: real)."""
+    import json
+
+    from peduncle.cli import main
+
+    out = tmp_path / "h.json"
+    small = ["svm.c_grid=[10.0]", "svm.gamma_grid=[0.03]", "svm.cv_folds=2"]
+    small += ["svm.cv_sample_per_class=100", "svm.sample_per_class=300", "svm.threads=1"]
+    argv = ["sim-hardness", "--view", "wide", "--cultivar", "mercuno", "--site", "giru"]
+    argv += ["--frames", "1", "--frames-per-recording", "1", "--limit", "1", "--out", str(out)]
+    assert main([*sum((["--set", s] for s in small), []), *argv]) == 0
+    got = json.loads(out.read_text())
+    assert (got["view"], got["appearance"]) == ("wide", "leaf-texture,backlight,blur,noise,cast")
+    res = got["results"]["mercuno"]
+    assert res["every RoI pixel is peduncle"]["recall"] == 1.0
+    assert res["learned colour per pixel"]["fitted_on"]["frames"] >= 1  # fit RoIs, not frames
+    assert main(["sim-hardness", "--appearance", "nope", "--frames", "1"]) == 2
