@@ -524,7 +524,20 @@ def merge_common(args: argparse.Namespace) -> argparse.Namespace:
     args.json = args.json or args.top_json
     for name in ("top_config", "top_set", "top_storage", "top_json"):
         delattr(args, name)
+    args.__dict__.pop("_given_once", None)
     return args
+
+
+class StoreOnce(argparse._StoreAction):
+    """An option that takes one value, refused when given twice: argparse would keep the last
+    one silently (two --annotations folders: the first trip's frames stored unlabelled)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        given = namespace.__dict__.setdefault("_given_once", set())
+        if self.dest in given:
+            parser.error(f"{option_string} given twice: it takes one value")
+        given.add(self.dest)
+        super().__call__(parser, namespace, values, option_string)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -550,4 +563,11 @@ def build_parser() -> argparse.ArgumentParser:
     for leaf in _leaves(p):
         _add_common(leaf)
         leaf.epilog = EXIT_CODES_HELP
+    stack = [p]
+    while stack:  # every single-value option, once
+        parser = stack.pop()
+        for action in parser._actions:
+            if type(action) is argparse._StoreAction:
+                action.__class__ = StoreOnce
+        stack += _subparsers(parser)
     return p

@@ -208,6 +208,33 @@ def test_usage_errors_exit_2(capsys):
 @pytest.mark.parametrize(
     "argv",
     [
+        # before: the last folder won, the first trip's frames were stored unlabelled (rc 0)
+        ["ingest", "a", "b", "--annotations", "a/ann", "--annotations", "b/ann"],
+        ["train", "--model", "pfh-svm", "--seed", "1", "--seed", "2"],
+        ["ingest", "a", "--storage", "s", "--storage", "t"],
+    ],
+)
+def test_a_single_value_option_given_twice_is_a_usage_error(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert f"{argv[-2]} given twice: it takes one value" in capsys.readouterr().err
+
+
+def test_every_single_value_option_is_checked_once():
+    stack, parsers = [build_parser()], 0
+    while stack:
+        parser, parsers = stack.pop(), parsers + 1
+        for action in parser._actions:
+            assert type(action) is not argparse._StoreAction, action.option_strings
+            if isinstance(action, argparse._SubParsersAction):
+                stack += list(action.choices.values())
+    assert parsers > 10  # every command's parser was walked
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
         ["--set", "a.b=1", "--storage", "s", "--json", "ingest", "x.mcap", "--set", "c.d=2"],
         ["ingest", "x.mcap", "--set", "a.b=1", "--storage", "s", "--json", "--set", "c.d=2"],
     ],
