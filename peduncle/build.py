@@ -251,23 +251,35 @@ def part_hash(build: str, part: dict) -> str:
 def update_splits(
     storage: Storage, parts: list[dict], cfg: PipelineConfig, forced: str | None = None
 ) -> dict[str, str]:
-    """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split."""
+    """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split.
+
+    A recording whose bytes already hold a split under another trip, cultivar or name keeps it
+    (a held-out recording re-ingested elsewhere must not become training data), forced or not."""
     stored = storage.read(SPLITS).to_pylist()
+    by_content = {r["recording_sha256"]: r["split"] for r in stored if r.get("recording_sha256")}
     result = {}
-    groups: dict[tuple[str, str], list[str]] = {}
+    groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
-        groups.setdefault((p["cultivar"], p["trip"]), []).append(p["recording"])
-    for (cultivar, trip), recs in groups.items():
-        existing = {
-            r["recording"]: r["split"]
-            for r in stored
-            if (r["cultivar"], r["trip"]) == (cultivar, trip)
+        groups.setdefault((p["cultivar"], p["trip"]), []).append(p)
+    for (cultivar, trip), group in groups.items():
+        mine = [r for r in stored if (r["cultivar"], r["trip"]) == (cultivar, trip)]
+        existing = {r["recording"]: r["split"] for r in mine}
+        content = {r["recording"]: r.get("recording_sha256") for r in mine}
+        content.update({p["recording"]: p["recording_sha256"] for p in group})
+        inherited = {
+            p["recording"]: by_content[p["recording_sha256"]]
+            for p in group
+            if p["recording"] not in existing and p["recording_sha256"] in by_content
         }
-        assigned = assign_splits(recs, existing, cfg.split, forced)
-        if assigned != existing:
+        assigned = assign_splits(
+            [p["recording"] for p in group], existing | inherited, cfg.split, forced
+        )
+        if assigned != existing or any(
+            r.get("recording_sha256") != content[r["recording"]] for r in mine
+        ):
             key = sha256_text(f"{cultivar}/{trip}", 32)
             rows = [
-                {"recording": r, "split": s, "seed": cfg.split.seed}
+                {"recording": r, "split": s, "seed": cfg.split.seed, "recording_sha256": content[r]}
                 for r, s in sorted(assigned.items())
             ]
             storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
@@ -318,23 +330,17 @@ def plan_build(
             + (f" for cultivar={cultivar}" if cultivar else "")
             + (f" trip={trip}" if trip else "")
         )
-    before = {
-        split_key(r["cultivar"], r["trip"], r["recording"]): r["split"]
-        for r in storage.read(
-            SPLITS, columns=["cultivar", "trip", "recording", "split"]
-        ).to_pylist()
-    }
     splits = update_splits(storage, parts, cfg, forced_split)
-    # a stored split never changes (a recording cannot leave the test split by a later build):
-    # say so when a forced split names recordings (a trip or cultivar) that keep another one; a
-    # whole-storage build (the field-trip flow's) forces only its new recordings, by design
+    # a stored split never changes (a recording cannot leave the test split by a later build,
+    # nor by moving to another trip): say so when a forced split names recordings (a trip or
+    # cultivar) that keep another one; a whole-storage build (the field-trip flow's) forces only
+    # its new recordings, by design
     named = forced_split is not None and (trip is not None or cultivar is not None)
     kept = {
         k: s
         for p in parts
         if named
-        and (s := before.get(k := split_key(p["cultivar"], p["trip"], p["recording"])))
-        and s != forced_split
+        and (s := splits[k := split_key(p["cultivar"], p["trip"], p["recording"])]) != forced_split
     }
     loaded = None if retrain_pepper else load_pepper_model(storage)
     if loaded is None:

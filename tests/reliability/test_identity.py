@@ -98,3 +98,26 @@ def test_a_cultivar_named_like_a_size_variant_is_refused(name, tmp_path):
         ingest_images(
             images, images / "labels.csv", Storage(tmp_path / "s"), cultivar=name, trip="t"
         )
+
+
+def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp_path):
+    """Sweep 3, G1: the splits were keyed by (cultivar, trip, name) alone, so a test recording
+    re-ingested into another trip came back as new and went to training (its old test row left)."""
+    store = str(tmp_path / "st")
+    write_trip(tmp_path / "train", TripSpec(cultivars=("ducati",), recordings=1, seed=7))
+    train = ["--storage", store, "--annotations", str(tmp_path / "train" / "annotations")]
+    assert main(["ingest", str(tmp_path / "train" / "recordings"), "--trip", "t", *train]) == 0
+    truth = str(tmp_path / "train" / "ground_truth")
+    assert main(["build", "--fruit-labels", truth, "--storage", store]) == 0  # the pepper model
+    common = ["--storage", store, "--annotations", str(sim_trip / "annotations")]
+    recordings = str(sim_trip / "recordings")
+    assert main(["ingest", recordings, "--trip", "held", *common]) == 0
+    assert main(["build", "--trip", "held", "--split", "test", "--storage", store]) == 0
+    assert main(["ingest", recordings, "--trip", "moved", *common]) == 0
+    assert main(["build", "--storage", store]) == 0
+    storage = Storage(store)
+    splits = {(r["trip"], r["split"]) for r in storage.read(SPLITS).to_pylist()}
+    assert ("moved", "test") in splits and ("moved", "train") not in splits
+    rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
+    assert rois == {("t", "train"), ("moved", "test")}
+    record("held-out-moved-to-another-trip", outcome="ok")
