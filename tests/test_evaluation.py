@@ -476,3 +476,33 @@ def test_ground_truth_of_some_cultivars_only_is_said(evaluated, tmp_path):
     heard = []
     E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
     assert any("covers cultivar(s) ducati only, not mercuno" in h for h in heard), heard
+
+
+def test_test_figures_of_recordings_the_model_was_trained_on_are_said(evaluated, tmp_path):
+    """Sweep 3, G13: a storage whose test trip holds the bytes a model was trained on (its models
+    folder shared with the storage it was trained in, or the trip re-ingested there under another
+    name) got held-out figures from training data without a word."""
+    import shutil
+
+    from peduncle import detect as D
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    trained = [r for r in copy.read("detections").to_pylist() if r["trip"] == "2026-03-02"]
+    sha = trained[0]["recording_sha256"]
+    copy.replace(  # as another storage's build put the same recording in its test split
+        "detections",
+        D.part_key(sha, ref),
+        [{**d, "split": "test"} for d in trained],
+        cultivar=trained[0]["cultivar"],
+        trip="2026-03-02",
+        model=ref,
+    )
+    heard = []
+    E.evaluate(copy, cfg, trip="2026-03-02", on_warning=heard.append)
+    assert any("1 of the 1 test recording(s) were in this model's training" in h for h in heard)
+    assert trained[0]["recording"] in "".join(heard)
+    heard.clear()
+    E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
+    assert heard == []  # the genuine held-out trip: nothing to say
