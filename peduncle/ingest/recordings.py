@@ -117,7 +117,7 @@ class IngestSummary:
     skipped: int = 0  # paired frames not written (errors)
     errors: int = 0  # rows of ingest_errors
     labelled: int = 0  # frames written with labels (labels_kept included)
-    labels_kept: int = 0  # of them: labels kept from the stored frames (no annotation folder)
+    labels_kept: int = 0  # of them: stored labels kept (no annotation folder, or a bad mask)
     label_problems: int = 0  # masks that could not be used (ingest_errors rows, level labels)
     label_problem_reasons: list[str] = field(default_factory=list)  # the first SHOWN_FILES
     annotations_unmatched: int = 0  # masks of the recording's folder that match no frame
@@ -292,7 +292,8 @@ def ingest_recording(
             )
         raise RecordingError(reason)
     relabel = annotations.folder is not None  # else the stored labels stay
-    stored = stored_frames(storage, sha, stem, facts, keep_labels=not relabel)
+    # read even when relabelling: a mask that does not read keeps the frame's stored label
+    stored = stored_frames(storage, sha, stem, facts)
     if not opts.strict:  # a stored part that does not read is no problem of this file
         problems.extend(stored.problems)
 
@@ -326,7 +327,8 @@ def ingest_recording(
                         summary.skipped += 1
                     else:
                         row.update(constant)
-                        if row["labels"] is None and not relabel:
+                        bad_mask = relabel and any(p.level == "labels" for p in found)
+                        if row["labels"] is None and (bad_mask or not relabel):
                             row["labels"] = stored.labels_for(row)
                             summary.labels_kept += row["labels"] is not None
                         summary.nonfinite_depth_px += row["depth_nonfinite_px"] or 0
@@ -430,7 +432,7 @@ def ingest_recording(
     for old in stored.earlier:
         storage.delete_key(FRAMES, old)
     summary.replaced = sorted(stored.earlier)
-    summary.notes = stored.notes(stem, written, summary.labels_kept)
+    summary.notes = stored.notes(stem, written, summary.labels_kept, relabel)
     summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
     summary.errors = len(problems)
     labels = [p for p in problems if p.level == "labels"]
@@ -496,7 +498,7 @@ class StoredFrames:
         or with other colour): their labels go with the earlier part."""
         return len(set(self.earlier_labels) - labelled)
 
-    def notes(self, stem: str, written: set[int], kept: int) -> list[str]:
+    def notes(self, stem: str, written: set[int], kept: int, relabel: bool) -> list[str]:
         out = []
         if self.earlier:
             before = set().union(*self.earlier.values())
@@ -510,18 +512,21 @@ class StoredFrames:
         if kept:
             out.append(
                 f"kept the labels of {kept} frame(s) already stored "
-                "(no annotation folder for this recording)"
+                + (
+                    "(their masks in the annotation folder do not read)"
+                    if relabel
+                    else "(no annotation folder for this recording)"
+                )
             )
         return out
 
 
-def stored_frames(
-    storage: Storage, sha: str, stem: str, facts: dict, keep_labels: bool
-) -> StoredFrames:
+def stored_frames(storage: Storage, sha: str, stem: str, facts: dict) -> StoredFrames:
     """`StoredFrames` of the recording `stem` with content `sha256` and its trip `facts`. Reads
     the recording column of the trip's parts and, of this recording's parts only, the stamps,
-    labels and (where labels are to be kept) colour. A part that does not read is passed over
-    (the same bytes' one is a problem: its labels are lost); this ingest rewrites it."""
+    labels and colour (the labels of frames that come again unlabelled are kept). A part that
+    does not read is passed over (the same bytes' one is a problem: its labels are lost); this
+    ingest rewrites it."""
     out = StoredFrames()
     dataset = storage.dataset(FRAMES)
     if not dataset.files:
@@ -532,13 +537,12 @@ def stored_frames(
         if fragment.path.rsplit("/", 1)[-1] != name:
             continue
         try:
-            if keep_labels:
-                t = fragment.to_table(columns=["stamp_ns", "labels"], schema=dataset.schema)
-                for stamp, labels in zip(
-                    t.column("stamp_ns").to_pylist(), t.column("labels").to_pylist(), strict=True
-                ):
-                    if labels is not None:
-                        out.labels[stamp] = labels
+            t = fragment.to_table(columns=["stamp_ns", "labels"], schema=dataset.schema)
+            for stamp, labels in zip(
+                t.column("stamp_ns").to_pylist(), t.column("labels").to_pylist(), strict=True
+            ):
+                if labels is not None:
+                    out.labels[stamp] = labels
         except FileNotFoundError:
             continue  # moved or replaced by a concurrent run since the listing: not damaged
         except (pa.ArrowException, OSError) as exc:
@@ -568,14 +572,15 @@ def stored_frames(
             ):
                 continue
             stamps = out.earlier.setdefault(key, set())
-            columns = ["stamp_ns", "labels", "colour"] if keep_labels else ["stamp_ns"]
             for batch in fragment.to_batches(
-                columns=columns, schema=dataset.schema, batch_size=_BATCH_ROWS
+                columns=["stamp_ns", "labels", "colour"],
+                schema=dataset.schema,
+                batch_size=_BATCH_ROWS,
             ):
                 rows = batch.to_pylist()
                 stamps.update(r["stamp_ns"] for r in rows)
                 for r in rows:
-                    if keep_labels and r["labels"] is not None:
+                    if r["labels"] is not None:
                         digest = hashlib.sha256(r["colour"]).digest()
                         out.earlier_labels[r["stamp_ns"]] = (digest, r["labels"])
         except (pa.ArrowException, OSError):

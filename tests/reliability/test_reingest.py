@@ -435,3 +435,27 @@ def test_a_fixed_recording_drops_its_failure_rows(tmp_path):
     assert ingest_recording(unread, storage).ok
     assert {e["recording_sha256"] for e in _errors(storage)} == {file_sha256(elsewhere)}
     record("fixed-recording-drops-failures", outcome="ok")
+
+
+def test_a_mask_that_does_not_read_keeps_the_stored_label(trip, tmp_path, capsys):
+    """Sweep 3, G9: a re-ingest with the annotation folder whose masks had since been damaged
+    (truncated in a copy) stored those frames unlabelled: good labels lost, and the summary said
+    only "label problems"."""
+    folder, rec = trip
+    store = str(tmp_path / "st")
+    ann = tmp_path / "ann"
+    shutil.copytree(folder / "annotations", ann)
+    args = [str(rec), "--annotations", str(ann), "--storage", store]
+    assert _ingest(capsys, *args)[0] == 0
+    before = _frames(Storage(store))
+    masks = sorted((ann / rec.stem).glob("*.png"))
+    masks[0].write_bytes(masks[0].read_bytes()[:40])  # damaged
+    rc, said, err = _ingest(capsys, *args)
+    assert rc == 1  # a label problem: said, and exit 1 as before
+    [s] = said["recordings"]
+    assert (s["labelled"], s["labels_kept"], s["label_problems"]) == (3, 1, 1)
+    assert _frames(Storage(store)) == before  # before: that frame's label was gone
+    assert "kept the labels of 1 frame(s) already stored (their masks" in " ".join(err.split())
+    masks[1].unlink()  # a mask removed is still a label removed
+    assert _ingest(capsys, *args)[1]["recordings"][0]["labelled"] == 2
+    record("bad-mask-keeps-stored-label", outcome="ok")
