@@ -416,17 +416,18 @@ def dataset_views(storage: Storage) -> dict[str, str]:
     name (a part written before a schema version added a column reads it as NULL)."""
     views = {}
     for name in ALL:
-        if not storage.keys(name):
+        files = storage.part_files(name)  # not a glob: a stray copy would be read as data
+        if not files:
             continue
         parts = load_schema(name).partitioning
-        glob = f"{storage.dataset_path(name)}/**/*.parquet".replace("'", "''")
+        listed = ", ".join("'" + f.replace("'", "''") + "'" for f in files)
         options = ["union_by_name=true", f"hive_partitioning={str(bool(parts)).lower()}"]
         columns = "*"
         if parts:
             types = ", ".join(f"'{p}': 'VARCHAR'" for p in parts)
             options.append(f"hive_types={{{types}}}")
             columns = f"{', '.join(parts)}, * EXCLUDE ({', '.join(parts)})"
-        views[name] = f"SELECT {columns} FROM read_parquet('{glob}', {', '.join(options)})"
+        views[name] = f"SELECT {columns} FROM read_parquet([{listed}], {', '.join(options)})"
     return views
 
 
@@ -434,6 +435,7 @@ def dataset_views(storage: Storage) -> dict[str, str]:
 class SqlResult:
     columns: list[str]
     rows: list[tuple]
+    unread: dict[str, str] = field(default_factory=dict)  # dataset -> why it has no view
 
 
 def sql(storage: Storage, query: str) -> SqlResult:
@@ -456,19 +458,27 @@ def sql(storage: Storage, query: str) -> SqlResult:
         raise NothingStored(f"no datasets in {storage.root} to query")
     con = duckdb.connect(":memory:")
     try:
+        unread = {}  # a damaged part leaves its dataset without a view, not every query
         for name, source in views.items():
-            con.execute(f'CREATE VIEW "{name}" AS {source}')
+            try:  # binding reads every part's footer: a damaged one fails here
+                con.execute(f'CREATE VIEW "{name}" AS {source}')
+            except duckdb.Error as exc:
+                unread[name] = str(storage.diagnose(name, exc))
+        made = [n for n in views if n not in unread]
         folder = storage.path("datasets").replace("'", "''")
         con.execute(f"SET allowed_directories=['{folder}/']")
         con.execute("SET enable_external_access=false")
         try:
             cur = con.execute(query)
         except duckdb.Error as exc:
-            raise CatalogError(f"{exc} (views: {', '.join(views)})") from exc
+            raise CatalogError(
+                f"{exc} (views: {', '.join(made)})"
+                + "".join(f"; no view {n}: {why}" for n, why in unread.items())
+            ) from exc
         if cur is None:  # "", ";" or only a comment: DuckDB runs nothing and returns None
             raise CatalogError(f"the query {query!r} holds no SQL statement")
         if cur.description is None:  # a statement without a result
-            return SqlResult([], [])
-        return SqlResult([d[0] for d in cur.description], cur.fetchall())
+            return SqlResult([], [], unread)
+        return SqlResult([d[0] for d in cur.description], cur.fetchall(), unread)
     finally:
         con.close()

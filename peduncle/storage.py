@@ -84,7 +84,7 @@ from contextlib import AbstractContextManager, contextmanager, nullcontext
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, BinaryIO
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import parse_qs, unquote, urlsplit
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -348,6 +348,27 @@ def _layout_problem(schema: DatasetSchema, physical: pa.Schema) -> str | None:
             return f"its column {f.name} is {have[f.name]}, not {f.type}"
     extra = sorted(set(have) - set(schema.part_schema.names))
     return f"it has columns the schema does not: {', '.join(extra)}" if extra else None
+
+
+def _moved_by_hand(
+    schema: DatasetSchema, fragment: ds.ParquetFileFragment, base: str
+) -> str | None:
+    """Whether a part lies in another partition folder than the one its stored partition columns
+    name (the footer's statistics; a part written before they were stored has none to compare):
+    readers disagree then (pyarrow and DuckDB take the folder, Polars the column)."""
+    folders = fragment.path[len(base) :].strip("/").split("/")[:-1]
+    metadata = fragment.metadata
+    columns = [metadata.schema.column(i).path for i in range(metadata.num_columns)]
+    for folder in folders:
+        col, _, segment = folder.partition("=")
+        if col not in schema.partitioning or col not in columns:
+            continue
+        want = unquote(segment)
+        for g in range(metadata.num_row_groups):
+            stats = metadata.row_group(g).column(columns.index(col)).statistics
+            if stats is not None and stats.has_min_max and (stats.min, stats.max) != (want, want):
+                return f"lies under {col}={want} but its rows say {col}={stats.min}"
+    return None
 
 
 def check_name(what: str, value: str) -> str:
@@ -800,18 +821,31 @@ class Storage:
         except OSError:
             pass
 
-    def _part_files(self, name: str) -> list[str]:
+    def part_files(self, name: str) -> list[str]:
+        """Every part of a dataset (DatasetError for a file there that is none: it would be
+        read as data by a reader of the folder)."""
         base = self.dataset_path(name)
         if self.fs.get_file_info(base).type == pafs.FileType.NotFound:
             return []
         sel = pafs.FileSelector(base, recursive=True)
-        return sorted(
+        files = sorted(
             f.path
             for f in self.fs.get_file_info(sel)
             if f.type == pafs.FileType.File
             and f.base_name.endswith(".parquet")
             and not f.base_name.startswith((".", "_"))
         )
+        depth = len(load_schema(name).partitioning)
+        for path in files:  # a copy or a foreign file would be read as data (rows twice)
+            *dirs, file = path[len(base) :].strip("/").split("/")
+            if not _KEY.fullmatch(file[: -len(".parquet")]) or len(dirs) != depth:
+                raise DatasetError(
+                    f"dataset {name}: {self.location(path)} is not one of its parts (a part is "
+                    f"<key>.parquet, 16-64 lowercase hex digits, {depth} partition folder(s) "
+                    "down) and would be read as data: move it out of "
+                    f"{self.location(self.dataset_path(name))}"
+                )
+        return files
 
     def _partition_dirs(self, name: str) -> list[str]:
         """Every partition directory of a dataset (the dataset's own for an unpartitioned one)."""
@@ -844,11 +878,11 @@ class Storage:
     # ---- reading
 
     def keys(self, name: str) -> list[str]:
-        return sorted({p.rsplit("/", 1)[-1][: -len(".parquet")] for p in self._part_files(name)})
+        return sorted({p.rsplit("/", 1)[-1][: -len(".parquet")] for p in self.part_files(name)})
 
     def dataset(self, name: str) -> ds.Dataset:
         schema = load_schema(name)
-        files = self._part_files(name)
+        files = self.part_files(name)
         part = (  # strings, percent-decoded ("uri": `partition_segment`)
             ds.HivePartitioning(
                 pa.schema([pa.field(p, pa.string()) for p in schema.partitioning]),
@@ -885,12 +919,18 @@ class Storage:
             for fragment in dataset.get_fragments():  # footers only: a foreign part is refused
                 if _layout_problem(schema, fragment.physical_schema):
                     self.check_part(name, fragment.path)
+                if moved := _moved_by_hand(schema, fragment, self.dataset_path(name)):
+                    raise DatasetError(
+                        f"dataset {name}: {self.location(fragment.path)} {moved}: was it moved by "
+                        "hand? Its rows would change partition; put it back, or remove it and "
+                        "write it again (ingest, build, detect)"
+                    )
             table = dataset.to_table(columns=columns, filter=filter)
         except (pa.ArrowException, OSError) as exc:
-            raise self._diagnose(name, exc) from exc
+            raise self.diagnose(name, exc) from exc
         required = {n for n, _, nullable in load_schema(name).columns if not nullable}
         if any(table.column(c).null_count for c in table.column_names if c in required):
-            raise self._diagnose(name, None)
+            raise self.diagnose(name, None)
         return table
 
     def check_part(self, name: str, path: str) -> None:
@@ -921,8 +961,9 @@ class Storage:
                 "delete it and re-run the step that wrote it"
             )
 
-    def _diagnose(self, name: str, exc: Exception | None) -> DatasetError:
-        for path in self._part_files(name):
+    def diagnose(self, name: str, exc: Exception | None) -> DatasetError:
+        """The DatasetError naming the first part of `name` that does not read (or `exc`)."""
+        for path in self.part_files(name):
             try:
                 self.check_part(name, path)
             except DatasetError as found:

@@ -90,6 +90,33 @@ def test_replace_is_atomic_and_keyed(tmp_path):
     assert st.keys("frames") == [other]
 
 
+def test_a_stray_or_moved_file_in_a_dataset_is_refused_not_read_as_data(tmp_path):
+    """Sweep 3, G4: a `copy.parquet` beside a part was read as data (every frame twice), and a
+    part moved into another partition folder became that cultivar's (Polars read the old one)."""
+    from peduncle.storage import DatasetError
+
+    st = Storage(str(tmp_path))
+    st.replace("frames", KEY, [_row(stamp_ns=1)], cultivar="c", trip="2026-03-02")
+    [part] = tmp_path.rglob(f"{KEY}.parquet")
+    copy = part.with_name("copy.parquet")
+    copy.write_bytes(part.read_bytes())
+    with pytest.raises(DatasetError, match=r"copy\.parquet is not one of its parts"):
+        st.read("frames")
+    with pytest.raises(DatasetError, match="not one of its parts"):
+        st.keys("frames")
+    copy.rename(tmp_path / "datasets" / "frames" / f"{'ef' * 16}.parquet")  # no partition folders
+    with pytest.raises(DatasetError, match="2 partition folder"):
+        st.read("frames")
+    (tmp_path / "datasets" / "frames" / f"{'ef' * 16}.parquet").unlink()
+    other = part.parent.parent.parent / "cultivar=d" / part.parent.name
+    other.mkdir(parents=True)
+    part.rename(other / part.name)
+    with pytest.raises(DatasetError, match="lies under cultivar=d but its rows say cultivar=c"):
+        st.read("frames")
+    (other / part.name).rename(part)  # put back: reads again (a percent-encoded trip folder)
+    assert st.read("frames").column("trip").to_pylist() == ["2026-03-02"]
+
+
 def test_fsspec_url_root():
     pytest.importorskip("fsspec")
     st = Storage("memory://peduncle-test-store")

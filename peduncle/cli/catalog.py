@@ -185,6 +185,8 @@ def cmd_sql(args: argparse.Namespace) -> int:
     except catalog.NothingStored as exc:  # other CatalogErrors: main's exit 2
         console.print(plain(exc))
         return ExitCode.NOTHING_TO_DO
+    for why in result.unread.values():
+        console.print(f"[yellow]{plain(why)}", soft_wrap=True)
     rows = [[_cell(v) for v in r] for r in result.rows]
     if args.json:
         emit(args, [dict(zip(result.columns, r, strict=True)) for r in rows])

@@ -117,6 +117,26 @@ def test_sql_errors(store, capsys, tmp_path, monkeypatch):
     assert rc == ExitCode.SOME_FAILED and "pip install 'peduncle[sql]'" in err
 
 
+def test_sql_over_a_damaged_or_stray_part(store, capsys, tmp_path):
+    """Sweep 3, G7: one damaged part was a DuckDB traceback (exit 1) for every query, and a
+    stray copy of a part was read as data (the view globbed the folder)."""
+    import shutil
+    from pathlib import Path
+
+    root = Path(shutil.copytree(store[0].root, tmp_path / "copy"))
+    [part, *_] = sorted((root / "datasets" / "rois").rglob("*.parquet"))
+    part.write_bytes(part.read_bytes()[:100])
+    rc, out, err = run(["sql", "SELECT count(*) AS n FROM frames", "--storage", str(root)], capsys)
+    assert rc == ExitCode.DONE and " 3 " in out  # the other datasets still answer
+    assert f"{part.name} is damaged" in " ".join(err.split())
+    rc, out, err = run(["sql", "SELECT * FROM rois", "--storage", str(root)], capsys)
+    assert rc == ExitCode.BAD_INPUT and "no view rois" in " ".join(err.split())
+    [frames] = (root / "datasets" / "frames").rglob("*.parquet")
+    shutil.copy(frames, frames.with_name("copy.parquet"))
+    rc, out, err = run(["sql", "SELECT count(*) FROM frames", "--storage", str(root)], capsys)
+    assert rc == ExitCode.BAD_INPUT and "copy.parquet is not one of its parts" in err
+
+
 @pytest.mark.parametrize(
     "command",
     [
