@@ -3,6 +3,7 @@ appearance effects; and the close-up output unchanged by them."""
 
 import hashlib
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -34,16 +35,48 @@ from peduncle.sim.params import wide as wide_params
 
 WIDE = [(21, "ducati", "cleveland"), (22, "mercuno", "giru")]
 
-# sha256 of the arrays of one close-up, `simulate_frame(default_rng(7), "ducati", "giru")`,
-# recorded before wide views and appearance effects were added: the default path must not move
+# one close-up, `simulate_frame(default_rng(7), "ducati", "giru")`, recorded before wide views and
+# appearance effects were added: the default path must not move. Labels are exact (sha256);
+# colour, depth and the truth's floats to within what another CPU's numpy gives (its SIMD sin,
+# cos and exp differ in the last bits, a few pixels by one level): 20x20-block means and
+# numbers to 1e-9 relative, in closeup_reference.json.
 CLOSEUP_DIGESTS = {
-    "colour": "d45f054c85fd63b1f84cf744d05e007976cfe3793ebb3d66ccacb3613165e802",
-    "depth_mm": "b433a6bcbee7ddee21e49b3e4d2d0dd6398e345419349c85acf46c08b76c85e3",
     "parts": "f9181172f21810f39310e20bf508c01f3d23199f0c3eee24360ba243a628fa70",
     "instances": "d6276ba37e2ee61732186d5d37d849bb58bdf06903a2418d5d972535bd889234",
     "annotation": "3643e6dbc73961f86241f43b285c488e1c69d1de9a7e2e4a6d68f75fb0646e58",
-    "ground_truth": "e162a0f290df7720b0bf32ed260ce9526c971b1c9a80625cb03d82e74fd5b8ba",
 }
+CLOSEUP_REFERENCE = Path(__file__).with_name("closeup_reference.json")
+
+
+def block_means(image: np.ndarray, block: int = 20) -> np.ndarray:
+    h, w = image.shape[:2]
+    blocks = image.reshape(h // block, block, w // block, block, -1).astype(np.float64)
+    return blocks.mean(axis=(1, 3)).round(3)
+
+
+def assert_close(got, want, where="ground_truth"):
+    """Nested JSON equal, its floats to 1e-9 relative."""
+    if isinstance(want, dict):
+        assert sorted(got) == sorted(want), where
+        for k in want:
+            assert_close(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert len(got) == len(want), where
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            assert_close(g, w, f"{where}[{i}]")
+    elif isinstance(want, float):
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-12), where
+    else:
+        assert got == want, where
+
+
+def closeup_summary(frame) -> dict:
+    r = frame.rendered
+    return {
+        "colour": block_means(r.colour).tolist(),
+        "depth_mm": block_means(r.depth_mm).tolist(),
+        "ground_truth": frame.ground_truth(),
+    }
 
 
 def sha(data: bytes) -> str:
@@ -64,14 +97,17 @@ def closeup():
 def test_closeup_output_is_unchanged(closeup):
     r = closeup.rendered
     got = {
-        "colour": sha(r.colour.tobytes()),
-        "depth_mm": sha(r.depth_mm.tobytes()),
         "parts": sha(r.parts.tobytes()),
         "instances": sha(r.instances.tobytes()),
         "annotation": sha(closeup.annotation.tobytes()),
-        "ground_truth": sha(json.dumps(closeup.ground_truth(), sort_keys=True).encode()),
     }
     assert got == CLOSEUP_DIGESTS
+    want = json.loads(CLOSEUP_REFERENCE.read_text())
+    summary = json.loads(json.dumps(closeup_summary(closeup)))  # tuples as lists
+    assert_close(summary["ground_truth"], want["ground_truth"])
+    for name, atol in (("colour", 0.05), ("depth_mm", 0.05)):  # a level on 1 pixel in 400: 0.0025
+        diff = np.abs(np.array(summary[name]) - np.array(want[name]))
+        assert diff.max() <= atol, (name, float(diff.max()))
     assert "fruits" not in closeup.ground_truth() and "view" not in closeup.ground_truth()
 
 
