@@ -28,6 +28,7 @@ from .detect import DetectError, plan_detect
 from .pepper_model import PEPPER_MODEL
 from .schema import load_schema
 from .storage import Storage, partition_filter
+from .training_data import data_changed
 
 DONE, STALE, MISSING = "done", "stale", "missing"
 NOT_APPLICABLE = "n/a"  # metrics and report of a trip with no recording in the evaluated split
@@ -56,6 +57,8 @@ class ModelVersion:
     trained_on: dict[str, Any]  # cultivar, seed, frames, trips, splits, epochs: what it holds
     validation: dict[str, Any]  # thresholds, F1, AP on validation (held out, for the pepper)
     path: str
+    # recordings it learnt from whose rows have changed since (`training_data.data_changed`)
+    data_changed: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -156,6 +159,7 @@ def models(storage: Storage, name: str | None = None) -> list[ModelInfo]:
                     trained_on(manifest),
                     validation_figures(manifest),
                     storage.location(path),
+                    data_changed(storage, manifest),
                 )
             )
         if not info.versions:

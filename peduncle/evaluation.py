@@ -53,6 +53,7 @@ from .pose import tool_frame
 from .sim.truth import TruthError, fruit_boxes, read_truth
 from .splits import TEST
 from .storage import Storage, partition_filter
+from .training_data import data_changed
 
 ALL = detectors.ALL_CULTIVARS  # the metrics' cultivar for every cultivar together
 DETECTION_COLUMNS = [
@@ -553,6 +554,13 @@ def _detection_problems(
                 + (", ..." if len(overlap) > 3 else "")
                 + "): these figures are not held out; train without them"
             )
+    if changed := data_changed(storage, manifest):
+        out.append(
+            f"trip {trip}, model {model}: the model learnt from {len(changed)} recording(s) whose "
+            f"rows have changed since ({', '.join(changed[:3])}"
+            + (", ..." if len(changed) > 3 else "")
+            + "): train it again (then detect and evaluate) to score what the data says now"
+        )
     built = {r["recording_sha256"]: r["build_hash"] for r in rois}
     stale = sorted(
         {

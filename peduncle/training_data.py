@@ -235,6 +235,32 @@ def dataset_facts(name: str, rows: list[dict]) -> dict:
     }
 
 
+def data_changed(storage: Storage, manifest: Mapping[str, Any]) -> list[str]:
+    """The recordings a model was trained or validated on whose rows are no longer the ones it
+    learnt from (rebuilt since: corrected labels, another build or pepper model; or gone), from
+    the parts and build hashes its manifest's `dataset_facts` record."""
+    out = set()
+    for facts in (manifest.get("datasets") or {}).values():
+        parts, trained = facts.get("parts") or [], set(facts.get("build_hashes") or ())
+        if not parts or not storage.keys(facts["dataset"]):
+            out.update(f"{sha[:12]} (no longer stored)" for sha in parts)
+            continue
+        now = {
+            r["recording_sha256"]: r
+            for r in storage.read(
+                facts["dataset"],
+                columns=["recording", "recording_sha256", "build_hash"],
+                filter=pc.field("recording_sha256").isin(parts),
+            ).to_pylist()
+        }
+        for sha in parts:
+            if sha not in now:
+                out.add(f"{sha[:12]} (no longer stored)")
+            elif now[sha]["build_hash"] not in trained:
+                out.add(now[sha]["recording"])
+    return sorted(out)
+
+
 def split_facts(rows: list[dict], items: str, count: int) -> dict:
     return {
         "recordings": sorted({r["recording"] for r in rows}),

@@ -121,6 +121,17 @@ def cmd_models(args: argparse.Namespace) -> int:
             )
     header = ("name", "version", "kind", "created", "trained on", "validation")
     print_table(_table(f"models in {storage.root}", header, rows, keep=2), WIDE)
+    for m in found:
+        for v in m.versions:
+            if v.data_changed and v.latest:
+                console.print(
+                    f"[yellow]{plain(m.name)}@{plain(v.version)} learnt from "
+                    f"{len(v.data_changed)} recording(s) whose rows have changed since "
+                    f"({plain(', '.join(v.data_changed[:3]))}"
+                    + (", ..." if len(v.data_changed) > 3 else "")
+                    + "): its validation figures are of the old data; train it again",
+                    soft_wrap=True,
+                )
     return ExitCode.DONE
 
 

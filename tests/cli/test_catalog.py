@@ -50,6 +50,40 @@ def test_models(store, capsys):
     assert "pfh-svm-all" not in out
 
 
+def test_a_model_whose_training_data_changed_is_said(store, sim_trip, capsys, tmp_path):
+    """Sweep 3, G2: labels corrected and rebuilt after training: `models`, `evaluate` and the
+    report went on showing the model and its figures as if it had learnt from today's data."""
+    import shutil
+    from pathlib import Path
+
+    import numpy as np
+
+    root = str(shutil.copytree(store[0].root, tmp_path / "copy"))
+    assert "changed since" not in run(["models", "--storage", root], capsys)[2]
+    ann = Path(shutil.copytree(sim_trip / "annotations", tmp_path / "ann"))
+    import cv2
+
+    mask = sorted(ann.rglob("*.png"))[0]
+    cv2.imwrite(str(mask), np.zeros_like(cv2.imread(str(mask), cv2.IMREAD_UNCHANGED)))
+    recordings = str(sim_trip / "recordings")
+    assert run(["ingest", recordings, "--annotations", str(ann), "--storage", root], capsys)[0] == 0
+    assert run(["build", "--storage", root], capsys)[0] == 0
+    rc, out, err = run(["models", "--storage", root, "--json"], capsys)
+    changed = {m["name"]: m["versions"][-1]["data_changed"] for m in json.loads(out)}
+    assert changed["colour-only-all"] == changed["pfh-svm-all"] == [sim_trip_recording(sim_trip)]
+    assert changed["pepper-hsv"] == []
+    err = " ".join(run(["models", "--storage", root], capsys)[2].split())
+    assert "colour-only-all@" in err and "whose rows have changed since" in err
+    settings = [x for s in SETTINGS for x in ("--set", s)]
+    rc, _, err = run(["evaluate", "--storage", root, *settings], capsys)
+    assert "the model learnt from 1 recording(s) whose rows have changed" in " ".join(err.split())
+
+
+def sim_trip_recording(sim_trip) -> str:
+    [rec] = (sim_trip / "recordings").glob("*.mcap")
+    return rec.stem
+
+
 def test_models_unknown_and_none(store, capsys, tmp_path):
     storage, _ = store
     rc, out, err = run(["models", "--storage", storage.root, "--name", "nope"], capsys)
