@@ -70,12 +70,11 @@ def trips_of(storage: str | None, hashes: dict[str, str], before: list[str]) -> 
 
 @task(name="retire trip", **TRANSIENT_RETRIES, task_run_name="retire {trip}")
 def retire_trip(storage: str | None, config: dict[str, Any], trip: str) -> int:
-    """A trip left without recordings: its figures and reports go (they describe data that is
-    now in other trips)."""
-    cfg = PipelineConfig.from_dict(config)
-    dropped = evaluation.drop_trip(Storage(storage), trip)
-    report.remove_reports(Storage(storage), cfg, trip)
-    return dropped
+    """A trip left without recordings: its figures, reports and exports go (they describe data
+    that is now in other trips)."""
+    return fieldtrip.retire_trip(
+        Storage(storage), PipelineConfig.from_dict(config), trip
+    ).metrics_parts
 
 
 @task(name="read ground truth", **TRANSIENT_RETRIES)
@@ -218,8 +217,8 @@ def _detect_evaluate_report(
     for trip in emptied:
         with steps.step(f"retire {trip}") as st:
             get_run_logger().warning(
-                "trip %s has no recordings left (they moved to other trips): its metrics and "
-                "reports are removed",
+                "trip %s has no recordings left (they moved to other trips): its metrics, "
+                "reports and exports are removed",
                 trip,
             )
             st["done"] = f"{retire_trip(storage, cfg, trip)} metrics part(s) removed"

@@ -39,6 +39,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
+import pyarrow.fs as pafs
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CircleAnnotation_pb2 import CircleAnnotation
@@ -472,6 +473,20 @@ def write_frame(
     )
     write(POINTS_TOPIC, point_cloud(xyz, ns, frame_id))
     write(POSE_TOPIC, scene_update(ns, dets, frame_id))
+
+
+def remove_exports(storage: Storage, trip: str) -> list[str]:
+    """Delete every file under ``exports/<trip>/`` (a trip retired: its recordings are in other
+    trips now); the files removed."""
+    removed, folders = [], [storage.export_path(trip)]
+    while folders:
+        for info in storage.list_dir(folders.pop()):
+            if info.type == pafs.FileType.Directory:
+                folders.append(info.path)
+            elif info.type == pafs.FileType.File:
+                storage.delete_file(info.path)
+                removed.append(storage.location(info.path))
+    return sorted(removed)
 
 
 def export_trip(storage: Storage, trip: str, model: str) -> tuple[str, int]:

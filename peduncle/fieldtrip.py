@@ -15,6 +15,7 @@ from pathlib import Path
 import pyarrow.compute as pc
 
 from . import artefacts, detectors
+from .config import PipelineConfig
 from .datasets import FRAMES
 from .ingest.plan import annotation_folder, annotation_index
 from .ingest.recordings import RECORDING_SUFFIXES, ROSBAG2_METADATA, expand_paths, recording_stem
@@ -124,6 +125,39 @@ def stored_trips(storage: Storage, hashes: dict[str, str]) -> dict[str, str]:
 
 def trip_has_frames(storage: Storage, trip: str) -> bool:
     return storage.read(FRAMES, columns=["trip"], filter=pc.field("trip") == trip).num_rows > 0
+
+
+@dataclass(frozen=True)
+class Retired:
+    metrics_parts: int  # (model, split) figures dropped
+    files: tuple[str, ...]  # reports and exports removed
+
+
+def retire_trip(storage: Storage, cfg: PipelineConfig, trip: str) -> Retired:
+    """A trip left without recordings (all moved to other trips, or re-ingested under another
+    name): its figures, reports and exports go, as they describe data that is elsewhere now,
+    and the index and trend pages are written without it."""
+    from . import evaluation, report
+    from .export import remove_exports
+
+    dropped = evaluation.drop_trip(storage, trip)
+    pages = report.remove_reports(storage, cfg, trip).html
+    return Retired(dropped, tuple(pages + remove_exports(storage, trip)))
+
+
+def left_behind(storage: Storage, trip: str) -> bool:
+    """Whether `trip` has no frames but figures, reports or exports of its own (what
+    `retire_trip` removes)."""
+    from .datasets import METRICS
+
+    if trip_has_frames(storage, trip):
+        return False
+    metrics = (
+        storage.keys(METRICS)
+        and storage.read(METRICS, columns=["trip"], filter=pc.field("trip") == trip).num_rows
+    )
+    folders = (storage.report_path(trip), storage.export_path(trip))
+    return bool(metrics) or any(storage.list_dir(f) for f in folders)
 
 
 def relabelled(storage: Storage, hashes: dict[str, str], annotations: str | None) -> list[str]:

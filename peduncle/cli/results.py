@@ -75,10 +75,21 @@ def metrics_table(rows: list[dict], split: str) -> Table:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from .. import fieldtrip
     from ..report import ReportError, is_unlabelled, write_reports, write_unlabelled_reports
 
     cfg = options.config(args)
     storage = options.storage(args)
+    if fieldtrip.left_behind(storage, args.trip):  # its recordings were ingested elsewhere
+        retired = fieldtrip.retire_trip(storage, cfg, args.trip)
+        console.print(
+            f"[yellow]trip {plain(args.trip)} has no recordings any more (ingested into other "
+            f"trips since): removed its figures ({retired.metrics_parts} metrics part(s)) and "
+            f"{len(retired.files)} report and export file(s)",
+            soft_wrap=True,
+        )
+        emit(args, {"storage": storage.root, "trip": args.trip, "retired": list(retired.files)})
+        return ExitCode.DONE
     options.check_known(storage, args)
     try:
         if is_unlabelled(storage, args.trip):

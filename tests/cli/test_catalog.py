@@ -79,6 +79,32 @@ def test_a_model_whose_training_data_changed_is_said(store, sim_trip, capsys, tm
     assert "the model learnt from 1 recording(s) whose rows have changed" in " ".join(err.split())
 
 
+def test_a_trip_renamed_by_re_ingesting_is_retired_by_report(store, sim_trip, capsys, tmp_path):
+    """Sweep 3, G5: every recording of a trip re-ingested under another trip name left the old
+    trip's figures, reports and exports behind, and `report --trip OLD` (exit 2: no such trip)
+    could not remove them; only the field-trip flow retired such a trip."""
+    import shutil
+    from pathlib import Path
+
+    from peduncle.export import export_trip
+    from peduncle.storage import Storage
+
+    root = Path(shutil.copytree(store[0].root, tmp_path / "copy"))
+    export_trip(Storage(str(root)), TRIP, "colour-only-all")
+    assert list((root / "reports" / TRIP).iterdir()) and list((root / "exports" / TRIP).iterdir())
+    args = [str(sim_trip / "recordings"), "--trip", "renamed", "--storage", str(root)]
+    assert run(["ingest", *args], capsys)[0] == 0
+    rc, out, err = run(["report", "--trip", TRIP, "--storage", str(root)], capsys)
+    assert rc == ExitCode.DONE and "has no recordings any more" in err
+    assert not list((root / "reports" / TRIP).iterdir())
+    assert not list((root / "exports" / TRIP).rglob("*.*"))
+    metrics = Storage(str(root)).read("metrics", columns=["trip"]).to_pylist()
+    assert TRIP not in {m["trip"] for m in metrics}
+    assert TRIP not in (root / "reports" / "index.html").read_text()
+    rc, _, err = run(["report", "--trip", TRIP, "--storage", str(root)], capsys)
+    assert rc == ExitCode.BAD_INPUT and "no trip" in err  # nothing left of it: unknown now
+
+
 def sim_trip_recording(sim_trip) -> str:
     [rec] = (sim_trip / "recordings").glob("*.mcap")
     return rec.stem
