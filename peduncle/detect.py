@@ -71,6 +71,8 @@ class DetectSummary:
     # of their recording's first RoI (said by the command line)
     positives_without_roi: int = 0
     errors: list[str] = field(default_factory=list)
+    damaged_rewritten: int = 0  # detections parts that did not read, written again
+    damaged_left: list[str] = field(default_factory=list)  # another model's: still damaged
 
     @property
     def points_per_s(self) -> float:
@@ -308,6 +310,9 @@ class DetectPlan:
     model: str  # name@version
     todo: list[dict]  # RoI parts: cultivar, trip, recording, recording_sha256, build_hash
     up_to_date: int
+    # detections parts that do not read: their recordings are in `todo`, and a run of every
+    # model they hold rewrites them (`detect` warns of the ones left)
+    damaged: list[str] = field(default_factory=list)
 
 
 @functools.lru_cache(maxsize=8)
@@ -343,19 +348,18 @@ def plan_detect(
     parts = {}
     for r in index:
         parts.setdefault(r["recording_sha256"], r)
-    done = {
-        (r["recording_sha256"], r["model"]): r["detect_hash"]
-        for r in storage.read(
-            DETECTIONS, columns=["recording_sha256", "model", "detect_hash"]
-        ).to_pylist()
-    }
+    # a damaged detections part is detected again (its key's file is replaced), not a stop
+    table, damaged = storage.read_readable(
+        DETECTIONS, columns=["recording_sha256", "model", "detect_hash"]
+    )
+    done = {(r["recording_sha256"], r["model"]): r["detect_hash"] for r in table.to_pylist()}
     todo = [
         p
         for k, p in parts.items()
         if done.get((k, name)) != detect_hash(version, thresholds, cfg, p["build_hash"])
     ]
     todo.sort(key=lambda p: (p["cultivar"], p["trip"], p["recording"]))
-    return DetectPlan(f"{name}@{version}", todo, len(parts) - len(todo))
+    return DetectPlan(f"{name}@{version}", todo, len(parts) - len(todo), damaged)
 
 
 def pixel_counts_by_frame(
@@ -540,4 +544,7 @@ def detect(
         ):
             setattr(summary, f, getattr(summary, f) + getattr(s, f))
         summary.errors += s.errors
+    if plan.damaged:
+        _, summary.damaged_left = storage.read_readable(DETECTIONS, ["recording_sha256"])
+        summary.damaged_rewritten = len(set(plan.damaged) - set(summary.damaged_left))
     return summary

@@ -880,9 +880,10 @@ class Storage:
     def keys(self, name: str) -> list[str]:
         return sorted({p.rsplit("/", 1)[-1][: -len(".parquet")] for p in self.part_files(name)})
 
-    def dataset(self, name: str) -> ds.Dataset:
+    def dataset(self, name: str, files: list[str] | None = None) -> ds.Dataset:
+        """The dataset over its parts (or over `files`, some of them)."""
         schema = load_schema(name)
-        files = self.part_files(name)
+        files = self.part_files(name) if files is None else files
         part = (  # strings, percent-decoded ("uri": `partition_segment`)
             ds.HivePartitioning(
                 pa.schema([pa.field(p, pa.string()) for p in schema.partitioning]),
@@ -916,7 +917,8 @@ class Storage:
         schema = load_schema(name)
         try:
             dataset = self.dataset(name)
-            for fragment in dataset.get_fragments():  # footers only: a foreign part is refused
+            # footers only (a foreign part is refused), of the partitions `filter` can select
+            for fragment in dataset.get_fragments(filter=filter):
                 if _layout_problem(schema, fragment.physical_schema):
                     self.check_part(name, fragment.path)
                 if moved := _moved_by_hand(schema, fragment, self.dataset_path(name)):
@@ -932,6 +934,22 @@ class Storage:
         if any(table.column(c).null_count for c in table.column_names if c in required):
             raise self.diagnose(name, None)
         return table
+
+    def read_readable(self, name: str, columns: list[str]) -> tuple[pa.Table, list[str]]:
+        """`read`, passing over the parts that do not read (each checked whole: slower): the
+        rows of the others, and the damaged parts' paths. For a step that rewrites them."""
+        try:
+            return self.read(name, columns), []
+        except DatasetError:
+            pass
+        good, bad = [], []
+        for path in self.part_files(name):
+            try:
+                self.check_part(name, path)
+                good.append(path)
+            except DatasetError:
+                bad.append(self.location(path))
+        return self.dataset(name, good).to_table(columns=columns), bad
 
     def check_part(self, name: str, path: str) -> None:
         """Read one part whole and check it against the schema; DatasetError when it fails."""

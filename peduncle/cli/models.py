@@ -197,6 +197,18 @@ def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
             "without any RoI (no fruit found or outlined there): false negatives",
             soft_wrap=True,
         )
+    if s.damaged_rewritten:
+        console.print(
+            f"[yellow]{s.damaged_rewritten} damaged detections part(s) (not readable) of "
+            f"{plain(s.model)} written again",
+            soft_wrap=True,
+        )
+    if s.damaged_left:
+        console.print(
+            f"[yellow]{len(s.damaged_left)} detections part(s) still do not read (another "
+            f"model's: detect with every model, or delete them): {plain(', '.join(s.damaged_left))}",
+            soft_wrap=True,
+        )
     out.print(
         f"detected with {s.model}: {s.parts_built} recording(s) ({s.parts_up_to_date} up to date), "
         f"{s.rois} RoIs, {s.poses} cutting poses, {s.points} points scored at {s.points_per_s:,.0f} points/s; "

@@ -105,6 +105,29 @@ def test_a_trip_renamed_by_re_ingesting_is_retired_by_report(store, sim_trip, ca
     assert rc == ExitCode.BAD_INPUT and "no trip" in err  # nothing left of it: unknown now
 
 
+def test_detect_writes_a_damaged_detections_part_again(store, capsys, tmp_path):
+    """Sweep 3, G8: one damaged detections part stopped every detect (exit 2: it reads the
+    dataset first), so the step that could rewrite it never ran."""
+    import shutil
+    from pathlib import Path
+
+    root = Path(shutil.copytree(store[0].root, tmp_path / "copy"))
+    parts = root / "datasets" / "detections"
+    [mine] = parts.rglob("model=colour-only-all/*.parquet")
+    [other] = parts.rglob("model=pfh-svm-all/*.parquet")
+    for part in (mine, other):
+        part.write_bytes(part.read_bytes()[:64])
+    settings = [x for s in SETTINGS for x in ("--set", s)]
+    argv = ["detect", "--model", "colour-only-all", "--no-export", "--storage", str(root)]
+    rc, out, err = run([*argv, *settings], capsys)
+    err = " ".join(err.split())
+    assert rc == ExitCode.DONE and "1 damaged detections part(s) (not readable)" in err
+    assert "1 detections part(s) still do not read" in err and other.name in err
+    import pyarrow.parquet as pq
+
+    assert pq.read_table(mine).num_rows > 0  # whole again
+
+
 def sim_trip_recording(sim_trip) -> str:
     [rec] = (sim_trip / "recordings").glob("*.mcap")
     return rec.stem
