@@ -45,8 +45,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     except EvaluationError as exc:
         print_error(exc)
         return ExitCode.SOME_FAILED
-    print_table(metrics_table(rows, cfg.evaluation.split))
-    emit(args, {"storage": storage.root, "split": cfg.evaluation.split, "metrics": rows})
+    split = cfg.evaluation.split
+    emit(args, {"storage": storage.root, "split": split, "metrics": rows})
+    if not rows:  # once an empty table and exit 0, as if there had been figures to give
+        console.print(
+            f"nothing to evaluate: no detections of the {split} split"
+            + (f" in trip {plain(args.trip)}" if args.trip else "")
+            + " (every recording is in another split; a held-out trip is built with --split "
+            "test; --set evaluation.split=all scores every split, optimistically)"
+        )
+        return ExitCode.NOTHING_TO_DO
+    print_table(metrics_table(rows, split))
     return ExitCode.DONE
 
 

@@ -124,6 +124,9 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
         ("colour-only-all", "all"),
         ("colour-only-all", "ducati"),
     }
+    # the default test split holds nothing here: once an empty table and exit 0 (sweep 3, G10)
+    assert main(["evaluate", "--storage", store]) == 3
+    assert "nothing to evaluate: no detections of the test split" in capsys.readouterr().err
     # once exit 1 ("no Parquet files"), as for a step that could not finish
     assert main(["evaluate", "--storage", store, "--ground-truth", typo]) == 2
     assert f"error: --ground-truth {typo}: no such directory" in capsys.readouterr().err
