@@ -531,12 +531,23 @@ def _detection_problems(
             "again for the trip"
         )
     version = dets[0]["model_version"]
+    latest = artefacts.resolve(storage, model)
+    if latest is not None and latest.rsplit("/", 1)[-1] != version:  # retrained since
+        out.append(
+            f"trip {trip}, model {model}: these detections are of version {version}, the "
+            f"latest is {latest.rsplit('/', 1)[-1]}: the figures are the older model's; run "
+            "detect, then evaluate"
+        )
     try:
         manifest = artefacts.read_manifest(
             storage, detectors.resolve_ref(storage, f"{model}@{version}")
         )
     except (LookupError, OSError, ValueError, KeyError):
-        return out  # the artefact is gone: nothing to compare with
+        out.append(
+            f"trip {trip}, model {model}: version {version}, which made these detections, is "
+            "no longer stored"
+        )
+        return out
     v = manifest.get("validation", {})
     model_thresholds = SimpleNamespace(
         threshold=v.get("threshold"), filtered_threshold=v.get("filtered_threshold")

@@ -128,6 +128,19 @@ def test_detect_writes_a_damaged_detections_part_again(store, capsys, tmp_path):
     assert pq.read_table(mine).num_rows > 0  # whole again
 
 
+def test_evaluate_says_when_detections_are_of_an_older_model_version(store, capsys, tmp_path):
+    """Sweep 3, G11: after a retrain without detect, evaluate scored the older version's
+    detections without a word (the report then showed them under the model's name)."""
+    import shutil
+
+    root = str(shutil.copytree(store[0].root, tmp_path / "copy"))
+    settings = [x for s in SETTINGS for x in ("--set", s)]
+    for model, said in (("pfh-svm-all", True), ("colour-only-all", False)):
+        rc, _, err = run(["evaluate", "--model", model, "--storage", root, *settings], capsys)
+        assert rc == ExitCode.DONE
+        assert ("these detections are of version" in " ".join(err.split())) is said, err
+
+
 def sim_trip_recording(sim_trip) -> str:
     [rec] = (sim_trip / "recordings").glob("*.mcap")
     return rec.stem
