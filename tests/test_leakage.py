@@ -104,9 +104,12 @@ TOLERANCE = 0.03  # F1 above the trivial rule that a shuffled model may reach by
 # colour-only +0.045 raw (after the filter it falls below the filter's own figure);
 # MiniInception nothing (0.025 raw at 16 frames, 8 epochs, on the scenes before the stem
 # change): no control, so for it only the exact checks below have power (a larger budget would
-# restore it, at minutes of CI).
+# restore it, at minutes of CI). On an AMD EPYC the same seeds give other scenes (numpy's SIMD
+# sin/cos/exp differ in the last bits by CPU, and the trip is tiny): trivial 0.024 raw and
+# filtered, PFH-SVM +0.059 raw (+0.080 best), +0.088 filtered, so the filtered margin is the raw
+# one (0.1 was set from the one machine above); every shuffle still within 0.004 of the rule.
 CONTROL_MARGIN = {
-    "pfh-svm": {"raw_at_operating": 0.05, "raw_best": 0.05, "filtered_at_operating": 0.1},
+    "pfh-svm": {"raw_at_operating": 0.05, "raw_best": 0.05, "filtered_at_operating": 0.05},
     "colour-only": {"raw_at_operating": 0.03, "raw_best": 0.03},
 }
 
