@@ -411,7 +411,7 @@ def build_part(
             raise BuildError(f"pepper model {plan.pepper_model} is missing from {storage.root}")
         model = loaded[0]
     key = part["recording_sha256"]
-    frames = storage.read(FRAMES, filter=pc.field("recording_sha256") == key).to_pylist()
+    frames = storage.read_key(FRAMES, key).to_pylist()
     out = PartSummary()
     roi_rows, point_rows = [], []
     for row in sorted(frames, key=lambda r: r["stamp_ns"]):

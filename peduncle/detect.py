@@ -124,8 +124,7 @@ def frame_transforms(storage: Storage, recording_sha256: str) -> dict[int, dict]
         "world_from_camera_rotation",
         "world_from_camera_translation",
     ]
-    sel = pc.field("recording_sha256") == recording_sha256
-    return {f["stamp_ns"]: f for f in storage.read(FRAMES, columns=cols, filter=sel).to_pylist()}
+    return {f["stamp_ns"]: f for f in storage.read_key(FRAMES, recording_sha256, cols).to_pylist()}
 
 
 def _counts_lists(prefix: str, cs: list[Counts] | None) -> dict:
@@ -151,8 +150,7 @@ def read_points(storage: Storage, recording_sha256: str, kind: str) -> dict[tupl
     """A recording's points rows for a detector of `kind`, by (stamp_ns, pepper_index): only
     the columns it reads, list columns as numpy arrays."""
     cols = [*POINT_BASE, *detectors.get(kind).point_columns]
-    sel = pc.field("recording_sha256") == recording_sha256
-    table = storage.read(POINTS, columns=cols, filter=sel)
+    table = storage.read_key(POINTS, recording_sha256, cols)
     lists = tuple(f.name for f in table.schema if pa.types.is_list(f.type))
     return {point_key(p): p for p in table_rows(table, lists)}
 
@@ -434,9 +432,8 @@ def detect_part(
     dh = detect_hash(version, thresholds, cfg, part["build_hash"])
     key = part["recording_sha256"]
     out = DetectSummary(model=plan.model)
-    sel = pc.field("recording_sha256") == key
-    rois = sorted(
-        storage.read(ROIS, filter=sel).to_pylist(),
+    rois = sorted(  # each part read alone: reading by filter opens every part's footer
+        storage.read_key(ROIS, key).to_pylist(),
         key=lambda r: (r["stamp_ns"], r["pepper_index"]),
     )
     points = read_points(storage, key, model.kind)
@@ -455,7 +452,9 @@ def detect_part(
         out.errors.append(str(exc))
         return out
     try:
-        labelled = frame_labels(storage, sel) if scores.pixels else {}
+        labelled = {}
+        if scores.pixels:
+            labelled[key] = storage.read_key(FRAMES, key, ["stamp_ns", "labels"]).to_pylist()
         by_frame = pixel_counts_by_frame(labelled.get(key, []), rois, scores.pixels, grid)
     except CodecError as exc:
         out.errors.append(f"{part['recording']}: {exc}")

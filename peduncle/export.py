@@ -61,6 +61,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.writer import Writer
 
 from .datasets import DETECTIONS, FRAMES, POINTS, ROIS
+from .detect import part_key
 from .geometry import Intrinsics, quaternion_from_matrix
 from .hashing import sha256_text
 from .pose import tool_frame, world_transform
@@ -338,16 +339,16 @@ def ply_folder(storage: Storage, trip: str, model: str) -> str:
 
 
 def _stream(
-    storage: Storage, name: str, columns: list[str], parts, rows, what: str
+    storage: Storage, name: str, columns: list[str], key: str, rows, what: str
 ) -> Iterator[dict]:
-    """Rows of a dataset one Parquet row group at a time (ingest writes 16 frames to a group):
-    `parts` picks the part files (partition columns), `rows` the rows (file columns). A scanner
+    """Rows of a dataset's part `key` one Parquet row group at a time (ingest writes 16 frames
+    to a group), `rows` the rows (file columns). A scanner
     over a whole part would pre-buffer every row group of it, or with pre-buffering off still
     hold several (measured: a 256 MiB part of 8 groups peaked at 352 and 128 MiB, one group at a
     time at 64)."""
     opts = ds.ParquetFragmentScanOptions(pre_buffer=False, page_checksum_verification=True)
     try:
-        for fragment in storage.dataset(name).get_fragments(filter=parts):
+        for fragment in storage.dataset(name, storage.key_files(name, key)).get_fragments():
             for group in fragment.split_by_row_group(rows):  # statistics skip groups
                 for batch in group.to_batches(
                     columns=columns,
@@ -362,14 +363,14 @@ def _stream(
 
 
 def _clusters(
-    storage: Storage, trip: str, key: str, rec: str, dets: list[dict]
+    storage: Storage, key: str, rec: str, dets: list[dict]
 ) -> dict[int, dict[int, Cluster]]:
     """Per stamp and pepper the final cluster of a recording's detections."""
     stages = {(d["stamp_ns"], d["pepper_index"]): d["point_stage"] for d in dets}
     out = {}
     cols = ["stamp_ns", "pepper_index", "xyz", "pixel_row", "pixel_col"]
     rows = pc.field("recording_sha256") == key
-    for p in _stream(storage, POINTS, cols, pc.field("trip") == trip, rows, f"points of {rec}"):
+    for p in _stream(storage, POINTS, cols, key, rows, f"points of {rec}"):
         k = (p["stamp_ns"], p["pepper_index"])
         if stages.get(k) is None:
             continue
@@ -385,36 +386,26 @@ def _clusters(
     return out
 
 
-def _export_recording(
-    storage: Storage, writer: Writer, trip: str, model: str, key: str, rec: str
-) -> int:
+def _export_recording(storage: Storage, writer: Writer, model: str, key: str, rec: str) -> int:
     """Write one recording's frames with detections; returns how many."""
-    sel = (pc.field("trip") == trip) & (pc.field("recording_sha256") == key)  # trip: partitions
-    dets = storage.read(
-        DETECTIONS, columns=_DETECTION_COLUMNS, filter=sel & (pc.field("model") == model)
-    ).to_pylist()
+    # each part read alone (by filter, every part's footer would be opened for each recording)
+    dets = storage.read_key(DETECTIONS, part_key(key, model), _DETECTION_COLUMNS).to_pylist()
     boxes: dict[int, dict[int, dict]] = {}
-    for r in storage.read(
-        ROIS, columns=["stamp_ns", "pepper_index", "roi_box"], filter=sel
-    ).to_pylist():
+    for r in storage.read_key(ROIS, key, ["stamp_ns", "pepper_index", "roi_box"]).to_pylist():
         boxes.setdefault(r["stamp_ns"], {})[r["pepper_index"]] = r["roi_box"]
-    clusters = _clusters(storage, trip, key, rec, dets)
+    clusters = _clusters(storage, key, rec, dets)
     by_frame: dict[int, list[dict]] = {}
     for d in dets:
         d.pop("point_stage")  # the clusters hold what the export needs of it
         by_frame.setdefault(d["stamp_ns"], []).append(d)
     stamps = sorted(by_frame)
-    meta = {
-        f["stamp_ns"]: f
-        for f in storage.read(FRAMES, columns=_FRAME_COLUMNS, filter=sel).to_pylist()
-    }
+    meta = {f["stamp_ns"]: f for f in storage.read_key(FRAMES, key, _FRAME_COLUMNS).to_pylist()}
     images = _stream(
         storage,
         FRAMES,
         ["stamp_ns", "colour", "colour_format"],
-        pc.field("trip") == trip,
-        (pc.field("recording_sha256") == key)
-        & pc.field("stamp_ns").isin([ns for ns in stamps if ns in meta]),
+        key,
+        pc.field("stamp_ns").isin([ns for ns in stamps if ns in meta]),
         f"colour images of {rec}",
     )
     pending: dict[int, dict] = {}  # images read ahead (only if a part is not in stamp order)
@@ -510,7 +501,7 @@ def export_trip(storage: Storage, trip: str, model: str) -> tuple[str, int]:
     with storage.atomic_write(mcap_path(storage, trip, model)) as fh:
         writer = Writer(fh)
         for key, (_, rec) in sorted(first.items(), key=lambda kv: kv[1]):
-            n += _export_recording(storage, writer, trip, model, key, rec)
+            n += _export_recording(storage, writer, model, key, rec)
         writer.finish()
     return storage.location(mcap_path(storage, trip, model)), n
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -91,7 +91,7 @@ class DatasetSchema:
             b"peduncle.schema_version": str(self.version).encode(),
         }
 
-    @property
+    @cached_property  # asked for per part read and written
     def file_schema(self) -> pa.Schema:
         """What a writer hands over (rows, tables): every column except the partition columns,
         which come from the part's partition."""
@@ -104,7 +104,7 @@ class DatasetSchema:
             metadata=self._metadata,
         )
 
-    @property
+    @cached_property  # asked for per part read and written
     def part_schema(self) -> pa.Schema:
         """What each Parquet part holds: `file_schema`, then the partition columns again (their
         values are in the path too). Stored in the file so that Polars reads them with the
@@ -115,7 +115,7 @@ class DatasetSchema:
             [*self.file_schema, *(fields[p] for p in self.partitioning)], metadata=self._metadata
         )
 
-    @property
+    @cached_property  # asked for per part read and written
     def full_schema(self) -> pa.Schema:
         return pa.schema([pa.field(n, t, nullable=null) for n, t, null in self.columns])
 

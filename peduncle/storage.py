@@ -906,8 +906,15 @@ class Storage:
             partition_base_dir=self.dataset_path(name),
         )
 
-    def read(self, name: str, columns: list[str] | None = None, filter: Any = None) -> pa.Table:  # noqa: A002 - pyarrow's own name
-        """The whole dataset (partition columns included), optionally a column subset/filter.
+    def read(
+        self,
+        name: str,
+        columns: list[str] | None = None,
+        filter: Any = None,  # noqa: A002 - pyarrow's own name
+        files: list[str] | None = None,
+    ) -> pa.Table:
+        """The whole dataset (partition columns included), optionally a column subset/filter
+        (or only its parts `files`: `read_key`).
 
         Raises DatasetError naming the file when a part is damaged or does not hold the
         dataset's schema (a part lacking a required column would otherwise read as nulls). A part
@@ -916,7 +923,7 @@ class Storage:
         """
         schema = load_schema(name)
         try:
-            dataset = self.dataset(name)
+            dataset = self.dataset(name, files)
             # footers only (a foreign part is refused), of the partitions `filter` can select
             for fragment in dataset.get_fragments(filter=filter):
                 if _layout_problem(schema, fragment.physical_schema):
@@ -934,6 +941,18 @@ class Storage:
         if any(table.column(c).null_count for c in table.column_names if c in required):
             raise self.diagnose(name, None)
         return table
+
+    def read_key(self, name: str, key: str, columns: list[str] | None = None) -> pa.Table:
+        """The rows of one part (`read` of that file alone: a step working part by part would
+        otherwise open every part's footer for each, quadratic in the parts)."""
+        return self.read(name, columns, files=self.key_files(name, key))
+
+    def key_files(self, name: str, key: str) -> list[str]:
+        """The file of part `key` (none when it is not stored; two only after a crash between
+        writing it into a new partition and removing it from the old one)."""
+        candidates = [f"{d}/{key}.parquet" for d in self._partition_dirs(name)]
+        infos = self.fs.get_file_info(candidates) if candidates else []
+        return [i.path for i in infos if i.type == pafs.FileType.File]
 
     def read_readable(self, name: str, columns: list[str]) -> tuple[pa.Table, list[str]]:
         """`read`, passing over the parts that do not read (each checked whole: slower): the

@@ -318,3 +318,34 @@ def test_a_dead_depth_sensor_gives_no_rois_with_points(built, tmp_path):
     copy.delete_key("rois", key)  # the same recording bytes: rebuild it by hand
     s = B.build(copy)
     assert s.parts_built == 1 and s.rois > 0 and s.points == 0 and s.rois_with_points == 0
+
+
+def test_each_part_is_read_alone_not_through_every_parts_footer(tmp_path, monkeypatch):
+    """Sweep 3, G6: a build of 3000 small labelled images took 4-6 s an image, growing with
+    their number: each part's frames were read by a filter, which opens every part's footer
+    (400 images: 286 s, now 11 s). Build, detect and export read a part by its key."""
+    from peduncle import detect as D
+    from peduncle import train as T
+    from peduncle.export import export_trip
+    from tests.colour_images import write_labelled_images
+
+    n = 6
+    folder = write_labelled_images(tmp_path / "img", n)
+    storage = Storage(str(tmp_path / "st"))
+    ingest_images(folder, folder / "labels.csv", storage, cultivar="c", trip="t")
+    wide: list[str] = []  # datasets opened over every part of a dataset of n
+    real = Storage.dataset
+
+    def dataset(self, name, files=None):
+        if len(self.part_files(name) if files is None else files) >= n:
+            wide.append(name)
+        return real(self, name, files)
+
+    monkeypatch.setattr(Storage, "dataset", dataset)
+    B.build(storage, with_features=False)
+    assert len(wide) < n, wide  # before: one or more per part
+    ref = T.train("colour-only", storage, PipelineConfig()).name
+    wide.clear()
+    D.detect(storage, ref)
+    export_trip(storage, "t", ref.split("@")[0])
+    assert len(wide) < n, wide  # before: one or more per part

@@ -201,10 +201,10 @@ def test_images_and_points_are_streamed_not_read_whole(exported, monkeypatch):
     storage, model, _, messages = exported
     real = Storage.read
 
-    def read(self, name, columns=None, filter=None):  # noqa: A002 - Storage.read's own name
+    def read(self, name, columns=None, filter=None, files=None):  # noqa: A002 - Storage.read's
         heavy = {"frames": {"colour", "depth", "labels"}, "points": {"xyz", "pixel_row"}}
         assert columns is not None and not heavy.get(name, set()) & set(columns), name
-        return real(self, name, columns, filter)
+        return real(self, name, columns, filter, files)
 
     monkeypatch.setattr(Storage, "read", read)
     monkeypatch.setattr(E, "_BATCH_ROWS", 1)
