@@ -428,6 +428,21 @@ def test_pose_errors_are_committed_before_their_metrics(evaluated, tmp_path, mon
         assert order.index(("pose_errors", k)) < order.index(("metrics", k))
 
 
+def rewrite_detections(storage, ref: str, rows: list[dict]) -> None:
+    """Replace one recording's detections part of model `ref` with `rows`."""
+    from peduncle import detect as D
+
+    first = rows[0]
+    storage.replace(
+        "detections",
+        D.part_key(first["recording_sha256"], ref),
+        rows,
+        cultivar=first["cultivar"],
+        trip=first["trip"],
+        model=ref,
+    )
+
+
 def test_stale_or_mixed_detections_are_said(evaluated, tmp_path):
     """Before: evaluate after a rebuild (without detecting again), or over two model versions,
     wrote the old or mixed figures with no word."""
@@ -447,16 +462,8 @@ def test_stale_or_mixed_detections_are_said(evaluated, tmp_path):
     E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
     assert len(heard) == 1 and "rebuilt" in heard[0] and mine[0]["recording"] in heard[0]
     dets = [r for r in copy.read("detections").to_pylist() if r["recording_sha256"] == sha]
-    from peduncle import detect as D
 
-    copy.replace(
-        "detections",
-        D.part_key(sha, ref),
-        [{**d, "model_version": "vother"} for d in dets],
-        cultivar=dets[0]["cultivar"],
-        trip="2026-03-09",
-        model=ref,
-    )
+    rewrite_detections(copy, ref, [{**d, "model_version": "vother"} for d in dets])
     heard.clear()
     E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
     assert any("2 model versions are mixed" in h for h in heard), heard
@@ -484,21 +491,13 @@ def test_test_figures_of_recordings_the_model_was_trained_on_are_said(evaluated,
     name) got held-out figures from training data without a word."""
     import shutil
 
-    from peduncle import detect as D
     from peduncle.storage import Storage
 
     storage, cfg, ref = evaluated
     copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
     trained = [r for r in copy.read("detections").to_pylist() if r["trip"] == "2026-03-02"]
-    sha = trained[0]["recording_sha256"]
-    copy.replace(  # as another storage's build put the same recording in its test split
-        "detections",
-        D.part_key(sha, ref),
-        [{**d, "split": "test"} for d in trained],
-        cultivar=trained[0]["cultivar"],
-        trip="2026-03-02",
-        model=ref,
-    )
+    # as another storage's build put the same recording in its test split
+    rewrite_detections(copy, ref, [{**d, "split": "test"} for d in trained])
     heard = []
     E.evaluate(copy, cfg, trip="2026-03-02", on_warning=heard.append)
     assert any("1 of the 1 test recording(s) were in this model's training" in h for h in heard)
