@@ -35,8 +35,9 @@ class VersionAction(argparse.Action):
 
 
 def _add_view_options(p: argparse.ArgumentParser, wide: str) -> None:
-    """--view and --appearance (simulate, sim-hardness); `wide` ends --view's help on wide
-    views (the choices are sim.appearance.VIEWS, not imported here to keep the parser light)."""
+    """--view, --appearance and --structure (simulate, sim-hardness); `wide` ends --view's help
+    on wide views (the choices are sim.appearance.VIEWS, not imported here to keep the parser
+    light; --structure is checked by sim.structure.parse_structure, a bad value exits 2)."""
     p.add_argument(
         "--view",
         choices=("closeup", "wide"),
@@ -50,6 +51,14 @@ def _add_view_options(p: argparse.ArgumentParser, wide: str) -> None:
         metavar="EFFECTS",
         help="real-camera effects: auto (real for wide views, none for close-ups), none, real, "
         "all, or a comma list of leaf-texture, backlight, blur, noise, cast, jpeg",
+    )
+    p.add_argument(
+        "--structure",
+        default="none",
+        metavar="PARTS",
+        help="plant structure beyond the default plant (opt-in): none (default), fork (1-2 "
+        "shoots of the peduncle's thickness at the fruit's node), calyx (a 3D calyx cup and "
+        "sepals), fork,calyx or all",
     )
 
 

@@ -30,6 +30,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         colour=args.colour,
         view=args.view,
         appearance=args.appearance,
+        structure=args.structure,
     )
     total = len(spec.cultivars) * spec.recordings * spec.frames_per_recording
     start = time.perf_counter()
@@ -81,15 +82,18 @@ def _hardness_results(args: argparse.Namespace, cfg: PipelineConfig, n_rec: int)
             on_frame=lambda c: bar.update(tasks[c], advance=1),
             view=args.view,
             appearance=args.appearance,
+            structure=args.structure,
         )
 
 
 def cmd_sim_hardness(args: argparse.Namespace) -> int:
     from ..sim.appearance import parse_appearance
     from ..sim.hardness import HardnessConfig, best_rule, describe_fit
+    from ..sim.structure import parse_structure
 
     cfg = options.config(args)
     look = parse_appearance(args.appearance, args.view)  # an unknown effect: bad input, now
+    plant = parse_structure(args.structure)  # likewise an unknown part
     per_rec = args.frames_per_recording
     n_rec = -(-args.frames // per_rec)
     fit_seed = args.seed + HardnessConfig().fit_seed_offset
@@ -98,6 +102,7 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - start
     n = n_rec * per_rec
     view = "" if args.view == "closeup" else f", {args.view} views"
+    view += "" if plant.plain else f", plant with {plant.describe()}"
     table = Table(
         title=f"Trivial rules inside the RoI ({n} frames per cultivar{view}, seed {args.seed})",
         caption=f"fitted rules: fitted per cultivar on {n} frames of seed {fit_seed}",
@@ -129,6 +134,7 @@ def cmd_sim_hardness(args: argparse.Namespace) -> int:
         "frames_per_cultivar": n,
         "view": args.view,
         "appearance": look.describe(),
+        "structure": plant.describe(),
         "fitted_on": {"seed": fit_seed, "frames_per_cultivar": n},
         "limit_f1": args.limit,
         "worst": {"f1": worst, "rule": worst_at},

@@ -15,6 +15,7 @@ from . import params as P
 from .appearance import VIEWS, Appearance, parse_appearance
 from .render import RenderedFrame, annotation_mask, render
 from .scene import Scene, sample_light, sample_scene
+from .structure import Structure, parse_structure
 from .wide import Pass, sample_pass, sample_wide_scene, wide_camera, with_target
 
 MIN_TARGET_PIXELS = 1500  # the robot approaches a fruit it can see
@@ -88,17 +89,23 @@ def simulate_frame(
     view: str = "closeup",
     appearance: Appearance | None = None,
     row_pass: Pass | None = None,
+    structure: Structure | str | None = None,
 ) -> SimFrame:
     """Render one close-up of a target fruit (resampling scenes where the fruit is barely
     visible), or with `view="wide"` one wide view of the row (`sim.wide`). `appearance`
-    defaults to the view's (`parse_appearance("auto", view)`): none for close-ups."""
+    defaults to the view's (`parse_appearance("auto", view)`): none for close-ups.
+    `structure` (`sim.structure`: `none`, the default, `fork`, `calyx`, `fork,calyx` or `all`)
+    adds the node's fork and the 3D calyx to the plant."""
     camera = view_camera(view, camera)
     look = appearance if appearance is not None else parse_appearance("auto", view)
+    plant = parse_structure(structure)
     if view == "wide":
-        return _simulate_wide(rng, cultivar, site, index, camera, annotation, light, look, row_pass)
+        return _simulate_wide(
+            rng, cultivar, site, index, camera, annotation, light, look, row_pass, plant
+        )
     cv, st, pl = P.cultivar(cultivar), P.site(site), P.plant()
     for _ in range(MAX_TRIES):
-        scene = sample_scene(rng, cv, st, pl, camera, light)
+        scene = sample_scene(rng, cv, st, pl, camera, light, plant)
         rendered = render(scene, rng, look)
         box = mask_box(rendered.instances == scene.target_fruit)
         if (
@@ -137,10 +144,11 @@ def _simulate_wide(
     light,
     look: Appearance,
     row_pass: Pass | None,
+    structure: Structure,
 ) -> SimFrame:
     cv, st, pl = P.cultivar(cultivar), P.site(site), P.plant()
     for _ in range(MAX_TRIES):
-        scene = sample_wide_scene(rng, cv, st, pl, camera, light, row_pass)
+        scene = sample_wide_scene(rng, cv, st, pl, camera, light, row_pass, structure=structure)
         rendered = render(scene, rng, look)
         inst = rendered.instances
         n_inst = int(scene.mesh["instance"].max()) + 1
@@ -205,9 +213,12 @@ def simulate_recording(
     annotation: AnnotationConfig = AnnotationConfig(),
     view: str = "closeup",
     appearance: Appearance | None = None,
+    structure: Structure | str | None = None,
 ) -> Iterator[SimFrame]:
     """Frames of one pass along a row: one fruit approached per frame (close-ups) or one stretch
-    of the row per frame at the pass's distance (wide views), the sun drifting slowly."""
+    of the row per frame at the pass's distance (wide views), the sun drifting slowly; the
+    plant's `structure` as in `simulate_frame`."""
+    plant = parse_structure(structure)  # a bad value: refused before any frame
     rng = recording_rng(seed, cultivar, site, recording)
     light = sample_light(rng, P.site(site))
     row_pass = sample_pass(rng, P.wide()) if view == "wide" else None
@@ -215,5 +226,15 @@ def simulate_recording(
     for i in range(frames):
         frame_rng = np.random.default_rng(rng.integers(0, 2**63))
         yield simulate_frame(
-            frame_rng, cultivar, site, i, camera, annotation, light, view, appearance, row_pass
+            frame_rng,
+            cultivar,
+            site,
+            i,
+            camera,
+            annotation,
+            light,
+            view,
+            appearance,
+            row_pass,
+            plant,
         )

@@ -33,6 +33,7 @@ from ..roi import Box, roi_from_pepper_box
 from .appearance import Appearance
 from .generate import SimFrame, simulate_recording
 from .meshes import FRUIT
+from .structure import Structure, parse_structure
 
 # "Green": hue 60-170 degrees with some saturation and light; a generous plant-green rule.
 GREEN_HUE_DEG = (60.0, 170.0)
@@ -596,8 +597,10 @@ def sim_frames(
     on_frame: Callable[[str], None] | None = None,
     view: str = "closeup",
     appearance: Appearance | None = None,
+    structure: Structure | str | None = None,
 ) -> Iterator[tuple[Source, SimFrame]]:
-    """The frames of `recordings` simulated recordings (sites taken in turn), with their source."""
+    """The frames of `recordings` simulated recordings (sites taken in turn), with their source;
+    `structure` the plant's (`sim.structure`, default none)."""
     for r in range(recordings):
         site = sites[r % len(sites)]
         for f in simulate_recording(
@@ -610,6 +613,7 @@ def sim_frames(
             cfg.annotation,
             view,
             appearance,
+            structure,
         ):
             if on_frame:
                 on_frame(cultivar)
@@ -704,21 +708,24 @@ def hardness(
     hcfg: HardnessConfig = HardnessConfig(),
     view: str = "closeup",
     appearance: Appearance | str | None = None,
+    structure: Structure | str | None = None,
 ) -> dict[str, dict[str, dict]]:
     """{cultivar: {rule: precision, recall, f1, tp, fp, fn, unit, threshold, fit, fit_error,
     fitted_on}} of every rule, scored on `recordings` simulated recordings per cultivar with
     `seed` (sites taken in turn) and fitted per cultivar on as many with seed + the config's
     offset; `on_frame(cultivar)` after each frame simulated (fit and scored). `view` and
     `appearance` as `peduncle simulate`'s; in wide views every visible fruit gives a RoI (and
-    `frames` under `fitted_on` counts the fit RoIs)."""
+    `frames` under `fitted_on` counts the fit RoIs); `structure` the plant's, fit and scored
+    frames alike (`sim.structure`: none, the default, fork, calyx, fork,calyx or all)."""
     from .appearance import parse_appearance
 
     fit_seed = seed + hcfg.fit_seed_offset
     if not isinstance(appearance, Appearance):
         appearance = parse_appearance(appearance, view)
+    plant = parse_structure(structure)  # a bad value: refused before any frame
     results = {}
     for cultivar in cultivars:
-        sim = (sites, recordings, frames_per_recording, cfg, on_frame, view, appearance)
+        sim = (sites, recordings, frames_per_recording, cfg, on_frame, view, appearance, plant)
         res, n_fit = rule_counts(
             sim_frames(fit_seed, cultivar, *sim), sim_frames(seed, cultivar, *sim), cfg, hcfg
         )

@@ -120,6 +120,13 @@ def fruit(
     phi = np.linspace(0.0, np.pi, n_phi)
     theta = np.linspace(0.0, 2 * np.pi, n_theta, endpoint=False)
     ph, th = np.meshgrid(phi, theta, indexing="ij")
+    verts = fruit_surface(shape, ph, th).reshape(-1, 3)
+    return verts, grid_triangles(n_phi, n_theta, wrap=True), ph.ravel()
+
+
+def fruit_surface(shape: FruitShape, ph: np.ndarray, th: np.ndarray) -> np.ndarray:
+    """Points (..., 3) of the fruit's surface at polar angles `ph` (0 at the top) and azimuths
+    `th`, local frame (what `fruit` samples on its grid)."""
     s, c = np.sin(ph), np.cos(ph)
     e = 2.0 / shape.blockiness
     lobe = 1.0 + shape.lobe_depth * np.cos(shape.lobes * th + shape.phase) * (
@@ -129,8 +136,42 @@ def fruit(
     rho = shape.radius * np.abs(s) ** e * lobe * taper
     z = 0.5 * shape.height * np.sign(c) * np.abs(c) ** e
     z -= shape.dimple * np.exp(-((ph / 0.42) ** 2))
-    verts = np.stack([rho * np.cos(th), rho * np.sin(th), z], axis=-1).reshape(-1, 3)
-    return verts, grid_triangles(n_phi, n_theta, wrap=True), ph.ravel()
+    return np.stack([rho * np.cos(th), rho * np.sin(th), z], axis=-1)
+
+
+def sepal(
+    shape: FruitShape,
+    azimuth: float,
+    base: float,
+    reach: float,
+    half_width: float,
+    lift: float,
+    curl: float,
+    n_u: int = 6,
+    n_v: int = 3,
+) -> np.ndarray:
+    """One sepal of the calyx lying over the fruit's shoulder, local frame: a pointed blade
+    from `base` to `reach` (distances from the fruit's axis) along `azimuth`, `half_width`
+    wide at its base and tapering to its tip, standing `lift` off the fruit's surface (the
+    calyx's fleshy thickness) and its tip curling `curl` further away from it. Returns the
+    (n_u * n_v, 3) vertices of an (n_u x n_v) grid (`grid_triangles`)."""
+    # the polar angle at each distance from the axis along this azimuth (rho grows with it
+    # over the upper half of the fruit)
+    grid = np.linspace(0.0, np.pi / 2, 64)
+    rho = np.maximum.accumulate(np.linalg.norm(fruit_surface(shape, grid, azimuth)[:, :2], axis=1))
+    u = np.linspace(0.0, 1.0, n_u)
+    v = np.linspace(-1.0, 1.0, n_v)
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    dist = base + (reach - base) * uu
+    ph = np.interp(dist, rho, grid)
+    th = azimuth + vv * half_width * (1.0 - uu) ** 0.8 / np.maximum(dist, 1e-4)
+    p = fruit_surface(shape, ph, th)
+    # outward surface normal by finite differences (polar angle down the fruit, azimuth round)
+    dp_ph = fruit_surface(shape, ph + 1e-4, th) - p
+    dp_th = fruit_surface(shape, ph, th + 1e-4) - p
+    n = np.cross(dp_ph, dp_th)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    return (p + n * (lift + curl * uu**2)[..., None]).reshape(-1, 3)
 
 
 def fruit_top(shape: FruitShape) -> np.ndarray:

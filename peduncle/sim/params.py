@@ -82,8 +82,31 @@ def site(name: str, data: dict[str, Any] | None = None) -> ParamSet:
     return ParamSet(name, table[name])
 
 
+# [plant] keys with a default here (a greenhouse file may set them; its value wins): the node's
+# fork and the 3D calyx, drawn only when a scene's structure asks for them (sim/structure.py;
+# docs/simulator.md, "Node fork and 3D calyx (opt-in)"). Lengths in metres, angles in degrees,
+# [low, high] sampled uniformly.
+PLANT_DEFAULTS: dict[str, Any] = {
+    # a pepper shoot forks at every fruit node: besides the branch it hangs from, the node
+    # carries this many more shoots (a trained crop's side shoot, kept to a leaf or two) ...
+    "fork_shoots": [1, 2],
+    "fork_radius": [0.8, 1.25],  # ... as thick as the fruit's own peduncle times this
+    "fork_length": [0.05, 0.15],  # to the shoot's pruned tip or its leaf
+    "fork_elevation": [-30.0, 45.0],  # above the horizontal (loaded shoots sag below it)
+    "fork_leaf_probability": 0.6,  # a leaf at the tip (else a pruned stub)
+    # the calyx: a cup clasping the peduncle's base and sepals spread over the fruit's top
+    "sepals": [5, 7],
+    "calyx_cup_radius": [1.6, 2.4],  # the cup at the fruit, in peduncle radii
+    "calyx_cup_height": [0.004, 0.012],  # how far up the peduncle the cup reaches from the hollow
+    "sepal_reach": [0.40, 0.70],  # a sepal's tip from the fruit's axis, in fruit radii
+    "sepal_width": [0.006, 0.012],  # at its base
+    "sepal_lift": [0.001, 0.0025],  # fleshy: it stands this far off the fruit
+    "sepal_curl": [0.0, 0.005],  # its tip curls this much further off the fruit
+}
+
+
 def plant(data: dict[str, Any] | None = None) -> ParamSet:
-    return ParamSet("plant", (data or _default())["plant"])
+    return ParamSet("plant", {**PLANT_DEFAULTS, **(data or _default())["plant"]})
 
 
 def _table(name: str, data: dict[str, Any] | None) -> ParamSet:

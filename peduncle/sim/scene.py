@@ -14,6 +14,7 @@ import numpy as np
 from ..config import CameraConfig
 from . import meshes as M
 from .params import ParamSet
+from .structure import PLAIN, Structure
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -116,12 +117,15 @@ def _jitter_colours(
 class SceneBuilder:
     fruit_grid = (40, 26)  # a fruit mesh's vertices around and from top to bottom
     branch_grid = (16, 8)  # a branch tube's points along it and sides around it
+    sepal_grid = (6, 3)  # a sepal's vertices along and across it
+    calyx_cup_grid = (6, 12)  # the calyx cup's rings along the peduncle and sides around it
 
     def __init__(
         self, rng: np.random.Generator, cultivar: ParamSet, site: ParamSet, plant: ParamSet
     ):
         self.rng, self.cv, self.site, self.plant = rng, cultivar, site, plant
         self.mesh = M.SceneMesh()
+        self.calyx_rgb: dict[int, np.ndarray] = {}  # fruit instance -> its painted calyx colour
 
     # ---- plant parts -------------------------------------------------------------------------
     def add_tube(
@@ -217,13 +221,105 @@ class SceneBuilder:
         theta = np.arctan2(verts[:, 1], verts[:, 0])
         star = 0.38 + 0.16 * np.abs(np.cos(2.5 * theta + rng.uniform(0, np.pi)))
         calyx = polar < star * rng.uniform(0.8, 1.2)
-        albedo[calyx] = _jitter_colours(rng, cv.hsv(rng, "calyx_hsv"), int(calyx.sum()), 0.08)
+        calyx_rgb = cv.hsv(rng, "calyx_hsv")
+        albedo[calyx] = _jitter_colours(rng, calyx_rgb, int(calyx.sum()), 0.08)
         tri_calyx = calyx[tris].all(axis=1)
         material = np.where(tri_calyx, M.MATTE, M.WAX).astype(np.uint8)
         inst = self.mesh.new_instance()
         self.mesh.add(verts @ rot.T + centre, tris, albedo, M.FRUIT, inst, material)
+        self.calyx_rgb[inst] = calyx_rgb
         top = rot @ M.fruit_top(shape) + centre
         return inst, shape, top, rot, colour
+
+    def add_calyx(
+        self,
+        fruit: int,
+        shape: M.FruitShape,
+        top: np.ndarray,
+        rot: np.ndarray,
+        curve: np.ndarray,
+        ped_radius: float,
+    ) -> None:
+        """The calyx in 3D: a cup clasping the peduncle's base and 5-7 sepals spread over the
+        fruit's top, as on a real pepper, where the peduncle widens into the calyx rather than
+        leaving a bare fruit. Fruit tissue: part FRUIT and the fruit's own instance (as the
+        calyx painted on the fruit), in the painted calyx's colour."""
+        rng, pl = self.rng, self.plant
+        base_rgb = self.calyx_rgb.get(fruit)
+        if base_rgb is None:
+            base_rgb = self.cv.hsv(rng, "calyx_hsv")
+        centre = top - rot @ M.fruit_top(shape)
+        # the cup: a cone along the peduncle's first millimetres, from the hollow's bottom (the
+        # peduncle starts 4 mm inside it) to `calyx_cup_height` above it, always enclosing the
+        # peduncle's swollen base
+        s = M.arc_length(curve)
+        n_ring, sides = self.calyx_cup_grid
+        reach = 0.004 + pl.uniform(rng, "calyx_cup_height")
+        cup_r = ped_radius * pl.uniform(rng, "calyx_cup_radius")
+        along = np.linspace(0.002, min(reach, 0.6 * s[-1]), n_ring)
+        line = np.column_stack([np.interp(along, s, curve[:, k]) for k in range(3)])
+        t = along / s[-1]
+        ped_r = ped_radius * (1.0 + 0.35 * np.exp(-t / 0.08)) * 1.06 + 0.0005
+        frac = (along - along[0]) / max(along[-1] - along[0], 1e-9)
+        radius = np.maximum(ped_r, cup_r * (1.0 - frac) ** 1.5 + ped_r * frac)
+        verts, tris = M.tube(line, radius, sides)
+        albedo = _jitter_colours(rng, base_rgb, len(verts), 0.08)
+        self.mesh.add(verts, tris, albedo, M.FRUIT, fruit, M.MATTE)
+        # the sepals, from the cup's rim outwards over the shoulders
+        n = pl.integer(rng, "sepals")
+        n_u, n_v = self.sepal_grid
+        tris = M.grid_triangles(n_u, n_v)
+        phase = rng.uniform(0, 2 * np.pi)
+        base = max(0.8 * cup_r, 0.003)
+        for k in range(n):
+            az = phase + 2 * np.pi * (k + rng.uniform(-0.15, 0.15)) / n
+            tip = max(pl.uniform(rng, "sepal_reach") * shape.radius, base + 0.004)
+            # wide enough at the base that neighbouring sepals join into the cup
+            half = max(0.5 * pl.uniform(rng, "sepal_width"), np.pi * base / n)
+            local = M.sepal(
+                shape,
+                az,
+                base,
+                tip,
+                half,
+                pl.uniform(rng, "sepal_lift"),
+                pl.uniform(rng, "sepal_curl"),
+                n_u,
+                n_v,
+            )
+            albedo = _jitter_colours(rng, base_rgb, len(local), 0.08)
+            self.mesh.add(local @ rot.T + centre, tris, albedo, M.FRUIT, fruit, M.MATTE)
+
+    def add_fork(self, node: np.ndarray, ped_radius: float, fruit_top: np.ndarray) -> None:
+        """The node's other shoots: a pepper shoot forks at every fruit node, the fruit hanging
+        in the fork, so besides the branch the peduncle joins, shoots about as thick as the
+        peduncle leave the node, some sagging under their leaf (not down into the fruit)."""
+        rng, pl = self.rng, self.plant
+        away = node - fruit_top
+        away[2] = 0.0
+        away_az = np.arctan2(away[1], away[0]) if np.linalg.norm(away) > 1e-6 else 0.0
+        for _ in range(pl.integer(rng, "fork_shoots")):
+            el = np.radians(pl.uniform(rng, "fork_elevation"))
+            az = rng.uniform(0, 2 * np.pi)
+            if el < 0:  # a drooping shoot hangs away from the fruit
+                az = away_az + rng.uniform(-0.5, 0.5) * np.pi
+            d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+            length = pl.uniform(rng, "fork_length")
+            sag = np.array([0.0, 0.0, -rng.uniform(0.0, 0.3) * length])
+            controls = np.stack(
+                [
+                    node,
+                    node + d * length / 3,
+                    node + d * 2 * length / 3 + sag / 2,
+                    node + d * length + sag,
+                ]
+            )
+            line = M.bezier(controls, 12)
+            # swollen at the node, thinner towards the tip
+            radius = ped_radius * pl.uniform(rng, "fork_radius") * np.linspace(1.15, 0.85, 12)
+            self.add_tube(line, radius, pl, "stem_hsv", M.STEM, self.mesh.new_instance(), M.BARK)
+            if rng.random() < pl["fork_leaf_probability"]:
+                self.add_leaf(line[-1], line[-1] - line[-3] + rng.normal(0, 0.3, 3))
 
     def peduncle_curve(
         self,
@@ -323,15 +419,18 @@ def sample_scene(
     plant: ParamSet,
     camera_cfg: CameraConfig,
     light_base: Light | None = None,
+    structure: Structure = PLAIN,
 ) -> Scene:
-    """One scene: target fruit and peduncle, its plant, neighbours, occluders, background, camera."""
+    """One scene: target fruit and peduncle, its plant, neighbours, occluders, background, camera.
+    `structure` adds the node's fork and the 3D calyx (opt-in, `sim.structure`): off, neither
+    draws a random number, so the scene is the one without them."""
     b = SceneBuilder(rng, cultivar, site, plant)
     pl = plant
 
     # -- the target: fruit hanging near the stem, peduncle up to a branch or the stem
     fruit_axis = _unit(UP + rng.normal(0, 0.18, 3) * np.array([1, 1, 0]))
     colour = None
-    target, shape, top, _, colour = b.add_fruit(np.zeros(3), fruit_axis, colour)
+    target, shape, top, target_rot, colour = b.add_fruit(np.zeros(3), fruit_axis, colour)
     stem_az = np.radians(rng.uniform(25, 155))  # the row centre lies behind the fruit (+y)
     stem_r = pl.uniform(rng, "stem_radius")
     stem_dist = shape.radius + stem_r + rng.uniform(0.0, 0.06)  # fruit often rest on the stem
@@ -340,6 +439,8 @@ def sample_scene(
     flat = bool(rng.random() < cultivar["peduncle_flat_probability"])
     curve, ped_radius = b.peduncle_curve(top, fruit_axis, shape, towards_stem, flat)
     target_ped = b.add_peduncle(curve, ped_radius)
+    if structure.calyx:
+        b.add_calyx(target, shape, top, target_rot, curve, ped_radius)
 
     # the main stem, gently leaning and wavy
     zs = np.linspace(-0.6, 0.6, 24)
@@ -363,6 +464,8 @@ def sample_scene(
         node = stem_at(ped_end[2] - rng.uniform(-0.01, 0.04))
         tip = b.add_branch(node, ped_end, branch_r, extend=rng.uniform(0.02, 0.10))
         b.add_leaf(tip, _unit(tip - node) + np.array([0, 0, rng.uniform(-0.5, 0.3)]))
+    if structure.fork:
+        b.add_fork(ped_end, ped_radius, top)
 
     # the node the peduncle hangs from carries leaves on petioles, and a leaf may rest on the
     # fruit's shoulder: real clutter right where the peduncle is, so that neither a tube's shape
@@ -402,11 +505,15 @@ def sample_scene(
             if np.linalg.norm(c[[0, 2]]) > 0.11 + 2 * shape.radius * 0.5:
                 break
         axis = _unit(UP + rng.normal(0, 0.25, 3) * np.array([1, 1, 0]))
-        _, nshape, ntop, _, _ = b.add_fruit(c, axis)
+        nfruit, nshape, ntop, nrot, _ = b.add_fruit(c, axis)
         to_stem = stem_at(c[2]) - c
         ncurve, nrad = b.peduncle_curve(ntop, axis, nshape, to_stem, bool(rng.random() < 0.2))
         b.add_peduncle(ncurve, nrad)
+        if structure.calyx:
+            b.add_calyx(nfruit, nshape, ntop, nrot, ncurve, nrad)
         b.add_branch(stem_at(ncurve[-1][2]), ncurve[-1], branch_r)
+        if structure.fork:
+            b.add_fork(ncurve[-1], nrad, ntop)
 
     # -- camera: on the aisle side, 0.25-0.6 m away, looking at the fruit's upper half
     dist = rng.uniform(0.25, 0.6)

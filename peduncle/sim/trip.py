@@ -36,6 +36,7 @@ from ..recording.msgdefs import MSGDEFS
 from . import params as P
 from .appearance import VIEWS, parse_appearance
 from .generate import SimFrame, recording_rng, simulate_recording, view_camera
+from .structure import parse_structure
 
 COLOUR_TOPIC = "/camera/color/image_raw"
 COLOUR_COMPRESSED_TOPIC = "/camera/color/image_raw/compressed"
@@ -60,6 +61,7 @@ class TripSpec:
     jpeg_quality: int = 90
     view: str = "closeup"  # closeup | wide (sim/wide.py)
     appearance: str = "auto"  # sim/appearance.py: auto, none, real, all or a comma list
+    structure: str = "none"  # sim/structure.py: none, fork, calyx, fork,calyx or all (opt-in)
 
     def __post_init__(self) -> None:
         for c in self.cultivars:
@@ -73,6 +75,7 @@ class TripSpec:
         if self.view not in VIEWS:
             raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {self.view!r}")
         parse_appearance(self.appearance, self.view)  # raises on an unknown effect
+        parse_structure(self.structure)  # raises on an unknown part
         datetime.strptime(self.date, "%Y-%m-%d")
 
     @property
@@ -80,14 +83,34 @@ class TripSpec:
         """Close-ups with their default look: what trips were before views existed."""
         return self.view == "closeup" and self.appearance == "auto"
 
+    @property
+    def is_default_plant(self) -> bool:
+        """Neither the node's fork nor the 3D calyx: the plant trips had before they existed."""
+        return parse_structure(self.structure).plain
+
+    def metadata(self) -> dict[str, str]:
+        """What a recording's `field_trip` metadata adds to the trip facts: view and appearance,
+        and the plant's structure, each only where not the default."""
+        extra = {}
+        if not self.is_default_view:
+            look = parse_appearance(self.appearance, self.view)
+            extra.update(view=self.view, appearance=look.describe())
+        if not self.is_default_plant:
+            extra["structure"] = parse_structure(self.structure).describe()
+        return extra
+
     def as_dict(self) -> dict:
-        """The spec as trip.json holds it (view and appearance only where not the default, so a
-        close-up trip's trip.json is as before)."""
+        """The spec as trip.json holds it (view and appearance, and structure, only where not
+        the default, so a default close-up trip's trip.json is as before)."""
         d = asdict(self)
         if self.is_default_view:
             del d["view"], d["appearance"]
         else:
             d["appearance"] = parse_appearance(self.appearance, self.view).describe()
+        if self.is_default_plant:
+            del d["structure"]
+        else:
+            d["structure"] = parse_structure(self.structure).describe()
         return d
 
     @property
@@ -220,11 +243,7 @@ def write_recording(
                 "recording": stem,
                 "source": "peduncle synthetic greenhouse",
                 "seed": str(spec.seed),
-                **(
-                    {}
-                    if spec.is_default_view
-                    else {"view": spec.view, "appearance": look.describe()}
-                ),
+                **spec.metadata(),
             },
         )
         for frame in simulate_recording(
@@ -237,6 +256,7 @@ def write_recording(
             annotation,
             spec.view,
             look,
+            spec.structure,
         ):
             ns += int(timing.uniform(0.25, 0.4) * 1e9)  # a camera at ~3 Hz
             depth_ns = ns + int(timing.integers(0, 3_000_000))  # depth is stamped a few ms apart

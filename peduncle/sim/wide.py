@@ -33,6 +33,7 @@ from .scene import (
     drift_light,
     sample_light,
 )
+from .structure import PLAIN, Structure
 
 # HSV ranges of plant tissue: moved together by `[wide] plant_hsv_shift`, so the peduncle's green
 # keeps overlapping the leaves' and the stems'
@@ -44,6 +45,8 @@ class WideBuilder(SceneBuilder):
 
     fruit_grid = (28, 18)
     branch_grid = (8, 6)
+    sepal_grid = (4, 3)
+    calyx_cup_grid = (4, 8)
 
 
 def wide_camera(camera: CameraConfig, wide: ParamSet | None = None) -> CameraConfig:
@@ -95,9 +98,12 @@ def sample_wide_scene(
     light_base: Light | None = None,
     row_pass: Pass | None = None,
     wide: ParamSet | None = None,
+    structure: Structure = PLAIN,
 ) -> Scene:
     """One wide view: the camera, the front row's stems with fruit, peduncles, nodes and leaves,
-    foliage filling the view behind, the rows behind with their fruit, the greenhouse."""
+    foliage filling the view behind, the rows behind with their fruit, the greenhouse.
+    `structure` as in `sample_scene` (the fork on the front row's nodes, the calyx on every
+    fruit with a peduncle)."""
     wd = wide or P.wide()
     shift = tuple(wd["plant_hsv_shift"])
     cv = P.shifted(cultivar, PLANT_GREENS, shift)
@@ -137,7 +143,7 @@ def sample_wide_scene(
     margin = wd["view_margin"]
 
     # -- the front row: stems along x (a double row: stems at two depths), leaning both ways
-    structure = b.mesh.new_instance()  # strings, posts, pipes, floor
+    structure_inst = b.mesh.new_instance()  # strings, posts, pipes, floor
     stems = []
     x = x0 - margin - rng.uniform(0, wd["stem_spacing"][1])
     while x < x1 + margin:
@@ -150,7 +156,9 @@ def sample_wide_scene(
         if rng.random() < pl["wire_probability"]:  # the string the stem is trained on
             top = line[-1] + np.array([0.01, 0.0, 0.0])
             verts, tris = M.tube(np.stack([line[0] + [0.012, 0, 0], top]), 0.0012, 6)
-            b.mesh.add(verts, tris, np.array([0.85, 0.85, 0.8]), M.STRUCTURE, structure, M.MATTE)
+            b.mesh.add(
+                verts, tris, np.array([0.85, 0.85, 0.8]), M.STRUCTURE, structure_inst, M.MATTE
+            )
         x += wd.uniform(rng, "stem_spacing")
 
     fruits: list[FruitTruth] = []
@@ -162,10 +170,12 @@ def sample_wide_scene(
         gap = rng.uniform(0.0, 0.05)
         r_guess = float(np.mean(cv["fruit_radius"]))
         c = _at(line, z) + (r_guess + stem_r + gap) * np.array([np.cos(az), np.sin(az), 0.0])
-        inst, shape, top, _, colour = b.add_fruit(c, fruit_axis)
+        inst, shape, top, rot, colour = b.add_fruit(c, fruit_axis)
         flat = bool(rng.random() < cv["peduncle_flat_probability"])
         curve, ped_r = b.peduncle_curve(top, fruit_axis, shape, _at(line, z) - c, flat)
         ped = b.add_peduncle(curve, ped_r)
+        if structure.calyx:
+            b.add_calyx(inst, shape, top, rot, curve, ped_r)
         end = curve[-1]
         node = _at(line, end[2] + rng.uniform(-0.01, 0.03))
         if rng.random() < 0.35:
@@ -175,6 +185,8 @@ def sample_wide_scene(
             if clutter:
                 b.add_leaf(tip, _unit(tip - node) + np.array([0, 0, rng.uniform(-0.5, 0.3)]))
         if clutter:
+            if structure.fork:
+                b.add_fork(end, ped_r, top)
             for _ in range(wd.integer(rng, "node_petioles")):
                 a = rng.uniform(0, 2 * np.pi)
                 b.add_petiole_leaf(end, np.array([np.cos(a), np.sin(a), rng.uniform(-0.9, 0.5)]))
@@ -242,14 +254,16 @@ def sample_wide_scene(
 
     for xp in np.arange(-3.0, 3.01, 1.5) + rng.uniform(-0.7, 0.7):  # posts between rows
         verts, tris = M.tube(np.array([[xp, row / 2, -1.5], [xp, row / 2, 2.0]]), 0.025, 8)
-        b.mesh.add(verts, tris, site.hsv(rng, "structure_hsv"), M.STRUCTURE, structure, M.METAL)
+        b.mesh.add(
+            verts, tris, site.hsv(rng, "structure_hsv"), M.STRUCTURE, structure_inst, M.METAL
+        )
     for yp in (-0.25, 0.25):  # heating pipes along the row, near the floor
         verts, tris = M.tube(np.array([[-4.0, yp, -1.05], [4.0, yp, -1.05]]), 0.026, 10)
         b.mesh.add(
-            verts, tris, site.hsv(rng, "structure_hsv") * 1.1, M.STRUCTURE, structure, M.METAL
+            verts, tris, site.hsv(rng, "structure_hsv") * 1.1, M.STRUCTURE, structure_inst, M.METAL
         )
     verts, tris = M.quad(np.array([[-6, -4, -1.2], [6, -4, -1.2], [6, 8, -1.2], [-6, 8, -1.2]]))
-    b.mesh.add(verts, tris, site.hsv(rng, "floor_hsv"), M.STRUCTURE, structure, M.MATTE)
+    b.mesh.add(verts, tris, site.hsv(rng, "floor_hsv"), M.STRUCTURE, structure_inst, M.MATTE)
 
     light = drift_light(light_base or sample_light(rng, site), rng)
     if not fruits:

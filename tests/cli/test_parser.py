@@ -67,11 +67,11 @@ def test_the_commands_and_their_options():
         "peduncle simulate": sorted(
             ["--help", "--cultivar", "--site", "--recordings", "--frames-per-recording"]
             + ["--seed", "--date", "--trip", "--colour", "--view", "--appearance"]
-            + ["--overwrite", *storage]
+            + ["--structure", "--overwrite", *storage]
         ),
         "peduncle sim-hardness": sorted(
             ["--help", "--cultivar", "--site", "--frames", "--frames-per-recording", "--seed"]
-            + ["--limit", "--out", "--view", "--appearance", *storage]
+            + ["--limit", "--out", "--view", "--appearance", "--structure", *storage]
         ),
         "peduncle ingest": sorted(
             ["--help", "--annotations", "--cultivar", "--site", "--trip", "--date", "--robot"]
@@ -137,9 +137,13 @@ def test_defaults_and_choices():
         0,
     )
     assert (a.date, a.trip, a.colour, a.config, a.set) == ("2026-03-02", None, "raw", None, [])
+    assert (a.view, a.appearance, a.structure) == ("closeup", "auto", "none")
+    a = p.parse_args(["simulate", "out", "--structure", "fork,calyx"])
+    assert a.structure == "fork,calyx"  # checked by sim.structure.parse_structure (exit 2)
     a = p.parse_args(["sim-hardness"])
     assert (a.frames, a.frames_per_recording, a.seed, a.limit, a.out) == (50, 5, 12345, 0.35, None)
-    assert (a.view, a.appearance) == ("closeup", "auto")
+    assert (a.view, a.appearance, a.structure) == ("closeup", "auto", "none")
+    assert p.parse_args(["sim-hardness", "--structure", "all"]).structure == "all"
     a = p.parse_args(["ingest", "x.mcap"])
     assert (a.paths, a.workers, a.strict, a.pair_tolerance_ms) == (["x.mcap"], 0, False, None)
     a = p.parse_args(["ingest-images", "d", "--labels", "l.csv", "--cultivar", "c", "--trip", "t"])
