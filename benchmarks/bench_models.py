@@ -88,7 +88,10 @@ def _cnn(quick: bool) -> list[Record]:
     executed = flops(lambda: E.score_crops(net, crops, cfg))
     with E.torch_threads(cfg.threads, deterministic=False):
         peak = matmul_peak_gflops(2048, repeats=3 if quick else 5)
-        peak_bf16 = matmul_peak_gflops(2048, repeats=3 if quick else 5, dtype=torch.bfloat16)
+        # without native bf16 (AMX, AVX512-BF16) torch emulates it: a 2048^2 matmul took 59 s
+        # on an AVX2 EPYC, three of them most of CI's benchmark run; 512^2 says as much there
+        bf16_n = 2048 if E.native_bf16() else 512
+        peak_bf16 = matmul_peak_gflops(bf16_n, repeats=3 if quick else 5, dtype=torch.bfloat16)
         dense_s, dense_spread = timed(lambda: E.score_crops(net, crops, cfg), repeats=repeats)
 
         def patches() -> None:
@@ -145,6 +148,8 @@ def _cnn(quick: bool) -> list[Record]:
                 "skipped is not counted",
                 "peak_is": "2048^2 fp32 matmul, best of its repeats, same threads",
                 "bf16_matmul_peak_gflops": peak_bf16,
+                "bf16_matmul_size": bf16_n,
+                "native_bf16": E.native_bf16(),
             },
         ),
         Record(
