@@ -22,7 +22,8 @@ import pyarrow.compute as pc
 
 from .codecs import CodecError, decode_colour, decode_png, encode_png
 from .config import PipelineConfig
-from .datasets import FRAMES, POINTS, ROIS, SPLITS
+from .datasets import DETECTIONS, FRAMES, POINTS, ROIS, SPLITS
+from .detect import part_key
 from .features import roi_features
 from .geometry import Intrinsics, backproject, peduncle_box, up_direction
 from .hashing import bytes_sha256, sha256_json, sha256_text
@@ -383,6 +384,11 @@ def plan_build(
     if cultivar is None and trip is None:  # only a whole build knows which parts are gone
         live = {p["recording_sha256"] for p in parts}
         stale = {name: sorted(set(storage.keys(name)) - live) for name in (ROIS, POINTS)}
+        # and every model's detections of them (their bytes replaced or gone): else evaluate
+        # and the exports count frames that are no longer stored
+        dets, _ = storage.read_readable(DETECTIONS, ["recording_sha256", "model"])
+        gone = {(r["recording_sha256"], r["model"]) for r in dets.to_pylist()}
+        stale[DETECTIONS] = sorted({part_key(sha, m) for sha, m in gone if sha not in live})
     return BuildPlan(version, bh, with_features, splits, todo, len(parts) - len(todo), stale, kept)
 
 

@@ -667,12 +667,24 @@ def evaluate(
     if not groups:
         raise EvaluationError(f"no detections for trip={trip} model={model} in {storage.root}")
     rois = _trip_rois(storage, split)
+    stored = set(storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist())
     truths: dict[str, dict] = {}
     peppers: dict[str, dict[str, Counts | None]] = {}
     out = []
     for (trip_name, model_name), dets in sorted(groups.items()):
         if split != ALL:
             dets = [d for d in dets if d["split"] == split]
+        # detections of bytes no longer stored (replaced by a re-export or another recording
+        # under the name; a whole build removes them): their frames are gone, never counted
+        orphans = sorted({d["recording"] for d in dets if d["recording_sha256"] not in stored})
+        if orphans and on_warning:
+            on_warning(
+                f"trip {trip_name}, model {model_name}: detections of {len(orphans)} "
+                f"recording(s) whose frames are no longer stored ({', '.join(orphans[:3])}"
+                + (", ..." if len(orphans) > 3 else "")
+                + "): not scored; a build of the whole storage removes them"
+            )
+        dets = [d for d in dets if d["recording_sha256"] in stored]
         key = _key("metrics", trip_name, model_name, split)
         if not dets:
             # nothing of this split (any more): drop what an earlier evaluation wrote

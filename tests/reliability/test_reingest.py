@@ -459,3 +459,42 @@ def test_a_mask_that_does_not_read_keeps_the_stored_label(trip, tmp_path, capsys
     masks[1].unlink()  # a mask removed is still a label removed
     assert _ingest(capsys, *args)[1]["recordings"][0]["labelled"] == 2
     record("bad-mask-keeps-stored-label", outcome="ok")
+
+
+def test_detections_of_replaced_bytes_go_with_them(trip, tmp_path, capsys):
+    """Sweep 4, H3: a re-exported recording replaced the frames, build removed the old rois and
+    points, but the old bytes' detections stayed for good: evaluate counted their frames twice
+    and the Foxglove export showed 6 frames of a 3-frame recording."""
+    from peduncle.datasets import DETECTIONS
+
+    folder, rec = trip
+    store = str(tmp_path / "st")
+    fast = ["--set", "evaluation.split=all"]
+    assert (
+        _ingest(capsys, str(rec), "--annotations", str(folder / "annotations"), "--storage", store)[
+            0
+        ]
+        == 0
+    )
+    truth = str(folder / "ground_truth")
+    assert main(["build", "--fruit-labels", truth, "--no-features", "--storage", store]) == 0
+    assert main(["train", "--model", "colour-only", "--storage", store]) == 0
+    assert main(["detect", "--model", "colour-only-all", "--no-export", "--storage", store]) == 0
+    old = file_sha256(rec)
+    again = reexport(rec, tmp_path / "reexp" / rec.name)
+    capsys.readouterr()
+    assert _ingest(capsys, str(again), "--storage", store)[0] == 0  # replaces the earlier bytes
+    # a build of one trip cannot know what is gone elsewhere: evaluate does not count them
+    trip_name = _trip_of(store)
+    assert main(["build", "--trip", trip_name, "--no-features", "--storage", store]) == 0
+    capsys.readouterr()
+    assert main([*fast, "evaluate", "--storage", store]) in (0, 3)
+    assert "whose frames are no longer stored" in " ".join(capsys.readouterr().err.split())
+    assert main(["build", "--no-features", "--storage", store]) == 0
+    shas = Storage(store).read(DETECTIONS, columns=["recording_sha256"]).column(0).to_pylist()
+    assert old not in shas  # before: the old bytes' detections stayed beside the new ones
+    assert main(["detect", "--model", "colour-only-all", "--storage", store]) == 0
+    stamps = Storage(store).read(DETECTIONS, columns=["stamp_ns"]).column(0).to_pylist()
+    assert len(stamps) == len(Storage(store).read("rois", columns=["stamp_ns"]))
+    assert "(3 frames;" in " ".join(capsys.readouterr().out.split())
+    record("replaced-bytes-detections-removed", outcome="ok")
