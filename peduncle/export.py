@@ -543,7 +543,7 @@ def export_ply(storage: Storage, trip: str, model: str) -> tuple[str, int]:
         ).to_pylist()
     }
     directory = ply_folder(storage, trip, model)
-    n = 0
+    written = set()
     for d in dets:
         key = (d["recording"], d["stamp_ns"], d["pepper_index"])
         if d["point_stage"] is None or key not in points:
@@ -551,8 +551,11 @@ def export_ply(storage: Storage, trip: str, model: str) -> tuple[str, int]:
         xyz = np.asarray(points[key], np.float32).reshape(-1, 3)[np.asarray(d["point_stage"]) == 5]
         if len(xyz):
             storage.write_bytes(f"{directory}/{ply_name(*key)}", ply_bytes(xyz))
-            n += 1
-    return storage.location(directory), n
+            written.add(ply_name(*key))
+    for info in storage.list_dir(directory):  # clusters the detections no longer have
+        if info.base_name.endswith(".ply") and info.base_name not in written:
+            storage.delete_file(f"{directory}/{info.base_name}")
+    return storage.location(directory), len(written)
 
 
 def detected_trips(storage: Storage, model: str) -> list[str]:

@@ -3,6 +3,7 @@ transform and image annotations, with the recording's frame ids and the frame's 
 
 import json
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pyarrow.compute as pc
@@ -226,3 +227,20 @@ def test_a_ply_name_fits_a_file_name_whatever_the_recording_is_called():
     names = {ply_name(n, 1_700_000_000_000_000_000, 12) for n in (long_a, long_b)}
     assert len(names) == 2 and all(len(n.encode()) < 255 for n in names)
     assert len(ply_name("é" * 200, 1, 0).encode()) < 255  # cut on a character, not a byte
+
+
+def test_the_ply_folder_holds_exactly_the_current_clusters(exported, tmp_path):
+    """Sweep 4, H5: `detect --ply` only wrote: after a rerun with fewer clusters ("PLY: 0 files")
+    the folder still held every earlier file."""
+    import shutil
+
+    storage, model, _, _ = exported
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    trip = copy.read("detections", columns=["trip"]).column(0)[0].as_py()
+    folder, n = E.export_ply(copy, trip, model.split("@")[0])
+    stale = Path(folder) / "gone_1_0.ply"  # a cluster an earlier run wrote
+    stale.write_bytes(b"ply\n")
+    (Path(folder) / "notes.txt").write_text("a user's own file stays")
+    assert E.export_ply(copy, trip, model.split("@")[0])[1] == n
+    assert not stale.exists() and (Path(folder) / "notes.txt").exists()
+    assert len(list(Path(folder).glob("*.ply"))) == n
