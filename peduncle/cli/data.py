@@ -261,6 +261,13 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
     if s.missing_images:
         missing = plain(", ".join(s.missing_images))
         console.print(f"[yellow]labelled but not in {plain(directory)}: {missing}")
+    if s.replaced:
+        names = plain(", ".join(s.replaced[:5]) + (", ..." if len(s.replaced) > 5 else ""))
+        console.print(
+            f"replaces the earlier bytes of {len(s.replaced)} image(s) of the same name "
+            f"({names})",
+            soft_wrap=True,
+        )
 
 
 def cmd_build(args: argparse.Namespace) -> int:

@@ -23,7 +23,8 @@ from ..hashing import bytes_sha256, file_sha256
 from ..names import check_date, check_slug
 from ..recording.decode import MAX_IMAGE_PIXELS, FrameError, check_encoded
 from ..recording.reader import RecordingError
-from ..storage import Storage
+from ..storage import Storage, partition_filter
+from .plan import nfc
 from .problems import Problem, error_rows, strict_failure
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -44,6 +45,7 @@ class ImagesSummary:
     peduncle_regions: int = 0  # that draw at least one pixel, as pepper_boxes
     empty_regions: int = 0  # fruit / peduncle regions that draw no pixel of their image
     unlabelled: int = 0  # images the labels file does not mention (or gives no usable region)
+    replaced: list[str] = field(default_factory=list)  # names whose earlier bytes this replaced
     ignored_regions: dict[str, int] = field(default_factory=dict)
     missing_images: list[str] = field(default_factory=list)  # in the labels, not in DIR
     errors: int = 0
@@ -238,6 +240,17 @@ def ingest_images(
         summary.labelled = summary.with_peduncle = summary.peduncle_regions = 0
         summary.pepper_boxes = summary.unlabelled = summary.empty_regions = 0
         ignored.clear()
+    # an image is known by its name in its cultivar and trip, as a recording is: new bytes
+    # under a stored name (edited, re-saved) replace the earlier ones, never sit beside them
+    earlier: dict[str, set[str]] = {}
+    stored = storage.read(
+        FRAMES,
+        columns=["recording", "recording_sha256", "source"],
+        filter=partition_filter(cultivar, trip),
+    )
+    for r in stored.to_pylist():
+        if r["source"] == "images":
+            earlier.setdefault(nfc(r["recording"]), set()).add(r["recording_sha256"])
     for n, path in enumerate(files, start=1):
         row, sha, problems = build(path)
         if first[sha] != path:  # a duplicate: its problem goes with the labels file's
@@ -246,6 +259,12 @@ def ingest_images(
         if row is not None:
             storage.replace(FRAMES, sha, [row], cultivar=cultivar, trip=trip)
             summary.images += 1
+            old = earlier.get(nfc(path.stem), set()) - {sha}
+            for key in sorted(old):  # after the new part is in place
+                storage.delete_key(FRAMES, key)
+                storage.delete_key(INGEST_ERRORS, key)
+            if old:
+                summary.replaced.append(path.stem)
         storage.replace(
             INGEST_ERRORS,
             sha,

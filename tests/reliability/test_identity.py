@@ -121,3 +121,25 @@ def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp
     rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
     assert rois == {("t", "train"), ("moved", "test")}
     record("held-out-moved-to-another-trip", outcome="ok")
+
+
+def test_images_re_imported_with_other_bytes_replace_the_earlier_ones(tmp_path, capsys):
+    """Sweep 4, H4: ingest-images of the same names with new bytes (edited, or only re-saved)
+    in the same cultivar and trip kept both: every image twice in frames, RoIs, detections."""
+    from tests.colour_images import write_labelled_images
+
+    store = str(tmp_path / "st")
+    for seed in (0, 1):  # the same names, other pixels
+        folder = write_labelled_images(tmp_path / f"img{seed}", 3, seed=seed)
+        argv = ["ingest-images", str(folder), "--labels", str(folder / "labels.csv")]
+        assert main([*argv, "--cultivar", "c", "--trip", "t", "--storage", store]) == 0
+    err = " ".join(capsys.readouterr().err.split())
+    assert "replaces the earlier bytes of 3 image(s) of the same name (im0, im1, im2)" in err
+    frames = Storage(store).read("frames", columns=["recording", "colour"]).to_pylist()
+    assert sorted(r["recording"] for r in frames) == ["im0", "im1", "im2"]  # before: 6 rows
+    new = {p.stem: p.read_bytes() for p in (tmp_path / "img1").glob("*.png")}
+    assert all(r["colour"] == new[r["recording"]] for r in frames)
+    assert main([*argv, "--cultivar", "c", "--trip", "t", "--storage", store]) == 0  # again
+    assert "replaces" not in capsys.readouterr().err  # the same bytes: nothing replaced
+    assert Storage(store).read("frames", columns=["trip"]).num_rows == 3
+    record("images-reimported-replace", outcome="ok")
