@@ -264,8 +264,7 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
     if s.replaced:
         names = plain(", ".join(s.replaced[:5]) + (", ..." if len(s.replaced) > 5 else ""))
         console.print(
-            f"replaces the earlier bytes of {len(s.replaced)} image(s) of the same name "
-            f"({names})",
+            f"replaces the earlier bytes of {len(s.replaced)} image(s) of the same name ({names})",
             soft_wrap=True,
         )
 
