@@ -250,6 +250,8 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             summary_text, changes = text.summary_sentences(
                 cultivar, trip, split, models, previous, previous_rows, depth
             )
+            if cultivar == ALL_CULTIVARS:  # a model of some cultivars: its "all" is theirs
+                summary_text += text.partial_models(models, rows, cultivars)
             sizes = tables.size_variants(models)
             pepper = tables.pepper_row(models)
             rules = tables.hardness_rows(hardness, cultivar)

@@ -104,6 +104,25 @@ def _colour_only_sentences(who: str, trip: str, split: str, best: dict) -> list[
     return out
 
 
+def partial_models(models: list[dict], rows: list[dict], cultivars: list[str]) -> list[str]:
+    """A sentence per model of the all-cultivars page that has results for some of the trip's
+    cultivars only (one trained on one cultivar): its figures there are of those alone."""
+    out = []
+    for m in models:
+        covered = sorted(
+            {r["cultivar"] for r in rows if r["model"] == m["model"]} - {ALL_CULTIVARS}
+        )
+        missing = [c for c in cultivars if c not in covered]
+        if covered and missing:
+            out.append(
+                f"{m['model']} has results for {', '.join(covered)} only, not "
+                f"{', '.join(missing)}: its figures on this page are of "
+                f"{'that cultivar' if len(covered) == 1 else 'those cultivars'} alone, not of "
+                "all cultivars together."
+            )
+    return out
+
+
 def summary_sentences(
     cultivar: str,
     trip: str,

@@ -41,3 +41,17 @@ def test_summary_without_truth_or_previous_trip():
     ]
     _, changes = summary_sentences("all", TRIP, "test", [m], PREVIOUS, [])
     assert changes == ["The previous trip (2026-02-01) has no results for all cultivars together."]
+
+
+def test_a_model_of_some_cultivars_is_said_on_the_all_cultivars_page():
+    """Sweep 4, H2: a model trained on ducati alone had an "all" row of ducati's frames only,
+    headlined on the all-cultivars page as the trip's result without a word."""
+    from peduncle.report.text import partial_models
+
+    rows = [{"model": "pfh-svm-all", "cultivar": c} for c in ("all", "ducati", "mercuno")] + [
+        {"model": "pfh-svm-ducati", "cultivar": c} for c in ("all", "ducati")
+    ]
+    models = [{"model": "pfh-svm-all"}, {"model": "pfh-svm-ducati"}]
+    [said] = partial_models(models, rows, ["ducati", "mercuno"])
+    assert said.startswith("pfh-svm-ducati has results for ducati only, not mercuno")
+    assert partial_models(models, rows, ["ducati"]) == []
