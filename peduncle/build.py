@@ -227,17 +227,22 @@ def frame_parts(
     the rotation gives each RoI its up direction, and an ingest that reads /tf anew may change
     it; the site goes into every RoI row, and a re-ingest may correct it)."""
     cols = [*FRAME_KEY, "stamp_ns", "labels", "pepper_boxes", "world_from_camera_rotation", "site"]
-    t = storage.read(FRAMES, columns=cols, filter=partition_filter(cultivar, trip))
+    t = storage.read(FRAMES, columns=[*cols, "source"], filter=partition_filter(cultivar, trip))
     seen: dict[str, dict] = {}
     inputs: dict[str, list] = {}
+    images = set()  # every image has stamp 0: its stamps say nothing of what it is
     for r in t.to_pylist():
         seen.setdefault(r["recording_sha256"], {k: r[k] for k in FRAME_KEY})
+        if r["source"] == "images":
+            images.add(r["recording_sha256"])
         digest = bytes_sha256(r["labels"])[:16] if r["labels"] else None
         inputs.setdefault(r["recording_sha256"], []).append(
             (r["stamp_ns"], digest, r["pepper_boxes"], r["world_from_camera_rotation"], r["site"])
         )
     for key, part in seen.items():
         part["frames_digest"] = sha256_json(sorted(inputs[key], key=lambda x: x[0]), 16)
+        stamps = sorted(x[0] for x in inputs[key])
+        part["stamps_sha256"] = None if key in images else sha256_json([part["recording"], stamps])
     return sorted(seen.values(), key=lambda r: (r["cultivar"], r["trip"], r["recording"]))
 
 
@@ -254,10 +259,12 @@ def update_splits(
 ) -> dict[str, str]:
     """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split.
 
-    A recording whose bytes already hold a split under another trip, cultivar or name keeps it
-    (a held-out recording re-ingested elsewhere must not become training data), forced or not."""
+    A recording whose bytes, or whose frames (their stamps: a re-export), already hold a split
+    under another trip, cultivar or name keeps it (a held-out recording re-ingested elsewhere
+    must not become training data), forced or not."""
     stored = storage.read(SPLITS).to_pylist()
     by_content = {r["recording_sha256"]: r["split"] for r in stored if r.get("recording_sha256")}
+    by_stamps = {r["stamps_sha256"]: r["split"] for r in stored if r.get("stamps_sha256")}
     result = {}
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
@@ -265,22 +272,33 @@ def update_splits(
     for (cultivar, trip), group in groups.items():
         mine = [r for r in stored if (r["cultivar"], r["trip"]) == (cultivar, trip)]
         existing = {r["recording"]: r["split"] for r in mine}
-        content = {r["recording"]: r.get("recording_sha256") for r in mine}
-        content.update({p["recording"]: p["recording_sha256"] for p in group})
-        inherited = {
-            p["recording"]: by_content[p["recording_sha256"]]
-            for p in group
-            if p["recording"] not in existing and p["recording_sha256"] in by_content
+        content = {
+            r["recording"]: (r.get("recording_sha256"), r.get("stamps_sha256")) for r in mine
         }
+        content.update({p["recording"]: (p["recording_sha256"], p["stamps_sha256"]) for p in group})
+        inherited = {}
+        for p in group:
+            if p["recording"] in existing:
+                continue
+            known = by_content.get(p["recording_sha256"]) or by_stamps.get(p["stamps_sha256"])
+            if known:
+                inherited[p["recording"]] = known
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
         )
         if assigned != existing or any(
-            r.get("recording_sha256") != content[r["recording"]] for r in mine
+            (r.get("recording_sha256"), r.get("stamps_sha256")) != content[r["recording"]]
+            for r in mine
         ):
             key = sha256_text(f"{cultivar}/{trip}", 32)
             rows = [
-                {"recording": r, "split": s, "seed": cfg.split.seed, "recording_sha256": content[r]}
+                {
+                    "recording": r,
+                    "split": s,
+                    "seed": cfg.split.seed,
+                    "recording_sha256": content[r][0],
+                    "stamps_sha256": content[r][1],
+                }
                 for r, s in sorted(assigned.items())
             ]
             storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)

@@ -120,6 +120,16 @@ def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp
     assert ("moved", "test") in splits and ("moved", "train") not in splits
     rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
     assert rois == {("t", "train"), ("moved", "test")}
+    # sweep 4, H1: a re-export (other bytes, the same frames) into yet another trip went to
+    # training (test F1 0.353 -> 0.448 in the sweep): its name and stamps keep the split
+    from .test_reingest import reexport
+
+    [rec] = (sim_trip / "recordings").glob("*.mcap")
+    again = reexport(rec, tmp_path / "reexp" / rec.name)
+    assert main(["ingest", str(again), "--trip", "again", "--storage", store]) == 0
+    assert main(["build", "--storage", store]) == 0
+    rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
+    assert rois == {("t", "train"), ("moved", "test"), ("again", "test")}
     record("held-out-moved-to-another-trip", outcome="ok")
 
 
