@@ -448,6 +448,12 @@ class PipelineConfig:
                 raise ValueError(f"config {path}: {exc.strerror or exc}") from None
             except tomllib.TOMLDecodeError as exc:
                 raise ValueError(f"config {path}: not valid TOML ({exc})") from None
+            loose = [k for k, v in data.items() if not isinstance(v, dict)]
+            if loose:  # once Python's "dictionary update sequence element #0 ..."
+                raise ValueError(
+                    f"config {path}: {', '.join(map(repr, loose))} not in a [section] (a field "
+                    "goes under its section's header, e.g. [evaluation] then split = ...)"
+                )
         env_names = sorted(k for k in os.environ if k.startswith(ENV_PREFIX) and "__" in k)
         env = [
             f"{k[len(ENV_PREFIX) :].lower().replace('__', '.', 1)}={os.environ[k]}"

@@ -124,6 +124,9 @@ def test_a_config_that_is_no_toml_file_is_an_error_naming_it(tmp_path):
         PipelineConfig.load(bad)
     with pytest.raises(ValueError, match="no-such.toml: No such file"):
         PipelineConfig.load(tmp_path / "no-such.toml")
+    (loose := tmp_path / "loose.toml").write_text('split = "all"\n[filter]\nthreshold = 0.5\n')
+    with pytest.raises(ValueError, match=r"loose.toml: 'split' not in a \[section\]"):
+        PipelineConfig.load(loose)  # sweep 4, H6: once "dictionary update sequence element #0"
 
 
 def test_a_bad_environment_variable_is_named(monkeypatch):

@@ -35,6 +35,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if args.ground_truth:
             n = ingest_ground_truth(storage, args.ground_truth, cfg, trip=args.trip)
             console.print(f"ground truth: {n} frames from {args.ground_truth}")
+            if not n:  # a folder of another trip, or of one not ingested yet
+                console.print(
+                    f"[yellow]the ground truth in {plain(args.ground_truth)} matches no stored "
+                    "frame (another trip's, or one not ingested yet): what was stored before "
+                    "is used",
+                    soft_wrap=True,
+                )
         rows = evaluate(
             storage,
             cfg,

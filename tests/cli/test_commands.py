@@ -124,6 +124,14 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
         ("colour-only-all", "all"),
         ("colour-only-all", "ducati"),
     }
+    # another trip's truth matches nothing here: said (sweep 4, H7: once only "0 frames")
+    from peduncle.sim.trip import TripSpec, write_trip
+
+    spec = TripSpec(("ducati",), recordings=1, frames_per_recording=1, seed=99)
+    write_trip(tmp_path / "other", spec)
+    truth = str(tmp_path / "other" / "ground_truth")
+    assert main([*every, "evaluate", "--storage", store, "--ground-truth", truth]) == 0
+    assert "matches no stored frame" in " ".join(capsys.readouterr().err.split())
     # the default test split holds nothing here: once an empty table and exit 0 (sweep 3, G10)
     assert main(["evaluate", "--storage", store]) == 3
     assert "nothing to evaluate: no detections of the test split" in capsys.readouterr().err
