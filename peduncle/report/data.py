@@ -48,10 +48,18 @@ def trip_metrics(storage: Storage, trip: str, split: str) -> list[dict]:
     require(storage, METRICS, trip)
     rows = storage.read(METRICS, filter=eq("trip", trip) & eq("split", split)).to_pylist()
     if not rows:
-        trips = sorted(set(storage.read(METRICS, columns=["trip"]).column("trip").to_pylist()))
+        stored = storage.read(METRICS, columns=["trip", "split"]).to_pylist()
+        trips = sorted({r["trip"] for r in stored if r["split"] == split})
+        other = sorted({r["split"] for r in stored if r["trip"] == trip})
         raise ReportError(
             f"report: no metrics for trip {trip!r} (split {split!r}) in {storage.root}; "
-            f"trips with metrics: {', '.join(trips) or 'none'} (run evaluate for this trip)"
+            + (
+                f"it was evaluated on split {', '.join(other)} only (give the same "
+                "evaluation.split to report, or evaluate again)"
+                if other
+                else f"trips with metrics of that split: {', '.join(trips) or 'none'} (run "
+                "evaluate for this trip)"
+            )
         )
     return [clean(r) for r in sorted(rows, key=lambda r: (r["cultivar"], r["model"]))]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 from types import SimpleNamespace
@@ -17,9 +18,14 @@ from .factory import CFG, PREVIOUS, TRIP
 
 def test_errors_are_clear(store, tmp_path):
     with pytest.raises(
-        ReportError, match="2030-01-01.*trips with metrics: 2026-02-01, 2026-03-02, 2026-03-09"
+        ReportError,
+        match="2030-01-01.*trips with metrics of that split: 2026-02-01, 2026-03-02, 2026-03-09",
     ):
         write_reports(store, CFG, "2030-01-01")
+    # a trip evaluated on another split only (sweep 4, H8): once listed as "with metrics"
+    other = dataclasses.replace(CFG, evaluation=dataclasses.replace(CFG.evaluation, split="all"))
+    with pytest.raises(ReportError, match=f"{TRIP}.*evaluated on split test only"):
+        write_reports(store, other, TRIP)
     with pytest.raises(ReportError, match="metrics.*missing"):
         write_reports(Storage(tmp_path / "empty"), CFG, TRIP)
     with pytest.raises(ReportError, match="bad trip"):
