@@ -413,7 +413,13 @@ def reprocess_cultivar_flow(
         names = [fieldtrip.latest_model(Storage(storage), s.kind, cultivar) for s in own]
         missing = [s.kind for s, n in zip(own, names, strict=True) if n is None]
         if missing:
-            raise ValueError(f"no trained {', '.join(missing)} model for {cultivar}: use retrain")
+            have = [s.kind for s, n in zip(own, names, strict=True) if n is not None]
+            raise ValueError(
+                f"no trained {', '.join(missing)} model for {cultivar} (its own or the "
+                "all-cultivar one): "
+                + (f"--models {' '.join(have)} uses the others, " if have else "")
+                + "--retrain trains them"
+            )
         logger.info("reprocessing %s on trip(s) %s with %s", cultivar, trips, names)
         reports = _detect_evaluate_report(storage, cfg, names, trips, dask, steps, cultivar)
         return {
