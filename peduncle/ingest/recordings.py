@@ -29,7 +29,7 @@ import hashlib
 import os
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -213,8 +213,11 @@ def ingest_recording(
     opts: IngestOptions = IngestOptions(),
     progress: Callable[[int, int], None] | None = None,
     sha256: str | None = None,
+    this_run: Mapping[str, str] | None = None,
 ) -> IngestSummary:
     """Ingest one recording into the frames dataset (replacing its rows); returns its summary.
+    `this_run`: {sha256: file} of the recordings an `ingest_paths` run has written so far (one
+    of them under this recording's name in its trip is another file, not earlier bytes).
 
     Raises RecordingError when the recording as a whole cannot be ingested (after recording
     that in ingest_errors, unless strict) and OSError for I/O trouble (worth a retry); a given
@@ -294,6 +297,20 @@ def ingest_recording(
     relabel = annotations.folder is not None  # else the stored labels stay
     # read even when relabelling: a mask that does not read keeps the frame's stored label
     stored = stored_frames(storage, sha, stem, facts)
+    clash = sorted(k for k in stored.earlier if this_run and k in this_run)
+    if clash:  # two files of one run under one name (two robots' run_000): never replace
+        reason = (
+            f"{path}: recording {stem} of {facts['cultivar']}/{facts['trip']} was ingested "
+            f"from {this_run[clash[0]]} in this run, with other bytes: not ingested (a "
+            "recording is known by its name in its trip: rename one, or give it another --trip)"
+        )
+        if not opts.strict:
+            storage.replace(
+                INGEST_ERRORS,
+                sha,
+                error_rows([Problem("recording", reason)], path, stem, sha, facts),
+            )
+        raise RecordingError(reason)
     if not opts.strict:  # a stored part that does not read is no problem of this file
         problems.extend(stored.problems)
 
@@ -629,11 +646,12 @@ def ingest_safely(
     opts: IngestOptions = IngestOptions(),
     progress: Callable[[int, int], None] | None = None,
     sha256: str | None = None,
+    this_run: Mapping[str, str] | None = None,
 ) -> IngestSummary:
     """ingest_recording, with a failed recording returned as a summary instead of raised."""
     t0 = time.perf_counter()
     try:
-        return ingest_recording(path, storage, opts, progress, sha256)
+        return ingest_recording(path, storage, opts, progress, sha256, this_run)
     except RecordingError as exc:
         return IngestSummary(
             file=shown_path(path),
@@ -691,6 +709,7 @@ def ingest_paths(
     out = []
     files = expand_paths(paths)
     hashes, repeats = hashes_and_repeats(files)
+    written: dict[str, str] = {}  # sha256 -> file, of this run
     for p in files:
         if on_start:
             on_start(p)
@@ -698,7 +717,9 @@ def ingest_paths(
             if str(p) in repeats:
                 s = duplicate_summary(p, repeats[str(p)])
             else:
-                s = ingest_safely(p, storage, opts, progress, hashes.get(str(p)))
+                s = ingest_safely(p, storage, opts, progress, hashes.get(str(p)), written)
+                if s.status != "failed" and str(p) in hashes:
+                    written[hashes[str(p)]] = shown_path(p)
         except OSError as exc:
             s = IngestSummary(
                 file=shown_path(p),

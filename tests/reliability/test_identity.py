@@ -153,3 +153,28 @@ def test_images_re_imported_with_other_bytes_replace_the_earlier_ones(tmp_path, 
     assert "replaces" not in capsys.readouterr().err  # the same bytes: nothing replaced
     assert Storage(store).read("frames", columns=["trip"]).num_rows == 3
     record("images-reimported-replace", outcome="ok")
+
+
+def test_two_files_of_one_ingest_under_one_name_never_replace_each_other(tmp_path, capsys):
+    """Sweep 5, K9: `ingest a/run_000.mcap b/run_000.mcap --trip t` (two robots' SD cards) said
+    both "ok" and "6 frames written"; the second replaced the first: 3 frames stored, exit 0."""
+    for seed, name in ((1, "a"), (2, "b")):
+        write_trip(
+            tmp_path / f"trip{seed}", TripSpec(cultivars=("ducati",), recordings=1, seed=seed)
+        )
+        [rec] = (tmp_path / f"trip{seed}" / "recordings").glob("*.mcap")
+        (tmp_path / name).mkdir()
+        shutil.copy(rec, tmp_path / name / "run_000.mcap")
+    store = str(tmp_path / "st")
+    files = [str(tmp_path / n / "run_000.mcap") for n in ("a", "b")]
+    assert main(["--json", "ingest", *files, "--trip", "t", "--storage", store]) == 1
+    said = {
+        Path(r["file"]).parent.name: r for r in json.loads(capsys.readouterr().out)["recordings"]
+    }
+    assert said["a"]["status"] == "ok" and said["b"]["status"] == "failed"
+    assert "was ingested from" in said["b"]["error"] and "rename one" in said["b"]["error"]
+    frames = Storage(store).read("frames", columns=["recording_sha256"]).to_pylist()
+    assert len(frames) == said["a"]["frames"]  # the first file's frames are all there
+    # a later run with the second file is a re-export or a new recording of that name: replaced
+    assert main(["ingest", files[1], "--trip", "t", "--storage", store]) == 0
+    record("two-files-one-name-one-run", outcome="error")
