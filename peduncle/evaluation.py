@@ -99,6 +99,20 @@ def _key(*parts: str) -> str:
 # ------------------------------------------------------------------------------- ground truth
 
 
+# a ground-truth row as `ingest_ground_truth` writes it (the partition columns aside)
+GROUND_TRUTH_COLUMNS = [
+    "recording",
+    "stamp_ns",
+    "centreline",
+    "peduncle_radius_m",
+    "cut_point",
+    "cut_axis",
+    "fruit_centre",
+    "fruit_top",
+    "fruit_boxes",
+]
+
+
 def ingest_ground_truth(
     storage: Storage,
     directory: str | Path,
@@ -167,9 +181,17 @@ def ingest_ground_truth(
             )
             if storage.is_file(legacy):
                 storage.delete_file(legacy)
-            written += storage.replace(
-                GROUND_TRUTH, _key("truth", cultivar, trip, recording), out, **where
-            )
+            key = _key("truth", cultivar, trip, recording)
+            # merged per frame: a file holding some frames of a recording once replaced its
+            # whole stored truth (the others' truth deleted, cut success over fewer targets)
+            new = {r["stamp_ns"] for r in out}
+            kept = [
+                r
+                for r in storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist()
+                if r["stamp_ns"] not in new and (recording, r["stamp_ns"]) in homes
+            ]
+            storage.replace(GROUND_TRUTH, key, out + kept, **where)
+            written += len(out)
     return written
 
 

@@ -505,3 +505,26 @@ def test_test_figures_of_recordings_the_model_was_trained_on_are_said(evaluated,
     heard.clear()
     E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
     assert heard == []  # the genuine held-out trip: nothing to say
+
+
+def test_a_truth_file_of_some_frames_keeps_the_truth_of_the_others(evaluated, sim_trip, tmp_path):
+    """Sweep 5, K2: truth parts are per recording, so a file holding 1 of its 3 frames replaced
+    the recording's whole truth: the other frames' truth deleted, cut success over 1 target."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    from peduncle.storage import Storage
+
+    storage, cfg, _ = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    columns = ["trip", "recording", "stamp_ns"]
+    before = copy.read("ground_truth", columns=columns).to_pylist()
+    some = tmp_path / "some"
+    some.mkdir()
+    for path in (sim_trip / "ground_truth").glob("*.parquet"):
+        pq.write_table(pq.read_table(path).slice(0, 1), some / path.name)  # one frame each
+    assert E.ingest_ground_truth(copy, some, cfg) >= 1
+    after = copy.read("ground_truth", columns=columns).to_pylist()
+    key = lambda r: (r["trip"], r["recording"], r["stamp_ns"])  # noqa: E731
+    assert sorted(map(key, after)) == sorted(map(key, before))  # before: the others' truth gone
