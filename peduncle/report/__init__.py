@@ -40,6 +40,7 @@ from ..schema import SchemaError
 from ..storage import DatasetError, Storage, check_partition_value
 from . import index, plots, tables, text, trends
 from .data import (
+    ALL_SPLITS,
     ReportError,
     clean,
     frame_detections,
@@ -108,6 +109,7 @@ def _environment() -> jinja2.Environment:
         interval=text.interval,
         thousands=text.thousands,
         kind=display_name,
+        split_note=text.split_note,
     )
     return env
 
@@ -224,7 +226,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     counts = frame_detections(storage, trip, split)
     errors = pose_errors(storage, trip, split)
     rois = trip_rois(storage, trip)
-    held_out = [r for r in rois if r["split"] == split]
+    held_out = [r for r in rois if split == ALL_SPLITS or r["split"] == split]
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
     pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
     hardness = read_hardness(storage)

@@ -14,6 +14,8 @@ import pyarrow.compute as pc
 from ..datasets import DETECTIONS, FRAMES, METRICS, POSE_ERRORS, ROIS
 from ..storage import REPORTS, Storage, check_partition_value
 
+ALL_SPLITS = "all"  # evaluation.split for every frame, training ones included
+
 
 class ReportError(RuntimeError):
     """A report cannot be made (no metrics for the trip, a dataset missing or damaged)."""
@@ -33,6 +35,12 @@ def clean(value: Any) -> Any:
 def eq(col: str, value: Any) -> Any:
     """A dataset filter: `col` equals `value`."""
     return pc.field(col) == value
+
+
+def of_trip_and_split(trip: str, split: str) -> Any:
+    """The rows of `trip` in `split` (every split for ``all``: no row carries that value, so
+    an equality once left the pages without detections, RoIs or intervals)."""
+    return eq("trip", trip) if split == ALL_SPLITS else eq("trip", trip) & eq("split", split)
 
 
 def require(storage: Storage, name: str, trip: str) -> None:
@@ -78,7 +86,7 @@ def previous_trip(storage: Storage, trip: str, split: str) -> tuple[str | None, 
 def survivors(storage: Storage, trip: str, split: str) -> list[dict]:
     """Per detection: the points scored and those left after each filter step."""
     cols = ["cultivar", "model", "recording", "n_points", "survivors", "config", "detect_hash"]
-    rows = storage.read(DETECTIONS, columns=cols, filter=eq("trip", trip) & eq("split", split))
+    rows = storage.read(DETECTIONS, columns=cols, filter=of_trip_and_split(trip, split))
     return rows.to_pylist()
 
 
@@ -86,7 +94,7 @@ def pose_errors(storage: Storage, trip: str, split: str) -> list[dict]:
     """The trip's pose errors per target RoI and model (none when poses were not evaluated)."""
     if not storage.keys(POSE_ERRORS):
         return []
-    rows = storage.read(POSE_ERRORS, filter=eq("trip", trip) & eq("split", split))
+    rows = storage.read(POSE_ERRORS, filter=of_trip_and_split(trip, split))
     return clean(rows.to_pylist())
 
 
@@ -99,9 +107,7 @@ def frame_detections(storage: Storage, trip: str, split: str) -> list[dict]:
     """Per detection: its frame and its counts over the threshold grid (for the intervals; a
     colour-only RoI's are pixel counts, with no filtered ones), its RoI and whether it is a
     target (for `tables.depth_coverage`)."""
-    rows = storage.read(
-        DETECTIONS, columns=COUNT_COLUMNS, filter=eq("trip", trip) & eq("split", split)
-    )
+    rows = storage.read(DETECTIONS, columns=COUNT_COLUMNS, filter=of_trip_and_split(trip, split))
     return rows.to_pylist()
 
 

@@ -68,12 +68,28 @@ def _chosen(best: dict) -> str:
     return f"The detector that did best on the validation recordings, {name},"
 
 
+def split_note(split: str) -> str:
+    """What the evaluated split's frames are, for the pages' headers."""
+    if split == "test":
+        return "frames held out from training"
+    if split == "all":
+        return "every frame, the training ones included: optimistic"
+    return f"frames the models were {'trained' if split == 'train' else 'tuned'} on: optimistic"
+
+
+def _frames_of(split: str, noun: str) -> str:
+    """'the images held out from training (the test split)', or what another split holds."""
+    if split == "test":
+        return f"the {noun} held out from training (the test split)"
+    return f"the {noun} of the {split} split ({split_note(split)})"
+
+
 def _colour_only_sentences(who: str, trip: str, split: str, best: dict) -> list[str]:
     """The summary of a colour-only page: what was measured (pixels inside the RoIs), nothing
     about points, poses or cuts."""
     out = [
-        f"This report covers {who} on trip {trip}, using the images held out from training "
-        f"(the {split} split): {_count(best['frames'], 'colour image')} without depth "
+        f"This report covers {who} on trip {trip}, using {_frames_of(split, 'images')}: "
+        f"{_count(best['frames'], 'colour image')} without depth "
         f"(colour-only), with {_count(best['fruit_seen'], 'fruit region')} of interest, "
         f"{best['targets']} of them target fruit.",
         "Without depth there are no 3D points: no peduncle was located in 3D, no cutting pose "
@@ -179,8 +195,8 @@ def _depth_sentences(who: str, trip: str, split: str, best: dict, coverage: dict
     """The summary of a page whose RoIs have depth (all, or some: a mixed page also says what
     the colour-only ones gave)."""
     out = [
-        f"This report covers {who} on trip {trip}, using the frames held out from training "
-        f"(the {split} split): {best['frames']} camera close-ups in which the robot saw "
+        f"This report covers {who} on trip {trip}, using {_frames_of(split, 'frames')}: "
+        f"{best['frames']} camera close-ups in which the robot saw "
         f"{best['fruit_seen']} fruit, {best['targets']} of them the fruit it was sent to pick.",
         f"{_chosen(best)} located a peduncle (the stalk to cut) on "
         f"{best['peduncles_found']} of those {best['targets']} fruit.",

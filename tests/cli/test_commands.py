@@ -1,6 +1,7 @@
 """The commands end to end through `main`: arguments in, exit status and printed lines out."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -147,6 +148,14 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
     for name in ("ducati.html", "all.html", "summary.json", "headline.csv"):
         assert f"wrote {Storage(store).report_path(trip, name)}" in err
     assert f"wrote {Storage(store).path('reports', 'index.html')}" in err
+    # evaluated on every split: the pages read every split's rows (sweep 5, K3: an equality on
+    # "all" left them without detections, RoIs or intervals) and do not call it held out
+    page = Path(Storage(store).report_path(trip, "all.html")).read_text()
+    assert "No point detections on this trip" not in page and "No regions of interest" not in page
+    assert "frames held out from training" not in page and "the training ones included" in page
+    summary = json.loads(Path(Storage(store).report_path(trip, "summary.json")).read_text())
+    [model] = summary["cultivars"]["all"]["models"].values()
+    assert model["f1_raw_ci95"] is not None
     assert main(["report", "--trip", "nope", "--storage", store]) == 2  # no such trip
 
 
