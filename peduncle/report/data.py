@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -72,12 +73,24 @@ def trip_metrics(storage: Storage, trip: str, split: str) -> list[dict]:
     return [clean(r) for r in sorted(rows, key=lambda r: (r["cultivar"], r["model"]))]
 
 
+def trip_order(storage: Storage) -> Callable[[str], tuple[str, str]]:
+    """The sort key of a trip: its first frame's date, then its name (a trip named by its date
+    sorts the same either way; `week9` and `week10` once sorted by name, the later first)."""
+    first: dict[str, str] = {}
+    if storage.keys(FRAMES):
+        for r in storage.read(FRAMES, columns=["trip", "date"]).to_pylist():
+            if r["date"] and (r["trip"] not in first or r["date"] < first[r["trip"]]):
+                first[r["trip"]] = r["date"]
+    return lambda trip: (first.get(trip, trip), trip)
+
+
 def previous_trip(storage: Storage, trip: str, split: str) -> tuple[str | None, list[dict]]:
-    """The latest trip before this one (trip names sort by date) and its metrics rows."""
+    """The latest trip before this one (`trip_order`) and its metrics rows."""
     cols = ["trip", "model", "cultivar", "split", "filtered_f1_at_operating", "filtered_best_f1"]
     cols += ["pose_cut_success_rate", "pixel_f1_at_operating"]
     rows = storage.read(METRICS, columns=cols, filter=eq("split", split)).to_pylist()
-    earlier = sorted({r["trip"] for r in rows if r["trip"] < trip})
+    order = trip_order(storage)
+    earlier = sorted({r["trip"] for r in rows if order(r["trip"]) < order(trip)}, key=order)
     if not earlier:
         return None, []
     return earlier[-1], [clean(r) for r in rows if r["trip"] == earlier[-1]]

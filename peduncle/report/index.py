@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from ..detectors import ALL_CULTIVARS
 from ..storage import REPORTS, Storage
+from .data import trip_order
 from .tables import WITH_DEPTH
 from .text import page_title
 
@@ -82,10 +83,10 @@ def _best(summary: dict) -> dict | None:
 
 
 def trip_entries(storage: Storage, summaries: dict[str, dict]) -> list[dict]:
-    """The index's rows, newest trip first (trip names sort by date): dates, cultivars, sites,
+    """The index's rows, newest trip first (`trip_order`): dates, cultivars, sites,
     labelled or not, the best model's headline, and links to those of its files that exist."""
     out = []
-    for trip in sorted(summaries, reverse=True):
+    for trip in sorted(summaries, key=trip_order(storage), reverse=True):
         s = summaries[trip]
         pages = page_order(s.get("cultivars", {}))
         present = {i.base_name for i in storage.list_dir(storage.report_path(trip))}

@@ -22,7 +22,7 @@ from __future__ import annotations
 from ..datasets import METRICS
 from ..detectors import display_name
 from ..storage import Storage
-from .data import clean, eq
+from .data import clean, eq, trip_order
 
 FIGURES = {  # metrics column: where its interval is in a trip's summary.json model entry
     "raw_f1_at_operating": "f1_raw_ci95",
@@ -45,7 +45,8 @@ def trend_rows(storage: Storage, split: str, summaries: dict[str, dict]) -> dict
         return {}
     rows = storage.read(METRICS, columns=COLUMNS, filter=eq("split", split)).to_pylist()
     out: dict[str, dict[str, list[dict]]] = {}
-    for r in sorted(clean(rows), key=lambda r: (r["cultivar"], r["model"], r["trip"])):
+    order = trip_order(storage)
+    for r in sorted(clean(rows), key=lambda r: (r["cultivar"], r["model"], order(r["trip"]))):
         summary = summaries.get(r["trip"], {})
         page = summary.get("cultivars", {}).get(r["cultivar"], {})
         if summary.get("split") != split:  # a detections-only report, or another split's

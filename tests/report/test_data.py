@@ -67,3 +67,17 @@ def test_reported_trips(tmp_path):
     s.write_bytes(s.report_path("2026-01-03", "summary.json"), b"{not json")
     with pytest.raises(ReportError, match="2026-01-03/summary.json: not JSON"):
         reported_trips(s)
+
+
+def test_trips_are_ordered_by_their_date_not_their_name(tmp_path):
+    """Sweep 5, K8: `week9` (2026-03-02) and `week10` (2026-03-09) sorted by name, so week9's
+    "since the previous trip" compared it with the later week10, and the trends ran backwards."""
+    from peduncle.report.data import trip_order
+
+    from .factory import make_storage, write_frames
+
+    storage = make_storage(tmp_path / "st")
+    write_frames(storage, "week10", "2026-03-09")
+    write_frames(storage, "week9", "2026-03-02")
+    order = trip_order(storage)
+    assert sorted(["week10", "week9", "2026-03-05"], key=order) == ["week9", "2026-03-05", "week10"]
