@@ -123,7 +123,9 @@ def ingest_ground_truth(
     `ground_truth` dataset, one part per ingested recording (of `trip`, if given) whose name and
     stamps the truth rows carry. The visible fruit's boxes (from the part and instance labels) are kept for scoring the
     pepper detector. Returns the rows written. A `directory` that is not one raises
-    FileNotFoundError / NotADirectoryError (bad input), one without truth files EvaluationError."""
+    FileNotFoundError / NotADirectoryError (bad input), one without truth files EvaluationError.
+    A trip whose stored truth this changes loses its metrics and pose errors, every model's
+    (scored against the old truth); the same truth again changes nothing."""
     check_directory(directory, "ground truth")
     # a truth row belongs to the ingested frame with its recording name and stamp: names repeat
     # across trips (both may hold a run_000), and a recording copied into two trips has both
@@ -149,6 +151,7 @@ def ingest_ground_truth(
         "instances_png",
     ]
     written = 0
+    changed: set[str] = set()
     try:
         truth = list(read_truth(directory, cols))
     except TruthError as exc:
@@ -184,14 +187,22 @@ def ingest_ground_truth(
             key = _key("truth", cultivar, trip, recording)
             # merged per frame: a file holding some frames of a recording once replaced its
             # whole stored truth (the others' truth deleted, cut success over fewer targets)
+            before = storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist()
             new = {r["stamp_ns"] for r in out}
             kept = [
                 r
-                for r in storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist()
+                for r in before
                 if r["stamp_ns"] not in new and (recording, r["stamp_ns"]) in homes
             ]
             storage.replace(GROUND_TRUTH, key, out + kept, **where)
             written += len(out)
+            if storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist() != before:
+                changed.add(trip)
+    # figures scored against the truth replaced are of another truth: every model's go (the
+    # evaluation that follows scores the models it is asked for again; once, the others' stayed
+    # and one page set two truths side by side)
+    for trip in sorted(changed):
+        drop_trip(storage, trip)
     return written
 
 

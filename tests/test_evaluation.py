@@ -528,3 +528,32 @@ def test_a_truth_file_of_some_frames_keeps_the_truth_of_the_others(evaluated, si
     after = copy.read("ground_truth", columns=columns).to_pylist()
     key = lambda r: (r["trip"], r["recording"], r["stamp_ns"])  # noqa: E731
     assert sorted(map(key, after)) == sorted(map(key, before))  # before: the others' truth gone
+
+
+def test_truth_that_changes_drops_the_figures_scored_against_the_old(evaluated, sim_trip, tmp_path):
+    """Sweep 5, K1: new truth for a trip left every model's metrics (and reports) of the old
+    truth; re-evaluating one model set two truths side by side on one page."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from peduncle.storage import Storage
+
+    storage, cfg, _ = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    everything = PipelineConfig.load(None, ["evaluation.split=all"])
+    E.evaluate(copy, everything)
+    trips = lambda: {r["trip"] for r in copy.read("metrics", columns=["trip"]).to_pylist()}  # noqa: E731
+    assert "2026-03-02" in trips()
+    E.ingest_ground_truth(copy, sim_trip / "ground_truth", cfg)  # the same truth: kept
+    assert "2026-03-02" in trips()
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for path in (sim_trip / "ground_truth").glob("*.parquet"):
+        t = pq.read_table(path)
+        radius = pa.compute.multiply(t.column("peduncle_radius_m"), 2.0)
+        t = t.set_column(t.schema.get_field_index("peduncle_radius_m"), "peduncle_radius_m", radius)
+        pq.write_table(t, moved / path.name)
+    E.ingest_ground_truth(copy, moved, cfg)
+    assert "2026-03-02" not in trips() and "2026-03-09" in trips()
