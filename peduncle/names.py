@@ -16,8 +16,12 @@ from pathlib import Path
 _SLUG = re.compile(r"[a-z0-9][a-z0-9_-]*")
 MAX_SLUG_CHARS = 64
 # names that mean something already: "all" is every cultivar together (the all-cultivar models,
-# the reports' aggregate page and metrics rows), so no cultivar may be called that
-RESERVED = {"cultivar": frozenset({"all"})}
+# the reports' aggregate page and metrics rows), so no cultivar may be called that; "study" is
+# the study's reports folder (reports/study/), which a trip's reports would share
+RESERVED = {
+    "cultivar": {"all": "it means every cultivar together (models, reports)"},
+    "trip": {"study": "reports/study/ holds the study's report"},
+}
 # a cultivar ending like a training-set size ("x-3f") would name the same model as cultivar x's
 # 3-frame variant (`<kind>-<cultivar>[-<N>f]`)
 _SIZE_SUFFIX = re.compile(r".*-[0-9]+f")
@@ -36,10 +40,8 @@ def is_slug(value: object) -> bool:
 def check_slug(what: str, value: object) -> str:
     """`value` if it is a slug (and not a name `RESERVED` for `what`), else ValueError naming
     `what` and a suggestion."""
-    if value in RESERVED.get(what, ()):
-        raise ValueError(
-            f"{what} {value!r} is reserved: it means every {what} together (models, reports)"
-        )
+    if isinstance(value, str) and value in RESERVED.get(what, {}):
+        raise ValueError(f"{what} {value!r} is reserved: {RESERVED[what][value]}")
     if what == "cultivar" and isinstance(value, str) and _SIZE_SUFFIX.fullmatch(value):
         raise ValueError(
             f"cultivar {value!r} ends like a training-set size (-<N>f): its models would take the "

@@ -141,3 +141,17 @@ def test_a_bad_environment_variable_is_named(monkeypatch):
     with pytest.raises(ValueError) as bad_override:  # the override's fault: no env blamed
         PipelineConfig.load(None, ["filter.threshold=abc"])
     assert "environment" not in str(bad_override.value)
+
+
+def test_a_trip_may_not_be_called_study(tmp_path):
+    """Sweep 5, K7: a trip `study` shared reports/study/ with the study's report: its report
+    deleted study.html, its retirement study.json."""
+    from peduncle.cli import main
+    from peduncle.names import check_slug
+
+    with pytest.raises(ValueError, match="reports/study/"):
+        check_slug("trip", "study")
+    assert check_slug("cultivar", "study") == "study"
+    with pytest.raises(SystemExit) as exc:  # a usage error of the command line
+        main(["simulate", str(tmp_path / "t"), "--trip", "study"])
+    assert exc.value.code == 2
