@@ -456,6 +456,22 @@ def training_pool_rows(storage: Storage) -> list[dict]:
     return annotated_rois(storage, ALL_CULTIVARS, include_non_target=True)
 
 
+def check_storage_is_the_studys(storage: Storage, plans: dict[str, TripPlan]) -> None:
+    """StudyError, before the study writes anything, when the storage holds frames of trips
+    other than the study's (field data): the study's build would make them training data, and
+    its simulated trips would be trained on by the next ordinary `train` there."""
+    if not storage.keys(FRAMES):
+        return
+    mine = {p.name for p in plans.values()}
+    stored = set(storage.read(FRAMES, columns=["trip"]).column(0).to_pylist())
+    if other := sorted(stored - mine):
+        raise StudyError(
+            f"the storage {storage.root} holds trip(s) {', '.join(other)} besides the study's "
+            f"({', '.join(sorted(mine))}): nothing was written; give the study a storage of "
+            "its own (--storage)"
+        )
+
+
 def check_training_pool(storage: Storage, cfg: StudyConfig) -> int:
     """Only the training trip may train: StudyError when train or validation data of any other
     trip is in the storage. Returns the annotated training frames."""
@@ -1096,6 +1112,7 @@ def run_study(
     folder, tmp = _inbox(storage, inbox)
     seconds: dict[str, float] = {}
     try:
+        check_storage_is_the_studys(storage, plans)  # before anything is written
         # 1. data: the training and development trips (the test trip does not exist yet)
         t = time.perf_counter()
         train_facts = prepare_training_trip(storage, pcfg, cfg, plans["train"], folder, progress)

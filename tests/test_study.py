@@ -390,6 +390,21 @@ def test_other_training_data_in_the_storage_is_refused(tiny):
         study.check_training_pool(Storage(root), StudyConfig(train_trip="another-trip"))
 
 
+def test_a_storage_with_field_data_is_refused_before_anything_is_written(tiny, sim_trip, tmp_path):
+    """Sweep 5, K6: the study refused a storage with field data only after it had simulated,
+    ingested and built its training trip there (the next ordinary `train` trained on it)."""
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+
+    storage = Storage(str(tmp_path / "field"))
+    ingest_paths([sim_trip / "recordings"], storage, IngestOptions())
+    before = sorted(p.name for p in (tmp_path / "field").rglob("*.parquet"))
+    plans = study.trip_plans(StudyConfig(), PipelineConfig().split)
+    with pytest.raises(StudyError, match="nothing was written"):
+        study.check_storage_is_the_studys(storage, plans)
+    assert sorted(p.name for p in (tmp_path / "field").rglob("*.parquet")) == before
+    study.check_storage_is_the_studys(Storage(str(tiny[0])), plans)  # its own trips only
+
+
 def test_bad_study_options_are_usage_errors(tmp_path, capsys):
     assert main(["study", "--storage", str(tmp_path), "--sizes", "0"]) == 2
     assert "study.sizes" in capsys.readouterr().err

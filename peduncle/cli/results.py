@@ -31,6 +31,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     cfg = options.config(args)
     storage = options.storage(args)
     options.check_known(storage, args)
+    warnings: list[str] = []
+
+    def warn(text: str) -> None:
+        warnings.append(text)
+        console.print(f"[yellow]{plain(text)}", soft_wrap=True)
+
     try:
         if args.ground_truth:
             n = ingest_ground_truth(storage, args.ground_truth, cfg, trip=args.trip)
@@ -47,13 +53,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             cfg,
             trip=args.trip,
             model=args.model,
-            on_warning=lambda w: console.print(f"[yellow]{plain(w)}", soft_wrap=True),
+            on_warning=warn,
         )
     except EvaluationError as exc:
         print_error(exc)
         return ExitCode.SOME_FAILED
     split = cfg.evaluation.split
-    emit(args, {"storage": storage.root, "split": split, "metrics": rows})
+    # the warnings too: a script reading --json once saw none of them (sweep 5, K5)
+    emit(args, {"storage": storage.root, "split": split, "metrics": rows, "warnings": warnings})
     if not rows:  # once an empty table and exit 0, as if there had been figures to give
         console.print(
             f"nothing to evaluate: no detections of the {split} split"

@@ -139,6 +139,10 @@ def test_evaluate_says_when_detections_are_of_an_older_model_version(store, caps
         rc, _, err = run(["evaluate", "--model", model, "--storage", root, *settings], capsys)
         assert rc == ExitCode.DONE
         assert ("these detections are of version" in " ".join(err.split())) is said, err
+    # --json carries them too (sweep 5, K5: a script once saw none)
+    argv = ["--json", "evaluate", "--model", "pfh-svm-all", "--storage", root, *settings]
+    rc, out, _ = run(argv, capsys)
+    assert any("these detections are of version" in w for w in json.loads(out)["warnings"])
 
 
 def sim_trip_recording(sim_trip) -> str:
