@@ -114,6 +114,14 @@ def _jitter_colours(
     return np.clip(base[None, :] * noise, 0.0, 1.0)
 
 
+def _sagging(node: np.ndarray, d: np.ndarray, length: float, sag: np.ndarray, n: int) -> np.ndarray:
+    """`n` points of a stalk leaving `node` along `d`, its tip `sag` lower (a cubic Bezier)."""
+    controls = np.stack(
+        [node, node + d * length / 3, node + d * 2 * length / 3 + sag / 2, node + d * length + sag]
+    )
+    return M.bezier(controls, n)
+
+
 class SceneBuilder:
     fruit_grid = (40, 26)  # a fruit mesh's vertices around and from top to bottom
     branch_grid = (16, 8)  # a branch tube's points along it and sides around it
@@ -306,15 +314,7 @@ class SceneBuilder:
             d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
             length = pl.uniform(rng, "fork_length")
             sag = np.array([0.0, 0.0, -rng.uniform(0.0, 0.3) * length])
-            controls = np.stack(
-                [
-                    node,
-                    node + d * length / 3,
-                    node + d * 2 * length / 3 + sag / 2,
-                    node + d * length + sag,
-                ]
-            )
-            line = M.bezier(controls, 12)
+            line = _sagging(node, d, length, sag, 12)
             # swollen at the node, thinner towards the tip
             radius = ped_radius * pl.uniform(rng, "fork_radius") * np.linspace(1.15, 0.85, 12)
             self.add_tube(line, radius, pl, "stem_hsv", M.STEM, self.mesh.new_instance(), M.BARK)
@@ -381,15 +381,7 @@ class SceneBuilder:
         length = pl.uniform(rng, "petiole_length")
         d = _unit(direction)
         sag = np.array([0.0, 0.0, -rng.uniform(0.1, 0.5) * length])
-        controls = np.stack(
-            [
-                node,
-                node + d * length / 3,
-                node + d * 2 * length / 3 + sag / 2,
-                node + d * length + sag,
-            ]
-        )
-        line = M.bezier(controls, 10)
+        line = _sagging(node, d, length, sag, 10)
         radius = pl.uniform(rng, "petiole_radius") * np.linspace(1.2, 0.8, len(line))
         self.add_tube(line, radius, pl, "stem_hsv", M.LEAF, self.mesh.new_instance(), M.BARK, 8)
         self.add_leaf(line[-1], line[-1] - line[-3] + rng.normal(0, 0.3, 3))
