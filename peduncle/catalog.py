@@ -13,6 +13,7 @@ computed from (they carry no hash of their inputs).
 from __future__ import annotations
 
 import json
+import os
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from datetime import UTC
@@ -424,7 +425,9 @@ def dataset_views(storage: Storage) -> dict[str, str]:
         if not files:
             continue
         parts = load_schema(name).partitioning
-        listed = ", ".join("'" + f.replace("'", "''") + "'" for f in files)
+        # real paths: DuckDB's sandbox below allows folders by their real path, so a dataset
+        # folder that is a symlink (moved to another disk) once failed as a permission error
+        listed = ", ".join("'" + os.path.realpath(f).replace("'", "''") + "'" for f in files)
         options = ["union_by_name=true", f"hive_partitioning={str(bool(parts)).lower()}"]
         columns = "*"
         if parts:
@@ -469,8 +472,9 @@ def sql(storage: Storage, query: str) -> SqlResult:
             except duckdb.Error as exc:
                 unread[name] = str(storage.diagnose(name, exc))
         made = [n for n in views if n not in unread]
-        folder = storage.path("datasets").replace("'", "''")
-        con.execute(f"SET allowed_directories=['{folder}/']")
+        folders = {os.path.realpath(storage.dataset_path(n)) for n in views}
+        allowed = ", ".join("'" + f.replace("'", "''") + "/'" for f in sorted(folders))
+        con.execute(f"SET allowed_directories=[{allowed}]")
         con.execute("SET enable_external_access=false")
         try:
             cur = con.execute(query)

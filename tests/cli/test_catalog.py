@@ -217,6 +217,19 @@ def test_sql_errors(store, capsys, tmp_path, monkeypatch):
     assert rc == ExitCode.SOME_FAILED and "pip install 'peduncle[sql]'" in err
 
 
+def test_sql_over_a_dataset_folder_that_is_a_symlink(store, capsys, tmp_path):
+    """Sweep 5, K4: a dataset folder moved to another disk and linked back read everywhere but
+    in `sql`, where DuckDB's sandbox refused it ("Permission Error")."""
+    import shutil
+    from pathlib import Path
+
+    root = Path(shutil.copytree(store[0].root, tmp_path / "copy"))
+    (root / "datasets" / "frames").rename(tmp_path / "frames-elsewhere")
+    (root / "datasets" / "frames").symlink_to(tmp_path / "frames-elsewhere")
+    rc, out, err = run(["sql", "SELECT count(*) AS n FROM frames", "--storage", str(root)], capsys)
+    assert rc == ExitCode.DONE and " 3 " in out, err
+
+
 def test_sql_over_a_damaged_or_stray_part(store, capsys, tmp_path):
     """Sweep 3, G7: one damaged part was a DuckDB traceback (exit 1) for every query, and a
     stray copy of a part was read as data (the view globbed the folder)."""
