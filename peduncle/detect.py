@@ -452,10 +452,9 @@ def detect_part(
         out.errors.append(str(exc))
         return out
     try:
-        labelled = {}
-        if scores.pixels:
-            labelled[key] = storage.read_key(FRAMES, key, ["stamp_ns", "labels"]).to_pylist()
-        by_frame = pixel_counts_by_frame(labelled.get(key, []), rois, scores.pixels, grid)
+        columns = ["stamp_ns", "labels"]
+        labelled = storage.read_key(FRAMES, key, columns).to_pylist() if scores.pixels else []
+        by_frame = pixel_counts_by_frame(labelled, rois, scores.pixels, grid)
     except CodecError as exc:
         out.errors.append(f"{part['recording']}: {exc}")
         return out
