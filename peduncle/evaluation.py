@@ -53,7 +53,7 @@ from .pose import tool_frame
 from .sim.truth import TruthError, fruit_boxes, read_truth
 from .splits import TEST
 from .storage import Storage, partition_filter
-from .training_data import data_changed
+from .training_data import data_changed, training_recordings
 
 ALL = detectors.ALL_CULTIVARS  # the metrics' cultivar for every cultivar together
 DETECTION_COLUMNS = [
@@ -535,17 +535,6 @@ def _model_facts(storage: Storage, model: str, version: str) -> dict[str, Any]:
     }
 
 
-def trained_on(manifest: dict[str, Any]) -> set[str]:
-    """The recordings (sha256) a model's manifest says it was trained or validated on, its
-    fine-tuning parent's included."""
-    out: set[str] = set()
-    while manifest:
-        for facts in (manifest.get("datasets") or {}).values():
-            out.update(facts.get("parts") or ())
-        manifest = (manifest.get("fine_tuning") or {}).get("parent") or {}
-    return out
-
-
 def _detection_problems(
     storage: Storage, trip: str, model: str, dets: list[dict], rois: list[dict], cfg: PipelineConfig
 ) -> list[str]:
@@ -586,7 +575,7 @@ def _detection_problems(
         threshold=v.get("threshold"), filtered_threshold=v.get("filtered_threshold")
     )
     thresholds = operating_thresholds(model_thresholds, cfg)
-    if cfg.evaluation.split == TEST and (seen := trained_on(manifest)):
+    if cfg.evaluation.split == TEST and (seen := training_recordings(manifest)):
         # held-out figures of bytes the model learnt from (a trip renamed and re-ingested, a
         # models folder shared between storages): the split says test, the model saw them
         overlap = sorted({d["recording"] for d in dets if d["recording_sha256"] in seen})

@@ -235,6 +235,17 @@ def dataset_facts(name: str, rows: list[dict]) -> dict:
     }
 
 
+def training_recordings(manifest: Mapping[str, Any]) -> set[str]:
+    """The recordings (sha256) a model's manifest says it was trained or validated on, its
+    fine-tuning parent's included."""
+    out: set[str] = set()
+    while manifest:
+        for facts in (manifest.get("datasets") or {}).values():
+            out.update(facts.get("parts") or ())
+        manifest = (manifest.get("fine_tuning") or {}).get("parent") or {}
+    return out
+
+
 def data_changed(storage: Storage, manifest: Mapping[str, Any]) -> list[str]:
     """The recordings a model was trained or validated on whose rows are no longer the ones it
     learnt from (rebuilt since: corrected labels, another build or pepper model; or gone), from
