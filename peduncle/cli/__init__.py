@@ -17,7 +17,7 @@ import signal
 import threading
 from collections.abc import Iterator
 
-from .console import ExitCode, emit_failure, json_mode, print_error
+from .console import ExitCode, emit_failure, json_mode, print_error, stopped_message
 from .parser import build_parser, merge_common
 
 __all__ = ["Terminated", "build_parser", "main"]
@@ -77,10 +77,10 @@ def main(argv: list[str] | None = None) -> int:
             print_error(exc)
             code = ExitCode.SOME_FAILED
         except Terminated:  # unwound as Ctrl-C is: the same promise
-            print_error("terminated: what was written before is kept; run the command again")
+            print_error(stopped_message("terminated"))
             code = TERMINATED
         except KeyboardInterrupt:  # every write is whole or not at all: a rerun goes on
-            print_error("interrupted: what was written before is kept; run the command again")
+            print_error(stopped_message("interrupted"))
             code = INTERRUPTED
         emit_failure(code)
         return code

@@ -47,12 +47,29 @@ EXIT_CODES_HELP = (
 # under --json: whether the command emitted its summary, and the errors it printed (a command
 # that fails before its summary still leaves one JSON document: `emit_failure`)
 _json = {"on": False, "emitted": False, "errors": []}
+# what the command has saved whole (a trained model): an interrupt after it, while the command
+# still prints, says so rather than ask for a rerun that would do the work again
+_saved: list[str] = []
 
 
 def json_mode(on: bool) -> None:
-    """``--json``: stdout is kept for the JSON summary; results are printed on stderr."""
+    """``--json``: stdout is kept for the JSON summary; results are printed on stderr. Called
+    as each command starts and ends, so it also forgets what the last command saved."""
     out.file = sys.stderr if on else None  # None: whatever sys.stdout is when printing
     _json.update(on=on, emitted=False, errors=[])
+    _saved.clear()
+
+
+def saved(what: str) -> None:
+    """The command's result `what` is stored whole: nothing after this point needs a rerun."""
+    _saved.append(what)
+
+
+def stopped_message(how: str) -> str:
+    """What an interrupt (`how`: "interrupted", "terminated") left: a rerun, or nothing to do."""
+    if _saved:
+        return f"{how} after {', '.join(_saved)} was saved whole: nothing needs to run again"
+    return f"{how}: what was written before is kept; run the command again"
 
 
 def emit_failure(code: int) -> None:

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 from rich.progress import Progress
 
 from . import options
-from .console import ExitCode, console, emit, out, plain, print_error, progress
+from .console import ExitCode, console, emit, out, plain, print_error, progress, saved
 
 if TYPE_CHECKING:
     from ..config import PipelineConfig
@@ -88,6 +88,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         with progress() as bar:
             r = train(args.model, storage, cfg, request, BarProgress(bar, args.model))
+            saved(f"model {r.ref}")
     except TrainError as exc:
         print_error(exc)
         return ExitCode.SOME_FAILED

@@ -267,3 +267,29 @@ def test_an_unknown_name_is_bad_input_naming_the_known_ones(store, capsys, comma
     assert rc == ExitCode.BAD_INPUT and "nosuch" in err
     if "nosuch-all" not in command:
         assert "(trips: " in err or "(cultivars: " in err
+
+
+def test_a_signal_after_train_saved_its_model_says_it_is_saved(store, capsys, tmp_path, monkeypatch):
+    """Sweep 3, G12: SIGTERM while `train` printed its summary (the model already saved) said
+    "run the command again", and the rerun trained the same model once more."""
+    import shutil
+
+    from peduncle.cli import Terminated
+    from peduncle.cli import models as cli_models
+
+    root = str(shutil.copytree(store[0].root, tmp_path / "copy"))
+
+    def signalled(*args):  # the signal arrives as the summary prints
+        raise Terminated
+
+    monkeypatch.setattr(cli_models, "print_trained", signalled)
+    rc, _, err = run(["train", "--model", "colour-only", "--storage", root], capsys)
+    err = " ".join(err.split())
+    assert rc == 143 and "run the command again" not in err
+    assert "saved whole" in err
+    rc, out, _ = run(["models", "--storage", root, "--name", "colour-only-all", "--json"], capsys)
+    assert f"after model colour-only-all@{json.loads(out)[0]['latest']} was saved" in err
+    # and a signal before anything is saved still asks for a rerun
+    monkeypatch.setattr("peduncle.train.train", lambda *a, **k: signalled())
+    rc, _, err = run(["train", "--model", "colour-only", "--storage", root], capsys)
+    assert rc == 143 and "run the command again" in " ".join(err.split())
