@@ -269,7 +269,9 @@ def test_an_unknown_name_is_bad_input_naming_the_known_ones(store, capsys, comma
         assert "(trips: " in err or "(cultivars: " in err
 
 
-def test_a_signal_after_train_saved_its_model_says_it_is_saved(store, capsys, tmp_path, monkeypatch):
+def test_a_signal_after_train_saved_its_model_says_it_is_saved(
+    store, capsys, tmp_path, monkeypatch
+):
     """Sweep 3, G12: SIGTERM while `train` printed its summary (the model already saved) said
     "run the command again", and the rerun trained the same model once more."""
     import shutil
