@@ -159,9 +159,8 @@ def ingest_ground_truth(
     for path, rows in truth:
         parts: dict[tuple[str, str, str], list[dict]] = {}
         for r in rows:
-            for cultivar, trip in sorted(homes.get((r["recording"], r["stamp_ns"]), ())):
-                if cultivar == r["cultivar"]:
-                    parts.setdefault((cultivar, trip, r["recording"]), []).append(r)
+            for cultivar, trip in _truth_homes(homes.get((r["recording"], r["stamp_ns"]), ()), r):
+                parts.setdefault((cultivar, trip, r["recording"]), []).append(r)
         for (cultivar, trip, recording), group in parts.items():
             out = [
                 {
@@ -198,12 +197,56 @@ def ingest_ground_truth(
             written += len(out)
             if storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist() != before:
                 changed.add(trip)
+    given = {r["recording"] for _, rows in truth for r in rows}
+    changed |= _drop_orphan_truth(storage, homes, given, trip)
     # figures scored against the truth replaced are of another truth: every model's go (the
     # evaluation that follows scores the models it is asked for again; once, the others' stayed
     # and one page set two truths side by side)
     for trip in sorted(changed):
         drop_trip(storage, trip)
     return written
+
+
+def _drop_orphan_truth(
+    storage: Storage, homes: dict, recordings: set[str], trip: str | None
+) -> set[str]:
+    """Remove the stored truth of `recordings` (of `trip`, if given) from each (cultivar, trip)
+    that no longer holds their frames (re-ingested under another cultivar or trip: the truth
+    stayed behind, and the trip's truth, keyed by name and stamp, held a frame twice). Returns
+    the trips whose truth this changed."""
+    if not storage.keys(GROUND_TRUTH):
+        return set()
+    places: dict[str, set[tuple[str, str]]] = {}
+    for (recording, _), where in homes.items():
+        places.setdefault(recording, set()).update(where)
+    rows = storage.read(
+        GROUND_TRUTH, columns=["cultivar", "trip", "recording"], filter=partition_filter(None, trip)
+    ).to_pylist()
+    orphans = {
+        (r["cultivar"], r["trip"], r["recording"])
+        for r in rows
+        if r["recording"] in recordings
+        and (r["cultivar"], r["trip"]) not in places.get(r["recording"], set())
+    }
+    for cultivar, t, recording in sorted(orphans):
+        storage.delete_key(GROUND_TRUTH, _key("truth", cultivar, t, recording))
+    return {t for _, t, _ in orphans}
+
+
+def _truth_homes(homes: Iterable[tuple[str, str]], row: dict) -> list[tuple[str, str]]:
+    """The stored (cultivar, trip)s a truth row of a recording's frame belongs to: in each trip,
+    the frame of the truth's cultivar, or else the trip's only frame of that name and stamp (a
+    recording ingested with ``--cultivar``: its truth once attached nowhere)."""
+    by_trip: dict[str, list[str]] = {}
+    for cultivar, trip in homes:
+        by_trip.setdefault(trip, []).append(cultivar)
+    out = []
+    for trip, cultivars in sorted(by_trip.items()):
+        if row["cultivar"] in cultivars:
+            out.append((row["cultivar"], trip))
+        elif len(cultivars) == 1:
+            out.append((cultivars[0], trip))
+    return out
 
 
 def _fruit_boxes(row: dict, cfg: PipelineConfig, where: str) -> list[dict]:

@@ -557,3 +557,22 @@ def test_truth_that_changes_drops_the_figures_scored_against_the_old(evaluated, 
         pq.write_table(t, moved / path.name)
     E.ingest_ground_truth(copy, moved, cfg)
     assert "2026-03-02" not in trips() and "2026-03-09" in trips()
+
+
+def test_truth_attaches_to_frames_ingested_under_another_cultivar(sim_trip, tmp_path):
+    """Sweep 5, K10: a recording ingested with ``--cultivar`` got none of its truth (the rows say
+    the simulator's cultivar), and the message blamed another trip."""
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+    from peduncle.storage import Storage
+
+    storage = Storage(tmp_path / "s")
+    ingest_paths([sim_trip / "recordings"], storage, IngestOptions(cultivar="habanero"))
+    assert E.ingest_ground_truth(storage, sim_trip / "ground_truth") == 3
+    rows = storage.read("ground_truth", columns=["cultivar", "stamp_ns"]).to_pylist()
+    assert {r["cultivar"] for r in rows} == {"habanero"} and len(rows) == 3
+    # ingested again under its own cultivar (the frames move): the truth goes with them, none
+    # left behind under habanero (the trip's truth, keyed by name and stamp, held each frame twice)
+    ingest_paths([sim_trip / "recordings"], storage, IngestOptions())
+    assert E.ingest_ground_truth(storage, sim_trip / "ground_truth") == 3
+    rows = storage.read("ground_truth", columns=["cultivar"]).to_pylist()
+    assert [r["cultivar"] for r in rows] == ["ducati"] * 3
