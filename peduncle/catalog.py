@@ -26,6 +26,7 @@ from .build import build_hash, frame_parts, part_hash
 from .config import PipelineConfig
 from .datasets import ALL, DETECTIONS, FRAMES, METRICS, POINTS, ROIS, SPLITS
 from .detect import DetectError, plan_detect
+from .hashing import rows_sha256
 from .pepper_model import PEPPER_MODEL
 from .schema import load_schema
 from .storage import Storage, partition_filter
@@ -200,7 +201,7 @@ class TripInfo:
     models: dict[str, dict[str, dict[str, Any]]]  # model -> detections / metrics / report
 
 
-def _read(storage: Storage, name: str, columns: list[str], trip: str | None) -> list[dict]:
+def _read(storage: Storage, name: str, columns: list[str] | None, trip: str | None) -> list[dict]:
     return storage.read(name, columns=columns, filter=partition_filter(None, trip)).to_pylist()
 
 
@@ -326,18 +327,19 @@ def _follow(before: dict, versions: list[str]) -> dict[str, Any]:
     return {"state": state, "versions": versions}
 
 
-def _report_versions(storage: Storage, trip: str) -> dict[str, list[str]] | None:
-    """Model -> versions the trip's ``summary.json`` reports on (None: no report). A report of
-    an unlabelled trip names no version: its models map to ["?"]."""
+def _report_versions(storage: Storage, trip: str) -> tuple[dict[str, list[str]], str | None]:
+    """Model -> versions the trip's ``summary.json`` reports on ({} without a report; a report
+    of an unlabelled trip names no version: its models map to ["?"]), and the digest of the
+    metrics rows it was made from (None where it has none)."""
     try:
         summary = json.loads(storage.read_bytes(storage.report_path(trip, "summary.json")))
     except (OSError, ValueError):
-        return None
+        return {}, None
     out: dict[str, set[str]] = defaultdict(set)
     for c in (summary.get("cultivars") or {}).values():
         for model, facts in (c.get("models") or {}).items():
             out[model].add(str(facts.get("model_version") or "?"))
-    return {m: sorted(v) for m, v in out.items()}
+    return {m: sorted(v) for m, v in out.items()}, summary.get("metrics_sha256")
 
 
 def trips(
@@ -353,11 +355,7 @@ def trips(
     rois = _read(storage, ROIS, ["trip", "recording_sha256"], trip)
     dets = _read(storage, DETECTIONS, ["trip", "model", "model_version", "recording_sha256"], trip)
     split = cfg.evaluation.split
-    mets = [
-        r
-        for r in _read(storage, METRICS, ["trip", "model", "model_version", "split"], trip)
-        if r["split"] == split
-    ]
+    mets = [r for r in _read(storage, METRICS, None, trip) if r["split"] == split]
     names = set(frames) | {r["trip"] for r in rois + dets + mets}
     if trip is not None and trip not in names:
         known = sorted(set(storage.read(FRAMES, columns=["trip"]).column("trip").to_pylist()))
@@ -376,7 +374,8 @@ def trips(
         f = frames.get(t) or _no_frames()
         roi_parts = {r["recording_sha256"] for r in rois if r["trip"] == t}
         mine = [d for d in dets if d["trip"] == t]
-        reported = _report_versions(storage, t) or {}
+        reported, reported_rows = _report_versions(storage, t)
+        rows_now = rows_sha256([r for r in mets if r["trip"] == t])
         build = builds.get(t, {"state": MISSING, "parts": 0})
         steps = {}
         for m in sorted(set(stored) | {d["model"] for d in mine + mets if d["trip"] == t}):
@@ -389,6 +388,8 @@ def trips(
                 detections, _versions([r for r in mets if (r["trip"], r["model"]) == (t, m)])
             )
             report = _follow(metrics, reported.get(m, []))
+            if report["state"] == DONE and reported_rows not in (None, rows_now):
+                report.update(state=STALE, detail="its figures changed since the report")
             if "?" in report["versions"] and metrics["state"] != MISSING:  # unlabelled: no version
                 report["state"] = metrics["state"]
             if split != "all" and not splits[t][split] and metrics["state"] == MISSING:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,24 @@ def sha256_text(text: str, length: int | None = None) -> str:
 def sha256_json(facts: Any, length: int | None = None) -> str:
     """The hex sha256 of JSON-able facts (keys sorted; anything else by its str)."""
     return sha256_text(json.dumps(facts, sort_keys=True, default=str), length)
+
+
+def json_safe(value: Any) -> Any:
+    """Floats that JSON (and a report's template) can hold: NaN and infinities as None,
+    recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def rows_sha256(rows: list[dict]) -> str:
+    """The hex sha256 of dataset rows in any order (`json_safe`, so rows read back and the
+    same rows made JSON-safe hash alike): whether a report was made from the rows stored now."""
+    return sha256_json(sorted(sha256_json(json_safe(r)) for r in rows))
 
 
 def bytes_sha256(data: bytes) -> str:

@@ -147,3 +147,21 @@ def test_sql_reads_parts_written_before_partition_columns_were_stored(tmp_path):
     new.unlink()
     r = C.sql(storage, "SELECT typeof(trip), trip, cultivar FROM splits")
     assert r.rows == [("VARCHAR", TRIP, "ducati")]
+
+
+def test_a_report_whose_figures_changed_since_is_stale(store, sim_trip, tmp_path):
+    """Sweep 5, K1's follow-up: metrics scored again with the same model versions (new truth)
+    left the report of the old figures, and `trips` called it done."""
+    import shutil
+
+    from peduncle.evaluation import evaluate, ingest_ground_truth
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    evaluate(copy, CFG)  # the same figures again: still done
+    (t,) = C.trips(copy, CFG, quick=True)
+    assert t.models["colour-only-all"]["report"]["state"] == C.DONE
+    ingest_ground_truth(copy, sim_trip / "ground_truth", CFG)  # cut success can be scored now
+    evaluate(copy, CFG)
+    (t,) = C.trips(copy, CFG, quick=True)
+    report = t.models["colour-only-all"]["report"]
+    assert report["state"] == C.STALE and "changed since the report" in report["detail"]

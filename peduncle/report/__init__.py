@@ -35,6 +35,7 @@ from .. import evaluation
 from ..config import PipelineConfig
 from ..datasets import DETECTIONS, ROIS
 from ..detectors import ALL_CULTIVARS, display_name
+from ..hashing import rows_sha256
 from ..method import PUBLISHED
 from ..schema import SchemaError
 from ..storage import DatasetError, Storage, check_partition_value
@@ -240,6 +241,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         "dates": trip_dates(storage, trip),
         "previous_trip": previous,
         "published": PUBLISHED,
+        # the metrics rows this report shows: `trips` calls it stale once they change (new
+        # truth, a re-evaluation) though the model versions stay the same
+        "metrics_sha256": rows_sha256(rows),
         "cultivars": {},
     }
     html_paths, csv_rows = [], []

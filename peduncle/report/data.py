@@ -5,7 +5,6 @@ reports folder already holds (every trip's ``summary.json``)."""
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -13,6 +12,7 @@ from typing import Any
 import pyarrow.compute as pc
 
 from ..datasets import DETECTIONS, FRAMES, METRICS, POSE_ERRORS, ROIS
+from ..hashing import json_safe as clean
 from ..storage import REPORTS, Storage, check_partition_value
 
 ALL_SPLITS = "all"  # evaluation.split for every frame, training ones included
@@ -20,17 +20,6 @@ ALL_SPLITS = "all"  # evaluation.split for every frame, training ones included
 
 class ReportError(RuntimeError):
     """A report cannot be made (no metrics for the trip, a dataset missing or damaged)."""
-
-
-def clean(value: Any) -> Any:
-    """Floats that JSON and the template can hold (NaN/inf: None), recursively."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: clean(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [clean(v) for v in value]
-    return value
 
 
 def eq(col: str, value: Any) -> Any:
