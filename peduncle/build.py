@@ -243,6 +243,7 @@ def frame_parts(
         part["frames_digest"] = sha256_json(sorted(inputs[key], key=lambda x: x[0]), 16)
         stamps = sorted(x[0] for x in inputs[key])
         part["stamps_sha256"] = None if key in images else sha256_json([part["recording"], stamps])
+        part["stamps"] = None if key in images else stamps
     return sorted(seen.values(), key=lambda r: (r["cultivar"], r["trip"], r["recording"]))
 
 
@@ -259,12 +260,16 @@ def update_splits(
 ) -> dict[str, str]:
     """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split.
 
-    A recording whose bytes, or whose frames (their stamps: a re-export), already hold a split
-    under another trip, cultivar or name keeps it (a held-out recording re-ingested elsewhere
-    must not become training data), forced or not."""
+    A recording whose bytes, or whose frames (their stamps: a re-export, a renamed or trimmed
+    copy), already hold a split under another trip, cultivar or name keeps it (a held-out
+    recording re-ingested elsewhere must not become training data), forced or not."""
     stored = storage.read(SPLITS).to_pylist()
     by_content = {r["recording_sha256"]: r["split"] for r in stored if r.get("recording_sha256")}
     by_stamps = {r["stamps_sha256"]: r["split"] for r in stored if r.get("stamps_sha256")}
+    by_stamp: dict[int, set[str]] = {}
+    for r in stored:
+        for stamp in r.get("stamps") or ():
+            by_stamp.setdefault(stamp, set()).add(r["split"])
     result = {}
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
@@ -272,24 +277,23 @@ def update_splits(
     for (cultivar, trip), group in groups.items():
         mine = [r for r in stored if (r["cultivar"], r["trip"]) == (cultivar, trip)]
         existing = {r["recording"]: r["split"] for r in mine}
-        content = {
-            r["recording"]: (r.get("recording_sha256"), r.get("stamps_sha256")) for r in mine
-        }
-        content.update({p["recording"]: (p["recording_sha256"], p["stamps_sha256"]) for p in group})
+        content = {r["recording"]: _identity(r) for r in mine}
+        content.update({p["recording"]: _identity(p) for p in group})
         inherited = {}
         for p in group:
             if p["recording"] in existing:
                 continue
-            known = by_content.get(p["recording_sha256"]) or by_stamps.get(p["stamps_sha256"])
+            known = (
+                by_content.get(p["recording_sha256"])
+                or by_stamps.get(p["stamps_sha256"])
+                or _most_held_out(set().union(*(by_stamp.get(s, ()) for s in p["stamps"] or ())))
+            )
             if known:
                 inherited[p["recording"]] = known
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
         )
-        if assigned != existing or any(
-            (r.get("recording_sha256"), r.get("stamps_sha256")) != content[r["recording"]]
-            for r in mine
-        ):
+        if assigned != existing or any(_identity(r) != content[r["recording"]] for r in mine):
             key = sha256_text(f"{cultivar}/{trip}", 32)
             rows = [
                 {
@@ -298,12 +302,29 @@ def update_splits(
                     "seed": cfg.split.seed,
                     "recording_sha256": content[r][0],
                     "stamps_sha256": content[r][1],
+                    "stamps": content[r][2],
                 }
                 for r, s in sorted(assigned.items())
             ]
             storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
         result.update({split_key(cultivar, trip, r): s for r, s in assigned.items()})
     return result
+
+
+def _identity(row: dict) -> tuple:
+    """What a splits row knows of its recording's content: bytes, name + stamps, stamps."""
+    stamps = row.get("stamps")
+    return (
+        row.get("recording_sha256"),
+        row.get("stamps_sha256"),
+        None if stamps is None else list(stamps),
+    )
+
+
+def _most_held_out(splits: set[str]) -> str | None:
+    """Of the splits of recordings sharing frames with a new one, the one that keeps it out of
+    training longest (test, then validation): frames of a test recording must never be trained on."""
+    return next((s for s in ("test", "validation", "train") if s in splits), None)
 
 
 @dataclass

@@ -12,7 +12,7 @@ import pytest
 from peduncle import build as B
 from peduncle import evaluation as E
 from peduncle.cli import main
-from peduncle.datasets import GROUND_TRUTH, ROIS, SPLITS
+from peduncle.datasets import FRAMES, GROUND_TRUTH, ROIS, SPLITS
 from peduncle.ingest.images import ingest_images
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
 from peduncle.sim.trip import TripSpec, write_trip
@@ -130,6 +130,15 @@ def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp
     assert main(["build", "--storage", store]) == 0
     rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
     assert rois == {("t", "train"), ("moved", "test"), ("again", "test")}
+    # a trimmed copy (its first frame cut) under another name: neither its bytes nor its name and
+    # stamps match, but its frames are the held-out recording's: they stay held out
+    frames = storage.read(FRAMES, columns=["trip", "stamp_ns"]).to_pylist()
+    stamps = sorted(r["stamp_ns"] for r in frames if r["trip"] == "again")
+    trimmed = reexport(rec, tmp_path / "trim" / "renamed_copy.mcap", since_ns=stamps[1] - 1)
+    assert main(["ingest", str(trimmed), "--trip", "trimmed", "--storage", store]) == 0
+    assert main(["build", "--storage", store]) == 0
+    rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
+    assert ("trimmed", "test") in rois and ("trimmed", "train") not in rois
     record("held-out-moved-to-another-trip", outcome="ok")
 
 

@@ -62,9 +62,12 @@ def _ingest(capsys, *args: str) -> tuple[int, dict, str]:
     return rc, json.loads(out.out) if out.out.strip() else {}, out.err
 
 
-def reexport(src: Path, dst: Path, compression: CompressionType = CompressionType.LZ4) -> Path:
+def reexport(
+    src: Path, dst: Path, compression: CompressionType = CompressionType.LZ4, since_ns: int = 0
+) -> Path:
     """The same messages, metadata, schemas and channels in other bytes (other chunk
-    compression), as `mcap` tools or a re-recording write them."""
+    compression), as `mcap` tools or a re-recording write them; `since_ns`: trimmed, only the
+    messages logged from then on."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     with open(src, "rb") as fh:
         reader = make_reader(fh)
@@ -84,7 +87,8 @@ def reexport(src: Path, dst: Path, compression: CompressionType = CompressionTyp
         for name, md in metadata:
             w.add_metadata(name, md)
         for cid, m in messages:
-            w.add_message(channels[cid], m.log_time, m.data, m.publish_time)
+            if m.log_time >= since_ns:
+                w.add_message(channels[cid], m.log_time, m.data, m.publish_time)
         w.finish()
     assert file_sha256(dst) != file_sha256(src)
     return dst
