@@ -266,10 +266,10 @@ def update_splits(
     stored = storage.read(SPLITS).to_pylist()
     by_content = {r["recording_sha256"]: r["split"] for r in stored if r.get("recording_sha256")}
     by_stamps = {r["stamps_sha256"]: r["split"] for r in stored if r.get("stamps_sha256")}
-    by_stamp: dict[int, set[str]] = {}
+    by_stamp: dict[int, set[tuple[str, str | None]]] = {}
     for r in stored:
         for stamp in r.get("stamps") or ():
-            by_stamp.setdefault(stamp, set()).add(r["split"])
+            by_stamp.setdefault(stamp, set()).add((r["split"], r.get("recording_sha256")))
     result = {}
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
@@ -286,7 +286,7 @@ def update_splits(
             known = (
                 by_content.get(p["recording_sha256"])
                 or by_stamps.get(p["stamps_sha256"])
-                or _most_held_out(set().union(*(by_stamp.get(s, ()) for s in p["stamps"] or ())))
+                or _shared_frames_split(storage, p, by_stamp)
             )
             if known:
                 inherited[p["recording"]] = known
@@ -321,10 +321,39 @@ def _identity(row: dict) -> tuple:
     )
 
 
-def _most_held_out(splits: set[str]) -> str | None:
-    """Of the splits of recordings sharing frames with a new one, the one that keeps it out of
-    training longest (test, then validation): frames of a test recording must never be trained on."""
+def _shared_frames_split(
+    storage: Storage, part: dict, by_stamp: dict[int, set[tuple[str, str | None]]]
+) -> str | None:
+    """The split a new recording takes from stored ones whose frames it holds (a renamed or
+    trimmed copy): of those sharing frame stamps and, where both are still stored, the colour
+    of those frames (recordings on a simulated clock repeat stamps), the most held-out (test,
+    then validation): frames of a test recording must never be trained on."""
+    shared: dict[tuple[str, str | None], list[int]] = {}
+    for stamp in part["stamps"] or ():
+        for held in by_stamp.get(stamp, ()):
+            shared.setdefault(held, []).append(stamp)
+    splits = {
+        split
+        for (split, sha), stamps in shared.items()
+        if sha != part["recording_sha256"]
+        and _same_colour(storage, part["recording_sha256"], sha, stamps[:3])
+    }
     return next((s for s in ("test", "validation", "train") if s in splits), None)
+
+
+def _same_colour(storage: Storage, new: str, old: str | None, stamps: list[int]) -> bool:
+    """Whether two recordings' frames at `stamps` have the same colour bytes (true when the old
+    recording's frames are no longer stored: nothing says otherwise)."""
+
+    def colour(sha: str) -> dict[int, bytes]:
+        t = storage.read_key(FRAMES, sha, ["stamp_ns", "colour"]).to_pylist()
+        return {r["stamp_ns"]: r["colour"] for r in t if r["stamp_ns"] in stamps}
+
+    before = colour(old) if old else {}
+    if not before:
+        return True
+    now = colour(new)
+    return all(now.get(s) == before[s] for s in before)
 
 
 @dataclass

@@ -139,6 +139,12 @@ def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp
     assert main(["build", "--storage", store]) == 0
     rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
     assert ("trimmed", "test") in rois and ("trimmed", "train") not in rois
+    # another scene on the same clock (stamps repeat on a simulated clock): a new recording
+    other = reexport(rec, tmp_path / "other" / "other_scene.mcap", other_pixels=True)
+    assert main(["ingest", str(other), "--trip", "other", "--storage", store]) == 0
+    assert main(["build", "--storage", store]) == 0
+    rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
+    assert ("other", "train") in rois and ("other", "test") not in rois
     record("held-out-moved-to-another-trip", outcome="ok")
 
 

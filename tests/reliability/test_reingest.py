@@ -25,6 +25,7 @@ from peduncle.datasets import FRAMES, INGEST_ERRORS
 from peduncle.hashing import file_sha256
 from peduncle.ingest.recordings import IngestOptions, ingest_paths, ingest_recording
 from peduncle.recording.reader import RecordingError
+from peduncle.sim.trip import COLOUR_TOPIC
 from peduncle.storage import Storage
 from tests.recording import factory as F
 
@@ -63,11 +64,16 @@ def _ingest(capsys, *args: str) -> tuple[int, dict, str]:
 
 
 def reexport(
-    src: Path, dst: Path, compression: CompressionType = CompressionType.LZ4, since_ns: int = 0
+    src: Path,
+    dst: Path,
+    compression: CompressionType = CompressionType.LZ4,
+    since_ns: int = 0,
+    other_pixels: bool = False,
 ) -> Path:
     """The same messages, metadata, schemas and channels in other bytes (other chunk
     compression), as `mcap` tools or a re-recording write them; `since_ns`: trimmed, only the
-    messages logged from then on."""
+    messages logged from then on; `other_pixels`: the raw colour images' last pixels inverted
+    (another scene on the same clock, as recordings on a simulated clock have)."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     with open(src, "rb") as fh:
         reader = make_reader(fh)
@@ -87,8 +93,11 @@ def reexport(
         for name, md in metadata:
             w.add_metadata(name, md)
         for cid, m in messages:
+            data = m.data
+            if other_pixels and summary.channels[cid].topic == COLOUR_TOPIC:
+                data = data[:-3000] + bytes(b ^ 0xFF for b in data[-3000:])
             if m.log_time >= since_ns:
-                w.add_message(channels[cid], m.log_time, m.data, m.publish_time)
+                w.add_message(channels[cid], m.log_time, data, m.publish_time)
         w.finish()
     assert file_sha256(dst) != file_sha256(src)
     return dst
