@@ -400,6 +400,8 @@ def plan_build(
             + (f" trip={trip}" if trip else "")
         )
     splits = update_splits(storage, parts, cfg, forced_split)
+    for p in parts:  # the plan stays small (a flow hands it to each task): stamps were for splits
+        del p["stamps"]
     # a stored split never changes (a recording cannot leave the test split by a later build,
     # nor by moving to another trip): say so when a forced split names recordings (a trip or
     # cultivar) that keep another one; a whole-storage build (the field-trip flow's) forces only
