@@ -450,16 +450,42 @@ def plan_build(
         or done[POINTS].get(p["recording_sha256"], p["build_hash"]) != p["build_hash"]
         or (p["recording_sha256"] in with_points and p["recording_sha256"] not in done[POINTS])
     ]
-    stale = {}
-    if cultivar is None and trip is None:  # only a whole build knows which parts are gone
-        live = {p["recording_sha256"] for p in parts}
-        stale = {name: sorted(set(storage.keys(name)) - live) for name in (ROIS, POINTS)}
-        # and every model's detections of them (their bytes replaced or gone): else evaluate
-        # and the exports count frames that are no longer stored
-        dets, _ = storage.read_readable(DETECTIONS, ["recording_sha256", "model"])
-        gone = {(r["recording_sha256"], r["model"]) for r in dets.to_pylist()}
-        stale[DETECTIONS] = sorted({part_key(sha, m) for sha, m in gone if sha not in live})
+    stale = stale_parts(storage, parts, cultivar, trip)
     return BuildPlan(version, bh, with_features, splits, todo, len(parts) - len(todo), stale, kept)
+
+
+def stale_parts(
+    storage: Storage, parts: list[dict], cultivar: str | None, trip: str | None
+) -> dict[str, list[str]]:
+    """Dataset -> keys of the rois, points and every model's detections parts, in the build's
+    cultivar and trip (None: all), of recordings whose frames are gone (their bytes replaced by
+    a re-export, or removed). A build of one trip or cultivar once left them: the next training
+    learnt the replaced recording twice, and evaluate and the exports counted its frames twice."""
+    scope = partition_filter(cultivar, trip)
+    if scope is None:
+        live = {p["recording_sha256"] for p in parts}
+    else:  # a part here whose frames moved to another trip or cultivar is that build's to move
+        live = set(storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist())
+    stale = {}
+    for name in (ROIS, POINTS):
+        keys = (
+            storage.keys(name)
+            if scope is None
+            else storage.read(name, columns=["recording_sha256"], filter=scope)
+            .column(0)
+            .to_pylist()
+        )
+        stale[name] = sorted(set(keys) - live)
+    dets, _ = storage.read_readable(DETECTIONS, ["recording_sha256", "model", "cultivar", "trip"])
+    gone = {
+        (r["recording_sha256"], r["model"])
+        for r in dets.to_pylist()
+        if r["recording_sha256"] not in live
+        and cultivar in (None, r["cultivar"])
+        and trip in (None, r["trip"])
+    }
+    stale[DETECTIONS] = sorted({part_key(sha, m) for sha, m in gone})
+    return stale
 
 
 @dataclass

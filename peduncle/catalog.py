@@ -233,16 +233,20 @@ def _build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> di
     parts = frame_parts(storage, trip=trip)
     pepper = latest_version(storage, PEPPER_MODEL)
     hashes = {wf: build_hash(cfg, pepper, wf) for wf in (True, False)} if pepper else {}
-    stored = {
-        name: {
-            r["recording_sha256"]: r["build_hash"]
-            for r in _read(storage, name, ["recording_sha256", "build_hash"], trip)
-        }
+    rows = {
+        name: _read(storage, name, ["recording_sha256", "build_hash", "trip"], trip)
         for name in (ROIS, POINTS)
     }
+    stored = {name: {r["recording_sha256"]: r["build_hash"] for r in rows[name]} for name in rows}
     out: dict[str, dict] = {}
+    # parts of recordings whose frames are gone (bytes replaced, removed): the next build removes them
+    live = set(storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist())
+    for name in (ROIS, POINTS):
+        for r in rows[name]:
+            if r["recording_sha256"] not in live:
+                out.setdefault(r["trip"], _no_parts())["gone"].add(r["recording_sha256"])
     for p in parts:
-        s = out.setdefault(p["trip"], {"parts": 0, "up_to_date": 0, "stale": 0, "missing": 0})
+        s = out.setdefault(p["trip"], _no_parts())
         s["parts"] += 1
         key = p["recording_sha256"]
         if key not in stored[ROIS]:
@@ -259,14 +263,21 @@ def _build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> di
     for s in out.values():
         features = s.pop("features", set())
         s["features"] = None if len(features) != 1 else features.pop()
+        s["left_behind"] = len(s.pop("gone"))
         s["state"] = (
-            DONE
+            STALE
+            if s["left_behind"]
+            else DONE
             if s["up_to_date"] == s["parts"]
             else MISSING
             if s["missing"] == s["parts"]
             else STALE
         )
     return out
+
+
+def _no_parts() -> dict:
+    return {"parts": 0, "up_to_date": 0, "stale": 0, "missing": 0, "gone": set()}
 
 
 def _to_detect(

@@ -497,15 +497,23 @@ def test_detections_of_replaced_bytes_go_with_them(trip, tmp_path, capsys):
     again = reexport(rec, tmp_path / "reexp" / rec.name)
     capsys.readouterr()
     assert _ingest(capsys, str(again), "--storage", store)[0] == 0  # replaces the earlier bytes
-    # a build of one trip cannot know what is gone elsewhere: evaluate does not count them
-    trip_name = _trip_of(store)
-    assert main(["build", "--trip", trip_name, "--no-features", "--storage", store]) == 0
+    # before the build, evaluate does not count the old bytes' detections
     capsys.readouterr()
     assert main([*fast, "evaluate", "--storage", store]) in (0, 3)
     assert "whose frames are no longer stored" in " ".join(capsys.readouterr().err.split())
-    assert main(["build", "--no-features", "--storage", store]) == 0
-    shas = Storage(store).read(DETECTIONS, columns=["recording_sha256"]).column(0).to_pylist()
-    assert old not in shas  # before: the old bytes' detections stayed beside the new ones
+    # sweep 6, L8: a build of one trip (or cultivar) left the old bytes' rois and points (the
+    # next training learnt the recording twice) while `trips` called the build done
+    from peduncle import catalog
+
+    (t,) = catalog.trips(Storage(store))
+    assert t.build["state"] == "stale" and t.build["left_behind"] == 1  # the old bytes' parts
+    trip_name = _trip_of(store)
+    assert main(["build", "--trip", trip_name, "--no-features", "--storage", store]) == 0
+    for name in ("rois", "points", DETECTIONS):
+        shas = Storage(store).read(name, columns=["recording_sha256"]).column(0).to_pylist()
+        assert old not in shas, name  # before: the old bytes' parts stayed beside the new ones
+    (t,) = catalog.trips(Storage(store))
+    assert t.build["state"] == "done" and t.build["left_behind"] == 0
     assert main(["detect", "--model", "colour-only-all", "--storage", store]) == 0
     stamps = Storage(store).read(DETECTIONS, columns=["stamp_ns"]).column(0).to_pylist()
     assert len(stamps) == len(Storage(store).read("rois", columns=["stamp_ns"]))
