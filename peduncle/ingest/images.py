@@ -80,6 +80,13 @@ def by_image_name(labels: dict[str, ImageLabels], labels_file: Path) -> dict[str
     return out
 
 
+def _not_a_file(path: Path) -> str:
+    """What an image entry that is no regular file is (for its problem)."""
+    if path.is_symlink() and not path.exists():
+        return f"{path} is a dangling symbolic link"
+    return f"{path} is a {'directory' if path.is_dir() else 'special file (not a regular file)'}"
+
+
 def ingest_images(
     directory: str | Path,
     labels_file: str | Path,
@@ -114,23 +121,27 @@ def ingest_images(
         check_date("date", date)
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory}: no such directory")
-    files = sorted(
-        p for p in directory.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
-    )
+    named = sorted(p for p in directory.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    # never opened: a FIFO would block for good, a directory or a dangling link does not read
+    # (once passed over without a word); each is a problem, the others are ingested
+    files = [p for p in named if p.is_file()]
+    odd = [p for p in named if not p.is_file()]
     if not files:  # as `ingest` of a directory without recordings: bad input, nothing written
         raise FileNotFoundError(
             f"{directory}: no images in this directory ({', '.join(IMAGE_SUFFIXES)} files)"
+            + (f"; {', '.join(_not_a_file(p) for p in odd[:3])}" if odd else "")
         )
     summary = ImagesSummary(str(directory), str(labels_file), cultivar, trip)
     # LabelError: the whole file is unusable
     labels = by_image_name(read_labels(labels_file, mapping), labels_file)
     by_name = {p.name: p for p in files}
-    summary.missing_images = sorted(n for n in labels if n not in by_name)
+    odd_names = {p.name for p in odd}
+    summary.missing_images = sorted(n for n in labels if n not in by_name and n not in odd_names)
     labels_sha = file_sha256(labels_file)
     general = [
         Problem("labels", f"{labels_file}: labels name {n}, which is not in {directory}")
         for n in summary.missing_images
-    ]
+    ] + [Problem("frame", f"{_not_a_file(p)}: not read") for p in odd]
     ignored: Counter = Counter()
 
     first: dict[str, Path] = {}  # sha256 -> the first image with those bytes

@@ -493,3 +493,28 @@ def test_a_date_given_to_ingest_images_is_checked_as_the_option_is(tmp_path):
     ingest_images(d, _via(tmp_path, ["a.png"]), st, cultivar="ducati", trip="l", date="2026-05-02")
     assert set(st.read("frames", columns=["date"]).column("date").to_pylist()) == {"2026-05-02"}
     record("images-date-not-a-date", outcome="error")
+
+
+def test_image_entries_that_are_no_regular_files_are_problems_not_passed_over(tmp_path, capsys):
+    """Sweep 6, L7: a FIFO, a dangling link and a directory named like images were dropped by
+    ingest-images without a word ("0 error(s)", exit 0), where `ingest` records each."""
+    import os
+
+    from peduncle.cli import main
+    from tests.colour_images import write_labelled_images
+
+    folder = write_labelled_images(tmp_path / "img", 2)
+    os.mkfifo(folder / "pipe.png")  # never opened: it would block for good
+    (folder / "gone.png").symlink_to(tmp_path / "nowhere.png")
+    (folder / "folder.png").mkdir()
+    store = str(tmp_path / "st")
+    argv = ["ingest-images", str(folder), "--labels", str(folder / "labels.csv")]
+    assert main([*argv, "--cultivar", "c", "--trip", "t", "--storage", store]) == 1
+    captured = capsys.readouterr()
+    said = " ".join((captured.out + captured.err).split())
+    st = Storage(store)
+    assert st.read("frames", columns=["recording"]).num_rows == 2  # the others are ingested
+    reasons = " ".join(r["reason"] for r in st.read("ingest_errors").to_pylist())
+    assert "pipe.png is a special file" in reasons and "gone.png is a dangling" in reasons
+    assert "folder.png is a directory" in reasons and "3 error" in said
+    record("image-entries-no-regular-files", outcome="error")
