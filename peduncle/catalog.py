@@ -296,6 +296,13 @@ def _to_detect(
     return out
 
 
+def _needs_depth(name: str) -> bool:
+    try:
+        return detectors.get(detectors.ModelName.parse(name).kind).needs_depth
+    except (ValueError, KeyError, LookupError):
+        return False
+
+
 def _versions(rows: list[dict]) -> list[str]:
     return sorted({r["model_version"] for r in rows})
 
@@ -308,11 +315,16 @@ def _detections_state(
     out: dict[str, Any] = {"versions": versions, "latest": latest}
     if not rows:
         return {**out, "state": MISSING}
+    if latest is None:  # not "older": there is no version to detect with
+        return {
+            **out,
+            "made_with": "deleted",
+            "state": STALE,
+            "detail": "the model is no longer stored",
+        }
     out["made_with"] = (
         "latest" if versions == [latest] else "older" if latest not in versions else "mixed"
     )
-    if latest is None:
-        return {**out, "state": STALE, "detail": "the model is no longer stored"}
     done = {r["recording_sha256"] for r in rows}
     if isinstance(todo, str):
         return {**out, "state": STALE, "detail": todo}
@@ -363,7 +375,7 @@ def trips(
     sorted by name. `quick`: judge detections by model version and coverage only, without
     loading the models (`_to_detect`), so a changed filter or pose config is not seen."""
     frames = _frames(storage, trip)
-    rois = _read(storage, ROIS, ["trip", "recording_sha256"], trip)
+    rois = _read(storage, ROIS, ["trip", "recording_sha256", "pepper_points"], trip)
     dets = _read(storage, DETECTIONS, ["trip", "model", "model_version", "recording_sha256"], trip)
     split = cfg.evaluation.split
     mets = [r for r in _read(storage, METRICS, None, trip) if r["split"] == split]
@@ -384,14 +396,26 @@ def trips(
     for t in sorted(names):
         f = frames.get(t) or _no_frames()
         roi_parts = {r["recording_sha256"] for r in rois if r["trip"] == t}
+        depth_parts = {
+            r["recording_sha256"] for r in rois if r["trip"] == t and r["pepper_points"] is not None
+        }
         mine = [d for d in dets if d["trip"] == t]
         reported, reported_rows = _report_versions(storage, t)
         rows_now = rows_sha256([r for r in mets if r["trip"] == t])
         build = builds.get(t, {"state": MISSING, "parts": 0})
         steps = {}
         for m in sorted(set(stored) | {d["model"] for d in mine + mets if d["trip"] == t}):
+            # a model of 3D points has nothing to score in a recording without depth (detect
+            # passes over it): once such a trip's steps were stale for good
+            points_only = _needs_depth(m)
+            rows = [d for d in mine if d["model"] == m]
+            if points_only and roi_parts and not depth_parts and not rows:
+                why = f"no recording with depth: {m} scores 3D points"
+                na = {"state": NOT_APPLICABLE, "versions": [], "detail": why}
+                steps[m] = {"detections": na, "metrics": na, "report": na}
+                continue
             detections = _detections_state(
-                [d for d in mine if d["model"] == m], roi_parts, latest.get(m), todo.get(m)
+                rows, depth_parts if points_only else roi_parts, latest.get(m), todo.get(m)
             )
             if detections["state"] == DONE and build["state"] != DONE:  # its RoIs will change
                 detections.update(state=STALE, detail=f"the build is {build['state']}")

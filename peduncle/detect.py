@@ -67,6 +67,7 @@ class DetectSummary:
     score_seconds: float = 0.0
     filter_seconds: float = 0.0
     without_depth: int = 0  # RoIs a point detector cannot score (colour-only frames): no row
+    recordings_without_depth: int = 0  # of them, whole recordings (passed over, never "to do")
     # labelled peduncle pixels of colour-only frames without any RoI, counted as false negatives
     # of their recording's first RoI (said by the command line)
     positives_without_roi: int = 0
@@ -311,6 +312,7 @@ class DetectPlan:
     # detections parts that do not read: their recordings are in `todo`, and a run of every
     # model they hold rewrites them (`detect` warns of the ones left)
     damaged: list[str] = field(default_factory=list)
+    without_depth: int = 0  # recordings without depth a model of 3D points cannot score
 
 
 @functools.lru_cache(maxsize=8)
@@ -340,12 +342,22 @@ def plan_detect(
     name, version = model.manifest["name"], model.manifest["version"]
     thresholds = operating_thresholds(model, cfg)
     cols = ["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
-    index = storage.read(ROIS, columns=cols, filter=partition_filter(cultivar, trip)).to_pylist()
+    index = storage.read(
+        ROIS, columns=[*cols, "pepper_points"], filter=partition_filter(cultivar, trip)
+    ).to_pylist()
     if not index:
         raise DetectError(f"no RoIs to detect in {storage.root}: run build first")
-    parts = {}
+    parts, with_depth = {}, set()
     for r in index:
-        parts.setdefault(r["recording_sha256"], r)
+        parts.setdefault(r["recording_sha256"], {c: r[c] for c in cols})
+        if r["pepper_points"] is not None:
+            with_depth.add(r["recording_sha256"])
+    without_depth = 0
+    if detectors.get(model.manifest["kind"]).needs_depth:
+        # a recording without depth (colour images) has nothing such a model scores: no part
+        # is written for it, so once it was "to detect" at every run, and stale in `trips`
+        without_depth = len(set(parts) - with_depth)
+        parts = {k: p for k, p in parts.items() if k in with_depth}
     # a damaged detections part is detected again (its key's file is replaced), not a stop
     table, damaged = storage.read_readable(
         DETECTIONS, columns=["recording_sha256", "model", "detect_hash"]
@@ -357,7 +369,7 @@ def plan_detect(
         if done.get((k, name)) != detect_hash(version, thresholds, cfg, p["build_hash"])
     ]
     todo.sort(key=lambda p: (p["cultivar"], p["trip"], p["recording"]))
-    return DetectPlan(f"{name}@{version}", todo, len(parts) - len(todo), damaged)
+    return DetectPlan(f"{name}@{version}", todo, len(parts) - len(todo), damaged, without_depth)
 
 
 def pixel_counts_by_frame(
@@ -527,7 +539,11 @@ def detect(
     """Score, filter and pose every RoI (of a cultivar / trip) with model `ref` (name[@version])."""
     plan = plan_detect(storage, ref, cfg, cultivar=cultivar, trip=trip)
     model = load_model(storage, plan.model)
-    summary = DetectSummary(model=plan.model, parts_up_to_date=plan.up_to_date)
+    summary = DetectSummary(
+        model=plan.model,
+        parts_up_to_date=plan.up_to_date,
+        recordings_without_depth=plan.without_depth,
+    )
     for part in plan.todo:
         s = detect_part(storage, cfg, plan, part, model, on_roi)
         for f in (

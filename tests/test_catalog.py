@@ -165,3 +165,22 @@ def test_a_report_whose_figures_changed_since_is_stale(store, sim_trip, tmp_path
     (t,) = C.trips(copy, CFG, quick=True)
     report = t.models["colour-only-all"]["report"]
     assert report["state"] == C.STALE and "changed since the report" in report["detail"]
+
+
+def test_a_deleted_model_is_said_so_not_called_an_older_version(store, tmp_path):
+    """Sweep 6, L6: after a model's folder was removed, `trips` printed "stale (older version)"
+    and the report headlined its figures without a word."""
+    import shutil
+
+    from peduncle.report import write_reports
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    shutil.rmtree(copy.models_path("colour-only-all"))
+    (t,) = C.trips(copy, CFG, quick=True)
+    detections = t.models["colour-only-all"]["detections"]
+    assert detections["made_with"] == "deleted" and detections["state"] == C.STALE
+    paths = write_reports(copy, CFG, TRIP)
+    page = " ".join(
+        copy.read_bytes(next(p for p in paths.html if p.endswith("all.html"))).decode().split()
+    )
+    assert "is no longer stored (deleted since it was evaluated)" in page

@@ -336,8 +336,8 @@ def test_a_point_model_on_colour_only_frames_says_it_needs_depth(trained, tmp_pa
     ingest_images(images, images / "labels.csv", copy, cultivar="greenhouse", trip="images")
     B.build(copy, cfg, trip="images")
     s = D.detect(copy, refs["pfh-svm"], cfg, trip="images")
-    # before: "1 recording(s), 0 RoIs" and nothing said
-    assert s.rois == 0 and s.without_depth == 2
+    # before: "1 recording(s), 0 RoIs" and nothing said; then 2 RoIs "not scored" at every run
+    assert s.rois == 0 and s.parts_built == 0 and s.recordings_without_depth == 2
     m = D.detect(copy, refs["miniinception"], cfg, trip="images")
     assert m.without_depth == 0 and m.rois == 2
     # every labelled peduncle pixel of the colour-only frames is in the counts, once

@@ -137,7 +137,9 @@ def cmd_models(args: argparse.Namespace) -> int:
 
 def _step(s: dict) -> str:
     text = s["state"]
-    if s.get("made_with") and s["made_with"] != "latest":
+    if s.get("made_with") == "deleted":
+        text += " (model no longer stored)"
+    elif s.get("made_with") and s["made_with"] != "latest":
         text += f" ({s['made_with']} version)"
     return text
 

@@ -186,6 +186,13 @@ def cmd_detect(args: argparse.Namespace) -> int:
 def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
     for e in s.errors:
         console.print(f"[yellow]skipped: {plain(e)}", soft_wrap=True)
+    if s.recordings_without_depth:
+        console.print(
+            f"[yellow]{s.recordings_without_depth} recording(s) without depth (colour-only) "
+            f"passed over: {plain(s.model)} scores 3D points; use a miniinception or colour-only "
+            "model there",
+            soft_wrap=True,
+        )
     if s.without_depth:
         console.print(
             f"[yellow]{s.without_depth} RoI(s) without depth (colour-only frames) not scored: "

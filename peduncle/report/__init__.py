@@ -31,7 +31,7 @@ import jinja2
 import pyarrow.compute as pc
 import pyarrow.fs as pafs
 
-from .. import evaluation
+from .. import artefacts, evaluation
 from ..config import PipelineConfig
 from ..datasets import DETECTIONS, ROIS
 from ..detectors import ALL_CULTIVARS, display_name
@@ -231,6 +231,11 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
     pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
     hardness = read_hardness(storage)
+    stored_versions = {
+        (r["model"], r["model_version"])
+        for r in rows
+        if artefacts.resolve(storage, r["model"], r["model_version"]) is not None
+    }
     template = _environment().get_template("report.html.j2")
     config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
     summary: dict[str, Any] = {
@@ -258,6 +263,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             )
             if cultivar == ALL_CULTIVARS:  # a model of some cultivars: its "all" is theirs
                 summary_text += text.partial_models(models, rows, cultivars)
+            summary_text += text.deleted_models(models, stored_versions)
             sizes = tables.size_variants(models)
             pepper = tables.pepper_row(models)
             rules = tables.hardness_rows(hardness, cultivar)

@@ -139,6 +139,18 @@ def partial_models(models: list[dict], rows: list[dict], cultivars: list[str]) -
     return out
 
 
+def deleted_models(models: list[dict], stored: set[tuple[str, str]]) -> list[str]:
+    """A sentence per model whose evaluated version is no longer stored (`stored`: the
+    (model, version)s that are): its figures stay, but nothing can detect with it again."""
+    return [
+        f"{m['model']}@{m['model_version']} is no longer stored (deleted since it was "
+        "evaluated): its figures stay on this page, but it can neither detect nor be checked "
+        "again."
+        for m in models
+        if (m["model"], m["model_version"]) not in stored
+    ]
+
+
 def summary_sentences(
     cultivar: str,
     trip: str,

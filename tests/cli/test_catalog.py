@@ -295,3 +295,42 @@ def test_a_signal_after_train_saved_its_model_says_it_is_saved(
     monkeypatch.setattr("peduncle.train.train", lambda *a, **k: signalled())
     rc, _, err = run(["train", "--model", "colour-only", "--storage", root], capsys)
     assert rc == 143 and "run the command again" in " ".join(err.split())
+
+
+def test_recordings_without_depth_are_no_work_for_a_model_of_3d_points(store, capsys, tmp_path):
+    """Sweep 6, L4: colour-only images in a trip: PFH-SVM (3D points) detected "1 recording(s)"
+    with 0 RoIs at every run, and `trips` called its detections stale for good."""
+    import shutil
+
+    from peduncle import catalog as C
+    from tests.colour_images import write_labelled_images
+
+    root = str(shutil.copytree(store[0].root, tmp_path / "copy"))
+    folder = write_labelled_images(tmp_path / "img", 2)
+    images = ["ingest-images", str(folder), "--labels", str(folder / "labels.csv")]
+    assert run([*images, "--cultivar", "ducati", "--trip", TRIP, "--storage", root], capsys)[0] == 0
+    settings = [x for s in SETTINGS for x in ("--set", s)]
+    assert run([*settings, "build", "--storage", root], capsys)[0] == 0
+    detect = [*settings, "detect", "--model", "pfh-svm-all", "--no-export", "--storage", root]
+    rc, out, err = run(detect, capsys)
+    assert rc == 0 and "2 recording(s) without depth (colour-only) passed over" in " ".join(
+        err.split()
+    )
+    rc, out, _ = run(detect, capsys)
+    assert rc == 0 and "0 recording(s) (1 up to date)" in out  # before: 2 more, every run
+    from peduncle.config import PipelineConfig
+    from peduncle.storage import Storage
+
+    cfg = PipelineConfig.load(None, SETTINGS)
+    for quick in (True, False):
+        (t,) = C.trips(Storage(root), cfg, quick=quick)
+        assert t.models["pfh-svm-all"]["detections"]["state"] == C.DONE
+    # a trip of images alone: nothing such a model can do there
+    assert (
+        run([*images, "--cultivar", "ducati", "--trip", "photos", "--storage", root], capsys)[0]
+        == 0
+    )
+    assert run([*settings, "build", "--storage", root], capsys)[0] == 0
+    (photos,) = C.trips(Storage(root), cfg, "photos", quick=True)
+    steps = photos.models["pfh-svm-all"]
+    assert {steps[k]["state"] for k in steps} == {C.NOT_APPLICABLE}
