@@ -44,6 +44,7 @@ from .metrics import (
 from .pepper import rgb_to_hsv
 from .splits import TRAIN
 from .storage import Storage
+from .training_data import training_recordings
 
 HSV_BINS = 32
 CHANNELS = ("hue", "saturation", "value")
@@ -160,25 +161,30 @@ def measure(
     # config's filter.threshold), in the grid as detection puts it: its figures are exact
     threshold = operating_thresholds(detector, cfg)[0]
     grid = threshold_grid(cfg, (threshold,))
-    frames = sorted({(r["recording"], r["stamp_ns"]) for r in rows})
+    # a frame is its recording's bytes and stamp: every image has stamp 0, and names repeat
+    # across cultivars (once every image was scored with the last one's scores)
+    frames = sorted({(r["recording_sha256"], r["stamp_ns"]) for r in rows})
     index = {f: i for i, f in enumerate(frames)}
     per_frame = np.zeros((len(frames), len(grid), 3), np.int64)
     # counted as detection counts colour-only frames: each labelled pixel of a frame once, the
     # peduncle outside every RoI a false negative (every RoI scored per pixel, depth or not)
-    by_key = {point_key(r): s for r, s in zip(rows, scores, strict=True)}
     frame_rows = frame_labels(storage, pc.field("trip") == trip)
     per_roi: dict = {}
     for sha in sorted({r["recording_sha256"] for r in rows}):
-        mine = [r for r in rows if r["recording_sha256"] == sha]
-        per_roi |= pixel_counts_by_frame(frame_rows.get(sha, []), mine, by_key, grid)
-    per_roi.pop(None, None)  # how many were frames without a RoI: in the counts already
+        mine = [(r, s) for r, s in zip(rows, scores, strict=True) if r["recording_sha256"] == sha]
+        by_key = {point_key(r): s for r, s in mine}
+        counted = pixel_counts_by_frame(frame_rows.get(sha, []), [r for r, _ in mine], by_key, grid)
+        counted.pop(None, None)  # how many were frames without a RoI: in the counts already
+        per_roi |= {(sha, k): cs for k, cs in counted.items()}
     for r, s, lab in zip(rows, scores, labels, strict=True):
-        i = index[(r["recording"], r["stamp_ns"])]
-        cs = per_roi.get(point_key(r)) or [counts(s >= t, lab) for t in grid]
+        i = index[(r["recording_sha256"], r["stamp_ns"])]
+        cs = per_roi.get((r["recording_sha256"], point_key(r))) or [
+            counts(s >= t, lab) for t in grid
+        ]
         per_frame[i] += [list(c) for c in cs]
     tp, fp, fn = per_frame.sum(axis=0).T
     positives = int(tp[0] + fn[0])
-    trained_parts = set(manifest.get("datasets", {}).get("rois", {}).get("parts", []))
+    trained_parts = training_recordings(manifest)  # its fine-tuning parent's too
     gap = DomainGap(
         model=name,
         trip=trip,

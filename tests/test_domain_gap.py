@@ -72,3 +72,40 @@ def test_the_training_trip_is_flagged_and_bad_requests_are_one_line_errors(store
     )
     summary = json.loads(capsys.readouterr().out)
     assert rc == 0 and summary["model"] == model and summary["positives"] > 0
+
+
+def test_each_image_is_scored_with_its_own_scores(store, tmp_path):
+    """Sweep 6b, M7: RoI scores were keyed by (stamp, pepper index), the same for every image
+    (stamp 0): every frame was counted with the last image's scores (F1 0.000 against
+    evaluate's 0.400), and RoIs of other sizes failed to reshape."""
+    storage, model = store
+    folder = write_labelled_images(tmp_path / "mixed", 3, leaf_bgr=(60, 150, 120), seed=2)
+    labels = folder / "labels.csv"  # im1's and im2's stalks labelled as leaves: no positive
+    lines = labels.read_text().splitlines(keepends=True)
+    labels.write_text(
+        "".join(
+            line.replace("peduncle", "leaf") if line.startswith(("im1.png", "im2.png")) else line
+            for line in lines
+        )
+    )
+    ingest_images(folder, folder / "labels.csv", storage, cultivar="mixed", trip="mixed")
+    B.build(storage, CFG, trip="mixed", forced_split="test")
+    gap = G.measure(storage, model, "mixed", CFG)
+    detect(storage, model, CFG, trip="mixed")
+    (row,) = [r for r in evaluate(storage, CFG, trip="mixed") if r["cultivar"] == "mixed"]
+    assert gap.frames == 3 and gap.positives == row["pixel_positives"] > 0
+    assert gap.best_f1 == pytest.approx(row["pixel_best_f1"])
+    assert gap.ap == pytest.approx(row["pixel_ap"])
+
+
+def test_a_fine_tune_whose_parent_learnt_the_trip_is_flagged(store, tmp_path):
+    """Sweep 6b, M14: only the model's own training parts were checked, not its parent's."""
+    storage, model = store
+    other = write_labelled_images(tmp_path / "other", 4, leaf_bgr=(50, 130, 60), seed=3)
+    ingest_images(other, other / "labels.csv", storage, cultivar="other", trip="other")
+    B.build(storage, CFG, trip="other", forced_split="train")
+    child = train(
+        "miniinception", storage, CFG, TrainRequest(cultivar="other", init_from=model)
+    ).ref
+    assert G.measure(storage, child, "sim", CFG).trained_on_trip  # the parent learnt "sim"
+    assert not G.measure(storage, child, "real", CFG).trained_on_trip
