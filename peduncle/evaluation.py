@@ -526,7 +526,7 @@ def metrics_row(
         "model_kind": first["model_kind"],
         "model_version": first["model_version"],
         "train_frames": model.get("train_frames"),
-        "frames": len({(d["recording"], d["stamp_ns"]) for d in dets}),
+        "frames": len({tuple(d[c] for c in FRAME) for d in dets}),
         "fruit_seen": len(dets),
         "targets": len(targets),
         "peduncles_found": sum(d["pose_position"] is not None for d in targets),
@@ -807,7 +807,9 @@ def evaluate(
 
 # ------------------------------------------------------------------------------- intervals
 
-FRAME = ("recording", "stamp_ns")  # the bootstrap's unit: a frame (its RoIs move together)
+# a frame, the bootstrap's unit (its RoIs move together): names repeat across cultivars (two
+# teams' img01.png in one trip; every image has stamp 0), so the cultivar is part of it
+FRAME = ("cultivar", "recording", "stamp_ns")
 
 
 def frame_counts(

@@ -33,6 +33,7 @@ def det(frame: int, tp: int, fp: int, fn: int, recording: str = "r") -> dict:
 
 def cut(frame: int, ok: bool, heuristic_ok: bool = False) -> dict:
     return {
+        "cultivar": "ducati",
         "recording": "r",
         "stamp_ns": frame,
         "cut_success": ok,
@@ -576,3 +577,28 @@ def test_truth_attaches_to_frames_ingested_under_another_cultivar(sim_trip, tmp_
     assert E.ingest_ground_truth(storage, sim_trip / "ground_truth") == 3
     rows = storage.read("ground_truth", columns=["cultivar"]).to_pylist()
     assert [r["cultivar"] for r in rows] == ["ducati"] * 3
+
+
+def test_images_of_one_name_in_two_cultivars_are_two_frames(tmp_path):
+    """Sweep 6b, M9: frames were known by (recording, stamp) across cultivars: two teams'
+    im0.png in one trip counted as one frame (the all-cultivars row said 3 frames of 6), and
+    every bootstrap unit paired two frames (an interval of one point)."""
+    from peduncle import build as B
+    from peduncle import detect as D
+    from peduncle.ingest.images import ingest_images
+    from peduncle.storage import Storage
+    from peduncle.train import train
+
+    from .colour_images import write_labelled_images
+
+    storage = Storage(tmp_path / "s")
+    for cultivar, seed in (("aa", 0), ("bb", 1)):  # the same names, other pixels
+        folder = write_labelled_images(tmp_path / cultivar, 3, seed=seed)
+        ingest_images(folder, folder / "labels.csv", storage, cultivar=cultivar, trip="t")
+    cfg = PipelineConfig.load(None, ["evaluation.split=all"])
+    B.build(storage, cfg)
+    ref = train("colour-only", storage, cfg).ref
+    D.detect(storage, ref, cfg)
+    rows = {r["cultivar"]: r for r in E.evaluate(storage, cfg)}
+    assert rows["aa"]["frames"] == rows["bb"]["frames"] == 3
+    assert rows["all"]["frames"] == 6  # before: 3

@@ -457,7 +457,7 @@ def write_unlabelled_reports(storage: Storage, trip: str) -> ReportPaths:
             "title": text.page_title(cultivar),
             "rows": rows,
             "sites": by_site,
-            "frames": len({(d["recording"], d["stamp_ns"]) for d in mine}),
+            "frames": len({(d["cultivar"], d["recording"], d["stamp_ns"]) for d in mine}),
             "recordings": sorted({d["recording"] for d in mine}),
             "storage_root": root_location(storage),
         }
