@@ -133,6 +133,27 @@ def read_labels(path: str | Path, mapping: LabelMapping = LabelMapping()) -> dic
         raise LabelError(
             f"{path}: names {len(out)} image(s) but holds no region: nothing to label them with"
         )
+    # a file none of whose regions means fruit or peduncle (its types under another attribute,
+    # "type" for "Type") once replaced every stored label with nothing, exit 0
+    regions = [r for item in out.values() for r in item.regions]
+    if all(mapping.kind(r.label) is None for r in regions):
+        types = Counter(r.label for r in regions if r.label is not None)
+        untyped = sum(r.label is None for r in regions)
+        raise LabelError(
+            f"{path}: none of its {len(regions)} region(s) is of a type meaning fruit or peduncle"
+            + (
+                f" (types found: {', '.join(f'{t!r}' for t, _ in types.most_common(5))}; give "
+                "--fruit / --peduncle to name them)"
+                if types
+                else ""
+            )
+            + (
+                f"; {untyped} region(s) have no {mapping.type_attribute!r} attribute (give "
+                "--type-attribute to read their type from another one)"
+                if untyped
+                else ""
+            )
+        )
     return out
 
 

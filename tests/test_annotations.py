@@ -91,8 +91,10 @@ def test_types_mapped_by_option_and_attribute(tmp_path):
     )
     r = rasterise(read_labels(path, mapping)["a.png"], 50, 50, mapping)
     assert r.fruits == 1 and r.peduncles == 1
-    r = rasterise(read_labels(path)["a.png"], 50, 50)  # defaults: nothing maps
-    assert r.mask is None and r.ignored == {"(no type)": 2}
+    # defaults: nothing maps, so the file labels nothing: refused, naming the attribute (sweep
+    # 6b, M8: it once replaced every stored label with nothing, its hint the wrong options)
+    with pytest.raises(LabelError, match="2 region.s. have no 'Type' attribute.*--type-attribute"):
+        read_labels(path)
 
 
 def test_coco_polygons_and_uncompressed_rle(tmp_path):

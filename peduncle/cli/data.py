@@ -261,6 +261,13 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
     if s.missing_images:
         missing = plain(", ".join(s.missing_images))
         console.print(f"[yellow]labelled but not in {plain(directory)}: {missing}")
+    if s.labels_kept:
+        names = plain(", ".join(s.labels_kept[:5]) + (", ..." if len(s.labels_kept) > 5 else ""))
+        console.print(
+            f"kept the stored labels of {len(s.labels_kept)} image(s) the labels file does not "
+            f"name ({names})",
+            soft_wrap=True,
+        )
     if s.replaced:
         names = plain(", ".join(s.replaced[:5]) + (", ..." if len(s.replaced) > 5 else ""))
         console.print(

@@ -45,6 +45,7 @@ class ImagesSummary:
     peduncle_regions: int = 0  # that draw at least one pixel, as pepper_boxes
     empty_regions: int = 0  # fruit / peduncle regions that draw no pixel of their image
     unlabelled: int = 0  # images the labels file does not mention (or gives no usable region)
+    labels_kept: list[str] = field(default_factory=list)  # not named: stored labels kept
     replaced: list[str] = field(default_factory=list)  # names whose earlier bytes this replaced
     ignored_regions: dict[str, int] = field(default_factory=dict)
     missing_images: list[str] = field(default_factory=list)  # in the labels, not in DIR
@@ -78,6 +79,12 @@ def by_image_name(labels: dict[str, ImageLabels], labels_file: Path) -> dict[str
             )
         out[base] = item
     return out
+
+
+def _stored_labels(storage: Storage, sha: str) -> dict | None:
+    """The labels, pepper boxes and fruit stored for an image of these bytes, if labelled."""
+    rows = storage.read_key(FRAMES, sha, ["labels", "pepper_boxes", "fruit"]).to_pylist()
+    return next((r for r in rows if r["labels"] is not None), None)
 
 
 def _not_a_file(path: Path) -> str:
@@ -206,7 +213,12 @@ def ingest_images(
             except LabelError as exc:
                 problems.append(Problem("labels", str(exc)))
                 boxes = fruit = None
-        if mask_bytes is None:
+        if item is None and (kept := _stored_labels(storage, sha)) is not None:
+            # bytes ingested before, which this labels file does not name: their labels stay
+            # (once a file of some images left every other image stored unlabelled, exit 0)
+            mask_bytes, boxes, fruit = kept["labels"], kept["pepper_boxes"], kept["fruit"]
+            summary.labels_kept.append(path.stem)
+        elif mask_bytes is None:
             summary.unlabelled += 1
         row = {
             "site": site,
@@ -250,6 +262,7 @@ def ingest_images(
             raise RecordingError(strict_failure(str(labels_file), found).args[0])
         summary.labelled = summary.with_peduncle = summary.peduncle_regions = 0
         summary.pepper_boxes = summary.unlabelled = summary.empty_regions = 0
+        summary.labels_kept.clear()
         ignored.clear()
     # an image is known by its name in its cultivar and trip, as a recording is: new bytes
     # under a stored name (edited, re-saved) replace the earlier ones, never sit beside them

@@ -518,3 +518,40 @@ def test_image_entries_that_are_no_regular_files_are_problems_not_passed_over(tm
     assert "pipe.png is a special file" in reasons and "gone.png is a dangling" in reasons
     assert "folder.png is a directory" in reasons and "3 error" in said
     record("image-entries-no-regular-files", outcome="error")
+
+
+def test_a_labels_file_of_some_images_keeps_the_others_labels(tmp_path, capsys):
+    """Sweep 6b, M1 and M8: re-importing with a labels file naming some images left the others
+    stored unlabelled (exit 0); a file whose types sit under another attribute ("type") labelled
+    nothing and replaced every stored label, its hint naming the wrong options."""
+    from peduncle.cli import main
+    from tests.colour_images import write_labelled_images
+
+    folder = write_labelled_images(tmp_path / "img", 4)
+    store = str(tmp_path / "st")
+    common = ["--cultivar", "c", "--trip", "t", "--storage", store]
+    assert (
+        main(["ingest-images", str(folder), "--labels", str(folder / "labels.csv"), *common]) == 0
+    )
+    labelled = lambda: sorted(  # noqa: E731
+        r["recording"]
+        for r in Storage(store).read("frames", columns=["recording", "labels"]).to_pylist()
+        if r["labels"] is not None
+    )
+    assert labelled() == ["im0", "im1", "im2", "im3"]
+    lines = (folder / "labels.csv").read_text().splitlines(keepends=True)
+    part = tmp_path / "part.csv"
+    part.write_text("".join(line for line in lines if not line.startswith(("im2", "im3"))))
+    capsys.readouterr()
+    assert main(["ingest-images", str(folder), "--labels", str(part), *common]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "kept the stored labels of 2 image(s) the labels file does not name (im2, im3)" in said
+    assert labelled() == ["im0", "im1", "im2", "im3"]  # before: im0, im1
+    lower = tmp_path / "lower.csv"
+    lower.write_text((folder / "labels.csv").read_text().replace('""Type""', '""type""'))
+    assert main(["ingest-images", str(folder), "--labels", str(lower), *common]) == 2
+    said = " ".join(capsys.readouterr().err.split())
+    assert "none of its 8 region(s) is of a type meaning fruit or peduncle" in said
+    assert "--type-attribute" in said and labelled() == ["im0", "im1", "im2", "im3"]
+    record("labels-file-of-some-images", outcome="ok")
+    record("labels-file-of-no-usable-type", outcome="error")
