@@ -135,6 +135,12 @@ def ingest_flow(
                 s["recording"],
                 s["labels_dropped"],
             )
+        if s.get("labels_removed"):
+            logger.warning(
+                "%s: %d labelled frame(s) have no mask in the annotation folder: unlabelled now",
+                s["recording"],
+                s["labels_removed"],
+            )
         for note in s.get("notes", []):  # labels kept, earlier bytes replaced
             logger.info("%s: %s", s["recording"], note)
     stems = [recordings.recording_stem(shown_path(f)) for f in files]

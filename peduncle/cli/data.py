@@ -179,6 +179,12 @@ def print_ingest(
                 "now; give --annotations to label them",
                 soft_wrap=True,
             )
+        if s.labels_removed:
+            console.print(
+                f"[yellow]{plain(s.recording)}: {s.labels_removed} labelled frame(s) have no mask "
+                "in the annotation folder: unlabelled now, as the folder says",
+                soft_wrap=True,
+            )
         for note in s.notes:
             console.print(f"[cyan]{plain(s.recording)}:[/cyan] {plain(note)}", soft_wrap=True)
     if strays:

@@ -125,6 +125,9 @@ class IngestSummary:
     replaced: list[str] = field(default_factory=list)  # sha256 of the earlier bytes replaced
     # labelled frames of the replaced bytes that are gone or differ, no annotation folder given
     labels_dropped: int = 0
+    # labelled frames of these bytes that the annotation folder has no mask for: unlabelled now,
+    # as the folder says (once without a word, "0 labels dropped")
+    labels_removed: int = 0
     notes: list[str] = field(default_factory=list)  # what a re-ingest did to stored frames
     nonfinite_depth_px: int = 0
     out_of_range_depth_px: int = 0  # 32FC1 depth below 0 (set to 0) or beyond 65.535 m (clipped)
@@ -451,6 +454,7 @@ def ingest_recording(
     summary.replaced = sorted(stored.earlier)
     summary.notes = stored.notes(stem, written, summary.labels_kept, relabel)
     summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
+    summary.labels_removed = len(set(stored.labels) - labelled) if relabel else 0
     summary.errors = len(problems)
     labels = [p for p in problems if p.level == "labels"]
     summary.label_problems = len(labels)

@@ -135,8 +135,11 @@ def test_reingest_without_annotations_keeps_the_labels(trip, tmp_path, capsys):
     # the recording's own folder decides: a mask removed is a label removed
     masks = sorted((folder / "annotations" / rec.stem).glob("*.png"))
     masks[0].unlink()
-    rc, said, _ = _ingest(capsys, str(rec), "--annotations", ann, "--storage", store)
+    rc, said, err = _ingest(capsys, str(rec), "--annotations", ann, "--storage", store)
     assert rc == 0 and said["recordings"][0]["labelled"] == 2
+    # sweep 6, L9 / 6b, M11: once without a word ("labels_dropped": 0)
+    assert said["recordings"][0]["labels_removed"] == 1
+    assert "1 labelled frame(s) have no mask in the annotation folder" in " ".join(err.split())
     after = _frames(Storage(store))
     assert [r["labels"] is None for r in after] == [
         not (folder / "annotations" / rec.stem / f"{r['stamp_ns']}.png").exists() for r in before
