@@ -60,6 +60,9 @@ class Region:
     params: dict[str, float] = field(default_factory=dict)  # rect / circle / ellipse
     mask: np.ndarray | None = None  # decoded RLE (COCO)
     where: str = ""  # for messages: file and row/annotation id
+    # a polygon's further parts: one COCO object drawn as several polygons (a fruit a leaf
+    # crosses) is one region, once two fruit with two pepper boxes
+    more: tuple[np.ndarray, ...] = ()
 
     def __post_init__(self) -> None:
         """Geometry a rasteriser can draw: finite pixels within `MAX_COORD_PX`, sizes >= 0
@@ -67,6 +70,7 @@ class Region:
         values = np.concatenate(
             [
                 np.ravel(self.points) if self.points is not None else np.empty(0),
+                *(np.ravel(p) for p in self.more),
                 np.array(list(self.params.values()), np.float64),
             ]
         )
@@ -286,10 +290,19 @@ def read_via_json(
     if not isinstance(data, dict):
         raise LabelError(f"{path}: not a VIA JSON export nor COCO JSON")
     out: dict[str, ImageLabels] = {}
+    keys: dict[str, str] = {}  # file name -> its record's key
     repeats = _Repeats()
     for key, entry in data.items():
         if not isinstance(entry, dict) or "filename" not in entry:
             raise LabelError(f"{path}: entry {key!r} is not a VIA image record")
+        # once merged: two records of one file name (two files of that name, or an old and a
+        # corrected record) gave the image both records' regions
+        if entry["filename"] in out:
+            raise LabelError(
+                f"{path}: {entry['filename']} has two records ({keys[entry['filename']]!r} and "
+                f"{key!r}): one image, one record (merging them could count regions twice)"
+            )
+        keys[entry["filename"]] = key
         item = out.setdefault(entry["filename"], ImageLabels(entry["filename"]))
         regions = entry.get("regions") or []
         if isinstance(regions, dict):  # VIA 1.x
@@ -371,7 +384,14 @@ def _entries(path: Path, data: dict, section: str, required: tuple[str, ...]) ->
 
 
 def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
-    cats = {c["id"]: str(c.get("name")) for c in _entries(path, data, "categories", ("id",))}
+    cats: dict[Any, str] = {}
+    for c in _entries(path, data, "categories", ("id",)):
+        # once the last name won: every fruit of a file listing id 1 twice became a peduncle
+        if cats.setdefault(c["id"], str(c.get("name"))) != str(c.get("name")):
+            raise LabelError(
+                f"{path}: category id {c['id']} is listed twice ({cats[c['id']]!r} and "
+                f"{c.get('name')!r}): one id, one category"
+            )
     images = {}
     out: dict[str, ImageLabels] = {}
     ids: dict[str, Any] = {}  # file_name -> its image id
@@ -418,6 +438,7 @@ def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
             continue
         if not isinstance(seg, list):
             raise LabelError(f"{where}: segmentation is {type(seg).__name__}, not polygons or RLE")
+        polygons = []
         for k, poly in enumerate(seg):
             pts = _numbers(poly, None, f"{where}: polygon {k}")
             if pts.size < 6 or pts.size % 2:
@@ -425,7 +446,11 @@ def read_coco(path: Path, data: dict) -> dict[str, ImageLabels]:
                     f"{where}: polygon {k} has {pts.size} coordinates (want an "
                     "even number, at least 6)"
                 )
-            item.regions.append(Region("polygon", label, pts.reshape(-1, 2), where=where))
+            polygons.append(pts.reshape(-1, 2))
+        if polygons:  # one annotation, one object: its polygons are parts of one region
+            item.regions.append(
+                Region("polygon", label, polygons[0], where=where, more=tuple(polygons[1:]))
+            )
     return out
 
 
@@ -442,7 +467,7 @@ def _anchor_points(region: Region) -> np.ndarray:
     """The points of a region that must lie in the image: polygon vertices, rectangle corners,
     circle and ellipse centres (their outline may cross the border: a fruit cut by the edge)."""
     if region.shape == "polygon":
-        return region.points.reshape(-1, 2)
+        return np.concatenate([np.reshape(p, (-1, 2)) for p in (region.points, *region.more)])
     p = region.params
     if region.shape == "rect":
         return np.array([[p["x"], p["y"]], [p["x"] + p["width"], p["y"] + p["height"]]])
@@ -475,8 +500,11 @@ def region_mask(region: Region, width: int, height: int) -> np.ndarray:
     """The region's pixels (bool, height x width)."""
     canvas = np.zeros((height, width), np.uint8)
     if region.shape == "polygon":
-        pts = np.rint(region.points).astype(np.int32).reshape(-1, 1, 2)
-        cv2.fillPoly(canvas, [pts], 1)
+        polygons = [
+            np.rint(p).astype(np.int32).reshape(-1, 1, 2) for p in (region.points, *region.more)
+        ]
+        for pts in polygons:  # each filled alone: parts that overlap stay filled
+            cv2.fillPoly(canvas, [pts], 1)
     elif region.shape == "rect":
         p = region.params
         x0, y0 = round(p["x"]), round(p["y"])

@@ -317,3 +317,40 @@ def test_broken_region_geometry_is_a_label_error_naming_the_row(tmp_path, shape,
     with pytest.raises(LabelError, match=problem) as exc:
         read_labels(labels)
     assert "l.csv" in str(exc.value)
+
+
+def test_one_object_of_several_polygons_and_repeated_ids_or_records(tmp_path):
+    """Sweep 6b: M12, a COCO fruit drawn as two polygons (a leaf across it) became two fruit
+    with two pepper boxes; M3, a category id listed twice took the last name (every fruit a
+    peduncle); M2, one file name under two VIA JSON records merged both records' regions."""
+    coco = {
+        "images": [{"id": 1, "file_name": "a.png", "width": 60, "height": 50}],
+        "categories": [{"id": 1, "name": "fruit"}],
+        "annotations": [
+            {
+                "id": 1,
+                "image_id": 1,
+                "category_id": 1,
+                "segmentation": [
+                    [10, 10, 30, 10, 30, 20, 10, 20],
+                    [10, 24, 30, 24, 30, 40, 10, 40],
+                ],
+            }
+        ],
+    }
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps(coco))
+    r = rasterise(read_labels(path)["a.png"], 60, 50, margin_px=0)
+    assert (r.fruits, r.pepper_boxes) == (1, [Box(10, 10, 31, 41)])  # before: 2 fruit, 2 boxes
+    assert r.fruit[22, 20] == 0 and r.fruit[15, 20] and r.fruit[30, 20]  # the leaf stays out
+    coco["categories"] = [{"id": 1, "name": "fruit"}, {"id": 1, "name": "peduncle"}]
+    path.write_text(json.dumps(coco))
+    with pytest.raises(LabelError, match="category id 1 is listed twice"):
+        read_labels(path)
+    record = {
+        "filename": "a.png",
+        "regions": [{"shape_attributes": PED_POLY, "region_attributes": {"Type": "peduncle"}}],
+    }
+    (tmp_path / "via.json").write_text(json.dumps({"a.png1": record, "a.png2": record}))
+    with pytest.raises(LabelError, match="a.png has two records .'a.png1' and 'a.png2'."):
+        read_labels(tmp_path / "via.json")
