@@ -274,6 +274,13 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
             f"name ({names})",
             soft_wrap=True,
         )
+    if s.moved:
+        names = plain(", ".join(s.moved[:5]) + (", ..." if len(s.moved) > 5 else ""))
+        console.print(
+            f"[yellow]{len(s.moved)} image(s) were stored under another cultivar or trip and "
+            f"move here: {names}",
+            soft_wrap=True,
+        )
     if s.replaced:
         names = plain(", ".join(s.replaced[:5]) + (", ..." if len(s.replaced) > 5 else ""))
         console.print(

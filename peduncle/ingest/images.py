@@ -23,7 +23,7 @@ from ..hashing import bytes_sha256, file_sha256
 from ..names import check_date, check_slug
 from ..recording.decode import MAX_IMAGE_PIXELS, FrameError, check_encoded
 from ..recording.reader import RecordingError
-from ..storage import Storage, partition_filter
+from ..storage import Storage
 from .plan import nfc
 from .problems import Problem, error_rows, strict_failure
 
@@ -47,6 +47,7 @@ class ImagesSummary:
     unlabelled: int = 0  # images the labels file does not mention (or gives no usable region)
     labels_kept: list[str] = field(default_factory=list)  # not named: stored labels kept
     replaced: list[str] = field(default_factory=list)  # names whose earlier bytes this replaced
+    moved: list[str] = field(default_factory=list)  # images stored under another cultivar/trip
     ignored_regions: dict[str, int] = field(default_factory=dict)
     missing_images: list[str] = field(default_factory=list)  # in the labels, not in DIR
     errors: int = 0
@@ -267,19 +268,35 @@ def ingest_images(
     # an image is known by its name in its cultivar and trip, as a recording is: new bytes
     # under a stored name (edited, re-saved) replace the earlier ones, never sit beside them
     earlier: dict[str, set[str]] = {}
+    stored_as: dict[str, tuple[str, str, str]] = {}  # sha256 -> cultivar, trip, name stored
     stored = storage.read(
-        FRAMES,
-        columns=["recording", "recording_sha256", "source"],
-        filter=partition_filter(cultivar, trip),
+        FRAMES, columns=["cultivar", "trip", "recording", "recording_sha256", "source"]
     )
     for r in stored.to_pylist():
         if r["source"] == "images":
-            earlier.setdefault(nfc(r["recording"]), set()).add(r["recording_sha256"])
+            stored_as[r["recording_sha256"]] = (r["cultivar"], r["trip"], r["recording"])
+            if (r["cultivar"], r["trip"]) == (cultivar, trip):
+                earlier.setdefault(nfc(r["recording"]), set()).add(r["recording_sha256"])
     for n, path in enumerate(files, start=1):
         row, sha, problems = build(path)
         if first[sha] != path:  # a duplicate: its problem goes with the labels file's
             general += problems
             continue
+        was = stored_as.get(sha)
+        if row is not None and was is not None:
+            if was[:2] == (cultivar, trip) and nfc(was[2]) != nfc(path.stem):
+                # a copy under another name (backup_00.png) once replaced the stored image and
+                # its labels: the first name wins, as within one call (the problem goes with the
+                # labels file's: the bytes' own key holds the stored image's)
+                general.append(
+                    Problem(
+                        "frame",
+                        f"{path}: the same bytes as the stored image {was[2]!r}: not ingested again",
+                    )
+                )
+                continue
+            elif was[:2] != (cultivar, trip):  # the bytes move here, as a recording's do: said
+                summary.moved.append(f"{path.stem} (from {was[0]}/{was[1]})")
         if row is not None:
             storage.replace(FRAMES, sha, [row], cultivar=cultivar, trip=trip)
             summary.images += 1

@@ -193,3 +193,33 @@ def test_two_files_of_one_ingest_under_one_name_never_replace_each_other(tmp_pat
     # a later run with the second file is a re-export or a new recording of that name: replaced
     assert main(["ingest", files[1], "--trip", "t", "--storage", store]) == 0
     record("two-files-one-name-one-run", outcome="error")
+
+
+def test_a_stored_image_copied_under_another_name_keeps_its_name_and_labels(tmp_path, capsys):
+    """Sweep 6b, M5: backup_0.png (the bytes of the stored, labelled im0.png) ingested in a later
+    call replaced im0 and its labels (exit 0); the same bytes into another trip left the first
+    trip one image short without a word."""
+    from tests.colour_images import write_labelled_images
+
+    folder = write_labelled_images(tmp_path / "img", 2)
+    store = str(tmp_path / "st")
+    argv = ["ingest-images", str(folder), "--labels", str(folder / "labels.csv")]
+    assert main([*argv, "--cultivar", "c", "--trip", "t", "--storage", store]) == 0
+    copies = tmp_path / "copies"
+    copies.mkdir()
+    shutil.copy(folder / "im0.png", copies / "backup_0.png")
+    shutil.copy(folder / "im1.png", copies / "im1.png")
+    more = ["ingest-images", str(copies), "--labels", str(folder / "labels.csv")]
+    assert main([*more, "--cultivar", "c", "--trip", "t", "--storage", store]) == 1
+    rows = Storage(store).read(FRAMES, columns=["recording", "labels"]).to_pylist()
+    assert sorted((r["recording"], r["labels"] is not None) for r in rows) == [
+        ("im0", True),
+        ("im1", True),
+    ]
+    reasons = " ".join(r["reason"] for r in Storage(store).read("ingest_errors").to_pylist())
+    assert "the same bytes as the stored image 'im0': not ingested again" in reasons
+    capsys.readouterr()
+    assert main([*argv, "--cultivar", "c", "--trip", "u", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "2 image(s) were stored under another cultivar or trip and move here" in said
+    record("stored-image-copied-under-another-name", outcome="error")
