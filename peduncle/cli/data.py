@@ -274,6 +274,13 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
             f"name ({names})",
             soft_wrap=True,
         )
+    if s.subfolders_not_read:
+        names = plain(", ".join(f"{d}/" for d in s.subfolders_not_read[:5]))
+        console.print(
+            f"[yellow]images in subfolders are not read (one folder, one labels file): {names}; "
+            "ingest each folder with its labels",
+            soft_wrap=True,
+        )
     if s.moved:
         names = plain(", ".join(s.moved[:5]) + (", ..." if len(s.moved) > 5 else ""))
         console.print(

@@ -48,6 +48,7 @@ class ImagesSummary:
     labels_kept: list[str] = field(default_factory=list)  # not named: stored labels kept
     replaced: list[str] = field(default_factory=list)  # names whose earlier bytes this replaced
     moved: list[str] = field(default_factory=list)  # images stored under another cultivar/trip
+    subfolders_not_read: list[str] = field(default_factory=list)  # holding images
     ignored_regions: dict[str, int] = field(default_factory=dict)
     missing_images: list[str] = field(default_factory=list)  # in the labels, not in DIR
     errors: int = 0
@@ -130,6 +131,15 @@ def ingest_images(
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory}: no such directory")
     named = sorted(p for p in directory.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    # one folder is one import (its labels file names its images): images further down are
+    # not read, and said (once passed over without a word)
+    below = sorted(
+        str(d.relative_to(directory))
+        for d in directory.iterdir()
+        if d.is_dir()
+        and d.suffix.lower() not in IMAGE_SUFFIXES
+        and any(p.suffix.lower() in IMAGE_SUFFIXES for p in d.rglob("*"))
+    )
     # never opened: a FIFO would block for good, a directory or a dangling link does not read
     # (once passed over without a word); each is a problem, the others are ingested
     files = [p for p in named if p.is_file()]
@@ -140,6 +150,7 @@ def ingest_images(
             + (f"; {', '.join(_not_a_file(p) for p in odd[:3])}" if odd else "")
         )
     summary = ImagesSummary(str(directory), str(labels_file), cultivar, trip)
+    summary.subfolders_not_read = below
     # LabelError: the whole file is unusable
     labels = by_image_name(read_labels(labels_file, mapping), labels_file)
     by_name = {p.name: p for p in files}

@@ -505,6 +505,8 @@ def test_image_entries_that_are_no_regular_files_are_problems_not_passed_over(tm
 
     folder = write_labelled_images(tmp_path / "img", 2)
     os.mkfifo(folder / "pipe.png")  # never opened: it would block for good
+    (folder / "batch2").mkdir()  # sweep 6b, M4: images further down were passed over unsaid
+    shutil.copy(folder / "im0.png", folder / "batch2" / "im9.png")
     (folder / "gone.png").symlink_to(tmp_path / "nowhere.png")
     (folder / "folder.png").mkdir()
     store = str(tmp_path / "st")
@@ -517,6 +519,7 @@ def test_image_entries_that_are_no_regular_files_are_problems_not_passed_over(tm
     reasons = " ".join(r["reason"] for r in st.read("ingest_errors").to_pylist())
     assert "pipe.png is a special file" in reasons and "gone.png is a dangling" in reasons
     assert "folder.png is a directory" in reasons and "3 error" in said
+    assert "images in subfolders are not read (one folder, one labels file): batch2/" in said
     record("image-entries-no-regular-files", outcome="error")
 
 
