@@ -730,7 +730,13 @@ def evaluate(
         if (trip_name, model_name) not in groups:
             _drop(storage, trip_name, model_name, its_split)
     if not groups:
-        raise EvaluationError(f"no detections for trip={trip} model={model} in {storage.root}")
+        have = storage.read(DETECTIONS, columns=["trip", "model"]).to_pylist()
+        asked = " and ".join(f"{k} {v!r}" for k, v in (("trip", trip), ("model", model)) if v)
+        raise EvaluationError(
+            f"no detections of {asked} in {storage.root} (models with detections: "
+            f"{', '.join(sorted({r['model'] for r in have})) or 'none'}; trips: "
+            f"{', '.join(sorted({r['trip'] for r in have})) or 'none'}): run detect first"
+        )
     rois = _trip_rois(storage, split)
     stored = set(storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist())
     truths: dict[str, dict] = {}

@@ -400,7 +400,7 @@ def test_metrics_of_a_trip_left_without_detections_are_dropped(evaluated, tmp_pa
             copy.delete_key("detections", D.part_key(r["recording_sha256"], ref))
     E.evaluate(copy, everything)
     assert trips() == {"2026-03-02"}  # before: the moved trip's figures stayed, reported
-    with pytest.raises(E.EvaluationError, match="no detections for trip=2026-03-09"):
+    with pytest.raises(E.EvaluationError, match="no detections of trip '2026-03-09'"):
         E.evaluate(copy, everything, trip="2026-03-09")
 
 

@@ -37,6 +37,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         warnings.append(text)
         console.print(f"[yellow]{plain(text)}", soft_wrap=True)
 
+    if args.model is not None:  # a typo: exit 2 naming the models, before anything is written
+        from ..catalog import detector_names
+        from ..datasets import DETECTIONS
+
+        known = set(detector_names(storage))
+        if storage.keys(DETECTIONS):  # a deleted model's detections are still evaluated
+            known |= set(storage.read(DETECTIONS, columns=["model"]).column(0).to_pylist())
+        if args.model not in known:
+            raise ValueError(
+                f"no model {args.model!r} in {storage.root} (models: "
+                f"{', '.join(sorted(known)) or 'none'})"
+            )
     try:
         if args.ground_truth:
             n = ingest_ground_truth(storage, args.ground_truth, cfg, trip=args.trip)

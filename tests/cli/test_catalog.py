@@ -334,3 +334,10 @@ def test_recordings_without_depth_are_no_work_for_a_model_of_3d_points(store, ca
     (photos,) = C.trips(Storage(root), cfg, "photos", quick=True)
     steps = photos.models["pfh-svm-all"]
     assert {steps[k]["state"] for k in steps} == {C.NOT_APPLICABLE}
+
+
+def test_evaluate_of_an_unknown_model_is_a_usage_error_naming_the_models(store, capsys):
+    """Sweep 6, L5: "no detections for trip=None model=nope", exit 1."""
+    rc, _, err = run(["evaluate", "--model", "nope", "--storage", store[0].root], capsys)
+    err = " ".join(err.split())
+    assert rc == ExitCode.BAD_INPUT and "no model 'nope'" in err and "colour-only-all" in err
