@@ -26,6 +26,7 @@ from .build import build_hash, frame_parts, part_hash
 from .config import PipelineConfig
 from .datasets import ALL, DETECTIONS, FRAMES, METRICS, POINTS, ROIS, SPLITS
 from .detect import DetectError, plan_detect
+from .evaluation import evaluation_hash
 from .hashing import rows_sha256
 from .pepper_model import PEPPER_MODEL
 from .schema import load_schema
@@ -392,6 +393,7 @@ def trips(
     stored = detector_names(storage)
     latest = {n: latest_version(storage, n) for n in stored}
     todo = _to_detect(storage, cfg, [n for n in stored if latest[n]], quick)
+    evaluation_now = evaluation_hash(cfg)
     out = []
     for t in sorted(names):
         f = frames.get(t) or _no_frames()
@@ -419,9 +421,12 @@ def trips(
             )
             if detections["state"] == DONE and build["state"] != DONE:  # its RoIs will change
                 detections.update(state=STALE, detail=f"the build is {build['state']}")
-            metrics = _follow(
-                detections, _versions([r for r in mets if (r["trip"], r["model"]) == (t, m)])
-            )
+            scored = [r for r in mets if (r["trip"], r["model"]) == (t, m)]
+            metrics = _follow(detections, _versions(scored))
+            if metrics["state"] == DONE and any(
+                r.get("evaluation_hash") not in (None, evaluation_now) for r in scored
+            ):
+                metrics.update(state=STALE, detail="scored with other evaluation settings")
             report = _follow(metrics, reported.get(m, []))
             if report["state"] == DONE and reported_rows not in (None, rows_now):
                 report.update(state=STALE, detail="its figures changed since the report")

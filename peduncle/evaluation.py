@@ -21,6 +21,7 @@ from __future__ import annotations
 import itertools
 from collections import Counter
 from collections.abc import Callable, Iterable
+from dataclasses import asdict
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -32,7 +33,7 @@ from . import artefacts, detectors
 from .codecs import CodecError, decode_png
 from .config import PipelineConfig
 from .datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS, ROIS
-from .hashing import sha256_text
+from .hashing import sha256_json, sha256_text
 from .metrics import (
     POSITIVE,
     Counts,
@@ -499,6 +500,14 @@ def _curve_columns(
     }
 
 
+def evaluation_hash(cfg: PipelineConfig) -> str:
+    """The evaluation settings metrics rows are scored with (the cut test, fruit matching, the
+    bootstrap; not the split, a column of its own, nor the report's example count): a report
+    or `trips` under other settings would describe figures they did not make."""
+    facts = {k: v for k, v in asdict(cfg.evaluation).items() if k not in ("split", "examples")}
+    return sha256_json(facts, 16)
+
+
 def metrics_row(
     dets: list[dict],
     errors: list[dict],
@@ -806,6 +815,9 @@ def evaluate(
         # pose errors first: a metrics part (what `trips` and the report take as "evaluated")
         # is then never there without its pose errors, even after an interrupted run
         storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)
+        digest = evaluation_hash(cfg)
+        for r in rows:
+            r["evaluation_hash"] = digest
         storage.replace(METRICS, key, rows, trip=trip_name, model=model_name)
         out += [{"trip": trip_name, "model": model_name, **r} for r in rows]
     return out

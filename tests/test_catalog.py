@@ -184,3 +184,27 @@ def test_a_deleted_model_is_said_so_not_called_an_older_version(store, tmp_path)
         copy.read_bytes(next(p for p in paths.html if p.endswith("all.html"))).decode().split()
     )
     assert "is no longer stored (deleted since it was evaluated)" in page
+
+
+def test_figures_scored_with_other_evaluation_settings_are_not_reported_as_these(store, tmp_path):
+    """Sweep 6, L1: a report under an 80 mm blade said "a cut succeeds when a 80 mm blade ..."
+    above figures scored with 20 mm, and `trips` called metrics and report done."""
+    import shutil
+
+    from peduncle.evaluation import evaluate
+    from peduncle.report import ReportError, write_reports
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    evaluate(copy, CFG)
+    write_reports(copy, CFG, TRIP)
+    (t,) = C.trips(copy, CFG, quick=True)
+    assert t.models["colour-only-all"]["metrics"]["state"] == C.DONE
+    wide = PipelineConfig.load(None, [*SETTINGS, "evaluation.blade_width_m=0.08"])
+    (t,) = C.trips(copy, wide, quick=True)
+    steps = t.models["colour-only-all"]
+    assert steps["metrics"]["state"] == steps["report"]["state"] == C.STALE
+    assert "other evaluation settings" in steps["metrics"]["detail"]
+    with pytest.raises(ReportError, match="scored with other evaluation settings"):
+        write_reports(copy, wide, TRIP)
+    examples = PipelineConfig.load(None, [*SETTINGS, "evaluation.examples=1"])
+    write_reports(copy, examples, TRIP)  # the report's own settings change no figure

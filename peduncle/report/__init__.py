@@ -220,6 +220,13 @@ def _write_index(storage: Storage) -> str:
 def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
     split = cfg.evaluation.split
     rows = trip_metrics(storage, trip, split)
+    scored = {r["evaluation_hash"] for r in rows if r.get("evaluation_hash")}
+    if scored - {evaluation.evaluation_hash(cfg)}:  # the page would describe another cut test
+        raise ReportError(
+            f"report for trip {trip!r}: its metrics were scored with other evaluation settings "
+            "than this config's (evaluation.*: the cut test, fruit matching or the bootstrap): "
+            "evaluate again with this config, or report with the one they were scored with"
+        )
     for name in (DETECTIONS, ROIS):
         require(storage, name, trip)
     previous, previous_rows = previous_trip(storage, trip, split)
