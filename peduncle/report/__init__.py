@@ -39,6 +39,7 @@ from ..hashing import rows_sha256
 from ..method import PUBLISHED
 from ..schema import SchemaError
 from ..storage import DatasetError, Storage, check_partition_value
+from ..training_data import data_changed
 from . import index, plots, tables, text, trends
 from .data import (
     ALL_SPLITS,
@@ -238,11 +239,14 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
     pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
     hardness = read_hardness(storage)
-    stored_versions = {
-        (r["model"], r["model_version"])
-        for r in rows
-        if artefacts.resolve(storage, r["model"], r["model_version"]) is not None
-    }
+    stored_versions, changed = set(), {}
+    for model, version in sorted({(r["model"], r["model_version"]) for r in rows}):
+        path = artefacts.resolve(storage, model, version)
+        if path is not None:
+            stored_versions.add((model, version))
+            changed[model, version] = len(
+                data_changed(storage, artefacts.read_manifest(storage, path))
+            )
     template = _environment().get_template("report.html.j2")
     config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
     summary: dict[str, Any] = {
@@ -271,6 +275,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             if cultivar == ALL_CULTIVARS:  # a model of some cultivars: its "all" is theirs
                 summary_text += text.partial_models(models, rows, cultivars)
             summary_text += text.deleted_models(models, stored_versions)
+            summary_text += text.retrain_models(models, changed)
             sizes = tables.size_variants(models)
             pepper = tables.pepper_row(models)
             rules = tables.hardness_rows(hardness, cultivar)

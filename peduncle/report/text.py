@@ -139,6 +139,19 @@ def partial_models(models: list[dict], rows: list[dict], cultivars: list[str]) -
     return out
 
 
+def retrain_models(models: list[dict], changed: dict[tuple[str, str], int]) -> list[str]:
+    """A sentence per model whose training or validation rows changed since it was trained
+    (`changed`: (model, version) -> how many recordings): its validation figures, and the
+    choice of the best model made on them, are of data no longer stored."""
+    return [
+        f"{m['model']} learnt from {n} recording(s) whose rows have changed since (labels "
+        "corrected, rebuilt): its validation figures, and the choice of the best model made on "
+        "them, are of the old data; train it again, then detect and evaluate."
+        for m in models
+        if (n := changed.get((m["model"], m["model_version"])))
+    ]
+
+
 def deleted_models(models: list[dict], stored: set[tuple[str, str]]) -> list[str]:
     """A sentence per model whose evaluated version is no longer stored (`stored`: the
     (model, version)s that are): its figures stay, but nothing can detect with it again."""

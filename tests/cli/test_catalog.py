@@ -77,6 +77,10 @@ def test_a_model_whose_training_data_changed_is_said(store, sim_trip, capsys, tm
     settings = [x for s in SETTINGS for x in ("--set", s)]
     rc, _, err = run(["evaluate", "--storage", root, *settings], capsys)
     assert "the model learnt from 1 recording(s) whose rows have changed" in " ".join(err.split())
+    # sweep 6b, M6: the report chose its best model on such validation figures without a word
+    assert run(["report", "--trip", TRIP, "--storage", root, *settings], capsys)[0] == 0
+    page = " ".join((Path(root) / "reports" / TRIP / "all.html").read_text().split())
+    assert "colour-only-all learnt from 1 recording(s) whose rows have changed since" in page
 
 
 def test_a_trip_renamed_by_re_ingesting_is_retired_by_report(store, sim_trip, capsys, tmp_path):
