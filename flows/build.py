@@ -61,6 +61,8 @@ def build_flow(
     the_plan = plan(storage, cfg, options)
     if the_plan.kept_splits:
         logger.warning(B.kept_splits_warning(the_plan, split))
+    if stale_pepper := B.pepper_labels_warning(Storage(storage), the_plan):
+        logger.warning(stale_pepper)
     parts = [
         f.result()
         for f in build_one.map(unmapped(storage), unmapped(cfg), unmapped(the_plan), the_plan.todo)

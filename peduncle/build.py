@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 import pyarrow.compute as pc
 
+from . import artefacts
 from .codecs import CodecError, decode_colour, decode_png, encode_png
 from .config import PipelineConfig
 from .datasets import DETECTIONS, FRAMES, POINTS, ROIS, SPLITS
@@ -36,7 +37,13 @@ from .pepper import (
     pepper_instances,
     rgb_to_hsv,
 )
-from .pepper_model import PEPPER_MODEL, PepperModelError, load_pepper_model, train_pepper_model
+from .pepper_model import (
+    PEPPER_MODEL,
+    PepperModelError,
+    fruit_labels_changed,
+    load_pepper_model,
+    train_pepper_model,
+)
 from .roi import Box, roi_from_pepper_box
 from .splits import assign_splits, split_key
 from .storage import Storage, partition_filter
@@ -551,6 +558,21 @@ def remove_stale(storage: Storage, plan: BuildPlan) -> int:
     )
 
 
+def pepper_labels_warning(storage: Storage, plan: BuildPlan) -> str | None:
+    """Why the RoIs may come from fruit labels no longer stored: the pepper model was trained
+    on fruit polygons corrected since (once nothing said so, and `models` listed no change)."""
+    path = artefacts.resolve(storage, PEPPER_MODEL, plan.pepper_model)
+    changed = fruit_labels_changed(storage, artefacts.read_manifest(storage, path)) if path else []
+    if not changed:
+        return None
+    return (
+        f"the pepper model {plan.pepper_model} was trained on fruit polygons that have changed "
+        f"since ({len(changed)} recording(s): {', '.join(changed[:3])}"
+        + (", ..." if len(changed) > 3 else "")
+        + "): its RoIs follow the old labels; build --retrain-pepper trains it again"
+    )
+
+
 def kept_splits_warning(plan: BuildPlan, forced_split: str | None) -> str:
     kept = Counter(plan.kept_splits.values())
     return (
@@ -589,6 +611,8 @@ def build(
     summary = BuildSummary(pepper_model=plan.pepper_model, parts_up_to_date=plan.up_to_date)
     if plan.kept_splits:
         summary.warnings.append(kept_splits_warning(plan, forced_split))
+    if stale_pepper := pepper_labels_warning(storage, plan):
+        summary.warnings.append(stale_pepper)
     if on_start:
         keys = {p["recording_sha256"] for p in plan.todo}
         on_start(

@@ -28,7 +28,7 @@ from .datasets import ALL, DETECTIONS, FRAMES, METRICS, POINTS, ROIS, SPLITS
 from .detect import DetectError, plan_detect
 from .evaluation import evaluation_hash
 from .hashing import rows_sha256
-from .pepper_model import PEPPER_MODEL
+from .pepper_model import PEPPER_MODEL, fruit_labels_changed
 from .schema import load_schema
 from .storage import Storage, partition_filter
 from .training_data import data_changed
@@ -162,7 +162,9 @@ def models(storage: Storage, name: str | None = None) -> list[ModelInfo]:
                     trained_on(manifest),
                     validation_figures(manifest),
                     storage.location(path),
-                    data_changed(storage, manifest),
+                    fruit_labels_changed(storage, manifest)
+                    if kind == "pepper"
+                    else data_changed(storage, manifest),
                 )
             )
         if not info.versions:

@@ -13,6 +13,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import pyarrow.compute as pc
 
 from . import artefacts
 from .codecs import decode_colour, decode_png
@@ -54,7 +55,7 @@ def train_pepper_model(
     }
     rng = np.random.default_rng(seed)
     train_x, train_y, held_out, used = [], [], Counts(0, 0, 0), set()
-    held, labels_digest = [], hashlib.sha256()
+    held, labels_digest, polygons = [], hashlib.sha256(), []
     for cultivar, trip, rec, sha, ns, colour, own in zip(
         *(frames.column(c).to_pylist() for c in columns), strict=True
     ):
@@ -74,6 +75,8 @@ def train_pepper_model(
         hsv = rgb_to_hsv(rgb).reshape(-1, 3)
         if splits.get(split_key(cultivar, trip, rec), TRAIN) == TRAIN:
             used.add(sha)
+            if own is not None:
+                polygons.append(_polygons_entry(sha, ns, own))
             labels_digest.update(hashlib.sha256(png).digest())
             train_x.append(hsv)
             train_y.append(fruit.ravel())
@@ -128,6 +131,9 @@ def train_pepper_model(
             "pixels": int(len(pick)),
             "fruit_labels": str(fruit_labels) if fruit_labels is not None else None,
             "labels_sha256": labels_digest.hexdigest(),
+            # each training frame's own fruit polygons: `fruit_labels_changed` tells a model
+            # trained on labels corrected since (its RoIs come from the old ones)
+            "fruit_polygons": sorted(polygons),
         },
         "config": asdict(cfg.pepper),
         "seed": seed,
@@ -143,6 +149,32 @@ def train_pepper_model(
     }
     artefacts.save(storage, PEPPER_MODEL, version, model.save, manifest)
     return model, version
+
+
+def _polygons_entry(sha: str, stamp_ns: int, fruit_png: bytes) -> str:
+    return f"{sha}:{stamp_ns}:{hashlib.sha256(fruit_png).hexdigest()[:16]}"
+
+
+def fruit_labels_changed(storage: Storage, manifest: dict) -> list[str]:
+    """The recordings (sha256, 12 digits) whose own fruit polygons the pepper model of
+    `manifest` trained on have changed since, or are gone (none for a model of the simulator's
+    truth, or one whose manifest predates the record)."""
+    trained = (manifest.get("trained_on") or {}).get("fruit_polygons")
+    if not trained:
+        return []
+    parts = sorted({entry.split(":", 1)[0] for entry in trained})
+    rows = storage.read(
+        FRAMES,
+        columns=["recording_sha256", "stamp_ns", "fruit"],
+        filter=pc.field("recording_sha256").isin(parts),
+    ).to_pylist()
+    now = {
+        _polygons_entry(r["recording_sha256"], r["stamp_ns"], r["fruit"])
+        for r in rows
+        if r["fruit"]
+    }
+    stale = {entry.split(":", 1)[0] for entry in set(trained) ^ now}
+    return sorted(sha[:12] for sha in stale & set(parts))
 
 
 def load_pepper_model(

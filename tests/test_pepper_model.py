@@ -48,3 +48,28 @@ def test_without_any_fruit_labels_build_says_how_to_get_a_pepper_model(tmp_path)
     assert storage.read("frames").column("fruit").to_pylist() == [None]
     with pytest.raises(B.BuildError, match="ingest labelled images with fruit regions"):
         B.build(storage)
+
+
+def test_fruit_polygons_corrected_after_training_are_said(tmp_path):
+    """Sweep 6b, M10: a pepper model trained on wrong fruit polygons stayed after they were
+    corrected: build said "up to date", `models` listed no change for pepper-hsv."""
+    from peduncle import build as B
+    from peduncle import catalog
+    from peduncle.config import PipelineConfig
+    from peduncle.ingest.images import ingest_images
+    from peduncle.storage import Storage
+
+    from .colour_images import write_labelled_images
+
+    storage, cfg = Storage(tmp_path / "s"), PipelineConfig()
+    wrong = write_labelled_images(tmp_path / "wrong", 4, shift=20)
+    ingest_images(wrong, wrong / "labels.csv", storage, cultivar="c", trip="t")
+    assert not B.build(storage, cfg).warnings
+    right = write_labelled_images(tmp_path / "right", 4)  # the same bytes, the fruit where it is
+    ingest_images(right, right / "labels.csv", storage, cultivar="c", trip="t")
+    warnings = " ".join(B.build(storage, cfg).warnings)
+    (pepper,) = [m for m in catalog.models(storage) if m.name == "pepper-hsv"]
+    changed = pepper.versions[-1].data_changed  # its training images (the others are held out)
+    assert changed and f"changed since ({len(changed)} recording(s)" in warnings
+    B.build(storage, cfg, retrain_pepper=True)
+    assert not B.build(storage, cfg).warnings  # trained on the labels stored now
