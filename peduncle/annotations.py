@@ -54,7 +54,7 @@ _SIZES = {"rect": ("width", "height"), "circle": ("r",), "ellipse": ("rx", "ry")
 
 @dataclass
 class Region:
-    shape: str  # polygon | rect | circle | ellipse | mask
+    shape: str  # polygon | polyline | rect | circle | ellipse | mask
     label: str | None
     points: np.ndarray | None = None  # polygon vertices (N, 2), x/y pixels
     params: dict[str, float] = field(default_factory=dict)  # rect / circle / ellipse
@@ -97,6 +97,9 @@ class LabelMapping:
     fruit: tuple[str, ...] = (FRUIT,)
     peduncle: tuple[str, ...] = (PEDUNCLE,)
     type_attribute: str = "Type"  # VIA region attribute holding the type
+    # a VIA polyline is a line an annotator clicks along a thin peduncle, not an outline: it is
+    # drawn this wide (once filled as the polygon its clicks close, a triangle of leaf)
+    line_width_px: int = 3
 
     def kind(self, label: str | None) -> str | None:
         if label is None:
@@ -223,10 +226,11 @@ def _via_shape(shape: dict, attrs: dict, mapping: LabelMapping, where: str) -> R
     if name in ("polygon", "polyline"):
         xs, ys = shape.get("all_points_x") or [], shape.get("all_points_y") or []
         if len(xs) != len(ys):
-            raise LabelError(f"{where}: polygon has {len(xs)} x and {len(ys)} y values")
-        if len(xs) < 3:
-            raise LabelError(f"{where}: polygon has {len(xs)} point(s), needs at least 3")
-        return Region("polygon", label, np.column_stack([xs, ys]).astype(np.float64), where=where)
+            raise LabelError(f"{where}: {name} has {len(xs)} x and {len(ys)} y values")
+        least = 3 if name == "polygon" else 2
+        if len(xs) < least:
+            raise LabelError(f"{where}: {name} has {len(xs)} point(s), needs at least {least}")
+        return Region(name, label, np.column_stack([xs, ys]).astype(np.float64), where=where)
     if name == "rect":
         return Region(
             "rect",
@@ -466,7 +470,7 @@ def edge_tolerance_px(size: int) -> float:
 def _anchor_points(region: Region) -> np.ndarray:
     """The points of a region that must lie in the image: polygon vertices, rectangle corners,
     circle and ellipse centres (their outline may cross the border: a fruit cut by the edge)."""
-    if region.shape == "polygon":
+    if region.shape in ("polygon", "polyline"):
         return np.concatenate([np.reshape(p, (-1, 2)) for p in (region.points, *region.more)])
     p = region.params
     if region.shape == "rect":
@@ -496,10 +500,16 @@ def check_within(region: Region, image: str, width: int, height: int) -> None:
         )
 
 
-def region_mask(region: Region, width: int, height: int) -> np.ndarray:
-    """The region's pixels (bool, height x width)."""
+def region_mask(region: Region, width: int, height: int, line_width_px: int = 3) -> np.ndarray:
+    """The region's pixels (bool, height x width); a polyline is a line `line_width_px` wide."""
     canvas = np.zeros((height, width), np.uint8)
-    if region.shape == "polygon":
+    if region.shape == "polyline":
+        pts = np.rint(region.points).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(canvas, [pts], False, 1)
+        if line_width_px > 1:  # OpenCV's own thick lines come out about two pixels wider
+            size = (line_width_px, line_width_px)
+            canvas = cv2.dilate(canvas, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, size))
+    elif region.shape == "polygon":
         polygons = [
             np.rint(p).astype(np.int32).reshape(-1, 1, 2) for p in (region.points, *region.more)
         ]
@@ -567,7 +577,7 @@ def rasterise(
         if kind is None:
             ignored[region.label or "(no type)"] += 1
             continue
-        pixels = region_mask(region, width, height)
+        pixels = region_mask(region, width, height, mapping.line_width_px)
         if not pixels.any():  # once counted (a 1x1 image "with a peduncle" of no pixel)
             n_empty += 1
             continue

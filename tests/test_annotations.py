@@ -354,3 +354,19 @@ def test_one_object_of_several_polygons_and_repeated_ids_or_records(tmp_path):
     (tmp_path / "via.json").write_text(json.dumps({"a.png1": record, "a.png2": record}))
     with pytest.raises(LabelError, match="a.png has two records .'a.png1' and 'a.png2'."):
         read_labels(tmp_path / "via.json")
+
+
+def test_a_polyline_is_a_line_along_the_peduncle_not_a_filled_polygon(tmp_path):
+    """Sweep 6b, M13: a VIA polyline (clicked along a thin peduncle) was filled as the polygon
+    its clicks close (298 pixels of leaf for a 46 px line); one of 2 points failed the file."""
+    line = {"name": "polyline", "all_points_x": [30, 50, 52], "all_points_y": [20, 22, 48]}
+    two = {"name": "polyline", "all_points_x": [10, 10], "all_points_y": [5, 30]}
+    path = _via_csv(
+        tmp_path / "l.csv",
+        [("a.png", line, {"Type": "peduncle"}), ("a.png", two, {"Type": "peduncle"})],
+    )
+    r = rasterise(read_labels(path)["a.png"], 60, 60, margin_px=0)
+    assert r.peduncles == 2
+    pixels = int((r.mask == 1).sum())
+    assert 60 * 3 < pixels < 80 * 3 + 60  # two lines, about 46 + 25 px long and 3 px wide
+    assert r.mask[30, 40] != 1  # inside the triangle the clicks would close: not peduncle
