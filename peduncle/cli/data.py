@@ -259,6 +259,10 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
         f"{s.pepper_boxes} pepper box(es)), {s.unlabelled} without labels, {s.errors} error(s) "
         f"in {s.seconds:.1f} s"
     )
+    for reason in s.error_reasons:  # once only "1 error(s)": which image, and why?
+        console.print(f"[yellow]{plain(reason)}", soft_wrap=True)
+    if s.errors > len(s.error_reasons):
+        console.print(f"[yellow]... {s.errors - len(s.error_reasons)} more in ingest_errors")
     if s.ignored_regions:
         console.print(
             f"[yellow]ignored region types: {s.ignored_regions} (map them with "

@@ -93,6 +93,18 @@ def count(minimum: int, meaning: str = ""):  # noqa: ANN201 - an argparse type
     return parse
 
 
+def seed(value: str) -> int:
+    """An argparse type: a random seed numpy takes (0 .. 2**32 - 1); -1 once failed after the
+    data had loaded, with numpy's message and no option named."""
+    try:
+        n = int(value)
+    except ValueError:
+        n = -1
+    if not 0 <= n < 2**32:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a seed (a whole number 0 .. 2**32 - 1)")
+    return n
+
+
 def comma_list(value: str) -> tuple[str, ...]:
     """``"a, b,,c"`` -> ``("a", "b", "c")``."""
     return tuple(v.strip() for v in value.split(",") if v.strip())

@@ -77,7 +77,7 @@ def _add_sim(sub: Subcommands) -> None:
     )
     s.add_argument("--recordings", type=int, default=2, help="recordings per cultivar")
     s.add_argument("--frames-per-recording", type=int, default=5, help="frames in each recording")
-    s.add_argument("--seed", type=int, default=0, help="random seed of the scenes")
+    s.add_argument("--seed", type=options.seed, default=0, help="random seed of the scenes")
     s.add_argument("--date", default="2026-03-02", help="trip date (YYYY-MM-DD)")
     s.add_argument("--trip", type=options.slug("trip"), help="trip name (default: the date)")
     s.add_argument(
@@ -111,7 +111,7 @@ def _add_sim(sub: Subcommands) -> None:
         default=5,
         help="frames per simulated recording (--frames is rounded up to whole recordings)",
     )
-    h.add_argument("--seed", type=int, default=12345, help="random seed of the scenes")
+    h.add_argument("--seed", type=options.seed, default=12345, help="random seed of the scenes")
     h.add_argument(
         "--limit",
         type=float,
@@ -256,7 +256,7 @@ def _add_models(sub: Subcommands) -> None:
     )
     t.add_argument("--epochs", type=int, help="MiniInception epochs (default miniinception.epochs)")
     t.add_argument(
-        "--seed", type=int, default=0, help="seed of the frame selection and of training"
+        "--seed", type=options.seed, default=0, help="seed of the frame selection and of training"
     )
     t.add_argument(
         "--init-from",
@@ -384,7 +384,7 @@ def _add_run(sub: Subcommands) -> None:
             choices=detectors.kinds(),
             help=f"detector kinds (default: {' '.join(detectors.default_kinds())})",
         )
-        f.add_argument("--seed", type=int, default=0, help="training seed")
+        f.add_argument("--seed", type=options.seed, default=0, help="training seed")
         f.add_argument(
             "--task-runner",
             choices=("local", "dask"),
@@ -430,7 +430,7 @@ def _add_study(sub: Subcommands) -> None:
     )
     s.add_argument(
         "--seeds",
-        type=int,
+        type=options.seed,
         nargs="+",
         metavar="S",
         help=f"training seeds (default {' '.join(map(str, d.seeds))})",

@@ -52,10 +52,14 @@ class ImagesSummary:
     ignored_regions: dict[str, int] = field(default_factory=dict)
     missing_images: list[str] = field(default_factory=list)  # in the labels, not in DIR
     errors: int = 0
+    error_reasons: list[str] = field(default_factory=list)  # the first few, for the summary
     seconds: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+SHOWN_ERRORS = 5  # problems the summary names (all are in ingest_errors)
 
 
 def _image_format(data: bytes) -> str | None:
@@ -323,6 +327,7 @@ def ingest_images(
             error_rows(problems, str(path), path.stem, sha, {"cultivar": cultivar, "trip": trip}),
         )
         summary.errors += len(problems)
+        summary.error_reasons += [p.reason for p in problems]
         if progress:
             progress(n, len(files))
     storage.replace(
@@ -337,6 +342,7 @@ def ingest_images(
         ),
     )
     summary.errors += len(general)
+    summary.error_reasons = (summary.error_reasons + [p.reason for p in general])[:SHOWN_ERRORS]
     summary.ignored_regions = dict(sorted(ignored.items()))
     summary.seconds = time.perf_counter() - t0
     return summary

@@ -297,3 +297,14 @@ def test_a_date_that_is_no_date_is_refused_before_anything_runs(command, capsys)
     assert exit_.value.code == 2 and "YYYY-MM-DD" in capsys.readouterr().err
     args = build_parser().parse_args([*command, "--date", "2026-05-02"])
     assert args.date == "2026-05-02"
+
+
+@pytest.mark.parametrize("value", ["-1", "99999999999999999999", "x"])
+def test_a_seed_numpy_cannot_take_is_a_usage_error_naming_the_option(value, capsys):
+    """Sweep 6, L10: `train --seed -1` failed after loading the data, with numpy's message."""
+    from peduncle.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "--model", "pfh-svm", "--seed", value])
+    assert exit_.value.code == 2
+    assert "argument --seed: " in capsys.readouterr().err

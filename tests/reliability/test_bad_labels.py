@@ -520,6 +520,7 @@ def test_image_entries_that_are_no_regular_files_are_problems_not_passed_over(tm
     assert "pipe.png is a special file" in reasons and "gone.png is a dangling" in reasons
     assert "folder.png is a directory" in reasons and "3 error" in said
     assert "images in subfolders are not read (one folder, one labels file): batch2/" in said
+    assert "pipe.png is a special file (not a regular file): not read" in said  # 6b, M15
     record("image-entries-no-regular-files", outcome="error")
 
 
