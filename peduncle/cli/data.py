@@ -272,30 +272,28 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
         missing = plain(", ".join(s.missing_images))
         console.print(f"[yellow]labelled but not in {plain(directory)}: {missing}")
     if s.labels_kept:
-        names = plain(", ".join(s.labels_kept[:5]) + (", ..." if len(s.labels_kept) > 5 else ""))
         console.print(
             f"kept the stored labels of {len(s.labels_kept)} image(s) the labels file does not "
-            f"name ({names})",
+            f"name ({_some(s.labels_kept, len(s.labels_kept))})",
             soft_wrap=True,
         )
     if s.subfolders_not_read:
-        names = plain(", ".join(f"{d}/" for d in s.subfolders_not_read[:5]))
         console.print(
-            f"[yellow]images in subfolders are not read (one folder, one labels file): {names}; "
+            "[yellow]images in subfolders are not read (one folder, one labels file): "
+            f"{_some([f'{d}/' for d in s.subfolders_not_read], len(s.subfolders_not_read))}; "
             "ingest each folder with its labels",
             soft_wrap=True,
         )
     if s.moved:
-        names = plain(", ".join(s.moved[:5]) + (", ..." if len(s.moved) > 5 else ""))
         console.print(
             f"[yellow]{len(s.moved)} image(s) were stored under another cultivar or trip and "
-            f"move here: {names}",
+            f"move here: {_some(s.moved, len(s.moved))}",
             soft_wrap=True,
         )
     if s.replaced:
-        names = plain(", ".join(s.replaced[:5]) + (", ..." if len(s.replaced) > 5 else ""))
         console.print(
-            f"replaces the earlier bytes of {len(s.replaced)} image(s) of the same name ({names})",
+            f"replaces the earlier bytes of {len(s.replaced)} image(s) of the same name "
+            f"({_some(s.replaced, len(s.replaced))})",
             soft_wrap=True,
         )
 

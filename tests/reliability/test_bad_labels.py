@@ -549,7 +549,7 @@ def test_a_labels_file_of_some_images_keeps_the_others_labels(tmp_path, capsys):
     capsys.readouterr()
     assert main(["ingest-images", str(folder), "--labels", str(part), *common]) == 0
     said = " ".join(capsys.readouterr().err.split())
-    assert "kept the stored labels of 2 image(s) the labels file does not name (im2, im3)" in said
+    assert "kept the stored labels of 2 image(s) the labels file does not name (im2; im3)" in said
     assert labelled() == ["im0", "im1", "im2", "im3"]  # before: im0, im1
     lower = tmp_path / "lower.csv"
     lower.write_text((folder / "labels.csv").read_text().replace('""Type""', '""type""'))

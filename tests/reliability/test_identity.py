@@ -159,7 +159,7 @@ def test_images_re_imported_with_other_bytes_replace_the_earlier_ones(tmp_path, 
         argv = ["ingest-images", str(folder), "--labels", str(folder / "labels.csv")]
         assert main([*argv, "--cultivar", "c", "--trip", "t", "--storage", store]) == 0
     err = " ".join(capsys.readouterr().err.split())
-    assert "replaces the earlier bytes of 3 image(s) of the same name (im0, im1, im2)" in err
+    assert "replaces the earlier bytes of 3 image(s) of the same name (im0; im1; im2)" in err
     frames = Storage(store).read("frames", columns=["recording", "colour"]).to_pylist()
     assert sorted(r["recording"] for r in frames) == ["im0", "im1", "im2"]  # before: 6 rows
     new = {p.stem: p.read_bytes() for p in (tmp_path / "img1").glob("*.png")}
