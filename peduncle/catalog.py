@@ -26,7 +26,7 @@ from .build import build_hash, frame_parts, part_hash
 from .config import PipelineConfig
 from .datasets import ALL, DETECTIONS, FRAMES, METRICS, POINTS, ROIS, SPLITS
 from .detect import DetectError, plan_detect
-from .evaluation import evaluation_hash
+from .evaluation import MEASURED_COLUMNS, evaluation_hash
 from .hashing import rows_sha256
 from .pepper_model import PEPPER_MODEL, fruit_labels_changed
 from .schema import load_schema
@@ -405,7 +405,7 @@ def trips(
         }
         mine = [d for d in dets if d["trip"] == t]
         reported, reported_rows = _report_versions(storage, t)
-        rows_now = rows_sha256([r for r in mets if r["trip"] == t])
+        rows_now = rows_sha256([r for r in mets if r["trip"] == t], MEASURED_COLUMNS)
         build = builds.get(t, {"state": MISSING, "parts": 0})
         steps = {}
         for m in sorted(set(stored) | {d["model"] for d in mine + mets if d["trip"] == t}):

@@ -500,6 +500,11 @@ def _curve_columns(
     }
 
 
+# metrics columns measured (a throughput), not computed: a rerun gives other values for the
+# same figures, so whether a report is of the rows stored now leaves them out
+MEASURED_COLUMNS = frozenset({"points_per_s"})
+
+
 def evaluation_hash(cfg: PipelineConfig) -> str:
     """The evaluation settings metrics rows are scored with (the cut test, fruit matching, the
     bootstrap; not the split, a column of its own, nor the report's example count): a report

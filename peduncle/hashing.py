@@ -35,10 +35,13 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def rows_sha256(rows: list[dict]) -> str:
-    """The hex sha256 of dataset rows in any order (`json_safe`, so rows read back and the
-    same rows made JSON-safe hash alike): whether a report was made from the rows stored now."""
-    return sha256_json(sorted(sha256_json(json_safe(r)) for r in rows))
+def rows_sha256(rows: list[dict], skip: frozenset[str] = frozenset()) -> str:
+    """The hex sha256 of dataset rows in any order, less the `skip` columns (`json_safe`, so
+    rows read back and the same rows made JSON-safe hash alike): whether a report was made
+    from the rows stored now."""
+    return sha256_json(
+        sorted(sha256_json(json_safe({k: v for k, v in r.items() if k not in skip})) for r in rows)
+    )
 
 
 def bytes_sha256(data: bytes) -> str:

@@ -259,7 +259,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         "published": PUBLISHED,
         # the metrics rows this report shows: `trips` calls it stale once they change (new
         # truth, a re-evaluation) though the model versions stay the same
-        "metrics_sha256": rows_sha256(rows),
+        "metrics_sha256": rows_sha256(rows, evaluation.MEASURED_COLUMNS),
         "cultivars": {},
     }
     html_paths, csv_rows = [], []
