@@ -343,24 +343,29 @@ def _shared_frames_split(
         split
         for (split, sha), stamps in shared.items()
         if sha != part["recording_sha256"]
-        and _same_colour(storage, part["recording_sha256"], sha, stamps[:3])
+        and _same_frames(storage, part["recording_sha256"], sha, stamps[:3])
     }
     return next((s for s in ("test", "validation", "train") if s in splits), None)
 
 
-def _same_colour(storage: Storage, new: str, old: str | None, stamps: list[int]) -> bool:
-    """Whether two recordings' frames at `stamps` have the same colour bytes (true when the old
-    recording's frames are no longer stored: nothing says otherwise)."""
+def _same_frames(storage: Storage, new: str, old: str | None, stamps: list[int]) -> bool:
+    """Whether two recordings' frames at `stamps` are the same frames: the same colour bytes,
+    or the same depth bytes (a copy whose colour was re-encoded, to JPEG say, keeps its
+    lossless depth); true when the old recording's frames are no longer stored."""
 
-    def colour(sha: str) -> dict[int, bytes]:
-        t = storage.read_key(FRAMES, sha, ["stamp_ns", "colour"]).to_pylist()
-        return {r["stamp_ns"]: r["colour"] for r in t if r["stamp_ns"] in stamps}
+    def frames(sha: str) -> dict[int, tuple[bytes, bytes | None]]:
+        t = storage.read_key(FRAMES, sha, ["stamp_ns", "colour", "depth"]).to_pylist()
+        return {r["stamp_ns"]: (r["colour"], r["depth"]) for r in t if r["stamp_ns"] in stamps}
 
-    before = colour(old) if old else {}
+    before = frames(old) if old else {}
     if not before:
         return True
-    now = colour(new)
-    return all(now.get(s) == before[s] for s in before)
+    now = frames(new)
+    return all(
+        s in now
+        and (now[s][0] == before[s][0] or (before[s][1] is not None and now[s][1] == before[s][1]))
+        for s in before
+    )
 
 
 @dataclass

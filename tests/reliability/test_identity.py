@@ -15,7 +15,7 @@ from peduncle.cli import main
 from peduncle.datasets import FRAMES, GROUND_TRUTH, ROIS, SPLITS
 from peduncle.ingest.images import ingest_images
 from peduncle.ingest.recordings import IngestOptions, ingest_paths
-from peduncle.sim.trip import TripSpec, write_trip
+from peduncle.sim.trip import COLOUR_TOPIC, DEPTH_TOPIC, TripSpec, write_trip
 from peduncle.storage import Storage
 
 from .counts import record
@@ -140,11 +140,19 @@ def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp
     rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
     assert ("trimmed", "test") in rois and ("trimmed", "train") not in rois
     # another scene on the same clock (stamps repeat on a simulated clock): a new recording
-    other = reexport(rec, tmp_path / "other" / "other_scene.mcap", other_pixels=True)
+    other = reexport(
+        rec, tmp_path / "other" / "other_scene.mcap", other_pixels=(COLOUR_TOPIC, DEPTH_TOPIC)
+    )
     assert main(["ingest", str(other), "--trip", "other", "--storage", store]) == 0
     assert main(["build", "--storage", store]) == 0
     rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
     assert ("other", "train") in rois and ("other", "test") not in rois
+    # sweep 7, N2: a renamed copy whose colour was re-encoded (to JPEG): its depth is the same
+    jpeg = reexport(rec, tmp_path / "jpeg" / "jpeg_copy.mcap", other_pixels=(COLOUR_TOPIC,))
+    assert main(["ingest", str(jpeg), "--trip", "jpeg", "--storage", store]) == 0
+    assert main(["build", "--storage", store]) == 0
+    rois = {(r["trip"], r["split"]) for r in storage.read(ROIS).to_pylist()}
+    assert ("jpeg", "test") in rois and ("jpeg", "train") not in rois
     record("held-out-moved-to-another-trip", outcome="ok")
 
 

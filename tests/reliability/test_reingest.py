@@ -25,7 +25,6 @@ from peduncle.datasets import FRAMES, INGEST_ERRORS
 from peduncle.hashing import file_sha256
 from peduncle.ingest.recordings import IngestOptions, ingest_paths, ingest_recording
 from peduncle.recording.reader import RecordingError
-from peduncle.sim.trip import COLOUR_TOPIC
 from peduncle.storage import Storage
 from tests.recording import factory as F
 
@@ -68,12 +67,13 @@ def reexport(
     dst: Path,
     compression: CompressionType = CompressionType.LZ4,
     since_ns: int = 0,
-    other_pixels: bool = False,
+    other_pixels: tuple[str, ...] = (),
 ) -> Path:
     """The same messages, metadata, schemas and channels in other bytes (other chunk
     compression), as `mcap` tools or a re-recording write them; `since_ns`: trimmed, only the
-    messages logged from then on; `other_pixels`: the raw colour images' last pixels inverted
-    (another scene on the same clock, as recordings on a simulated clock have)."""
+    messages logged from then on; `other_pixels`: the topics (raw images) some of whose pixels
+    are changed (colour alone: a copy whose colour was re-encoded; colour and depth: another
+    scene on the same clock, as recordings on a simulated clock have)."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     with open(src, "rb") as fh:
         reader = make_reader(fh)
@@ -94,8 +94,14 @@ def reexport(
             w.add_metadata(name, md)
         for cid, m in messages:
             data = m.data
-            if other_pixels and summary.channels[cid].topic == COLOUR_TOPIC:
-                data = data[:-3000] + bytes(b ^ 0xFF for b in data[-3000:])
+            if summary.channels[cid].topic in other_pixels:
+                mid = len(data) // 2  # pixels in the middle of the image (its bottom rows may
+                # be out of depth range, stored as 0 however they are changed)
+                data = (
+                    data[:mid]
+                    + bytes(b ^ 0x0F for b in data[mid : mid + 3000])
+                    + data[mid + 3000 :]
+                )
             if m.log_time >= since_ns:
                 w.add_message(channels[cid], m.log_time, data, m.publish_time)
         w.finish()
