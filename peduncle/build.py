@@ -488,14 +488,23 @@ def stale_parts(
             .to_pylist()
         )
         stale[name] = sorted(set(keys) - live)
+    # detections follow their recording too: of bytes gone, or of a recording that moved to
+    # another trip or cultivar (a model not run again there kept counting its frames in the old
+    # trip's figures and export)
+    frames = storage.read(FRAMES, columns=["recording_sha256", "cultivar", "trip"]).to_pylist()
+    now = {r["recording_sha256"]: (r["cultivar"], r["trip"]) for r in frames}
+
+    def mine(where: tuple[str, str] | None) -> bool:
+        return where is not None and cultivar in (None, where[0]) and trip in (None, where[1])
+
     dets, _ = storage.read_readable(DETECTIONS, ["recording_sha256", "model", "cultivar", "trip"])
-    gone = {
-        (r["recording_sha256"], r["model"])
-        for r in dets.to_pylist()
-        if r["recording_sha256"] not in live
-        and cultivar in (None, r["cultivar"])
-        and trip in (None, r["trip"])
-    }
+    gone = set()
+    for r in dets.to_pylist():
+        sha, was = r["recording_sha256"], (r["cultivar"], r["trip"])
+        if sha not in live and mine(was):
+            gone.add((sha, r["model"]))
+        elif sha in now and now[sha] != was and (mine(was) or mine(now[sha])):
+            gone.add((sha, r["model"]))
     stale[DETECTIONS] = sorted({part_key(sha, m) for sha, m in gone})
     return stale
 

@@ -528,3 +528,32 @@ def test_detections_of_replaced_bytes_go_with_them(trip, tmp_path, capsys):
     assert len(stamps) == len(Storage(store).read("rois", columns=["stamp_ns"]))
     assert "(3 frames;" in " ".join(capsys.readouterr().out.split())
     record("replaced-bytes-detections-removed", outcome="ok")
+
+
+def test_detections_of_a_recording_moved_to_another_trip_go_with_it(trip, tmp_path, capsys):
+    """Sweep 7, N1: a recording re-ingested under another trip left a model's detections (one
+    not run again there) in the old trip: its figures and export counted the moved frames."""
+    from peduncle import catalog
+    from peduncle.datasets import DETECTIONS
+
+    folder, rec = trip
+    store = str(tmp_path / "st")
+    assert (
+        _ingest(capsys, str(rec), "--annotations", str(folder / "annotations"), "--storage", store)[
+            0
+        ]
+        == 0
+    )
+    truth = str(folder / "ground_truth")
+    assert main(["build", "--fruit-labels", truth, "--no-features", "--storage", store]) == 0
+    assert main(["train", "--model", "colour-only", "--storage", store]) == 0
+    assert main(["detect", "--model", "colour-only-all", "--no-export", "--storage", store]) == 0
+    old_trip = _trip_of(store)
+    capsys.readouterr()
+    assert _ingest(capsys, str(rec), "--trip", "moved", "--storage", store)[0] == 0
+    assert main(["build", "--trip", "moved", "--no-features", "--storage", store]) == 0
+    trips = {r["trip"] for r in Storage(store).read(DETECTIONS, columns=["trip"]).to_pylist()}
+    assert old_trip not in trips  # before: its detections stayed there, counted in its figures
+    (t,) = catalog.trips(Storage(store), trip="moved", quick=True)
+    assert t.models["colour-only-all"]["detections"]["state"] == catalog.MISSING
+    record("moved-recording-detections-removed", outcome="ok")
