@@ -208,3 +208,17 @@ def test_figures_scored_with_other_evaluation_settings_are_not_reported_as_these
         write_reports(copy, wide, TRIP)
     examples = PipelineConfig.load(None, [*SETTINGS, "evaluation.examples=1"])
     write_reports(copy, examples, TRIP)  # the report's own settings change no figure
+
+
+def test_trends_leave_out_figures_of_other_evaluation_settings(store, tmp_path):
+    """Sweep 7, N3: the trend pages set trips scored with two cut tests side by side."""
+    import shutil
+
+    from peduncle.evaluation import evaluate, evaluation_hash
+    from peduncle.report import trends
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    wide = PipelineConfig.load(None, [*SETTINGS, "evaluation.blade_width_m=0.08"])
+    evaluate(copy, wide)
+    assert trends.trend_rows(copy, "train", {}, evaluation_hash(wide))
+    assert trends.trend_rows(copy, "train", {}, evaluation_hash(CFG)) == {}

@@ -177,10 +177,12 @@ def _by_site(
     return tables.site_rows(rows, figures, models)
 
 
-def _write_trends(storage: Storage, split: str, summaries: dict[str, dict]) -> list[str]:
+def _write_trends(
+    storage: Storage, split: str, summaries: dict[str, dict], scored_with: str | None = None
+) -> list[str]:
     """Every trend page (`trends`): one per cultivar in the metrics, all cultivars last; the
-    pages of cultivars gone from the metrics are removed."""
-    by_cultivar = trends.trend_rows(storage, split, summaries)
+    pages of cultivars gone from the metrics are removed. `scored_with`: `trends.trend_rows`."""
+    by_cultivar = trends.trend_rows(storage, split, summaries, scored_with)
     cultivars = index.page_order(by_cultivar)
     template = _environment().get_template("trend.html.j2")
     paths = []
@@ -230,7 +232,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         )
     for name in (DETECTIONS, ROIS):
         require(storage, name, trip)
-    previous, previous_rows = previous_trip(storage, trip, split)
+    previous, previous_rows = previous_trip(storage, trip, split, evaluation.evaluation_hash(cfg))
     dets = survivors(storage, trip, split)
     counts = frame_detections(storage, trip, split)
     errors = pose_errors(storage, trip, split)
@@ -378,7 +380,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     storage.write_bytes(csv_path, tables.csv_bytes(csv_rows))
     _drop_stale(storage, storage.report_path(trip), html_paths)
     # after this trip's summary: the trends take its intervals, the index lists it
-    trend_paths = _write_trends(storage, split, reported_trips(storage))
+    trend_paths = _write_trends(
+        storage, split, reported_trips(storage), evaluation.evaluation_hash(cfg)
+    )
     # as the user names them: URLs on a URL root (`Storage`'s methods take them back)
     return ReportPaths(
         html=[storage.location(p) for p in html_paths],
@@ -509,7 +513,9 @@ def remove_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         removed = [i.path for i in storage.list_dir(folder) if i.type == pafs.FileType.File]
         for path in removed:
             storage.delete_file(path)
-        trend_paths = _write_trends(storage, cfg.evaluation.split, reported_trips(storage))
+        trend_paths = _write_trends(
+            storage, cfg.evaluation.split, reported_trips(storage), evaluation.evaluation_hash(cfg)
+        )
         return ReportPaths(
             html=[storage.location(p) for p in removed],
             summary_json="",

@@ -73,11 +73,18 @@ def trip_order(storage: Storage) -> Callable[[str], tuple[str, str]]:
     return lambda trip: (first.get(trip, trip), trip)
 
 
-def previous_trip(storage: Storage, trip: str, split: str) -> tuple[str | None, list[dict]]:
-    """The latest trip before this one (`trip_order`) and its metrics rows."""
+def previous_trip(
+    storage: Storage, trip: str, split: str, scored_with: str | None = None
+) -> tuple[str | None, list[dict]]:
+    """The latest trip before this one (`trip_order`) and its metrics rows, of those scored
+    with the evaluation settings `scored_with` (an `evaluation_hash`; rows before it: any)."""
     cols = ["trip", "model", "cultivar", "split", "filtered_f1_at_operating", "filtered_best_f1"]
-    cols += ["pose_cut_success_rate", "pixel_f1_at_operating"]
-    rows = storage.read(METRICS, columns=cols, filter=eq("split", split)).to_pylist()
+    cols += ["pose_cut_success_rate", "pixel_f1_at_operating", "evaluation_hash"]
+    rows = [
+        r
+        for r in storage.read(METRICS, columns=cols, filter=eq("split", split)).to_pylist()
+        if scored_with is None or r.pop("evaluation_hash") in (None, scored_with)
+    ]
     order = trip_order(storage)
     earlier = sorted({r["trip"] for r in rows if order(r["trip"]) < order(trip)}, key=order)
     if not earlier:

@@ -37,13 +37,25 @@ COLUMNS += ["pose_cut_point_error_mm_median", "point_rois", "pixel_rois"]
 COLUMNS += ["pixel_precision_at_operating", "pixel_recall_at_operating"]
 
 
-def trend_rows(storage: Storage, split: str, summaries: dict[str, dict]) -> dict[str, dict]:
+def trend_rows(
+    storage: Storage, split: str, summaries: dict[str, dict], scored_with: str | None = None
+) -> dict[str, dict]:
     """cultivar -> model -> its metrics rows (`COLUMNS`) over trips in date order, each with
     the intervals its trip's report computed (``<column>_ci95``, None where there is none) and
-    the link to that report's page from a trend page (``report``, None without one)."""
+    the link to that report's page from a trend page (``report``, None without one). Rows
+    scored with other evaluation settings than `scored_with` (an `evaluation_hash`) are left
+    out: one page once set two cut tests side by side."""
     if not storage.keys(METRICS):
         return {}
-    rows = storage.read(METRICS, columns=COLUMNS, filter=eq("split", split)).to_pylist()
+    rows = [
+        r
+        for r in storage.read(
+            METRICS, columns=[*COLUMNS, "evaluation_hash"], filter=eq("split", split)
+        ).to_pylist()
+        if scored_with is None or r.pop("evaluation_hash") in (None, scored_with)
+    ]
+    for r in rows:
+        r.pop("evaluation_hash", None)
     out: dict[str, dict[str, list[dict]]] = {}
     order = trip_order(storage)
     for r in sorted(clean(rows), key=lambda r: (r["cultivar"], r["model"], order(r["trip"]))):
