@@ -332,6 +332,17 @@ def test_a_reexported_recording_replaces_the_earlier_bytes(trip, tmp_path, capsy
     record("reexport-replaces", outcome="ok")
 
 
+def _detected(capsys, folder: Path, rec: Path, store: str) -> None:
+    """The recording ingested with its annotations, built (no features), a colour-only model
+    trained on it and detected."""
+    argv = [str(rec), "--annotations", str(folder / "annotations"), "--storage", store]
+    assert _ingest(capsys, *argv)[0] == 0
+    truth = str(folder / "ground_truth")
+    assert main(["build", "--fruit-labels", truth, "--no-features", "--storage", store]) == 0
+    assert main(["train", "--model", "colour-only", "--storage", store]) == 0
+    assert main(["detect", "--model", "colour-only-all", "--no-export", "--storage", store]) == 0
+
+
 def _trip_of(store: str) -> str:
     return Storage(store).read(FRAMES, columns=["trip"]).column("trip")[0].as_py()
 
@@ -492,16 +503,7 @@ def test_detections_of_replaced_bytes_go_with_them(trip, tmp_path, capsys):
     folder, rec = trip
     store = str(tmp_path / "st")
     fast = ["--set", "evaluation.split=all"]
-    assert (
-        _ingest(capsys, str(rec), "--annotations", str(folder / "annotations"), "--storage", store)[
-            0
-        ]
-        == 0
-    )
-    truth = str(folder / "ground_truth")
-    assert main(["build", "--fruit-labels", truth, "--no-features", "--storage", store]) == 0
-    assert main(["train", "--model", "colour-only", "--storage", store]) == 0
-    assert main(["detect", "--model", "colour-only-all", "--no-export", "--storage", store]) == 0
+    _detected(capsys, folder, rec, store)
     old = file_sha256(rec)
     again = reexport(rec, tmp_path / "reexp" / rec.name)
     capsys.readouterr()
@@ -538,16 +540,7 @@ def test_detections_of_a_recording_moved_to_another_trip_go_with_it(trip, tmp_pa
 
     folder, rec = trip
     store = str(tmp_path / "st")
-    assert (
-        _ingest(capsys, str(rec), "--annotations", str(folder / "annotations"), "--storage", store)[
-            0
-        ]
-        == 0
-    )
-    truth = str(folder / "ground_truth")
-    assert main(["build", "--fruit-labels", truth, "--no-features", "--storage", store]) == 0
-    assert main(["train", "--model", "colour-only", "--storage", store]) == 0
-    assert main(["detect", "--model", "colour-only-all", "--no-export", "--storage", store]) == 0
+    _detected(capsys, folder, rec, store)
     old_trip = _trip_of(store)
     capsys.readouterr()
     assert _ingest(capsys, str(rec), "--trip", "moved", "--storage", store)[0] == 0
