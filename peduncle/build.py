@@ -462,22 +462,21 @@ def plan_build(
         or done[POINTS].get(p["recording_sha256"], p["build_hash"]) != p["build_hash"]
         or (p["recording_sha256"] in with_points and p["recording_sha256"] not in done[POINTS])
     ]
-    stale = stale_parts(storage, parts, cultivar, trip)
+    stale = stale_parts(storage, cultivar, trip)
     return BuildPlan(version, bh, with_features, splits, todo, len(parts) - len(todo), stale, kept)
 
 
-def stale_parts(
-    storage: Storage, parts: list[dict], cultivar: str | None, trip: str | None
-) -> dict[str, list[str]]:
+def stale_parts(storage: Storage, cultivar: str | None, trip: str | None) -> dict[str, list[str]]:
     """Dataset -> keys of the rois, points and every model's detections parts, in the build's
     cultivar and trip (None: all), of recordings whose frames are gone (their bytes replaced by
     a re-export, or removed). A build of one trip or cultivar once left them: the next training
     learnt the replaced recording twice, and evaluate and the exports counted its frames twice."""
+    # where each recording's frames are now (a part here whose frames moved to another trip or
+    # cultivar is not gone: that build moves it)
+    frames = storage.read(FRAMES, columns=["recording_sha256", "cultivar", "trip"]).to_pylist()
+    now = {r["recording_sha256"]: (r["cultivar"], r["trip"]) for r in frames}
+    live = set(now)
     scope = partition_filter(cultivar, trip)
-    if scope is None:
-        live = {p["recording_sha256"] for p in parts}
-    else:  # a part here whose frames moved to another trip or cultivar is that build's to move
-        live = set(storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist())
     stale = {}
     for name in (ROIS, POINTS):
         keys = (
@@ -488,12 +487,10 @@ def stale_parts(
             .to_pylist()
         )
         stale[name] = sorted(set(keys) - live)
+
     # detections follow their recording too: of bytes gone, or of a recording that moved to
     # another trip or cultivar (a model not run again there kept counting its frames in the old
     # trip's figures and export)
-    frames = storage.read(FRAMES, columns=["recording_sha256", "cultivar", "trip"]).to_pylist()
-    now = {r["recording_sha256"]: (r["cultivar"], r["trip"]) for r in frames}
-
     def mine(where: tuple[str, str] | None) -> bool:
         return where is not None and cultivar in (None, where[0]) and trip in (None, where[1])
 
