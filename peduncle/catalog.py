@@ -242,11 +242,13 @@ def _build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> di
     }
     stored = {name: {r["recording_sha256"]: r["build_hash"] for r in rows[name]} for name in rows}
     out: dict[str, dict] = {}
-    # parts of recordings whose frames are gone (bytes replaced, removed): the next build removes them
-    live = set(storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist())
+    # parts of recordings whose frames are gone from the trip (bytes replaced, removed, moved to
+    # another trip: a retired trip's once read "build done"): the next build removes them
+    frames = storage.read(FRAMES, columns=["recording_sha256", "trip"]).to_pylist()
+    live = {(r["recording_sha256"], r["trip"]) for r in frames}
     for name in (ROIS, POINTS):
         for r in rows[name]:
-            if r["recording_sha256"] not in live:
+            if (r["recording_sha256"], r["trip"]) not in live:
                 out.setdefault(r["trip"], _no_parts())["gone"].add(r["recording_sha256"])
     for p in parts:
         s = out.setdefault(p["trip"], _no_parts())
@@ -390,8 +392,12 @@ def trips(
         )
     builds = _build_states(storage, cfg, trip)
     splits: dict[str, Counter] = defaultdict(Counter)
-    for r in _read(storage, SPLITS, ["trip", "split"], trip):
-        splits[r["trip"]][r["split"]] += 1
+    for r in _read(storage, SPLITS, ["trip", "split", "recording_sha256"], trip):
+        # a recording's row stays where it was assigned when it moves (it keeps its split
+        # wherever it goes): counted in the trip that holds it
+        sha = r["recording_sha256"]  # None in rows of schema v1
+        if sha is None or sha in frames.get(r["trip"], _no_frames())["recordings"]:
+            splits[r["trip"]][r["split"]] += 1
     stored = detector_names(storage)
     latest = {n: latest_version(storage, n) for n in stored}
     todo = _to_detect(storage, cfg, [n for n in stored if latest[n]], quick)

@@ -852,11 +852,12 @@ def frame_counts(
         mine = d["filtered_tp"] is None if pixels else d["n_points"] > 0
         if not mine or d[f"{prefix}_tp"] is None:
             continue
+        i = index.get(tuple(d[c] for c in FRAME))
+        if i is None:  # a frame the caller leaves out (a comparison over common frames)
+            continue
         t = d["threshold"] if threshold is None else threshold
         k = grid_index(d["grid"], t)
-        out[index[tuple(d[c] for c in FRAME)]] += [
-            d[f"{prefix}_{c}"][k] for c in ("tp", "fp", "fn")
-        ]
+        out[i] += [d[f"{prefix}_{c}"][k] for c in ("tp", "fp", "fn")]
     return out
 
 
@@ -898,47 +899,38 @@ def estimates(
     cultivar group. F1s are at the model's operating thresholds (chosen on validation: the raw
     one stored in the rows, the filtered one in `filtered_thresholds`, else the raw one), pooled
     over the point RoIs of the resampled frames; cut success is over their target fruit with
-    truth. Returns (per model, per "A vs B" pair)."""
+    truth. Each model's figures are over the frames it has rows of; a pair's difference over the
+    frames both have (`frames` in each figure's entry). Returns (per model, per "A vs B" pair)."""
     filtered_thresholds = filtered_thresholds or {}
-    frames = sorted(
-        {tuple(r[c] for c in FRAME) for rows in by_model.values() for part in rows for r in part}
-    )
-    if not frames:
+    frames_of = {m: _frames_of(rows) for m, rows in by_model.items()}
+    if not any(frames_of.values()):
         return {}, {}
-    idx = bootstrap_samples(len(frames), cfg.evaluation.bootstrap_samples, cfg.evaluation.seed)
     figures, samples = {}, {}
-    for model, (dets, errors) in by_model.items():
-        missed = np.stack([np.zeros(len(frames), np.int64)] * 2 + [frame_missed(errors, frames)], 1)
-        per = {
-            "f1_raw": (frame_counts(dets, "raw", frames) + missed, f1_of_counts),
-            "f1_filtered": (
-                frame_counts(dets, "filtered", frames, filtered_thresholds.get(model)) + missed,
-                f1_of_counts,
-            ),
-            "f1_pixel": (frame_counts(dets, "raw", frames, pixels=True), f1_of_counts),
-            "cut_success": (frame_cuts(errors, frames), _rate),
-            "heuristic_cut_success": (frame_cuts(errors, frames, "heuristic_"), _rate),
-        }
-        out, samples[model] = {"bootstrap_frames": len(frames)}, {}
-        for name, (c, stat) in per.items():
-            # no truth to cut against, or no labelled peduncle pixel: nothing to say
-            if not c[:, 1].any() if name.endswith("cut_success") else not c[:, [0, 2]].any():
-                out[name] = out[f"{name}_ci95"] = None
-                continue
-            samples[model][name] = stat(c[idx].sum(axis=1))
-            out[name] = float(stat(c.sum(axis=0)))
-            out[f"{name}_ci95"] = list(ci95(samples[model][name]))
-        figures[model] = out
+    for model, rows in by_model.items():
+        figures[model], samples[model] = _estimate(
+            rows, frames_of[model], cfg, filtered_thresholds.get(model)
+        )
     pairs = {}
     for a, b in itertools.combinations(sorted(by_model), 2):
+        fa, fb, sa, sb = figures[a], figures[b], samples[a], samples[b]
+        common = frames_of[a] if frames_of[a] == frames_of[b] else None
+        if common is None:
+            # a model run on some of the frames only (`detect --cultivar`): compared over the
+            # frames both were run on, never with the other's missing frames as nothing found
+            common = sorted(set(frames_of[a]) & set(frames_of[b]))
+            if not common:
+                continue
+            fa, sa = _estimate(by_model[a], common, cfg, filtered_thresholds.get(a))
+            fb, sb = _estimate(by_model[b], common, cfg, filtered_thresholds.get(b))
         pair = {}
         for name in ("f1_raw", "f1_filtered", "f1_pixel", "cut_success"):
-            if name not in samples[a] or name not in samples[b]:
+            if name not in sa or name not in sb:
                 continue
-            lo, hi = ci95(samples[a][name] - samples[b][name])
+            lo, hi = ci95(sa[name] - sb[name])
             pair[name] = {
-                "difference": figures[a][name] - figures[b][name],
+                "difference": fa[name] - fb[name],
                 "ci95": [lo, hi],
+                "frames": len(common),
                 "verdict": f"{a} beats {b}"
                 if lo > 0
                 else f"{b} beats {a}"
@@ -947,3 +939,43 @@ def estimates(
             }
         pairs[f"{a} vs {b}"] = pair
     return figures, pairs
+
+
+def _frames_of(rows: tuple[list[dict], list[dict]]) -> list[tuple]:
+    """The frames (FRAME keys) a model's detection and pose-error rows are of, sorted."""
+    return sorted({tuple(r[c] for c in FRAME) for part in rows for r in part})
+
+
+def _estimate(
+    rows: tuple[list[dict], list[dict]],
+    frames: list[tuple],
+    cfg: PipelineConfig,
+    filtered_threshold: float | None,
+) -> tuple[dict, dict[str, np.ndarray]]:
+    """One model's figures over `frames` with their intervals, and the bootstrap samples of
+    each figure (the same frame resamples for every model of as many frames: what makes the
+    differences paired)."""
+    dets, errors = rows
+    n_boot = cfg.evaluation.bootstrap_samples if frames else 0
+    idx = bootstrap_samples(max(len(frames), 1), n_boot, cfg.evaluation.seed)
+    missed = np.stack([np.zeros(len(frames), np.int64)] * 2 + [frame_missed(errors, frames)], 1)
+    per = {
+        "f1_raw": (frame_counts(dets, "raw", frames) + missed, f1_of_counts),
+        "f1_filtered": (
+            frame_counts(dets, "filtered", frames, filtered_threshold) + missed,
+            f1_of_counts,
+        ),
+        "f1_pixel": (frame_counts(dets, "raw", frames, pixels=True), f1_of_counts),
+        "cut_success": (frame_cuts(errors, frames), _rate),
+        "heuristic_cut_success": (frame_cuts(errors, frames, "heuristic_"), _rate),
+    }
+    out, samples = {"bootstrap_frames": len(frames)}, {}
+    for name, (c, stat) in per.items():
+        # no truth to cut against, or no labelled peduncle pixel: nothing to say
+        if not c[:, 1].any() if name.endswith("cut_success") else not c[:, [0, 2]].any():
+            out[name] = out[f"{name}_ci95"] = None
+            continue
+        samples[name] = stat(c[idx].sum(axis=1))
+        out[name] = float(stat(c.sum(axis=0)))
+        out[f"{name}_ci95"] = list(ci95(samples[name]))
+    return out, samples

@@ -1,7 +1,7 @@
 """Looking at results: one MCAP per trip and model that Foxglove opens, and PLY files per RoI.
 
 Topics (Foxglove schemas, protobuf), every message stamped (and logged) at the frame's colour
-stamp, in the camera's frame id as recorded (`frames.frame_id`; `camera_color_optical_frame`
+stamp (images, whose stamp is 0, one second apart in name order), in the camera's frame id as recorded (`frames.frame_id`; `camera_color_optical_frame`
 when the frame has none):
 
 - `/camera/color/compressed` (`foxglove.CompressedImage`): the frame's colour as recorded;
@@ -386,8 +386,11 @@ def _clusters(
     return out
 
 
-def _export_recording(storage: Storage, writer: Writer, model: str, key: str, rec: str) -> int:
-    """Write one recording's frames with detections; returns how many."""
+def _export_recording(
+    storage: Storage, writer: Writer, model: str, key: str, rec: str, offset_ns: int = 0
+) -> int:
+    """Write one recording's frames with detections, each at its stamp + `offset_ns`; returns
+    how many."""
     # each part read alone (by filter, every part's footer would be opened for each recording)
     dets = storage.read_key(DETECTIONS, part_key(key, model), _DETECTION_COLUMNS).to_pylist()
     boxes: dict[int, dict[int, dict]] = {}
@@ -417,7 +420,15 @@ def _export_recording(storage: Storage, writer: Writer, model: str, key: str, re
                 break
             pending[row["stamp_ns"]] = row
         image = pending.pop(ns, None)
-        write_frame(writer, ns, by_frame[ns], frame, image, boxes.get(ns, {}), clusters.get(ns, {}))
+        write_frame(
+            writer,
+            ns + offset_ns,
+            by_frame[ns],
+            frame,
+            image,
+            boxes.get(ns, {}),
+            clusters.get(ns, {}),
+        )
     return len(stamps)
 
 
@@ -497,11 +508,14 @@ def export_trip(storage: Storage, trip: str, model: str) -> tuple[str, int]:
         first[key] = min(
             first.get(key, (r["stamp_ns"], r["recording"])), (r["stamp_ns"], r["recording"])
         )
-    n = 0
+    n = slot = 0
     with storage.atomic_write(mcap_path(storage, trip, model)) as fh:
         writer = Writer(fh)
-        for key, (_, rec) in sorted(first.items(), key=lambda kv: kv[1]):
-            n += _export_recording(storage, writer, model, key, rec)
+        for key, (stamp, rec) in sorted(first.items(), key=lambda kv: kv[1]):
+            offset = 0
+            if stamp == 0:  # an image: at 0 every one, Foxglove showed them all at once
+                offset, slot = slot * 1_000_000_000, slot + 1
+            n += _export_recording(storage, writer, model, key, rec, offset)
         writer.finish()
     return storage.location(mcap_path(storage, trip, model)), n
 

@@ -142,7 +142,10 @@ def retire_trip(storage: Storage, cfg: PipelineConfig, trip: str) -> Retired:
 
     dropped = evaluation.drop_trip(storage, trip)
     pages = report.remove_reports(storage, cfg, trip).html
-    return Retired(dropped, tuple(pages + remove_exports(storage, trip)))
+    files = tuple(pages + remove_exports(storage, trip))
+    for folder in (storage.report_path(trip), storage.export_path(trip)):
+        storage.delete_empty_folders(folder)  # once left behind, empty
+    return Retired(dropped, files)
 
 
 def left_behind(storage: Storage, trip: str) -> bool:

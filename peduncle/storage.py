@@ -80,7 +80,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import AbstractContextManager, contextmanager, nullcontext
+from contextlib import AbstractContextManager, contextmanager, nullcontext, suppress
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -507,6 +507,18 @@ class Storage:
 
     def delete_file(self, path: str) -> None:
         self._delete_quietly(self.fs_path(path))
+
+    def delete_empty_folders(self, path: str) -> None:
+        """Remove `path` and the folders below it that hold no file (on an object store there
+        are no folders: nothing to do); a folder with a file stays, with its parents."""
+        if not self.local:
+            return
+        below = [i.path for i in self.list_dir(path) if i.type == pafs.FileType.Directory]
+        for folder in below:
+            self.delete_empty_folders(folder)
+        if not self.list_dir(path):
+            with suppress(OSError):
+                self.fs.delete_dir(self.fs_path(path))
 
     @contextmanager
     def local_folder(self, path: str) -> Iterator[Path]:

@@ -159,6 +159,22 @@ def test_paired_comparison_says_beats_only_when_the_interval_excludes_zero():
     )
 
 
+def test_a_model_run_on_some_frames_is_compared_over_the_frames_both_have():
+    # `detect --cultivar` of one model: once the pair set its figure on 10 frames against the
+    # other's on 30 (a "beat" b on frames b alone was scored on), and a's interval resampled all 30
+    a = [det(i, tp=5, fp=0, fn=1) for i in range(10)]
+    b = a + [det(i, tp=1, fp=5, fn=5) for i in range(10, 30)]
+    figures, pairs = E.estimates({"a": (a, []), "b": (b, [])}, CFG)
+    assert figures["a"]["bootstrap_frames"] == 10 and figures["b"]["bootstrap_frames"] == 30
+    assert figures["a"] == E.estimates({"a": (a, [])}, CFG)[0]["a"]
+    p = pairs["a vs b"]["f1_raw"]
+    assert p["frames"] == 10 and p["difference"] == 0.0 and p["ci95"] == [0.0, 0.0]
+    assert p["verdict"] == "no clear difference on this trip"
+    # no frame in common: no comparison
+    c = [det(i, tp=5, fp=0, fn=1) for i in range(40, 50)]
+    assert "a vs c" not in E.estimates({"a": (a, []), "c": (c, [])}, CFG)[1]
+
+
 def test_a_target_the_pepper_detector_missed_is_a_failed_cut():
     d = {
         **det(0, 1, 0, 0),

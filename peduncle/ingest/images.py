@@ -70,6 +70,17 @@ def _image_format(data: bytes) -> str | None:
     return None
 
 
+# the summary's counts an image adds once it is written
+COUNTED = (
+    "labelled",
+    "with_peduncle",
+    "peduncle_regions",
+    "pepper_boxes",
+    "empty_regions",
+    "unlabelled",
+)
+
+
 def by_image_name(labels: dict[str, ImageLabels], labels_file: Path) -> dict[str, ImageLabels]:
     """Labels keyed by the image's file name, which is how the images are found in their one
     folder: COCO's ``file_name`` often carries the annotator's folder (``images/a.png``), VIA's
@@ -170,7 +181,10 @@ def ingest_images(
     first: dict[str, Path] = {}  # sha256 -> the first image with those bytes
     stems: dict[str, Path] = {}  # recording name (the stem) -> the image ingested under it
 
-    def build(path: Path) -> tuple[dict | None, str, list[Problem]]:
+    def build(path: Path) -> tuple[dict | None, str, list[Problem], Counter]:
+        """The image's frames row (None if not ingested), its sha256, its problems and what it
+        adds to the summary's counts once it is written (`ignored:<kind>` for ignored regions)."""
+        tally: Counter = Counter()
         data = path.read_bytes()
         sha = bytes_sha256(data)
         if first.setdefault(sha, path) != path:  # a part is keyed by the bytes: first name wins
@@ -178,14 +192,15 @@ def ingest_images(
                 None,
                 sha,
                 [Problem("frame", f"{path}: the same bytes as {first[sha]}: not ingested again")],
+                tally,
             )
         try:  # the header's size, before decoding allocates it
             check_encoded(data, str(path), max_pixels)
         except FrameError as exc:
-            return None, sha, [Problem("frame", str(exc))]
+            return None, sha, [Problem("frame", str(exc))], tally
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if image is None:
-            return None, sha, [Problem("frame", f"{path}: not a readable image")]
+            return None, sha, [Problem("frame", f"{path}: not a readable image")], tally
         # a frame is known by (cultivar, trip, recording = stem, stamp 0): a.png and a.jpg would
         # be one frame twice; the first in sorted order keeps the name
         if stems.setdefault(path.stem, path) != path:
@@ -200,6 +215,7 @@ def ingest_images(
                         "one of them",
                     )
                 ],
+                tally,
             )
         height, width = image.shape[:2]
         fmt = _image_format(data)
@@ -215,17 +231,19 @@ def ingest_images(
                         f"{item.width}x{item.height}, the image is {width}x{height}"
                     )
                 r = rasterise(item, width, height, mapping, annotation.peduncle_margin_px)
-                ignored.update(r.ignored)
+                tally.update({f"ignored:{k}": n for k, n in r.ignored.items()})
                 boxes = [b._asdict() for b in r.pepper_boxes]
                 if r.fruit is not None:  # what the pepper model can be trained on
                     fruit = encode_png(r.fruit.astype(np.uint8))
                 if r.mask is not None:
                     mask_bytes = encode_png(r.mask)
-                    summary.labelled += 1
-                    summary.with_peduncle += r.peduncles > 0
-                    summary.peduncle_regions += r.peduncles
-                    summary.pepper_boxes += len(r.pepper_boxes)
-                    summary.empty_regions += r.empty
+                    tally.update(
+                        labelled=1,
+                        with_peduncle=r.peduncles > 0,
+                        peduncle_regions=r.peduncles,
+                        pepper_boxes=len(r.pepper_boxes),
+                        empty_regions=r.empty,
+                    )
             except LabelError as exc:
                 problems.append(Problem("labels", str(exc)))
                 boxes = fruit = None
@@ -233,9 +251,9 @@ def ingest_images(
             # bytes ingested before, which this labels file does not name: their labels stay
             # (once a file of some images left every other image stored unlabelled, exit 0)
             mask_bytes, boxes, fruit = kept["labels"], kept["pepper_boxes"], kept["fruit"]
-            summary.labels_kept.append(path.stem)
+            tally["labels_kept"] = 1
         elif mask_bytes is None:
-            summary.unlabelled += 1
+            tally["unlabelled"] = 1
         row = {
             "site": site,
             "date": date,
@@ -265,21 +283,16 @@ def ingest_images(
             "world_from_camera_rotation": None,
             "world_from_camera_translation": None,
         }
-        return row, sha, problems
+        return row, sha, problems, tally
 
     if strict:  # a dry run first: nothing is written unless every image and region is fine
         found = list(general)
         for path in files:
-            _, _, problems = build(path)
-            found += problems
+            found += build(path)[2]
         first.clear()
         stems.clear()
         if found:
             raise RecordingError(strict_failure(str(labels_file), found).args[0])
-        summary.labelled = summary.with_peduncle = summary.peduncle_regions = 0
-        summary.pepper_boxes = summary.unlabelled = summary.empty_regions = 0
-        summary.labels_kept.clear()
-        ignored.clear()
     # an image is known by its name in its cultivar and trip, as a recording is: new bytes
     # under a stored name (edited, re-saved) replace the earlier ones, never sit beside them
     earlier: dict[str, set[str]] = {}
@@ -293,7 +306,7 @@ def ingest_images(
             if (r["cultivar"], r["trip"]) == (cultivar, trip):
                 earlier.setdefault(nfc(r["recording"]), set()).add(r["recording_sha256"])
     for n, path in enumerate(files, start=1):
-        row, sha, problems = build(path)
+        row, sha, problems, tally = build(path)
         if first[sha] != path:  # a duplicate: its problem goes with the labels file's
             general += problems
             continue
@@ -315,6 +328,12 @@ def ingest_images(
         if row is not None:
             storage.replace(FRAMES, sha, [row], cultivar=cultivar, trip=trip)
             summary.images += 1
+            # counted once written: an image refused above (a stored copy) once counted as labelled
+            for name in COUNTED:
+                setattr(summary, name, getattr(summary, name) + tally[name])
+            if tally["labels_kept"]:
+                summary.labels_kept.append(path.stem)
+            ignored.update({k[8:]: n for k, n in tally.items() if k.startswith("ignored:")})
             old = earlier.get(nfc(path.stem), set()) - {sha}
             for key in sorted(old):  # after the new part is in place
                 storage.delete_key(FRAMES, key)

@@ -100,8 +100,14 @@ def test_a_trip_renamed_by_re_ingesting_is_retired_by_report(store, sim_trip, ca
     assert run(["ingest", *args], capsys)[0] == 0
     rc, out, err = run(["report", "--trip", TRIP, "--storage", str(root)], capsys)
     assert rc == ExitCode.DONE and "has no recordings any more" in err
-    assert not list((root / "reports" / TRIP).iterdir())
-    assert not list((root / "exports" / TRIP).rglob("*.*"))
+    # N5: nor the empty folders
+    assert not (root / "reports" / TRIP).exists() and not (root / "exports" / TRIP).exists()
+    # N5: `trips` said its build was done, and counted the moved recordings' splits rows there
+    rc, out, _ = run(["--json", "trips", "--storage", str(root)], capsys)
+    listed = {t["trip"]: t for t in json.loads(out)}
+    old = listed[TRIP]
+    assert (old["recordings"], old["splits"]) == (0, {})
+    assert old["build"]["state"] == "stale" and old["build"]["left_behind"] > 0
     metrics = Storage(str(root)).read("metrics", columns=["trip"]).to_pylist()
     assert TRIP not in {m["trip"] for m in metrics}
     assert TRIP not in (root / "reports" / "index.html").read_text()

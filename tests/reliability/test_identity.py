@@ -217,8 +217,14 @@ def test_a_stored_image_copied_under_another_name_keeps_its_name_and_labels(tmp_
     copies.mkdir()
     shutil.copy(folder / "im0.png", copies / "backup_0.png")
     shutil.copy(folder / "im1.png", copies / "im1.png")
-    more = ["ingest-images", str(copies), "--labels", str(folder / "labels.csv")]
+    labels = copies / "labels.csv"  # the copy labelled under its own name
+    labels.write_text((folder / "labels.csv").read_text().replace("im0.png", "backup_0.png"))
+    more = ["--json", "ingest-images", str(copies), "--labels", str(labels)]
+    capsys.readouterr()
     assert main([*more, "--cultivar", "c", "--trip", "t", "--storage", store]) == 1
+    # N6: the refused copy is not counted (it once counted among the labelled)
+    summary = json.loads(capsys.readouterr().out)
+    assert (summary["images"], summary["labelled"], summary["unlabelled"]) == (1, 1, 0)
     rows = Storage(store).read(FRAMES, columns=["recording", "labels"]).to_pylist()
     assert sorted((r["recording"], r["labels"] is not None) for r in rows) == [
         ("im0", True),

@@ -11,11 +11,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from mcap.reader import make_reader
 
 from peduncle.build import build
 from peduncle.config import PipelineConfig
 from peduncle.detect import detect
 from peduncle.evaluation import evaluate
+from peduncle.export import export_trip
 from peduncle.ingest.images import ingest_images
 from peduncle.report import write_reports
 from peduncle.storage import Storage
@@ -97,3 +99,11 @@ def test_colour_only_trip_end_to_end(tmp_path):
     assert "img-test" in index and "yes (colour-only)" in index
     trend = Path(paths.trends[-1]).read_text()
     assert "pixel F1 (colour-only RoIs)" in trend and "<th>F1 filtered</th>" not in trend
+    # N7: the Foxglove export of an image trip logged every image at time 0 (all at once)
+    where, n = export_trip(storage, "img-test", "miniinception-all")
+    with open(where, "rb") as fh:
+        times = [
+            m.log_time
+            for _, _, m in make_reader(fh).iter_messages(topics=["/camera/color/compressed"])
+        ]
+    assert n == 2 and times == [0, 1_000_000_000]
