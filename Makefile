@@ -46,7 +46,7 @@ demo: setup
 TEST_WORKERS ?= 2
 TEST_SELECT ?= -m "not slow"
 test: setup-test
-	$(PY) -m pytest -q $(TEST_SELECT) -n $(TEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -q $(TEST_SELECT) -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 lint: setup-test
 	$(VENV)/bin/ruff check .

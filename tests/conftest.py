@@ -24,6 +24,35 @@ settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
+# ------------------------------------------------------------------------- the order of files
+
+# The files that take longest (about 400 s down to 50 s each on 2 busy cores, 2026-12-18), first:
+# with `--dist loadfile` a file is one process's work, and the scheduler's own order (files with
+# the most tests first) left these few-test files to the end, one process busy minutes after the
+# other had finished. The Makefile passes --no-loadscope-reorder so that this order holds.
+LONGEST_FIRST = (
+    "tests/reliability/test_flow_crashes.py",
+    "tests/test_flows_field_trip.py",
+    "tests/test_train.py",
+    "tests/models/test_miniinception.py",
+    "tests/report/test_colour_only.py",
+    "tests/test_storage_s3.py",
+    "tests/reliability/test_crashes.py",
+    "tests/test_detect.py",
+    "tests/report/test_index.py",
+    "tests/test_study.py",
+    "tests/reliability/test_identity.py",
+    "tests/sim/test_hardness.py",
+    "tests/cli/test_catalog.py",
+    "tests/test_evaluation.py",
+)
+
+
+def pytest_collection_modifyitems(items):
+    rank = {f: i for i, f in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))
+
+
 # ---------------------------------------------------------------- the reliability suite's counts
 
 

@@ -267,15 +267,19 @@ def test_masks_that_match_no_frame_are_reported(trip, tmp_path, capsys):
     record("annotations-unmatched", outcome="ok")
 
 
-def test_the_ingest_flow_warns_of_unmatched_masks(
-    trip, tmp_path, prefect_harness, caplog, monkeypatch
-):
+def test_the_ingest_flow_warns_of_unmatched_masks(trip, tmp_path, prefect_harness, monkeypatch):
     import logging
 
     import peduncle_flows.ingest as flow_module
     from peduncle_flows.ingest import ingest_flow
 
+    # the records caught on the logger itself: caplog's handler sits on the root logger, which
+    # Prefect's logging set-up replaces when this test is the first in its process to run a flow
     logger = logging.getLogger("test-reingest-flow")
+    caught: list[logging.LogRecord] = []
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = caught.append
+    monkeypatch.setattr(logger, "handlers", [handler])
     monkeypatch.setattr(flow_module, "get_run_logger", lambda: logger)
     folder, rec = trip
     off = tmp_path / "ann_off" / rec.stem
@@ -283,10 +287,9 @@ def test_the_ingest_flow_warns_of_unmatched_masks(
     for m in (folder / "annotations" / rec.stem).glob("*.png"):
         shutil.copy(m, off / f"{int(m.stem) + 1000}.png")
     shutil.copytree(off, tmp_path / "ann_off" / "typo_r0")
-    with caplog.at_level("WARNING", logger=logger.name):
-        [s] = ingest_flow([str(rec)], storage=str(tmp_path / "st"), annotations=str(off.parent))
+    [s] = ingest_flow([str(rec)], storage=str(tmp_path / "st"), annotations=str(off.parent))
     assert s["annotations_unmatched"] == 3
-    text = caplog.text
+    text = " ".join(r.getMessage() for r in caught)
     assert "3 annotation mask(s) match no frame" in text
     assert "1 annotation folder(s) match no recording" in text and "typo_r0" in text
 
