@@ -225,15 +225,38 @@ def build_hash(cfg: PipelineConfig, pepper_version: str, with_features: bool) ->
     return sha256_json(facts, 16)
 
 
+# the frames columns build's output depends on (besides the pixels' own bytes, which it reads
+# through `pixels_sha256`); stamp_ns first: the digest sorts by it
+_DIGESTED = (
+    "stamp_ns",
+    "labels",
+    "pepper_boxes",
+    "world_from_camera_rotation",
+    "site",
+    "pixels_sha256",
+    "depth_stamp_ns",
+    "width",
+    "height",
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "distortion_model",
+    "distortion",
+    "world_from_camera_translation",
+)
+
+
 def frame_parts(
     storage: Storage, cultivar: str | None = None, trip: str | None = None
 ) -> list[dict]:
     """One entry per frames part (recording): cultivar, trip, recording, recording_sha256, and
-    `frames_digest`: a digest of its frames' annotations, fruit boxes, camera rotations and site
-    (what build reads or copies besides the pixels, which the recording's sha256 already fixes:
-    the rotation gives each RoI its up direction, and an ingest that reads /tf anew may change
-    it; the site goes into every RoI row, and a re-ingest may correct it)."""
-    cols = [*FRAME_KEY, "stamp_ns", "labels", "pepper_boxes", "world_from_camera_rotation", "site"]
+    `frames_digest`: a digest of what build reads of its frames: the pixels (`pixels_sha256`:
+    the recording's own sha256 does not fix them, as the same file ingested with another colour,
+    depth or calibration topic gives other frames), the calibration and size the points are
+    back-projected with, annotations, fruit boxes, the camera pose (the rotation gives each RoI
+    its up direction) and the site (in every RoI row: a re-ingest may correct it)."""
+    cols = [*FRAME_KEY, *_DIGESTED]
     t = storage.read(FRAMES, columns=[*cols, "source"], filter=partition_filter(cultivar, trip))
     seen: dict[str, dict] = {}
     inputs: dict[str, list] = {}
@@ -242,10 +265,8 @@ def frame_parts(
         seen.setdefault(r["recording_sha256"], {k: r[k] for k in FRAME_KEY})
         if r["source"] == "images":
             images.add(r["recording_sha256"])
-        digest = bytes_sha256(r["labels"])[:16] if r["labels"] else None
-        inputs.setdefault(r["recording_sha256"], []).append(
-            (r["stamp_ns"], digest, r["pepper_boxes"], r["world_from_camera_rotation"], r["site"])
-        )
+        r["labels"] = bytes_sha256(r["labels"])[:16] if r["labels"] else None
+        inputs.setdefault(r["recording_sha256"], []).append([r[c] for c in _DIGESTED])
     for key, part in seen.items():
         part["frames_digest"] = sha256_json(sorted(inputs[key], key=lambda x: x[0]), 16)
         stamps = sorted(x[0] for x in inputs[key])

@@ -48,6 +48,16 @@ def bytes_sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def pixels_sha256(colour: bytes, depth: bytes | None) -> str:
+    """16 hex digits of the sha256 of a frame's stored colour and depth bytes (frames'
+    `pixels_sha256`), each length-prefixed so that no two pairs give one digest."""
+    h = hashlib.sha256()
+    for data in (colour, depth or b""):
+        h.update(len(data).to_bytes(8, "little"))
+        h.update(data)
+    return h.hexdigest()[:16]
+
+
 def file_sha256(path: str | Path) -> str:
     """The hex sha256 of a file's bytes, read in 1 MiB blocks."""
     h = hashlib.sha256()
