@@ -553,3 +553,59 @@ def test_detections_of_a_recording_moved_to_another_trip_go_with_it(trip, tmp_pa
     (t,) = catalog.trips(Storage(store), trip="moved", quick=True)
     assert t.models["colour-only-all"]["detections"]["state"] == catalog.MISSING
     record("moved-recording-detections-removed", outcome="ok")
+
+
+def with_second_calibration(src: Path, dst: Path, topic: str, scale: float) -> Path:
+    """`src` with every colour camera_info message also on `topic`, its focal lengths times
+    `scale` (a camera driver that publishes the depth camera's calibration too)."""
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with open(src, "rb") as fh, open(dst, "wb") as out:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        w, schemas = Ros2Writer(out), {}
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            if schema.name not in schemas:
+                schemas[schema.name] = w.register_msgdef(schema.name, schema.data.decode())
+            times = {"log_time": message.log_time, "publish_time": message.publish_time}
+            w.write_message(channel.topic, schemas[schema.name], decoded, **times)
+            if channel.topic == F.INFO:
+                k = list(decoded.k)
+                k[0], k[4] = k[0] * scale, k[4] * scale
+                decoded.k = k
+                w.write_message(topic, schemas[schema.name], decoded, **times)
+        w.finish()
+    return dst
+
+
+def test_the_same_file_ingested_with_another_calibration_is_rebuilt(trip, tmp_path, capsys):
+    """Sweep 8, P2: the same bytes ingested again with `ingest.info_topic` (or `depth_topic`)
+    naming another topic changed the frames (fx 615 -> 922.5), but build said "up to date"
+    (its check knew the recording's bytes, not what was read of them): the points kept the old
+    geometry and detect scored them."""
+    folder, rec = trip
+    store = str(tmp_path / "st")
+    cal = with_second_calibration(
+        rec, tmp_path / "cal" / rec.name, "/camera/depth/camera_info", 1.5
+    )
+    argv = [str(cal), "--annotations", str(folder / "annotations"), "--storage", store]
+    argv += ["--cultivar", "ducati", "--trip", "t"]  # the copy has no field-trip metadata
+    assert _ingest(capsys, *argv)[0] == 0
+    build = ["build", "--no-features", "--storage", store]
+    assert main([*build, "--fruit-labels", str(folder / "ground_truth")]) == 0
+
+    def first_x() -> float:  # of a RoI's first point (xyz: x, y, z of each point in turn)
+        rows = Storage(store).read("points", columns=["stamp_ns", "pepper_index", "xyz"])
+        return min(rows.to_pylist(), key=lambda r: (r["stamp_ns"], r["pepper_index"]))["xyz"][0]
+
+    before = first_x()
+    other = ["--set", "ingest.info_topic=/camera/depth/camera_info"]
+    assert main([*other, "ingest", *argv]) == 0
+    fx = {r["fx"] for r in Storage(store).read(FRAMES, columns=["fx"]).to_pylist()}
+    assert len(fx) == 1 and fx.pop() > 900  # the other calibration was read
+    capsys.readouterr()
+    assert main(["--json", *build]) == 0
+    assert json.loads(capsys.readouterr().out)["parts_built"] == 1  # before: 0, "1 up to date"
+    assert abs(first_x()) < abs(before) * 0.8  # back-projected with the longer focal length
+    record("same-file-other-calibration-rebuilt", outcome="ok")
