@@ -48,11 +48,16 @@ def find_trips(
     annotations: str | None,
     ground_truth: str | None,
 ) -> list[dict[str, Any]]:
-    """Each trip of the inbox (or the given paths) and what is new in it."""
-    return [
-        fieldtrip.plan_trip(Storage(storage), t).to_dict()
+    """Each trip of the inbox (or the given paths) and what is new in it; warns of what of the
+    inbox is not read, and of copies of one recording in two trips (read once)."""
+    plans = [
+        fieldtrip.plan_trip(Storage(storage), t)
         for t in fieldtrip.find_trips(inbox, paths, annotations, ground_truth)
     ]
+    plans, copies = fieldtrip.read_once(plans)
+    for note in fieldtrip.passed_over(inbox) + copies:
+        get_run_logger().warning("%s", note)
+    return [p.to_dict() for p in plans]
 
 
 @task(name="refuse unnamed files", **TRANSIENT_RETRIES)
@@ -301,9 +306,17 @@ def field_trip_flow(
     unnamed = {f: h for p in plans for f, h in p["unnamed"].items()}
     for error in refuse_unnamed(storage, unnamed) if unnamed else []:
         logger.warning("failed: %s", error)
+    failures = list(unnamed)  # the files that failed (`peduncle run` exits 1)
     if not hashes:
         logger.info("nothing new: no recordings in %s", inbox or paths)
-        return {"trips": [], "trained": [], "reports": {}, "nothing_new": True, "steps": steps.rows}
+        return {
+            "trips": [],
+            "trained": [],
+            "reports": {},
+            "nothing_new": True,
+            "failed": failures,
+            "steps": steps.rows,
+        }
     with (
         storage_slot(storage, logger),
         dask_cluster(task_runner, dask_address, dask_workers) as dask,
@@ -337,6 +350,7 @@ def field_trip_flow(
                     )
                     frames = sum(s["frames"] for s in done)
                     failed = sum(s["status"] == "failed" for s in done)
+                    failures += [s["file"] for s in done if s["status"] == "failed"]
                     st["done"] = f"{len(done)} recording(s), {failed} failed, {frames} frames"
                     st.update(items=frames, unit="frames")
             if p["ground_truth"]:
@@ -367,6 +381,7 @@ def field_trip_flow(
             "trips": trips,
             "trained": [s.name for s in needed],
             "reports": reports,
+            "failed": failures,
             "steps": steps.rows,
         }
 

@@ -9,7 +9,7 @@ or a folder of them (``<inbox>/<trip>/...``), so the nightly run finds every upl
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import pyarrow.compute as pc
@@ -18,7 +18,13 @@ from . import artefacts, detectors
 from .config import PipelineConfig
 from .datasets import FRAMES
 from .ingest.plan import annotation_folder, annotation_index
-from .ingest.recordings import RECORDING_SUFFIXES, ROSBAG2_METADATA, expand_paths, recording_stem
+from .ingest.recordings import (
+    RECORDING_SUFFIXES,
+    ROSBAG2_METADATA,
+    expand_paths,
+    find_recordings,
+    recording_stem,
+)
 from .names import check_slug, shown_path, utf8_path
 from .recording.bags import recording_sha256
 from .recording.reader import RecordingError
@@ -49,17 +55,81 @@ def is_trip_folder(folder: Path) -> bool:
     return any(_is_recording(p) for p in folder.iterdir())
 
 
+# a trip folder's own parts: never trips of an inbox themselves
+TRIP_PARTS = ("recordings", "annotations", "ground_truth")
+
+
+def _trip_recordings(folder: Path) -> list[Path]:
+    """Every recording under a trip folder but in annotations/ and ground_truth/: recordings/,
+    and what lies beside it or deeper (``usb/recordings/...``), once passed over unsaid."""
+    found: list[Path] = []
+    for entry in sorted(folder.iterdir()):
+        if entry.name.startswith(".") or entry.name in TRIP_PARTS[1:]:
+            continue
+        if entry.is_dir() and not (entry / ROSBAG2_METADATA).is_file():
+            found += find_recordings(entry)
+        elif _is_recording(entry) or entry.suffix in RECORDING_SUFFIXES:
+            found.append(entry)  # a FIFO or a dangling link too: ingest reports it
+    return found
+
+
 def _trip(folder: Path, name: str | None, annotations=None, ground_truth=None) -> TripInputs:
-    recordings = folder / "recordings" if (folder / "recordings").is_dir() else folder
-    try:
-        files = tuple(str(f) for f in expand_paths([recordings]))
-    except FileNotFoundError:
-        files = ()  # a trip folder whose recordings have not arrived yet
+    files = tuple(str(f) for f in _trip_recordings(folder))
     if annotations is None and (folder / "annotations").is_dir():
         annotations = str(folder / "annotations")
     if ground_truth is None and (folder / "ground_truth").is_dir():
         ground_truth = str(folder / "ground_truth")
     return TripInputs(files, annotations, ground_truth, name, str(folder))
+
+
+def _holds_a_trip(sub: Path) -> bool:
+    """A subfolder of an inbox that is a trip: a trip folder, or recordings deeper down."""
+    return is_trip_folder(sub) or bool(find_recordings(sub))
+
+
+def _scan_inbox(
+    root: Path, annotations: str | None = None, ground_truth: str | None = None
+) -> tuple[list[TripInputs], list[str]]:
+    """The trips of an inbox and what of it is not read (with why); `annotations` and
+    `ground_truth` are those of an inbox that is one trip folder."""
+    if not root.is_dir():
+        raise FileNotFoundError(f"inbox {root}: no such directory")
+    subs = [
+        p
+        for p in sorted(root.iterdir())
+        if p.is_dir()
+        and not p.name.startswith(".")
+        and p.name not in TRIP_PARTS
+        and not (p / ROSBAG2_METADATA).is_file()
+        and _holds_a_trip(p)
+    ]
+    if not subs:
+        return ([_trip(root, None, annotations, ground_truth)] if is_trip_folder(root) else []), []
+    # both recordings of its own and trip folders: once read as one trip (every trip folder's
+    # labels and truth passed over), or with an empty recordings/ as a trip with nothing new
+    own = [p for p in _trip_recordings(root) if not any(s in p.parents for s in subs)]
+    if own:
+        raise ValueError(
+            f"inbox {root} holds recordings of its own ("
+            + ", ".join(shown_path(str(p)) for p in own[:3])
+            + (f" and {len(own) - 3} more" if len(own) > 3 else "")
+            + f") and trip folders ({', '.join(p.name for p in subs[:3])}): move the "
+            "recordings into a trip folder, or give one trip folder as the inbox"
+        )
+    notes = []
+    real = {p.resolve(): p for p in subs if not p.is_symlink()}
+    trips = []
+    for sub in subs:
+        target = real.get(sub.resolve())
+        if sub.is_symlink() and target is not None:  # `latest -> 2026-03-16`
+            notes.append(
+                f"{sub}: a link to trip folder {target.name} of this inbox: read once, as "
+                f"{target.name} (once its recordings moved into a trip named {sub.name})"
+            )
+            continue
+        check_slug("trip folder", sub.name)
+        trips.append(_trip(sub, sub.name))
+    return trips, notes
 
 
 def find_trips(
@@ -71,26 +141,22 @@ def find_trips(
     """The trips of a run. `inbox` is a trip folder (``recordings/``, ``annotations/``,
     ``ground_truth/``, or recordings directly) or a folder of trip folders,
     ``<inbox>/<trip>/...``, each named by its folder; an empty inbox has no trips. `paths`:
-    recordings given directly (one trip, with `annotations` and `ground_truth`)."""
+    recordings given directly (one trip, with `annotations` and `ground_truth`). What of the
+    inbox is not read is `passed_over`'s."""
     if not inbox and not paths:
         raise ValueError("give an inbox directory or recording paths")
     trips = []
     if inbox:
-        root = Path(inbox)
-        if not root.is_dir():
-            raise FileNotFoundError(f"inbox {root}: no such directory")
-        if is_trip_folder(root):
-            trips.append(_trip(root, None, annotations, ground_truth))
-        else:
-            for sub in sorted(p for p in root.iterdir() if p.is_dir()):
-                if sub.name.startswith(".") or not is_trip_folder(sub):
-                    continue
-                check_slug("trip folder", sub.name)
-                trips.append(_trip(sub, sub.name))
+        trips += _scan_inbox(Path(inbox), annotations, ground_truth)[0]
     if paths:
         files = tuple(str(f) for f in expand_paths(paths))
         trips.append(TripInputs(files, annotations, ground_truth))
     return trips
+
+
+def passed_over(inbox: str | None) -> list[str]:
+    """What of `inbox` a run does not read, each with why (the run warns of each)."""
+    return _scan_inbox(Path(inbox))[1] if inbox else []
 
 
 def _ingested(storage: Storage) -> dict[str, str]:
@@ -239,6 +305,24 @@ def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
         trip.annotations,
         trip.ground_truth,
     )
+
+
+def read_once(plans: list[TripPlan]) -> tuple[list[TripPlan], list[str]]:
+    """The plans with each new recording's bytes ingested by the first trip of the run that
+    holds them (a copy of a trip folder under another name once moved its recordings into the
+    later one: the plans were made before either was ingested), and a note per copy passed over."""
+    first: dict[str, str] = {}  # sha256 -> the trip of the run that reads it
+    notes, out = [], []
+    for p in plans:
+        trip = p.name or "(its recordings' trip)"
+        again = [f for f in p.new if first.setdefault(p.hashes[f], trip) != trip]
+        notes += [
+            f"{f}: the same bytes as a recording of trip {first[p.hashes[f]]} in this run: read "
+            f"once, into {first[p.hashes[f]]}"
+            for f in again
+        ]
+        out.append(replace(p, new=[f for f in p.new if f not in again]))
+    return out, notes
 
 
 def trips_of(storage: Storage, hashes: dict[str, str]) -> list[str]:

@@ -104,6 +104,48 @@ def test_an_inbox_of_trip_folders(sim_trip, tmp_path):
         F.find_trips(str(inbox))
 
 
+def test_an_inbox_is_read_whole_and_never_as_the_wrong_trips(sim_trip, tmp_path):
+    """Sweep 8: a link to a trip folder took its recordings into a trip named after the link;
+    an inbox of trips with a recording (or an empty recordings/) at its top was read as one
+    trip (every folder's labels passed over) or as "nothing new"; recordings beside a trip's
+    recordings/ or deeper down were passed over unsaid."""
+    inbox = tmp_path / "inbox"
+    _copy_trip(sim_trip, inbox / "2026-03-16")
+    (inbox / "latest").symlink_to("2026-03-16")
+    (inbox / "0-latest").symlink_to("2026-03-16")  # before the folder it links to, by name
+    (trip,) = F.find_trips(str(inbox))
+    assert trip.name == "2026-03-16" and trip.annotations.endswith("2026-03-16/annotations")
+    notes = F.passed_over(str(inbox))
+    assert len(notes) == 2 and all("a link to trip folder 2026-03-16" in n for n in notes)
+    # an empty recordings/ at the top of an inbox of trips: the trips are read
+    (inbox / "recordings").mkdir()
+    assert [t.name for t in F.find_trips(str(inbox))] == ["2026-03-16"]
+    # a recording at the top as well: which is meant cannot be told, nothing is read
+    shutil.copy(trip.recordings[0], inbox / "recordings" / "stray.mcap")
+    with pytest.raises(ValueError, match="holds recordings of its own .*stray.mcap.* and trip"):
+        F.find_trips(str(inbox))
+    # a trip's recordings beside recordings/ and deeper down are its own
+    deep = tmp_path / "deep"
+    _copy_trip(sim_trip, deep / "2026-03-17" / "usb", annotations=False)
+    shutil.copy(trip.recordings[0], deep / "2026-03-17" / "late_run.mcap")
+    (found,) = F.find_trips(str(deep))
+    assert found.name == "2026-03-17"
+    assert sorted(p.rsplit("/", 2)[-2] for p in found.recordings) == ["2026-03-17", "recordings"]
+
+
+def test_the_same_bytes_in_two_trips_of_one_run_are_read_once(sim_trip, tmp_path):
+    """Sweep 8: both plans were made before either trip was ingested, so the second ingest
+    moved the recordings of a trip folder copied under another name into the copy's trip."""
+    inbox = tmp_path / "inbox"
+    _copy_trip(sim_trip, inbox / "trip-a")
+    _copy_trip(sim_trip, inbox / "trip-b")
+    s = Storage(tmp_path / "s")
+    plans, notes = F.read_once([F.plan_trip(s, t) for t in F.find_trips(str(inbox))])
+    assert [len(p.new) for p in plans] == [1, 0]
+    (note,) = notes
+    assert "trip-b" in note and "the same bytes as a recording of trip trip-a" in note
+
+
 def test_annotations_that_arrive_later_are_found(sim_trip, tmp_path):
     s = Storage(tmp_path / "s")
     trip = _copy_trip(sim_trip, tmp_path / "trip", annotations=False)

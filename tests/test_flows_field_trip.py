@@ -201,8 +201,14 @@ def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, p
     mask = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED)
     mask[0, 0] = 2 if mask[0, 0] != 2 else 0
     cv2.imwrite(str(mask_path), mask)
+    # sweep 8: a link to a trip folder ("latest", read first) once moved trip-e's recordings into
+    # a trip called "latest"; a recording that fails once left the run's exit status 0
+    (later / "latest").symlink_to("trip-e")
+    broken = later / "trip-d" / "recordings" / "broken.mcap"
+    broken.write_bytes(b"not a recording" * 100)
     third = field_trip_flow(inbox=str(later), storage=str(root), config=cfg)
     assert third["trips"] == ["trip-a", "trip-b", "trip-e"]
+    assert third["failed"] == [str(broken)]
     trips = {t: set() for t in ("frames", "detections", "metrics")}
     for name in trips:
         trips[name] = set(s.read(name, columns=["trip"]).column(0).to_pylist())

@@ -17,7 +17,7 @@ from pathlib import Path
 from rich.table import Table
 
 from . import options
-from .console import ExitCode, console, emit, out, print_table
+from .console import ExitCode, console, emit, out, plain, print_error, print_table
 
 
 def field_trip_inputs(args: argparse.Namespace) -> list:
@@ -41,6 +41,9 @@ def print_plan(trips: list, args: argparse.Namespace) -> dict:
 
     storage = options.storage(args)
     plans = [fieldtrip.plan_trip(storage, t) for t in trips]  # hashes every recording
+    plans, copies = fieldtrip.read_once(plans)
+    for note in fieldtrip.passed_over(args.inbox) + copies:
+        console.print(f"[yellow]warning:[/yellow] {plain(note)}", soft_wrap=True)
     if not any(p.recordings for p in plans):
         console.print(f"nothing new: no recordings in {args.inbox or args.paths}")
     for p in plans:
@@ -85,6 +88,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise ValueError(f"no frames of cultivar {args.cultivar!r} in {storage.root}")
     # offline machines: no telemetry attempts (logged as errors), unless the user asks for them
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    # the embedded server's start: Prefect's 20 s default timed out on a busy 2-core machine
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "300")
     from peduncle_flows.field_trip import field_trip_flow, reprocess_cultivar_flow
 
     runner = {
@@ -121,10 +126,21 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
     run_id = state.state_details.flow_run_id
     console.print(f"flow run {run_id}: {ui_link(run_id)}", soft_wrap=True)
-    result = state.result()  # raises the flow's error, if it failed
+    try:
+        result = state.result()  # raises the flow's error, if it failed
+    except (ValueError, FileNotFoundError, NotADirectoryError):
+        raise  # bad input (exit 2)
+    except Exception as exc:  # once a traceback: the flow's error, said once
+        print_error(f"flow run {run_id} failed: {type(exc).__name__}: {exc}")
+        return ExitCode.SOME_FAILED
     print_steps(result["steps"])
     print_reports(result["reports"])
     emit(args, {"flow_run_id": str(run_id), **result})
+    failed = result.get("failed") or []
+    if failed:  # once exit 0 with recordings failed
+        shown = ", ".join(failed[:3]) + (f" and {len(failed) - 3} more" if len(failed) > 3 else "")
+        console.print(f"{len(failed)} recording(s) failed (see ingest_errors): {shown}")
+        return ExitCode.SOME_FAILED
     if result.get("nothing_new"):
         console.print(f"nothing new: no recordings in {args.inbox or args.paths}")
         return ExitCode.NOTHING_TO_DO

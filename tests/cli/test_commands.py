@@ -281,6 +281,25 @@ def test_run_prints_its_steps_and_exits_3_when_nothing_is_new(monkeypatch, capsy
     assert main([*args, "--json"]) == 3
     summary = json.loads(capsys.readouterr().out)
     assert summary["nothing_new"] is True and summary["flow_run_id"] == "0000"
+    # sweep 8: recordings that failed once left the exit status 0; a failed flow run ended in
+    # a traceback
+    result.update(nothing_new=False, failed=["in/recordings/bad.mcap"])
+    assert main(args) == 1
+    assert "1 recording(s) failed (see ingest_errors): in/recordings/bad.mcap" in " ".join(
+        capsys.readouterr().err.split()
+    )
+
+    class FailedState(FakeState):
+        def result(self):
+            raise RuntimeError("no recording of this run could be ingested")
+
+    monkeypatch.setattr(field_trip, "field_trip_flow", lambda **kw: FailedState({}))
+    assert main([*args, "--json"]) == 1
+    said = capsys.readouterr()
+    assert json.loads(said.out)["errors"] == [
+        "flow run 0000 failed: RuntimeError: no recording of this run could be ingested"
+    ]
+    assert "Traceback" not in said.err
 
 
 def test_run_checks_its_inputs_before_the_flow_starts(monkeypatch, capsys, tmp_path):
