@@ -32,7 +32,7 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
 import pyarrow as pa
@@ -149,7 +149,8 @@ class IngestSummary:
         return asdict(self)
 
 
-RECORDING_SUFFIXES = (".mcap", ".bag")
+RECORDING_SUFFIXES = (".mcap", ".bag")  # lower case: names are matched in any case
+UNCLOSED_SUFFIX = ".bag.active"
 
 
 NOT_UTF8 = "the file name is not valid UTF-8 (its bytes are shown as \\x escapes): rename the file"
@@ -174,19 +175,46 @@ def recording_stem(path: str | Path) -> str:
     return p.name if p.is_dir() else p.stem
 
 
+def is_recording_name(name: str) -> bool:
+    """A file name of a recording: .mcap or .bag in any case (a camera's DUCATI_RUN.MCAP), or
+    .bag.active (a ROS 1 recorder still writing, or killed: listed so that ingest says so)."""
+    return PurePath(name).suffix.lower() in RECORDING_SUFFIXES or name.lower().endswith(
+        UNCLOSED_SUFFIX
+    )
+
+
 def find_recordings(directory: Path) -> list[Path]:
-    """The recordings under `directory` (sorted): .mcap and .bag files, and rosbag2
-    directories (with metadata.yaml) as one recording each, not their storage files."""
-    if (directory / ROSBAG2_METADATA).is_file():
-        return [directory]
-    bags = sorted(m.parent for m in directory.rglob(ROSBAG2_METADATA))
-    found = list(bags)
-    for f in directory.rglob("*"):
-        # not only regular files: a FIFO, a dangling link or a folder named like a recording
-        # is listed too, so that ingest reports it as failed instead of passing over it
-        if f.suffix in RECORDING_SUFFIXES and f not in bags:
-            if not any(b in f.parents for b in bags):  # a rosbag2 directory's own storage
-                found.append(f)
+    """The recordings under `directory` (sorted): .mcap and .bag files (any case, and .bag.active)
+    and rosbag2 directories (with metadata.yaml) as one recording each, not their storage files.
+
+    Not only what can be read is listed, so that ingest reports it as failed instead of passing
+    over it: a FIFO, a dangling link, a folder named like a recording, a folder of .db3 files
+    without metadata.yaml (a killed recorder's), a folder that cannot be listed. Links to folders
+    are followed (a trip's recordings spread over disks), each real folder walked once (a link to
+    a parent does not loop)."""
+    found: list[Path] = []
+    walked: set[str] = set()  # real paths of the folders walked
+
+    def unlistable(exc: OSError) -> None:
+        found.append(Path(exc.filename))  # its ingest fails with the I/O error
+
+    for root, dirs, files in os.walk(directory, onerror=unlistable, followlinks=True):
+        real = os.path.realpath(root)
+        if real in walked:  # a cycle, or a second way to a folder already listed
+            dirs.clear()
+            continue
+        walked.add(real)
+        here = Path(root)
+        if (here / ROSBAG2_METADATA).is_file():
+            found.append(here)
+            dirs.clear()  # its storage files are not recordings of their own
+            continue
+        if (here != directory and is_recording_name(here.name)) or any(
+            PurePath(f).suffix.lower() == ".db3" for f in files
+        ):
+            found.append(here)  # not a recording: `recording_format` says why
+        dirs.sort()
+        found += [here / f for f in files if is_recording_name(f)]
     return sorted(found)
 
 

@@ -51,7 +51,7 @@ def recording_format(path: str) -> str:
     if p.is_dir():
         if (p / ROSBAG2_METADATA).is_file():
             return "rosbag2"
-        storage = sorted(x.name for x in p.iterdir() if x.suffix in (".db3", ".mcap"))
+        storage = _storage_files(p)
         if storage:
             raise RecordingError(
                 f"{path}: a directory with storage files ({', '.join(storage[:3])}) but no "
@@ -91,12 +91,21 @@ def recording_format(path: str) -> str:
     )
 
 
+def _storage_files(folder: Path) -> list[str]:
+    """The names of the rosbag2 storage files (.db3, .mcap: any case) in `folder`, sorted."""
+    return sorted(x.name for x in folder.iterdir() if x.suffix.lower() in (".db3", ".mcap"))
+
+
 def check_recording_path(path: str | Path) -> None:
     """RecordingError unless `path` is a regular file or a rosbag2 directory: a FIFO would block
     its reader for ever, and a dangling link or a folder named like a recording has nothing to
     read; each is then one failed recording, and the others go on."""
     p = Path(path)
     if p.is_file() or (p.is_dir() and (p / ROSBAG2_METADATA).is_file()):
+        return
+    if p.is_dir() and _storage_files(p):
+        # a rosbag2 directory whose recorder was killed before metadata.yaml: hashed, so that
+        # its failure (`recording_format` says why) gets an ingest_errors row
         return
     if p.is_symlink() and not p.exists():
         what = "a dangling symbolic link"
@@ -379,6 +388,12 @@ def walk_rosbag1(
         reader.open()
     except Exception as exc:  # noqa: BLE001 - rosbags' ReaderError and I/O errors
         text = str(exc)
+        if path.lower().endswith(".bag.active"):  # rosbag record's name until it closes the bag
+            raise RecordingError(
+                f"{path}: a ROS 1 bag its recorder has not closed (.bag.active: still recording, "
+                f"or killed): not read; once no recorder writes it, `rosbag reindex` it and "
+                f"rename it to .bag ({type(exc).__name__}: {text})"
+            ) from exc
         if "not indexed" in text:
             raise RecordingError(
                 f"{path}: ROS 1 bag without an index (a recording that was not closed, often "

@@ -747,3 +747,39 @@ def test_a_file_name_that_is_not_utf8_fails_alone_and_is_recorded(frames, tmp_pa
     errors = Storage(str(tmp_path / "store2")).read("ingest_errors").to_pylist()
     assert [e["file"] for e in errors] == [shown]
     record("file-name-not-utf8", outcome="error")
+
+
+def test_recordings_discovery_passes_over_nothing(tmp_path):
+    """Sweep 8, P4: an upper-case suffix, a linked subfolder, a rosbag2 folder a killed recorder
+    left without metadata.yaml and a ROS 1 bag still .bag.active were passed over without a word.
+    Now each is listed once (a link back to a parent does not loop): the good ones ingested, the
+    others failed with their reason and an ingest_errors row."""
+    from peduncle.ingest.recordings import find_recordings, ingest_paths
+    from peduncle.storage import Storage
+
+    inbox = tmp_path / "trip" / "recordings"
+    F.write(inbox / "good.mcap", F.make_frames(2, seed=1))
+    F.write(inbox / "DUCATI_RUN.MCAP", F.make_frames(2, seed=2))
+    F.write(tmp_path / "elsewhere" / "more" / "far.mcap", F.make_frames(2, seed=3))
+    (inbox / "more").symlink_to(tmp_path / "elsewhere" / "more", target_is_directory=True)
+    (inbox / "loop").symlink_to(inbox, target_is_directory=True)  # a cycle
+    (inbox / "killed").mkdir()
+    (inbox / "killed" / "killed_0.db3").write_bytes(b"SQLite format 3\x00" + b"\0" * 100)
+    (inbox / "old.bag.active").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 64)
+    names = ["DUCATI_RUN.MCAP", "good.mcap", "killed", "more/far.mcap", "old.bag.active"]
+    assert find_recordings(inbox) == [inbox / n for n in names]
+    storage = Storage(str(tmp_path / "st"))
+    summaries = ingest_paths([inbox], storage)
+    status = {s.file.removeprefix(f"{inbox}/"): (s.status, s.error or "") for s in summaries}
+    assert sorted(status) == names
+    assert all(status[n][0] == "ok" for n in ("DUCATI_RUN.MCAP", "good.mcap", "more/far.mcap"))
+    assert status["killed"][0] == "failed"
+    assert re.search(
+        "storage files .*killed_0.db3.* no metadata.yaml.*reindex", status["killed"][1]
+    )
+    assert status["old.bag.active"][0] == "failed"
+    assert "old.bag.active: a ROS 1 bag its recorder has not closed" in status["old.bag.active"][1]
+    rows = storage.read("ingest_errors").to_pylist()
+    assert sorted(Path(r["file"]).name for r in rows) == ["killed", "old.bag.active"]
+    assert storage.read("frames", columns=["recording"]).num_rows == 6
+    record("discovery-case-links-unclosed", files=5, outcome="error")
