@@ -224,7 +224,9 @@ def _plan(
                 + (
                     f"; {lost} message(s) lost"
                     if lost is not None
-                    else "; the count of lost messages is unknown (no intact summary)"
+                    else "; the count of lost messages is unknown"
+                    # an MCAP file's reason; a bag's (a storage file metadata.yaml omits) is said
+                    + ("" if scan.damage.where else " (no intact summary)")
                 ),
             )
         )

@@ -255,6 +255,36 @@ def walk_rosbag2(
                 yield from _mcap_part(part, f, base, scan, topics, walk_mcap, resumed)
             else:
                 yield from _sqlite_part(part, f, base, scan, topics, layout, resumed)
+    _unlisted(path, layout, scan)
+
+
+_STORAGE_NAMES = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")
+
+
+def _unlisted(path: str, layout: Rosbag2Layout, scan: Scan) -> None:
+    """Storage files of the directory that metadata.yaml does not list: damage, not read.
+
+    A recorder killed after a split leaves one (its metadata.yaml was written before it, so the
+    file's messages are in no count, and it was never closed). Not read: metadata.yaml is what
+    the recording says it holds, and the file's place and completeness are unknown (it may as
+    well be a stray copy); as damage its frames are counted lost (unknown how many), the ingest
+    is reported with an error, and `ros2 bag reindex` then lists it for a full re-ingest."""
+    listed = {f.name for f in layout.files}
+    stray = sorted(
+        x.name
+        for x in Path(path).iterdir()
+        if x.name.lower().endswith(_STORAGE_NAMES) and x.name not in listed
+    )
+    if not stray:
+        return
+    _damage(
+        scan,
+        f"storage file(s) {', '.join(stray)}",
+        f"not listed in {ROSBAG2_METADATA} (relative_file_paths), so not read: their messages "
+        "are left out (a recorder killed after a split leaves such a file; "
+        f"`ros2 bag reindex {path}` lists it, then ingest the recording again)",
+    )
+    scan.expected_counts = None  # the unlisted files' messages are in no count
 
 
 def _decompressed(f: Path, tmp: Path) -> Path:

@@ -231,3 +231,22 @@ def test_types_without_definitions_come_from_the_standard_store():
         list(errors) == ["acme_msgs/msg/Gripper"]
         and "no message definition" in errors["acme_msgs/msg/Gripper"]
     )
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_a_storage_file_metadata_does_not_list_is_recorded_damage(sim, tmp_path, storage):
+    """Sweep 8, P5: a recorder killed after a split leaves a storage file that metadata.yaml
+    does not list; it was dropped without a word. Its frames are counted as lost now: the
+    listed files are ingested, and the unlisted one is named in the summary and ingest_errors."""
+    mcap, _ = sim
+    bag = B.write_rosbag2(mcap, tmp_path / "run", storage=storage)
+    ext = ".db3" if storage == "sqlite3" else ".mcap"
+    [listed] = bag.glob(f"*{ext}")
+    shutil.copy(listed, bag / f"run_1{ext}")  # the split the metadata never heard of
+    st = Storage(str(tmp_path / "st"))
+    s = ingest_recording(bag, st)
+    assert s.ok and s.frames == 3 and s.errors == 1 and s.messages_lost is None
+    assert f"run_1{ext}" in s.damage and "not listed in metadata.yaml" in s.damage
+    [row] = st.read("ingest_errors").to_pylist()
+    assert row["level"] == "damage" and f"run_1{ext}" in row["reason"]
+    assert "count of lost messages is unknown" in row["reason"]
