@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from datetime import UTC
@@ -494,11 +495,45 @@ class SqlResult:
     unread: dict[str, str] = field(default_factory=dict)  # dataset -> why it has no view
 
 
+# EXPLAIN's own words before the statement it explains (its options in parentheses)
+_EXPLAIN = re.compile(
+    r"\s*(?:(?:--[^\n]*\n|/\*.*?\*/)\s*)*explain\b\s*(?:analyze\b\s*)?(?:\([^)]*\)\s*)?",
+    re.IGNORECASE | re.DOTALL,
+)
+
+
+def read_only(duckdb: Any, query: str) -> None:
+    """CatalogError unless every statement of `query` only reads: a SELECT (DESCRIBE, SHOW,
+    SUMMARIZE and VALUES are SELECTs to DuckDB), or EXPLAIN (ANALYZE) of one. The sandbox alone
+    does not do: the datasets' folders it must allow reading are writable to COPY ... TO.
+    duckdb.Error when `query` does not parse."""
+    statements = duckdb.extract_statements(query)
+    if not statements:  # "", ";" or only a comment
+        raise CatalogError(f"the query {query!r} holds no SQL statement")
+    select = duckdb.StatementType.SELECT
+    for st in statements:
+        what = st.type.name
+        if st.type == duckdb.StatementType.EXPLAIN:  # EXPLAIN ANALYZE runs what it explains
+            m = _EXPLAIN.match(st.query)
+            inner = duckdb.extract_statements(st.query[m.end() :]) if m else []
+            what = "EXPLAIN of " + (inner[0].type.name if len(inner) == 1 else "this")
+            ok = len(inner) == 1 and inner[0].type == select
+        else:
+            ok = st.type == select
+        if not ok:
+            raise CatalogError(
+                f"peduncle sql only reads (SELECT, or EXPLAIN of one), it does not run "
+                f"{what}: {' '.join(st.query.split())[:80]!r} (the datasets are written "
+                "by peduncle's commands only)"
+            )
+
+
 def sql(storage: Storage, query: str) -> SqlResult:
     """Run `query` with DuckDB (embedded, in memory) over the datasets, each a view named after
-    it. Only the datasets' folder can be read; nothing can be written (DuckDB's external
-    access is off after the views are made). CatalogError for a URL root, a root with no
-    datasets (`NothingStored`) or a failing query; ImportError (naming the extra) without DuckDB."""
+    it. Only the datasets' folder can be read; nothing can be written: only read-only
+    statements run (`read_only`), and DuckDB's external access is off after the views are made.
+    CatalogError for a URL root, a root with no datasets (`NothingStored`), a statement that is
+    no SELECT or a failing query; ImportError (naming the extra) without DuckDB."""
     if not storage.local:
         raise CatalogError(
             f"peduncle sql reads a local storage root only, not {storage.root} (DuckDB would "
@@ -526,6 +561,7 @@ def sql(storage: Storage, query: str) -> SqlResult:
         con.execute(f"SET allowed_directories=[{allowed}]")
         con.execute("SET enable_external_access=false")
         try:
+            read_only(duckdb, query)
             cur = con.execute(query)
         except duckdb.Error as exc:
             raise CatalogError(

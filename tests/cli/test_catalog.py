@@ -227,6 +227,34 @@ def test_sql_errors(store, capsys, tmp_path, monkeypatch):
     assert rc == ExitCode.SOME_FAILED and "pip install 'peduncle[sql]'" in err
 
 
+def test_sql_writes_nothing(store, capsys, tmp_path):
+    """Sweep 8, P6: the sandbox lets DuckDB into the dataset folders, and COPY ... TO rewrote a
+    part there. Only SELECT (and EXPLAIN of one) runs now; anything else is bad input."""
+    import shutil
+    from pathlib import Path
+
+    root = Path(shutil.copytree(store[0].root, tmp_path / "copy"))
+    [part, *_] = sorted((root / "datasets" / "rois").rglob("*.parquet"))
+    before = part.read_bytes()
+    copy = f"COPY (SELECT 1 AS x) TO '{part}' (FORMAT parquet)"
+    for query in (
+        copy,
+        f"SELECT 1; {copy}",  # one read, then the write
+        f"EXPLAIN ANALYZE {copy}",  # EXPLAIN ANALYZE runs its statement
+        "INSERT INTO rois SELECT * FROM rois",
+        f"ATTACH '{tmp_path / 'x.db'}'",
+        "SET enable_external_access=true",
+    ):
+        rc, out, err = run(["sql", query, "--storage", str(root)], capsys)
+        assert rc == ExitCode.BAD_INPUT and not out, query
+        assert "peduncle sql only reads" in " ".join(err.split()), query
+    assert part.read_bytes() == before
+    assert not (tmp_path / "x.db").exists()
+    for query in ("EXPLAIN SELECT count(*) FROM rois", "DESCRIBE frames"):
+        rc, out, err = run(["sql", query, "--storage", str(root)], capsys)
+        assert rc == ExitCode.DONE, (query, err)
+
+
 def test_sql_over_a_dataset_folder_that_is_a_symlink(store, capsys, tmp_path):
     """Sweep 5, K4: a dataset folder moved to another disk and linked back read everywhere but
     in `sql`, where DuckDB's sandbox refused it ("Permission Error")."""
