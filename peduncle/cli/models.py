@@ -133,6 +133,7 @@ def print_trained(r: TrainResult, seconds: float) -> None:
 
 
 def cmd_detect(args: argparse.Namespace) -> int:
+    from .. import detectors
     from ..detect import DetectError, detect
     from ..export import detected_trips, export_ply, export_trip, layout_path
 
@@ -155,8 +156,8 @@ def cmd_detect(args: argparse.Namespace) -> int:
                 storage, args.model, cfg, cultivar=args.cultivar, trip=args.trip, on_roi=on_roi
             )
         except DetectError as exc:
-            print_error(exc)  # an unknown model or version is bad input
-            unknown = isinstance(exc.__cause__, LookupError)
+            print_error(exc)  # an unknown model or version, or a malformed name, is bad input
+            unknown = isinstance(exc.__cause__, (LookupError, detectors.ModelRefError))
             return ExitCode.BAD_INPUT if unknown else ExitCode.SOME_FAILED
     print_detected(s, cfg)
     name = s.model.split("@")[0]

@@ -132,12 +132,23 @@ def model_name(kind: str, cultivar: str = ALL_CULTIVARS, train_frames: int | Non
     return str(ModelName(kind, cultivar, train_frames))
 
 
+class ModelRefError(ValueError):
+    """A model reference that is not `name` or `name@version` (the caller's input is at fault)."""
+
+
 def parse_ref(ref: str) -> tuple[str, str | None]:
-    """'name' -> (name, None); 'name@version' -> (name, version)."""
+    """'name' -> (name, None); 'name@version' -> (name, version). ModelRefError otherwise."""
     name, sep, version = ref.partition("@")
-    if not name or (sep and not version):
-        raise ValueError(f"bad model reference {ref!r} (name or name@version)")
-    return name, version or None
+    if not name:
+        why = "the model name before '@' is empty" if sep else "it is empty"
+    elif sep and not version:
+        why = "the version after '@' is empty"
+    else:
+        return name, version or None
+    raise ModelRefError(
+        f"bad model reference {ref!r}: {why} (give name or name@version; `peduncle models` "
+        "lists them)"
+    )
 
 
 # ------------------------------------------------------------------------------ the interface

@@ -307,6 +307,18 @@ def test_an_unknown_name_is_bad_input_naming_the_known_ones(store, capsys, comma
         assert "(trips: " in err or "(cultivars: " in err
 
 
+@pytest.mark.parametrize(
+    "ref,why",
+    [("pfh-svm-all@", "the version after '@' is empty"), ("@v1", "name before '@' is empty")],
+)
+def test_a_malformed_model_reference_is_bad_input(store, capsys, ref, why):
+    """Sweep 8, P10: `detect --model pfh-svm-all@` exited 1, as if detection had failed."""
+    storage, _ = store
+    rc, out, err = run(["detect", "--model", ref, "--no-export", "--storage", storage.root], capsys)
+    assert rc == ExitCode.BAD_INPUT and not out
+    assert why in " ".join(err.split())
+
+
 def test_a_signal_after_train_saved_its_model_says_it_is_saved(
     store, capsys, tmp_path, monkeypatch
 ):
