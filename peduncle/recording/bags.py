@@ -51,7 +51,7 @@ def recording_format(path: str) -> str:
     if p.is_dir():
         if (p / ROSBAG2_METADATA).is_file():
             return "rosbag2"
-        storage = sorted(x.name for x in p.iterdir() if x.suffix in (".db3", ".mcap"))
+        storage = _storage_files(p)
         if storage:
             raise RecordingError(
                 f"{path}: a directory with storage files ({', '.join(storage[:3])}) but no "
@@ -91,12 +91,21 @@ def recording_format(path: str) -> str:
     )
 
 
+def _storage_files(folder: Path) -> list[str]:
+    """The names of the rosbag2 storage files (.db3, .mcap: any case) in `folder`, sorted."""
+    return sorted(x.name for x in folder.iterdir() if x.suffix.lower() in (".db3", ".mcap"))
+
+
 def check_recording_path(path: str | Path) -> None:
     """RecordingError unless `path` is a regular file or a rosbag2 directory: a FIFO would block
     its reader for ever, and a dangling link or a folder named like a recording has nothing to
     read; each is then one failed recording, and the others go on."""
     p = Path(path)
     if p.is_file() or (p.is_dir() and (p / ROSBAG2_METADATA).is_file()):
+        return
+    if p.is_dir() and _storage_files(p):
+        # a rosbag2 directory whose recorder was killed before metadata.yaml: hashed, so that
+        # its failure (`recording_format` says why) gets an ingest_errors row
         return
     if p.is_symlink() and not p.exists():
         what = "a dangling symbolic link"
@@ -246,6 +255,36 @@ def walk_rosbag2(
                 yield from _mcap_part(part, f, base, scan, topics, walk_mcap, resumed)
             else:
                 yield from _sqlite_part(part, f, base, scan, topics, layout, resumed)
+    _unlisted(path, layout, scan)
+
+
+_STORAGE_NAMES = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")
+
+
+def _unlisted(path: str, layout: Rosbag2Layout, scan: Scan) -> None:
+    """Storage files of the directory that metadata.yaml does not list: damage, not read.
+
+    A recorder killed after a split leaves one (its metadata.yaml was written before it, so the
+    file's messages are in no count, and it was never closed). Not read: metadata.yaml is what
+    the recording says it holds, and the file's place and completeness are unknown (it may as
+    well be a stray copy); as damage its frames are counted lost (unknown how many), the ingest
+    is reported with an error, and `ros2 bag reindex` then lists it for a full re-ingest."""
+    listed = {f.name for f in layout.files}
+    stray = sorted(
+        x.name
+        for x in Path(path).iterdir()
+        if x.name.lower().endswith(_STORAGE_NAMES) and x.name not in listed
+    )
+    if not stray:
+        return
+    _damage(
+        scan,
+        f"storage file(s) {', '.join(stray)}",
+        f"not listed in {ROSBAG2_METADATA} (relative_file_paths), so not read: their messages "
+        "are left out (a recorder killed after a split leaves such a file; "
+        f"`ros2 bag reindex {path}` lists it, then ingest the recording again)",
+    )
+    scan.expected_counts = None  # the unlisted files' messages are in no count
 
 
 def _decompressed(f: Path, tmp: Path) -> Path:
@@ -379,6 +418,12 @@ def walk_rosbag1(
         reader.open()
     except Exception as exc:  # noqa: BLE001 - rosbags' ReaderError and I/O errors
         text = str(exc)
+        if path.lower().endswith(".bag.active"):  # rosbag record's name until it closes the bag
+            raise RecordingError(
+                f"{path}: a ROS 1 bag its recorder has not closed (.bag.active: still recording, "
+                f"or killed): not read; once no recorder writes it, `rosbag reindex` it and "
+                f"rename it to .bag ({type(exc).__name__}: {text})"
+            ) from exc
         if "not indexed" in text:
             raise RecordingError(
                 f"{path}: ROS 1 bag without an index (a recording that was not closed, often "
