@@ -19,10 +19,10 @@ from .config import PipelineConfig
 from .datasets import FRAMES
 from .ingest.plan import annotation_folder, annotation_index
 from .ingest.recordings import (
-    RECORDING_SUFFIXES,
     ROSBAG2_METADATA,
     expand_paths,
     find_recordings,
+    is_recording_name,
     recording_stem,
 )
 from .names import check_slug, shown_path, utf8_path
@@ -44,7 +44,7 @@ class TripInputs:
 
 def _is_recording(p: Path) -> bool:
     """At a trip folder's top level (a folder of trips holds recordings only deeper down)."""
-    return (p.is_file() and p.suffix in RECORDING_SUFFIXES) or (p / ROSBAG2_METADATA).is_file()
+    return (p.is_file() and is_recording_name(p.name)) or (p / ROSBAG2_METADATA).is_file()
 
 
 def is_trip_folder(folder: Path) -> bool:
@@ -60,17 +60,19 @@ TRIP_PARTS = ("recordings", "annotations", "ground_truth")
 
 
 def _trip_recordings(folder: Path) -> list[Path]:
-    """Every recording under a trip folder but in annotations/ and ground_truth/: recordings/,
-    and what lies beside it or deeper (``usb/recordings/...``), once passed over unsaid."""
-    found: list[Path] = []
-    for entry in sorted(folder.iterdir()):
-        if entry.name.startswith(".") or entry.name in TRIP_PARTS[1:]:
-            continue
-        if entry.is_dir() and not (entry / ROSBAG2_METADATA).is_file():
-            found += find_recordings(entry)
-        elif _is_recording(entry) or entry.suffix in RECORDING_SUFFIXES:
-            found.append(entry)  # a FIFO or a dangling link too: ingest reports it
-    return found
+    """Every recording under a trip folder but in annotations/, ground_truth/ and hidden
+    folders: recordings/, and what lies beside it or deeper (``usb/recordings/...``), once
+    passed over unsaid."""
+    found = find_recordings(folder)  # [folder] when it is a rosbag2 recording itself
+    return [
+        p
+        for p in found
+        if p == folder
+        or (
+            (rel := p.relative_to(folder).parts)[0] not in TRIP_PARTS[1:]
+            and not any(part.startswith(".") for part in rel)
+        )
+    ]
 
 
 def _trip(folder: Path, name: str | None, annotations=None, ground_truth=None) -> TripInputs:
