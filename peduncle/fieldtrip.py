@@ -9,6 +9,7 @@ or a folder of them (``<inbox>/<trip>/...``), so the nightly run finds every upl
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -59,20 +60,21 @@ def is_trip_folder(folder: Path) -> bool:
 TRIP_PARTS = ("recordings", "annotations", "ground_truth")
 
 
-def _trip_recordings(folder: Path) -> list[Path]:
-    """Every recording under a trip folder but in annotations/, ground_truth/ and hidden
-    folders: recordings/, and what lies beside it or deeper (``usb/recordings/...``), once
+def _trip_recordings(folder: Path, skip: Collection[Path] = ()) -> list[Path]:
+    """Every recording under a trip folder but in annotations/, ground_truth/, hidden entries
+    and `skip`: recordings/, and what lies beside it or deeper (``usb/recordings/...``), once
     passed over unsaid."""
-    found = find_recordings(folder)  # [folder] when it is a rosbag2 recording itself
-    return [
-        p
-        for p in found
-        if p == folder
-        or (
-            (rel := p.relative_to(folder).parts)[0] not in TRIP_PARTS[1:]
-            and not any(part.startswith(".") for part in rel)
-        )
-    ]
+    if (folder / ROSBAG2_METADATA).is_file():
+        return [folder]  # the folder is one rosbag2 recording
+    found: list[Path] = []
+    for entry in sorted(folder.iterdir()):
+        if entry.name.startswith(".") or entry.name in TRIP_PARTS[1:] or entry in skip:
+            continue
+        if entry.is_dir():  # a folder named like a recording, and empty: ingest says so
+            found += find_recordings(entry) or ([entry] if is_recording_name(entry.name) else [])
+        elif is_recording_name(entry.name):  # a FIFO or a dangling link too: ingest reports it
+            found.append(entry)
+    return found
 
 
 def _trip(folder: Path, name: str | None, annotations=None, ground_truth=None) -> TripInputs:
@@ -109,7 +111,7 @@ def _scan_inbox(
         return ([_trip(root, None, annotations, ground_truth)] if is_trip_folder(root) else []), []
     # both recordings of its own and trip folders: once read as one trip (every trip folder's
     # labels and truth passed over), or with an empty recordings/ as a trip with nothing new
-    own = [p for p in _trip_recordings(root) if not any(s in p.parents for s in subs)]
+    own = _trip_recordings(root, skip=subs)
     if own:
         raise ValueError(
             f"inbox {root} holds recordings of its own ("
