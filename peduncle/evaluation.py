@@ -484,6 +484,9 @@ def _curve_columns(
     tp, fp, fn = _summed(dets, prefix, len(grid))
     curve = pr_curve(grid, tp, fp, fn + missed)
     precision, recall, f1 = at_threshold(curve, t)
+    k = grid_index(grid, t)
+    if tp[k] + fp[k] == 0:  # nothing detected there: no precision (1.000 once read as perfect)
+        precision = None
     if not curve.positives:  # nothing labelled peduncle: recall, F1 and AP are undefined, not 0
         return {**empty, f"{kind}_precision_at_operating": precision, f"{kind}_positives": 0}
     return {

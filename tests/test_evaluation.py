@@ -127,6 +127,16 @@ def test_frames_without_a_labelled_peduncle_have_no_f1_not_zero():
     assert E.estimates({"m": (rows, [])}, CFG)[0]["m"]["f1_pixel"] is None
 
 
+def test_no_detection_at_the_operating_threshold_has_no_precision():
+    # sweep 8: headline.csv showed precision 1.000 at a threshold where nothing was detected
+    extra = {"is_target": True, "model_kind": "k", "model_version": "v", "pixel_scores": None}
+    extra.update(pose_position=None, detect_hash="h", score_seconds=0.0)
+    rows = [{**det(i, tp=0, fp=0, fn=2), **extra} for i in range(3)]
+    row = E.metrics_row(rows, [], "ducati", "test", {})
+    assert row["raw_precision_at_operating"] is None and row["raw_recall_at_operating"] == 0.0
+    assert row["raw_precision"][0] < 1.0 and row["raw_precision"][1] == 1.0  # the curve: sklearn's
+
+
 def test_intervals_narrow_with_more_frames():
     rng = np.random.default_rng(0)
 
