@@ -330,6 +330,17 @@ def field_trip_flow(
                 len(p["relabel"]),
                 len(p["done"]) - len(p["relabel"]),
             )
+            for f, left in fieldtrip.moved_by_labels(
+                fieldtrip.TripPlan(**p), trip or p["name"]
+            ).items():
+                logger.warning(
+                    "%s is ingested into trip %s, but its annotations here differ: it is ingested "
+                    "again with them into trip %s, and leaves %s",
+                    f,
+                    left,
+                    trip or p["name"],
+                    left,
+                )
             kept = fieldtrip.kept_elsewhere(fieldtrip.TripPlan(**p), trip or p["name"])
             for f, where in kept.items():
                 logger.warning(

@@ -9,6 +9,7 @@ or a folder of them (``<inbox>/<trip>/...``), so the nightly run finds every upl
 
 from __future__ import annotations
 
+import os
 from collections.abc import Collection
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -77,8 +78,27 @@ def _trip_recordings(folder: Path, skip: Collection[Path] = ()) -> list[Path]:
     return found
 
 
+def _nested_trip(folder: Path, recordings: list[Path]) -> Path | None:
+    """A folder inside trip folder `folder` with annotations/ or ground_truth/ of its own beside
+    some of the recordings: another trip folder, whose labels and truth would not be read."""
+    for p in recordings:
+        for up in p.parents:
+            if up == folder or folder not in up.parents:
+                break
+            if any((up / part).is_dir() for part in TRIP_PARTS[1:]):
+                return up
+    return None
+
+
 def _trip(folder: Path, name: str | None, annotations=None, ground_truth=None) -> TripInputs:
-    files = tuple(str(f) for f in _trip_recordings(folder))
+    found = _trip_recordings(folder)
+    if (nested := _nested_trip(folder, found)) is not None:
+        # once its recordings were read into this trip, its masks and truth passed over
+        raise ValueError(
+            f"trip folder {folder} holds another trip folder, {nested} (with annotations/ or "
+            "ground_truth/ of its own, which would not be read): move it beside the trip folder"
+        )
+    files = tuple(str(f) for f in found)
     if annotations is None and (folder / "annotations").is_dir():
         annotations = str(folder / "annotations")
     if ground_truth is None and (folder / "ground_truth").is_dir():
@@ -130,6 +150,10 @@ def _scan_inbox(
                 f"{sub}: a link to trip folder {target.name} of this inbox: read once, as "
                 f"{target.name} (once its recordings moved into a trip named {sub.name})"
             )
+            continue
+        if sub.is_symlink() and any(r.is_relative_to(sub.resolve()) for r in real):
+            # `all -> .`: once every trip's recordings were read into a trip named `all`
+            notes.append(f"{sub}: a link to a folder that holds this inbox's trips: not read")
             continue
         check_slug("trip folder", sub.name)
         trips.append(_trip(sub, sub.name))
@@ -312,19 +336,31 @@ def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
 
 
 def read_once(plans: list[TripPlan]) -> tuple[list[TripPlan], list[str]]:
-    """The plans with each new recording's bytes ingested by the first trip of the run that
-    holds them (a copy of a trip folder under another name once moved its recordings into the
-    later one: the plans were made before either was ingested), and a note per copy passed over."""
-    first: dict[str, str] = {}  # sha256 -> the trip of the run that reads it
+    """The plans with each new recording's bytes ingested by one trip of the run: the one whose
+    folder really holds the file (not through a link), else the first (a copy of a trip folder
+    under another name, or a link into another trip folder, once moved its recordings into the
+    later trip: the plans were made before either was ingested); a note per copy passed over."""
+
+    def holds(p: TripPlan, f: str) -> bool:
+        return p.folder is not None and Path(os.path.realpath(f)).is_relative_to(
+            os.path.realpath(p.folder)
+        )
+
+    owner: dict[str, tuple[int, bool]] = {}  # sha256 -> (the plan that reads it, holds it)
+    for i, p in enumerate(plans):
+        for f in p.new:
+            prev = owner.get(p.hashes[f])
+            if prev is None or (not prev[1] and holds(p, f)):
+                owner[p.hashes[f]] = (i, holds(p, f))
     notes, out = [], []
-    for p in plans:
-        trip = p.name or "(its recordings' trip)"
-        again = [f for f in p.new if first.setdefault(p.hashes[f], trip) != trip]
-        notes += [
-            f"{f}: the same bytes as a recording of trip {first[p.hashes[f]]} in this run: read "
-            f"once, into {first[p.hashes[f]]}"
-            for f in again
-        ]
+    for i, p in enumerate(plans):
+        again = [f for f in p.new if owner[p.hashes[f]][0] != i]
+        for f in again:
+            trip = plans[owner[p.hashes[f]][0]].name or "(its recordings' trip)"
+            notes.append(
+                f"{f}: the same bytes as a recording of trip {trip} in this run: read once, "
+                f"into {trip}"
+            )
         out.append(replace(p, new=[f for f in p.new if f not in again]))
     return out, notes
 
@@ -350,6 +386,15 @@ def kept_elsewhere(plan: TripPlan, trip: str | None) -> dict[str, str]:
     if trip is None:
         return {}
     return {f: t for f, t in plan.stored_in.items() if t != trip and f not in plan.relabel}
+
+
+def moved_by_labels(plan: TripPlan, trip: str | None) -> dict[str, str]:
+    """file -> the trip it leaves, for the plan's relabelled files stored in another trip than
+    `trip`: ingested again with the new labels, they move into `trip` (once unsaid, while the
+    unchanged ones were warned of as kept)."""
+    if trip is None:
+        return {}
+    return {f: plan.stored_in[f] for f in plan.relabel if plan.stored_in.get(f) not in (None, trip)}
 
 
 @dataclass(frozen=True)

@@ -146,6 +146,46 @@ def test_the_same_bytes_in_two_trips_of_one_run_are_read_once(sim_trip, tmp_path
     assert "trip-b" in note and "the same bytes as a recording of trip trip-a" in note
 
 
+def test_links_and_nested_trip_folders_never_take_other_trips_recordings(sim_trip, tmp_path):
+    """Sweep 9: a link to the inbox itself (`0-all -> .`) or into another trip folder
+    (`0-usb/recordings -> ../2026-03-09/recordings`) took every trip's recordings into the
+    link's trip, without their labels; a trip folder inside another was read into it, its own
+    masks and truth passed over."""
+    inbox = tmp_path / "inbox"
+    _copy_trip(sim_trip, inbox / "2026-03-09")
+    (inbox / "0-all").symlink_to(".")
+    (inbox / "0-usb").mkdir()
+    (inbox / "0-usb" / "recordings").symlink_to("../2026-03-09/recordings")
+    s = Storage(tmp_path / "s")
+    assert any("a folder that holds this inbox's trips" in n for n in F.passed_over(str(inbox)))
+    trips = F.find_trips(str(inbox))
+    assert [t.name for t in trips] == ["0-usb", "2026-03-09"]
+    plans, notes = F.read_once([F.plan_trip(s, t) for t in trips])
+    assert [(p.name, len(p.new)) for p in plans] == [("0-usb", 0), ("2026-03-09", 1)]
+    assert "read once, into 2026-03-09" in notes[0]
+    # a trip folder inside another
+    nested = tmp_path / "nested"
+    _copy_trip(sim_trip, nested / "2026-03-09")
+    _copy_trip(sim_trip, nested / "2026-03-09" / "2026-03-16")
+    with pytest.raises(ValueError, match="holds another trip folder, .*2026-03-16"):
+        F.find_trips(str(nested))
+
+
+def test_a_relabelled_recording_that_moves_trips_is_said(sim_trip, tmp_path):
+    """Sweep 9: a copy of an ingested trip folder with corrected masks moved the relabelled
+    recording into the copy's trip without a word (the unchanged ones were warned of as kept)."""
+    s = Storage(tmp_path / "s")
+    trip = _copy_trip(sim_trip, tmp_path / "inbox" / "2026-03-09")
+    ingest_paths([trip / "recordings"], s, IngestOptions(annotations=str(trip / "annotations")))
+    fixed = _copy_trip(sim_trip, tmp_path / "inbox2" / "2026-03-09-fixed")
+    sorted(fixed.rglob("*.png"))[0].unlink()
+    (plan,) = [F.plan_trip(s, t) for t in F.find_trips(str(fixed.parent))]
+    (rec,) = plan.relabel
+    stored = F.stored_trips(s, {rec: plan.hashes[rec]})[rec]
+    assert F.moved_by_labels(plan, "2026-03-09-fixed") == {rec: stored}
+    assert F.kept_elsewhere(plan, "2026-03-09-fixed") == {}
+
+
 def test_annotations_that_arrive_later_are_found(sim_trip, tmp_path):
     s = Storage(tmp_path / "s")
     trip = _copy_trip(sim_trip, tmp_path / "trip", annotations=False)

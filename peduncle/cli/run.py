@@ -55,6 +55,8 @@ def print_plan(trips: list, args: argparse.Namespace) -> dict:
         )
         for f in p.new + p.relabel:
             out.print(f"  ingest {f}" + (" (annotations changed)" if f in p.relabel else ""))
+        for f, left in fieldtrip.moved_by_labels(p, args.trip or p.name).items():
+            out.print(f"  move {f} from trip {left} (its annotations here differ from those there)")
         for f, where in fieldtrip.kept_elsewhere(p, args.trip or p.name).items():
             out.print(f"  keep {f} in trip {where} (already ingested there: the same bytes)")
     specs = fieldtrip.model_specs(args.models, "all", args.train_frames, args.size_models)

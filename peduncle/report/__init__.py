@@ -277,6 +277,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             if cultivar == ALL_CULTIVARS:  # a model of some cultivars: its "all" is theirs
                 summary_text += text.partial_models(models, rows, cultivars)
             summary_text += text.deleted_models(models, stored_versions)
+            summary_text += text.mixed_versions(mine, trip)
             summary_text += text.retrain_models(models, changed)
             sizes = tables.size_variants(models)
             pepper = tables.pepper_row(models)

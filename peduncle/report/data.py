@@ -94,7 +94,8 @@ def previous_trip(
 
 def survivors(storage: Storage, trip: str, split: str) -> list[dict]:
     """Per detection: the points scored and those left after each filter step."""
-    cols = ["cultivar", "model", "recording", "n_points", "survivors", "config", "detect_hash"]
+    cols = ["cultivar", "model", "model_version", "recording", "n_points", "survivors", "config"]
+    cols.append("detect_hash")
     rows = storage.read(DETECTIONS, columns=cols, filter=of_trip_and_split(trip, split))
     return rows.to_pylist()
 

@@ -164,6 +164,23 @@ def deleted_models(models: list[dict], stored: set[tuple[str, str]]) -> list[str
     ]
 
 
+def mixed_versions(dets: list[dict], trip: str) -> list[str]:
+    """A sentence per model whose detections on a page are of more than one version (one
+    cultivar detected again with a newer one, `run reprocess-cultivar`): its figures pool them
+    under one version's name, once without a word."""
+    by: dict[str, dict[str, set[str]]] = {}
+    for d in dets:
+        by.setdefault(d["model"], {}).setdefault(d["model_version"], set()).add(d["cultivar"])
+    return [
+        f"{m}'s figures on this page pool the detections of {len(v)} versions ("
+        + "; ".join(f"{ver}: {', '.join(sorted(c))}" for ver, c in sorted(v.items()))
+        + f"): detect the trip again with one (`peduncle detect --model {m} --trip {trip}`), "
+        "then evaluate."
+        for m, v in sorted(by.items())
+        if len(v) > 1
+    ]
+
+
 def summary_sentences(
     cultivar: str,
     trip: str,

@@ -55,3 +55,20 @@ def test_a_model_of_some_cultivars_is_said_on_the_all_cultivars_page():
     [said] = partial_models(models, rows, ["ducati", "mercuno"])
     assert said.startswith("pfh-svm-ducati has results for ducati only, not mercuno")
     assert partial_models(models, rows, ["ducati"]) == []
+
+
+def test_detections_of_two_versions_on_a_page_are_said():
+    # sweep 9: after `run reprocess-cultivar --cultivar mercuno` with a newer pfh-svm-all, the
+    # all-cultivars page named one version over figures pooling both, without a word
+    from peduncle.report.text import mixed_versions
+
+    dets = [
+        {"model": "pfh-svm-all", "model_version": "v1", "cultivar": "ducati"},
+        {"model": "pfh-svm-all", "model_version": "v2", "cultivar": "mercuno"},
+        {"model": "colour-only-all", "model_version": "v9", "cultivar": "ducati"},
+        {"model": "colour-only-all", "model_version": "v9", "cultivar": "mercuno"},
+    ]
+    (said,) = mixed_versions(dets, "2026-03-09")
+    assert "pfh-svm-all's figures on this page pool the detections of 2 versions" in said
+    assert "(v1: ducati; v2: mercuno)" in said and "--trip 2026-03-09" in said
+    assert mixed_versions(dets[2:], "2026-03-09") == []
