@@ -64,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     input, 3 nothing to do; 130 after Ctrl-C, 143 after SIGTERM, both once cleaned up)."""
     from ..storage import LockError
 
-    args = merge_common(build_parser().parse_args(argv))
+    parser = build_parser()
+    args = merge_common(parser.parse_args(argv), parser)
     json_mode(args.json)
     try:
         try:

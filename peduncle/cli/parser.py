@@ -524,9 +524,20 @@ def _leaves(p: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
     return [leaf for c in children for leaf in _leaves(c)] if children else [p]
 
 
-def merge_common(args: argparse.Namespace) -> argparse.Namespace:
-    """The common options given before the command, joined with those given after it (these
-    win; both lists of --set are applied, the top-level ones first)."""
+def merge_common(
+    args: argparse.Namespace, parser: argparse.ArgumentParser | None = None
+) -> argparse.Namespace:
+    """The common options given before the command, joined with those given after it (both
+    lists of --set are applied, the top-level ones first). --config or --storage given before
+    and after it with two values is a usage error (`parser.error`; ValueError without one): one
+    was once dropped without a word, as G3's options given twice were."""
+    for name in ("config", "storage"):
+        top, mine = getattr(args, f"top_{name}"), getattr(args, name)
+        if top is not None and mine is not None and top != mine:
+            message = f"--{name} given before and after the command ({top}, {mine}): give it once"
+            if parser is None:
+                raise ValueError(message)
+            parser.error(message)
     args.config = args.config or args.top_config
     args.set = [*args.top_set, *args.set]
     args.storage = args.storage or args.top_storage

@@ -252,12 +252,18 @@ def test_common_options_before_or_after_the_command(argv):
     assert not any(k.startswith("top_") for k in vars(a))
 
 
-def test_the_command_wins_over_the_top_level_and_both_sets_apply_in_order():
+def test_both_sets_apply_in_order_and_two_storages_or_configs_are_refused(capsys):
     from peduncle.cli.parser import merge_common
 
-    argv = ["--storage", "top", "--set", "x.y=1", "build", "--storage", "mine", "--set", "x.y=2"]
+    argv = ["--storage", "s", "--set", "x.y=1", "build", "--storage", "s", "--set", "x.y=2"]
     a = merge_common(build_parser().parse_args(argv))
-    assert (a.storage, a.set) == ("mine", ["x.y=1", "x.y=2"])
+    assert (a.storage, a.set) == ("s", ["x.y=1", "x.y=2"])
+    # sweep 9: `--config a.toml CMD --config b.toml` (or two storages) dropped the first, exit 0
+    for option in ("--storage", "--config"):
+        with pytest.raises(SystemExit) as stop:
+            main([option, "a", "build", option, "b"])
+        assert stop.value.code == 2
+        assert f"{option} given before and after the command (a, b)" in capsys.readouterr().err
 
 
 def test_help_shows_defaults_and_exit_codes(capsys):
