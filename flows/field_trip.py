@@ -436,16 +436,7 @@ def reprocess_cultivar_flow(
         own = fieldtrip.model_specs(models, cultivar)
         if retrain:
             _train(storage, cfg, own, seed, dask, steps)
-        names = [fieldtrip.latest_model(Storage(storage), s.kind, cultivar) for s in own]
-        missing = [s.kind for s, n in zip(own, names, strict=True) if n is None]
-        if missing:
-            have = [s.kind for s, n in zip(own, names, strict=True) if n is not None]
-            raise ValueError(
-                f"no trained {', '.join(missing)} model for {cultivar} (its own or the "
-                "all-cultivar one): "
-                + (f"--models {' '.join(have)} uses the others, " if have else "")
-                + "--retrain trains them"
-            )
+        names = fieldtrip.models_for(Storage(storage), own, cultivar)
         logger.info("reprocessing %s on trip(s) %s with %s", cultivar, trips, names)
         reports = _detect_evaluate_report(storage, cfg, names, trips, dask, steps, cultivar)
         return {

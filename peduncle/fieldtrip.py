@@ -434,3 +434,19 @@ def latest_model(storage: Storage, kind: str, cultivar: str) -> str | None:
     one; None if neither exists."""
     ref = detectors.latest_for_cultivar(storage, kind, cultivar)
     return ref.split("@")[0] if ref else None
+
+
+def models_for(storage: Storage, specs: list[ModelSpec], cultivar: str) -> list[str]:
+    """The model to use for `cultivar` of each spec's kind (`latest_model`); ValueError naming
+    the kinds with none (and what would do)."""
+    names = [latest_model(storage, s.kind, cultivar) for s in specs]
+    missing = [s.kind for s, n in zip(specs, names, strict=True) if n is None]
+    if missing:
+        have = [s.kind for s, n in zip(specs, names, strict=True) if n is not None]
+        raise ValueError(
+            f"no trained {', '.join(missing)} model for {cultivar} (its own or the "
+            "all-cultivar one): "
+            + (f"--models {' '.join(have)} uses the others, " if have else "")
+            + "--retrain trains them"
+        )
+    return [n for n in names if n is not None]

@@ -88,6 +88,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         storage = options.storage(args)
         if not fieldtrip.cultivar_trips(storage, args.cultivar):
             raise ValueError(f"no frames of cultivar {args.cultivar!r} in {storage.root}")
+        if not args.retrain:  # before Prefect starts (once after 30 s and a traceback)
+            fieldtrip.models_for(
+                storage, fieldtrip.model_specs(args.models, args.cultivar), args.cultivar
+            )
     # offline machines: no telemetry attempts (logged as errors), unless the user asks for them
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     # the embedded server's start: Prefect's 20 s default timed out on a busy 2-core machine

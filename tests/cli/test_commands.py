@@ -319,6 +319,11 @@ def test_run_checks_its_inputs_before_the_flow_starts(monkeypatch, capsys, tmp_p
     assert "--trip names one trip" in capsys.readouterr().err
     assert main(["run", "reprocess-cultivar", "--cultivar", "ducati", *store]) == 2
     assert "no frames of cultivar 'ducati'" in capsys.readouterr().err
+    # sweep 9: frames but no model of the kinds asked for: once refused inside the flow, after
+    # Prefect's start and with a traceback
+    monkeypatch.setattr("peduncle.fieldtrip.cultivar_trips", lambda storage, c: ["t1"])
+    assert main(["run", "reprocess-cultivar", "--cultivar", "ducati", *store]) == 2
+    assert "no trained miniinception, pfh-svm model for ducati" in capsys.readouterr().err
     assert called == []
     # --dry-run: the plan, nothing run or written
     assert main(["run", "field-trip", *inbox, "--dry-run", *store]) == 0
