@@ -256,6 +256,7 @@ def walk_rosbag2(
             else:
                 yield from _sqlite_part(part, f, base, scan, topics, layout, resumed)
     _unlisted(path, layout, scan)
+    _counted(layout, scan)
 
 
 _STORAGE_NAMES = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")
@@ -285,6 +286,71 @@ def _unlisted(path: str, layout: Rosbag2Layout, scan: Scan) -> None:
         f"`ros2 bag reindex {path}` lists it, then ingest the recording again)",
     )
     scan.expected_counts = None  # the unlisted files' messages are in no count
+
+
+def _counted(layout: Rosbag2Layout, scan: Scan) -> None:
+    """After every listed file is read: a non-empty write-ahead log beside a .db3, and messages
+    read short of metadata.yaml's counts, are damage (the lost messages counted).
+
+    rosbags opens a database ``immutable``, which reads nothing of its ``-wal`` file: a recorder
+    killed (or a power cut) before the checkpoint leaves its last messages there, so they would
+    be dropped without a word. Reported, not recovered here: the recording folder is the user's,
+    and merging the log writes into it. A .db3 simply holding fewer rows than metadata.yaml
+    counts is the same loss with no log to blame. More messages than counted are left alone."""
+    read: dict[str, int] = {}
+    for cid, n in scan.counts.items():
+        topic = scan.channels[cid].topic
+        read[topic] = read.get(topic, 0) + n
+    missing = {t: n - read.get(t, 0) for t, n in layout.topic_counts.items() if n > read.get(t, 0)}
+    total = sum(missing.values())
+    short = ", ".join(f"{n} of {t}" for t, n in missing.items())
+    wal = _wal_files(layout) if layout.storage == "sqlite3" else []
+    if wal:
+        cmds = "; ".join(f"`sqlite3 {w.removesuffix('-wal')} 'PRAGMA wal_checkpoint'`" for w in wal)
+        _damage(
+            scan,
+            f"write-ahead log(s) {', '.join(wal)}",
+            "holds messages not yet written into the database (a recorder stopped before its "
+            "checkpoint), which are not read"
+            + (
+                f": {total} message(s) short of {ROSBAG2_METADATA}'s counts ({short})"
+                if missing
+                else " (how many is unknown)"
+            )
+            + "; opening the database read-write with sqlite3 merges the log into it: in the "
+            f"recording folder (or a copy of it, the -wal file beside its .db3) run {cmds}, "
+            "then ingest the recording again",
+        )
+        if not missing:
+            scan.expected_counts = None  # the log's messages may be in no count
+    elif missing and scan.damage is None:
+        _damage(
+            scan,
+            "storage file(s) " + ", ".join(f.name for f in layout.files),
+            f"{total} message(s) fewer than {ROSBAG2_METADATA} counts ({short}): missing from "
+            "the storage files",
+        )
+    if missing and scan.expected_counts is not None:
+        # per topic: what was read plus what is missing (a topic read beyond its count, or
+        # one metadata.yaml does not list, hides no loss elsewhere)
+        expected = dict(read)
+        for t, n in missing.items():
+            expected[t] = read.get(t, 0) + n
+        scan.expected_counts = dict(enumerate(expected.values()))
+
+
+def _wal_files(layout: Rosbag2Layout) -> list[str]:
+    """The non-empty ``-wal`` files beside the listed sqlite3 storage files."""
+    found = []
+    for f in layout.files:
+        for name in dict.fromkeys((f.name + "-wal", f.name.removesuffix(".zstd") + "-wal")):
+            w = f.with_name(name)
+            try:
+                if w.is_file() and w.stat().st_size > 0:
+                    found.append(name)
+            except OSError:
+                continue
+    return found
 
 
 def _decompressed(f: Path, tmp: Path) -> Path:

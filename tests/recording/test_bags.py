@@ -250,3 +250,89 @@ def test_a_storage_file_metadata_does_not_list_is_recorded_damage(sim, tmp_path,
     [row] = st.read("ingest_errors").to_pylist()
     assert row["level"] == "damage" and f"run_1{ext}" in row["reason"]
     assert "count of lost messages is unknown" in row["reason"]
+
+
+_LAST_FRAME = "SELECT max(timestamp) FROM messages WHERE topic_id = 1"  # the colour topic
+
+
+def _drop_last_frame(db: Path) -> list[tuple]:
+    """Delete the last frame's rows (from the last colour image on) from `db`; return them."""
+    import sqlite3
+
+    con = sqlite3.connect(db)
+    with con:
+        [(last,)] = con.execute(_LAST_FRAME).fetchall()
+        rows = con.execute(
+            "SELECT id, topic_id, timestamp, data FROM messages WHERE timestamp >= ?", (last,)
+        ).fetchall()
+        con.execute("DELETE FROM messages WHERE timestamp >= ?", (last,))
+    con.close()
+    return rows
+
+
+def test_messages_in_a_write_ahead_log_are_recorded_damage(sim, tmp_path):
+    """Sweep 9, Q1: a recorder killed before its checkpoint leaves its last messages in
+    ``bag.db3-wal``; rosbags opens the database immutable and reads none of them, and the
+    ingest said "0 errors". The log is named now, the missing messages counted lost."""
+    import pickle
+    import sqlite3
+    import subprocess
+    import sys
+
+    mcap, _ = sim
+    bag = B.write_rosbag2(mcap, tmp_path / "run")
+    [db] = bag.glob("*.db3")
+    rows = _drop_last_frame(db)
+    assert len(rows) == 4
+    # the last frame back, in WAL mode, by a process that dies before any checkpoint
+    script = (
+        "import os, pickle, sqlite3, sys\n"
+        "rows = pickle.loads(sys.stdin.buffer.read())\n"
+        "con = sqlite3.connect(sys.argv[1])\n"
+        "con.execute('PRAGMA journal_mode=WAL')\n"
+        "con.execute('PRAGMA wal_autocheckpoint=0')\n"
+        "con.executemany('INSERT INTO messages VALUES (?, ?, ?, ?)', rows)\n"
+        "con.commit()\n"
+        "os._exit(0)\n"
+    )
+    subprocess.run([sys.executable, "-c", script, str(db)], input=pickle.dumps(rows), check=True)
+    wal = bag / "run.db3-wal"
+    assert wal.stat().st_size > 0
+    before = sorted(x.name for x in bag.iterdir())
+    st = Storage(str(tmp_path / "st"))
+    s = ingest_recording(bag, st)
+    assert s.ok and s.frames == 2 and s.errors == 1 and s.messages_lost == 4
+    assert "run.db3-wal" in s.damage and "PRAGMA wal_checkpoint" in s.damage
+    assert "1 of /camera/color/image_raw" in s.damage
+    [row] = st.read("ingest_errors").to_pylist()
+    assert row["level"] == "damage" and "run.db3-wal" in row["reason"]
+    assert "4 message(s) lost" in row["reason"]
+    assert sorted(x.name for x in bag.iterdir()) == before  # the folder is left as it was
+    # what the damage says recovers them: the checkpoint merges the log into the database
+    sqlite3.connect(db).execute("PRAGMA wal_checkpoint").fetchall()
+    s = ingest_recording(bag, Storage(str(tmp_path / "st2")))
+    assert s.ok and s.frames == 3 and s.errors == 0 and s.messages_lost == 0
+
+
+def test_messages_fewer_than_metadata_counts_are_recorded_damage(sim, tmp_path):
+    """Sweep 9, Q1: a .db3 holding fewer messages than metadata.yaml counts ingested without a
+    word; the shortfall is damage now, per topic, and counted lost."""
+    mcap, _ = sim
+    bag = B.write_rosbag2(mcap, tmp_path / "run")
+    [db] = bag.glob("*.db3")
+    _drop_last_frame(db)
+    st = Storage(str(tmp_path / "st"))
+    s = ingest_recording(bag, st)
+    assert s.ok and s.frames == 2 and s.errors == 1 and s.messages_lost == 4
+    assert "4 message(s) fewer than metadata.yaml counts" in s.damage
+    assert "1 of /camera/color/image_raw" in s.damage and "1 of /tf" in s.damage
+    [row] = st.read("ingest_errors").to_pylist()
+    assert row["level"] == "damage" and "4 message(s) lost" in row["reason"]
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_an_intact_rosbag2_recording_has_no_damage(sim, tmp_path, storage):
+    mcap, _ = sim
+    bag = B.write_rosbag2(mcap, tmp_path / "run", storage=storage)
+    s = ingest_recording(bag, Storage(str(tmp_path / "st")))
+    assert s.ok and s.frames == 3 and s.errors == 0 and s.messages_lost == 0 and not s.damage
