@@ -349,12 +349,14 @@ def read_once(plans: list[TripPlan]) -> tuple[list[TripPlan], list[str]]:
     owner: dict[str, tuple[int, bool]] = {}  # sha256 -> (the plan that reads it, holds it)
     for i, p in enumerate(plans):
         for f in p.new:
+            if p.hashes[f] == UNREADABLE:  # no bytes to compare: each is ingested (and fails)
+                continue
             prev = owner.get(p.hashes[f])
             if prev is None or (not prev[1] and holds(p, f)):
                 owner[p.hashes[f]] = (i, holds(p, f))
     notes, out = [], []
     for i, p in enumerate(plans):
-        again = [f for f in p.new if owner[p.hashes[f]][0] != i]
+        again = [f for f in p.new if owner.get(p.hashes[f], (i,))[0] != i]
         for f in again:
             trip = plans[owner[p.hashes[f]][0]].name or "(its recordings' trip)"
             notes.append(

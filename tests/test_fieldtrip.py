@@ -140,8 +140,11 @@ def test_the_same_bytes_in_two_trips_of_one_run_are_read_once(sim_trip, tmp_path
     _copy_trip(sim_trip, inbox / "trip-a")
     _copy_trip(sim_trip, inbox / "trip-b")
     s = Storage(tmp_path / "s")
+    for trip in ("trip-a", "trip-b"):  # unreadable entries share no bytes: each is ingested
+        (inbox / trip / "recordings" / "gone.mcap").symlink_to(tmp_path / "nowhere.mcap")
     plans, notes = F.read_once([F.plan_trip(s, t) for t in F.find_trips(str(inbox))])
-    assert [len(p.new) for p in plans] == [1, 0]
+    assert [len(p.new) for p in plans] == [2, 1]
+    assert plans[1].new[0].endswith("trip-b/recordings/gone.mcap")
     (note,) = notes
     assert "trip-b" in note and "the same bytes as a recording of trip trip-a" in note
 
