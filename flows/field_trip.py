@@ -83,9 +83,9 @@ def retire_trip(storage: str | None, config: dict[str, Any], trip: str) -> int:
 
 
 @task(name="read ground truth", **TRANSIENT_RETRIES)
-def ground_truth(storage: str | None, directory: str, config: dict) -> int:
+def ground_truth(storage: str | None, directory: str, config: dict, trip: str | None) -> int:
     return evaluation.ingest_ground_truth(
-        Storage(storage), directory, PipelineConfig.from_dict(config)
+        Storage(storage), directory, PipelineConfig.from_dict(config), trip
     )
 
 
@@ -364,8 +364,17 @@ def field_trip_flow(
                     failures += [s["file"] for s in done if s["status"] == "failed"]
                     st["done"] = f"{len(done)} recording(s), {failed} failed, {frames} frames"
                     st.update(items=frames, unit="frames")
-            if p["ground_truth"]:
-                ground_truth(storage, p["ground_truth"], cfg)
+            # a folder's truth is its trip's only: a copy of a trip folder with other truth once
+            # replaced the truth (and the figures) of the trip its recordings stay in
+            if p["ground_truth"] and not ground_truth(
+                storage, p["ground_truth"], cfg, trip or p["name"]
+            ):
+                logger.warning(
+                    "the ground truth in %s matches no frame of trip %s (its recordings are in "
+                    "other trips): not used",
+                    p["ground_truth"],
+                    trip or p["name"] or "(its recordings' trip)",
+                )
         if not any(p["new"] or p["relabel"] for p in plans):
             logger.info("nothing new to ingest: the later steps resume what is unfinished")
         trips = trips_of(

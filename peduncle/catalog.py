@@ -230,7 +230,7 @@ def _no_frames() -> dict:
     return {"cultivars": set(), "sites": set(), "recordings": set(), "n": 0, "labelled": 0}
 
 
-def _build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dict[str, dict]:
+def build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dict[str, dict]:
     """Per trip: how many of its recordings' rois/points parts carry the build hash the build
     step would give them now (with or without features: `--no-features`), as `plan_build`
     decides, without its side effects (splits, training a pepper model)."""
@@ -391,7 +391,7 @@ def trips(
         raise CatalogError(
             f"no trip {trip!r} in {storage.root} (trips: {', '.join(known) or 'none'})"
         )
-    builds = _build_states(storage, cfg, trip)
+    builds = build_states(storage, cfg, trip)
     splits: dict[str, Counter] = defaultdict(Counter)
     for r in _read(storage, SPLITS, ["trip", "split", "recording_sha256"], trip):
         # a recording's row stays where it was assigned when it moves (it keeps its split

@@ -675,6 +675,22 @@ def _detection_problems(
     return out
 
 
+def _build_stale(storage: Storage, cfg: PipelineConfig, trip: str) -> str | None:
+    """Why the trip's RoIs do not describe its frames as they are now (labels corrected and
+    re-ingested, without a build since: the figures were once of the old labels, unsaid), or
+    None; as `peduncle trips` judges its build."""
+    from .catalog import STALE, build_states
+
+    state = build_states(storage, cfg, trip).get(trip)
+    if state is None or state["state"] != STALE or not state["stale"]:
+        return None
+    return (
+        f"trip {trip}: its build is stale ({state['stale']} recording(s) of {state['parts']} "
+        "changed since their RoIs were built, e.g. labels corrected): these figures are of the "
+        "old RoIs and labels; run build, detect, then evaluate"
+    )
+
+
 def _pepper_by_cultivar(rois: list[dict], truth: dict, iou: float) -> dict[str, Counts | None]:
     """`pepper_counts` of every cultivar of the RoIs, and of all together."""
     out = {ALL: pepper_counts(rois, truth, iou)}
@@ -789,6 +805,8 @@ def evaluate(
             if on_warning:
                 on_warning(problem)
         if trip_name not in truths:  # the same for every model of the trip: read once
+            if on_warning and (why := _build_stale(storage, cfg, trip_name)):
+                on_warning(why)
             truths[trip_name] = _truth(storage, trip_name)
             peppers[trip_name] = _pepper_by_cultivar(
                 rois.get(trip_name, []), truths[trip_name], cfg.evaluation.fruit_match_iou

@@ -106,6 +106,19 @@ def _trip(folder: Path, name: str | None, annotations=None, ground_truth=None) -
     return TripInputs(files, annotations, ground_truth, name, str(folder))
 
 
+def _misnamed_parts(folder: Path) -> list[str]:
+    """Notes on folders of a trip folder named like its annotations/ or ground_truth/ but not
+    exactly (`Annotations/`, `ground-truth/`): once passed over unsaid, their labels unread."""
+    wanted = {n.replace("_", ""): n for n in TRIP_PARTS}
+    return [
+        f"{p}: not read as {wanted[key]}/ (a trip folder's {wanted[key]} must be named exactly so)"
+        for p in sorted(folder.iterdir())
+        if p.is_dir()
+        and p.name not in TRIP_PARTS
+        and (key := p.name.lower().replace("_", "").replace("-", "").replace(" ", "")) in wanted
+    ]
+
+
 def _holds_a_trip(sub: Path) -> bool:
     """A subfolder of an inbox that is a trip: a trip folder, or recordings deeper down."""
     return is_trip_folder(sub) or bool(find_recordings(sub))
@@ -128,7 +141,9 @@ def _scan_inbox(
         and _holds_a_trip(p)
     ]
     if not subs:
-        return ([_trip(root, None, annotations, ground_truth)] if is_trip_folder(root) else []), []
+        if not is_trip_folder(root):
+            return [], []
+        return [_trip(root, None, annotations, ground_truth)], _misnamed_parts(root)
     # both recordings of its own and trip folders: once read as one trip (every trip folder's
     # labels and truth passed over), or with an empty recordings/ as a trip with nothing new
     own = _trip_recordings(root, skip=subs)
@@ -157,6 +172,7 @@ def _scan_inbox(
             continue
         check_slug("trip folder", sub.name)
         trips.append(_trip(sub, sub.name))
+        notes += _misnamed_parts(sub)
     return trips, notes
 
 

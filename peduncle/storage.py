@@ -131,6 +131,12 @@ def resolve_filesystem(root: str) -> tuple[pafs.FileSystem, str]:
     """(filesystem, base path) for a local path or a URL."""
     if "://" not in root:
         return pafs.LocalFileSystem(), os.path.abspath(root)
+    if root.startswith("file://") and ("#" in root or "?" in root):
+        # dropped by the URL parser: `file:///x/a#b` and `file:///x/a#c` were one root, named as two
+        raise ValueError(
+            f"storage root {root}: a file:// URL with a query or fragment ('?', '#') names the "
+            "folder before it; write '#' as %23 and '?' as %3F, or give the path"
+        )
     try:
         return pafs.FileSystem.from_uri(root)
     except (pa.ArrowInvalid, ValueError, OSError):

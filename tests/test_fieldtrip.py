@@ -174,6 +174,20 @@ def test_links_and_nested_trip_folders_never_take_other_trips_recordings(sim_tri
         F.find_trips(str(nested))
 
 
+def test_misnamed_annotations_and_truth_folders_are_said(sim_trip, tmp_path):
+    # sweep 10: `Annotations/` and `Ground_Truth/` were passed over without a word
+    trip = tmp_path / "inbox" / "2026-03-30"
+    shutil.copytree(sim_trip / "recordings", trip / "recordings")
+    shutil.copytree(sim_trip / "annotations", trip / "Annotations")
+    shutil.copytree(sim_trip / "ground_truth", trip / "Ground_Truth")
+    for inbox in (trip.parent, trip):  # an inbox of trips, and one trip folder
+        (found,) = F.find_trips(str(inbox))
+        assert found.annotations is None and found.ground_truth is None
+        notes = F.passed_over(str(inbox))
+        assert any("Annotations: not read as annotations/" in n for n in notes)
+        assert any("Ground_Truth: not read as ground_truth/" in n for n in notes)
+
+
 def test_a_relabelled_recording_that_moves_trips_is_said(sim_trip, tmp_path):
     """Sweep 9: a copy of an ingested trip folder with corrected masks moved the relabelled
     recording into the copy's trip without a word (the unchanged ones were warned of as kept)."""

@@ -203,12 +203,31 @@ def test_an_inbox_of_trips_and_annotations_that_arrive_a_night_later(tmp_path, p
     cv2.imwrite(str(mask_path), mask)
     # sweep 8: a link to a trip folder ("latest", read first) once moved trip-e's recordings into
     # a trip called "latest"; a recording that fails once left the run's exit status 0
+    # sweep 10: trip-d's copy of trip-a's recordings came with other truth, which replaced
+    # trip-a's (its figures moved by centimetres, unsaid)
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    (later / "trip-d" / "ground_truth").mkdir()
+    for f in (inbox / "trip-a" / "ground_truth").glob("*.parquet"):
+        t = pq.read_table(f)
+        column = t.column("cut_point")
+        moved = pa.array([[v + 0.05 for v in p] for p in column.to_pylist()], column.type)
+        t = t.set_column(t.schema.get_field_index("cut_point"), "cut_point", moved)
+        pq.write_table(t, later / "trip-d" / "ground_truth" / f.name)
+
+    def truth_of(trip):
+        rows = s.read("ground_truth", columns=["trip", "cut_point"]).to_pylist()
+        return sorted(r["cut_point"] for r in rows if r["trip"] == trip)
+
+    truth_a = truth_of("trip-a")
     (later / "latest").symlink_to("trip-e")
     broken = later / "trip-d" / "recordings" / "broken.mcap"
     broken.write_bytes(b"not a recording" * 100)
     third = field_trip_flow(inbox=str(later), storage=str(root), config=cfg)
     assert third["trips"] == ["trip-a", "trip-b", "trip-e"]
     assert third["failed"] == [str(broken)]
+    assert truth_of("trip-a") == truth_a
     trips = {t: set() for t in ("frames", "detections", "metrics")}
     for name in trips:
         trips[name] = set(s.read(name, columns=["trip"]).column(0).to_pylist())

@@ -45,6 +45,10 @@ def test_file_url_is_the_local_path(tmp_path):
         trip="t",
     )
     assert Storage(tmp_path / "store").read("splits").num_rows == 1
+    # sweep 10: `#b` and `?q` were dropped: two roots said, one written
+    for odd in ("store#frag", "store?x=1"):
+        with pytest.raises(ValueError, match="a file:// URL with a query or fragment"):
+            Storage(f"file://{tmp_path}/{odd}")
 
 
 def _selector(s: Storage):

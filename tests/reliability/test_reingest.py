@@ -609,3 +609,20 @@ def test_the_same_file_ingested_with_another_calibration_is_rebuilt(trip, tmp_pa
     assert json.loads(capsys.readouterr().out)["parts_built"] == 1  # before: 0, "1 up to date"
     assert abs(first_x()) < abs(before) * 0.8  # back-projected with the longer focal length
     record("same-file-other-calibration-rebuilt", outcome="ok")
+
+
+def test_evaluate_says_when_the_trip_was_relabelled_since_its_build(trip, tmp_path, capsys):
+    """Sweep 10: masks corrected and re-ingested without a build: detect said "up to date",
+    evaluate gave the old labels' figures without a word (`trips` alone said build stale)."""
+    folder, rec = trip
+    store = str(tmp_path / "st")
+    _detected(capsys, folder, rec, store)
+    fewer = tmp_path / "fewer"
+    shutil.copytree(folder / "annotations", fewer)
+    sorted(fewer.rglob("*.png"))[0].unlink()  # one frame's labels removed
+    capsys.readouterr()
+    assert _ingest(capsys, str(rec), "--annotations", str(fewer), "--storage", store)[0] == 0
+    assert main(["--set", "evaluation.split=all", "evaluate", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "its build is stale (1 recording(s) of 1 changed since their RoIs were built" in said
+    record("relabelled-since-build-said", outcome="ok")
