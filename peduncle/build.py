@@ -23,7 +23,7 @@ import pyarrow.compute as pc
 from . import artefacts
 from .codecs import CodecError, decode_colour, decode_png, encode_png
 from .config import PipelineConfig
-from .datasets import DETECTIONS, FRAMES, POINTS, ROIS, SPLITS
+from .datasets import CAMERA_COLUMNS, DETECTIONS, FRAMES, POINTS, ROIS, SPLITS
 from .detect import part_key
 from .features import roi_features
 from .geometry import Intrinsics, backproject, peduncle_box, up_direction
@@ -235,14 +235,7 @@ _DIGESTED = (
     "site",
     "pixels_sha256",
     "depth_stamp_ns",
-    "width",
-    "height",
-    "fx",
-    "fy",
-    "cx",
-    "cy",
-    "distortion_model",
-    "distortion",
+    *CAMERA_COLUMNS,
     "world_from_camera_translation",
 )
 

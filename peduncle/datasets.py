@@ -13,3 +13,7 @@ METRICS = "metrics"  # evaluate: per trip, model, cultivar, split
 POSE_ERRORS = "pose_errors"  # evaluate: per target RoI and model
 
 ALL = (FRAMES, INGEST_ERRORS, SPLITS, ROIS, POINTS, DETECTIONS, GROUND_TRUTH, METRICS, POSE_ERRORS)
+
+# a frame's camera: its size and calibration (what back-projects its pixels), and its pose
+CAMERA_COLUMNS = ("width", "height", "fx", "fy", "cx", "cy", "distortion_model", "distortion")
+POSE_COLUMNS = ("world_frame", "world_from_camera_rotation", "world_from_camera_translation")

@@ -60,7 +60,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.writer import Writer
 
-from .datasets import DETECTIONS, FRAMES, POINTS, ROIS
+from .datasets import CAMERA_COLUMNS, DETECTIONS, FRAMES, POINTS, POSE_COLUMNS, ROIS
 from .detect import part_key
 from .geometry import Intrinsics, quaternion_from_matrix
 from .hashing import sha256_text
@@ -101,17 +101,8 @@ _FRAME_COLUMNS = [
     "recording",
     "stamp_ns",
     "frame_id",
-    "width",
-    "height",
-    "fx",
-    "fy",
-    "cx",
-    "cy",
-    "distortion_model",
-    "distortion",
-    "world_frame",
-    "world_from_camera_rotation",
-    "world_from_camera_translation",
+    *CAMERA_COLUMNS,
+    *POSE_COLUMNS,
 ]
 Cluster = tuple[np.ndarray, np.ndarray]  # a final cluster: xyz (camera frame), pixels (row, col)
 _BATCH_ROWS = 16  # rows decoded at a time within a row group
