@@ -278,6 +278,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 summary_text += text.partial_models(models, rows, cultivars)
             summary_text += text.deleted_models(models, stored_versions)
             summary_text += text.mixed_versions(mine, trip)
+            pooled = {m: v for m, v in text.detection_versions(mine).items() if len(v) > 1}
             summary_text += text.retrain_models(models, changed)
             sizes = tables.size_variants(models)
             pepper = tables.pepper_row(models)
@@ -346,6 +347,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                         # what chose the best model (the validation split)
                         "validation_f1": m.get("validation_f1"),
                         "validation_filtered_f1": m.get("validation_filtered_f1"),
+                        # figures pooling detections of several versions: which, of which
+                        # cultivars (`model_version` names one of them)
+                        **({"mixed_versions": pooled[m["model"]]} if m["model"] in pooled else {}),
                     }
                     for m in models
                 },

@@ -164,19 +164,24 @@ def deleted_models(models: list[dict], stored: set[tuple[str, str]]) -> list[str
     ]
 
 
+def detection_versions(dets: list[dict]) -> dict[str, dict[str, list[str]]]:
+    """Per model, the versions its detections on a page are of, each with its cultivars."""
+    by: dict[str, dict[str, set[str]]] = {}
+    for d in dets:
+        by.setdefault(d["model"], {}).setdefault(d["model_version"], set()).add(d["cultivar"])
+    return {m: {v: sorted(c) for v, c in sorted(vs.items())} for m, vs in sorted(by.items())}
+
+
 def mixed_versions(dets: list[dict], trip: str) -> list[str]:
     """A sentence per model whose detections on a page are of more than one version (one
     cultivar detected again with a newer one, `run reprocess-cultivar`): its figures pool them
     under one version's name, once without a word."""
-    by: dict[str, dict[str, set[str]]] = {}
-    for d in dets:
-        by.setdefault(d["model"], {}).setdefault(d["model_version"], set()).add(d["cultivar"])
     return [
         f"{m}'s figures on this page pool the detections of {len(v)} versions ("
-        + "; ".join(f"{ver}: {', '.join(sorted(c))}" for ver, c in sorted(v.items()))
+        + "; ".join(f"{ver}: {', '.join(c)}" for ver, c in v.items())
         + f"): detect the trip again with one (`peduncle detect --model {m} --trip {trip}`), "
         "then evaluate."
-        for m, v in sorted(by.items())
+        for m, v in detection_versions(dets).items()
         if len(v) > 1
     ]
 

@@ -72,3 +72,10 @@ def test_detections_of_two_versions_on_a_page_are_said():
     assert "pfh-svm-all's figures on this page pool the detections of 2 versions" in said
     assert "(v1: ducati; v2: mercuno)" in said and "--trip 2026-03-09" in said
     assert mixed_versions(dets[2:], "2026-03-09") == []
+    # what summary.json's `mixed_versions` of a model holds (sweep 10, R5)
+    from peduncle.report.text import detection_versions
+
+    assert detection_versions(dets) == {
+        "colour-only-all": {"v9": ["ducati", "mercuno"]},
+        "pfh-svm-all": {"v1": ["ducati"], "v2": ["mercuno"]},
+    }
