@@ -487,7 +487,10 @@ def test_stale_or_mixed_detections_are_said(evaluated, tmp_path):
     mine = [{**r, "build_hash": "0" * 16} for r in rois if r["recording_sha256"] == sha]
     copy.replace("rois", sha, mine, cultivar=mine[0]["cultivar"], trip="2026-03-09")  # rebuilt
     E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
-    assert len(heard) == 1 and "rebuilt" in heard[0] and mine[0]["recording"] in heard[0]
+    rebuilt, stale = sorted(heard, key=lambda h: "its build is stale" in h)
+    assert "rebuilt" in rebuilt and mine[0]["recording"] in rebuilt
+    # the faked hash is not the one a build gives now either: the build is stale too
+    assert "trip 2026-03-09: its build is stale (1 recording(s)" in stale
     dets = [r for r in copy.read("detections").to_pylist() if r["recording_sha256"] == sha]
 
     rewrite_detections(copy, ref, [{**d, "model_version": "vother"} for d in dets])
