@@ -90,8 +90,11 @@ def _nested_trip(folder: Path, recordings: list[Path]) -> Path | None:
     return None
 
 
-def _trip(folder: Path, name: str | None, annotations=None, ground_truth=None) -> TripInputs:
-    found = _trip_recordings(folder)
+def _trip(
+    folder: Path, name: str | None, annotations=None, ground_truth=None, found=None
+) -> TripInputs:
+    """A trip folder's inputs; `found`: its recordings, if listed already."""
+    found = _trip_recordings(folder) if found is None else found
     if (nested := _nested_trip(folder, found)) is not None:
         # once its recordings were read into this trip, its masks and truth passed over
         raise ValueError(
@@ -119,11 +122,6 @@ def _misnamed_parts(folder: Path) -> list[str]:
     ]
 
 
-def _holds_a_trip(sub: Path) -> bool:
-    """A subfolder of an inbox that is a trip: a trip folder, or recordings deeper down."""
-    return is_trip_folder(sub) or bool(find_recordings(sub))
-
-
 def _scan_inbox(
     root: Path, annotations: str | None = None, ground_truth: str | None = None
 ) -> tuple[list[TripInputs], list[str]]:
@@ -131,15 +129,17 @@ def _scan_inbox(
     `ground_truth` are those of an inbox that is one trip folder."""
     if not root.is_dir():
         raise FileNotFoundError(f"inbox {root}: no such directory")
-    subs = [
-        p
+    # each subfolder's recordings listed once: whether it is a trip (a trip folder, or
+    # recordings deeper down), then what the trip reads
+    listed = {
+        p: _trip_recordings(p)
         for p in sorted(root.iterdir())
         if p.is_dir()
         and not p.name.startswith(".")
         and p.name not in TRIP_PARTS
         and not (p / ROSBAG2_METADATA).is_file()
-        and _holds_a_trip(p)
-    ]
+    }
+    subs = [p for p, found in listed.items() if found or is_trip_folder(p)]
     if not subs:
         if not is_trip_folder(root):
             return [], []
@@ -171,7 +171,7 @@ def _scan_inbox(
             notes.append(f"{sub}: a link to a folder that holds this inbox's trips: not read")
             continue
         check_slug("trip folder", sub.name)
-        trips.append(_trip(sub, sub.name))
+        trips.append(_trip(sub, sub.name, found=listed[sub]))
         notes += _misnamed_parts(sub)
     return trips, notes
 
