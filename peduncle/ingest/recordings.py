@@ -130,7 +130,7 @@ class IngestSummary:
     labels_removed: int = 0
     notes: list[str] = field(default_factory=list)  # what a re-ingest did to stored frames
     nonfinite_depth_px: int = 0
-    out_of_range_depth_px: int = 0  # 32FC1 depth below 0 (set to 0) or beyond 65.535 m (clipped)
+    out_of_range_depth_px: int = 0  # negative, >= 65.535 m or 16UC1 65535 (saturated): set to 0
     calibration_after: int = 0  # frames whose only calibrations come after them
     messages_lost: int | None = 0  # None: lost to damage, count unknown
     damage: str | None = None

@@ -249,19 +249,26 @@ def depth_mm(img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[np.ndar
 def depth_mm_counted(
     img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS
 ) -> tuple[np.ndarray, int, int]:
-    """depth_mm, and the number of out-of-range pixels (negative: set to 0 = missing; beyond
-    65.535 m: clipped), so that no changed pixel goes uncounted."""
+    """depth_mm, and the number of out-of-range pixels set to 0 = missing (negative, or at or
+    beyond 65.535 m: 16UC1's 65535 is a saturated sensor's "too far", never a distance), so
+    that no changed pixel goes uncounted."""
     if img.packing:
         arr = unpack_depth(img, max_pixels)
         if img.encoding in ("16UC1", "mono16"):
-            return arr, 0, 0
+            return _saturated_missing(arr)
         return _metres_to_mm(_inverse_depth_metres(arr, img.quantisation))
     check_raw(img, "depth", max_pixels)
     order = ">" if img.bigendian else "<"
     if img.encoding in ("16UC1", "mono16"):
         arr = _rows(img, 2, f"{order}u2").reshape(img.height, img.width)
-        return np.ascontiguousarray(arr, dtype=np.uint16), 0, 0
+        return _saturated_missing(np.array(arr, dtype=np.uint16))
     return _metres_to_mm(_rows(img, 4, f"{order}f4").reshape(img.height, img.width))
+
+
+def _saturated_missing(mm: np.ndarray) -> tuple[np.ndarray, int, int]:
+    saturated = mm == MAX_DEPTH_MM
+    mm[saturated] = 0
+    return mm, 0, int(np.count_nonzero(saturated))
 
 
 def _metres_to_mm(metres: np.ndarray) -> tuple[np.ndarray, int, int]:
@@ -269,9 +276,9 @@ def _metres_to_mm(metres: np.ndarray) -> tuple[np.ndarray, int, int]:
     nonfinite = int(finite.size - np.count_nonzero(finite))
     mm = np.where(finite, metres, 0.0) * 1000.0
     mm = np.rint(mm)
-    out_of_range = int(np.count_nonzero((mm < 0) | (mm > MAX_DEPTH_MM)))
-    mm = np.clip(mm, 0, MAX_DEPTH_MM).astype(np.uint16)
-    return mm, nonfinite, out_of_range
+    out_of_range = (mm < 0) | (mm >= MAX_DEPTH_MM)
+    mm = np.where(out_of_range, 0, mm).astype(np.uint16)
+    return mm, nonfinite, int(np.count_nonzero(out_of_range))
 
 
 # compressed_depth_image_transport's ConfigHeader before the PNG: int32 format (0: INV_DEPTH),

@@ -104,8 +104,9 @@ def test_compressed_depth_16uc1_round_trips_exactly():
         assert D.image_kind(img) == "depth"
         D.check_raw(img, "depth")
         out, nonfinite, out_of_range = D.depth_mm_counted(img)
-        assert out.dtype == np.uint16 and np.array_equal(out, mm)
-        assert (nonfinite, out_of_range) == (0, 0)
+        saturated = mm == 65535  # "too far": missing, counted
+        assert out.dtype == np.uint16 and np.array_equal(out, np.where(saturated, 0, mm))
+        assert (nonfinite, out_of_range) == (0, int(saturated.sum()))
 
 
 def test_compressed_depth_32fc1_is_unquantised_to_millimetres():

@@ -40,10 +40,22 @@ def test_depth_32fc1_metres_to_mm_with_nonfinite_counted():
     data, step = depth_payload(mm, "32FC1")  # the three zeros become nan, inf, nan
     out, nonfinite = D.depth_mm(_img(data, "32FC1", 3, 2, step))
     assert nonfinite == 3
-    assert np.array_equal(out, mm)
-    neg = np.array([[-1.0, 70.0]], "<f4")  # negative -> 0, beyond 65.535 m -> clipped
-    out, _ = D.depth_mm(_img(neg.tobytes(), "32FC1", 2, 1))
-    assert out.tolist() == [[0, 65535]]
+    assert np.array_equal(out, np.where(mm == 65535, 0, mm))  # 65.535 m is beyond storing
+    neg = np.array([[-1.0, 70.0, 65.534]], "<f4")  # negative, beyond 65.535 m -> missing
+    out, _, out_of_range = D.depth_mm_counted(_img(neg.tobytes(), "32FC1", 3, 1))
+    assert out.tolist() == [[0, 0, 65534]] and out_of_range == 2
+
+
+def test_depth_16uc1_saturated_is_missing_and_counted():
+    # a saturated sensor writes 65535 for "too far": a point 65.5 m away would enter the counts
+    mm = np.array([[0, 1234, 65535], [65535, 65534, 7]], np.uint16)
+    for bigendian in (False, True):
+        data = mm.astype(">u2" if bigendian else "<u2").tobytes()
+        out, nonfinite, out_of_range = D.depth_mm_counted(
+            _img(data, "16UC1", 3, 2, bigendian=bigendian)
+        )
+        assert out.tolist() == [[0, 1234, 0], [0, 65534, 7]]
+        assert (nonfinite, out_of_range) == (0, 2)
 
 
 def test_size_mismatch_and_unknown_encoding_are_frame_errors():
