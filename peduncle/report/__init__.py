@@ -377,7 +377,14 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                     if p["cultivar"] == cultivar
                 },
             }
-            csv_rows += [{"trip": trip, **tables.headline_values(m)} for m in models]
+            csv_rows += [
+                {
+                    "trip": trip,
+                    **tables.headline_values(m),
+                    "mixed_versions": tables.versions_cell(pooled.get(m["model"], {})) or None,
+                }
+                for m in models
+            ]
     summary_path = storage.report_path(trip, "summary.json")
     data = json.dumps(clean(summary), indent=2, sort_keys=True, allow_nan=False) + "\n"
     storage.write_bytes(summary_path, data.encode())

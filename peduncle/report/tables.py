@@ -311,13 +311,23 @@ def csv_cell(column: str, value: object) -> str:
     return f"{value:.{digits}f}"
 
 
+# a row whose figures pool detections of several versions of its model says which, of which
+# cultivars ("v1: ducati; v2: mercuno"), as the page and summary.json do; empty otherwise
+CSV_COLUMNS = [*HEADLINE_COLUMNS, "mixed_versions"]
+
+
+def versions_cell(versions: dict[str, list[str]]) -> str:
+    """``headline.csv``'s `mixed_versions`: version -> cultivars (`text.detection_versions`)."""
+    return "; ".join(f"{v}: {', '.join(c)}" for v, c in versions.items())
+
+
 def csv_bytes(rows: list[dict]) -> bytes:
     """``headline.csv``: the headline columns, one line per row (empty cells: missing)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(HEADLINE_COLUMNS)
+    w.writerow(CSV_COLUMNS)
     for r in rows:
-        w.writerow([csv_cell(c, r.get(c)) for c in HEADLINE_COLUMNS])
+        w.writerow([csv_cell(c, r.get(c)) for c in CSV_COLUMNS])
     return buf.getvalue().encode()
 
 

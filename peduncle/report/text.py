@@ -176,9 +176,11 @@ def mixed_versions(dets: list[dict], trip: str) -> list[str]:
     """A sentence per model whose detections on a page are of more than one version (one
     cultivar detected again with a newer one, `run reprocess-cultivar`): its figures pool them
     under one version's name, once without a word."""
+    from .tables import versions_cell
+
     return [
         f"{m}'s figures on this page pool the detections of {len(v)} versions ("
-        + "; ".join(f"{ver}: {', '.join(c)}" for ver, c in v.items())
+        + versions_cell(v)
         + f"): detect the trip again with one (`peduncle detect --model {m} --trip {trip}`), "
         "then evaluate."
         for m, v in detection_versions(dets).items()

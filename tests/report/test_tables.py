@@ -4,11 +4,12 @@ losses, the breakdown by site."""
 from __future__ import annotations
 
 import csv
+import io
 import json
 import re
 from pathlib import Path
 
-from peduncle.report import HEADLINE_COLUMNS
+from peduncle.report import HEADLINE_COLUMNS, write_reports
 from peduncle.report.tables import (
     NO_SITE,
     csv_bytes,
@@ -17,15 +18,16 @@ from peduncle.report.tables import (
     site_counts,
     site_rows,
     size_variants,
+    versions_cell,
 )
 
-from .factory import CULTIVARS, MODELS, TRIP
+from .factory import CFG, CULTIVARS, MODELS, TRIP
 
 
 def test_headline_csv(reports):
     with open(reports.csv, newline="") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == HEADLINE_COLUMNS
+    assert rows[0] == [*HEADLINE_COLUMNS, "mixed_versions"]
     body = [dict(zip(rows[0], r, strict=True)) for r in rows[1:]]
     assert sorted((r["cultivar"], r["model"]) for r in body) == sorted(
         (c, m) for c in ("all", *CULTIVARS) for m in MODELS
@@ -52,9 +54,19 @@ def test_csv_cells():
 
 def test_csv_missing_values_are_empty_cells():
     lines = csv_bytes([{"trip": TRIP, "model": "m", "raw_ap": None}]).decode().splitlines()
-    assert lines[0] == ",".join(HEADLINE_COLUMNS)
-    cells = dict(zip(HEADLINE_COLUMNS, lines[1].split(","), strict=True))
+    columns = [*HEADLINE_COLUMNS, "mixed_versions"]
+    assert lines[0] == ",".join(columns)
+    cells = dict(zip(columns, lines[1].split(","), strict=True))
     assert cells["trip"] == TRIP and cells["model"] == "m" and cells["raw_ap"] == ""
+    assert cells["mixed_versions"] == ""
+
+
+def test_csv_says_a_row_pools_two_versions():
+    # sweep 10, R5: the page and summary.json said so, the spreadsheet did not
+    versions = {"v1": ["ducati"], "v2": ["mercuno"]}
+    row = {"trip": TRIP, "model": "pfh-svm-all", "mixed_versions": versions_cell(versions)}
+    (cells,) = csv.DictReader(io.StringIO(csv_bytes([row]).decode()))
+    assert cells["mixed_versions"] == "v1: ducati; v2: mercuno"
 
 
 def _model(name: str, train_frames: int | None, f1: float = 0.5) -> dict:
@@ -149,3 +161,29 @@ def test_site_breakdown_on_the_page_and_in_the_summary(reports):
     assert section.count('rowspan="3">north</td>') == 1 and 'rowspan="3">south</td>' in section
     assert "100% [100-100%]" in section and "33%" in section
     assert "Not broken down by site" in section  # and why
+
+
+def test_headline_csv_names_the_versions_a_row_pools(tmp_path):
+    # sweep 10, R5: mercuno detected again with another version of a model: the all-cultivars
+    # row pools both; the page and summary.json said so, headline.csv did not
+    from .factory import _key, make_storage  # a storage of its own: the fixtures' stay as made
+
+    storage = make_storage(tmp_path)
+    model = next(iter(MODELS))
+    where = {"cultivar": "mercuno", "trip": TRIP}
+    rows = [
+        {**d, "model_version": "v-newer"}
+        for d in storage.read("detections").to_pylist()
+        if d["model"] == model and d["trip"] == TRIP and d["cultivar"] == "mercuno"
+    ]
+    for d in rows:
+        for k in ("cultivar", "trip", "model"):
+            d.pop(k)
+    storage.replace("detections", _key("d", TRIP, "mercuno", model), rows, **where, model=model)
+    paths = write_reports(storage, CFG, TRIP)
+    with open(paths.csv, newline="") as fh:
+        body = list(csv.DictReader(fh))
+    pooled = {(r["cultivar"], r["model"]): r["mixed_versions"] for r in body}
+    assert pooled[("all", model)] == f"v-newer: mercuno; v{_key(model)[:12]}: ducati"
+    other = next(m for m in MODELS if m != model)
+    assert pooled[("mercuno", model)] == "" and pooled[("all", other)] == ""
