@@ -119,8 +119,9 @@ def resolve(storage: Storage, name: str, version: str | None = None) -> str | No
     if version is None:
         try:
             version = storage.read_bytes(storage.models_path(name, LATEST)).decode().strip()
-        except (OSError, UnicodeDecodeError):
-            return None
+            check_name("model version", version)
+        except (OSError, UnicodeDecodeError, ValueError):
+            return None  # no LATEST, or one that names no version: no latest version
     path = storage.models_path(name, check_name("model version", version))
     return path if storage.is_file(f"{path}/{MANIFEST}") else None
 

@@ -31,7 +31,7 @@ from .evaluation import MEASURED_COLUMNS, evaluation_hash
 from .hashing import rows_sha256
 from .pepper_model import PEPPER_MODEL, fruit_labels_changed
 from .schema import load_schema
-from .storage import Storage, partition_filter
+from .storage import Storage, check_name, partition_filter
 from .training_data import data_changed
 
 DONE, STALE, MISSING = "done", "stale", "missing"
@@ -71,6 +71,8 @@ class ModelInfo:
     kind: str | None
     latest: str | None  # the version LATEST points at
     versions: list[ModelVersion] = field(default_factory=list)
+    # what hides a version or LATEST (a dangling or malformed LATEST, a damaged manifest)
+    problems: list[str] = field(default_factory=list)
 
 
 def _lengths(facts: dict) -> dict:
@@ -133,9 +135,35 @@ def latest_version(storage: Storage, name: str) -> str | None:
     return None if path is None else path.rsplit("/", 1)[-1]
 
 
+def _latest(storage: Storage, name: str, versions: list[str]) -> tuple[str | None, str | None]:
+    """The version `name`'s LATEST points at, and what is wrong with it (None when it is fine
+    or absent): a pointer to a folder that is gone, or one that names no version at all."""
+    pointer = storage.models_path(name, artefacts.LATEST)
+    try:
+        text = storage.read_bytes(pointer).decode().strip()
+    except OSError:
+        return None, None  # no LATEST (a model being written for the first time)
+    except UnicodeDecodeError:
+        text = None
+    try:
+        check_name("model version", text or "")
+    except ValueError:
+        return None, (
+            f"{name}: {storage.location(pointer)} names no version ({text!r}): train it "
+            "again, or write a stored version into it"
+        )
+    if text not in versions:
+        return None, (
+            f"{name}: {storage.location(pointer)} names {text}, which is not stored (dangling): "
+            f"{name} has no latest version; train it again, or write a stored version into it"
+        )
+    return text, None
+
+
 def models(storage: Storage, name: str | None = None) -> list[ModelInfo]:
     """Every stored model (or only `name`), its versions oldest first; CatalogError for an
-    unknown `name`."""
+    unknown `name`. A dangling LATEST or a damaged manifest hides only what it names: they
+    are said in the model's `problems`."""
     names = _folders(storage, storage.models_path())
     if name is not None:
         if name not in names:
@@ -146,13 +174,23 @@ def models(storage: Storage, name: str | None = None) -> list[ModelInfo]:
         names = [name]
     out = []
     for n in names:
-        latest = latest_version(storage, n)
-        info = ModelInfo(n, None, latest)
-        for v in _folders(storage, storage.models_path(n)):
-            path = artefacts.resolve(storage, n, v)
-            if path is None:  # no manifest: a version being written, or a crash's leftover
+        folders = _folders(storage, storage.models_path(n))
+        stored = [v for v in folders if artefacts.resolve(storage, n, v) is not None]
+        latest, problem = _latest(storage, n, stored)
+        info = ModelInfo(n, None, latest, problems=[problem] if problem else [])
+        for v in stored:  # a folder without a manifest: a version being written, or a leftover
+            path = storage.models_path(n, v)
+            try:
+                manifest = artefacts.read_manifest(storage, path)
+                if not isinstance(manifest, dict):
+                    raise ValueError("not a JSON object")
+            except ValueError as exc:
+                info.problems.append(
+                    f"{n}@{v}: its manifest {storage.location(f'{path}/{artefacts.MANIFEST}')} "
+                    f"is damaged {str(exc).rpartition('unreadable manifest ')[2]}: the "
+                    "version cannot be loaded; train it again or delete its folder"
+                )
                 continue
-            manifest = artefacts.read_manifest(storage, path)
             kind = manifest.get("kind") or ("pepper" if n == PEPPER_MODEL else None)
             info.versions.append(
                 ModelVersion(
@@ -168,10 +206,13 @@ def models(storage: Storage, name: str | None = None) -> list[ModelInfo]:
                     else data_changed(storage, manifest),
                 )
             )
-        if not info.versions:
+        if not (info.versions or info.problems):
             continue
         info.versions.sort(key=lambda m: (m.created or "", m.version))
-        info.kind = next((m.kind for m in info.versions if m.latest), info.versions[-1].kind)
+        info.kind = next(
+            (m.kind for m in info.versions if m.latest),
+            info.versions[-1].kind if info.versions else None,
+        )
         out.append(info)
     return out
 

@@ -621,13 +621,21 @@ def _detection_problems(
             "detect, then evaluate"
         )
     try:
-        manifest = artefacts.read_manifest(
-            storage, detectors.resolve_ref(storage, f"{model}@{version}")
-        )
+        path = detectors.resolve_ref(storage, f"{model}@{version}")
     except (LookupError, OSError, ValueError, KeyError):
         out.append(
             f"trip {trip}, model {model}: version {version}, which made these detections, is "
             "no longer stored"
+        )
+        return out
+    try:
+        manifest = artefacts.read_manifest(storage, path)
+    except ValueError as exc:  # stored, but its manifest does not read: not "deleted"
+        out.append(
+            f"trip {trip}, model {model}: version {version}, which made these detections, is "
+            f"stored but its manifest {storage.location(f'{path}/{artefacts.MANIFEST}')} is "
+            f"damaged {str(exc).rpartition('unreadable manifest ')[2]}: its validation "
+            "thresholds and training data are unknown; train it again, then detect and evaluate"
         )
         return out
     v = manifest.get("validation", {})

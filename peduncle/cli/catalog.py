@@ -93,6 +93,9 @@ def cmd_models(args: argparse.Namespace) -> int:
     if not found:
         console.print(f"no models in {storage.location(storage.models_path())}")
         return ExitCode.NOTHING_TO_DO
+    problems = [p for m in found for p in m.problems]
+    for p in problems:  # on stderr, as the --json output carries them too
+        console.print(f"[yellow]{plain(p)}", soft_wrap=True)
     if args.json:
         emit(args, [dataclasses.asdict(m) for m in found])
         return ExitCode.DONE

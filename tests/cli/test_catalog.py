@@ -391,3 +391,53 @@ def test_evaluate_of_an_unknown_model_is_a_usage_error_naming_the_models(store, 
     rc, _, err = run(["evaluate", "--model", "nope", "--storage", store[0].root], capsys)
     err = " ".join(err.split())
     assert rc == ExitCode.BAD_INPUT and "no model 'nope'" in err and "colour-only-all" in err
+
+
+@pytest.mark.parametrize("pointer", ["v0000000000ff\n", "", "a/b"])
+def test_models_with_a_dangling_latest_lists_the_others_and_says_which(
+    store, capsys, tmp_path, pointer
+):
+    """Sweep 10, R12: a LATEST naming a version whose folder is gone (or naming none at all)
+    hid every model (`models` failed) or passed unsaid."""
+    import shutil
+    from pathlib import Path
+
+    root = Path(shutil.copytree(store[0].root, tmp_path / "copy"))
+    latest = root / "models" / "pfh-svm-all" / "LATEST"
+    shutil.rmtree(latest.parent / latest.read_text().strip())
+    latest.write_text(pointer)
+    rc, out, err = run(["models", "--storage", str(root), "--json"], capsys)
+    assert rc == ExitCode.DONE
+    models = {m["name"]: m for m in json.loads(out)}
+    assert set(models) == {"pepper-hsv", *store[1]}
+    assert models["pfh-svm-all"]["latest"] is None
+    assert [v["version"] for v in models["pfh-svm-all"]["versions"]] == [store[1]["pfh-svm-all"]]
+    err = " ".join(err.split())
+    assert f"pfh-svm-all: {latest} names" in err and "LATEST" in err
+    assert ("not stored (dangling)" in err) is bool(pointer.strip() == "v0000000000ff")
+    assert len(models["pfh-svm-all"]["problems"]) == 1
+    rc, out, _ = run(["models", "--storage", str(root)], capsys)
+    assert rc == ExitCode.DONE and "colour-only-all" in out and "pfh-svm-all-2f" in out
+
+
+def test_a_damaged_manifest_is_said_damaged_not_no_longer_stored(store, capsys, tmp_path):
+    """Sweep 10, R13: a truncated manifest.json made `models` fail for every model and
+    `evaluate` call the version "no longer stored"."""
+    import shutil
+    from pathlib import Path
+
+    root = Path(shutil.copytree(store[0].root, tmp_path / "copy"))
+    version = store[1]["colour-only-all"]
+    manifest = root / "models" / "colour-only-all" / version / "manifest.json"
+    manifest.write_bytes(manifest.read_bytes()[:40])
+    rc, out, err = run(["models", "--storage", str(root), "--json"], capsys)
+    assert rc == ExitCode.DONE
+    models = {m["name"]: m for m in json.loads(out)}
+    assert "pfh-svm-all" in models and models["colour-only-all"]["versions"] == []
+    err = " ".join(err.split())
+    assert f"colour-only-all@{version}: its manifest {manifest} is damaged" in err
+    settings = [x for s in SETTINGS for x in ("--set", s)]
+    argv = ["evaluate", "--model", "colour-only-all", "--storage", str(root), *settings]
+    rc, _, err = run(argv, capsys)
+    err = " ".join(err.split())
+    assert f"manifest {manifest} is damaged" in err and "no longer stored" not in err, err
