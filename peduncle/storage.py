@@ -84,7 +84,7 @@ from contextlib import AbstractContextManager, contextmanager, nullcontext, supp
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, BinaryIO
-from urllib.parse import parse_qs, unquote, urlsplit
+from urllib.parse import parse_qs, quote, unquote, urlsplit
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -140,10 +140,19 @@ def resolve_filesystem(root: str) -> tuple[pafs.FileSystem, str]:
     try:
         return pafs.FileSystem.from_uri(root)
     except (pa.ArrowInvalid, ValueError, OSError):
-        import fsspec  # only for URLs pyarrow does not know
+        pass
+    if root.startswith("file://"):
+        # a literal space or non-ASCII character is no URI syntax to pyarrow, and fsspec's
+        # local filesystem is no LocalFileSystem (`sql`, locks): percent-encode them, so
+        # `file:///x/a b` is the folder `/x/a b` as `file:///x/a%20b` is
+        try:
+            return pafs.FileSystem.from_uri("file://" + quote(root[7:], safe="/%:@"))
+        except (pa.ArrowInvalid, ValueError, OSError):
+            pass
+    import fsspec  # only for URLs pyarrow does not know
 
-        fs, path = fsspec.core.url_to_fs(root)
-        return pafs.PyFileSystem(pafs.FSSpecHandler(fs)), path
+    fs, path = fsspec.core.url_to_fs(root)
+    return pafs.PyFileSystem(pafs.FSSpecHandler(fs)), path
 
 
 def check_partition_value(name: str, value: Any) -> str:

@@ -131,3 +131,18 @@ def test_paths_come_from_the_layout_and_name_their_root(tmp_path):
             local.models_path(bad)
     with pytest.raises(ValueError):
         local.report_path("../../etc")
+
+
+@pytest.mark.parametrize("folder", ["a b", "é"])
+def test_a_file_url_with_a_space_or_non_ascii_is_the_local_path(tmp_path, folder):
+    """Sweep 10, R14: `file:///x/a b/root` (or `é`) went to fsspec's filesystem, so `sql`
+    refused it as a URL root; it is the local folder, as `file:///x/a%20b/root` is."""
+    from peduncle import catalog
+
+    s = Storage(f"file://{tmp_path}/{folder}/root")
+    assert s.local and s.base == f"{tmp_path}/{folder}/root"
+    s.replace(
+        "splits", "c" * 32, [{"recording": "r", "split": "test", "seed": 1}], cultivar="d", trip="t"
+    )
+    assert Storage(tmp_path / folder / "root").read("splits").num_rows == 1
+    assert catalog.sql(s, "SELECT count(*) AS n FROM splits").rows == [(1,)]
