@@ -26,7 +26,7 @@ from .codecs import decode_colour, decode_png
 from .datasets import ROIS
 from .detectors import ALL_CULTIVARS, parse_ref
 from .hashing import sha256_json
-from .splits import TRAIN, VALIDATION
+from .splits import SPLITS, TRAIN, VALIDATION
 from .storage import Storage
 
 ROI_COLUMNS = [
@@ -289,17 +289,45 @@ def annotated_rois(storage: Storage, cultivar: str, include_non_target: bool) ->
     return t.to_pylist()
 
 
+def _no_training_frames(storage: Storage | None, cultivar: str) -> TrainError:
+    """Why there is no annotated training frame: nothing built, or every annotated frame held
+    out (validation, test), which another build cannot change (a split is never changed)."""
+    whose = f" for cultivar {cultivar!r}" if cultivar != ALL_CULTIVARS else ""
+    frames: dict[str, set] = {s: set() for s in SPLITS}
+    if storage is not None:
+        expr = and_(cultivar_filter(cultivar), pc.field("labels_crop").is_valid())
+        cols = ["cultivar", "trip", "recording", "stamp_ns", "split"]
+        for r in storage.read(ROIS, columns=cols, filter=expr).to_pylist():
+            frames.setdefault(r["split"], set()).add(frame_key(r))
+    if not any(frames.values()):
+        return TrainError(
+            f"no annotated training frames{whose} (build the rois/points datasets first, "
+            "from annotated recordings)"
+        )
+    counts = ", ".join(f"{s} {len(f)}" for s, f in frames.items())
+    recordings = len({k[:3] for f in frames.values() for k in f})
+    return TrainError(
+        f"no annotated training frames{whose}: its annotated frames are all held out ("
+        f"{counts} frame(s), in {recordings} recording(s)), and a recording's split never "
+        "changes: ingest and build another trip"
+        + (f" of {cultivar}" if whose else "")
+        + " without --split test or validation to give it training frames"
+        + (", or train --cultivar all" if whose else "")
+    )
+
+
 def training_frames(
-    rows: list[dict], train_frames: int | None, seed: int, cultivar: str = ALL_CULTIVARS
+    rows: list[dict],
+    train_frames: int | None,
+    seed: int,
+    cultivar: str = ALL_CULTIVARS,
+    storage: Storage | None = None,
 ) -> tuple[set[tuple], int]:
-    """The chosen training frames of annotated RoI rows, and how many there were."""
+    """The chosen training frames of annotated RoI rows, and how many there were (`storage`:
+    where to tell why there are none)."""
     keys = [frame_key(r) for r in rows if r["split"] == TRAIN]
     if not keys:
-        raise TrainError(
-            "no annotated training frames"
-            + (f" for cultivar {cultivar!r}" if cultivar != ALL_CULTIVARS else "")
-            + " (build the rois/points datasets first, from annotated recordings)"
-        )
+        raise _no_training_frames(storage, cultivar)
     chosen = select_frames(keys, train_frames, seed)
     return set(chosen), len(set(keys))
 

@@ -428,3 +428,22 @@ def test_a_checkpoint_a_killed_training_left_is_removed_by_the_next(
         live.name,
         young.name,
     ]
+
+
+def test_a_cultivar_whose_frames_are_all_held_out_says_so_not_build_first(tmp_path, capsys):
+    """Sweep 10, R15: `train --cultivar X` with X's frames all in the test split said "build
+    the rois/points datasets first", which a build cannot change (a split never changes)."""
+    spec = TripSpec(("ducati", "mercuno"), ("cleveland",), 1, 2, seed=3)
+    write_trip(tmp_path / "trip", spec)
+    s = Storage(tmp_path / "root")
+    opts = IngestOptions(annotations=str(tmp_path / "trip" / "annotations"))
+    ingest_paths([tmp_path / "trip" / "recordings"], s, opts)
+    # mercuno's frames train the pepper model; ducati's trip is held out
+    B.build(s, cultivar="mercuno", fruit_labels=tmp_path / "trip" / "ground_truth")
+    B.build(s, cultivar="ducati", with_features=False, forced_split="test")
+    rc = main(["train", "--model", "colour-only", "--cultivar", "ducati", "--storage", str(s.root)])
+    err = " ".join(capsys.readouterr().err.split())
+    assert rc == 1 and "build the rois/points datasets first" not in err, err
+    assert "for cultivar 'ducati': its annotated frames are all held out" in err
+    assert "train 0, validation 0, test 2 frame(s), in 1 recording(s)" in err
+    assert "ingest and build another trip of ducati without --split test" in err

@@ -76,7 +76,9 @@ def fit(
     ccfg = cfg.colour
     progress.stage("selecting frames")
     rows = annotated_rois(storage, request.cultivar, include_non_target=True)
-    chosen, available = training_frames(rows, request.train_frames, request.seed, request.cultivar)
+    chosen, available = training_frames(
+        rows, request.train_frames, request.seed, request.cultivar, storage
+    )
     train_rows = [r for r in rows if r["split"] == TRAIN and frame_key(r) in chosen]
     val_rows = [r for r in rows if r["split"] == VALIDATION]
     progress.stage("reading labelled pixels")

@@ -227,7 +227,9 @@ def fit(
         parent = load_parent(storage, request.init_from)
     progress.stage("selecting frames")
     rows = annotated_rois(storage, request.cultivar, mcfg.include_non_target)
-    chosen, available = training_frames(rows, request.train_frames, request.seed, request.cultivar)
+    chosen, available = training_frames(
+        rows, request.train_frames, request.seed, request.cultivar, storage
+    )
     train_rows = [r for r in rows if r["split"] == TRAIN and frame_key(r) in chosen]
     val_rows = [r for r in rows if r["split"] == VALIDATION]
     progress.stage("reading RoI crops")

@@ -185,7 +185,9 @@ def fit(
     """Fit the SVM on a balanced sample of the chosen frames' annotated points; validate."""
     progress.stage("selecting frames")
     rows = annotated_rois(storage, request.cultivar, include_non_target=True)
-    chosen, available = training_frames(rows, request.train_frames, request.seed, request.cultivar)
+    chosen, available = training_frames(
+        rows, request.train_frames, request.seed, request.cultivar, storage
+    )
     base = cultivar_filter(request.cultivar)
     progress.stage("reading training points")
     x, y, train_rows, lengths = load_points(storage, and_(base, pc.field("split") == TRAIN), cfg)
