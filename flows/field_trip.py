@@ -85,7 +85,11 @@ def retire_trip(storage: str | None, config: dict[str, Any], trip: str) -> int:
 @task(name="read ground truth", **TRANSIENT_RETRIES)
 def ground_truth(storage: str | None, directory: str, config: dict, trip: str | None) -> int:
     return evaluation.ingest_ground_truth(
-        Storage(storage), directory, PipelineConfig.from_dict(config), trip
+        Storage(storage),
+        directory,
+        PipelineConfig.from_dict(config),
+        trip,
+        on_warning=lambda text: get_run_logger().warning("%s", text),
     )
 
 

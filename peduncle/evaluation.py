@@ -119,6 +119,7 @@ def ingest_ground_truth(
     directory: str | Path,
     cfg: PipelineConfig = PipelineConfig(),
     trip: str | None = None,
+    on_warning: Callable[[str], None] | None = None,
 ) -> int:
     """The simulator's per-frame truth (`ground_truth/*.parquet` of a simulated trip) into the
     `ground_truth` dataset, one part per ingested recording (of `trip`, if given) whose name and
@@ -126,8 +127,11 @@ def ingest_ground_truth(
     pepper detector. Returns the rows written. A `directory` that is not one raises
     FileNotFoundError / NotADirectoryError (bad input), one without truth files EvaluationError.
     A trip whose stored truth this changes loses its metrics and pose errors, every model's
-    (scored against the old truth); the same truth again changes nothing."""
+    (scored against the old truth); the same truth again changes nothing. When some files
+    match and others match no stored frame, `on_warning` is told which (a truth file matching
+    nothing at all is the caller's to say: it knows where the recordings went)."""
     check_directory(directory, "ground truth")
+    only_trip = trip  # (the loops below rebind `trip`)
     # a truth row belongs to the ingested frame with its recording name and stamp: names repeat
     # across trips (both may hold a run_000), and a recording copied into two trips has both
     frames = storage.read(
@@ -153,6 +157,7 @@ def ingest_ground_truth(
     ]
     written = 0
     changed: set[str] = set()
+    unmatched: list[str] = []  # files none of whose rows is a stored frame
     try:
         truth = list(read_truth(directory, cols))
     except TruthError as exc:
@@ -162,6 +167,8 @@ def ingest_ground_truth(
         for r in rows:
             for cultivar, trip in _truth_homes(homes.get((r["recording"], r["stamp_ns"]), ()), r):
                 parts.setdefault((cultivar, trip, r["recording"]), []).append(r)
+        if not parts:
+            unmatched.append(path.name)
         for (cultivar, trip, recording), group in parts.items():
             out = [
                 {
@@ -198,6 +205,14 @@ def ingest_ground_truth(
             written += len(out)
             if storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist() != before:
                 changed.add(trip)
+    if written and unmatched and on_warning is not None:
+        # once dropped unsaid while the other files matched (sweep 10, R10)
+        on_warning(
+            f"ground truth {directory}: {len(unmatched)} of {len(truth)} file(s) match no stored "
+            + (f"frame of trip {only_trip}" if only_trip else "frame")
+            + f" (recordings not ingested, or another trip's), not used: {', '.join(unmatched[:5])}"
+            + (", ..." if len(unmatched) > 5 else "")
+        )
     given = {r["recording"] for _, rows in truth for r in rows}
     changed |= _drop_orphan_truth(storage, homes, given, trip)
     # figures scored against the truth replaced are of another truth: every model's go (the

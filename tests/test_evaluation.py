@@ -631,3 +631,36 @@ def test_images_of_one_name_in_two_cultivars_are_two_frames(tmp_path):
     rows = {r["cultivar"]: r for r in E.evaluate(storage, cfg)}
     assert rows["aa"]["frames"] == rows["bb"]["frames"] == 3
     assert rows["all"]["frames"] == 6  # before: 3
+
+
+def test_truth_files_of_recordings_never_ingested_are_said_when_others_match(
+    sim_trip, tmp_path, capsys
+):
+    """Sweep 10, R10: truth files of recordings that were never ingested were dropped unsaid
+    whenever another file matched (only a folder matching nothing at all was warned of)."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    from peduncle.cli import main
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+    from peduncle.storage import Storage
+
+    truth = shutil.copytree(sim_trip / "ground_truth", tmp_path / "truth")
+    [mine] = truth.glob("*.parquet")
+    t = pq.read_table(mine)
+    stray = truth / "mercuno_giru_2026-03-02_r07.parquet"  # a recording not ingested
+    names = ["mercuno_giru_2026-03-02_r07"] * t.num_rows
+    pq.write_table(t.set_column(t.schema.get_field_index("recording"), "recording", [names]), stray)
+    storage = Storage(tmp_path / "s")
+    ingest_paths([sim_trip / "recordings"], storage, IngestOptions())
+    said: list[str] = []
+    assert E.ingest_ground_truth(storage, truth, on_warning=said.append) == 3
+    assert len(said) == 1 and f"ground truth {truth}: 1 of 2 file(s) match no stored" in said[0]
+    assert said[0].endswith(f"not used: {stray.name}") and mine.name not in said[0]
+    said.clear()  # every file matching: nothing to say
+    assert E.ingest_ground_truth(storage, sim_trip / "ground_truth", on_warning=said.append) == 3
+    assert said == []
+    main(["--json", "evaluate", "--ground-truth", str(truth), "--storage", storage.root])
+    out = capsys.readouterr()
+    assert stray.name in " ".join(out.err.split()), out.err

@@ -51,7 +51,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )
     try:
         if args.ground_truth:
-            n = ingest_ground_truth(storage, args.ground_truth, cfg, trip=args.trip)
+            n = ingest_ground_truth(
+                storage, args.ground_truth, cfg, trip=args.trip, on_warning=warn
+            )
             console.print(f"ground truth: {n} frames from {args.ground_truth}")
             if not n:  # a folder of another trip, or of one not ingested yet
                 console.print(
