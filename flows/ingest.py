@@ -10,7 +10,7 @@ runs its tasks on Dask workers against shared storage.
 from __future__ import annotations
 
 from dataclasses import asdict
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
 from prefect import flow, get_run_logger, task, unmapped
@@ -127,6 +127,16 @@ def ingest_flow(
                 s["file"],
                 s["annotations_unmatched"],
                 ", ".join(s["annotations_unmatched_files"]),
+            )
+        if s.get("annotations_skipped"):
+            logger.warning(
+                "%s: %d annotation mask(s) not used: their frames were skipped as damaged "
+                "(ingest_errors): %s",
+                s["file"],
+                s["annotations_skipped"],
+                ", ".join(
+                    f"{p} (frame {PurePath(p).stem})" for p in s["annotations_skipped_files"]
+                ),
             )
         if s.get("labels_dropped"):
             logger.warning(

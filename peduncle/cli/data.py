@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import TYPE_CHECKING
 
 from rich.table import Table
@@ -170,6 +170,16 @@ def print_ingest(
             console.print(
                 f"[yellow]{plain(s.file)}: {s.annotations_unmatched} annotation mask(s) match no "
                 f"frame: {_some(s.annotations_unmatched_files, s.annotations_unmatched)}",
+                soft_wrap=True,
+            )
+        if s.annotations_skipped:
+            console.print(
+                f"[yellow]{plain(s.file)}: {s.annotations_skipped} annotation mask(s) not used: "
+                "their frames were skipped as damaged (ingest_errors): "
+                + _some(
+                    [f"{p} (frame {PurePath(p).stem})" for p in s.annotations_skipped_files],
+                    s.annotations_skipped,
+                ),
                 soft_wrap=True,
             )
         if s.labels_dropped:

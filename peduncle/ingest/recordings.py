@@ -25,6 +25,7 @@ is written.
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import os
 import time
@@ -122,6 +123,9 @@ class IngestSummary:
     label_problem_reasons: list[str] = field(default_factory=list)  # the first SHOWN_FILES
     annotations_unmatched: int = 0  # masks of the recording's folder that match no frame
     annotations_unmatched_files: list[str] = field(default_factory=list)  # the first SHOWN_FILES
+    # masks of frames skipped as damaged (their frame's problem is in ingest_errors): not used
+    annotations_skipped: int = 0
+    annotations_skipped_files: list[str] = field(default_factory=list)  # the first SHOWN_FILES
     replaced: list[str] = field(default_factory=list)  # sha256 of the earlier bytes replaced
     # labelled frames of the replaced bytes that are gone or differ, no annotation folder given
     labels_dropped: int = 0
@@ -483,6 +487,13 @@ def ingest_recording(
     summary.notes = stored.notes(stem, written, summary.labels_kept, relabel)
     summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
     summary.labels_removed = len(set(stored.labels) - labelled) if relabel else 0
+    skipped = skipped_masks(annotations.masks, written, problems, opts.ingest.pair_tolerance_ns)
+    if skipped:  # they match a frame, one skipped as damaged: not "match no frame"
+        unmatched = [p for p in unmatched if p not in skipped]
+        summary.annotations_unmatched = len(unmatched)
+        summary.annotations_unmatched_files = unmatched[:SHOWN_FILES]
+        summary.annotations_skipped = len(skipped)
+        summary.annotations_skipped_files = sorted(skipped)[:SHOWN_FILES]
     summary.errors = len(problems)
     labels = [p for p in problems if p.level == "labels"]
     summary.label_problems = len(labels)
@@ -491,6 +502,22 @@ def ingest_recording(
     drop_stale_errors(storage, sha, shown, stem, facts, stored.earlier)
     summary.seconds = time.perf_counter() - t0
     return summary
+
+
+def skipped_masks(
+    masks: Mapping[int, str], written: set[int], problems: list[Problem], tolerance_ns: int
+) -> set[str]:
+    """The masks (stamp -> path) of frames not written because a message of theirs was skipped
+    as damaged: a frame problem at the mask's stamp (its depth: within the pairing tolerance)."""
+    stamps = sorted({p.stamp_ns for p in problems if p.level == "frame" and p.stamp_ns is not None})
+    out = set()
+    for stamp, path in masks.items():
+        if stamp in written or not stamps:
+            continue
+        i = bisect.bisect_left(stamps, stamp - tolerance_ns)
+        if i < len(stamps) and stamps[i] <= stamp + tolerance_ns:
+            out.add(path)
+    return out
 
 
 class _NotWritten(Exception):

@@ -204,3 +204,47 @@ def test_rate_of_a_realistic_frame(tmp_path, storage):
     s = ingest_recording(path, storage)
     assert s.frames == 3 and s.seconds < 3.0
     assert pc.sum(storage.read("frames").column("width")).as_py() == 1920
+
+
+def test_masks_of_frames_skipped_as_damaged_are_said_naming_mask_and_frame(
+    tmp_path, storage, capsys
+):
+    """Sweep 10, R9: the mask of a frame skipped as damaged was called one that "matches no
+    frame" (walk 1's skips) or not mentioned at all; it is said, naming the mask and frame."""
+    import json
+
+    import cv2
+
+    from peduncle.ingest.problems import Problem
+    from peduncle.ingest.recordings import skipped_masks
+    from tests.reliability import damage as DM
+
+    frames = F.make_frames(4, seed=7)
+    msgs = DM.ros2_messages(frames)
+    colour = [m for m in msgs if m.topic == F.COLOUR]
+    depth = [m for m in msgs if m.topic == F.DEPTH]
+    colour[1].fields["data"] = colour[1].fields["data"][:-7]  # frame 1's colour
+    depth[2].fields["data"] = depth[2].fields["data"][:100]  # frame 2's depth (its own stamp)
+    DM.write_ros2(tmp_path / "recs" / "run1.mcap", msgs, DM.META)
+    folder = tmp_path / "ann" / "run1"
+    folder.mkdir(parents=True)
+    for f in frames:
+        cv2.imwrite(str(folder / f"{f.stamp_ns}.png"), np.zeros((24, 32), np.uint8))
+    stray = folder / f"{frames[3].stamp_ns + 10**9}.png"
+    stray.write_bytes((folder / f"{frames[0].stamp_ns}.png").read_bytes())
+    argv = ["--json", "ingest", str(tmp_path / "recs"), "--annotations", str(tmp_path / "ann")]
+    rc = main([*argv, "--storage", storage.root])
+    out = capsys.readouterr()
+    [s] = json.loads(out.out)["recordings"]
+    skipped = [str(folder / f"{frames[i].stamp_ns}.png") for i in (1, 2)]
+    assert rc == 0 and (s["frames"], s["labelled"]) == (2, 2)
+    assert (s["annotations_skipped"], s["annotations_skipped_files"]) == (2, skipped)
+    # the mask at a stamp no frame has is still one that matches no frame
+    assert s["annotations_unmatched"] == 1 and skipped[0] not in s["annotations_unmatched_files"]
+    err = " ".join(out.err.split())
+    assert "2 annotation mask(s) not used: their frames were skipped as damaged" in err, err
+    assert f"{skipped[0]} (frame {frames[1].stamp_ns})" in err and "run1.mcap" in err
+    # a frame skipped after walk 1 (its encoding failed) is found by its colour stamp
+    problems = [Problem("frame", "does not encode", F.COLOUR, 5), Problem("labels", "x", None, 9)]
+    masks = {5: "a/5.png", 9: "a/9.png", 7: "a/7.png"}
+    assert skipped_masks(masks, {7}, problems, 1) == {"a/5.png"}
