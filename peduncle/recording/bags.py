@@ -24,7 +24,7 @@ import hashlib
 import os
 import tempfile
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path, PurePath
 from typing import Any
@@ -252,7 +252,7 @@ def walk_rosbag2(
                 continue
             resumed = scan.damage is not None
             if layout.storage == "mcap":
-                yield from _mcap_part(part, f, base, scan, topics, walk_mcap, resumed)
+                yield from _mcap_part(part, f, base, scan, topics, walk_mcap, resumed, layout)
             else:
                 yield from _sqlite_part(part, f, base, scan, topics, layout, resumed)
     _unlisted(path, layout, scan)
@@ -362,14 +362,20 @@ def _decompressed(f: Path, tmp: Path) -> Path:
     return out
 
 
-def _mcap_part(part, f, base, scan, topics, walk_mcap, resumed):
+def _mcap_part(part, f, base, scan, topics, walk_mcap, resumed, layout):
     """One mcap storage file through the MCAP walk, its ids offset by `base` (the decoders
     cache by channel and schema id, which every file numbers from 1)."""
     sub = Scan(str(part))
     schemas: dict[int, Schema | None] = {}
+    unpack = _Unpacker(f) if layout.compression_mode == "message" else None
     try:
         for channel, schema, message in walk_mcap(str(part), sub, topics):
             info = _mcap_channel(scan, base, channel)
+            if unpack is not None:
+                data = unpack(message.data, info, message.log_time)
+                if data is None:
+                    continue
+                message = replace(message, data=data)
             if channel.schema_id not in schemas:
                 schemas[channel.schema_id] = (
                     Schema(
@@ -395,6 +401,8 @@ def _mcap_part(part, f, base, scan, topics, walk_mcap, resumed):
         scan.damage.resumed_chunks += 1
     if sub.damage is not None:
         _damage(scan, f"in storage file {f.name}", sub.damage.describe())
+    if unpack is not None:
+        unpack.report(scan)
 
 
 def _mcap_channel(scan: Scan, base: int, ch: ChannelInfo) -> ChannelInfo:
@@ -430,7 +438,7 @@ def _sqlite_part(part, f, base, scan, topics, layout, resumed):
             cid = base + c.id
             schema = BagSchema(cid, c.msgtype, store, errors.get(c.msgtype))
             channels[c.id] = (_channel(scan, cid, c.topic, "cdr", c.msgtype), schema)
-        decompress = _zstd() if layout.compression_mode == "message" else None
+        unpack = _Unpacker(f) if layout.compression_mode == "message" else None
         for conn, stamp, data in reader.messages():
             info, schema = channels[conn.id]
             scan.counts[info.id] = scan.counts.get(info.id, 0) + 1
@@ -438,14 +446,15 @@ def _sqlite_part(part, f, base, scan, topics, layout, resumed):
             last = stamp
             if topics is not None and info.topic not in topics:
                 continue
-            if decompress is not None:
-                try:
-                    data = decompress(data)
-                except Exception:  # noqa: BLE001 - empty: fails to decode, a problem of its own
-                    data = b""
+            if unpack is not None:
+                data = unpack(data, info, stamp)
+                if data is None:
+                    continue
             yield info, schema, BagMessage(info.id, stamp, bytes(data))
         if resumed and n:
             scan.damage.resumed_chunks += 1
+        if unpack is not None:
+            unpack.report(scan)
     except Exception as exc:  # noqa: BLE001 - a corrupt page ends this file, not the walk
         at = f" after {n} message(s) (log time {last} ns)" if n else ""
         _damage(scan, where + at, f"{type(exc).__name__}: {exc}")
@@ -456,10 +465,46 @@ def _sqlite_part(part, f, base, scan, topics, layout, resumed):
             pass
 
 
-def _zstd():
-    import zstandard
+class _Unpacker:
+    """rosbag2's ``compression_mode: message``: each message's data is one zstd frame (in
+    either storage). A message that does not decompress is left out and counted lost, and the
+    storage file's damage names how many, the first one's topic and log time, and why."""
 
-    return zstandard.ZstdDecompressor().decompress
+    def __init__(self, f: Path) -> None:
+        import zstandard
+
+        self.f, self.zstd = f, zstandard.ZstdDecompressor()
+        self.failed: dict[int, int] = {}  # channel id -> messages left out
+        self.first = ""
+
+    def __call__(self, data: bytes, info: ChannelInfo, log_time: int) -> bytes | None:
+        try:
+            try:
+                return self.zstd.decompress(data)
+            except Exception as exc:  # noqa: BLE001 - a frame without its size: streamed
+                if "content size" not in str(exc):
+                    raise
+                obj = self.zstd.decompressobj()
+                out = obj.decompress(data)
+                if not obj.eof:
+                    raise ValueError("the zstd frame is cut short") from None
+                return out
+        except Exception as exc:  # noqa: BLE001 - any failure: the message is damaged
+            self.failed[info.id] = self.failed.get(info.id, 0) + 1
+            self.first = self.first or f"the first on {info.topic} at log time {log_time} ns: {exc}"
+            return None
+
+    def report(self, scan: Scan) -> None:
+        if not self.failed:
+            return
+        for cid, k in self.failed.items():  # read, but lost: not in the counts of those read
+            scan.counts[cid] = scan.counts.get(cid, 0) - k
+        _damage(
+            scan,
+            f"in storage file {self.f.name}",
+            f"{sum(self.failed.values())} message(s) do not decompress (zstd, rosbag2 "
+            f"compression_mode message), left out ({self.first})",
+        )
 
 
 def _channel(scan: Scan, cid: int, topic: str, encoding: str, msgtype: str) -> ChannelInfo:

@@ -169,13 +169,20 @@ def write_rosbag2(
     storage: str = "sqlite3",
     trip_facts: bool = True,
     pack: DepthPacker = png_depth,
+    compression: str | None = None,
 ) -> Path:
     """The ROS 2 MCAP at `mcap_path` as a rosbag2 directory `out`; depth on `depth_topic` as
-    compressedDepth; the field_trip metadata as custom_data ``field_trip.<fact>``."""
+    compressedDepth; the field_trip metadata as custom_data ``field_trip.<fact>``;
+    `compression`: zstd per ``file`` or per ``message`` (rosbag2's compression_mode)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode
+
     store = get_typestore(Stores.ROS2_HUMBLE)
     messages, metadata = _rebuilt(mcap_path, store, depth_topic, pack)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    with Ros2Writer(out, version=9, storage_plugin=plugin) as writer:
+    bag = Ros2Writer(out, version=9, storage_plugin=plugin)
+    if compression:
+        bag.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
+    with bag as writer:
         if trip_facts:
             for key, value in metadata.get("field_trip", {}).items():
                 writer.set_custom_data(TRIP_PREFIX + key, value)

@@ -337,3 +337,47 @@ def test_an_intact_rosbag2_recording_has_no_damage(sim, tmp_path, storage):
     bag = B.write_rosbag2(mcap, tmp_path / "run", storage=storage)
     s = ingest_recording(bag, Storage(str(tmp_path / "st")))
     assert s.ok and s.frames == 3 and s.errors == 0 and s.messages_lost == 0 and not s.damage
+
+
+@pytest.mark.parametrize("compression", ["message", "file"])
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_zstd_compressed_rosbag2_reads_as_the_uncompressed_one(sim, tmp_path, storage, compression):
+    """Sweep 10, R11: mcap storage with `compression_mode: message` failed ("none of its 3
+    message(s) decodes as an image"): `_mcap_part` never decompressed each message."""
+    mcap, ann = sim
+    plain_rows = _rows(
+        B.write_rosbag2(mcap, tmp_path / "plain" / "run", storage=storage),
+        tmp_path / "st0",
+        annotations=ann,
+    )
+    bag = B.write_rosbag2(mcap, tmp_path / "z" / "run", storage=storage, compression=compression)
+    rows = _rows(bag, tmp_path / "st1", annotations=ann)
+    drop = ("recording_sha256", "source")
+    assert [{k: v for k, v in r.items() if k not in drop} for r in rows] == [
+        {k: v for k, v in r.items() if k not in drop} for r in plain_rows
+    ]
+
+
+def test_a_message_that_does_not_decompress_is_damage_naming_file_and_mode(sim, tmp_path):
+    """Sweep 10, R11: a per-message zstd frame that does not decompress (db3 storage) became
+    empty data, a "does not decode" with no word of compression; it is damage now, naming the
+    storage file and the compression mode, the message counted lost."""
+    import sqlite3
+
+    mcap, _ = sim
+    bag = B.write_rosbag2(mcap, tmp_path / "run", compression="message")
+    [db] = bag.glob("*.db3")
+    con = sqlite3.connect(db)
+    with con:
+        [(last,)] = con.execute(_LAST_FRAME).fetchall()
+        con.execute(
+            "UPDATE messages SET data = substr(data, 1, 20) WHERE topic_id = 1 AND timestamp = ?",
+            (last,),
+        )
+    con.close()
+    st = Storage(str(tmp_path / "st"))
+    s = ingest_recording(bag, st)
+    assert s.ok and s.frames == 2 and s.messages_lost == 1, s
+    assert f"damaged in storage file {db.name}: 1 message(s) do not decompress" in s.damage
+    assert "(zstd, rosbag2 compression_mode message)" in s.damage
+    assert f"/camera/color/image_raw at log time {last} ns" in s.damage
