@@ -297,3 +297,41 @@ def test_two_runs_on_one_storage_take_turns(tmp_path):
     t.join(10)
     assert order == ["first done", "second"]
     assert any("in use by another run: waiting" in m for m in logs)
+
+
+def test_the_ground_truth_task_names_truth_files_that_match_no_frame(
+    sim_trip, tmp_path, prefect_harness, monkeypatch
+):
+    """Sweep 10, R10 in the field-trip flow: truth files of recordings never ingested were
+    dropped unsaid when the folder's other files matched."""
+    import shutil
+
+    import pyarrow.parquet as pq
+    from prefect import flow
+
+    import peduncle_flows.field_trip as FT
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+
+    truth = shutil.copytree(sim_trip / "ground_truth", tmp_path / "truth")
+    [mine] = truth.glob("*.parquet")
+    t = pq.read_table(mine)
+    stray = truth / "mercuno_giru_2026-03-02_r07.parquet"
+    names = ["mercuno_giru_2026-03-02_r07"] * t.num_rows
+    pq.write_table(t.set_column(t.schema.get_field_index("recording"), "recording", [names]), stray)
+    root = tmp_path / "storage"
+    ingest_paths([sim_trip / "recordings"], Storage(root), IngestOptions())
+    said: list[str] = []
+
+    class Logger:  # the run's logger, as the task sees it
+        def warning(self, fmt: str, *args: object) -> None:
+            said.append(fmt % args)
+
+    monkeypatch.setattr(FT, "get_run_logger", Logger)
+
+    @flow
+    def read_truth() -> int:
+        return FT.ground_truth(str(root), str(truth), PipelineConfig().to_dict(), None)
+
+    assert read_truth() == 3
+    assert len(said) == 1 and "1 of 2 file(s) match no stored frame" in said[0], said
+    assert stray.name in said[0] and mine.name not in said[0]

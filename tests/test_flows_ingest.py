@@ -54,3 +54,40 @@ def test_the_package_never_imports_prefect():
         "sys.exit('prefect' in sys.modules)"
     )
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_masks_of_frames_skipped_as_damaged_are_warned_of(tmp_path, prefect_harness, monkeypatch):
+    """Sweep 10, R9 in the ingest flow: the mask of a frame skipped as damaged is named, with
+    its frame, not called one that matches no frame."""
+    import cv2
+    import numpy as np
+
+    import peduncle_flows.ingest as FI
+    from tests.reliability import damage as DM
+
+    frames = F.make_frames(3, seed=7)
+    msgs = DM.ros2_messages(frames)
+    colour = [m for m in msgs if m.topic == F.COLOUR]
+    colour[1].fields["data"] = colour[1].fields["data"][:-7]
+    DM.write_ros2(tmp_path / "in" / "run1.mcap", msgs, DM.META)
+    folder = tmp_path / "ann" / "run1"
+    folder.mkdir(parents=True)
+    for f in frames:
+        cv2.imwrite(str(folder / f"{f.stamp_ns}.png"), np.zeros((24, 32), np.uint8))
+    said: list[str] = []
+
+    class Logger:  # the run's logger, as the flow sees it
+        def warning(self, fmt: str, *args: object) -> None:
+            said.append(fmt % args)
+
+        info = warning
+
+    monkeypatch.setattr(FI, "get_run_logger", Logger)
+    [s] = FI.ingest_flow(
+        [str(tmp_path / "in")], storage=str(tmp_path / "st"), annotations=str(tmp_path / "ann")
+    )
+    assert (s["frames"], s["annotations_skipped"], s["annotations_unmatched"]) == (2, 1, 0)
+    mask = folder / f"{frames[1].stamp_ns}.png"
+    warned = [w for w in said if "annotation mask(s) not used" in w]
+    assert len(warned) == 1 and f"{mask} (frame {frames[1].stamp_ns})" in warned[0], said
+    assert not any("match no frame" in w for w in said)
