@@ -131,7 +131,6 @@ def ingest_ground_truth(
     match and others match no stored frame, `on_warning` is told which (a truth file matching
     nothing at all is the caller's to say: it knows where the recordings went)."""
     check_directory(directory, "ground truth")
-    only_trip = trip  # (the loops below rebind `trip`)
     # a truth row belongs to the ingested frame with its recording name and stamp: names repeat
     # across trips (both may hold a run_000), and a recording copied into two trips has both
     frames = storage.read(
@@ -165,11 +164,11 @@ def ingest_ground_truth(
     for path, rows in truth:
         parts: dict[tuple[str, str, str], list[dict]] = {}
         for r in rows:
-            for cultivar, trip in _truth_homes(homes.get((r["recording"], r["stamp_ns"]), ()), r):
-                parts.setdefault((cultivar, trip, r["recording"]), []).append(r)
+            for cultivar, home in _truth_homes(homes.get((r["recording"], r["stamp_ns"]), ()), r):
+                parts.setdefault((cultivar, home, r["recording"]), []).append(r)
         if not parts:
             unmatched.append(path.name)
-        for (cultivar, trip, recording), group in parts.items():
+        for (cultivar, home, recording), group in parts.items():
             out = [
                 {
                     "recording": recording,
@@ -184,14 +183,14 @@ def ingest_ground_truth(
                 }
                 for r in group
             ]
-            where = {"cultivar": cultivar, "trip": trip}
+            where = {"cultivar": cultivar, "trip": home}
             # parts were once keyed by the name alone, so another trip's run_000 replaced them
             legacy = (
                 f"{storage.partition_path(GROUND_TRUTH, where)}/{_key('truth', recording)}.parquet"
             )
             if storage.is_file(legacy):
                 storage.delete_file(legacy)
-            key = _key("truth", cultivar, trip, recording)
+            key = _key("truth", cultivar, home, recording)
             # merged per frame: a file holding some frames of a recording once replaced its
             # whole stored truth (the others' truth deleted, cut success over fewer targets)
             before = storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist()
@@ -204,22 +203,22 @@ def ingest_ground_truth(
             storage.replace(GROUND_TRUTH, key, out + kept, **where)
             written += len(out)
             if storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist() != before:
-                changed.add(trip)
+                changed.add(home)
     if written and unmatched and on_warning is not None:
         # once dropped unsaid while the other files matched (sweep 10, R10)
         on_warning(
             f"ground truth {directory}: {len(unmatched)} of {len(truth)} file(s) match no stored "
-            + (f"frame of trip {only_trip}" if only_trip else "frame")
+            + (f"frame of trip {trip}" if trip else "frame")
             + f" (recordings not ingested, or another trip's), not used: {', '.join(unmatched[:5])}"
             + (", ..." if len(unmatched) > 5 else "")
         )
     given = {r["recording"] for _, rows in truth for r in rows}
-    changed |= _drop_orphan_truth(storage, homes, given, trip)
+    changed |= _drop_orphan_truth(storage, homes, given, trip)  # the caller's trip, or all
     # figures scored against the truth replaced are of another truth: every model's go (the
     # evaluation that follows scores the models it is asked for again; once, the others' stayed
     # and one page set two truths side by side)
-    for trip in sorted(changed):
-        drop_trip(storage, trip)
+    for home in sorted(changed):
+        drop_trip(storage, home)
     return written
 
 

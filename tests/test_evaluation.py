@@ -608,6 +608,22 @@ def test_truth_attaches_to_frames_ingested_under_another_cultivar(sim_trip, tmp_
     assert [r["cultivar"] for r in rows] == ["ducati"] * 3
 
 
+def test_truth_left_behind_in_another_trip_is_dropped(sim_trip, tmp_path):
+    """A recording re-ingested into another trip: truth ingested again without a trip left the
+    old trip's copy (the orphans were looked for in the last trip the loop had seen)."""
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+    from peduncle.storage import Storage
+
+    storage = Storage(tmp_path / "s")
+    ingest_paths([sim_trip / "recordings"], storage, IngestOptions(trip="first"))
+    assert E.ingest_ground_truth(storage, sim_trip / "ground_truth") == 3
+    ingest_paths([sim_trip / "recordings"], storage, IngestOptions(trip="second"))
+    assert {r["trip"] for r in storage.read("frames", columns=["trip"]).to_pylist()} == {"second"}
+    assert E.ingest_ground_truth(storage, sim_trip / "ground_truth") == 3
+    rows = storage.read("ground_truth", columns=["trip"]).to_pylist()
+    assert [r["trip"] for r in rows] == ["second"] * 3
+
+
 def test_images_of_one_name_in_two_cultivars_are_two_frames(tmp_path):
     """Sweep 6b, M9: frames were known by (recording, stamp) across cultivars: two teams'
     im0.png in one trip counted as one frame (the all-cultivars row said 3 frames of 6), and
