@@ -219,7 +219,7 @@ def test_a_model_saved_before_resize_existed_keeps_its_stretched_crops(tmp_path)
     assert cfg.miniinception.resize == "fit"  # what new models get
 
 
-def test_train_frames_and_names(storage, cfg):
+def test_train_frames_and_names(storage, cfg, svm_result):  # svm_result: pfh-svm-all stored
     r = train("miniinception", storage, cfg, train_frames=2, seed=0, cultivar="ducati")
     assert r.name == "miniinception-ducati-2f" and r.train_frames == 2
     m = detectors.load(storage, r.ref).manifest
