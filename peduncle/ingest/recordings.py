@@ -132,7 +132,7 @@ class IngestSummary:
     # labelled frames of these bytes that the annotation folder has no mask for: unlabelled now,
     # as the folder says (once without a word, "0 labels dropped")
     labels_removed: int = 0
-    notes: list[str] = field(default_factory=list)  # what a re-ingest did to stored frames
+    notes: list[str] = field(default_factory=list)  # topics passed over; what a re-ingest did
     nonfinite_depth_px: int = 0
     out_of_range_depth_px: int = 0  # negative, >= 65.535 m or 16UC1 65535 (saturated): set to 0
     calibration_after: int = 0  # frames whose only calibrations come after them
@@ -484,7 +484,10 @@ def ingest_recording(
     for old in stored.earlier:
         storage.delete_key(FRAMES, old)
     summary.replaced = sorted(stored.earlier)
-    summary.notes = stored.notes(stem, written, summary.labels_kept, relabel)
+    summary.notes = [
+        *plan.streams.passed_over,
+        *stored.notes(stem, written, summary.labels_kept, relabel),
+    ]
     summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
     summary.labels_removed = len(set(stored.labels) - labelled) if relabel else 0
     skipped = skipped_masks(annotations.masks, written, problems, opts.ingest.pair_tolerance_ns)

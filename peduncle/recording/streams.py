@@ -70,6 +70,9 @@ class Streams:
     colour: str
     depth: str
     calibration: str
+    # what the recording also holds for a role chosen by default: "colour topic(s) ... not
+    # ingested" (a second camera's images would otherwise go unmentioned)
+    passed_over: tuple[str, ...] = ()
 
 
 def _fits(info: TopicInfo, role: str) -> bool:
@@ -120,6 +123,7 @@ def select_streams(path: str, topics: dict[str, TopicInfo], cfg: IngestConfig) -
         "calibration": DEFAULT_INFO_TOPICS,
     }
     chosen: dict[str, str] = {}
+    passed_over: list[str] = []
     missing: list[str] = []
     ambiguous: list[str] = []
     for role in ROLES:
@@ -139,6 +143,12 @@ def select_streams(path: str, topics: dict[str, TopicInfo], cfg: IngestConfig) -
             if not _fits(topics[default], role):
                 raise RecordingError(_explain_unfit(path, topics[default], role))
             chosen[role] = default
+            others = sorted(t for t, info in topics.items() if t != default and _fits(info, role))
+            if others:
+                passed_over.append(
+                    f"{role} topic(s) {', '.join(others)} not ingested: {default} was read "
+                    f"(choose another with {_OPTION[role]})"
+                )
             continue
         candidates = sorted(t for t, info in topics.items() if _fits(info, role))
         if len(candidates) == 1:
@@ -163,7 +173,7 @@ def select_streams(path: str, topics: dict[str, TopicInfo], cfg: IngestConfig) -
         raise RecordingError(f"{path}: several candidate streams for {'; '.join(ambiguous)}")
     if len(set(chosen.values())) < 3:
         raise RecordingError(f"{path}: one topic chosen for two streams: {chosen}")
-    return Streams(chosen["colour"], chosen["depth"], chosen["calibration"])
+    return Streams(chosen["colour"], chosen["depth"], chosen["calibration"], tuple(passed_over))
 
 
 def _roles_for(role: str) -> tuple[str, ...]:

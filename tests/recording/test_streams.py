@@ -96,3 +96,18 @@ def test_undecodable_stream_says_why():
     )
     with pytest.raises(RecordingError, match="are unknown"):
         select_streams("r.mcap", unknown, IngestConfig())
+
+
+def test_other_topics_of_a_role_chosen_by_default_are_said():
+    # a second camera's colour topic beside the default one went unmentioned
+    second = _t("/camera2/color/image_raw", "sensor_msgs/msg/Image", "image", "colour")
+    s = select_streams("r.mcap", {**ROBOT, second.topic: second}, IngestConfig())
+    assert s.colour == "/camera/color/image_raw"
+    assert s.passed_over == (
+        "colour topic(s) /camera2/color/image_raw not ingested: /camera/color/image_raw was "
+        "read (choose another with --colour-topic (ingest.colour_topic))",
+    )
+    assert select_streams("r.mcap", ROBOT, IngestConfig()).passed_over == ()
+    # a topic the user chose: nothing to say
+    chosen = IngestConfig(colour_topic="/camera2/color/image_raw")
+    assert select_streams("r.mcap", {**ROBOT, second.topic: second}, chosen).passed_over == ()

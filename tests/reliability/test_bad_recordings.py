@@ -783,3 +783,19 @@ def test_recordings_discovery_passes_over_nothing(tmp_path):
     assert sorted(Path(r["file"]).name for r in rows) == ["killed", "old.bag.active"]
     assert storage.read("frames", columns=["recording"]).num_rows == 6
     record("discovery-case-links-unclosed", files=5, outcome="error")
+
+
+def test_a_second_colour_topic_is_said_not_ingested(frames, tmp_path):
+    """Sweep 8: a raw and a compressed colour topic: the raw one was read and the other's
+    messages were not mentioned."""
+    from peduncle.ingest.recordings import ingest_recording
+    from peduncle.storage import Storage
+
+    msgs = DM.ros2_messages(frames)
+    for m in [m for m in msgs if m.topic == F.COLOUR]:
+        f = {"header": m.fields["header"], "format": "png", "data": _png_of(m)}
+        msgs.append(DM.Msg(F.COMPRESSED, "sensor_msgs/msg/CompressedImage", f, m.log_time))
+    path = DM.write_ros2(tmp_path / "two.mcap", msgs, metadata=F.Spec().metadata)
+    s = ingest_recording(path, Storage(str(tmp_path / "s")), IngestOptions())
+    assert s.frames == len(frames) and s.topics["colour"] == F.COLOUR
+    assert any(f"{F.COMPRESSED} not ingested: {F.COLOUR} was read" in n for n in s.notes), s.notes
