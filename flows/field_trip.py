@@ -277,6 +277,8 @@ def field_trip_flow(
     annotations: str | None = None,
     ground_truth_dir: str | None = None,
     trip: str | None = None,
+    cultivar_if_missing: str | None = None,
+    site_if_missing: str | None = None,
     split: str | None = None,
     train: bool = False,
     models: list[str] | None = None,
@@ -290,6 +292,8 @@ def field_trip_flow(
 ) -> dict[str, Any]:
     """Process an inbox end to end: one trip folder, or a folder of trip folders (each named
     by its folder), or `paths`; an inbox without recordings is a run with nothing new.
+    `cultivar_if_missing`, `site_if_missing`: for recordings whose metadata names none (ROS 1
+    bags); a recording that names its own keeps it.
     Recordings already ingested are skipped, unless their annotations changed since (they
     are ingested again, and build and detection redo those recordings only). `split`: put
     the trip's new recordings in this split (e.g. test, for a held-out trip). `train`: retrain
@@ -362,6 +366,14 @@ def field_trip_flow(
                         annotations=p["annotations"],
                         trip=trip or p["name"],
                         ingest_config=cfg["ingest"],
+                        facts_if_missing={
+                            k: v
+                            for k, v in (
+                                ("cultivar", cultivar_if_missing),
+                                ("site", site_if_missing),
+                            )
+                            if v
+                        },
                     )
                     frames = sum(s["frames"] for s in done)
                     failed = sum(s["status"] == "failed" for s in done)

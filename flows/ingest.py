@@ -49,9 +49,12 @@ def ingest_flow(
     trip: str | None = None,
     strict: bool = False,
     ingest_config: IngestConfig | None = None,
+    facts_if_missing: dict[str, str] | None = None,
 ) -> list[dict[str, Any]]:
     """Ingest every recording under `paths` (files or directories). One task at a time by
-    default: each task already encodes on a thread per core."""
+    default: each task already encodes on a thread per core. `cultivar`, `site`, `trip`
+    override every recording's metadata; `facts_if_missing` fills in what a recording's
+    metadata does not name (a ROS 1 bag names nothing)."""
     logger = get_run_logger()
     # a missing folder would leave every frame unlabelled: an error before anything is written
     check_annotations(annotations, "annotations")
@@ -62,6 +65,7 @@ def ingest_flow(
         "cultivar": cultivar,
         "site": site,
         "trip": trip,
+        "facts_if_missing": facts_if_missing or {},
         "strict": strict,
     }
     hashes, repeats = recordings.hashes_and_repeats(files)  # the same bytes twice: first name wins

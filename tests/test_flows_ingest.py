@@ -30,6 +30,21 @@ def test_flow_maps_over_recordings_and_reports_failures(trip, prefect_harness):
     assert Storage(store).read("frames").num_rows == 5
 
 
+def test_facts_if_missing_reach_the_recordings_that_name_none(tmp_path, prefect_harness):
+    # `run field-trip --cultivar` for ROS 1 bags: their cultivar, the others keep their own
+    from peduncle_flows.ingest import ingest_flow
+
+    F.write(tmp_path / "in" / "bare.mcap", F.make_frames(2, seed=1), F.Spec(metadata=None))
+    F.write(tmp_path / "in" / "named.mcap", F.make_frames(2, seed=2))
+    out = ingest_flow(
+        [str(tmp_path / "in")],
+        storage=str(tmp_path / "st"),
+        trip="t1",
+        facts_if_missing={"cultivar": "sven"},
+    )
+    assert {s["recording"]: s["cultivar"] for s in out} == {"bare": "sven", "named": "ducati"}
+
+
 def test_retry_condition_only_for_io_errors():
     from prefect.states import Completed, Failed
 

@@ -353,6 +353,17 @@ def _add_run(sub: Subcommands) -> None:
         help="trip name (default: from each recording's metadata)",
     )
     ft.add_argument(
+        "--cultivar",
+        type=options.slug("cultivar"),
+        help="the cultivar of recordings whose metadata names none (ROS 1 bags); "
+        "the others keep their own",
+    )
+    ft.add_argument(
+        "--site",
+        type=options.slug("site"),
+        help="the site of recordings whose metadata names none; the others keep their own",
+    )
+    ft.add_argument(
         "--split",
         choices=("train", "validation", "test"),
         help="put the new recordings in this split (test: a held-out trip)",

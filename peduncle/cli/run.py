@@ -109,6 +109,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             paths=args.paths or None,
             storage=args.storage,
             trip=args.trip,
+            cultivar_if_missing=args.cultivar,
+            site_if_missing=args.site,
             split=args.split,
             train=args.train,
             models=args.models,

@@ -36,15 +36,16 @@ def trip_facts(
     metadata: dict[str, dict[str, str]],
     overrides: Mapping[str, str | None],
     cultivars: Sequence[str],
+    if_missing: Mapping[str, str] | None = None,
 ) -> dict:
     """cultivar, site, trip, date, robot: `overrides` (the command line) first, then the
-    field_trip record. Cultivar, site and trip must be slugs (`peduncle.names`), the date
+    field_trip record, then `if_missing` (facts for recordings that name none). Cultivar, site and trip must be slugs (`peduncle.names`), the date
     YYYY-MM-DD (`check_date`); the cultivar one of `cultivars` unless that is empty (an optional
     allow-list)."""
     meta = metadata.get(TRIP_METADATA, {})
 
     def pick(name: str) -> str | None:
-        value = overrides.get(name) or meta.get(name)
+        value = overrides.get(name) or meta.get(name) or (if_missing or {}).get(name)
         return str(value).strip() or None if value is not None else None
 
     facts = {k: pick(k) for k in TRIP_FACTS}
@@ -62,7 +63,11 @@ def trip_facts(
         try:
             check_slug(name, facts[name])
         except ValueError as exc:
-            where = "given" if overrides.get(name) else f"in the {TRIP_METADATA!r} metadata"
+            where = (
+                "given"
+                if overrides.get(name) or not meta.get(name)
+                else f"in the {TRIP_METADATA!r} metadata"
+            )
             raise RecordingError(f"{path}: {exc} ({where}; give --{name})") from exc
     if facts["date"] is not None:  # stored in every frame's date column as it is
         where = "given" if overrides.get("date") else f"the {TRIP_METADATA!r} metadata's"
@@ -185,20 +190,22 @@ def plan_recording(
     config: IngestConfig,
     overrides: Mapping[str, str | None],
     annotations: dict[int, str],
+    if_missing: Mapping[str, str] | None = None,
 ) -> Plan:
     """Walk 1 over the recording at `path` (its damage recorded in `scan`): the plan of walk 2.
 
-    `overrides`: the trip facts given on the command line; `annotations`: stamp -> mask path.
+    `overrides`: the trip facts given on the command line; `annotations`: stamp -> mask path;
+    `if_missing`: trip facts for a recording whose metadata names none.
     Raises RecordingError when the recording as a whole cannot be ingested; its ``facts``
     attribute holds the trip facts where the metadata or `overrides` tell them (else None), so
     that the failure's ingest_errors rows say which cultivar and trip it was for.
     """
     try:
-        return _plan(path, scan, config, overrides, annotations)
+        return _plan(path, scan, config, overrides, annotations, if_missing)
     except RecordingError as exc:
         if getattr(exc, "facts", None) is None:
             try:
-                exc.facts = trip_facts(path, scan.metadata, overrides, config.cultivars)
+                exc.facts = trip_facts(path, scan.metadata, overrides, config.cultivars, if_missing)
             except RecordingError:
                 exc.facts = None
         raise
@@ -210,6 +217,7 @@ def _plan(
     config: IngestConfig,
     overrides: Mapping[str, str | None],
     annotations: dict[int, str],
+    if_missing: Mapping[str, str] | None = None,
 ) -> Plan:
     problems: list[Problem] = []
     topics, images, calibrations, transforms = _scan_headers(
@@ -234,7 +242,7 @@ def _plan(
         extra = f" ({scan.damage.describe()})" if scan.damage else ""
         raise RecordingError(f"{path}: empty recording: no messages{extra}")
     streams = select_streams(path, topics, config)
-    facts = trip_facts(path, scan.metadata, overrides, config.cultivars)
+    facts = trip_facts(path, scan.metadata, overrides, config.cultivars, if_missing)
 
     colour = _usable(images.get(streams.colour, []), streams.colour, "colour", problems)
     depth = _usable(images.get(streams.depth, []), streams.depth, "depth", problems)

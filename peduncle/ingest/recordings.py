@@ -71,6 +71,9 @@ class IngestOptions:
     trip: str | None = None
     date: str | None = None
     robot: str | None = None
+    # trip facts for a recording whose metadata names none (a ROS 1 bag carries no metadata):
+    # `run field-trip --cultivar`, which must not relabel the recordings that name their own
+    facts_if_missing: dict[str, str] = field(default_factory=dict)
     strict: bool = False
     workers: int = 0  # encoder threads; 0: one per core
     png_compression: int = PNG_COMPRESSION
@@ -277,7 +280,9 @@ def ingest_recording(
         if shown != path:  # the name would be the recording's, in every dataset and report
             raise RecordingError(f"{shown}: {NOT_UTF8}")
         fmt = recording_format(path)
-        plan = plan_recording(path, scan, opts.ingest, opts.trip_overrides, annotations.masks)
+        plan = plan_recording(
+            path, scan, opts.ingest, opts.trip_overrides, annotations.masks, opts.facts_if_missing
+        )
     except RecordingError as exc:
         if not opts.strict and summary.sha256:
             storage.replace(

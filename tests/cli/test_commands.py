@@ -212,6 +212,7 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(field_trip, "reprocess_cultivar_flow", fake("reprocess"))
     args = ["--set", "filter.threshold=0.7", "run", "field-trip", "a.mcap", "b", "--inbox", "in"]
     args += ["--split", "test", "--models", "pfh-svm", "--train-frames", "41", "74"]
+    args += ["--cultivar", "sven"]  # for recordings that name none (ROS 1 bags)
     assert main([*args, "--size-models", "miniinception"]) == 0
     got = calls["field-trip"]
     assert got["config"]["filter"]["threshold"] == 0.7
@@ -220,6 +221,8 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys, tmp_path):
         "paths": ["a.mcap", "b"],
         "storage": None,
         "trip": None,
+        "cultivar_if_missing": "sven",
+        "site_if_missing": None,
         "split": "test",
         "train": False,
         "models": ["pfh-svm"],

@@ -63,6 +63,24 @@ def test_discovery_with_other_topic_names_and_overrides(tmp_path, storage):
         ingest_recording(path, storage, IngestOptions(ingest=IngestConfig(colour_topic="/nope")))
 
 
+def test_facts_if_missing_fill_in_only_what_the_metadata_lacks(tmp_path, storage):
+    # `run field-trip --cultivar`: a ROS 1 bag names no cultivar, and the run had no way to
+    # give one; the recordings that name their own must keep it
+    bare = F.write(tmp_path / "bare.mcap", F.make_frames(2), F.Spec(metadata=None))
+    named = F.write(tmp_path / "named.mcap", F.make_frames(2, seed=3))
+    fill = IngestOptions(trip="t1", facts_if_missing={"cultivar": "sven", "site": "ayr"})
+    s = ingest_recording(bare, storage, fill)
+    assert (s.cultivar, s.site) == ("sven", "ayr")
+    s = ingest_recording(named, storage, fill)
+    assert (s.cultivar, s.site) == ("ducati", "giru")  # its metadata's
+    both = IngestOptions(cultivar="mercuno", facts_if_missing={"cultivar": "sven"})
+    assert ingest_recording(named, storage, both).cultivar == "mercuno"  # an override wins
+    with pytest.raises(RecordingError, match="'Sven' is not a valid name.*given"):
+        ingest_recording(
+            bare, storage, IngestOptions(trip="t1", facts_if_missing={"cultivar": "Sven"})
+        )
+
+
 def test_trip_facts_from_metadata_or_command_line(tmp_path, storage):
     path = F.write(tmp_path / "nometa.mcap", F.make_frames(2), F.Spec(metadata=None))
     with pytest.raises(RecordingError, match="nometa.mcap: no cultivar.*give --cultivar"):
