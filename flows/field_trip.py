@@ -108,6 +108,8 @@ def evaluate(storage: str | None, config: dict[str, Any], trip: str) -> int:
 @task(name="report", **TRANSIENT_RETRIES, task_run_name="report {trip}")
 def write_report(storage: str | None, config: dict[str, Any], trip: str) -> list[str]:
     paths = report.write_reports(Storage(storage), PipelineConfig.from_dict(config), trip)
+    for w in paths.warnings:  # figures of older data than the trip's (`trips` says stale)
+        get_run_logger().warning(w)
     publish(Storage(storage), trip, paths)
     return [str(p) for p in paths.html]
 

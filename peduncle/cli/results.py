@@ -140,5 +140,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     for p in [*paths.html, paths.summary_json, paths.csv, paths.index, *paths.trends]:
         if p:
             out.print(f"wrote {p}")
+    for w in paths.warnings:
+        console.print(f"[yellow]{plain(w)}", soft_wrap=True)
     emit(args, {"storage": storage.root, "trip": args.trip, **dataclasses.asdict(paths)})
     return ExitCode.DONE

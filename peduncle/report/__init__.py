@@ -80,6 +80,8 @@ class ReportPaths:
     csv: str
     index: str = ""  # reports/index.html: every reported trip, every trend page
     trends: list[str] = field(default_factory=list)  # reports/_trends/<cultivar>.html
+    # why the figures do not describe the trip's data as it is now (`stale_figures`)
+    warnings: list[str] = field(default_factory=list)
 
 
 def write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
@@ -220,6 +222,38 @@ def _write_index(storage: Storage) -> str:
     return path
 
 
+def stale_figures(storage: Storage, cfg: PipelineConfig, trip: str, models: set[str]) -> list[str]:
+    """Sentences saying why the trip's figures of `models` are not of its data as it is now,
+    as `peduncle trips` judges it: its build is stale (labels corrected and re-ingested, a
+    frames part gone), or a model's detections or metrics are. Once a report of figures that
+    `trips` called stale said nothing."""
+    from ..catalog import DONE, STALE, CatalogError, trips
+
+    try:
+        (info,) = trips(storage, cfg, trip, quick=True)
+    except CatalogError:
+        return []
+    if not info.frames["total"]:  # every frame gone: the pages of its cultivars go too
+        return []
+    b = info.build
+    if b["state"] != DONE:
+        why = [f"{b['stale']} of {b['parts']} recording(s) changed since their RoIs were built"]
+        if b["missing"]:
+            why.append(f"{b['missing']} not built")
+        if b["left_behind"]:
+            why.append(f"{b['left_behind']} whose frames are gone")
+        return [
+            f"These figures are stale: trip {trip}'s build is {b['state']} ({'; '.join(why)}); "
+            "run build, detect and evaluate, then report again."
+        ]
+    return [
+        f"{m}'s figures are stale ({steps['metrics'].get('detail') or steps['detections'].get('detail') or 'its detections changed'}): "
+        f"run detect and evaluate (`--model {m} --trip {trip}`), then report again."
+        for m, steps in sorted(info.models.items())
+        if m in models and steps["metrics"]["state"] == STALE
+    ]
+
+
 def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
     split = cfg.evaluation.split
     rows = trip_metrics(storage, trip, split)
@@ -264,6 +298,8 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         "metrics_sha256": rows_sha256(rows, evaluation.MEASURED_COLUMNS),
         "cultivars": {},
     }
+    stale = stale_figures(storage, cfg, trip, {r["model"] for r in rows})
+    summary["stale"] = stale
     html_paths, csv_rows = [], []
     with plots.pinned_style():
         for cultivar in pages:
@@ -280,6 +316,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             summary_text += text.mixed_versions(mine, trip)
             pooled = {m: v for m, v in text.detection_versions(mine).items() if len(v) > 1}
             summary_text += text.retrain_models(models, changed)
+            summary_text = stale + summary_text  # first: the page's figures are of older data
             sizes = tables.size_variants(models)
             pepper = tables.pepper_row(models)
             rules = tables.hardness_rows(hardness, cultivar)
@@ -402,6 +439,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         csv=storage.location(csv_path),
         index=storage.location(_write_index(storage)),
         trends=[storage.location(p) for p in trend_paths],
+        warnings=stale,
     )
 
 

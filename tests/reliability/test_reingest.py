@@ -626,3 +626,32 @@ def test_evaluate_says_when_the_trip_was_relabelled_since_its_build(trip, tmp_pa
     said = " ".join(capsys.readouterr().err.split())
     assert "its build is stale (1 recording(s) of 1 changed since their RoIs were built" in said
     record("relabelled-since-build-said", outcome="ok")
+
+
+def test_report_says_its_figures_are_stale(trip, tmp_path, capsys):
+    """Sweep 11: relabelled and re-ingested without a build, `report` wrote the old figures
+    with only "wrote ..." (the page said nothing, `trips` said stale)."""
+    import json
+
+    folder, rec = trip
+    store = str(tmp_path / "st")
+    _detected(capsys, folder, rec, store)
+    everything = ["--set", "evaluation.split=all"]
+    assert main([*everything, "evaluate", "--storage", store]) == 0
+    t = _trip_of(store)
+    capsys.readouterr()
+    assert main([*everything, "report", "--trip", t, "--storage", store]) == 0
+    assert "stale" not in capsys.readouterr().err  # figures of the data as it is: no word
+    fewer = tmp_path / "fewer"
+    shutil.copytree(folder / "annotations", fewer)
+    sorted(fewer.rglob("*.png"))[0].unlink()
+    assert _ingest(capsys, str(rec), "--annotations", str(fewer), "--storage", store)[0] == 0
+    assert main([*everything, "evaluate", "--storage", store]) == 0
+    capsys.readouterr()
+    assert main([*everything, "report", "--trip", t, "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert f"These figures are stale: trip {t}'s build is stale (1 of 1 recording(s)" in said
+    summary = json.loads((Path(store) / "reports" / t / "summary.json").read_text())
+    assert summary["stale"] and "build is stale" in summary["stale"][0]
+    page = (Path(store) / "reports" / t / "all.html").read_text()
+    assert "These figures are stale" in page
