@@ -14,7 +14,8 @@
 Re-ingesting a recording (``StoredFrames``): without an annotation folder for it, the labels
 its stored frames have are kept; a file with other bytes under the name of a stored recording
 of the same cultivar and trip replaces that part (removed once the new part is in place; a
-damaged copy lacking some of its frames does not).
+damaged copy lacking some of its frames does not). Two ingests of one file at once take turns on
+its lock (``recording_lock``) from that read to the commit, so the second keeps the first's labels.
 
 Memory is bounded by the messages waiting for their partner, not by the recording's length
 (and, on a re-ingest that keeps labels, by the stored masks, a few KB a frame).
@@ -32,6 +33,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import AbstractContextManager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePath
 from typing import Any
@@ -46,7 +48,7 @@ from ..names import shown_path
 from ..recording import decode as D
 from ..recording.bags import ROSBAG2_METADATA, recording_format, recording_sha256, recording_size
 from ..recording.reader import Decoders, RecordingError, Scan, walk
-from ..storage import DatasetError, Storage, partition_filter
+from ..storage import DATASETS, DatasetError, Storage, partition_filter
 from .encode import encode_frame
 from .plan import (
     TRIP_FACTS,
@@ -335,181 +337,203 @@ def ingest_recording(
             )
         raise RecordingError(reason)
     relabel = annotations.folder is not None  # else the stored labels stay
-    # read even when relabelling: a mask that does not read keeps the frame's stored label
-    stored = stored_frames(storage, sha, stem, facts)
-    clash = sorted(k for k in stored.earlier if this_run and k in this_run)
-    if clash:  # two files of one run under one name (two robots' run_000): never replace
-        reason = (
-            f"{path}: recording {stem} of {facts['cultivar']}/{facts['trip']} was ingested "
-            f"from {this_run[clash[0]]} in this run, with other bytes: not ingested (a "
-            "recording is known by its name in its trip: rename one, or give it another --trip)"
-        )
-        if not opts.strict:
-            storage.replace(
-                INGEST_ERRORS,
-                sha,
-                error_rows([Problem("recording", reason)], path, stem, sha, facts),
+    # Held from reading what is stored of these bytes to the commit of their part: a concurrent
+    # ingest of them (one with annotations) must not commit in between, as its labels would be
+    # replaced by this part's, read before (sweep 11: 0 labelled frames, both runs exit 0).
+    with recording_lock(storage, sha):
+        # read even when relabelling: a mask that does not read keeps the frame's stored label
+        stored = stored_frames(storage, sha, stem, facts)
+        clash = sorted(k for k in stored.earlier if this_run and k in this_run)
+        if clash:  # two files of one run under one name (two robots' run_000): never replace
+            reason = (
+                f"{path}: recording {stem} of {facts['cultivar']}/{facts['trip']} was ingested "
+                f"from {this_run[clash[0]]} in this run, with other bytes: not ingested (a "
+                "recording is known by its name in its trip: rename one, or give it another --trip)"
             )
-        raise RecordingError(reason)
-    if not opts.strict:  # a stored part that does not read is no problem of this file
-        problems.extend(stored.problems)
+            if not opts.strict:
+                storage.replace(
+                    INGEST_ERRORS,
+                    sha,
+                    error_rows([Problem("recording", reason)], path, stem, sha, facts),
+                )
+            raise RecordingError(reason)
+        if not opts.strict:  # a stored part that does not read is no problem of this file
+            problems.extend(stored.problems)
 
-    constant = {
-        "site": facts["site"],
-        "date": facts["date"],
-        "robot": facts["robot"],
-        "source": fmt,  # mcap | rosbag2 | rosbag1
-        "recording": stem,
-        "recording_sha256": sha,
-    }
-    total = len(plan.jobs)
-    done = 0
-    written: set[int] = set()  # stamps
-    labelled: set[int] = set()
-    try:
-        with (
-            storage.writer(FRAMES, sha, cultivar=facts["cultivar"], trip=facts["trip"]) as part,
-            ThreadPoolExecutor(max_workers=opts.threads, thread_name_prefix="ingest") as pool,
-        ):
-            inflight: deque[Future] = deque()
-            batch: list[dict] = []
+        constant = {
+            "site": facts["site"],
+            "date": facts["date"],
+            "robot": facts["robot"],
+            "source": fmt,  # mcap | rosbag2 | rosbag1
+            "recording": stem,
+            "recording_sha256": sha,
+        }
+        total = len(plan.jobs)
+        done = 0
+        written: set[int] = set()  # stamps
+        labelled: set[int] = set()
+        try:
+            with (
+                storage.writer(FRAMES, sha, cultivar=facts["cultivar"], trip=facts["trip"]) as part,
+                ThreadPoolExecutor(max_workers=opts.threads, thread_name_prefix="ingest") as pool,
+            ):
+                inflight: deque[Future] = deque()
+                batch: list[dict] = []
 
-            def drain(limit: int) -> None:
-                nonlocal done
-                while len(inflight) > limit:
-                    row, found = inflight.popleft().result()
-                    problems.extend(found)
-                    done += 1
-                    if row is None:
-                        summary.skipped += 1
-                    else:
-                        row.update(constant)
-                        bad_mask = relabel and any(p.level == "labels" for p in found)
-                        if row["labels"] is None and (bad_mask or not relabel):
-                            row["labels"] = stored.labels_for(row)
-                            summary.labels_kept += row["labels"] is not None
-                        summary.nonfinite_depth_px += row["depth_nonfinite_px"] or 0
-                        summary.out_of_range_depth_px += row.pop("_out_of_range", 0)
-                        summary.labelled += row["labels"] is not None
-                        written.add(row["stamp_ns"])
-                        if row["labels"] is not None:
-                            labelled.add(row["stamp_ns"])
-                        batch.append(row)
-                    if opts.strict and found:
-                        raise strict_failure(path, found)
-                    if len(batch) >= _BATCH_ROWS:
-                        part.write_rows(batch)
-                        batch.clear()
-                    if progress:
-                        progress(done, total)
+                def drain(limit: int) -> None:
+                    nonlocal done
+                    while len(inflight) > limit:
+                        row, found = inflight.popleft().result()
+                        problems.extend(found)
+                        done += 1
+                        if row is None:
+                            summary.skipped += 1
+                        else:
+                            row.update(constant)
+                            bad_mask = relabel and any(p.level == "labels" for p in found)
+                            if row["labels"] is None and (bad_mask or not relabel):
+                                row["labels"] = stored.labels_for(row)
+                                summary.labels_kept += row["labels"] is not None
+                            summary.nonfinite_depth_px += row["depth_nonfinite_px"] or 0
+                            summary.out_of_range_depth_px += row.pop("_out_of_range", 0)
+                            summary.labelled += row["labels"] is not None
+                            written.add(row["stamp_ns"])
+                            if row["labels"] is not None:
+                                labelled.add(row["stamp_ns"])
+                            batch.append(row)
+                        if opts.strict and found:
+                            raise strict_failure(path, found)
+                        if len(batch) >= _BATCH_ROWS:
+                            part.write_rows(batch)
+                            batch.clear()
+                        if progress:
+                            progress(done, total)
 
-            pending: dict[int, Job] = {}
-            decoders = Decoders()
-            scan2 = Scan(path)
-            wanted = {plan.streams.colour, plan.streams.depth}
-            ordinals: Counter = Counter()
-            changed: set[int] = set()  # jobs whose messages no longer decode
-            # CRCs checked again: walk 2 must skip exactly the damage walk 1 skipped
-            for channel, schema, message in walk(path, scan2, topics=wanted):
-                ordinal = ordinals[channel.topic]
-                ordinals[channel.topic] += 1
-                hit = plan.by_ordinal.get((channel.topic, ordinal))
-                if hit is None:
-                    continue
-                index, which, log_time, stamp = hit
-                job = plan.jobs[index]
-                try:  # it decoded in walk 1: failing now means the file changed under us
-                    if message.log_time != log_time:
-                        raise D.FrameError(f"log time {message.log_time}, walk 1 read {log_time}")
-                    msg = decoders.decoder(channel, schema)(message.data)
-                    img = D.image_msg(msg, compressed=channel.schema_name in D.COMPRESSED_SCHEMAS)
-                    if img.stamp_ns != stamp:
-                        raise D.FrameError(f"stamp {img.stamp_ns}, walk 1 read {stamp}")
-                except Exception as exc:  # noqa: BLE001 - recorded; the frame is skipped
-                    if index not in changed:
-                        changed.add(index)
-                        problems.append(
-                            Problem(
-                                "frame",
-                                f"{channel.topic}: message changed on the second read: {exc}",
-                                channel.topic,
-                                job.stamp_ns,
-                                message.log_time,
+                pending: dict[int, Job] = {}
+                decoders = Decoders()
+                scan2 = Scan(path)
+                wanted = {plan.streams.colour, plan.streams.depth}
+                ordinals: Counter = Counter()
+                changed: set[int] = set()  # jobs whose messages no longer decode
+                # CRCs checked again: walk 2 must skip exactly the damage walk 1 skipped
+                for channel, schema, message in walk(path, scan2, topics=wanted):
+                    ordinal = ordinals[channel.topic]
+                    ordinals[channel.topic] += 1
+                    hit = plan.by_ordinal.get((channel.topic, ordinal))
+                    if hit is None:
+                        continue
+                    index, which, log_time, stamp = hit
+                    job = plan.jobs[index]
+                    try:  # it decoded in walk 1: failing now means the file changed under us
+                        if message.log_time != log_time:
+                            raise D.FrameError(
+                                f"log time {message.log_time}, walk 1 read {log_time}"
+                            )
+                        msg = decoders.decoder(channel, schema)(message.data)
+                        img = D.image_msg(
+                            msg, compressed=channel.schema_name in D.COMPRESSED_SCHEMAS
+                        )
+                        if img.stamp_ns != stamp:
+                            raise D.FrameError(f"stamp {img.stamp_ns}, walk 1 read {stamp}")
+                    except Exception as exc:  # noqa: BLE001 - recorded; the frame is skipped
+                        if index not in changed:
+                            changed.add(index)
+                            problems.append(
+                                Problem(
+                                    "frame",
+                                    f"{channel.topic}: message changed on the second read: {exc}",
+                                    channel.topic,
+                                    job.stamp_ns,
+                                    message.log_time,
+                                )
+                            )
+                        continue
+                    if index in changed:
+                        continue
+                    setattr(job, which, img)
+                    pending[index] = job
+                    if job.colour is not None and job.depth is not None:
+                        del pending[index]
+                        inflight.append(
+                            pool.submit(
+                                encode_frame,
+                                job,
+                                opts.png_compression,
+                                opts.ingest.max_image_pixels,
                             )
                         )
-                    continue
-                if index in changed:
-                    continue
-                setattr(job, which, img)
-                pending[index] = job
-                if job.colour is not None and job.depth is not None:
-                    del pending[index]
-                    inflight.append(
-                        pool.submit(
-                            encode_frame, job, opts.png_compression, opts.ingest.max_image_pixels
+                        drain(2 * opts.threads + 2)
+                drain(0)
+                for index in changed:
+                    pending.pop(index, None)
+                    summary.skipped += 1
+                for job in pending.values():  # a message that walk 1 read and walk 2 did not
+                    summary.skipped += 1
+                    problems.append(
+                        Problem(
+                            "frame",
+                            "message vanished on the second read",
+                            job.colour_topic,
+                            job.stamp_ns,
                         )
                     )
-                    drain(2 * opts.threads + 2)
-            drain(0)
-            for index in changed:
-                pending.pop(index, None)
-                summary.skipped += 1
-            for job in pending.values():  # a message that walk 1 read and walk 2 did not
-                summary.skipped += 1
-                problems.append(
-                    Problem(
-                        "frame",
-                        "message vanished on the second read",
-                        job.colour_topic,
-                        job.stamp_ns,
-                    )
+                if opts.strict and problems:
+                    raise strict_failure(path, problems)
+                if batch:
+                    part.write_rows(batch)
+                summary.frames = part.rows
+                if not summary.frames:  # every paired frame was broken: the stored part stays
+                    raise _NotWritten(f"no frame could be ingested ({summary.skipped} broken)")
+                broken = summary.skipped > 0 or any(
+                    p.level in ("frame", "damage") for p in problems
                 )
-            if opts.strict and problems:
-                raise strict_failure(path, problems)
-            if batch:
-                part.write_rows(batch)
-            summary.frames = part.rows
-            if not summary.frames:  # every paired frame was broken: the stored part stays
-                raise _NotWritten(f"no frame could be ingested ({summary.skipped} broken)")
-            broken = summary.skipped > 0 or any(p.level in ("frame", "damage") for p in problems)
-            refused = stored.refuse(written, broken)
-            if refused:  # a damaged copy: its part is not written, the earlier one stays
-                raise _NotWritten(refused)
-    except _NotWritten as exc:
-        reason = f"{path}: {exc}"
-        if not opts.strict:
-            storage.replace(
-                INGEST_ERRORS,
-                sha,
-                error_rows([*problems, Problem("recording", reason)], path, stem, sha, facts),
-            )
-        raise RecordingError(reason) from None
-    # the new part is in place: the earlier bytes of this recording go (a crash before this
-    # leaves both parts, as a rerun would find and fix them)
-    for old in stored.earlier:
-        storage.delete_key(FRAMES, old)
-    summary.replaced = sorted(stored.earlier)
-    summary.notes = [
-        *plan.streams.passed_over,
-        *stored.notes(stem, written, summary.labels_kept, relabel),
-    ]
-    summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
-    summary.labels_removed = len(set(stored.labels) - labelled) if relabel else 0
-    skipped = skipped_masks(annotations.masks, written, problems, opts.ingest.pair_tolerance_ns)
-    if skipped:  # they match a frame, one skipped as damaged: not "match no frame"
-        unmatched = [p for p in unmatched if p not in skipped]
-        summary.annotations_unmatched = len(unmatched)
-        summary.annotations_unmatched_files = unmatched[:SHOWN_FILES]
-        summary.annotations_skipped = len(skipped)
-        summary.annotations_skipped_files = sorted(skipped)[:SHOWN_FILES]
-    summary.errors = len(problems)
-    labels = [p for p in problems if p.level == "labels"]
-    summary.label_problems = len(labels)
-    summary.label_problem_reasons = [p.reason for p in labels[:SHOWN_FILES]]
-    storage.replace(INGEST_ERRORS, sha, error_rows(problems, path, stem, sha, facts))
-    drop_stale_errors(storage, sha, shown, stem, facts, stored.earlier)
-    summary.seconds = time.perf_counter() - t0
-    return summary
+                refused = stored.refuse(written, broken)
+                if refused:  # a damaged copy: its part is not written, the earlier one stays
+                    raise _NotWritten(refused)
+        except _NotWritten as exc:
+            reason = f"{path}: {exc}"
+            if not opts.strict:
+                storage.replace(
+                    INGEST_ERRORS,
+                    sha,
+                    error_rows([*problems, Problem("recording", reason)], path, stem, sha, facts),
+                )
+            raise RecordingError(reason) from None
+        # the new part is in place: the earlier bytes of this recording go (a crash before this
+        # leaves both parts, as a rerun would find and fix them)
+        for old in stored.earlier:
+            storage.delete_key(FRAMES, old)
+        summary.replaced = sorted(stored.earlier)
+        summary.notes = [
+            *plan.streams.passed_over,
+            *stored.notes(stem, written, summary.labels_kept, relabel),
+        ]
+        summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
+        summary.labels_removed = len(set(stored.labels) - labelled) if relabel else 0
+        skipped = skipped_masks(annotations.masks, written, problems, opts.ingest.pair_tolerance_ns)
+        if skipped:  # they match a frame, one skipped as damaged: not "match no frame"
+            unmatched = [p for p in unmatched if p not in skipped]
+            summary.annotations_unmatched = len(unmatched)
+            summary.annotations_unmatched_files = unmatched[:SHOWN_FILES]
+            summary.annotations_skipped = len(skipped)
+            summary.annotations_skipped_files = sorted(skipped)[:SHOWN_FILES]
+        summary.errors = len(problems)
+        labels = [p for p in problems if p.level == "labels"]
+        summary.label_problems = len(labels)
+        summary.label_problem_reasons = [p.reason for p in labels[:SHOWN_FILES]]
+        storage.replace(INGEST_ERRORS, sha, error_rows(problems, path, stem, sha, facts))
+        drop_stale_errors(storage, sha, shown, stem, facts, stored.earlier)
+        summary.seconds = time.perf_counter() - t0
+        return summary
+
+
+def recording_lock(storage: Storage, sha: str) -> AbstractContextManager[None]:
+    """The lock of one recording's bytes (`sha`: their sha256, the key of their frames part),
+    ``<root>/datasets/.locks/frames-<sha256>.lock``: an ingest of them holds it from reading their
+    stored labels to the commit of its part, so that two ingests of one file take turns (the
+    second keeps the first's labels) while those of other files go on in parallel. Taken before
+    the frames dataset's own commit lock, never while holding it."""
+    return storage.lock(DATASETS, f"{FRAMES}-{sha}")
 
 
 def skipped_masks(
