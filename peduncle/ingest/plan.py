@@ -37,12 +37,23 @@ def trip_facts(
     overrides: Mapping[str, str | None],
     cultivars: Sequence[str],
     if_missing: Mapping[str, str] | None = None,
+    conflicts: Mapping[str, Mapping[str, Sequence[str]]] | None = None,
 ) -> dict:
     """cultivar, site, trip, date, robot: `overrides` (the command line) first, then the
     field_trip record, then `if_missing` (facts for recordings that name none). Cultivar, site and trip must be slugs (`peduncle.names`), the date
     YYYY-MM-DD (`check_date`); the cultivar one of `cultivars` unless that is empty (an optional
-    allow-list)."""
+    allow-list). `conflicts` (``Scan.metadata_conflicts``): a fact that the file's field_trip
+    records give different values is an error naming them, unless `overrides` has it."""
     meta = metadata.get(TRIP_METADATA, {})
+    clash = {
+        k: v for k, v in ((conflicts or {}).get(TRIP_METADATA) or {}).items() if k in TRIP_FACTS
+    }
+    for name, values in sorted(clash.items()):
+        if not overrides.get(name):  # the command line's value resolves it
+            raise RecordingError(
+                f"{path}: the recording's {TRIP_METADATA!r} metadata records disagree on "
+                f"{name}: {' vs '.join(repr(v) for v in values)}; give --{name}"
+            )
 
     def pick(name: str) -> str | None:
         value = overrides.get(name) or meta.get(name) or (if_missing or {}).get(name)
@@ -205,7 +216,14 @@ def plan_recording(
     except RecordingError as exc:
         if getattr(exc, "facts", None) is None:
             try:
-                exc.facts = trip_facts(path, scan.metadata, overrides, config.cultivars, if_missing)
+                exc.facts = trip_facts(
+                    path,
+                    scan.metadata,
+                    overrides,
+                    config.cultivars,
+                    if_missing,
+                    scan.metadata_conflicts,
+                )
             except RecordingError:
                 exc.facts = None
         raise
@@ -242,7 +260,9 @@ def _plan(
         extra = f" ({scan.damage.describe()})" if scan.damage else ""
         raise RecordingError(f"{path}: empty recording: no messages{extra}")
     streams = select_streams(path, topics, config)
-    facts = trip_facts(path, scan.metadata, overrides, config.cultivars, if_missing)
+    facts = trip_facts(
+        path, scan.metadata, overrides, config.cultivars, if_missing, scan.metadata_conflicts
+    )
 
     colour = _usable(images.get(streams.colour, []), streams.colour, "colour", problems)
     depth = _usable(images.get(streams.depth, []), streams.depth, "depth", problems)

@@ -236,9 +236,11 @@ def walk_rosbag2(
     layout = rosbag2_layout(path)
     scan.size = recording_size(path)
     scan.expected_counts = {i: n for i, n in enumerate(layout.topic_counts.values())}
-    for key, value in layout.custom_data.items():
-        if key.startswith(TRIP_PREFIX):
-            scan.metadata.setdefault("field_trip", {})[key[len(TRIP_PREFIX) :]] = value
+    trip = {
+        k[len(TRIP_PREFIX) :]: v for k, v in layout.custom_data.items() if k.startswith(TRIP_PREFIX)
+    }
+    if trip:
+        scan.add_metadata("field_trip", trip)
     with tempfile.TemporaryDirectory(prefix="peduncle-rosbag2-") as tmp:
         for i, f in enumerate(layout.files):
             base = (i + 1) * _PART_IDS
@@ -395,8 +397,11 @@ def _mcap_part(part, f, base, scan, topics, walk_mcap, resumed, layout):
         _mcap_channel(scan, base, ch)
     for cid, n in sub.counts.items():
         scan.counts[base + cid] = scan.counts.get(base + cid, 0) + n
-    for name, record in sub.metadata.items():
-        scan.metadata.setdefault(name, {}).update(record)
+    for name, record in sub.metadata.items():  # a value another file disagrees on is a conflict
+        scan.add_metadata(name, record)
+        for key, values in sub.metadata_conflicts.get(name, {}).items():
+            for value in values[1:]:
+                scan.add_metadata(name, {key: value})
     if resumed and sub.messages_read:
         scan.damage.resumed_chunks += 1
     if sub.damage is not None:

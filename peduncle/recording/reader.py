@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
@@ -105,10 +105,27 @@ class Scan:
     path: str
     size: int = 0
     channels: dict[int, ChannelInfo] = field(default_factory=dict)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # name -> the first values
+    # name -> key -> its values in the order read, where records of one name disagree on a key
+    metadata_conflicts: dict[str, dict[str, list[str]]] = field(default_factory=dict)
     counts: dict[int, int] = field(default_factory=dict)  # messages read per channel id
     damage: Damage | None = None
     expected_counts: dict[int, int] | None = None  # from the summary's statistics, if any
+
+    def add_metadata(self, name: str, record: Mapping[str, str]) -> None:
+        """Merge one metadata record into `metadata`. An MCAP file may hold several records of
+        one name: their keys add up, a key read again with another value is kept in
+        `metadata_conflicts` (the first value stays in `metadata`), as overwriting it with the
+        last one silently relabelled a whole recording (sweep 11: a second ``field_trip`` record
+        with another cultivar)."""
+        have = self.metadata.setdefault(name, {})
+        for key, value in record.items():
+            if key not in have:
+                have[key] = value
+            elif have[key] != value:
+                seen = self.metadata_conflicts.setdefault(name, {}).setdefault(key, [have[key]])
+                if value not in seen:
+                    seen.append(value)
 
     @property
     def messages_read(self) -> int:
@@ -291,7 +308,7 @@ def _take(record: Any, scan: Scan, schemas: dict[int, Schema], topics: set[str] 
         if topics is None or info.topic in topics:
             return info, schemas.get(info.schema_id), record
     elif isinstance(record, Metadata):
-        scan.metadata[record.name] = dict(record.metadata)
+        scan.add_metadata(record.name, record.metadata)
     return None
 
 

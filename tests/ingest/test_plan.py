@@ -165,3 +165,55 @@ def test_unknown_message_encoding(tmp_path, storage):
         w.finish()
     with pytest.raises(RecordingError, match=r"message encoding 'cbor'.*unknown encoding"):
         ingest_recording(tmp_path / "cbor.mcap", storage)
+
+
+def _with_metadata(src, dst, *records: tuple[str, dict]):
+    """A copy of the MCAP file `src` with more metadata records after its own."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        messages = [(c.id, m) for _, c, m in reader.iter_messages(log_time_order=False)]
+    with open(dst, "wb") as out:
+        w = Writer(out)
+        w.start(profile="ros2", library="test")
+        schemas = {
+            s.id: w.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()
+        }
+        channels = {
+            c.id: w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id], c.metadata)
+            for c in summary.channels.values()
+        }
+        for name, md in [*metadata, *records]:
+            w.add_metadata(name, md)
+        for cid, m in messages:
+            w.add_message(channels[cid], m.log_time, m.data, m.publish_time)
+        w.finish()
+    return dst
+
+
+def test_field_trip_records_that_disagree_are_an_error_naming_file_key_and_values(
+    tmp_path, storage
+):
+    # sweep 11: a second field_trip record with cultivar=mercuno stored every frame as mercuno
+    # (the last record won), 0 errors, exit 0
+    src = F.write(tmp_path / "one.mcap", F.make_frames(2))
+    two = _with_metadata(src, tmp_path / "two.mcap", ("field_trip", {"cultivar": "mercuno"}))
+    with pytest.raises(
+        RecordingError,
+        match=r"two\.mcap: the recording's 'field_trip' metadata records disagree on cultivar: "
+        r"'ducati' vs 'mercuno'; give --cultivar",
+    ):
+        ingest_recording(two, storage)
+    assert not storage.keys("frames")
+    # the command line resolves it: its value wins, the other facts are the records'
+    s = ingest_recording(two, storage, IngestOptions(cultivar="mercuno"))
+    assert s.ok and (s.cultivar, s.site, s.trip) == ("mercuno", "giru", "t1")
+    # a repeated identical record, or one adding a key, is no conflict
+    same = _with_metadata(
+        src, tmp_path / "same.mcap", ("field_trip", {"cultivar": "ducati", "note": "again"})
+    )
+    assert ingest_recording(same, storage).cultivar == "ducati"
