@@ -18,6 +18,9 @@ when the frame has none):
 - `/peduncle/pose` (`foxglove.SceneUpdate`): an arrow along the detected peduncle axis at the
   cutting pose, and a grey one for the old heuristic, camera frame.
 
+A metadata record `peduncle_export` names the trip, the model and the version(s) whose
+detections these are (`export_metadata`).
+
 Image coordinates follow Foxglove (origin at the top-left corner of the top-left pixel, so a
 pixel's centre is at +0.5); projection is the pinhole model the points were back-projected with
 (`geometry.backproject`, no distortion), so an arrow's foot lands on the cluster's own pixels.
@@ -482,12 +485,32 @@ def remove_exports(storage: Storage, trip: str) -> list[str]:
     return sorted(removed)
 
 
+# the MCAP metadata record saying what an export shows: which detections of which model version
+EXPORT_METADATA = "peduncle_export"
+
+
+def export_metadata(trip: str, model: str, detections: list[dict]) -> dict[str, str]:
+    """trip, model, model_version (its versions, "v1: ducati; v2: mercuno" when the trip's
+    cultivars were detected with several, after `run reprocess-cultivar`)."""
+    by: dict[str, set[str]] = {}
+    for d in detections:
+        by.setdefault(d["model_version"], set()).add(d["cultivar"])
+    versions = (
+        next(iter(by))
+        if len(by) == 1
+        else "; ".join(f"{v}: {', '.join(sorted(c))}" for v, c in sorted(by.items()))
+    )
+    return {"trip": trip, "model": model, "model_version": versions}
+
+
 def export_trip(storage: Storage, trip: str, model: str) -> tuple[str, int]:
     """Write the detections of `model` on `trip` as an MCAP (`mcap_path`); returns where it is
     (as `Storage.location` names it) and the frames written."""
     sel = (pc.field("trip") == trip) & (pc.field("model") == model)
     index = storage.read(
-        DETECTIONS, columns=["recording", "recording_sha256", "stamp_ns"], filter=sel
+        DETECTIONS,
+        columns=["recording", "recording_sha256", "stamp_ns", "cultivar", "model_version"],
+        filter=sel,
     ).to_pylist()
     if not index:
         raise ValueError(
@@ -502,6 +525,7 @@ def export_trip(storage: Storage, trip: str, model: str) -> tuple[str, int]:
     n = slot = 0
     with storage.atomic_write(mcap_path(storage, trip, model)) as fh:
         writer = Writer(fh)
+        writer.add_metadata(EXPORT_METADATA, export_metadata(trip, model, index))
         for key, (stamp, rec) in sorted(first.items(), key=lambda kv: kv[1]):
             offset = 0
             if stamp == 0:  # an image: at 0 every one, Foxglove showed them all at once

@@ -63,6 +63,22 @@ def _by_stamp(messages, topic) -> dict:
     return out
 
 
+def test_the_export_names_its_trip_model_and_versions(exported):
+    # sweep 11: an export of detections pooling two versions of a model named no version at all
+    storage, model, _, _ = exported
+    trip = storage.read("detections", columns=["trip"]).column(0)[0].as_py()
+    version = storage.read("detections", columns=["model_version"]).column(0)[0].as_py()
+    with open(E.mcap_path(storage, trip, model), "rb") as fh:
+        records = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    assert records[E.EXPORT_METADATA] == {"trip": trip, "model": model, "model_version": version}
+    pooled = [
+        {"cultivar": "ducati", "model_version": "v1"},
+        {"cultivar": "mercuno", "model_version": "v2"},
+        {"cultivar": "sven", "model_version": "v1"},
+    ]
+    assert E.export_metadata("t", "m", pooled)["model_version"] == "v1: ducati, sven; v2: mercuno"
+
+
 def test_every_frame_has_every_topic_at_its_stamp(exported):
     storage, model, n, messages = exported
     stamps = sorted(set(storage.read("detections", columns=["stamp_ns"]).column(0).to_pylist()))
