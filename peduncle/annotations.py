@@ -4,7 +4,8 @@ Formats: VGG Image Annotator (VIA) CSV export and VIA JSON project/export, and C
 (polygon or uncompressed-RLE segmentations). Each region has a type: in VIA a region attribute
 (default ``Type``), in COCO the category name. Types map to fruit / peduncle by name (defaults
 ``fruit`` and ``peduncle``, case-insensitive; several names allowed); other types are ignored and
-counted.
+counted, unless no region maps to peduncle: then an unmapped type is refused (most likely the
+peduncles under another name).
 
 The mask follows the study's annotation rule (as the simulator's annotator does): 1 = peduncle
 (every peduncle polygon), 2 = surely not peduncle (everything farther than ``margin_px`` from any
@@ -161,6 +162,23 @@ def read_labels(path: str | Path, mapping: LabelMapping = LabelMapping()) -> dic
                 else ""
             )
         )
+    # a file whose peduncles are under a type that maps to nothing ("peduncles" for
+    # "peduncle") once stored every image as labelled, the peduncles as "surely not
+    # peduncle", exit 0: with no peduncle at all, an unmapped type is most likely them
+    if not any(mapping.kind(r.label) == PEDUNCLE for r in regions):
+        unmapped = Counter(r.label for r in regions if mapping.kind(r.label) is None)
+        if unmapped:
+            found = ", ".join(
+                f"{t!r} ({n})" if t is not None else f"no {mapping.type_attribute!r} ({n})"
+                for t, n in unmapped.most_common()
+            )
+            raise LabelError(
+                f"{path}: no region is of a type meaning peduncle (accepted: "
+                f"{', '.join(repr(n) for n in mapping.peduncle)}; fruit: "
+                f"{', '.join(repr(n) for n in mapping.fruit)}), yet some types map to nothing: "
+                f"{found}; give --peduncle to name the peduncles' type (labelled this way every "
+                "peduncle would be stored as surely not peduncle)"
+            )
     return out
 
 

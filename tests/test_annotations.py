@@ -370,3 +370,37 @@ def test_a_polyline_is_a_line_along_the_peduncle_not_a_filled_polygon(tmp_path):
     pixels = int((r.mask == 1).sum())
     assert 60 * 3 < pixels < 80 * 3 + 60  # two lines, about 46 + 25 px long and 3 px wide
     assert r.mask[30, 40] != 1  # inside the triangle the clicks would close: not peduncle
+
+
+def test_coco_peduncles_under_an_unmapped_category_are_refused(tmp_path, capsys):
+    """Sweep 11, finding 2: categories `fruit` and `peduncles` (plural) once stored every image
+    as labelled, the real peduncle as 2 ("surely not peduncle"), exit 0; only a count of
+    ignored region types hinted at it. No region maps to peduncle while a type maps to
+    nothing: refused, naming the file, the unmapped type and the accepted names."""
+    d = _images(tmp_path)
+    coco = {
+        "images": [{"id": 1, "file_name": "a.png", "width": 60, "height": 50}],
+        "categories": [{"id": 1, "name": "fruit"}, {"id": 2, "name": "peduncles"}],
+        "annotations": [
+            {"id": 1, "image_id": 1, "category_id": 1, "segmentation": [[10, 20, 30, 20, 30, 40]]},
+            {"id": 2, "image_id": 1, "category_id": 2, "segmentation": [[19, 5, 21, 5, 21, 19]]},
+        ],
+    }
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps(coco))
+    with pytest.raises(LabelError, match=r"coco\.json.*accepted: 'peduncle'.*'peduncles' \(1\)"):
+        read_labels(path)
+    st = tmp_path / "st"
+    argv = ["ingest-images", str(d), "--labels", str(path), "--cultivar", "ducati", "--trip", "lab"]
+    assert main([*argv, "--storage", str(st)]) != 0
+    assert "'peduncles'" in capsys.readouterr().err
+    assert not Storage(str(st)).part_files("frames")
+    # named, it is read as the peduncle
+    plural = LabelMapping(peduncle=("peduncles",))
+    r = rasterise(read_labels(path, plural)["a.png"], 60, 50, plural)
+    assert r.peduncles == 1 and r.fruits == 1
+    # a file of fruit only (images without a peduncle in view) is still read
+    coco["annotations"] = coco["annotations"][:1]
+    coco["categories"] = coco["categories"][:1]
+    path.write_text(json.dumps(coco))
+    assert read_labels(path)["a.png"].regions[0].label == "fruit"
