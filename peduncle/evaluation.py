@@ -19,6 +19,7 @@ keyed by trip, model and split, so a rerun replaces them.
 from __future__ import annotations
 
 import itertools
+import logging
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import asdict
@@ -55,6 +56,8 @@ from .sim.truth import TruthError, fruit_boxes, read_truth
 from .splits import TEST
 from .storage import Storage, partition_filter
 from .training_data import data_changed, training_recordings
+
+_log = logging.getLogger(__name__)
 
 ALL = detectors.ALL_CULTIVARS  # the metrics' cultivar for every cultivar together
 DETECTION_COLUMNS = [
@@ -114,6 +117,28 @@ GROUND_TRUTH_COLUMNS = [
 ]
 
 
+# the truth's geometry, every number of which a pose is scored against
+TRUTH_GEOMETRY = ["peduncle_centreline", "peduncle_radius_m", "cut_point", "cut_axis"]
+TRUTH_GEOMETRY += ["fruit_centre", "fruit_top"]
+
+
+def truth_row_problem(row: dict) -> str | None:
+    """What makes a truth row unusable (a missing or non-finite number, a negative radius), or
+    None. A NaN cut point once made every cut-point error median NaN (and `evaluate --json`
+    invalid JSON), a negative radius was stored, both unsaid (sweep 11)."""
+    for name in TRUTH_GEOMETRY:
+        value = row.get(name)
+        try:
+            a = np.asarray(value, np.float64).ravel()  # None (also nested) reads as NaN
+        except (TypeError, ValueError):
+            return f"{name} is not numbers ({str(value)[:60]})"
+        if not a.size or not np.all(np.isfinite(a)):
+            return f"{name} is missing or not finite ({str(value)[:60]})"
+    if row["peduncle_radius_m"] < 0:
+        return f"peduncle_radius_m is negative ({row['peduncle_radius_m']})"
+    return None
+
+
 def ingest_ground_truth(
     storage: Storage,
     directory: str | Path,
@@ -129,7 +154,11 @@ def ingest_ground_truth(
     A trip whose stored truth this changes loses its metrics and pose errors, every model's
     (scored against the old truth); the same truth again changes nothing. When some files
     match and others match no stored frame, `on_warning` is told which (a truth file matching
-    nothing at all is the caller's to say: it knows where the recordings went)."""
+    nothing at all is the caller's to say: it knows where the recordings went). Rows with a
+    missing or non-finite number or a negative radius (`truth_row_problem`) are skipped, and
+    `on_warning` told the file, recording, stamp and field: the others stay usable; a skipped
+    frame's truth stored before goes too (it was replaced by the rows given)."""
+    warn = on_warning or _log.warning
     check_directory(directory, "ground truth")
     # a truth row belongs to the ingested frame with its recording name and stamp: names repeat
     # across trips (both may hold a run_000), and a recording copied into two trips has both
@@ -161,13 +190,21 @@ def ingest_ground_truth(
         truth = list(read_truth(directory, cols))
     except TruthError as exc:
         raise EvaluationError(str(exc)) from exc
+    skipped: list[str] = []
+    refused: set[tuple[str, int]] = set()  # frames whose given truth was skipped
     for path, rows in truth:
         parts: dict[tuple[str, str, str], list[dict]] = {}
+        # a file whose rows are all skipped still matched: it is not "another trip's"
+        if not any(_truth_homes(homes.get((r["recording"], r["stamp_ns"]), ()), r) for r in rows):
+            unmatched.append(path.name)
         for r in rows:
+            problem = truth_row_problem(r)
+            if problem is not None:
+                skipped.append(f"{path} {r['recording']} stamp {r['stamp_ns']}: {problem}")
+                refused.add((r["recording"], r["stamp_ns"]))
+                continue
             for cultivar, home in _truth_homes(homes.get((r["recording"], r["stamp_ns"]), ()), r):
                 parts.setdefault((cultivar, home, r["recording"]), []).append(r)
-        if not parts:
-            unmatched.append(path.name)
         for (cultivar, home, recording), group in parts.items():
             out = [
                 {
@@ -198,12 +235,20 @@ def ingest_ground_truth(
             kept = [
                 r
                 for r in before
-                if r["stamp_ns"] not in new and (recording, r["stamp_ns"]) in homes
+                if r["stamp_ns"] not in new
+                and (recording, r["stamp_ns"]) in homes
+                and (recording, r["stamp_ns"]) not in refused
             ]
             storage.replace(GROUND_TRUTH, key, out + kept, **where)
             written += len(out)
             if storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist() != before:
                 changed.add(home)
+    if skipped:
+        warn(
+            f"ground truth {directory}: {len(skipped)} frame(s) skipped, their truth unusable: "
+            + "; ".join(skipped[:5])
+            + ("; ..." if len(skipped) > 5 else "")
+        )
     if written and unmatched and on_warning is not None:
         # once dropped unsaid while the other files matched (sweep 10, R10)
         on_warning(
@@ -409,6 +454,7 @@ def pose_error_rows(
 
 def _quantiles(values: Iterable[float | None]) -> tuple[float | None, float | None]:
     v = np.asarray([x for x in values if x is not None], np.float64)
+    v = v[np.isfinite(v)]  # a NaN (truth stored before it was checked) once made them NaN
     if not len(v):
         return None, None
     return float(np.median(v)), float(np.percentile(v, 90))

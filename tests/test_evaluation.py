@@ -1,5 +1,8 @@
 """Evaluation's figures on hand-made detection rows: metrics rows, intervals, paired comparisons."""
 
+import json
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -680,3 +683,48 @@ def test_truth_files_of_recordings_never_ingested_are_said_when_others_match(
     main(["--json", "evaluate", "--ground-truth", str(truth), "--storage", storage.root])
     out = capsys.readouterr()
     assert stray.name in " ".join(out.err.split()), out.err
+
+
+def test_truth_rows_with_nan_or_a_negative_radius_are_skipped_and_said(
+    evaluated, sim_trip, tmp_path, capsys
+):
+    """Sweep 11, finding 3: a truth row with a NaN cut point made every cut-point error median
+    NaN (`evaluate --json` then wrote NaN: not JSON), a negative radius was stored, both exit 0
+    unsaid. Such rows are skipped, naming the file, recording, stamp and field."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from peduncle.cli import main
+    from peduncle.cli.console import emit
+    from peduncle.storage import Storage
+
+    storage, cfg, _ = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    bad = shutil.copytree(sim_trip / "ground_truth", tmp_path / "bad")
+    [path] = bad.glob("*.parquet")
+    rows = pq.read_table(path).to_pylist()
+    assert len(rows) == 3
+    rows[0]["cut_point"] = [float("nan")] * 3
+    rows[1]["peduncle_radius_m"] = -0.01
+    pq.write_table(pa.Table.from_pylist(rows, schema=pq.read_schema(path)), path)
+    said: list[str] = []
+    assert E.ingest_ground_truth(copy, bad, cfg, on_warning=said.append) == 1
+    [text] = said
+    assert f"ground truth {bad}: 2 frame(s) skipped" in text and str(path) in text
+    for r, field in ((rows[0], "cut_point"), (rows[1], "peduncle_radius_m")):
+        assert f"{r['recording']} stamp {r['stamp_ns']}: {field}" in text
+    stored = [
+        t for t in copy.read("ground_truth").to_pylist() if t["recording"] == rows[0]["recording"]
+    ]
+    # the skipped frames' earlier truth went too: what is stored is only what was given
+    assert [t["stamp_ns"] for t in stored] == [rows[2]["stamp_ns"]]
+    code = main(["--set", "evaluation.split=all", "--json", "evaluate", "--storage", copy.root])
+    out = capsys.readouterr()
+    json.loads(out.out, parse_constant=lambda c: pytest.fail(f"--json wrote {c}"))
+    assert code in (0, 1), out.err
+    # what else could be NaN is null under --json, and left out of the quantiles
+    assert E._quantiles([1.0, float("nan"), 3.0]) == (2.0, 2.8)
+    emit(SimpleNamespace(json=True), {"median": float("nan"), "rows": [{"p90": float("inf")}]})
+    assert json.loads(capsys.readouterr().out) == {"median": None, "rows": [{"p90": None}]}

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import math
 import re
 import sys
 from typing import Any
@@ -87,8 +88,24 @@ def emit(args: Any, summary: Any) -> None:
         _json["emitted"] = True
         if dataclasses.is_dataclass(summary):
             summary = dataclasses.asdict(summary)
-        sys.stdout.write(json.dumps(summary, indent=2, default=str) + "\n")
+        # NaN / inf as null: json.dumps writes them as NaN, which is not JSON (a NaN truth cut
+        # point once made `evaluate --json` unreadable, sweep 11)
+        text = json.dumps(_finite(summary), indent=2, default=str, allow_nan=False)
+        sys.stdout.write(text + "\n")
         sys.stdout.flush()
+
+
+def _finite(value: Any) -> Any:
+    """`value` with every non-finite float (in dicts, lists, tuples) made None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _finite(dataclasses.asdict(value))
+    return value
 
 
 def progress() -> Progress:
