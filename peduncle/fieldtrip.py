@@ -109,17 +109,81 @@ def _trip(
     return TripInputs(files, annotations, ground_truth, name, str(folder))
 
 
+# names a trip folder's annotations/ or ground_truth/ is given by mistake (lowercase, without
+# `_`, `-` and spaces): a real run's `annotation/` and `ground_truths/` left the trip unlabelled
+# and without truth, exit 0, said only as INFO "has no annotations yet" (sweep 11)
+NEAR_MISSES = {
+    "annotations": ("annotations", "annotation", "masks", "mask", "labels", "label"),
+    "ground_truth": ("groundtruth", "groundtruths", "gt", "truth", "truths"),
+}
+ARCHIVES = (".zip", ".tar", ".tar.gz", ".tgz", ".tar.bz2", ".tar.xz", ".7z", ".rar")
+LAYOUT = {
+    "annotations": "annotations/<recording stem>/<stamp_ns>.png",
+    "ground_truth": "ground_truth/<recording stem>.parquet",
+}
+_COUNT_AT_MOST = 10_000  # files looked at in a folder not read, to say what it holds
+
+
+def _part_of(name: str) -> str | None:
+    """The trip part (annotations, ground_truth) a folder or archive name looks meant for."""
+    key = name.lower().replace("_", "").replace("-", "").replace(" ", "")
+    return next((part for part, names in NEAR_MISSES.items() if key in names), None)
+
+
+def _labels_or_truth(folder: Path) -> tuple[int, int]:
+    """(PNG files, Parquet files) under `folder`, counting up to `_COUNT_AT_MOST` files."""
+    png = parquet = 0
+    for n, p in enumerate(folder.rglob("*")):
+        if n >= _COUNT_AT_MOST:
+            break
+        suffix = p.suffix.lower()
+        png += suffix == ".png"
+        parquet += suffix == ".parquet"
+    return png, parquet
+
+
 def _misnamed_parts(folder: Path) -> list[str]:
-    """Notes on folders of a trip folder named like its annotations/ or ground_truth/ but not
-    exactly (`Annotations/`, `ground-truth/`): once passed over unsaid, their labels unread."""
-    wanted = {n.replace("_", ""): n for n in TRIP_PARTS}
-    return [
-        f"{p}: not read as {wanted[key]}/ (a trip folder's {wanted[key]} must be named exactly so)"
-        for p in sorted(folder.iterdir())
-        if p.is_dir()
-        and p.name not in TRIP_PARTS
-        and (key := p.name.lower().replace("_", "").replace("-", "").replace(" ", "")) in wanted
-    ]
+    """Notes on what of a trip folder is not read though it looks like labels or truth: folders
+    named like its annotations/ or ground_truth/ but not exactly (`Annotations/`,
+    `annotation/`, `masks/`, `gt/`, `ground_truths/`), archives of them (`annotations.zip`),
+    and any other folder holding PNG or Parquet files but no recordings. Once passed over
+    unsaid, their labels and truth unread. (`Recordings/` and the like are not said: the
+    recordings anywhere in a trip folder are read.)"""
+    notes = []
+    for p in sorted(folder.iterdir()):
+        if p.name.startswith(".") or p.name in TRIP_PARTS:
+            continue
+        if p.is_file():
+            lower = p.name.lower()
+            ext = next((e for e in ARCHIVES if lower.endswith(e)), None)
+            if ext is not None and (part := _part_of(p.name[: -len(ext)])) is not None:
+                notes.append(
+                    f"{p}: an archive, not read as {part}/: unpack it into {folder / part} "
+                    f"({LAYOUT[part]})"
+                )
+            continue
+        if not p.is_dir():
+            continue
+        part = _part_of(p.name)
+        if part is not None:
+            there = " (which is there too)" if (folder / part).is_dir() else ""
+            notes.append(
+                f"{p}: not read as {part}/{there} (a trip folder's {part} must be named exactly "
+                f"so: {LAYOUT[part]})"
+            )
+            continue
+        if find_recordings(p):
+            continue  # its recordings are read (`_trip_recordings`)
+        png, parquet = _labels_or_truth(p)
+        if png or parquet:
+            held = " and ".join(
+                f"{n} {kind} file(s)" for n, kind in ((png, "PNG"), (parquet, "Parquet")) if n
+            )
+            notes.append(
+                f"{p}: holds {held} but no recordings: not read (a trip folder reads "
+                f"{LAYOUT['annotations']} and {LAYOUT['ground_truth']})"
+            )
+    return notes
 
 
 def _scan_inbox(

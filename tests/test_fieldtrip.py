@@ -271,3 +271,40 @@ def test_a_recording_in_a_second_trips_folder_stays_where_it_was_unless_relabell
     assert F.kept_elsewhere(plan, "trip-b") == {"a.mcap": "trip-a"}  # b moves: relabelled
     assert F.kept_elsewhere(plan, "trip-a") == {}
     assert F.kept_elsewhere(plan, None) == {}  # loose paths name their own trip
+
+
+@pytest.mark.parametrize(
+    "labels, truth",
+    [("annotation", "ground_truths"), ("masks", "gt"), ("labels", "truth")],
+)
+def test_near_miss_label_and_truth_folders_are_said(sim_trip, tmp_path, labels, truth):
+    """Sweep 11, finding 1b: a real run's `annotation/` and `ground_truths/` exited 0 with the
+    trip unlabelled and without truth, said only as INFO "has no annotations yet"; so did
+    `masks/`, `labels/`, `gt/`, `truth/`, an `annotations.zip`, and any folder of PNGs."""
+    trip = tmp_path / "inbox" / "2026-03-30"
+    shutil.copytree(sim_trip / "recordings", trip / "recordings")
+    shutil.copytree(sim_trip / "annotations", trip / labels)
+    shutil.copytree(sim_trip / "ground_truth", trip / truth)
+    shutil.make_archive(str(trip / "annotations"), "zip", sim_trip / "annotations")
+    shutil.copytree(sim_trip / "annotations", trip / "scans" / "pngs")
+    for inbox in (trip.parent, trip):  # an inbox of trips, and one trip folder
+        (found,) = F.find_trips(str(inbox))
+        assert found.annotations is None and found.ground_truth is None
+        notes = F.passed_over(str(inbox))
+        assert any(f"{labels}: not read as annotations/" in n for n in notes), notes
+        assert any(f"{truth}: not read as ground_truth/" in n for n in notes), notes
+        assert any("annotations.zip: an archive, not read as annotations/" in n for n in notes)
+        assert any("scans: holds 3 PNG file(s) but no recordings: not read" in n for n in notes)
+        assert any("<recording stem>/<stamp_ns>.png" in n for n in notes)
+
+
+def test_recordings_under_another_spelling_are_read_and_not_said_otherwise(sim_trip, tmp_path):
+    """Sweep 11, finding 1c: `Recordings/` was said "not read as recordings/" while its
+    recordings were ingested (a trip folder's recordings are read wherever they lie)."""
+    trip = tmp_path / "inbox" / "2026-03-30"
+    shutil.copytree(sim_trip / "recordings", trip / "Recordings")
+    shutil.copytree(sim_trip / "annotations", trip / "annotations")
+    (found,) = F.find_trips(str(trip.parent))
+    assert len(found.recordings) == len(list((sim_trip / "recordings").iterdir()))
+    assert found.annotations == str(trip / "annotations")
+    assert F.passed_over(str(trip.parent)) == []
