@@ -18,6 +18,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 
 from peduncle.config import IngestConfig
 from peduncle.ingest import recordings
+from peduncle.ingest.annotation_folders import unread_annotations
 from peduncle.ingest.plan import check_annotations
 from peduncle.names import shown_path, utf8_path
 from peduncle.storage import Storage
@@ -158,6 +159,8 @@ def ingest_flow(
         for note in s.get("notes", []):  # labels kept, earlier bytes replaced
             logger.info("%s: %s", s["recording"], note)
     stems = [recordings.recording_stem(shown_path(f)) for f in files]
+    if unread := unread_annotations(annotations, stems):  # one level off, or empty
+        logger.warning("%s", unread)
     strays = recordings.stray_annotation_folders(annotations, stems, Storage(storage))
     if strays:
         logger.warning(

@@ -64,6 +64,7 @@ def ingest_options(args: argparse.Namespace, cfg: PipelineConfig) -> IngestOptio
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
+    from ..ingest.annotation_folders import unread_annotations
     from ..ingest.plan import check_annotations
     from ..ingest.recordings import (
         expand_paths,
@@ -99,10 +100,13 @@ def cmd_ingest(args: argparse.Namespace) -> int:
             paths, storage, opts, on_start=on_start, progress=on_frames, on_done=on_done
         )
     elapsed = time.perf_counter() - start
-    strays = stray_annotation_folders(
-        args.annotations, [recording_stem(shown_path(p)) for p in paths], storage
-    )
+    stems = [recording_stem(shown_path(p)) for p in paths]
+    strays = stray_annotation_folders(args.annotations, stems, storage)
     print_ingest(summaries, storage.root, elapsed, strays)
+    # a folder one level off (the trip folder) or empty: once "0 labelled" unsaid, exit 0
+    unread = unread_annotations(args.annotations, stems)
+    if unread:
+        console.print(f"[yellow]{plain(unread)}", soft_wrap=True)
     label_problems = sum(s.label_problems for s in summaries)
     emit(
         args,
@@ -113,6 +117,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
             "frames": sum(s.frames for s in summaries),
             "label_problems": label_problems,
             "annotation_folders_unmatched": [shown_path(f) for f in strays],
+            "annotations_unread": unread,
             "seconds": elapsed,
         },
     )
