@@ -421,10 +421,15 @@ class PipelineConfig:
                 raise ValueError(f"unknown config section {section!r} (known: {sorted(known)})")
             if not isinstance(values, dict):
                 raise ValueError(f"config section [{section}] must be a table of fields")
-            block_fields = {f.name for f in fields(type(getattr(cls(), section)))}
-            unknown = set(values) - block_fields
+            types = {f.name: str(f.type) for f in fields(type(getattr(cls(), section)))}
+            unknown = set(values) - set(types)
             if unknown:
                 raise ValueError(f"unknown field(s) in [{section}]: {sorted(unknown)}")
+            for name, value in values.items():  # pydantic's lax mode takes true for 1
+                if isinstance(value, bool) and types[name] in ("int", "float"):
+                    raise ValueError(
+                        f"config {section}.{name}: a number, not a boolean (got {value!r})"
+                    )
         try:
             return _adapter().validate_python(data)
         except pydantic.ValidationError as exc:
@@ -455,6 +460,13 @@ class PipelineConfig:
                     "goes under its section's header, e.g. [evaluation] then split = ...)"
                 )
         env_names = sorted(k for k in os.environ if k.startswith(ENV_PREFIX) and "__" in k)
+        for k in os.environ:  # PEDUNCLE_FILTER_THRESHOLD: meant as a field, silently ignored
+            section, _, name = k[len(ENV_PREFIX) :].lower().partition("_")
+            if k.startswith(ENV_PREFIX) and "__" not in k and _is_field(section, name):
+                raise ValueError(
+                    f"environment variable {k}: a config field is set by "
+                    f"{ENV_PREFIX}{section.upper()}__{name.upper()} (two underscores)"
+                )
         env = [
             f"{k[len(ENV_PREFIX) :].lower().replace('__', '.', 1)}={os.environ[k]}"
             for k in env_names
@@ -512,6 +524,11 @@ def _describe(exc: Any) -> str:
         got = "" if err["type"] == "value_error" else f" (got {err.get('input')!r})"
         lines.append(f"config {where}: {msg}{got}")
     return "; ".join(lines)
+
+
+def _is_field(section: str, name: str) -> bool:
+    block = {f.name: f for f in fields(PipelineConfig)}.get(section)
+    return block is not None and name in {f.name for f in fields(block.default_factory())}
 
 
 def _is_tuple_field(section: str, name: str) -> bool:

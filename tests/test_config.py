@@ -155,3 +155,25 @@ def test_a_trip_may_not_be_called_study(tmp_path):
     with pytest.raises(SystemExit) as exc:  # a usage error of the command line
         main(["simulate", str(tmp_path / "t"), "--trip", "study"])
     assert exc.value.code == 2
+
+
+def test_a_boolean_for_a_number_is_refused(tmp_path):
+    # sweep 11: TOML `threshold = true` became 1.0, `min_cluster_points = true` 1, unsaid
+    for override in ("filter.threshold=true", "filter.min_cluster_points=false"):
+        with pytest.raises(ValueError, match=r"config filter\.\w+: a number, not a boolean"):
+            PipelineConfig.load(None, [override])
+    path = tmp_path / "c.toml"
+    path.write_text("[filter]\nthreshold = true\n")
+    with pytest.raises(ValueError, match="a number, not a boolean"):
+        PipelineConfig.load(path)
+
+
+def test_an_environment_variable_with_one_underscore_is_refused(monkeypatch):
+    # sweep 11: PEDUNCLE_FILTER_THRESHOLD=0.4 had no effect and no word
+    monkeypatch.setenv("PEDUNCLE_FILTER_THRESHOLD", "0.4")
+    with pytest.raises(ValueError, match="PEDUNCLE_FILTER__THRESHOLD .two underscores"):
+        PipelineConfig.load()
+    monkeypatch.delenv("PEDUNCLE_FILTER_THRESHOLD")
+    monkeypatch.setenv("PEDUNCLE_STORAGE", "/tmp/x")  # not a config field: left alone
+    monkeypatch.setenv("PEDUNCLE_FILTER__THRESHOLD", "0.4")
+    assert PipelineConfig.load().filter.threshold == 0.4
