@@ -51,9 +51,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             )
     try:
         if args.ground_truth:
-            n = ingest_ground_truth(
-                storage, args.ground_truth, cfg, trip=args.trip, on_warning=warn
-            )
+            try:
+                n = ingest_ground_truth(
+                    storage, args.ground_truth, cfg, trip=args.trip, on_warning=warn
+                )
+            except EvaluationError as exc:  # no truth files there, or unreadable: bad input
+                raise ValueError(str(exc)) from None
             console.print(f"ground truth: {n} frames from {args.ground_truth}")
             if not n:  # a folder of another trip, or of one not ingested yet
                 console.print(

@@ -139,6 +139,10 @@ def test_the_pipeline_through_the_command_line(sim_trip, tmp_path, capsys):
     # once exit 1 ("no Parquet files"), as for a step that could not finish
     assert main(["evaluate", "--storage", store, "--ground-truth", typo]) == 2
     assert f"error: --ground-truth {typo}: no such directory" in capsys.readouterr().err
+    empty_truth = tmp_path / "no-truth"
+    empty_truth.mkdir()  # a folder without truth files is bad input too (sweep 11: exit 1)
+    assert main(["evaluate", "--storage", store, "--ground-truth", str(empty_truth)]) == 2
+    assert str(empty_truth) in capsys.readouterr().err
     assert main(["evaluate", "--storage", str(tmp_path / "empty")]) == 1
     assert "no detections in" in capsys.readouterr().err
     trip = "2026-03-02"
