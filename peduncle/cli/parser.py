@@ -136,7 +136,10 @@ def _add_data(sub: Subcommands) -> None:
     i.add_argument("--site", type=options.slug("site"), help="override the recordings' site")
     i.add_argument("--trip", type=options.slug("trip"), help="override the recordings' trip name")
     i.add_argument(
-        "--date", type=options.date, help="trip date, YYYY-MM-DD (the trip name without --trip)"
+        "--date",
+        type=options.date,
+        help="override the recordings' date, YYYY-MM-DD (it names the trip when neither --trip "
+        "nor the metadata does)",
     )
     i.add_argument("--robot", help="override the recordings' robot name")
     i.add_argument(
