@@ -23,6 +23,7 @@ from ..datasets import METRICS
 from ..detectors import display_name
 from ..storage import Storage
 from .data import clean, eq, trip_order
+from .tables import versions_cell
 
 FIGURES = {  # metrics column: where its interval is in a trip's summary.json model entry
     "raw_f1_at_operating": "f1_raw_ci95",
@@ -67,6 +68,8 @@ def trend_rows(
         same = entry.get("model_version") == r["model_version"]
         for column, interval in FIGURES.items():
             r[f"{column}_ci95"] = entry.get(interval) if same else None
+        if same and entry.get("mixed_versions"):  # its figures pool detections of several
+            r["model_version"] = versions_cell(entry["mixed_versions"])
         r["report"] = f"../{r['trip']}/{r['cultivar']}.html" if page else None
         out.setdefault(r["cultivar"], {}).setdefault(r["model"], []).append(r)
     return out

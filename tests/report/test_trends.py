@@ -64,3 +64,16 @@ def test_trend_plot_is_deterministic(trips):
         one_trip = plots.trend_plot(rows[:1])
     assert first == again and first.startswith("data:image/png;base64,")
     assert one_trip != first
+
+
+def test_a_row_pooling_two_versions_names_both(trips):
+    # sweep 11: the trend page labelled a row pooling two versions (after `run
+    # reprocess-cultivar`) with one, as summary.json once did
+    storage, _ = trips
+    summaries = reported_trips(storage)
+    entry = summaries[TRIP]["cultivars"]["all"]["models"]["pfh-svm-all"]
+    entry["mixed_versions"] = {entry["model_version"]: ["ducati"], "v-newer": ["mercuno"]}
+    rows = {r["trip"]: r for r in trend_rows(storage, "test", summaries)["all"]["pfh-svm-all"]}
+    assert rows[TRIP]["model_version"] == f"{entry['model_version']}: ducati; v-newer: mercuno"
+    assert rows[TRIP]["filtered_f1_at_operating_ci95"] is not None  # still its report's
+    assert rows[LATER]["model_version"] == entry["model_version"]
