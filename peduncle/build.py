@@ -285,6 +285,7 @@ def update_splits(
     copy), already hold a split under another trip, cultivar or name keeps it (a held-out
     recording re-ingested elsewhere must not become training data), forced or not."""
     stored = storage.read(SPLITS).to_pylist()
+    built = _built_splits(storage)
     by_content = {r["recording_sha256"]: r["split"] for r in stored if r.get("recording_sha256")}
     by_stamps = {r["stamps_sha256"]: r["split"] for r in stored if r.get("stamps_sha256")}
     by_stamp: dict[int, set[tuple[str, str | None]]] = {}
@@ -304,16 +305,19 @@ def update_splits(
         for p in group:
             if p["recording"] in existing:
                 continue
-            known = (
-                by_content.get(p["recording_sha256"])
-                or by_stamps.get(p["stamps_sha256"])
-                or _shared_frames_split(storage, p, by_stamp)
-            )
+            # a splits part deleted (damaged) or lost: the split the recording was built with
+            # (its rois, points, detections rows) comes back, never a fresh draw (sweep 11: a
+            # held-out recording was drawn into train)
+            known = _most_held_out(
+                built.get(p["recording_sha256"], set())
+                | {by_content.get(p["recording_sha256"]), by_stamps.get(p["stamps_sha256"])}
+            ) or _shared_frames_split(storage, p, by_stamp)
             if known:
                 inherited[p["recording"]] = known
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
         )
+        _refuse_leaving_held_out(storage, cultivar, trip, group, assigned, built)
         if assigned != existing or any(_identity(r) != content[r["recording"]] for r in mine):
             key = sha256_text(f"{cultivar}/{trip}", 32)
             rows = [
@@ -330,6 +334,52 @@ def update_splits(
             storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
         result.update({split_key(cultivar, trip, r): s for r, s in assigned.items()})
     return result
+
+
+_HELD_OUT = ("test", "validation")  # most held-out first
+
+
+def _most_held_out(splits: set[str | None]) -> str | None:
+    """Of the splits one recording was seen under, the one that keeps it out of training."""
+    return next((s for s in (*_HELD_OUT, "train") if s in splits), None)
+
+
+def _built_splits(storage: Storage) -> dict[str, set[str]]:
+    """recording_sha256 -> the splits its rois, points and detections rows carry (what it was
+    built and detected as; a damaged detections part is passed over, detect rewrites it)."""
+    seen: dict[str, set[str]] = {}
+    tables = [storage.read(name, columns=["recording_sha256", "split"]) for name in (ROIS, POINTS)]
+    tables.append(storage.read_readable(DETECTIONS, ["recording_sha256", "split"])[0])
+    for t in tables:
+        for r in t.to_pylist():
+            seen.setdefault(r["recording_sha256"], set()).add(r["split"])
+    return seen
+
+
+def _refuse_leaving_held_out(
+    storage: Storage,
+    cultivar: str,
+    trip: str,
+    group: list[dict],
+    assigned: dict[str, str],
+    built: dict[str, set[str]],
+) -> None:
+    """BuildError when a recording built as test or validation would now be built in a split
+    less held out (its stored split says train): its next rois would be training data."""
+    rank = {"train": 0, "validation": 1, "test": 2}
+    for p in group:
+        was = _most_held_out(built.get(p["recording_sha256"], set()))
+        now = assigned[p["recording"]]
+        if was in _HELD_OUT and rank[now] < rank[was]:
+            files = storage.key_files(SPLITS, sha256_text(f"{cultivar}/{trip}", 32))
+            where = storage.location(files[0]) if files else f"{cultivar}/{trip}"
+            raise BuildError(
+                f"recording {split_key(cultivar, trip, p['recording'])} was built as "
+                f"split={was} (its rois/points/detections say so) but the splits part {where} "
+                f"says {now}: a held-out recording must not become training data. Delete that "
+                "splits part and re-run build: it restores each recording's split from the rows "
+                "built from it"
+            )
 
 
 def _identity(row: dict) -> tuple:

@@ -115,6 +115,18 @@ _BINARY_COMPRESSION = "none"
 _OTHER_COMPRESSION = "zstd"
 
 
+# how to repair a damaged part, where "re-run the step that wrote it" is not the whole story
+_REPAIR = {
+    # build restores each recording's split from the rows built from it (`build.update_splits`):
+    # a fresh draw could put a held-out recording in train
+    "splits": (
+        "delete it and re-run build: each recording's split comes back from the split its "
+        "rois, points and detections carry (one never built is assigned afresh)"
+    ),
+}
+_REPAIR_DEFAULT = "delete it and re-run the step that wrote it"
+
+
 class DatasetError(ValueError):
     """A dataset on disk cannot be read (a damaged or foreign part); the message names it."""
 
@@ -1007,7 +1019,7 @@ class Storage:
         except (pa.ArrowException, OSError) as exc:
             raise DatasetError(
                 f"dataset {name}: {path} is damaged (not a readable Parquet file: {exc}); "
-                "delete it and re-run the step that wrote it"
+                + _REPAIR.get(name, _REPAIR_DEFAULT)
             ) from exc
         problem = _layout_problem(schema, table.schema) or next(
             (
@@ -1022,7 +1034,7 @@ class Storage:
         if problem:
             raise DatasetError(
                 f"dataset {name}: {path} does not hold the dataset's schema ({problem}); "
-                "delete it and re-run the step that wrote it"
+                + _REPAIR.get(name, _REPAIR_DEFAULT)
             )
 
     def diagnose(self, name: str, exc: Exception | None) -> DatasetError:

@@ -18,7 +18,7 @@ from peduncle.pepper_model import PEPPER_MODEL
 from peduncle.roi import Box, roi_from_pepper_box
 from peduncle.sim.trip import TripSpec, write_trip
 from peduncle.splits import split_key
-from peduncle.storage import Storage
+from peduncle.storage import DatasetError, Storage
 
 
 @pytest.fixture(scope="module")
@@ -349,3 +349,58 @@ def test_each_part_is_read_alone_not_through_every_parts_footer(tmp_path, monkey
     D.detect(storage, ref)
     export_trip(storage, "t", ref.split("@")[0])
     assert len(wide) < n, wide  # before: one or more per part
+
+
+def test_a_lost_splits_part_comes_back_from_the_built_rows_not_a_fresh_draw(built, tmp_path):
+    """Sweep 11: a damaged splits part deleted as `trips` advised, then build: the held-out
+    recording was drawn again (train), and its next rois were training data."""
+    import shutil
+
+    from peduncle.hashing import sha256_text
+
+    storage, _ = built
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    r = copy.read("splits").to_pylist()[0]  # held out: stored as test, rebuilt as test
+    key = sha256_text(f"{r['cultivar']}/{r['trip']}", 32)
+    _set_split(copy, key, r, "test")
+    for name in ("rois", "points"):
+        copy.delete_key(name, r["recording_sha256"])
+    B.build(copy)
+    r["split"] = "test"
+    before = {
+        (x["cultivar"], x["trip"], x["recording"]): x["split"]
+        for x in copy.read("splits").to_pylist()
+    }
+    (part,) = copy.key_files("splits", key)
+    Path(part).write_bytes(Path(part).read_bytes()[:100])  # `trips`' advice must be safe
+    with pytest.raises(DatasetError, match="re-run build: each recording's split comes back"):
+        copy.read("splits")
+    Path(part).unlink()
+    B.build(copy)
+    after = {
+        (x["cultivar"], x["trip"], x["recording"]): x["split"]
+        for x in copy.read("splits").to_pylist()
+    }
+    assert after == before
+    assert {
+        x["split"]
+        for x in copy.read("rois").to_pylist()
+        if x["recording"] == r["recording"]
+        and x["trip"] == r["trip"]
+        and x["cultivar"] == r["cultivar"]
+    } == {"test"}
+    # a stored split that would move a built held-out recording into train is refused
+    _set_split(copy, key, r, "train")
+    with pytest.raises(B.BuildError, match=f"{r['recording']} was built as split={r['split']}"):
+        B.build(copy)
+
+
+def _set_split(storage, key, recording, split):
+    """Rewrite one recording's stored split by hand."""
+    rows = [
+        {k: v for k, v in x.items() if k not in ("cultivar", "trip")}
+        | ({"split": split} if x["recording"] == recording["recording"] else {})
+        for x in storage.read("splits").to_pylist()
+        if (x["cultivar"], x["trip"]) == (recording["cultivar"], recording["trip"])
+    ]
+    storage.replace("splits", key, rows, cultivar=recording["cultivar"], trip=recording["trip"])
