@@ -7,8 +7,9 @@ Layout (``Storage`` builds every path; no other module joins a path to the root)
     <root>/reports/<trip>/                                            HTML, summary.json, CSV
     <root>/exports/<trip>/                                            Foxglove MCAP, PLY
 
-The root is a local path or a URL: anything ``pyarrow.fs.FileSystem.from_uri`` knows (``file://``,
-``s3://``, ``gs://``, ``hdfs://``), else any fsspec URL (``memory://``, ...); the same code runs
+The root is a local path or a URL: a ``file:`` URL of this host (`_file_url_path`), anything
+``pyarrow.fs.FileSystem.from_uri`` knows (``s3://``, ``gs://``, ``hdfs://``), else any fsspec URL
+(``memory://``, within one process only: `check_persistent`, ...); the same code runs
 against both. On object stores a rename is a copy then a delete: each file still appears whole or
 not at all.
 
@@ -84,7 +85,7 @@ from contextlib import AbstractContextManager, contextmanager, nullcontext, supp
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, BinaryIO
-from urllib.parse import parse_qs, quote, unquote, urlsplit
+from urllib.parse import parse_qs, unquote, urlsplit
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -141,30 +142,67 @@ class LockError(RuntimeError):
 
 def resolve_filesystem(root: str) -> tuple[pafs.FileSystem, str]:
     """(filesystem, base path) for a local path or a URL."""
+    if root[:5].lower() == "file:":
+        return pafs.LocalFileSystem(), _file_url_path(root)
     if "://" not in root:
         return pafs.LocalFileSystem(), os.path.abspath(root)
-    if root.startswith("file://") and ("#" in root or "?" in root):
+    try:
+        return pafs.FileSystem.from_uri(root)
+    except (pa.ArrowInvalid, ValueError, OSError):
+        pass
+    import fsspec  # only for URLs pyarrow does not know
+
+    fs, path = fsspec.core.url_to_fs(root)
+    return pafs.PyFileSystem(pafs.FSSpecHandler(fs)), path
+
+
+def _file_url_path(root: str) -> str:
+    """The local folder a ``file:`` URL names (RFC 8089): ``file:///x``, ``file://localhost/x``
+    and the minimal ``file:/x`` are ``/x``; ValueError for what would name another folder than
+    the one written (sweep 11: ``file://localhost/x`` and ``file:/x`` went under the working
+    directory, ``%2F`` made two roots one folder)."""
+    if "#" in root or "?" in root:
         # dropped by the URL parser: `file:///x/a#b` and `file:///x/a#c` were one root, named as two
         raise ValueError(
             f"storage root {root}: a file:// URL with a query or fragment ('?', '#') names the "
             "folder before it; write '#' as %23 and '?' as %3F, or give the path"
         )
-    try:
-        return pafs.FileSystem.from_uri(root)
-    except (pa.ArrowInvalid, ValueError, OSError):
-        pass
-    if root.startswith("file://"):
-        # a literal space or non-ASCII character is no URI syntax to pyarrow, and fsspec's
-        # local filesystem is no LocalFileSystem (`sql`, locks): percent-encode them, so
-        # `file:///x/a b` is the folder `/x/a b` as `file:///x/a%20b` is
-        try:
-            return pafs.FileSystem.from_uri("file://" + quote(root[7:], safe="/%:@"))
-        except (pa.ArrowInvalid, ValueError, OSError):
-            pass
-    import fsspec  # only for URLs pyarrow does not know
+    rest = root[5:]
+    host, path = "", rest
+    if rest.startswith("//"):
+        host, slash, path = rest[2:].partition("/")
+        path = slash + path
+    if host.lower() not in ("", "localhost"):
+        raise ValueError(
+            f"storage root {root}: a file URL on another host ({host}) is no local folder; "
+            "mount it and give the local path"
+        )
+    if not path.startswith("/"):
+        raise ValueError(
+            f"storage root {root}: a file URL names an absolute path (file:///x, "
+            "file://localhost/x or file:/x); give a relative folder as a plain path"
+        )
+    if "%2f" in path.lower() or "%00" in path:
+        # decoded, `u%2Ffive` is the folder u/five: another root's
+        raise ValueError(
+            f"storage root {root}: an encoded '/' (%2F) or NUL in a file URL's path names "
+            "another folder than the one written; give the path"
+        )
+    # a literal space or non-ASCII character is the folder so named, as its %-encoding is
+    return os.path.normpath(unquote(path))
 
-    fs, path = fsspec.core.url_to_fs(root)
-    return pafs.PyFileSystem(pafs.FSSpecHandler(fs)), path
+
+def check_persistent(storage: Storage) -> Storage:
+    """`storage`, or ValueError when its root keeps nothing past this process (``memory://``):
+    a command's datasets, models and reports would vanish when it exits (sweep 11)."""
+    handler = getattr(storage.fs, "handler", None)
+    protocol = getattr(getattr(handler, "fs", None), "protocol", ())
+    if "memory" in ((protocol,) if isinstance(protocol, str) else tuple(protocol)):
+        raise ValueError(
+            f"storage root {storage.root}: an in-memory filesystem keeps nothing after the "
+            "command exits; give a folder or an object store (s3://...)"
+        )
+    return storage
 
 
 def check_partition_value(name: str, value: Any) -> str:

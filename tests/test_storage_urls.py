@@ -146,3 +146,34 @@ def test_a_file_url_with_a_space_or_non_ascii_is_the_local_path(tmp_path, folder
     )
     assert Storage(tmp_path / folder / "root").read("splits").num_rows == 1
     assert catalog.sql(s, "SELECT count(*) AS n FROM splits").rows == [(1,)]
+
+
+def test_file_urls_name_the_local_folder_or_are_refused(tmp_path, monkeypatch):
+    """Sweep 11: `file://localhost/x` (and `file://otherhost/x`) wrote to ./localhost/x,
+    `file:/x` to ./file:/x, and `u%2Ffive` was the folder u/five (two roots, one folder)."""
+    from peduncle.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    row = [{"recording": "r", "split": "test", "seed": 1}]
+    for url in (f"file://localhost{tmp_path}/u1", f"FILE://LocalHost{tmp_path}/u1"):
+        s = Storage(url)
+        assert s.local and s.base == f"{tmp_path}/u1"
+        s.replace("splits", "c" * 32, row, cultivar="d", trip="t")
+        assert Storage(tmp_path / "u1").read("splits").num_rows == 1
+    s = Storage(f"file:{tmp_path}/u2")  # RFC 8089's minimal form: the local absolute path
+    assert s.local and s.base == f"{tmp_path}/u2"
+    s.replace("splits", "c" * 32, row, cultivar="d", trip="t")
+    assert Storage(tmp_path / "u2").read("splits").num_rows == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["u1", "u2"]  # nothing under the cwd
+    for url, why in (
+        ("file://otherhost/tmp/x", "on another host"),
+        ("file:relative/x", "names an absolute path"),
+        (f"file://{tmp_path}/u%2Ffive", "an encoded '/'"),
+        (f"file://{tmp_path}/u%2ffive", "an encoded '/'"),
+    ):
+        with pytest.raises(ValueError, match=why):
+            Storage(url)
+        assert main(["--storage", url, "trips"]) == 2
+    # the data of an in-memory root would vanish when the command exits
+    assert main(["--storage", "memory://x", "trips"]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["u1", "u2"]

@@ -18,9 +18,10 @@ def config(args: argparse.Namespace) -> PipelineConfig:
 
 def storage(args: argparse.Namespace) -> Storage:
     """The storage at `--storage` (default $PEDUNCLE_STORAGE, else storage/)."""
-    from ..storage import Storage
+    from ..storage import Storage, check_persistent
 
-    return Storage(args.storage)
+    # a command's output on an in-memory root would vanish when it exits: refused (exit 2)
+    return check_persistent(Storage(args.storage))
 
 
 def check_known(storage: Storage, args: argparse.Namespace) -> None:

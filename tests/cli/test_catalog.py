@@ -217,7 +217,9 @@ def test_sql_errors(store, capsys, tmp_path, monkeypatch):
         rc, out, err = run(["sql", empty, "--storage", storage.root], capsys)
         assert rc == ExitCode.BAD_INPUT and "holds no SQL statement" in err
     rc, out, err = run(["sql", "SELECT 1", "--storage", "memory://catalog-cli"], capsys)
-    assert rc == ExitCode.BAD_INPUT and "local storage root" in err
+    # sweep 11: an in-memory root is refused by every command (`sql`'s own refusal of URL
+    # roots: tests/test_catalog.py)
+    assert rc == ExitCode.BAD_INPUT and "in-memory filesystem keeps nothing" in err
     rc, out, err = run(["sql", "SELECT 1", "--storage", str(tmp_path)], capsys)
     assert rc == ExitCode.NOTHING_TO_DO and not out
     rc, out, err = run(["sql", "SELECT 1", "--storage", storage.root, "--json", "--csv"], capsys)
