@@ -46,7 +46,7 @@ from .pepper_model import (
 )
 from .roi import Box, roi_from_pepper_box
 from .splits import assign_splits, split_key
-from .storage import Storage, partition_filter
+from .storage import DatasetError, Storage, partition_filter
 
 BUILD_VERSION = 1
 FRAME_KEY = ["cultivar", "trip", "recording", "recording_sha256"]
@@ -260,12 +260,30 @@ def frame_parts(
             images.add(r["recording_sha256"])
         r["labels"] = bytes_sha256(r["labels"])[:16] if r["labels"] else None
         inputs.setdefault(r["recording_sha256"], []).append([r[c] for c in _DIGESTED])
+    for key, rows in inputs.items():
+        _refuse_repeated_frames(storage, key, [x[0] for x in rows])
     for key, part in seen.items():
         part["frames_digest"] = sha256_json(sorted(inputs[key], key=lambda x: x[0]), 16)
         stamps = sorted(x[0] for x in inputs[key])
         part["stamps_sha256"] = None if key in images else sha256_json([part["recording"], stamps])
         part["stamps"] = None if key in images else stamps
     return sorted(seen.values(), key=lambda r: (r["cultivar"], r["trip"], r["recording"]))
+
+
+def _refuse_repeated_frames(storage: Storage, key: str, stamps: list[int]) -> None:
+    """DatasetError naming the frames part when it holds one frame twice (the same stamp_ns:
+    ingest keeps one frame a stamp, so a part edited or appended to by hand): its frames would
+    be built, trained on and scored twice (sweep 11: 16 RoIs of 3 frames, doubled figures)."""
+    repeated = sorted(stamp for stamp, n in Counter(stamps).items() if n > 1)
+    if repeated:
+        files = storage.key_files(FRAMES, key)
+        where = ", ".join(storage.location(f) for f in files) or f"frames part {key}"
+        raise DatasetError(
+            f"dataset frames: {where} holds {len(stamps) - len(set(stamps))} repeated frame(s) "
+            f"(recording_sha256 {key}, stamp_ns {repeated[0]}"
+            + (f" and {len(repeated) - 1} more" if len(repeated) > 1 else "")
+            + "): re-ingest the recording (its MCAP file) to write the part again, or delete it"
+        )
 
 
 def part_hash(build: str, part: dict) -> str:

@@ -404,3 +404,25 @@ def _set_split(storage, key, recording, split):
         if (x["cultivar"], x["trip"]) == (recording["cultivar"], recording["trip"])
     ]
     storage.replace("splits", key, rows, cultivar=recording["cultivar"], trip=recording["trip"])
+
+
+def test_a_frames_part_holding_a_frame_twice_is_refused_naming_it(built, tmp_path):
+    """Sweep 11: a frames part rewritten by hand as two copies of its rows: `trips` counted its
+    frames twice, build made 16 RoIs of 3 frames, and evaluate's figures doubled."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from peduncle import catalog
+
+    storage, _ = built
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    key = copy.keys("frames")[0]
+    (part,) = copy.key_files("frames", key)
+    t = pq.read_table(part)
+    pq.write_table(pa.concat_tables([t, t]), part)
+    for step in (lambda: B.build(copy), lambda: catalog.trips(copy)):
+        with pytest.raises(DatasetError, match="repeated frame") as exc:
+            step()
+        assert part in str(exc.value) and "re-ingest the recording" in str(exc.value)
