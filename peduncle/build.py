@@ -46,7 +46,7 @@ from .pepper_model import (
 )
 from .roi import Box, roi_from_pepper_box
 from .splits import assign_splits, split_key
-from .storage import Storage, partition_filter
+from .storage import DatasetError, Storage, partition_filter
 
 BUILD_VERSION = 1
 FRAME_KEY = ["cultivar", "trip", "recording", "recording_sha256"]
@@ -260,12 +260,30 @@ def frame_parts(
             images.add(r["recording_sha256"])
         r["labels"] = bytes_sha256(r["labels"])[:16] if r["labels"] else None
         inputs.setdefault(r["recording_sha256"], []).append([r[c] for c in _DIGESTED])
+    for key, rows in inputs.items():
+        _refuse_repeated_frames(storage, key, [x[0] for x in rows])
     for key, part in seen.items():
         part["frames_digest"] = sha256_json(sorted(inputs[key], key=lambda x: x[0]), 16)
         stamps = sorted(x[0] for x in inputs[key])
         part["stamps_sha256"] = None if key in images else sha256_json([part["recording"], stamps])
         part["stamps"] = None if key in images else stamps
     return sorted(seen.values(), key=lambda r: (r["cultivar"], r["trip"], r["recording"]))
+
+
+def _refuse_repeated_frames(storage: Storage, key: str, stamps: list[int]) -> None:
+    """DatasetError naming the frames part when it holds one frame twice (the same stamp_ns:
+    ingest keeps one frame a stamp, so a part edited or appended to by hand): its frames would
+    be built, trained on and scored twice (sweep 11: 16 RoIs of 3 frames, doubled figures)."""
+    repeated = sorted(stamp for stamp, n in Counter(stamps).items() if n > 1)
+    if repeated:
+        files = storage.key_files(FRAMES, key)
+        where = ", ".join(storage.location(f) for f in files) or f"frames part {key}"
+        raise DatasetError(
+            f"dataset frames: {where} holds {len(stamps) - len(set(stamps))} repeated frame(s) "
+            f"(recording_sha256 {key}, stamp_ns {repeated[0]}"
+            + (f" and {len(repeated) - 1} more" if len(repeated) > 1 else "")
+            + "): re-ingest the recording (its MCAP file) to write the part again, or delete it"
+        )
 
 
 def part_hash(build: str, part: dict) -> str:
@@ -285,6 +303,7 @@ def update_splits(
     copy), already hold a split under another trip, cultivar or name keeps it (a held-out
     recording re-ingested elsewhere must not become training data), forced or not."""
     stored = storage.read(SPLITS).to_pylist()
+    built = _built_splits(storage)
     by_content = {r["recording_sha256"]: r["split"] for r in stored if r.get("recording_sha256")}
     by_stamps = {r["stamps_sha256"]: r["split"] for r in stored if r.get("stamps_sha256")}
     by_stamp: dict[int, set[tuple[str, str | None]]] = {}
@@ -304,16 +323,19 @@ def update_splits(
         for p in group:
             if p["recording"] in existing:
                 continue
-            known = (
-                by_content.get(p["recording_sha256"])
-                or by_stamps.get(p["stamps_sha256"])
-                or _shared_frames_split(storage, p, by_stamp)
-            )
+            # a splits part deleted (damaged) or lost: the split the recording was built with
+            # (its rois, points, detections rows) comes back, never a fresh draw (sweep 11: a
+            # held-out recording was drawn into train)
+            known = _most_held_out(
+                built.get(p["recording_sha256"], set())
+                | {by_content.get(p["recording_sha256"]), by_stamps.get(p["stamps_sha256"])}
+            ) or _shared_frames_split(storage, p, by_stamp)
             if known:
                 inherited[p["recording"]] = known
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
         )
+        _refuse_leaving_held_out(storage, cultivar, trip, group, assigned, built)
         if assigned != existing or any(_identity(r) != content[r["recording"]] for r in mine):
             key = sha256_text(f"{cultivar}/{trip}", 32)
             rows = [
@@ -330,6 +352,52 @@ def update_splits(
             storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
         result.update({split_key(cultivar, trip, r): s for r, s in assigned.items()})
     return result
+
+
+_HELD_OUT = ("test", "validation")  # most held-out first
+
+
+def _most_held_out(splits: set[str | None]) -> str | None:
+    """Of the splits one recording was seen under, the one that keeps it out of training."""
+    return next((s for s in (*_HELD_OUT, "train") if s in splits), None)
+
+
+def _built_splits(storage: Storage) -> dict[str, set[str]]:
+    """recording_sha256 -> the splits its rois, points and detections rows carry (what it was
+    built and detected as; a damaged detections part is passed over, detect rewrites it)."""
+    seen: dict[str, set[str]] = {}
+    tables = [storage.read(name, columns=["recording_sha256", "split"]) for name in (ROIS, POINTS)]
+    tables.append(storage.read_readable(DETECTIONS, ["recording_sha256", "split"])[0])
+    for t in tables:
+        for r in t.to_pylist():
+            seen.setdefault(r["recording_sha256"], set()).add(r["split"])
+    return seen
+
+
+def _refuse_leaving_held_out(
+    storage: Storage,
+    cultivar: str,
+    trip: str,
+    group: list[dict],
+    assigned: dict[str, str],
+    built: dict[str, set[str]],
+) -> None:
+    """BuildError when a recording built as test or validation would now be built in a split
+    less held out (its stored split says train): its next rois would be training data."""
+    rank = {"train": 0, "validation": 1, "test": 2}
+    for p in group:
+        was = _most_held_out(built.get(p["recording_sha256"], set()))
+        now = assigned[p["recording"]]
+        if was in _HELD_OUT and rank[now] < rank[was]:
+            files = storage.key_files(SPLITS, sha256_text(f"{cultivar}/{trip}", 32))
+            where = storage.location(files[0]) if files else f"{cultivar}/{trip}"
+            raise BuildError(
+                f"recording {split_key(cultivar, trip, p['recording'])} was built as "
+                f"split={was} (its rois/points/detections say so) but the splits part {where} "
+                f"says {now}: a held-out recording must not become training data. Delete that "
+                "splits part and re-run build: it restores each recording's split from the rows "
+                "built from it"
+            )
 
 
 def _identity(row: dict) -> tuple:
