@@ -355,13 +355,27 @@ def _versions(rows: list[dict]) -> list[str]:
 
 
 def _detections_state(
-    rows: list[dict], roi_parts: set[str], latest: str | None, todo: set[str] | str | None
+    rows: list[dict],
+    roi_parts: set[str],
+    latest: str | None,
+    todo: set[str] | str | None,
+    kept: list[str] = (),
 ) -> dict[str, Any]:
-    """One trip's detections of one model against its LATEST version."""
+    """One trip's detections of one model against its LATEST version (`kept`: those of their
+    versions still stored, where there is no LATEST)."""
     versions = _versions(rows)
     out: dict[str, Any] = {"versions": versions, "latest": latest}
     if not rows:
         return {**out, "state": MISSING}
+    if latest is None and kept:  # LATEST gone or dangling: the version is there, unpointed
+        return {
+            **out,
+            "made_with": "no latest",
+            "state": STALE,
+            "detail": f"the model has no latest version (its LATEST is missing or names no "
+            f"stored version: see `peduncle models`); {', '.join(kept)}, which made these "
+            "detections, is still stored",
+        }
     if latest is None:  # not "older": there is no version to detect with
         return {
             **out,
@@ -466,8 +480,11 @@ def trips(
                 na = {"state": NOT_APPLICABLE, "versions": [], "detail": why}
                 steps[m] = {"detections": na, "metrics": na, "report": na}
                 continue
+            kept = []
+            if latest.get(m) is None:
+                kept = [v for v in _versions(rows) if artefacts.resolve(storage, m, v)]
             detections = _detections_state(
-                rows, depth_parts if points_only else roi_parts, latest.get(m), todo.get(m)
+                rows, depth_parts if points_only else roi_parts, latest.get(m), todo.get(m), kept
             )
             if detections["state"] == DONE and build["state"] != DONE:  # its RoIs will change
                 detections.update(state=STALE, detail=f"the build is {build['state']}")

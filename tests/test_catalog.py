@@ -1,5 +1,7 @@
 """What a storage root holds: its models, its trips and each step's state, SQL over it."""
 
+from pathlib import Path
+
 import pyarrow.parquet as pq
 import pytest
 
@@ -222,3 +224,18 @@ def test_trends_leave_out_figures_of_other_evaluation_settings(store, tmp_path):
     evaluate(copy, wide)
     assert trends.trend_rows(copy, "train", {}, evaluation_hash(wide))
     assert trends.trend_rows(copy, "train", {}, evaluation_hash(CFG)) == {}
+
+
+def test_a_model_without_latest_is_not_called_deleted(store, tmp_path):
+    """Sweep 11: LATEST removed by hand, the version that made the detections still stored:
+    `trips` said "the model is no longer stored"."""
+    import shutil
+
+    from peduncle.artefacts import LATEST
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    Path(copy.models_path("colour-only-all", LATEST)).unlink()
+    (t,) = C.trips(copy, CFG, quick=True)
+    detections = t.models["colour-only-all"]["detections"]
+    assert detections["made_with"] == "no latest" and detections["state"] == C.STALE
+    assert "no latest version" in detections["detail"] and "still stored" in detections["detail"]

@@ -142,6 +142,8 @@ def _step(s: dict) -> str:
     text = s["state"]
     if s.get("made_with") == "deleted":
         text += " (model no longer stored)"
+    elif s.get("made_with") == "no latest":
+        text += " (model without a latest version)"
     elif s.get("made_with") and s["made_with"] != "latest":
         text += f" ({s['made_with']} version)"
     return text
