@@ -184,6 +184,7 @@ def models(storage: Storage, name: str | None = None) -> list[ModelInfo]:
                 manifest = artefacts.read_manifest(storage, path)
                 if not isinstance(manifest, dict):
                     raise ValueError("not a JSON object")
+                damaged = artefacts.damaged_files(storage, path, manifest)
             except ValueError as exc:
                 info.problems.append(
                     f"{n}@{v}: its manifest {storage.location(f'{path}/{artefacts.MANIFEST}')} "
@@ -191,6 +192,11 @@ def models(storage: Storage, name: str | None = None) -> list[ModelInfo]:
                     "version cannot be loaded; train it again or delete its folder"
                 )
                 continue
+            if damaged:  # listed, as it is stored; loading it fails naming the same files
+                info.problems.append(
+                    f"{n}@{v} ({storage.location(path)}): {'; '.join(damaged)}: the version "
+                    "cannot be loaded; train it again"
+                )
             kind = manifest.get("kind") or ("pepper" if n == PEPPER_MODEL else None)
             info.versions.append(
                 ModelVersion(

@@ -184,6 +184,13 @@ def load_pepper_model(
     path = artefacts.resolve(storage, PEPPER_MODEL, version)
     if path is None:
         return None
+    manifest = artefacts.read_manifest(storage, path)
+    damaged = artefacts.damaged_files(storage, path, manifest)
+    if damaged:
+        raise ValueError(
+            f"pepper model {path}: {'; '.join(damaged)}: build again with --fruit-labels "
+            "(it trains the pepper model)"
+        )
     with storage.local_folder(path) as folder:
         model = PepperModel.load(folder)
-    return model, artefacts.read_manifest(storage, path)["version"]
+    return model, manifest["version"]

@@ -239,3 +239,25 @@ def test_a_model_without_latest_is_not_called_deleted(store, tmp_path):
     detections = t.models["colour-only-all"]["detections"]
     assert detections["made_with"] == "no latest" and detections["state"] == C.STALE
     assert "no latest version" in detections["detail"] and "still stored" in detections["detail"]
+
+
+def test_a_truncated_model_file_is_said_by_models_and_load(store, tmp_path):
+    """Sweep 11: a version whose model file was truncated was listed as LATEST without a word."""
+    import shutil
+
+    from peduncle import artefacts, detectors
+    from peduncle.detectors.common import ModelLoadError
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    path = artefacts.resolve(copy, "colour-only-all")
+    listed = artefacts.read_manifest(copy, path)[artefacts.FILES]
+    assert listed and all(len(d) == 64 for d in listed.values())
+    victim = Path(path) / sorted(listed)[0]
+    victim.write_bytes(victim.read_bytes()[:10])
+    (info,) = C.models(copy, "colour-only-all")
+    assert any(f"{sorted(listed)[0]}: its bytes differ" in p for p in info.problems), info.problems
+    with pytest.raises(ModelLoadError, match=f"{sorted(listed)[0]}: its bytes differ"):
+        detectors.load(copy, "colour-only-all")
+    victim.unlink()
+    (info,) = C.models(copy, "colour-only-all")
+    assert any(f"{sorted(listed)[0]}: missing" in p for p in info.problems)

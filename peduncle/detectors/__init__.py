@@ -246,6 +246,9 @@ def load(storage: Storage, ref: str) -> Detector:
 
     path = resolve_ref(storage, ref)
     manifest = artefacts.read_manifest(storage, path)
+    damaged = artefacts.damaged_files(storage, path, manifest)
+    if damaged:  # a truncated file once loaded as far as it went, or failed in numpy's words
+        raise ModelLoadError(f"model artefact {path}: {'; '.join(damaged)}: train it again")
     try:
         spec = get(ModelName.parse(manifest["name"]).kind)
         with storage.local_folder(path) as folder:
