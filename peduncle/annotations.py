@@ -518,6 +518,12 @@ def check_within(region: Region, image: str, width: int, height: int) -> None:
         )
 
 
+def _area(points: np.ndarray) -> float:
+    """A polygon's area (shoelace), in square pixels."""
+    x, y = np.asarray(points, np.float64).T
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
 def region_mask(region: Region, width: int, height: int, line_width_px: int = 3) -> np.ndarray:
     """The region's pixels (bool, height x width); a polyline is a line `line_width_px` wide."""
     canvas = np.zeros((height, width), np.uint8)
@@ -529,7 +535,9 @@ def region_mask(region: Region, width: int, height: int, line_width_px: int = 3)
             canvas = cv2.dilate(canvas, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, size))
     elif region.shape == "polygon":
         polygons = [
-            np.rint(p).astype(np.int32).reshape(-1, 1, 2) for p in (region.points, *region.more)
+            np.rint(p).astype(np.int32).reshape(-1, 1, 2)
+            for p in (region.points, *region.more)
+            if _area(p) > 0  # all points on one spot or line: once a 1 px "peduncle"
         ]
         for pts in polygons:  # each filled alone: parts that overlap stay filled
             cv2.fillPoly(canvas, [pts], 1)

@@ -404,3 +404,28 @@ def test_coco_peduncles_under_an_unmapped_category_are_refused(tmp_path, capsys)
     coco["categories"] = coco["categories"][:1]
     path.write_text(json.dumps(coco))
     assert read_labels(path)["a.png"].regions[0].label == "fruit"
+
+
+def test_regions_without_area_draw_nothing_and_are_said(tmp_path, capsys):
+    """Sweep 11: a degenerate polygon (one point, three times) became a 1 px peduncle; a fruit
+    rectangle of no width was dropped with no word."""
+    d = _images(tmp_path)
+    dot = {"name": "polygon", "all_points_x": [40, 40, 40], "all_points_y": [30, 30, 30]}
+    line = {"name": "polygon", "all_points_x": [10, 20, 30], "all_points_y": [10, 20, 30]}
+    flat = {"name": "rect", "x": 5, "y": 5, "width": 0, "height": 20}
+    fruit = {"name": "rect", "x": 10, "y": 10, "width": 20, "height": 20}
+    path = _via_csv(
+        tmp_path / "v.csv",
+        [
+            ("a.png", dot, {"Type": "peduncle"}),
+            ("a.png", line, {"Type": "peduncle"}),
+            ("a.png", flat, {"Type": "fruit"}),
+            ("a.png", fruit, {"Type": "fruit"}),
+        ],
+    )
+    r = rasterise(read_labels(path)["a.png"], 60, 50, margin_px=0)
+    assert (r.peduncles, r.fruits, r.empty) == (0, 1, 3) and not (r.mask == 1).any()
+    argv = ["ingest-images", str(d), "--labels", str(path), "--cultivar", "ducati", "--trip", "lab"]
+    assert main([*argv, "--storage", str(tmp_path / "st")]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "3 fruit or peduncle region(s) draw no pixel of their image" in said

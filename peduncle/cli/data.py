@@ -283,6 +283,11 @@ def print_images(s: ImagesSummary, root: str, directory: Path) -> None:
             f"[yellow]ignored region types: {s.ignored_regions} (map them with "
             "--fruit / --peduncle)"
         )
+    if s.empty_regions:  # once counted in the summary only
+        console.print(
+            f"[yellow]{s.empty_regions} fruit or peduncle region(s) draw no pixel of their image "
+            "(no width, height or area): not used"
+        )
     if s.missing_images:
         missing = plain(", ".join(s.missing_images))
         console.print(f"[yellow]labelled but not in {plain(directory)}: {missing}")
