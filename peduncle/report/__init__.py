@@ -246,12 +246,15 @@ def stale_figures(storage: Storage, cfg: PipelineConfig, trip: str, models: set[
             f"These figures are stale: trip {trip}'s build is {b['state']} ({'; '.join(why)}); "
             "run build, detect and evaluate, then report again."
         ]
-    return [
-        f"{m}'s figures are stale ({steps['metrics'].get('detail') or steps['detections'].get('detail') or 'its detections changed'}): "
-        f"run detect and evaluate (`--model {m} --trip {trip}`), then report again."
-        for m, steps in sorted(info.models.items())
-        if m in models and steps["metrics"]["state"] == STALE
-    ]
+    out = []
+    for m, steps in sorted(info.models.items()):
+        if m in models and steps["metrics"]["state"] == STALE:
+            why = steps["metrics"].get("detail") or steps["detections"].get("detail")
+            out.append(
+                f"{m}'s figures are stale ({why or 'its detections changed'}): run detect and "
+                f"evaluate (`--model {m} --trip {trip}`), then report again."
+            )
+    return out
 
 
 def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
