@@ -186,6 +186,8 @@ def test_a_deleted_model_is_said_so_not_called_an_older_version(store, tmp_path)
         copy.read_bytes(next(p for p in paths.html if p.endswith("all.html"))).decode().split()
     )
     assert "is no longer stored (deleted since it was evaluated)" in page
+    # and the report says its figures are stale, as `trips` does (sweep 11)
+    assert any(w.startswith("colour-only-all's figures are stale") for w in paths.warnings)
 
 
 def test_figures_scored_with_other_evaluation_settings_are_not_reported_as_these(store, tmp_path):
