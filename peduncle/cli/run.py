@@ -57,8 +57,15 @@ def print_plan(trips: list, args: argparse.Namespace) -> dict:
             out.print(f"  ingest {f}" + (" (annotations changed)" if f in p.relabel else ""))
         for f, left in fieldtrip.moved_by_labels(p, args.trip or p.name).items():
             out.print(f"  move {f} from trip {left} (its annotations here differ from those there)")
-        for f, where in fieldtrip.kept_elsewhere(p, args.trip or p.name).items():
+        kept = fieldtrip.kept_elsewhere(p, args.trip or p.name)
+        for f, where in kept.items():
             out.print(f"  keep {f} in trip {where} (already ingested there: the same bytes)")
+        if p.ground_truth and p.recordings and set(kept) >= set(p.recordings):
+            # a copy of another trip's folder: the run warns its truth matches no frame here
+            out.print(
+                f"  ground truth {p.ground_truth}: not used (a trip folder's truth is its own "
+                f"trip's, and every recording stays in {', '.join(sorted(set(kept.values())))})"
+            )
     specs = fieldtrip.model_specs(args.models, "all", args.train_frames, args.size_models)
     needed = fieldtrip.to_train(storage, specs, args.train)
     out.print("train: " + (", ".join(s.name for s in needed) or "nothing (all exist)"))

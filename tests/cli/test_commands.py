@@ -338,3 +338,25 @@ def test_run_checks_its_inputs_before_the_flow_starts(monkeypatch, capsys, tmp_p
     assert "trip t-a" in err and "trip t-b" in err and "1 new" in err
     assert "train: miniinception-all, pfh-svm-all" in err
     assert called == [] and not (tmp_path / "s").exists()
+
+
+def test_dry_run_says_a_copied_trip_folders_truth_will_not_be_used(tmp_path, capsys):
+    """Sweep 11: `--dry-run` listed a copied trip folder's ground truth as if it were used; the
+    run warns that it matches no frame of the trip (its recordings stay in the first trip)."""
+    import shutil
+
+    from peduncle.ingest.recordings import ingest_recording
+    from tests.recording import factory as F
+
+    rec = F.write(tmp_path / "first" / "recordings" / "r.mcap", F.make_frames(2))
+    store = str(tmp_path / "s")
+    ingest_recording(rec, Storage(store))  # into trip t1, its metadata's
+    copy = tmp_path / "inbox" / "t2"
+    shutil.copytree(tmp_path / "first", copy)
+    (copy / "ground_truth").mkdir()
+    (copy / "ground_truth" / "r.parquet").write_bytes(b"PAR1")
+    inbox = ["--inbox", str(copy.parent)]  # an inbox of trip folders: t2 names its trip
+    assert main(["run", "field-trip", *inbox, "--dry-run", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().out.split())
+    assert "keep" in said and "in trip t1" in said
+    assert f"ground truth {copy / 'ground_truth'}: not used" in said and "stays in t1" in said
