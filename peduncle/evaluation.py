@@ -24,7 +24,6 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import asdict
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -698,11 +697,12 @@ def _detection_problems(
             "thresholds and training data are unknown; train it again, then detect and evaluate"
         )
         return out
-    v = manifest.get("validation", {})
-    model_thresholds = SimpleNamespace(
-        threshold=v.get("threshold"), filtered_threshold=v.get("filtered_threshold")
-    )
-    thresholds = operating_thresholds(model_thresholds, cfg)
+    try:  # the thresholds detect used, on its 0..1 scale: PFH-SVM's manifest holds a decision
+        # value, and its raw one once made every PFH-SVM detection "rebuilt since" (sweep 12)
+        thresholds = operating_thresholds(detectors.load(storage, f"{model}@{version}"), cfg)
+    except ValueError as exc:  # ModelLoadError: files damaged or of another version
+        out.append(f"trip {trip}, model {model}: version {version} does not load ({exc})")
+        return out
     if cfg.evaluation.split == TEST and (seen := training_recordings(manifest)):
         # held-out figures of bytes the model learnt from (a trip renamed and re-ingested, a
         # models folder shared between storages): the split says test, the model saw them

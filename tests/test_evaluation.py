@@ -304,6 +304,29 @@ def evaluated(sim_trip, tmp_path_factory):
     return storage, cfg, ref
 
 
+def test_fresh_pfh_svm_detections_are_not_called_stale(evaluated, tmp_path):
+    """Sweep 12: evaluate said every PFH-SVM recording was "rebuilt ... since they were
+    detected" right after detect: it hashed the manifest's raw decision-value threshold, detect
+    the 0..1 one."""
+    import shutil
+    from pathlib import Path
+
+    from peduncle import artefacts
+    from peduncle import detect as D
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    manifest = Path(artefacts.resolve(copy, ref)) / artefacts.MANIFEST
+    m = json.loads(manifest.read_text())
+    m["validation"]["threshold"] = -0.3  # a decision value, as SVMs choose it (0.43 on 0..1)
+    manifest.write_text(json.dumps(m))
+    D.detect(copy, ref, cfg)  # with the threshold on its 0..1 scale
+    said: list[str] = []
+    E.evaluate(copy, cfg, on_warning=said.append)
+    assert not [w for w in said if "since they were detected" in w], said
+
+
 def test_a_ground_truth_folder_that_is_not_one_is_bad_input(evaluated, tmp_path):
     # once: EvaluationError ("no Parquet files in ..."), which the command line exits 1 for, as
     # for a run that could not finish; a path given wrong is bad input (exit 2)
