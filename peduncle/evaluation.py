@@ -21,7 +21,7 @@ from __future__ import annotations
 import itertools
 import logging
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,7 @@ import pyarrow.compute as pc
 from . import artefacts, detectors
 from .codecs import CodecError, decode_png
 from .config import PipelineConfig
-from .datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS, ROIS
+from .datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS, ROIS, SPLITS
 from .hashing import sha256_json, sha256_text
 from .metrics import (
     POSITIVE,
@@ -368,10 +368,13 @@ def pose_error(
     }
 
 
-def missed_targets(dets: list[dict], truth: dict) -> list[tuple[str, int]]:
-    """The frames (recording, stamp_ns) of the detections' recordings whose target fruit has
-    truth but no RoI: the pepper detector missed it."""
-    recordings = {d["recording"] for d in dets}
+def missed_targets(
+    dets: list[dict], truth: dict, without_rois: Mapping[str, str] | None = None
+) -> list[tuple[str, int]]:
+    """The frames (recording, stamp_ns) of the detections' recordings, and of `without_rois`
+    (recording -> split: recordings of the split in which the pepper detector found no RoI at
+    all), whose target fruit has truth but no RoI: the pepper detector missed it."""
+    recordings = {d["recording"] for d in dets} | set(without_rois or {})
     seen = {(d["recording"], d["stamp_ns"]) for d in dets if d["is_target"]}
     return [k for k in sorted(truth) if k[0] in recordings and k not in seen]
 
@@ -406,16 +409,20 @@ def labelled_positives(
 
 
 def pose_error_rows(
-    dets: list[dict], truth: dict, cfg: PipelineConfig, positives: dict | None = None
+    dets: list[dict],
+    truth: dict,
+    cfg: PipelineConfig,
+    positives: dict | None = None,
+    without_rois: Mapping[str, str] | None = None,
 ) -> list[dict]:
     """One `pose_errors` row per target fruit with truth in the detections' recordings: its
     target detection's errors, or, when the pepper detector found no RoI for it (a missed
     target), a row with no pose and a failed cut for the model and the old rule alike, with
     its labelled peduncle pixels (`positives`: `labelled_positives`), all false negatives."""
     out = []
-    split_of = {d["recording"]: d["split"] for d in dets}
+    split_of = {**(without_rois or {}), **{d["recording"]: d["split"] for d in dets}}
     missed = pose_error(None, None, {}, cfg)
-    for recording, stamp_ns in missed_targets(dets, truth):
+    for recording, stamp_ns in missed_targets(dets, truth, without_rois):
         out.append(
             {
                 "cultivar": truth[recording, stamp_ns]["cultivar"],
@@ -779,6 +786,27 @@ def _trip_rois(storage: Storage, split: str) -> dict[str, list[dict]]:
     return out
 
 
+def _recordings_without_rois(storage: Storage, split: str) -> dict[str, dict[str, str]]:
+    """trip -> {recording: split} of the built recordings (of the split evaluated) without a
+    single RoI: the pepper detector found nothing in any of their frames."""
+    if not storage.keys(SPLITS):
+        return {}
+    with_rois = {
+        (r["trip"], r["recording"])
+        for r in storage.read(ROIS, columns=["trip", "recording"]).to_pylist()
+    }
+    frames = {
+        (r["trip"], r["recording"])
+        for r in storage.read(FRAMES, columns=["trip", "recording"]).to_pylist()
+    }
+    out: dict[str, dict[str, str]] = {}
+    for r in storage.read(SPLITS, columns=["trip", "recording", "split"]).to_pylist():
+        k = (r["trip"], r["recording"])
+        if k in frames and k not in with_rois and (split == ALL or r["split"] == split):
+            out.setdefault(r["trip"], {})[r["recording"]] = r["split"]
+    return out
+
+
 def _evaluated(storage: Storage, flt: Any) -> set[tuple[str, str, str]]:
     """The (trip, model, split) of every stored metrics part (matching `flt`)."""
     if not storage.keys(METRICS):
@@ -839,6 +867,7 @@ def evaluate(
             f"{', '.join(sorted({r['trip'] for r in have})) or 'none'}): run detect first"
         )
     rois = _trip_rois(storage, split)
+    without_rois = _recordings_without_rois(storage, split)
     stored = set(storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist())
     truths: dict[str, dict] = {}
     peppers: dict[str, dict[str, Counts | None]] = {}
@@ -889,8 +918,27 @@ def evaluate(
                 f"{', '.join(sorted(with_truth))} only, not {', '.join(without)}: the pose "
                 "errors and cut success of every cultivar together are those of the first alone"
             )
-        positives = labelled_positives(storage, trip_name, missed_targets(dets, truth), fruit)
-        errors = pose_error_rows(dets, truth, cfg, positives)
+        # a recording the pepper detector found no fruit in has no RoI and no detection: its
+        # targets are missed too (once left out of the figures, sweep 12)
+        model_cultivar = detectors.ModelName.parse(model_name).cultivar
+        covered = {d["cultivar"] for d in dets} | {model_cultivar}  # of this model's rows
+        empty = {
+            r: s
+            for r, s in without_rois.get(trip_name, {}).items()
+            if any(
+                k[0] == r and (ALL in covered or t["cultivar"] in covered) for k, t in truth.items()
+            )
+        }
+        for r in sorted(empty):
+            if on_warning:
+                on_warning(
+                    f"trip {trip_name}, model {model_name}: recording {r} has no RoI (the "
+                    "pepper detector found no fruit in any of its frames): its targets count "
+                    "as missed"
+                )
+        missed = missed_targets(dets, truth, empty)
+        positives = labelled_positives(storage, trip_name, missed, fruit)
+        errors = pose_error_rows(dets, truth, cfg, positives, empty)
         facts = _model_facts(storage, model_name, dets[0]["model_version"])
         rows = [metrics_row(dets, errors, ALL, split, facts, pepper.get(ALL))]
         detected = {d["cultivar"] for d in dets}

@@ -327,6 +327,30 @@ def test_fresh_pfh_svm_detections_are_not_called_stale(evaluated, tmp_path):
     assert not [w for w in said if "since they were detected" in w], said
 
 
+def test_targets_of_a_recording_without_any_roi_are_missed_not_left_out(evaluated, tmp_path):
+    """Sweep 12: a recording in which the pepper detector found no fruit (no RoI, so no
+    detection) was left out of the figures: its truth targets uncounted, cut success higher."""
+    import shutil
+
+    from peduncle.detect import part_key
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    rows = lambda: {  # noqa: E731
+        (r["trip"], r["cultivar"]): r for r in E.evaluate(copy, cfg) if r["model"] == ref
+    }
+    before = rows()
+    test = [r for r in copy.read("rois").to_pylist() if r["split"] == "test"]
+    victim = test[0]  # its recording's RoIs gone: as if the pepper detector found nothing
+    sha, where = victim["recording_sha256"], (victim["trip"], "all")
+    for name, key in (("rois", sha), ("points", sha), ("detections", part_key(sha, ref))):
+        copy.delete_key(name, key)
+    after = rows()
+    assert after[where]["truth_targets"] == before[where]["truth_targets"] > 0
+    assert after[where]["pose_cut_success_rate"] <= before[where]["pose_cut_success_rate"]
+
+
 def test_a_ground_truth_folder_that_is_not_one_is_bad_input(evaluated, tmp_path):
     # once: EvaluationError ("no Parquet files in ..."), which the command line exits 1 for, as
     # for a run that could not finish; a path given wrong is bad input (exit 2)
