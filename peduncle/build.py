@@ -318,11 +318,13 @@ def update_splits(
         mine = [r for r in stored if (r["cultivar"], r["trip"]) == (cultivar, trip)]
         existing = {r["recording"]: r["split"] for r in mine}
         content = {r["recording"]: _identity(r) for r in mine}
+        content_before = dict(content)
         content.update({p["recording"]: _identity(p) for p in group})
         inherited = {}
         for p in group:
-            if p["recording"] in existing:
-                continue
+            stored_row = p["recording"] in existing
+            if stored_row and _identity(p) == content_before[p["recording"]]:
+                continue  # the same bytes: their stored split stands
             # a splits part deleted (damaged) or lost: the split the recording was built with
             # (its rois, points, detections rows) comes back, never a fresh draw (sweep 11: a
             # held-out recording was drawn into train)
@@ -330,7 +332,9 @@ def update_splits(
                 built.get(p["recording_sha256"], set())
                 | {by_content.get(p["recording_sha256"]), by_stamps.get(p["stamps_sha256"])}
             ) or _shared_frames_split(storage, p, by_stamp)
-            if known:
+            # other bytes under a stored name: the name's split unless these bytes are held
+            # out elsewhere (sweep 12: the replaced bytes' train row was applied to them)
+            if known and (not stored_row or _RANK[known] > _RANK[existing[p["recording"]]]):
                 inherited[p["recording"]] = known
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
@@ -355,6 +359,7 @@ def update_splits(
 
 
 _HELD_OUT = ("test", "validation")  # most held-out first
+_RANK = {"train": 0, "validation": 1, "test": 2}
 
 
 def _most_held_out(splits: set[str | None]) -> str | None:
@@ -384,11 +389,10 @@ def _refuse_leaving_held_out(
 ) -> None:
     """BuildError when a recording built as test or validation would now be built in a split
     less held out (its stored split says train): its next rois would be training data."""
-    rank = {"train": 0, "validation": 1, "test": 2}
     for p in group:
         was = _most_held_out(built.get(p["recording_sha256"], set()))
         now = assigned[p["recording"]]
-        if was in _HELD_OUT and rank[now] < rank[was]:
+        if was in _HELD_OUT and _RANK[now] < _RANK[was]:
             files = storage.key_files(SPLITS, sha256_text(f"{cultivar}/{trip}", 32))
             where = storage.location(files[0]) if files else f"{cultivar}/{trip}"
             raise BuildError(

@@ -426,3 +426,43 @@ def test_a_frames_part_holding_a_frame_twice_is_refused_naming_it(built, tmp_pat
         with pytest.raises(DatasetError, match="repeated frame") as exc:
             step()
         assert part in str(exc.value) and "re-ingest the recording" in str(exc.value)
+
+
+def test_other_bytes_under_a_held_out_recordings_name_keep_their_own_split(built, trip, tmp_path):
+    """Sweep 12: a recording's name in a trip held bytes built as train; other bytes under the
+    name, built elsewhere as validation, replaced them (`ingest --trip`): the train row of the
+    replaced bytes was applied to them (build then refused, blaming a hand edit)."""
+    import shutil
+
+    from peduncle.hashing import sha256_text
+
+    storage, _ = built
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    ducati = [r for r in copy.read("splits").to_pylist() if r["cultivar"] == "ducati"]
+    trained, held = sorted(ducati, key=lambda r: r["recording"])[:2]
+    _set_split(copy, sha256_text(f"ducati/{held['trip']}", 32), held, "validation")
+    for name in ("rois", "points"):  # rebuilt: its bytes are held out
+        copy.delete_key(name, held["recording_sha256"])
+    B.build(copy)
+    held["split"] = "validation"
+    files = {p.stem: p for p in (trip / "recordings").glob("*.mcap")}
+    # the train recording's bytes under the held-out one's name, into another trip, built
+    first = tmp_path / "a" / f"{held['recording']}.mcap"
+    first.parent.mkdir()
+    shutil.copy(files[trained["recording"]], first)
+    ingest_paths([first], copy, IngestOptions(trip="t2"))  # the same bytes: they move to t2
+    B.build(copy, trip="t2")
+    # now the held-out bytes under that name into t2: they replace the train bytes there
+    again = tmp_path / "b" / f"{held['recording']}.mcap"
+    again.parent.mkdir()
+    shutil.copy(files[held["recording"]], again)
+    ingest_paths([again], copy, IngestOptions(trip="t2"))
+    B.build(copy)
+    now = {
+        (r["trip"], r["recording"]): r["split"]
+        for r in copy.read("splits").to_pylist()
+        if r["trip"] == "t2"
+    }
+    assert now == {("t2", held["recording"]): held["split"]}
+    rois = {r["split"] for r in copy.read("rois").to_pylist() if r["trip"] == "t2"}
+    assert rois == {held["split"]}
