@@ -504,8 +504,14 @@ def ingest_recording(
         for old in stored.earlier:
             storage.delete_key(FRAMES, old)
         summary.replaced = sorted(stored.earlier)
+        here = (facts["cultivar"], facts["trip"])
         summary.notes = [
             *plan.streams.passed_over,
+            # `ingest --trip` (or --cultivar) of bytes stored elsewhere moves them: once unsaid
+            *(
+                f"moved from {c}/{t} to {here[0]}/{here[1]} (the same bytes are one recording)"
+                for c, t in sorted(stored.homes - {here})
+            ),
             *stored.notes(stem, written, summary.labels_kept, relabel),
         ]
         summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
@@ -566,13 +572,15 @@ class StoredFrames:
       NFC): sha256 -> their stamps; the new part replaces them (a re-export, a fixed copy);
     - `earlier_labels`: their labelled frames, stamp -> (sha256 of the stored colour, labels):
       kept for a new frame of that stamp with the very same colour bytes (the same frame);
-    - `problems`: stored parts that do not read (their labels cannot be kept).
+    - `problems`: stored parts that do not read (their labels cannot be kept);
+    - `homes`: the (cultivar, trip)s the same bytes are stored under (the new part moves them).
     """
 
     labels: dict[int, bytes] = field(default_factory=dict)
     earlier: dict[str, set[int]] = field(default_factory=dict)
     earlier_labels: dict[int, tuple[bytes, bytes]] = field(default_factory=dict)
     problems: list[Problem] = field(default_factory=list)
+    homes: set[tuple[str, str]] = field(default_factory=set)
 
     def labels_for(self, row: dict) -> bytes | None:
         stamp = row["stamp_ns"]
@@ -645,7 +653,11 @@ def stored_frames(storage: Storage, sha: str, stem: str, facts: dict) -> StoredF
         if fragment.path.rsplit("/", 1)[-1] != name:
             continue
         try:
-            t = fragment.to_table(columns=["stamp_ns", "labels"], schema=dataset.schema)
+            t = fragment.to_table(
+                columns=["stamp_ns", "labels", "cultivar", "trip"], schema=dataset.schema
+            )
+            if t.num_rows:
+                out.homes.add((t.column("cultivar")[0].as_py(), t.column("trip")[0].as_py()))
             for stamp, labels in zip(
                 t.column("stamp_ns").to_pylist(), t.column("labels").to_pylist(), strict=True
             ):

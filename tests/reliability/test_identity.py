@@ -100,7 +100,7 @@ def test_a_cultivar_named_like_a_size_variant_is_refused(name, tmp_path):
         )
 
 
-def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp_path):
+def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp_path, capsys):
     """Sweep 3, G1: the splits were keyed by (cultivar, trip, name) alone, so a test recording
     re-ingested into another trip came back as new and went to training (its old test row left)."""
     store = str(tmp_path / "st")
@@ -113,7 +113,10 @@ def test_a_held_out_recording_moved_to_another_trip_stays_held_out(sim_trip, tmp
     recordings = str(sim_trip / "recordings")
     assert main(["ingest", recordings, "--trip", "held", *common]) == 0
     assert main(["build", "--trip", "held", "--split", "test", "--storage", store]) == 0
+    capsys.readouterr()
     assert main(["ingest", recordings, "--trip", "moved", *common]) == 0
+    # sweep 12: the move was unsaid (the old trip lost the recording without a word)
+    assert "moved from ducati/held to ducati/moved" in " ".join(capsys.readouterr().err.split())
     assert main(["build", "--storage", store]) == 0
     storage = Storage(store)
     splits = {(r["trip"], r["split"]) for r in storage.read(SPLITS).to_pylist()}
