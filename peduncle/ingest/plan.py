@@ -176,6 +176,7 @@ def _scan_headers(path: str, scan: Scan, problems: list[Problem], max_pixels: in
                 transforms += D.transforms(msg, channel.schema_name or "")
         except Exception as exc:  # noqa: BLE001 - one bad message is one problem
             reason = str(exc) if isinstance(exc, D.FrameError) else f"does not decode: {exc}"
+            info.first_error = info.first_error or reason  # once "see ingest_errors": none there
             stamp = None
             if info.role in ("image", "compressed"):
                 images.setdefault(channel.topic, []).append((ordinal, None, message.log_time))

@@ -46,6 +46,7 @@ class TopicInfo:
     decode_error: str | None = None  # why its messages cannot be decoded at all
     kinds: Counter = field(default_factory=Counter)  # image kinds seen: colour / depth / unknown
     encodings: Counter = field(default_factory=Counter)
+    first_error: str | None = None  # why its first message that failed did (said if none read)
 
     @property
     def kind(self) -> str | None:
@@ -93,10 +94,11 @@ def _explain_unfit(path: str, info: TopicInfo, role: str) -> str:
     if info.decode_error:
         return f"{path}: {info.decode_error}"
     if info.role in ("image", "compressed") and info.kind is None and not info.kinds:
+        first = f"; the first: {info.first_error}" if info.first_error else ""
         return (
             f"{path}: topic {info.topic}: none of its {info.messages} message(s) decodes as "
             f"an image (schema {info.schema_name}: other fields than the standard one, or "
-            "damaged messages; see the frame rows of ingest_errors)"
+            f"damaged messages{first})"
         )
     if info.role in ("image", "compressed") and info.kind is None:
         return (

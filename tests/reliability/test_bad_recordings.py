@@ -799,3 +799,22 @@ def test_a_second_colour_topic_is_said_not_ingested(frames, tmp_path):
     s = ingest_recording(path, Storage(str(tmp_path / "s")), IngestOptions())
     assert s.frames == len(frames) and s.topics["colour"] == F.COLOUR
     assert any(f"{F.COMPRESSED} not ingested: {F.COLOUR} was read" in n for n in s.notes), s.notes
+
+
+def test_a_topic_none_of_whose_messages_reads_names_the_first_reason(frames, tmp_path):
+    """Sweep 12: header stamps below 0 on every image gave "none of its messages decodes as an
+    image ... see the frame rows of ingest_errors", and ingest_errors had none: the reason
+    (the stamp out of range) was never shown."""
+    from dataclasses import replace
+
+    from peduncle.ingest.recordings import ingest_recording
+    from peduncle.recording.reader import RecordingError
+    from peduncle.storage import Storage
+
+    shifted = [replace(f, stamp_ns=-f.stamp_ns, depth_stamp_ns=-f.depth_stamp_ns) for f in frames]
+    msgs = DM.ros2_messages(shifted)
+    for m in msgs:  # log times stay valid: only the header stamps are out of range
+        m.log_time = abs(m.log_time)
+    path = DM.write_ros2(tmp_path / "neg.mcap", msgs, metadata=F.Spec().metadata)
+    with pytest.raises(RecordingError, match=r"the first: timestamp -\d+ s \d+ ns is out of range"):
+        ingest_recording(path, Storage(str(tmp_path / "s")), IngestOptions())
