@@ -541,6 +541,8 @@ def plan_build(
     }
     for p in parts:
         p["build_hash"] = part_hash(bh, p)
+    for sha, h in built_without_rois(storage, parts).items():
+        done[ROIS].setdefault(sha, h)
     todo = [
         p
         for p in parts
@@ -642,10 +644,38 @@ def build_part(
     where = {"cultivar": part["cultivar"], "trip": part["trip"]}
     storage.replace(POINTS, key, point_rows, **where)
     storage.replace(ROIS, key, roi_rows, **where)
+    marker = no_rois_marker(storage, part)
+    if roi_rows or out.errors:
+        if storage.is_file(marker):
+            storage.delete_file(marker)
+    else:  # built, and the pepper detector found nothing: up to date, not "not built"
+        storage.write_bytes(marker, part["build_hash"].encode())
     out.rois = len(roi_rows)
     # a points row of 0 points (a RoI whose depth has no valid pixel) is no RoI with points
     out.rois_with_points = sum(r["n_points"] > 0 for r in point_rows)
     out.points = sum(r["n_points"] for r in point_rows)
+    return out
+
+
+# beside a recording's (absent) rois part: the build hash of a build that found no RoI in any of
+# its frames (a part of no rows is no part); not a .parquet file, so no reader takes it as data
+NO_ROIS_SUFFIX = ".no-rois"
+
+
+def no_rois_marker(storage: Storage, part: dict) -> str:
+    where = {"cultivar": part["cultivar"], "trip": part["trip"]}
+    return f"{storage.partition_path(ROIS, where)}/{part['recording_sha256']}{NO_ROIS_SUFFIX}"
+
+
+def built_without_rois(storage: Storage, parts: list[dict]) -> dict[str, str]:
+    """recording_sha256 -> build hash, of the parts last built with no RoI at all (sweep 12:
+    such a recording was built again by every build and called "not built")."""
+    out = {}
+    for p in parts:
+        try:
+            out[p["recording_sha256"]] = storage.read_bytes(no_rois_marker(storage, p)).decode()
+        except (OSError, UnicodeDecodeError):
+            continue
     return out
 
 

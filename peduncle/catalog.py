@@ -23,7 +23,7 @@ from typing import Any
 import pyarrow.compute as pc
 
 from . import artefacts, detectors
-from .build import build_hash, frame_parts, part_hash
+from .build import build_hash, built_without_rois, frame_parts, part_hash
 from .config import PipelineConfig
 from .datasets import ALL, DETECTIONS, FRAMES, METRICS, POINTS, ROIS, SPLITS
 from .detect import DetectError, plan_detect
@@ -289,6 +289,8 @@ def build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dic
         for name in (ROIS, POINTS)
     }
     stored = {name: {r["recording_sha256"]: r["build_hash"] for r in rows[name]} for name in rows}
+    for sha, h in built_without_rois(storage, parts).items():  # built: no RoI found
+        stored[ROIS].setdefault(sha, h)
     out: dict[str, dict] = {}
     # parts of recordings whose frames are gone from the trip (bytes replaced, removed, moved to
     # another trip: a retired trip's once read "build done"): the next build removes them

@@ -346,6 +346,14 @@ def plan_detect(
         ROIS, columns=[*cols, "pepper_points"], filter=partition_filter(cultivar, trip)
     ).to_pylist()
     if not index:
+        from .build import built_without_rois, frame_parts
+
+        if built_without_rois(storage, frame_parts(storage, cultivar, trip)):
+            raise DetectError(
+                f"no RoIs to detect in {storage.root}"
+                + (f" (trip {trip})" if trip else "")
+                + ": its recordings are built, and the pepper detector found no fruit in them"
+            )
         raise DetectError(f"no RoIs to detect in {storage.root}: run build first")
     parts, with_depth = {}, set()
     for r in index:

@@ -438,14 +438,18 @@ def test_other_bytes_under_a_held_out_recordings_name_keep_their_own_split(built
 
     storage, _ = built
     copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
-    ducati = [r for r in copy.read("splits").to_pylist() if r["cultivar"] == "ducati"]
+    files = {p.stem: p for p in (trip / "recordings").glob("*.mcap")}
+    ducati = [  # the fixture's recordings (other tests add theirs to the storage)
+        r
+        for r in copy.read("splits").to_pylist()
+        if r["cultivar"] == "ducati" and r["recording"] in files
+    ]
     trained, held = sorted(ducati, key=lambda r: r["recording"])[:2]
     _set_split(copy, sha256_text(f"ducati/{held['trip']}", 32), held, "validation")
     for name in ("rois", "points"):  # rebuilt: its bytes are held out
         copy.delete_key(name, held["recording_sha256"])
     B.build(copy)
     held["split"] = "validation"
-    files = {p.stem: p for p in (trip / "recordings").glob("*.mcap")}
     # the train recording's bytes under the held-out one's name, into another trip, built
     first = tmp_path / "a" / f"{held['recording']}.mcap"
     first.parent.mkdir()
@@ -466,3 +470,30 @@ def test_other_bytes_under_a_held_out_recordings_name_keep_their_own_split(built
     assert now == {("t2", held["recording"]): held["split"]}
     rois = {r["split"] for r in copy.read("rois").to_pylist() if r["trip"] == "t2"}
     assert rois == {held["split"]}
+
+
+def test_a_recording_without_any_roi_is_built_once_and_done(built, tmp_path):
+    """Sweep 12: a recording in which the pepper detector found nothing (a part of no rows is
+    no part) was built again by every build, and `trips` called it "not built"."""
+    import shutil
+    from dataclasses import replace
+
+    from peduncle import catalog
+    from tests.recording import factory as F
+
+    storage, _ = built
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    grey = [replace(f, colour=np.full_like(f.colour, 128)) for f in F.make_frames(2, 64, 48)]
+    ingest_paths([F.write(tmp_path / "grey.mcap", grey)], copy, IngestOptions(trip="bare"))
+    first = B.build(copy, trip="bare")
+    assert first.parts_built == 1 and not first.errors
+    assert not [r for r in copy.read("rois").to_pylist() if r["trip"] == "bare"]
+    again = B.build(copy, trip="bare")
+    assert again.parts_built == 0 and again.parts_up_to_date == 1
+    assert catalog.build_states(copy, PipelineConfig(), "bare")["bare"]["state"] == catalog.DONE
+    from peduncle import detect as D
+    from peduncle import train as T
+
+    model = T.train("colour-only", copy, PipelineConfig()).name
+    with pytest.raises(D.DetectError, match="built, and the pepper detector found no fruit"):
+        D.plan_detect(copy, model, trip="bare")
