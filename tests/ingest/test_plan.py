@@ -169,30 +169,9 @@ def test_unknown_message_encoding(tmp_path, storage):
 
 def _with_metadata(src, dst, *records: tuple[str, dict]):
     """A copy of the MCAP file `src` with more metadata records after its own."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
+    from tests.reliability.test_reingest import reexport
 
-    with open(src, "rb") as fh:
-        reader = make_reader(fh)
-        summary = reader.get_summary()
-        metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
-        messages = [(c.id, m) for _, c, m in reader.iter_messages(log_time_order=False)]
-    with open(dst, "wb") as out:
-        w = Writer(out)
-        w.start(profile="ros2", library="test")
-        schemas = {
-            s.id: w.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()
-        }
-        channels = {
-            c.id: w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id], c.metadata)
-            for c in summary.channels.values()
-        }
-        for name, md in [*metadata, *records]:
-            w.add_metadata(name, md)
-        for cid, m in messages:
-            w.add_message(channels[cid], m.log_time, m.data, m.publish_time)
-        w.finish()
-    return dst
+    return reexport(src, dst, more_metadata=records)
 
 
 def test_field_trip_records_that_disagree_are_an_error_naming_file_key_and_values(

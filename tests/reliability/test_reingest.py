@@ -68,12 +68,14 @@ def reexport(
     compression: CompressionType = CompressionType.LZ4,
     since_ns: int = 0,
     other_pixels: tuple[str, ...] = (),
+    more_metadata: tuple[tuple[str, dict], ...] = (),
 ) -> Path:
     """The same messages, metadata, schemas and channels in other bytes (other chunk
     compression), as `mcap` tools or a re-recording write them; `since_ns`: trimmed, only the
     messages logged from then on; `other_pixels`: the topics (raw images) some of whose pixels
     are changed (colour alone: a copy whose colour was re-encoded; colour and depth: another
-    scene on the same clock, as recordings on a simulated clock have)."""
+    scene on the same clock, as recordings on a simulated clock have); `more_metadata`: records
+    written after the file's own."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     with open(src, "rb") as fh:
         reader = make_reader(fh)
@@ -90,7 +92,7 @@ def reexport(
             c.id: w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id], c.metadata)
             for c in summary.channels.values()
         }
-        for name, md in metadata:
+        for name, md in [*metadata, *more_metadata]:
             w.add_metadata(name, md)
         for cid, m in messages:
             data = m.data
