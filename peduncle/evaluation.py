@@ -322,6 +322,33 @@ def _truth(storage: Storage, trip: str) -> dict[tuple[str, int], dict]:
     return {(r["recording"], r["stamp_ns"]): r for r in t.to_pylist()}
 
 
+def _current_truth(
+    storage: Storage, trip: str, on_warning: Callable[[str], None] | None
+) -> dict[tuple[str, int], dict]:
+    """`_truth` of the frames the trip holds now: truth of a recording whose bytes were replaced
+    since (other stamps under its name) once scored the new frames as all missed (sweep 13: pepper
+    recall 0.0), unsaid; it is left out, and said."""
+    truth = _truth(storage, trip)
+    if not truth:
+        return truth
+    frames = {
+        (r["recording"], r["stamp_ns"])
+        for r in storage.read(
+            FRAMES, columns=["recording", "stamp_ns"], filter=pc.field("trip") == trip
+        ).to_pylist()
+    }
+    held = {k[0] for k in frames}
+    stale = Counter(k[0] for k in truth if k[0] in held and k not in frames)
+    for recording, n in sorted(stale.items()):
+        if on_warning:
+            on_warning(
+                f"trip {trip}: the stored ground truth of {n} frame(s) of recording {recording} "
+                "matches none of its frames now (its bytes were replaced since): not used; "
+                "evaluate --ground-truth with the truth of the new bytes"
+            )
+    return {k: t for k, t in truth.items() if k[0] not in stale or k in frames}
+
+
 def cut_truth(row: dict) -> CutTruth:
     centre, top = np.asarray(row["fruit_centre"]), np.asarray(row["fruit_top"])
     return CutTruth(
@@ -904,7 +931,7 @@ def evaluate(
         if trip_name not in truths:  # the same for every model of the trip: read once
             if on_warning and (why := _build_stale(storage, cfg, trip_name)):
                 on_warning(why)
-            truths[trip_name] = _truth(storage, trip_name)
+            truths[trip_name] = _current_truth(storage, trip_name, on_warning)
             peppers[trip_name] = _pepper_by_cultivar(
                 rois.get(trip_name, []), truths[trip_name], cfg.evaluation.fruit_match_iou
             )

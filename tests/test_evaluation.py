@@ -351,6 +351,34 @@ def test_targets_of_a_recording_without_any_roi_are_missed_not_left_out(evaluate
     assert after[where]["pose_cut_success_rate"] <= before[where]["pose_cut_success_rate"]
 
 
+def test_truth_of_replaced_bytes_is_not_scored_against_the_new_frames(evaluated, tmp_path):
+    """Sweep 13, U1: new bytes under a stored name kept the old bytes' truth, at stamps that
+    match none of the frames: every target was scored as missed (recall 0.0), unsaid."""
+    import shutil
+
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    rows = copy.read("ground_truth").to_pylist()
+    victim = next(r for r in rows if r["trip"] == "2026-03-09")
+    mine = [r for r in rows if (r["trip"], r["recording"]) == (victim["trip"], victim["recording"])]
+    key = E._key("truth", victim["cultivar"], victim["trip"], victim["recording"])
+    shifted = [
+        {k: v for k, v in r.items() if k not in ("cultivar", "trip")}
+        | {"stamp_ns": r["stamp_ns"] + 1_000_000_000}
+        for r in mine
+    ]
+    copy.replace("ground_truth", key, shifted, cultivar=victim["cultivar"], trip=victim["trip"])
+    said: list[str] = []
+    out = {(r["trip"], r["cultivar"]): r for r in E.evaluate(copy, cfg, on_warning=said.append)}
+    assert any(
+        f"ground truth of {len(mine)} frame(s) of recording {victim['recording']} matches none" in w
+        for w in said
+    ), said
+    assert out[(victim["trip"], victim["cultivar"])]["truth_targets"] == 0  # not "all missed"
+
+
 def test_a_ground_truth_folder_that_is_not_one_is_bad_input(evaluated, tmp_path):
     # once: EvaluationError ("no Parquet files in ..."), which the command line exits 1 for, as
     # for a run that could not finish; a path given wrong is bad input (exit 2)
