@@ -194,7 +194,10 @@ def ingest_ground_truth(
     for path, rows in truth:
         parts: dict[tuple[str, str, str], list[dict]] = {}
         # a file whose rows are all skipped still matched: it is not "another trip's"
-        if not any(_truth_homes(homes.get((r["recording"], r["stamp_ns"]), ()), r) for r in rows):
+        # (a file whose every frame another file gave too is not "unmatched" either)
+        if rows and not any(
+            _truth_homes(homes.get((r["recording"], r["stamp_ns"]), ()), r) for r in rows
+        ):
             unmatched.append(path.name)
         for r in rows:
             problem = truth_row_problem(r)
@@ -264,6 +267,47 @@ def ingest_ground_truth(
     for home in sorted(changed):
         drop_trip(storage, home)
     return written
+
+
+def move_truth(
+    storage: Storage,
+    sources: Iterable[tuple[str, str, str]],
+    to: tuple[str, str, str],
+    stamps: set[int],
+) -> set[str]:
+    """Move the stored truth of a recording's frames from each (cultivar, trip, name) in
+    `sources` to `to`, as ingest moved the frames there (the same bytes under another trip,
+    cultivar or name): only the rows of `stamps`, the frames moved. The truth once stayed behind
+    (sweep 13, U2 and U6: the new trip said it had no truth, the old one kept truth of frames it
+    no longer held). Written before the sources are removed (a crash leaves both: the next
+    `ingest_ground_truth` drops the orphan). The figures of every trip touched are of another
+    truth now and go. Returns those trips."""
+    sources = [s for s in sources if s != to]
+    if not sources or not storage.keys(GROUND_TRUTH):
+        return set()
+    moved = []
+    for cultivar, trip, name in sources:
+        rows = storage.read_key(GROUND_TRUTH, _key("truth", cultivar, trip, name)).to_pylist()
+        moved += [{**r, "recording": to[2]} for r in rows if r["stamp_ns"] in stamps]
+    if not moved:
+        return set()
+    key = _key("truth", *to)
+    here = storage.read_key(GROUND_TRUTH, key, GROUND_TRUTH_COLUMNS).to_pylist()
+    new = {r["stamp_ns"] for r in moved}
+    rows = [{c: r[c] for c in GROUND_TRUTH_COLUMNS} for r in moved]
+    storage.replace(
+        GROUND_TRUTH,
+        key,
+        rows + [r for r in here if r["stamp_ns"] not in new],
+        cultivar=to[0],
+        trip=to[1],
+    )
+    for cultivar, trip, name in sources:
+        storage.delete_key(GROUND_TRUTH, _key("truth", cultivar, trip, name))
+    trips = {t for _, t, _ in sources} | {to[1]}
+    for trip in sorted(trips):
+        drop_trip(storage, trip)
+    return trips
 
 
 def _drop_orphan_truth(

@@ -638,6 +638,35 @@ def test_a_truth_file_of_some_frames_keeps_the_truth_of_the_others(evaluated, si
     assert sorted(map(key, after)) == sorted(map(key, before))  # before: the others' truth gone
 
 
+def test_two_truth_files_of_the_same_frames_count_once_or_are_refused(
+    evaluated, sim_trip, tmp_path
+):
+    """Sweep 13, U3: a copy of a truth file counted its frames twice ("9 frames" for 6), and a
+    copy that disagrees (radius x3) replaced the truth, unsaid."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from peduncle.storage import Storage
+
+    storage, cfg, _ = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    folder = shutil.copytree(sim_trip / "ground_truth", tmp_path / "truth")
+    [first, *_] = sorted(folder.glob("*.parquet"))
+    frames = E.ingest_ground_truth(copy, folder, cfg)
+    stored = copy.read("ground_truth").num_rows
+    shutil.copy(first, folder / "zz_copy.parquet")
+    assert E.ingest_ground_truth(copy, folder, cfg) == frames  # before: the copy's rows again
+    t = pq.read_table(first)
+    radius = pa.compute.multiply(t.column("peduncle_radius_m"), 3.0)
+    t = t.set_column(t.schema.get_field_index("peduncle_radius_m"), "peduncle_radius_m", radius)
+    pq.write_table(t, folder / "zz_copy.parquet")
+    with pytest.raises(E.EvaluationError, match=f"{first.name} and zz_copy.parquet disagree"):
+        E.ingest_ground_truth(copy, folder, cfg)
+    assert copy.read("ground_truth").num_rows == stored
+
+
 def test_truth_that_changes_drops_the_figures_scored_against_the_old(evaluated, sim_trip, tmp_path):
     """Sweep 5, K1: new truth for a trip left every model's metrics (and reports) of the old
     truth; re-evaluating one model set two truths side by side on one page."""

@@ -44,6 +44,7 @@ import pyarrow.compute as pc
 from ..codecs import PNG_COMPRESSION
 from ..config import IngestConfig
 from ..datasets import FRAMES, INGEST_ERRORS
+from ..evaluation import move_truth
 from ..names import shown_path
 from ..recording import decode as D
 from ..recording.bags import ROSBAG2_METADATA, recording_format, recording_sha256, recording_size
@@ -504,14 +505,14 @@ def ingest_recording(
         for old in stored.earlier:
             storage.delete_key(FRAMES, old)
         summary.replaced = sorted(stored.earlier)
-        here = (facts["cultivar"], facts["trip"])
+        here = (facts["cultivar"], facts["trip"], stem)
+        # their ground truth follows the frames (it once stayed behind: sweep 13, U2/U6)
+        move_truth(storage, stored.homes, here, written)
         summary.notes = [
             *plan.streams.passed_over,
-            # `ingest --trip` (or --cultivar) of bytes stored elsewhere moves them: once unsaid
-            *(
-                f"moved from {c}/{t} to {here[0]}/{here[1]} (the same bytes are one recording)"
-                for c, t in sorted(stored.homes - {here})
-            ),
+            # `ingest --trip` (or --cultivar, or a copy under another name) of bytes stored
+            # elsewhere moves them: once unsaid
+            *(moved_note(home, here) for home in sorted(stored.homes - {here})),
             *stored.notes(stem, written, summary.labels_kept, relabel),
         ]
         summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
@@ -531,6 +532,16 @@ def ingest_recording(
         drop_stale_errors(storage, sha, shown, stem, facts, stored.earlier)
         summary.seconds = time.perf_counter() - t0
         return summary
+
+
+def moved_note(was: tuple[str, str, str], here: tuple[str, str, str]) -> str:
+    """What ingest says of the same bytes stored before as `was` (cultivar, trip, name)."""
+    what = []
+    if was[:2] != here[:2]:
+        what.append(f"moved from {was[0]}/{was[1]} to {here[0]}/{here[1]}")
+    if was[2] != here[2]:
+        what.append(f"renamed from {was[2]} to {here[2]}")
+    return " and ".join(what) + " (the same bytes are one recording; its splits and truth follow)"
 
 
 def recording_lock(storage: Storage, sha: str) -> AbstractContextManager[None]:
@@ -573,14 +584,15 @@ class StoredFrames:
     - `earlier_labels`: their labelled frames, stamp -> (sha256 of the stored colour, labels):
       kept for a new frame of that stamp with the very same colour bytes (the same frame);
     - `problems`: stored parts that do not read (their labels cannot be kept);
-    - `homes`: the (cultivar, trip)s the same bytes are stored under (the new part moves them).
+    - `homes`: the (cultivar, trip, name)s the same bytes are stored under (the new part moves
+      them).
     """
 
     labels: dict[int, bytes] = field(default_factory=dict)
     earlier: dict[str, set[int]] = field(default_factory=dict)
     earlier_labels: dict[int, tuple[bytes, bytes]] = field(default_factory=dict)
     problems: list[Problem] = field(default_factory=list)
-    homes: set[tuple[str, str]] = field(default_factory=set)
+    homes: set[tuple[str, str, str]] = field(default_factory=set)
 
     def labels_for(self, row: dict) -> bytes | None:
         stamp = row["stamp_ns"]
@@ -654,10 +666,13 @@ def stored_frames(storage: Storage, sha: str, stem: str, facts: dict) -> StoredF
             continue
         try:
             t = fragment.to_table(
-                columns=["stamp_ns", "labels", "cultivar", "trip"], schema=dataset.schema
+                columns=["stamp_ns", "labels", "cultivar", "trip", "recording"],
+                schema=dataset.schema,
             )
             if t.num_rows:
-                out.homes.add((t.column("cultivar")[0].as_py(), t.column("trip")[0].as_py()))
+                out.homes.add(
+                    tuple(t.column(c)[0].as_py() for c in ("cultivar", "trip", "recording"))
+                )
             for stamp, labels in zip(
                 t.column("stamp_ns").to_pylist(), t.column("labels").to_pylist(), strict=True
             ):

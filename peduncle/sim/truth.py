@@ -26,12 +26,29 @@ def truth_files(directory: str | Path) -> list[Path]:
 
 
 def read_truth(directory: str | Path, columns: list[str]) -> Iterator[tuple[Path, list[dict]]]:
-    """(file, rows) for each ground-truth file of `directory`, with the columns asked for."""
+    """(file, rows) for each ground-truth file of `directory`, with the columns asked for
+    (`recording` and `stamp_ns` among them). A frame in two files (a copy of one) comes once;
+    two files that disagree on a frame raise TruthError naming both: the last once won, unsaid,
+    and the count said counted the frame twice (sweep 13, U3)."""
+    seen: dict[tuple, tuple[Path, str]] = {}
     for path in truth_files(directory):
         try:
-            yield path, pq.read_table(path, columns=columns).to_pylist()
+            rows = pq.read_table(path, columns=columns).to_pylist()
         except Exception as exc:  # noqa: BLE001 - any unreadable file is reported by name
             raise TruthError(f"ground truth {path}: cannot read ({exc})") from exc
+        fresh = []
+        for r in rows:
+            frame = (r["recording"], r["stamp_ns"], r.get("cultivar"))
+            value = repr([r[c] for c in columns])  # repr: a NaN equals its copy
+            if frame not in seen:
+                seen[frame] = (path, value)
+                fresh.append(r)
+            elif seen[frame][1] != value:
+                raise TruthError(
+                    f"ground truth {directory}: {seen[frame][0].name} and {path.name} disagree "
+                    f"on frame {r['stamp_ns']} of recording {r['recording']}: keep one of them"
+                )
+        yield path, fresh
 
 
 def fruit_masks(directory: str | Path) -> dict[tuple[str, int], bytes]:

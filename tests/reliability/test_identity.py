@@ -240,3 +240,37 @@ def test_a_stored_image_copied_under_another_name_keeps_its_name_and_labels(tmp_
     said = " ".join(capsys.readouterr().err.split())
     assert "2 image(s) were stored under another cultivar or trip and move here" in said
     record("stored-image-copied-under-another-name", outcome="error")
+
+
+def test_ground_truth_follows_a_recording_moved_or_renamed(sim_trip, tmp_path, capsys):
+    """Sweep 13, U2/U6: a recording moved to another trip (or copied under another name and
+    ingested again) left its ground truth behind: the new trip said it had no truth, and the
+    rename was unsaid."""
+    store = tmp_path / "st"
+    common = ["--storage", str(store), "--annotations", str(sim_trip / "annotations")]
+    [rec] = (sim_trip / "recordings").glob("*.mcap")
+    assert main(["ingest", str(rec), "--trip", "held", *common]) == 0
+    storage = Storage(store)
+    E.ingest_ground_truth(storage, sim_trip / "ground_truth")
+
+    def truth():
+        rows = storage.read(GROUND_TRUTH, columns=["trip", "recording", "stamp_ns"]).to_pylist()
+        return sorted((r["trip"], r["recording"], r["stamp_ns"]) for r in rows)
+
+    before = truth()
+    assert {t for t, _, _ in before} == {"held"} and len(before) == 3
+    capsys.readouterr()
+    assert main(["ingest", str(rec), "--trip", "moved", *common]) == 0
+    assert truth() == [("moved", name, stamp) for _, name, stamp in before]
+    copy = tmp_path / "copy" / "renamed_run.mcap"
+    copy.parent.mkdir()
+    shutil.copy(rec, copy)
+    assert main(["ingest", str(copy), "--trip", "moved", "--storage", str(store)]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "moved from ducati/held to ducati/moved" in said
+    assert f"renamed from {rec.stem} to renamed_run" in said
+    assert truth() == [("moved", "renamed_run", stamp) for _, _, stamp in before]
+    labelled = storage.read(FRAMES, columns=["recording", "labels"]).to_pylist()
+    assert {r["recording"] for r in labelled} == {"renamed_run"}
+    assert all(r["labels"] is not None for r in labelled)
+    record("moved-or-renamed-recording-truth", outcome="ok")
