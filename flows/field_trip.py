@@ -281,6 +281,7 @@ def field_trip_flow(
     trip: str | None = None,
     cultivar_if_missing: str | None = None,
     site_if_missing: str | None = None,
+    date_if_missing: str | None = None,
     split: str | None = None,
     train: bool = False,
     models: list[str] | None = None,
@@ -294,8 +295,8 @@ def field_trip_flow(
 ) -> dict[str, Any]:
     """Process an inbox end to end: one trip folder, or a folder of trip folders (each named
     by its folder), or `paths`; an inbox without recordings is a run with nothing new.
-    `cultivar_if_missing`, `site_if_missing`: for recordings whose metadata names none (ROS 1
-    bags); a recording that names its own keeps it.
+    `cultivar_if_missing`, `site_if_missing`, `date_if_missing`: for recordings whose metadata
+    names none (ROS 1 bags); a recording that names its own keeps it.
     Recordings already ingested are skipped, unless their annotations changed since (they
     are ingested again, and build and detection redo those recordings only). `split`: put
     the trip's new recordings in this split (e.g. test, for a held-out trip). `train`: retrain
@@ -373,6 +374,7 @@ def field_trip_flow(
                             for k, v in (
                                 ("cultivar", cultivar_if_missing),
                                 ("site", site_if_missing),
+                                ("date", date_if_missing),
                             )
                             if v
                         },

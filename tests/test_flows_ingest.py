@@ -40,9 +40,18 @@ def test_facts_if_missing_reach_the_recordings_that_name_none(tmp_path, prefect_
         [str(tmp_path / "in")],
         storage=str(tmp_path / "st"),
         trip="t1",
-        facts_if_missing={"cultivar": "sven"},
+        facts_if_missing={"cultivar": "sven", "site": "giru"},
     )
     assert {s["recording"]: s["cultivar"] for s in out} == {"bare": "sven", "named": "ducati"}
+    # sweep 13, U4: stored without a date, unsaid (the report listed no date)
+    notes = {s["recording"]: " ".join(s["notes"]) for s in out}
+    assert "names no date (a ROS 1 bag names none): stored without; give --date" in notes["bare"]
+    assert "names no" not in notes["named"]
+    frames = Storage(str(tmp_path / "st")).read("frames", columns=["recording", "site", "date"])
+    assert {(r["recording"], r["site"], r["date"]) for r in frames.to_pylist()} == {
+        ("bare", "giru", None),
+        ("named", "giru", "2026-03-02"),  # its metadata names no site either
+    }
 
 
 def test_retry_condition_only_for_io_errors():

@@ -367,6 +367,12 @@ def _add_run(sub: Subcommands) -> None:
         help="the site of recordings whose metadata names none; the others keep their own",
     )
     ft.add_argument(
+        "--date",
+        type=options.date,
+        help="the date (YYYY-MM-DD) of recordings whose metadata names none; the others keep "
+        "their own",
+    )
+    ft.add_argument(
         "--split",
         choices=("train", "validation", "test"),
         help="put the new recordings in this split (test: a held-out trip)",

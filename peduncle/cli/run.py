@@ -118,6 +118,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             trip=args.trip,
             cultivar_if_missing=args.cultivar,
             site_if_missing=args.site,
+            date_if_missing=args.date,
             split=args.split,
             train=args.train,
             models=args.models,

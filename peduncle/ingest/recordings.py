@@ -514,6 +514,7 @@ def ingest_recording(
             # elsewhere moves them: once unsaid
             *(moved_note(home, here) for home in sorted(stored.homes - {here})),
             *stored.notes(stem, written, summary.labels_kept, relabel),
+            *missing_facts_note(facts),
         ]
         summary.labels_dropped = 0 if relabel else stored.dropped(labelled)
         summary.labels_removed = len(set(stored.labels) - labelled) if relabel else 0
@@ -532,6 +533,19 @@ def ingest_recording(
         drop_stale_errors(storage, sha, shown, stem, facts, stored.earlier)
         summary.seconds = time.perf_counter() - t0
         return summary
+
+
+def missing_facts_note(facts: Mapping[str, str | None]) -> list[str]:
+    """A note for the trip facts that neither the recording nor the command gave: stored
+    without them (a ROS 1 bag has no metadata: sweep 13, U4, its report listed no site, no
+    date, unsaid)."""
+    missing = [k for k in ("site", "date") if not facts.get(k)]
+    if not missing:
+        return []
+    return [
+        f"its metadata names no {' and no '.join(missing)} (a ROS 1 bag names none): stored "
+        f"without; give {' and '.join('--' + k for k in missing)} to record them"
+    ]
 
 
 def moved_note(was: tuple[str, str, str], here: tuple[str, str, str]) -> str:

@@ -227,6 +227,7 @@ def test_run_calls_the_flow_with_the_options(monkeypatch, capsys, tmp_path):
         "trip": None,
         "cultivar_if_missing": "sven",
         "site_if_missing": None,
+        "date_if_missing": None,
         "split": "test",
         "train": False,
         "models": ["pfh-svm"],

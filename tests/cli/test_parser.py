@@ -114,7 +114,7 @@ def test_the_commands_and_their_options():
         "peduncle run field-trip": sorted(
             runs
             + [*storage, "--inbox", "--trip", "--split", "--train", "--train-frames"]
-            + ["--size-models", "--dry-run", "--cultivar", "--site"]
+            + ["--size-models", "--dry-run", "--cultivar", "--site", "--date"]
         ),
         "peduncle run reprocess-cultivar": sorted(runs + [*storage, "--cultivar", "--retrain"]),
         "peduncle bench": sorted(["--help", "--only", "--out", "--quick", *storage]),
