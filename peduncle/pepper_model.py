@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import asdict
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -137,6 +138,8 @@ def train_pepper_model(
         },
         "config": asdict(cfg.pepper),
         "seed": seed,
+        # `models` once showed the manifest's mtime (a copied root: the copy's time; sweep 13, U5)
+        "trained_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "threshold": model.threshold,
         "held_out": {  # no figures without held-out frames (not zeros)
             "frames": len(held),

@@ -5,6 +5,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from peduncle import artefacts
 from peduncle import catalog as C
 from peduncle.config import PipelineConfig
 from peduncle.storage import Storage
@@ -39,7 +40,8 @@ def test_models_versions_training_and_validation(store):
     pepper = found["pepper-hsv"].versions[0]
     assert pepper.kind == "pepper" and "threshold" in pepper.validation
     assert pepper.trained_on["recordings"] == 1 and pepper.trained_on["frames"] == {"used": 3}
-    assert pepper.created
+    # sweep 13, U5: it was the manifest's mtime (a copied root showed the copy's time)
+    assert pepper.created == artefacts.read_manifest(storage, pepper.path)["trained_at"]
 
 
 def test_one_model_and_an_unknown_one(store, tmp_path):
