@@ -9,9 +9,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
 import pyarrow.compute as pc
 
-from ..datasets import DETECTIONS, FRAMES, METRICS, POSE_ERRORS, ROIS
+from ..datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS, ROIS
 from ..hashing import json_safe as clean
 from ..storage import REPORTS, Storage, check_partition_value
 
@@ -55,11 +56,41 @@ def trip_metrics(storage: Storage, trip: str, split: str) -> list[dict]:
                 f"it was evaluated on split {', '.join(other)} only (give the same "
                 "evaluation.split to report, or evaluate again)"
                 if other
-                else f"trips with metrics of that split: {', '.join(trips) or 'none'} (run "
+                else _why_no_metrics(storage, trip, split)
+                or f"trips with metrics of that split: {', '.join(trips) or 'none'} (run "
                 "evaluate for this trip)"
             )
         )
     return [clean(r) for r in sorted(rows, key=lambda r: (r["cultivar"], r["model"]))]
+
+
+def _why_no_metrics(storage: Storage, trip: str, split: str) -> str | None:
+    """Why evaluate can give the trip no figures, as its datasets tell, or None (it can: run
+    it). "Run evaluate" once came right after evaluate had passed over the trip (sweep 13, U7)."""
+
+    def rows(name: str, columns: list[str], where: Any) -> pa.Table | None:
+        return storage.read(name, columns, where) if storage.keys(name) else None
+
+    if not (frames := rows(FRAMES, ["trip"], eq("trip", trip))) or not frames.num_rows:
+        return None  # no such trip: the caller names those that have figures
+    where = of_trip_and_split(trip, split)
+    labels = rows(ROIS, ["labels_crop"], where)
+    if not labels or not labels.num_rows:
+        return (
+            "nothing to evaluate: it has no RoIs of that split (its recordings are in another "
+            "split, not built yet, or the pepper detector found no fruit; a held-out trip is "
+            "built with --split test)"
+        )
+    if not (dets := rows(DETECTIONS, ["split"], where)) or not dets.num_rows:
+        return "it has no detections of that split: run detect, then evaluate"
+    labelled = labels.num_rows > labels.column(0).null_count
+    truth = storage.keys(GROUND_TRUTH) and storage.read(GROUND_TRUTH, ["trip"], eq("trip", trip))
+    if not labelled and not (truth and truth.num_rows):
+        return (
+            "nothing to evaluate: none of its RoIs is labelled and no ground truth is stored for "
+            "it (ingest it with --annotations, or evaluate --ground-truth)"
+        )
+    return None
 
 
 def trip_order(storage: Storage) -> Callable[[str], tuple[str, str]]:

@@ -37,6 +37,26 @@ def test_errors_are_clear(store, tmp_path):
         write_reports(Storage(part), CFG, TRIP)
 
 
+def test_a_trip_with_nothing_to_evaluate_is_told_so(store, tmp_path):
+    """Sweep 13, U7: "run evaluate for this trip" came right after evaluate passed over it."""
+    from .factory import _row
+
+    copy = Storage(shutil.copytree(store.base, tmp_path / "copy"))
+    where = {"cultivar": "ducati", "trip": "2026-04-01"}
+    copy.replace("frames", "f" * 32, [_row("frames", recording="r", stamp_ns=1, **where)], **where)
+    with pytest.raises(ReportError, match="nothing to evaluate: it has no RoIs of that split"):
+        write_reports(copy, CFG, "2026-04-01")
+    rois = [_row("rois", recording="r", stamp_ns=1, split="test", **where)]
+    copy.replace("rois", "a" * 32, rois, **where)
+    with pytest.raises(ReportError, match="no detections of that split: run detect"):
+        write_reports(copy, CFG, "2026-04-01")
+    at = {**where, "model": "pfh-svm-all"}
+    dets = [_row("detections", recording="r", stamp_ns=1, split="test", **at)]
+    copy.replace("detections", "d" * 32, dets, **at)
+    with pytest.raises(ReportError, match="nothing to evaluate: none of its RoIs is labelled"):
+        write_reports(copy, CFG, "2026-04-01")
+
+
 def test_clean_drops_what_json_cannot_hold():
     value = {"a": [1.0, math.nan, (math.inf, 2)], "b": {"c": -math.inf, "d": "x"}}
     assert clean(value) == {"a": [1.0, None, [None, 2]], "b": {"c": None, "d": "x"}}
