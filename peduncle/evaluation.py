@@ -367,20 +367,17 @@ def _truth(storage: Storage, trip: str) -> dict[tuple[str, int], dict]:
 
 
 def _current_truth(
-    storage: Storage, trip: str, on_warning: Callable[[str], None] | None
+    storage: Storage,
+    trip: str,
+    frames: set[tuple[str, int]],
+    on_warning: Callable[[str], None] | None,
 ) -> dict[tuple[str, int], dict]:
-    """`_truth` of the frames the trip holds now: truth of a recording whose bytes were replaced
-    since (other stamps under its name) once scored the new frames as all missed (sweep 13: pepper
-    recall 0.0), unsaid; it is left out, and said."""
+    """`_truth` of the frames the trip holds now (`frames`: its (recording, stamp)s): truth of a
+    recording whose bytes were replaced since (other stamps under its name) once scored the new
+    frames as all missed (sweep 13: pepper recall 0.0), unsaid; it is left out, and said."""
     truth = _truth(storage, trip)
     if not truth:
         return truth
-    frames = {
-        (r["recording"], r["stamp_ns"])
-        for r in storage.read(
-            FRAMES, columns=["recording", "stamp_ns"], filter=pc.field("trip") == trip
-        ).to_pylist()
-    }
     held = {k[0] for k in frames}
     stale = Counter(k[0] for k in truth if k[0] in held and k not in frames)
     for recording, n in sorted(stale.items()):
@@ -857,19 +854,18 @@ def _trip_rois(storage: Storage, split: str) -> dict[str, list[dict]]:
     return out
 
 
-def _recordings_without_rois(storage: Storage, split: str) -> dict[str, dict[str, str]]:
-    """trip -> {recording: split} of the built recordings (of the split evaluated) without a
-    single RoI: the pepper detector found nothing in any of their frames."""
+def _recordings_without_rois(
+    storage: Storage, split: str, frames: list[dict]
+) -> dict[str, dict[str, str]]:
+    """trip -> {recording: split} of the built recordings (of the split evaluated, of the stored
+    `frames`) without a single RoI: the pepper detector found nothing in any of their frames."""
     if not storage.keys(SPLITS):
         return {}
     with_rois = {
         (r["trip"], r["recording"])
         for r in storage.read(ROIS, columns=["trip", "recording"]).to_pylist()
     }
-    frames = {
-        (r["trip"], r["recording"])
-        for r in storage.read(FRAMES, columns=["trip", "recording"]).to_pylist()
-    }
+    frames = {(r["trip"], r["recording"]) for r in frames}
     out: dict[str, dict[str, str]] = {}
     for r in storage.read(SPLITS, columns=["trip", "recording", "split"]).to_pylist():
         k = (r["trip"], r["recording"])
@@ -938,8 +934,15 @@ def evaluate(
             f"{', '.join(sorted({r['trip'] for r in have})) or 'none'}): run detect first"
         )
     rois = _trip_rois(storage, split)
-    without_rois = _recordings_without_rois(storage, split)
-    stored = set(storage.read(FRAMES, columns=["recording_sha256"]).column(0).to_pylist())
+    # read once: a season's frames, four columns
+    frames = storage.read(
+        FRAMES, columns=["trip", "recording", "stamp_ns", "recording_sha256"]
+    ).to_pylist()
+    without_rois = _recordings_without_rois(storage, split, frames)
+    stored = {r["recording_sha256"] for r in frames}
+    frames_of: dict[str, set[tuple[str, int]]] = {}
+    for r in frames:
+        frames_of.setdefault(r["trip"], set()).add((r["recording"], r["stamp_ns"]))
     truths: dict[str, dict] = {}
     peppers: dict[str, dict[str, Counts | None]] = {}
     out = []
@@ -975,7 +978,9 @@ def evaluate(
         if trip_name not in truths:  # the same for every model of the trip: read once
             if on_warning and (why := _build_stale(storage, cfg, trip_name)):
                 on_warning(why)
-            truths[trip_name] = _current_truth(storage, trip_name, on_warning)
+            truths[trip_name] = _current_truth(
+                storage, trip_name, frames_of.get(trip_name, set()), on_warning
+            )
             peppers[trip_name] = _pepper_by_cultivar(
                 rois.get(trip_name, []), truths[trip_name], cfg.evaluation.fruit_match_iou
             )
