@@ -48,6 +48,8 @@ def detect_flow(
     logger = get_run_logger()
     cfg = (config or PipelineConfig()).to_dict()
     the_plan = plan(storage, model, cfg, cultivar, trip)
+    for warning in the_plan.warnings:
+        logger.warning("%s", warning)
     parts = [
         f.result()
         for f in detect_one.map(unmapped(storage), unmapped(cfg), unmapped(the_plan), the_plan.todo)
@@ -70,5 +72,6 @@ def detect_flow(
         "parts_built": len(parts),
         "parts_up_to_date": the_plan.up_to_date,
         "errors": errors,
+        "warnings": the_plan.warnings,
         **totals,
     }

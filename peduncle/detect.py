@@ -74,6 +74,7 @@ class DetectSummary:
     errors: list[str] = field(default_factory=list)
     damaged_rewritten: int = 0  # detections parts that did not read, written again
     damaged_left: list[str] = field(default_factory=list)  # another model's: still damaged
+    warnings: list[str] = field(default_factory=list)  # of the plan: `DetectPlan.warnings`
 
     @property
     def points_per_s(self) -> float:
@@ -313,6 +314,29 @@ class DetectPlan:
     # model they hold rewrites them (`detect` warns of the ones left)
     damaged: list[str] = field(default_factory=list)
     without_depth: int = 0  # recordings without depth a model of 3D points cannot score
+    warnings: list[str] = field(default_factory=list)
+
+
+def feature_mismatch(model: detectors.Detector, cfg: PipelineConfig) -> str | None:
+    """Why a model's scores would be of other features than it learnt (the configuration's
+    feature settings, which build and detect compute points' features with, differ from those
+    it was trained with, saved beside it), or None. Once said by evaluate only (sweep 12, T8)."""
+    features = getattr(model, "features", None)
+    if features is None:
+        return None  # a model of pixels
+    trained, now = asdict(features), asdict(cfg.features)
+    diff = [
+        f"{k} {trained[k]} vs {now[k]}"
+        for k in sorted(now)
+        if k in trained and trained[k] != now[k]
+    ]
+    if not diff:
+        return None
+    return (
+        f"model {model.manifest.get('name')} was trained on features with other settings than this "
+        f"configuration's ({'; '.join(diff)}: trained vs now): the points' features are not "
+        "those it learnt; build and detect with its settings (--set features.X=...), or retrain"
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -377,7 +401,10 @@ def plan_detect(
         if done.get((k, name)) != detect_hash(version, thresholds, cfg, p["build_hash"])
     ]
     todo.sort(key=lambda p: (p["cultivar"], p["trip"], p["recording"]))
-    return DetectPlan(f"{name}@{version}", todo, len(parts) - len(todo), damaged, without_depth)
+    warnings = [w for w in (feature_mismatch(model, cfg),) if w]
+    return DetectPlan(
+        f"{name}@{version}", todo, len(parts) - len(todo), damaged, without_depth, warnings
+    )
 
 
 def pixel_counts_by_frame(
@@ -551,6 +578,7 @@ def detect(
         model=plan.model,
         parts_up_to_date=plan.up_to_date,
         recordings_without_depth=plan.without_depth,
+        warnings=plan.warnings,
     )
     for part in plan.todo:
         s = detect_part(storage, cfg, plan, part, model, on_roi)

@@ -248,6 +248,16 @@ def test_changed_filter_config_re_detects(trained):
     D.detect(storage, refs["pfh-svm"], cfg)
 
 
+def test_other_feature_settings_than_the_models_are_said(trained):
+    """Sweep 12, T8: detect scored features of other settings than the model learnt, unsaid."""
+    storage, cfg, refs = trained
+    assert D.plan_detect(storage, refs["pfh-svm"], cfg).warnings == []
+    other = PipelineConfig.load(None, [*TINY, "features.fpfh_radius_m=0.05"])
+    [said] = D.plan_detect(storage, refs["pfh-svm"], other).warnings
+    assert "fpfh_radius_m 0.025 vs 0.05" in said and "retrain" in said
+    assert D.plan_detect(storage, refs["miniinception"], other).warnings == []  # pixels
+
+
 def test_unknown_model_is_a_clear_error(trained):
     storage, cfg, _ = trained
     with pytest.raises(D.DetectError, match="nope"):

@@ -185,6 +185,8 @@ def cmd_detect(args: argparse.Namespace) -> int:
 
 
 def print_detected(s: DetectSummary, cfg: PipelineConfig) -> None:
+    for w in s.warnings:
+        console.print(f"[yellow]{plain(w)}", soft_wrap=True)
     for e in s.errors:
         console.print(f"[yellow]skipped: {plain(e)}", soft_wrap=True)
     if s.recordings_without_depth:
