@@ -61,6 +61,8 @@ def build_flow(
     the_plan = plan(storage, cfg, options)
     if the_plan.kept_splits:
         logger.warning(B.kept_splits_warning(the_plan, split))
+    if the_plan.restored_splits:
+        logger.warning(B.restored_splits_warning(the_plan))
     if stale_pepper := B.pepper_labels_warning(Storage(storage), the_plan):
         logger.warning(stale_pepper)
     parts = [

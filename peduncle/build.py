@@ -296,8 +296,10 @@ def part_hash(build: str, part: dict) -> str:
 
 def update_splits(
     storage: Storage, parts: list[dict], cfg: PipelineConfig, forced: str | None = None
-) -> dict[str, str]:
-    """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split.
+) -> tuple[dict[str, str], dict[str, tuple[str, str]]]:
+    """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split, and
+    `split_key` -> (the stored split, the built one) of the recordings whose splits row was
+    edited to a more held-out split than they were built as: the built one is put back.
 
     A recording whose bytes, or whose frames (their stamps: a re-export, a renamed or trimmed
     copy), already hold a split under another trip, cultivar or name keeps it (a held-out
@@ -310,7 +312,7 @@ def update_splits(
     for r in stored:
         for stamp in r.get("stamps") or ():
             by_stamp.setdefault(stamp, set()).add((r["split"], r.get("recording_sha256")))
-    result = {}
+    result, restored = {}, {}
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
         groups.setdefault((p["cultivar"], p["trip"]), []).append(p)
@@ -324,7 +326,16 @@ def update_splits(
         for p in group:
             stored_row = p["recording"] in existing
             if stored_row and _identity(p) == content_before[p["recording"]]:
-                continue  # the same bytes: their stored split stands
+                # the same bytes: their stored split stands, unless edited by hand to hold out
+                # a recording built (and maybe trained on) as less held out: it was counted as
+                # held out by `trips` while its rows stayed training data, unsaid (sweep 12, T5;
+                # the other way round is refused below)
+                was = _most_held_out(built.get(p["recording_sha256"], set()))
+                if was and _RANK[existing[p["recording"]]] > _RANK[was]:
+                    inherited[p["recording"]] = was
+                    key = split_key(cultivar, trip, p["recording"])
+                    restored[key] = (existing[p["recording"]], was)
+                continue
             # a splits part deleted (damaged) or lost: the split the recording was built with
             # (its rois, points, detections rows) comes back, never a fresh draw (sweep 11: a
             # held-out recording was drawn into train)
@@ -355,7 +366,7 @@ def update_splits(
             ]
             storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
         result.update({split_key(cultivar, trip, r): s for r, s in assigned.items()})
-    return result
+    return result, restored
 
 
 _HELD_OUT = ("test", "validation")  # most held-out first
@@ -467,6 +478,8 @@ class BuildPlan:
     stale_keys: dict[str, list[str]]  # dataset -> part keys whose frames are gone
     # split_key -> the stored split of each recording a forced split did not move
     kept_splits: dict[str, str] = field(default_factory=dict)
+    # split_key -> (stored split, built split) of splits rows edited by hand, put back
+    restored_splits: dict[str, tuple[str, str]] = field(default_factory=dict)
 
 
 def _has_fruit_polygons(storage: Storage) -> bool:
@@ -497,7 +510,7 @@ def plan_build(
             + (f" for cultivar={cultivar}" if cultivar else "")
             + (f" trip={trip}" if trip else "")
         )
-    splits = update_splits(storage, parts, cfg, forced_split)
+    splits, restored = update_splits(storage, parts, cfg, forced_split)
     for p in parts:  # the plan stays small (a flow hands it to each task): stamps were for splits
         del p["stamps"]
     # a stored split never changes (a recording cannot leave the test split by a later build,
@@ -551,7 +564,9 @@ def plan_build(
         or (p["recording_sha256"] in with_points and p["recording_sha256"] not in done[POINTS])
     ]
     stale = stale_parts(storage, cultivar, trip)
-    return BuildPlan(version, bh, with_features, splits, todo, len(parts) - len(todo), stale, kept)
+    return BuildPlan(
+        version, bh, with_features, splits, todo, len(parts) - len(todo), stale, kept, restored
+    )
 
 
 def stale_parts(storage: Storage, cultivar: str | None, trip: str | None) -> dict[str, list[str]]:
@@ -700,6 +715,18 @@ def pepper_labels_warning(storage: Storage, plan: BuildPlan) -> str | None:
     )
 
 
+def restored_splits_warning(plan: BuildPlan) -> str:
+    some = sorted(plan.restored_splits.items())
+    return (
+        f"{len(some)} recording(s) whose splits row says a split they were not built as "
+        "(edited by hand?) keep the one they were built as, which never changes (models may "
+        "have trained on them): "
+        + ", ".join(f"{k} says {was}, built as {built}" for k, (was, built) in some[:5])
+        + ("; ..." if len(some) > 5 else "")
+        + " (to hold recordings out, ingest them into another trip and build it with --split)"
+    )
+
+
 def kept_splits_warning(plan: BuildPlan, forced_split: str | None) -> str:
     kept = Counter(plan.kept_splits.values())
     return (
@@ -738,6 +765,8 @@ def build(
     summary = BuildSummary(pepper_model=plan.pepper_model, parts_up_to_date=plan.up_to_date)
     if plan.kept_splits:
         summary.warnings.append(kept_splits_warning(plan, forced_split))
+    if plan.restored_splits:
+        summary.warnings.append(restored_splits_warning(plan))
     if stale_pepper := pepper_labels_warning(storage, plan):
         summary.warnings.append(stale_pepper)
     if on_start:

@@ -129,7 +129,8 @@ def test_splits_by_recording_are_disjoint_and_stable(built, trip):
     stored = {r["recording"]: r["split"] for r in storage.read("splits").to_pylist()}
     assert stored == {k: next(iter(v)) for k, v in per_recording.items()}
     parts = B.frame_parts(storage)
-    again = B.update_splits(storage, parts, PipelineConfig())  # unchanged on rerun
+    again, restored = B.update_splits(storage, parts, PipelineConfig())  # unchanged on rerun
+    assert restored == {}
     assert again == {
         split_key(r["cultivar"], r["trip"], r["recording"]): r["split"]
         for r in storage.read("splits").to_pylist()
@@ -393,6 +394,25 @@ def test_a_lost_splits_part_comes_back_from_the_built_rows_not_a_fresh_draw(buil
     _set_split(copy, key, r, "train")
     with pytest.raises(B.BuildError, match=f"{r['recording']} was built as split={r['split']}"):
         B.build(copy)
+
+
+def test_a_splits_row_edited_to_hold_out_a_built_recording_is_put_back_and_said(built, tmp_path):
+    """Sweep 12, T5: a training recording's splits row edited to say test: `trips` counted it
+    held out while its RoIs stayed training data (a model may have learnt it), unsaid."""
+    import shutil
+
+    from peduncle.hashing import sha256_text
+
+    storage, _ = built
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    r = next(x for x in copy.read("splits").to_pylist() if x["split"] == "train")
+    _set_split(copy, sha256_text(f"{r['cultivar']}/{r['trip']}", 32), r, "test")
+    s = B.build(copy)
+    [said] = [w for w in s.warnings if "edited by hand" in w]
+    assert f"{r['recording']} says test, built as train" in said
+    now = {x["recording"]: x["split"] for x in copy.read("splits").to_pylist()}
+    assert now[r["recording"]] == "train"
+    assert B.build(copy).warnings == []  # put back: said once
 
 
 def _set_split(storage, key, recording, split):
