@@ -68,6 +68,7 @@ from .detect import part_key
 from .geometry import Intrinsics, quaternion_from_matrix
 from .hashing import sha256_text
 from .pose import tool_frame, world_transform
+from .report.tables import versions_cell
 from .storage import DatasetError, Storage
 
 FRAME_ID = "camera_color_optical_frame"  # for frames that recorded none
@@ -498,7 +499,7 @@ def export_metadata(trip: str, model: str, detections: list[dict]) -> dict[str, 
     versions = (
         next(iter(by))
         if len(by) == 1
-        else "; ".join(f"{v}: {', '.join(sorted(c))}" for v, c in sorted(by.items()))
+        else versions_cell({v: sorted(c) for v, c in sorted(by.items())})
     )
     return {"trip": trip, "model": model, "model_version": versions}
 

@@ -317,7 +317,8 @@ CSV_COLUMNS = [*HEADLINE_COLUMNS, "mixed_versions"]
 
 
 def versions_cell(versions: dict[str, list[str]]) -> str:
-    """``headline.csv``'s `mixed_versions`: version -> cultivars (`text.detection_versions`)."""
+    """``headline.csv``'s `mixed_versions` and an export's `model_version`: version -> cultivars
+    (`text.detection_versions`)."""
     return "; ".join(f"{v}: {', '.join(c)}" for v, c in versions.items())
 
 
