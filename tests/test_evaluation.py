@@ -662,7 +662,18 @@ def test_two_truth_files_of_the_same_frames_count_once_or_are_refused(
     radius = pa.compute.multiply(t.column("peduncle_radius_m"), 3.0)
     t = t.set_column(t.schema.get_field_index("peduncle_radius_m"), "peduncle_radius_m", radius)
     pq.write_table(t, folder / "zz_copy.parquet")
-    with pytest.raises(E.EvaluationError, match=f"{first.name} and zz_copy.parquet disagree"):
+    with pytest.raises(E.EvaluationError, match=f"{first.name} and zz_copy.parquet disagree on it"):
+        E.ingest_ground_truth(copy, folder, cfg)
+    # sweep 14, V1: the same with another cultivar value, or the rows twice in one file
+    other = t.set_column(
+        t.schema.get_field_index("cultivar"), "cultivar", pa.array(["Ducati"] * t.num_rows)
+    )
+    pq.write_table(other, folder / "zz_copy.parquet")
+    with pytest.raises(E.EvaluationError, match="disagree"):
+        E.ingest_ground_truth(copy, folder, cfg)
+    (folder / "zz_copy.parquet").unlink()
+    pq.write_table(pa.concat_tables([pq.read_table(first), other]), first)
+    with pytest.raises(E.EvaluationError, match=f"{first.name} gives it twice, with different"):
         E.ingest_ground_truth(copy, folder, cfg)
     assert copy.read("ground_truth").num_rows == stored
 

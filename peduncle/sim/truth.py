@@ -38,15 +38,23 @@ def read_truth(directory: str | Path, columns: list[str]) -> Iterator[tuple[Path
             raise TruthError(f"ground truth {path}: cannot read ({exc})") from exc
         fresh = []
         for r in rows:
-            frame = (r["recording"], r["stamp_ns"], r.get("cultivar"))
+            # the frame is its recording's name and stamp: a copy that differs only in its
+            # cultivar column once passed as another frame, and both were stored (sweep 14, V1)
+            frame = (r["recording"], r["stamp_ns"])
             value = repr([r[c] for c in columns])  # repr: a NaN equals its copy
             if frame not in seen:
                 seen[frame] = (path, value)
                 fresh.append(r)
             elif seen[frame][1] != value:
+                first = seen[frame][0]
+                which = (
+                    f"{path.name} gives it twice, with different values"
+                    if first == path
+                    else f"{first.name} and {path.name} disagree on it"
+                )
                 raise TruthError(
-                    f"ground truth {directory}: {seen[frame][0].name} and {path.name} disagree "
-                    f"on frame {r['stamp_ns']} of recording {r['recording']}: keep one of them"
+                    f"ground truth {directory}: frame {r['stamp_ns']} of recording "
+                    f"{r['recording']}: {which}; keep one"
                 )
         yield path, fresh
 
