@@ -298,8 +298,9 @@ def update_splits(
     storage: Storage, parts: list[dict], cfg: PipelineConfig, forced: str | None = None
 ) -> tuple[dict[str, str], dict[str, tuple[str, str]]]:
     """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split, and
-    `split_key` -> (the stored split, the built one) of the recordings whose splits row was
-    edited to a more held-out split than they were built as: the built one is put back.
+    `split_key` -> (the stored split, the bytes' own) of the recordings whose splits row says
+    another split than their bytes were built as (a row edited by hand to hold them out, bytes
+    moved or renamed onto a stored name): the bytes' own split stands.
 
     A recording whose bytes, or whose frames (their stamps: a re-export, a renamed or trimmed
     copy), already hold a split under another trip, cultivar or name keeps it (a held-out
@@ -339,13 +340,22 @@ def update_splits(
             # a splits part deleted (damaged) or lost: the split the recording was built with
             # (its rois, points, detections rows) comes back, never a fresh draw (sweep 11: a
             # held-out recording was drawn into train)
-            known = _most_held_out(
-                built.get(p["recording_sha256"], set())
-                | {by_content.get(p["recording_sha256"]), by_stamps.get(p["stamps_sha256"])}
-            ) or _shared_frames_split(storage, p, by_stamp)
-            # other bytes under a stored name: the name's split unless these bytes are held
-            # out elsewhere (sweep 12: the replaced bytes' train row was applied to them)
-            if known and (not stored_row or _RANK[known] > _RANK[existing[p["recording"]]]):
+            own = _most_held_out(
+                built.get(p["recording_sha256"], set()) | {by_content.get(p["recording_sha256"])}
+            )
+            known = own or (
+                by_stamps.get(p["stamps_sha256"]) or _shared_frames_split(storage, p, by_stamp)
+            )
+            if own and stored_row and own != existing[p["recording"]]:
+                # bytes with a split of their own under a stored name (moved or renamed onto
+                # it) keep theirs: held-out bytes never train (sweep 12, T3), and trained
+                # bytes under a held-out name were scored as test data (sweep 14, V5)
+                inherited[p["recording"]] = own
+                key = split_key(cultivar, trip, p["recording"])
+                restored[key] = (existing[p["recording"]], own)
+            elif known and (not stored_row or _RANK[known] > _RANK[existing[p["recording"]]]):
+                # other bytes (a re-export, a trimmed copy): the name's split unless their
+                # frames are held out elsewhere
                 inherited[p["recording"]] = known
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
@@ -718,9 +728,9 @@ def pepper_labels_warning(storage: Storage, plan: BuildPlan) -> str | None:
 def restored_splits_warning(plan: BuildPlan) -> str:
     some = sorted(plan.restored_splits.items())
     return (
-        f"{len(some)} recording(s) whose splits row says a split they were not built as "
-        "(edited by hand?) keep the one they were built as, which never changes (models may "
-        "have trained on them): "
+        f"{len(some)} recording(s) keep the split their bytes were built as, not the one their "
+        "splits row or name says (a row edited by hand, or bytes moved onto a stored name): "
+        "a split never changes (models may have trained on them): "
         + ", ".join(f"{k} says {was}, built as {built}" for k, (was, built) in some[:5])
         + ("; ..." if len(some) > 5 else "")
         + " (to hold recordings out, ingest them into another trip and build it with --split)"

@@ -492,6 +492,46 @@ def test_other_bytes_under_a_held_out_recordings_name_keep_their_own_split(built
     assert rois == {held["split"]}
 
 
+def test_trained_bytes_moved_onto_a_held_out_name_stay_training_data(built, trip, tmp_path):
+    """Sweep 14, V5: a training recording's bytes copied under a held-out recording's name into
+    its trip took the name's test split: the model's own training data scored as held out."""
+    import shutil
+
+    from peduncle.hashing import sha256_text
+
+    storage, _ = built
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    files = {p.stem: p for p in (trip / "recordings").glob("*.mcap")}
+    ducati = sorted(
+        (r for r in copy.read("splits").to_pylist() if r["cultivar"] == "ducati"),
+        key=lambda r: r["recording"],
+    )
+    trained, held = [r for r in ducati if r["recording"] in files][:2]
+    _set_split(copy, sha256_text(f"ducati/{held['trip']}", 32), held, "test")
+    for name in ("rois", "points"):  # rebuilt: its bytes are held out
+        copy.delete_key(name, held["recording_sha256"])
+    B.build(copy)
+    onto = tmp_path / "a" / f"{held['recording']}.mcap"
+    onto.parent.mkdir()
+    shutil.copy(files[trained["recording"]], onto)
+    ingest_paths([onto], copy, IngestOptions(trip=held["trip"]))  # replaces the held-out bytes
+    s = B.build(copy)
+    [said] = [w for w in s.warnings if "keep the split their bytes were built as" in w]
+    assert f"{held['recording']} says test, built as train" in said
+    now = {
+        r["recording"]: r["split"]
+        for r in copy.read("splits").to_pylist()
+        if r["trip"] == held["trip"] and r["cultivar"] == "ducati"
+    }
+    assert now[held["recording"]] == "train"  # before: test
+    rois = {
+        r["split"]
+        for r in copy.read("rois").to_pylist()
+        if r["recording_sha256"] == trained["recording_sha256"]
+    }
+    assert rois == {"train"}
+
+
 def test_a_recording_without_any_roi_is_built_once_and_done(built, tmp_path):
     """Sweep 12: a recording in which the pepper detector found nothing (a part of no rows is
     no part) was built again by every build, and `trips` called it "not built"."""
