@@ -38,8 +38,9 @@ from ..detectors import ALL_CULTIVARS, display_name
 from ..hashing import rows_sha256
 from ..method import PUBLISHED
 from ..schema import SchemaError
+from ..splits import TEST
 from ..storage import DatasetError, Storage, check_partition_value
-from ..training_data import data_changed
+from ..training_data import data_changed, training_recordings
 from . import index, plots, tables, text, trends
 from .data import (
     ALL_SPLITS,
@@ -257,6 +258,24 @@ def stale_figures(storage: Storage, cfg: PipelineConfig, trip: str, models: set[
     return out
 
 
+def _not_held_out(model: str, manifest: dict, rois: list[dict], split: str) -> list[str]:
+    """A sentence when test `rois` (of the split reported) are of recordings `model` was
+    trained or validated on (the same bytes): evaluate said so, the report once did not and
+    called the figures held out (sweep 14, V5)."""
+    if split != TEST:
+        return []
+    seen = training_recordings(manifest)
+    names = {r["recording"] for r in rois}
+    overlap = sorted({r["recording"] for r in rois if r["recording_sha256"] in seen})
+    if not overlap:
+        return []
+    return [
+        f"{model}'s figures are not held out: {len(overlap)} of the {len(names)} test "
+        f"recording(s) were in its training or validation data (the same bytes: "
+        f"{', '.join(overlap[:3])}{', ...' if len(overlap) > 3 else ''}); train it without them."
+    ]
+
+
 def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
     split = cfg.evaluation.split
     rows = trip_metrics(storage, trip, split)
@@ -278,14 +297,14 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
     pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
     hardness = read_hardness(storage)
-    stored_versions, changed = set(), {}
+    stored_versions, changed, not_held_out = set(), {}, []
     for model, version in sorted({(r["model"], r["model_version"]) for r in rows}):
         path = artefacts.resolve(storage, model, version)
         if path is not None:
             stored_versions.add((model, version))
-            changed[model, version] = len(
-                data_changed(storage, artefacts.read_manifest(storage, path))
-            )
+            manifest = artefacts.read_manifest(storage, path)
+            changed[model, version] = len(data_changed(storage, manifest))
+            not_held_out += _not_held_out(model, manifest, held_out, split)
     template = _environment().get_template("report.html.j2")
     config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
     summary: dict[str, Any] = {
@@ -303,6 +322,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     }
     stale = stale_figures(storage, cfg, trip, {r["model"] for r in rows})
     summary["stale"] = stale
+    summary["not_held_out"] = not_held_out
     html_paths, csv_rows = [], []
     with plots.pinned_style():
         for cultivar in pages:
@@ -319,7 +339,8 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             summary_text += text.mixed_versions(mine, trip)
             pooled = {m: v for m, v in text.detection_versions(mine).items() if len(v) > 1}
             summary_text += text.retrain_models(models, changed)
-            summary_text = stale + summary_text  # first: the page's figures are of older data
+            # first: the page's figures are of older data, or of data a model learnt from
+            summary_text = stale + not_held_out + summary_text
             sizes = tables.size_variants(models)
             pepper = tables.pepper_row(models)
             rules = tables.hardness_rows(hardness, cultivar)
@@ -442,7 +463,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         csv=storage.location(csv_path),
         index=storage.location(_write_index(storage)),
         trends=[storage.location(p) for p in trend_paths],
-        warnings=stale,
+        warnings=stale + not_held_out,
     )
 
 

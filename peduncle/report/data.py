@@ -177,7 +177,7 @@ def trip_rois(storage: Storage, trip: str) -> list[dict]:
     """The trip's RoIs (every split): their frame, site, whether each is a target, split."""
     if not storage.keys(ROIS):
         return []
-    cols = ["cultivar", "recording", "stamp_ns", "site", "is_target", "split"]
+    cols = ["cultivar", "recording", "recording_sha256", "stamp_ns", "site", "is_target", "split"]
     return storage.read(ROIS, columns=cols, filter=eq("trip", trip)).to_pylist()
 
 

@@ -101,3 +101,19 @@ def test_trips_are_ordered_by_their_date_not_their_name(tmp_path):
     write_frames(storage, "week9", "2026-03-02")
     order = trip_order(storage)
     assert sorted(["week10", "week9", "2026-03-05"], key=order) == ["week9", "2026-03-05", "week10"]
+
+
+def test_test_recordings_a_model_learnt_from_are_said_not_held_out():
+    """Sweep 14, V5: evaluate said so, the report called the figures held out."""
+    from peduncle.report import _not_held_out
+
+    manifest = {"datasets": {"points": {"parts": ["aa"]}, "val": {"parts": ["bb"]}}}
+    rois = [
+        {"recording": "r1", "recording_sha256": "aa"},
+        {"recording": "r2", "recording_sha256": "cc"},
+    ]
+    [said] = _not_held_out("pfh-svm-all", manifest, rois, "test")
+    assert said.startswith("pfh-svm-all's figures are not held out: 1 of the 2 test recording")
+    assert "r1" in said and "r2" not in said
+    assert _not_held_out("pfh-svm-all", manifest, rois[1:], "test") == []
+    assert _not_held_out("pfh-svm-all", manifest, rois, "all") == []  # not claimed held out
