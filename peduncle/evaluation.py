@@ -825,12 +825,24 @@ def _build_stale(storage: Storage, cfg: PipelineConfig, trip: str) -> str | None
     from .catalog import STALE, build_states
 
     state = build_states(storage, cfg, trip).get(trip)
-    if state is None or state["state"] != STALE or not state["stale"]:
+    if state is None or state["state"] != STALE:
+        return None
+    why = []
+    if state["stale"]:
+        why.append(
+            f"{state['stale']} recording(s) of {state['parts']} changed since their RoIs were "
+            "built, e.g. labels corrected"
+        )
+    if state.get("left_behind"):  # once unsaid (sweep 14, V7)
+        why.append(
+            f"RoIs of {state['left_behind']} recording(s) whose frames are gone (moved to "
+            "another trip, or replaced)"
+        )
+    if not why:
         return None
     return (
-        f"trip {trip}: its build is stale ({state['stale']} recording(s) of {state['parts']} "
-        "changed since their RoIs were built, e.g. labels corrected): these figures are of the "
-        "old RoIs and labels; run build, detect, then evaluate"
+        f"trip {trip}: its build is stale ({'; '.join(why)}): these figures are of the old RoIs "
+        "and labels; run build, detect, then evaluate"
     )
 
 
@@ -939,7 +951,7 @@ def evaluate(
         FRAMES, columns=["trip", "recording", "stamp_ns", "recording_sha256"]
     ).to_pylist()
     without_rois = _recordings_without_rois(storage, split, frames)
-    stored = {r["recording_sha256"] for r in frames}
+    home = {r["recording_sha256"]: r["trip"] for r in frames}  # one frames part per bytes
     frames_of: dict[str, set[tuple[str, int]]] = {}
     for r in frames:
         frames_of.setdefault(r["trip"], set()).add((r["recording"], r["stamp_ns"]))
@@ -951,15 +963,25 @@ def evaluate(
             dets = [d for d in dets if d["split"] == split]
         # detections of bytes no longer stored (replaced by a re-export or another recording
         # under the name; a whole build removes them): their frames are gone, never counted
-        orphans = sorted({d["recording"] for d in dets if d["recording_sha256"] not in stored})
-        if orphans and on_warning:
-            on_warning(
-                f"trip {trip_name}, model {model_name}: detections of {len(orphans)} "
-                f"recording(s) whose frames are no longer stored ({', '.join(orphans[:3])}"
-                + (", ..." if len(orphans) > 3 else "")
-                + "): not scored; a build of the whole storage removes them"
-            )
-        dets = [d for d in dets if d["recording_sha256"] in stored]
+        orphans = sorted({d["recording"] for d in dets if d["recording_sha256"] not in home})
+        # or moved to another trip since (the same bytes ingested there): once scored here,
+        # the warning blaming the truth's coverage (sweep 14, V7)
+        moved = sorted(
+            {
+                f"{d['recording']} (now in {home[d['recording_sha256']]})"
+                for d in dets
+                if home.get(d["recording_sha256"], trip_name) != trip_name
+            }
+        )
+        for what, gone in (("are no longer stored", orphans), ("moved to another trip", moved)):
+            if gone and on_warning:
+                on_warning(
+                    f"trip {trip_name}, model {model_name}: detections of {len(gone)} "
+                    f"recording(s) whose frames {what} ({', '.join(gone[:3])}"
+                    + (", ..." if len(gone) > 3 else "")
+                    + "): not scored; a build of the whole storage removes them"
+                )
+        dets = [d for d in dets if home.get(d["recording_sha256"]) == trip_name]
         key = _key("metrics", trip_name, model_name, split)
         if not dets:
             # nothing of this split (any more): drop what an earlier evaluation wrote

@@ -351,6 +351,30 @@ def test_targets_of_a_recording_without_any_roi_are_missed_not_left_out(evaluate
     assert after[where]["pose_cut_success_rate"] <= before[where]["pose_cut_success_rate"]
 
 
+def test_detections_of_a_recording_moved_out_of_the_trip_are_not_scored(evaluated, tmp_path):
+    """Sweep 14, V7: a recording moved to another trip (`ingest --trip`) was still scored in
+    its old trip, and the only warning blamed the truth's coverage."""
+    import shutil
+
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+    from peduncle.sim.trip import TripSpec, write_trip
+    from peduncle.storage import Storage
+
+    storage, cfg, ref = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    spec = TripSpec(("ducati", "mercuno"), recordings=1, frames_per_recording=2, seed=11)
+    write_trip(tmp_path / "held", TripSpec(**{**spec.__dict__, "date": "2026-03-09"}))
+    [ducati] = (tmp_path / "held" / "recordings").glob("ducati*.mcap")
+    [s] = ingest_paths([ducati], copy, IngestOptions(trip="moved"))
+    assert s.ok and any("moved from ducati/2026-03-09" in n for n in s.notes)
+    heard: list[str] = []
+    rows = E.evaluate(copy, cfg, trip="2026-03-09", on_warning=heard.append)
+    assert {r["cultivar"] for r in rows} == {"mercuno", "all"}  # before: ducati too
+    said = " ".join(heard)
+    assert "whose frames moved to another trip" in said and "(now in moved)" in said
+    assert "whose frames are gone (moved to another trip, or replaced)" in said
+
+
 def test_truth_of_replaced_bytes_is_not_scored_against_the_new_frames(evaluated, tmp_path):
     """Sweep 13, U1: new bytes under a stored name kept the old bytes' truth, at stamps that
     match none of the frames: every target was scored as missed (recall 0.0), unsaid."""
