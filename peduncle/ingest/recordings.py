@@ -795,24 +795,43 @@ def ingest_safely(
         )
 
 
-def hashes_and_repeats(files: Iterable[str | Path]) -> tuple[dict[str, str], dict[str, str]]:
-    """({file: sha256} of the readable files, {repeat: first}): each file whose bytes an earlier
-    file of `files` has -> that first file. The first name wins: a frames part is keyed by the
+def hashes_and_repeats(
+    files: Iterable[str | Path], storage: Storage | None = None
+) -> tuple[dict[str, str], dict[str, str]]:
+    """({file: sha256} of the readable files, {repeat: kept}): each file whose bytes another
+    file of `files` has -> the one of them that is ingested. A frames part is keyed by the
     content, so a second copy under another name (a backup, one file in two folders) would
-    replace the first's rows and lose its labels."""
+    replace the first's rows and lose its labels. The one kept is the file named (NFC) as
+    those bytes are already stored in `storage` (`stored_names`), else the first of `files`:
+    a backup that sorts first must not rename the stored recording, nor leave its annotation
+    folder unapplied."""
     hashes: dict[str, str] = {}
-    first: dict[str, str] = {}
-    repeats = {}
+    same: dict[str, list[str]] = {}  # sha256 -> its files, in order
     for f in map(str, files):
         try:
             hashes[f] = sha = recording_sha256(f)
         except (RecordingError, OSError):
             continue  # its own ingest says what is wrong with it
-        if sha in first:
-            repeats[f] = first[sha]
-        else:
-            first[sha] = f
+        same.setdefault(sha, []).append(f)
+    repeats = {}
+    for sha, group in same.items():
+        if len(group) < 2:
+            continue
+        stored = stored_names(storage, sha) if storage is not None else set()
+        kept = next((f for f in group if nfc(recording_stem(shown_path(f))) in stored), group[0])
+        repeats.update({f: kept for f in group if f != kept})
     return hashes, repeats
+
+
+def stored_names(storage: Storage, sha: str) -> set[str]:
+    """The names (NFC) the bytes `sha` are stored under in the frames dataset (the recording
+    column of that part alone); none when nothing is stored or the part does not read (its own
+    ingest says so)."""
+    try:
+        names = storage.read_key(FRAMES, sha, ["recording"]).column("recording").unique()
+    except (DatasetError, pa.ArrowException, OSError):
+        return set()
+    return {nfc(n) for n in names.to_pylist() if n is not None}
 
 
 def duplicate_summary(path: str | Path, first: str | Path) -> IngestSummary:
@@ -834,13 +853,14 @@ def ingest_paths(
     progress: Callable[[int, int], None] | None = None,
     on_done: Callable[[IngestSummary], None] | None = None,
 ) -> list[IngestSummary]:
-    """Every recording of `paths` (files or directories), each content once (`hashes_and_repeats`);
-    one failure never stops the rest. A given annotations folder that is not a directory raises
+    """Every recording of `paths` (files or directories), each content once (`hashes_and_repeats`:
+    of the files with the same bytes, the one named as they are stored, else the first); one
+    failure never stops the rest. A given annotations folder that is not a directory raises
     (FileNotFoundError, NotADirectoryError) before anything is written."""
     check_annotations(opts.annotations)
     out = []
     files = expand_paths(paths)
-    hashes, repeats = hashes_and_repeats(files)
+    hashes, repeats = hashes_and_repeats(files, storage)
     written: dict[str, str] = {}  # sha256 -> file, of this run
     for p in files:
         if on_start:

@@ -7,6 +7,8 @@ import json
 import shutil
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from peduncle import build as B
@@ -82,6 +84,42 @@ def test_the_same_bytes_under_two_names_are_ingested_once_and_said_so(tmp_path, 
     status = {Path(r["file"]).name: r["status"] for r in said["recordings"]}
     assert status == {original.name: "ok", "zz_backup_copy.mcap": "duplicate"}
     record("same-bytes-two-names", outcome="ok")
+
+
+def test_of_the_same_bytes_the_file_named_as_stored_is_ingested(tmp_path, capsys):
+    """Sweep 14, V4: a backup copy sorting before the stored recording was ingested first and
+    renamed it; the real file was then its duplicate, and its corrected masks were never applied
+    (the labels kept were the old ones, with no word of the folder unused)."""
+    write_trip(tmp_path / "trip", TripSpec(cultivars=("ducati",), recordings=1, seed=1))
+    [original] = (tmp_path / "trip" / "recordings").glob("*.mcap")
+    storage = str(tmp_path / "storage")
+    first = str(tmp_path / "trip" / "annotations")
+    assert main(["ingest", str(original), "--annotations", first, "--storage", storage]) == 0
+    corrected = tmp_path / "corrected"
+    shutil.copytree(first, corrected)
+    mask_path = sorted((corrected / original.stem).glob("*.png"))[0]
+    mask = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED)
+    assert set(np.unique(mask)) <= {0, 1, 2}
+    fixed = mask.copy()
+    fixed[:40, :60] = 1  # one region relabelled
+    assert not np.array_equal(fixed, mask)
+    assert cv2.imwrite(str(mask_path), fixed)
+    both = tmp_path / "both"
+    both.mkdir()
+    shutil.copy(original, both / original.name)
+    shutil.copy(original, both / "backup.mcap")  # the same bytes, sorting first
+    capsys.readouterr()
+    args = ["ingest", str(both), "--annotations", str(corrected), "--storage", storage, "--json"]
+    assert main(args) == 0
+    said = json.loads(capsys.readouterr().out)
+    status = {Path(r["file"]).name: r["status"] for r in said["recordings"]}
+    assert status == {original.name: "ok", "backup.mcap": "duplicate"}
+    rows = Storage(storage).read(FRAMES, columns=["recording", "stamp_ns", "labels"]).to_pylist()
+    assert {r["recording"] for r in rows} == {original.stem}  # before: backup
+    [row] = [r for r in rows if r["stamp_ns"] == int(mask_path.stem)]
+    labels = cv2.imdecode(np.frombuffer(row["labels"], np.uint8), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(labels, fixed)  # before: the old mask was kept
+    record("same-bytes-stored-name-wins", outcome="ok")
 
 
 @pytest.mark.parametrize("name", ["x-3f", "ducati-41f"])
