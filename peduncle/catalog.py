@@ -259,7 +259,7 @@ def _read(storage: Storage, name: str, columns: list[str] | None, trip: str | No
 def _frames(storage: Storage, trip: str | None) -> dict[str, dict]:
     """Per trip: cultivars, sites, recordings, frames, labelled frames (labels read in Arrow,
     never as Python bytes)."""
-    cols = ["cultivar", "trip", "site", "recording_sha256"]
+    cols = ["cultivar", "trip", "site", "recording_sha256", "recording"]
     t = storage.read(FRAMES, columns=[*cols, "labels"], filter=partition_filter(None, trip))
     labelled = pc.is_valid(t.column("labels")).to_pylist()
     out: dict[str, dict] = defaultdict(_no_frames)
@@ -268,13 +268,21 @@ def _frames(storage: Storage, trip: str | None) -> dict[str, dict]:
         f["cultivars"].add(r["cultivar"])
         f["sites"] |= {r["site"]} - {None}
         f["recordings"].add(r["recording_sha256"])
+        f["names"][r["recording_sha256"]] = r["recording"]
         f["n"] += 1
         f["labelled"] += lab
     return dict(out)
 
 
 def _no_frames() -> dict:
-    return {"cultivars": set(), "sites": set(), "recordings": set(), "n": 0, "labelled": 0}
+    return {
+        "cultivars": set(),
+        "sites": set(),
+        "recordings": set(),
+        "names": {},  # recording_sha256 -> the name its frames are stored under
+        "n": 0,
+        "labelled": 0,
+    }
 
 
 def build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dict[str, dict]:
@@ -456,12 +464,20 @@ def trips(
         )
     builds = build_states(storage, cfg, trip)
     splits: dict[str, Counter] = defaultdict(Counter)
-    for r in _read(storage, SPLITS, ["trip", "split", "recording_sha256"], trip):
+    by_bytes: dict[tuple[str, str], str] = {}  # (trip, recording_sha256) -> split
+    for r in _read(storage, SPLITS, ["trip", "recording", "split", "recording_sha256"], trip):
         # a recording's row stays where it was assigned when it moves (it keeps its split
-        # wherever it goes): counted in the trip that holds it
+        # wherever it goes): counted in the trip that holds it, once (a renamed recording
+        # has its old name's row too: counted twice, sweep 14, V2), its name's row first
         sha = r["recording_sha256"]  # None in rows of schema v1
-        if sha is None or sha in frames.get(r["trip"], _no_frames())["recordings"]:
+        if sha is None:
             splits[r["trip"]][r["split"]] += 1
+            continue
+        held = frames.get(r["trip"], _no_frames())["names"]
+        if sha in held and ((r["trip"], sha) not in by_bytes or held[sha] == r["recording"]):
+            by_bytes[r["trip"], sha] = r["split"]
+    for (t, _), s in by_bytes.items():
+        splits[t][s] += 1
     stored = detector_names(storage)
     latest = {n: latest_version(storage, n) for n in stored}
     todo = _to_detect(storage, cfg, [n for n in stored if latest[n]], quick)

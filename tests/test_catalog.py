@@ -265,3 +265,26 @@ def test_a_truncated_model_file_is_said_by_models_and_load(store, tmp_path):
     victim.unlink()
     (info,) = C.models(copy, "colour-only-all")
     assert any(f"{sorted(listed)[0]}: missing" in p for p in info.problems)
+
+
+def test_a_renamed_recording_counts_once_in_its_trips_splits(sim_trip, tmp_path):
+    """Sweep 14, V2: the old name's splits row stays beside the new one's: "split test 3" for
+    two recordings."""
+    import shutil
+
+    from peduncle import build as B
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+
+    storage = Storage(tmp_path / "st")
+    opts = IngestOptions(annotations=str(sim_trip / "annotations"))
+    ingest_paths([sim_trip / "recordings"], storage, opts)
+    B.build(storage, fruit_labels=sim_trip / "ground_truth")
+    [rec] = (sim_trip / "recordings").glob("*.mcap")
+    (tmp_path / "copy").mkdir()
+    shutil.copy(rec, tmp_path / "copy" / "renamed.mcap")
+    [s] = ingest_paths([tmp_path / "copy" / "renamed.mcap"], storage, IngestOptions())
+    assert any("renamed from" in n for n in s.notes)
+    B.build(storage)
+    assert len(storage.read("splits").to_pylist()) == 2  # the old name's row stays (its split)
+    (t,) = C.trips(storage, CFG)
+    assert t.recordings == 1 and sum(t.splits.values()) == 1  # before: 2
