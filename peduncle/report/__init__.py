@@ -210,10 +210,14 @@ def _write_trends(
 
 
 def _write_index(storage: Storage) -> str:
-    """``reports/index.html`` from what the reports folder now holds (`index`)."""
+    """``reports/index.html`` from what the reports folder now holds (`index`), less the trips
+    with a report but no frames any more: named under the table, not listed (`index.gone_trips`)."""
+    summaries = reported_trips(storage)
+    gone = index.gone_trips(storage, summaries)
     ctx = {
         "nav": index.index_nav(),
-        "trips": index.trip_entries(storage, reported_trips(storage)),
+        "trips": index.trip_entries(storage, {t: s for t, s in summaries.items() if t not in gone}),
+        "gone": gone,
         "trends": index.trend_entries(storage),
         "storage_root": root_location(storage),
     }

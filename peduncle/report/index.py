@@ -7,10 +7,19 @@ best model's figures) and the trend pages in ``reports/_trends/``. So it lists t
 earlier runs reported too, and every report run, full or detections-only, rewrites it. Every
 link is relative (``<trip>/<cultivar>.html``, ``_trends/<cultivar>.html``, ``../index.html``)
 and points at a file that exists, so ``reports/`` can be copied elsewhere whole.
+
+A trip whose folder is there but whose frames are not (all its recordings re-ingested into other
+trips, or removed) has no row: its figures are those of frames that are now another trip's, so
+a row would show the same frames twice. The index names it under the table instead (`gone_trips`);
+its files stay until ``peduncle report --trip <it>`` retires it (`fieldtrip.retire_trip`): a
+report of another trip deletes nothing of it.
 """
 
 from __future__ import annotations
 
+import pyarrow.compute as pc
+
+from ..datasets import FRAMES
 from ..detectors import ALL_CULTIVARS
 from ..storage import REPORTS, Storage
 from .data import trip_order
@@ -80,6 +89,17 @@ def _best(summary: dict) -> dict | None:
         "depth": page.get("depth", {}).get("kind", WITH_DEPTH),
         **{k: figures.get(k) for k in keep},
     }
+
+
+def gone_trips(storage: Storage, trips: list[str] | set[str] | dict) -> list[str]:
+    """Of the reported `trips`, those without a frame in the storage any more, by name: their
+    recordings moved to other trips or removed (what `fieldtrip.left_behind` finds trip by trip;
+    here the frames dataset's trip column is read once). No frames dataset at all: nothing is
+    known to be gone (a storage whose datasets were written without it), so none."""
+    if not trips or not storage.keys(FRAMES):
+        return []
+    have = set(pc.unique(storage.read(FRAMES, columns=["trip"]).column("trip")).to_pylist())
+    return sorted(t for t in trips if t not in have)
 
 
 def trip_entries(storage: Storage, summaries: dict[str, dict]) -> list[dict]:

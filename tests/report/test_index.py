@@ -7,10 +7,45 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import pytest
+
 from peduncle.report import write_reports, write_unlabelled_reports
 
-from .factory import CFG, LATER, PREVIOUS, TRIP, UNLABELLED, make_storage
+from .factory import (
+    CFG,
+    CULTIVARS,
+    LATER,
+    PREVIOUS,
+    TRIP,
+    UNLABELLED,
+    _key,
+    make_storage,
+    write_frames,
+    write_trip,
+)
+from .factory import _row as dataset_row
 from .links import broken_links, hrefs
+
+
+def _undated_frames(storage, trip: str, key: str | None = None) -> None:
+    """A frames row of `trip` naming no date."""
+    row = dataset_row("frames", recording="r0", stamp_ns=0, date=None)
+    storage.replace("frames", key or _key("f", trip), [row], cultivar=CULTIVARS[0], trip=trip)
+
+
+@pytest.fixture(scope="module")
+def trips(tmp_path_factory):
+    """conftest's `trips`, with frames for every reported trip, as a storage that ingested them
+    has (the index leaves out a trip with a report but no frames any more): 2026-03-02's name its
+    date, those of 2026-03-09 and the detections-only trip none."""
+    storage = make_storage(tmp_path_factory.mktemp("index-storage"))
+    write_frames(storage, TRIP, TRIP)
+    for trip in (LATER, UNLABELLED):
+        _undated_frames(storage, trip)
+    write_trip(storage, UNLABELLED, labelled=False)
+    paths = {trip: write_reports(storage, CFG, trip) for trip in (TRIP, LATER)}
+    paths[UNLABELLED] = write_unlabelled_reports(storage, UNLABELLED)
+    return storage, paths
 
 
 def _reports(storage) -> Path:
@@ -42,7 +77,7 @@ def test_index_lists_every_reported_trip_and_page(trips):
     assert "not yet: detections only" in _row(html, UNLABELLED)
     assert "not yet" not in _row(html, LATER)
     assert _row(html, TRIP).count(f'<td class="l">{TRIP}</td>') == 2  # its frames name the date
-    assert '<td class="l">–</td>' in _row(html, LATER)  # no frames: no date known
+    assert '<td class="l">–</td>' in _row(html, LATER)  # its frames name no date
     assert "miniinception-all-74f" in _row(html, LATER)  # the best model, with an interval
     assert {f"_trends/{c}.html" for c in ("ducati", "mercuno", "all")} <= links
     assert f"Storage root: <code>{Path(storage.base).resolve()}</code>" in html
@@ -115,3 +150,28 @@ def test_on_a_url_root():
     assert f'<td class="l">{TRIP}</td>' in html and f"{TRIP}/ducati.html" in html
     assert f"Storage root: <code>{root}</code>" in html  # the URL, as given
     assert "_trends/all.html" in html
+
+
+def test_a_trip_whose_frames_moved_elsewhere_is_named_not_listed(tmp_path):
+    """Sweep 14, V6: a trip whose recordings were all re-ingested under another trip kept its
+    row, the same figures as two trips; now it is named under the table, its files kept (only
+    `report --trip` of that trip retires it). No frames dataset at all: every trip listed."""
+    storage = make_storage(tmp_path / "root")
+    write_reports(storage, CFG, LATER)  # no frames dataset: nothing known to be gone
+    html = (_reports(storage) / "index.html").read_text()
+    assert f'<td class="l">{LATER}</td>' in html and 'id="gone"' not in html
+    write_frames(storage, TRIP, TRIP)
+    moved = _key("f", LATER)
+    _undated_frames(storage, LATER, moved)
+    write_reports(storage, CFG, LATER)
+    _undated_frames(storage, "moved", moved)  # the same part, ingested again under "moved"
+    write_reports(storage, CFG, TRIP)  # a report of another trip rewrites the index
+    html = (_reports(storage) / "index.html").read_text()
+    assert f'<td class="l">{TRIP}</td>' in html
+    assert f'<td class="l">{LATER}</td>' not in html and f"{LATER}/all.html" not in html
+    assert "1 trip(s) with a report" in html
+    note = html[html.index('id="gone"') : html.index("</p>", html.index('id="gone"'))]
+    assert "no recordings any more" in note and f"{LATER} —" in note
+    assert f"<code>peduncle report --trip {LATER}</code>" in note
+    assert (_reports(storage) / LATER / "all.html").is_file()  # deleted by its own report only
+    assert (_reports(storage) / LATER / "summary.json").is_file()
