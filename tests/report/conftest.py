@@ -23,10 +23,12 @@ def reports(store):
 @pytest.fixture(scope="package")
 def trips(tmp_path_factory) -> tuple[Storage, dict[str, ReportPaths]]:
     """A storage of its own, reported trip by trip as the field trips came in: 2026-03-02 (its
-    frames name its date), 2026-03-09, then a trip without annotations; 2026-02-01 was
-    evaluated but never reported."""
+    frames name its date), 2026-03-09 (its frames name none), then a trip without annotations;
+    2026-02-01 was evaluated but never reported."""
     storage = make_storage(tmp_path_factory.mktemp("trips-storage"))
     write_frames(storage, TRIP, TRIP)
+    for trip in (LATER, UNLABELLED):
+        write_frames(storage, trip, None)
     write_trip(storage, UNLABELLED, labelled=False)
     paths = {trip: write_reports(storage, CFG, trip) for trip in (TRIP, LATER)}
     paths[UNLABELLED] = write_unlabelled_reports(storage, UNLABELLED)

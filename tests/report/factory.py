@@ -248,10 +248,12 @@ def write_trip(storage: Storage, trip: str, labelled: bool = True) -> None:
         storage.replace("pose_errors", _key("e", trip, model), errors, trip=trip, model=model)
 
 
-def write_frames(storage: Storage, trip: str, date: str) -> None:
-    """One frames row naming the trip's date (the report reads nothing else from frames)."""
+def write_frames(storage: Storage, trip: str, date: str | None, key: str | None = None) -> None:
+    """One frames row naming the trip's date, or none (the report reads little else from
+    frames: a trip with a report but no frames any more is not in the index); `key`: its
+    part's (another trip's: the recording moved here)."""
     row = _row("frames", recording="r0", stamp_ns=0, date=date, site=SITES[0])
-    storage.replace("frames", _key("f", trip), [row], cultivar=CULTIVARS[0], trip=trip)
+    storage.replace("frames", key or _key("f", trip), [row], cultivar=CULTIVARS[0], trip=trip)
 
 
 def make_storage(root) -> Storage:

@@ -7,45 +7,10 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-import pytest
-
 from peduncle.report import write_reports, write_unlabelled_reports
 
-from .factory import (
-    CFG,
-    CULTIVARS,
-    LATER,
-    PREVIOUS,
-    TRIP,
-    UNLABELLED,
-    _key,
-    make_storage,
-    write_frames,
-    write_trip,
-)
-from .factory import _row as dataset_row
+from .factory import CFG, LATER, PREVIOUS, TRIP, UNLABELLED, _key, make_storage, write_frames
 from .links import broken_links, hrefs
-
-
-def _undated_frames(storage, trip: str, key: str | None = None) -> None:
-    """A frames row of `trip` naming no date."""
-    row = dataset_row("frames", recording="r0", stamp_ns=0, date=None)
-    storage.replace("frames", key or _key("f", trip), [row], cultivar=CULTIVARS[0], trip=trip)
-
-
-@pytest.fixture(scope="module")
-def trips(tmp_path_factory):
-    """conftest's `trips`, with frames for every reported trip, as a storage that ingested them
-    has (the index leaves out a trip with a report but no frames any more): 2026-03-02's name its
-    date, those of 2026-03-09 and the detections-only trip none."""
-    storage = make_storage(tmp_path_factory.mktemp("index-storage"))
-    write_frames(storage, TRIP, TRIP)
-    for trip in (LATER, UNLABELLED):
-        _undated_frames(storage, trip)
-    write_trip(storage, UNLABELLED, labelled=False)
-    paths = {trip: write_reports(storage, CFG, trip) for trip in (TRIP, LATER)}
-    paths[UNLABELLED] = write_unlabelled_reports(storage, UNLABELLED)
-    return storage, paths
 
 
 def _reports(storage) -> Path:
@@ -162,9 +127,9 @@ def test_a_trip_whose_frames_moved_elsewhere_is_named_not_listed(tmp_path):
     assert f'<td class="l">{LATER}</td>' in html and 'id="gone"' not in html
     write_frames(storage, TRIP, TRIP)
     moved = _key("f", LATER)
-    _undated_frames(storage, LATER, moved)
+    write_frames(storage, LATER, None, moved)
     write_reports(storage, CFG, LATER)
-    _undated_frames(storage, "moved", moved)  # the same part, ingested again under "moved"
+    write_frames(storage, "moved", None, moved)  # the same part, ingested again under "moved"
     write_reports(storage, CFG, TRIP)  # a report of another trip rewrites the index
     html = (_reports(storage) / "index.html").read_text()
     assert f'<td class="l">{TRIP}</td>' in html
