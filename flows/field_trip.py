@@ -47,15 +47,19 @@ def find_trips(
     paths: list[str] | None,
     annotations: str | None,
     ground_truth: str | None,
+    facts: dict[str, str | None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Each trip of the inbox (or the given paths) and what is new in it; warns of what of the
-    inbox is not read, and of copies of one recording in two trips (read once)."""
+    """Each trip of the inbox (or the given paths) and what is new in it (`facts`: the run's
+    trip facts for recordings that name none); warns of what of the inbox is not read, of
+    copies of one recording in two trips (read once), and of stored recordings that keep
+    other facts than those given."""
     plans = [
-        fieldtrip.plan_trip(Storage(storage), t)
+        fieldtrip.plan_trip(Storage(storage), t, facts)
         for t in fieldtrip.find_trips(inbox, paths, annotations, ground_truth)
     ]
     plans, copies = fieldtrip.read_once(plans)
-    for note in fieldtrip.passed_over(inbox) + copies:
+    kept = fieldtrip.kept_values(plans, facts or {})
+    for note in fieldtrip.passed_over(inbox) + copies + kept:
         get_run_logger().warning("%s", note)
     return [p.to_dict() for p in plans]
 
@@ -271,6 +275,48 @@ def _detect_evaluate_report(
     return reports
 
 
+def _ingest(
+    storage: str | None,
+    p: dict[str, Any],
+    trip: str | None,
+    cfg: dict[str, Any],
+    facts_if_missing: dict[str, str],
+    dask: str | None,
+    steps: Steps,
+) -> list[str]:
+    """One trip plan's ingest: its new and relabelled recordings into `trip`, then the stored
+    ones whose frames lack the site or date given, again where they are (`fill_ingests`: their
+    stored facts and labels kept); the files that failed."""
+    runs = []
+    if p["new"] or p["relabel"]:
+        runs.append(
+            {
+                "paths": p["new"] + p["relabel"],
+                "annotations": p["annotations"],
+                "trip": trip,
+                "facts_if_missing": facts_if_missing,
+            }
+        )
+    for f, missing in p["fill"].items():
+        get_run_logger().info("%s is ingested again: %s", f, fieldtrip.fill_reason(missing))
+    runs += fieldtrip.fill_ingests(fieldtrip.TripPlan(**p))
+    if not runs:
+        return []
+    failures = []
+    with steps.step(f"ingest {p['name'] or 'recordings'}") as st:
+        done = [
+            s
+            for args in runs
+            for s in on(ingest_flow, dask)(storage=storage, ingest_config=cfg["ingest"], **args)
+        ]
+        frames = sum(s["frames"] for s in done)
+        failed = sum(s["status"] == "failed" for s in done)
+        failures += [s["file"] for s in done if s["status"] == "failed"]
+        st["done"] = f"{len(done)} recording(s), {failed} failed, {frames} frames"
+        st.update(items=frames, unit="frames")
+    return failures
+
+
 @flow(name="field-trip", log_prints=True)
 def field_trip_flow(
     inbox: str | None = None,
@@ -298,9 +344,11 @@ def field_trip_flow(
     `cultivar_if_missing`, `site_if_missing`, `date_if_missing`: for recordings whose metadata
     names none (ROS 1 bags); a recording that names its own keeps it.
     Recordings already ingested are skipped, unless their annotations changed since (they
-    are ingested again, and build and detection redo those recordings only). `split`: put
-    the trip's new recordings in this split (e.g. test, for a held-out trip). `train`: retrain
-    even if models exist (else only missing ones are trained). `models`: kinds (default both);
+    are ingested again, and build and detection redo those recordings only) or their stored
+    frames lack the site or date given (ingested again to fill it in, their labels kept).
+    `split`: put the trip's new recordings in this split (e.g. test, for a held-out trip).
+    `train`: retrain even if models exist (else only missing ones are trained). `models`:
+    kinds (default both);
     `train_frames`: also train size variants (e.g. [41, 74]) for the training-set-size
     comparison, of the `size_models` kinds (default: every kind of `models`). `config`: the
     pipeline config (default: the study's values). `task_runner`: local or dask (a scheduler at
@@ -309,8 +357,10 @@ def field_trip_flow(
     logger = get_run_logger()
     cfg = (config or PipelineConfig()).to_dict()
     steps = Steps()
+    given = {"cultivar": cultivar_if_missing, "site": site_if_missing, "date": date_if_missing}
+    facts_if_missing = {k: v for k, v in given.items() if v}
     with steps.step("find trips") as st:  # reads only: an empty inbox writes nothing
-        plans = find_trips(storage, inbox, paths, annotations, ground_truth_dir)
+        plans = find_trips(storage, inbox, paths, annotations, ground_truth_dir, facts_if_missing)
         hashes = {f: h for p in plans for f, h in p["hashes"].items()}
         st["done"] = f"{len(plans)} trip(s), {len(hashes)} recording(s)"
         st.update(items=len(hashes), unit="recordings")
@@ -334,12 +384,14 @@ def field_trip_flow(
     ):
         for p in plans:
             logger.info(
-                "trip %s: %d recording(s): %d new, %d relabelled, %d already ingested",
+                "trip %s: %d recording(s): %d new, %d relabelled, %d to fill in, %d already "
+                "ingested",
                 p["name"] or p["folder"] or "(given paths)",
                 len(p["recordings"]),
                 len(p["new"]),
                 len(p["relabel"]),
-                len(p["done"]) - len(p["relabel"]),
+                len(p["fill"]),
+                len(p["done"]) - len(p["relabel"]) - len(p["fill"]),
             )
             for f, left in fieldtrip.moved_by_labels(
                 fieldtrip.TripPlan(**p), trip or p["name"]
@@ -361,29 +413,7 @@ def field_trip_flow(
                     where,
                     trip or p["name"],
                 )
-            if p["new"] or p["relabel"]:
-                with steps.step(f"ingest {p['name'] or 'recordings'}") as st:
-                    done = on(ingest_flow, dask)(
-                        paths=p["new"] + p["relabel"],
-                        storage=storage,
-                        annotations=p["annotations"],
-                        trip=trip or p["name"],
-                        ingest_config=cfg["ingest"],
-                        facts_if_missing={
-                            k: v
-                            for k, v in (
-                                ("cultivar", cultivar_if_missing),
-                                ("site", site_if_missing),
-                                ("date", date_if_missing),
-                            )
-                            if v
-                        },
-                    )
-                    frames = sum(s["frames"] for s in done)
-                    failed = sum(s["status"] == "failed" for s in done)
-                    failures += [s["file"] for s in done if s["status"] == "failed"]
-                    st["done"] = f"{len(done)} recording(s), {failed} failed, {frames} frames"
-                    st.update(items=frames, unit="frames")
+            failures += _ingest(storage, p, trip or p["name"], cfg, facts_if_missing, dask, steps)
             # a folder's truth is its trip's only: a copy of a trip folder with other truth once
             # replaced the truth (and the figures) of the trip its recordings stay in
             if p["ground_truth"] and not ground_truth(
@@ -395,7 +425,7 @@ def field_trip_flow(
                     p["ground_truth"],
                     trip or p["name"] or "(its recordings' trip)",
                 )
-        if not any(p["new"] or p["relabel"] for p in plans):
+        if not any(p["new"] or p["relabel"] or p["fill"] for p in plans):
             logger.info("nothing new to ingest: the later steps resume what is unfinished")
         trips = trips_of(
             storage, hashes, sorted({t for p in plans for t in p["stored_in"].values()})

@@ -9,9 +9,10 @@ or a folder of them (``<inbox>/<trip>/...``), so the nightly run finds every upl
 
 from __future__ import annotations
 
+import json
 import os
-from collections.abc import Collection
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Collection, Mapping
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import pyarrow.compute as pc
@@ -371,6 +372,43 @@ def relabelled(storage: Storage, hashes: dict[str, str], annotations: str | None
     return sorted(out)
 
 
+# the trip facts a run's --site/--date fill in where a stored recording's frames have none (it
+# names none, and none was given when it was ingested); a stored cultivar is never missing
+FILLABLE = ("site", "date")
+STORED_FACTS = ("cultivar", "trip", "site", "date", "robot")
+
+
+def stored_facts(storage: Storage, hashes: dict[str, str]) -> dict[str, dict[str, str | None]]:
+    """file -> the trip facts (`STORED_FACTS`) its stored frames carry, for the files of
+    {file: sha256} that are ingested (a recording's frames all carry the same)."""
+    shas = sorted(set(hashes.values()) - {UNREADABLE})
+    if not shas or not storage.keys(FRAMES):
+        return {}
+    rows = storage.read(
+        FRAMES,
+        columns=["recording_sha256", *STORED_FACTS],
+        filter=pc.field("recording_sha256").isin(shas),
+    ).to_pylist()
+    by_sha: dict[str, dict[str, str | None]] = {}
+    for r in rows:
+        by_sha.setdefault(r.pop("recording_sha256"), r)
+    return {f: by_sha[sha] for f, sha in hashes.items() if sha in by_sha}
+
+
+def to_fill(
+    facts: Mapping[str, Mapping[str, str | None]], given: Mapping[str, str | None]
+) -> dict[str, dict[str, str]]:
+    """file -> {fact: value} of the `given` facts (--site, --date) that its stored `facts` lack
+    (null or empty): sweep 14, V3, a run's --site/--date were passed over unsaid for a recording
+    ingested earlier without them, as it was planned as already ingested."""
+    out = {}
+    for f, stored in facts.items():
+        missing = {k: given[k] for k in FILLABLE if given.get(k) and not stored.get(k)}
+        if missing:
+            out[f] = missing
+    return out
+
+
 @dataclass(frozen=True)
 class TripPlan:
     """What a run does with one trip's inputs (JSON-able, for the flow's tasks)."""
@@ -382,16 +420,25 @@ class TripPlan:
     unnamed: dict[str, str]  # shown_path -> sha256 of each file whose name is not UTF-8
     new: list[str]  # not ingested yet
     relabel: list[str]  # ingested, but their annotations changed since
-    done: list[str]  # ingested before (relabel included)
+    done: list[str]  # ingested before (relabel and fill included)
     stored_in: dict[str, str]  # file -> the trip it is ingested into, for each of `done`
     annotations: str | None
     ground_truth: str | None
+    # file -> {fact: value} of the run's --site/--date its stored frames lack, for each of `done`
+    # but relabel: ingested again (the same bytes: their labels kept) to fill them in
+    fill: dict[str, dict[str, str]] = field(default_factory=dict)
+    # file -> its stored trip facts (`STORED_FACTS`), for each of `done`, when the run gives any
+    stored_facts: dict[str, dict[str, str | None]] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
+def plan_trip(
+    storage: Storage, trip: TripInputs, given: Mapping[str, str | None] | None = None
+) -> TripPlan:
+    """`given`: the run's trip facts for recordings that name none (--cultivar, --site,
+    --date); a stored recording whose frames lack the site or date given is ingested again."""
     # a file name that is not UTF-8 cannot travel in a flow's parameters: the flow records it
     # (`recordings.record_unnamed`) under its shown name and goes on with the others
     named = tuple(f for f in trip.recordings if utf8_path(f))
@@ -400,6 +447,9 @@ def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
     stored = stored_trips(storage, hashes)
     done = [f for f in hashes if f in stored]
     relabel = relabelled(storage, {f: hashes[f] for f in done}, trip.annotations)
+    given = {k: v for k, v in (given or {}).items() if v}
+    facts = stored_facts(storage, {f: hashes[f] for f in done}) if given else {}
+    fill = to_fill({f: s for f, s in facts.items() if f not in relabel}, given)
     return TripPlan(
         trip.name,
         trip.folder,
@@ -412,7 +462,59 @@ def plan_trip(storage: Storage, trip: TripInputs) -> TripPlan:
         stored,
         trip.annotations,
         trip.ground_truth,
+        fill,
+        facts,
     )
+
+
+def kept_values(plans: list[TripPlan], given: Mapping[str, str | None]) -> list[str]:
+    """A note per fact given (--cultivar, --site, --date) that stored recordings of the run
+    (but those ingested again with new labels) carry another value of: they keep theirs, as
+    the options are for the recordings that name none."""
+    notes = []
+    for name in ("cultivar", "site", "date"):
+        value = given.get(name)
+        if not value:
+            continue
+        shas = {
+            p.hashes[f]
+            for p in plans
+            for f, stored in p.stored_facts.items()
+            if f not in p.relabel and stored.get(name) and stored[name] != value
+        }
+        if shas:
+            notes.append(
+                f"--{name} {value}: {len(shas)} recording(s) already stored keep their own "
+                f"{name} (`peduncle ingest FILE --{name} ...` changes it)"
+            )
+    return notes
+
+
+def fill_ingests(plan: TripPlan) -> list[dict]:
+    """The ingests that fill in the plan's `fill`, one per set of stored facts: {paths,
+    cultivar, site, trip, facts_if_missing}. Each recording keeps its stored cultivar, trip
+    and site (as overrides) and its stored date and robot (ingest takes no override of them:
+    as facts for recordings that name none), and gets the given facts it lacks; no
+    annotations, so the stored labels stay."""
+    groups: dict[str, dict] = {}
+    for f, missing in plan.fill.items():
+        stored = plan.stored_facts[f]
+        if_missing = {k: v for k in ("date", "robot") if (v := stored.get(k))} | missing
+        args = {
+            "cultivar": stored["cultivar"],
+            "site": stored.get("site") or None,
+            "trip": stored["trip"],
+            "facts_if_missing": if_missing,
+        }
+        group = groups.setdefault(json.dumps(args, sort_keys=True), {"paths": [], **args})
+        group["paths"].append(f)
+    return list(groups.values())
+
+
+def fill_reason(missing: Mapping[str, str]) -> str:
+    """Why a stored recording is ingested again: the facts its frames lack."""
+    given = ", ".join(f"--{k} {v}" for k, v in missing.items())
+    return f"its stored frames have no {', '.join(missing)}: filled in from {given}"
 
 
 def read_once(plans: list[TripPlan]) -> tuple[list[TripPlan], list[str]]:
@@ -444,6 +546,15 @@ def read_once(plans: list[TripPlan]) -> tuple[list[TripPlan], list[str]]:
                 f"into {trip}"
             )
         out.append(replace(p, new=[f for f in p.new if f not in again]))
+    # a stored recording in two trips of the run: filled in once (not at all if relabelled)
+    seen = {p.hashes[f] for p in out for f in p.relabel}
+    for i, p in enumerate(out):
+        fill = {}
+        for f, missing in p.fill.items():
+            if p.hashes[f] not in seen:
+                seen.add(p.hashes[f])
+                fill[f] = missing
+        out[i] = replace(p, fill=fill)
     return out, notes
 
 

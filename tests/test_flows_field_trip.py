@@ -335,3 +335,105 @@ def test_the_ground_truth_task_names_truth_files_that_match_no_frame(
     assert read_truth() == 3
     assert len(said) == 1 and "1 of 2 file(s) match no stored frame" in said[0], said
     assert stray.name in said[0] and mine.name not in said[0]
+
+
+def test_site_and_date_given_fill_in_recordings_already_stored_without_them(
+    tmp_path, prefect_harness, capsys
+):
+    """Sweep 14, V3: `run field-trip --site giru --date ...` over a bag already stored without
+    a site and date (`ingest --cultivar ducati --trip ...` earlier) planned it as ingested:
+    its frames kept no site or date, unsaid. It is ingested again, its labels kept; a stored
+    recording with a site of its own keeps it (said once)."""
+    import cv2
+    import numpy as np
+    from prefect import flow
+
+    import peduncle_flows.field_trip as FT
+    from peduncle import fieldtrip
+    from peduncle.cli import main
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+    from tests.recording import factory as F
+
+    trip = tmp_path / "inbox" / "2026-03-16"
+    frames = F.make_frames(2, seed=1)
+    bare = F.write(trip / "recordings" / "bare.mcap", frames, F.Spec(metadata=None))
+    other = F.write(
+        trip / "recordings" / "other.mcap", F.make_frames(2, seed=2), F.Spec(metadata=None)
+    )
+    masks = trip / "annotations" / "bare"
+    masks.mkdir(parents=True)
+    mask = np.zeros((24, 32), np.uint8)
+    mask[4:9, 5:12] = 1
+    cv2.imwrite(str(masks / f"{frames[0].stamp_ns}.png"), mask)
+    root = tmp_path / "storage"
+    facts = {"cultivar": "ducati", "trip": "2026-03-16"}
+    ingest_paths(
+        [bare], Storage(root), IngestOptions(annotations=str(trip / "annotations"), **facts)
+    )
+    # another stored with a cultivar and site of its own (given when it was ingested)
+    ingest_paths(
+        [other], Storage(root), IngestOptions(**facts | {"cultivar": "sven", "site": "mackay"})
+    )
+    columns = ["recording", "stamp_ns", "site", "date", "cultivar", "trip", "labels"]
+
+    def stored():
+        return {
+            (r["recording"], r["stamp_ns"]): r
+            for r in Storage(root).read("frames", columns=columns).to_pylist()
+        }
+
+    before = stored()
+    assert {r["site"] for r in before.values()} == {None, "mackay"}
+    given = {"cultivar": "ducati", "site": "giru", "date": "2026-03-16"}
+    [plan] = fieldtrip.read_once(
+        [fieldtrip.plan_trip(Storage(root), t) for t in fieldtrip.find_trips(str(trip.parent))]
+    )[0]
+    assert plan.new == [] and plan.relabel == [] and plan.fill == {}  # no facts given
+    [plan] = [
+        fieldtrip.plan_trip(Storage(root), t, given) for t in fieldtrip.find_trips(str(trip.parent))
+    ]
+    assert plan.new == [] and plan.relabel == []
+    assert plan.fill == {
+        str(bare): {"site": "giru", "date": "2026-03-16"},
+        str(other): {"date": "2026-03-16"},
+    }
+    assert fieldtrip.kept_values([plan], given) == [
+        f"--{k} {given[k]}: 1 recording(s) already stored keep their own {k} (`peduncle ingest "
+        f"FILE --{k} ...` changes it)"
+        for k in ("cultivar", "site")
+    ]
+    # --dry-run says so
+    inbox = ["--inbox", str(trip.parent), "--storage", str(root)]
+    options = ["--cultivar", "ducati", "--site", "giru", "--date", "2026-03-16"]
+    assert main(["run", "field-trip", *inbox, *options, "--dry-run"]) == 0
+    said = " ".join("".join(capsys.readouterr()).split())  # the plan, and warnings on stderr
+    reason = "its stored frames have no site, date: filled in from --site giru, --date 2026-03-16"
+    assert f"ingest {bare} again ({reason})" in said
+    assert "1 recording(s) already stored keep their own site" in said
+    assert stored() == before  # a dry run writes nothing
+
+    @flow
+    def plan_and_ingest() -> list[str]:  # the field-trip flow's planning and ingest, as wired
+        plans = FT.find_trips(str(root), str(trip.parent), None, None, None, given)
+        return [
+            f
+            for p in plans
+            for f in FT._ingest(
+                str(root), p, p["name"], PipelineConfig().to_dict(), given, None, FT.Steps()
+            )
+        ]
+
+    assert plan_and_ingest() == []  # nothing failed
+    after = stored()
+    assert set(after) == set(before)
+    for key, row in after.items():
+        own = ("ducati", "giru") if key[0] == "bare" else ("sven", "mackay")  # other keeps its own
+        assert (row["cultivar"], row["site"]) == own
+        assert (row["date"], row["trip"]) == ("2026-03-16", "2026-03-16")
+        assert row["labels"] == before[key]["labels"]  # the labels kept
+    assert sum(r["labels"] is not None for r in after.values()) == 1
+    # filled in: a rerun plans nothing
+    [plan] = [
+        fieldtrip.plan_trip(Storage(root), t, given) for t in fieldtrip.find_trips(str(trip.parent))
+    ]
+    assert plan.fill == {} and plan.new == [] and plan.relabel == []

@@ -40,9 +40,10 @@ def print_plan(trips: list, args: argparse.Namespace) -> dict:
     from .. import fieldtrip
 
     storage = options.storage(args)
-    plans = [fieldtrip.plan_trip(storage, t) for t in trips]  # hashes every recording
+    given = {"cultivar": args.cultivar, "site": args.site, "date": args.date}
+    plans = [fieldtrip.plan_trip(storage, t, given) for t in trips]  # hashes every recording
     plans, copies = fieldtrip.read_once(plans)
-    for note in fieldtrip.passed_over(args.inbox) + copies:
+    for note in fieldtrip.passed_over(args.inbox) + copies + fieldtrip.kept_values(plans, given):
         console.print(f"[yellow]warning:[/yellow] {plain(note)}", soft_wrap=True)
     if not any(p.recordings for p in plans):
         console.print(f"nothing new: no recordings in {args.inbox or args.paths}")
@@ -55,6 +56,8 @@ def print_plan(trips: list, args: argparse.Namespace) -> dict:
         )
         for f in p.new + p.relabel:
             out.print(f"  ingest {f}" + (" (annotations changed)" if f in p.relabel else ""))
+        for f, missing in p.fill.items():
+            out.print(f"  ingest {f} again ({fieldtrip.fill_reason(missing)})")
         for f, left in fieldtrip.moved_by_labels(p, args.trip or p.name).items():
             out.print(f"  move {f} from trip {left} (its annotations here differ from those there)")
         kept = fieldtrip.kept_elsewhere(p, args.trip or p.name)
