@@ -69,7 +69,8 @@ def ingest_flow(
         "facts_if_missing": facts_if_missing or {},
         "strict": strict,
     }
-    hashes, repeats = recordings.hashes_and_repeats(files)  # the same bytes twice: first name wins
+    # the same bytes twice: the name they are stored under wins, else one with annotations
+    hashes, repeats = recordings.hashes_and_repeats(files, Storage(storage), annotations)
     # a name that is not UTF-8 cannot be a task's parameter: refused here, as the task would
     unnamed = {f for f in files if not utf8_path(f)}
     unique = [f for f in files if f not in repeats and f not in unnamed]
@@ -88,7 +89,9 @@ def ingest_flow(
     summaries = []
     for path in files:
         if path in repeats:
-            summaries.append(recordings.duplicate_summary(path, repeats[path]).to_dict())
+            summaries.append(
+                recordings.duplicate_summary(path, repeats[path], annotations).to_dict()
+            )
             continue
         if path in unnamed:
             refused = recordings.ingest_safely(path, Storage(storage), _options(options))

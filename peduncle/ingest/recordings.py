@@ -54,6 +54,7 @@ from .encode import encode_frame
 from .plan import (
     TRIP_FACTS,
     Job,
+    annotation_folder,
     check_annotations,
     nfc,
     plan_recording,
@@ -796,15 +797,18 @@ def ingest_safely(
 
 
 def hashes_and_repeats(
-    files: Iterable[str | Path], storage: Storage | None = None
+    files: Iterable[str | Path],
+    storage: Storage | None = None,
+    annotations: str | os.PathLike[str] | None = None,
 ) -> tuple[dict[str, str], dict[str, str]]:
     """({file: sha256} of the readable files, {repeat: kept}): each file whose bytes another
     file of `files` has -> the one of them that is ingested. A frames part is keyed by the
     content, so a second copy under another name (a backup, one file in two folders) would
     replace the first's rows and lose its labels. The one kept is the file named (NFC) as
-    those bytes are already stored in `storage` (`stored_names`), else the first of `files`:
-    a backup that sorts first must not rename the stored recording, nor leave its annotation
-    folder unapplied."""
+    those bytes are already stored in `storage` (`stored_names`), else the first with an
+    annotation folder in `annotations`, else the first of `files`: a backup that sorts first
+    must not rename the stored recording, nor leave an annotation folder unapplied (sweep 14,
+    V4; sweep 15, W4)."""
     hashes: dict[str, str] = {}
     same: dict[str, list[str]] = {}  # sha256 -> its files, in order
     for f in map(str, files):
@@ -818,7 +822,11 @@ def hashes_and_repeats(
         if len(group) < 2:
             continue
         stored = stored_names(storage, sha) if storage is not None else set()
-        kept = next((f for f in group if nfc(recording_stem(shown_path(f))) in stored), group[0])
+        stems = {f: recording_stem(shown_path(f)) for f in group}
+        kept = next(
+            (f for f in group if nfc(stems[f]) in stored),
+            next((f for f in group if annotation_folder(annotations, stems[f])), group[0]),
+        )
         repeats.update({f: kept for f in group if f != kept})
     return hashes, repeats
 
@@ -834,14 +842,25 @@ def stored_names(storage: Storage, sha: str) -> set[str]:
     return {nfc(n) for n in names.to_pylist() if n is not None}
 
 
-def duplicate_summary(path: str | Path, first: str | Path) -> IngestSummary:
+def duplicate_summary(
+    path: str | Path, first: str | Path, annotations: str | os.PathLike[str] | None = None
+) -> IngestSummary:
+    """A file not ingested, as `first` has its bytes; its own annotation folder, if any, is not
+    applied: said (sweep 15, W4: corrected masks under a duplicate's name were dropped)."""
     path, first = shown_path(path), shown_path(first)
+    unused = annotation_folder(annotations, recording_stem(path))
     return IngestSummary(
         file=path,
         recording=recording_stem(path),
         status="duplicate",
         error=f"{path}: the same bytes as {first}: not ingested again "
-        f"(its frames are recording {recording_stem(first)})",
+        f"(its frames are recording {recording_stem(first)})"
+        + (
+            f"; its annotation folder {shown_path(unused)} is not applied (the folder of "
+            f"{recording_stem(first)} is)"
+            if unused
+            else ""
+        ),
     )
 
 
@@ -860,14 +879,14 @@ def ingest_paths(
     check_annotations(opts.annotations)
     out = []
     files = expand_paths(paths)
-    hashes, repeats = hashes_and_repeats(files, storage)
+    hashes, repeats = hashes_and_repeats(files, storage, opts.annotations)
     written: dict[str, str] = {}  # sha256 -> file, of this run
     for p in files:
         if on_start:
             on_start(p)
         try:
             if str(p) in repeats:
-                s = duplicate_summary(p, repeats[str(p)])
+                s = duplicate_summary(p, repeats[str(p)], opts.annotations)
             else:
                 s = ingest_safely(p, storage, opts, progress, hashes.get(str(p)), written)
                 if s.status != "failed" and str(p) in hashes:

@@ -122,6 +122,39 @@ def test_of_the_same_bytes_the_file_named_as_stored_is_ingested(tmp_path, capsys
     record("same-bytes-stored-name-wins", outcome="ok")
 
 
+def test_of_the_same_bytes_the_file_with_annotations_is_ingested(tmp_path, capsys):
+    """Sweep 15, W4: of two copies (a.mcap, b.mcap) in a fresh storage, masks only under b/:
+    a was ingested unlabelled, b's masks dropped without a word."""
+    write_trip(tmp_path / "trip", TripSpec(cultivars=("ducati",), recordings=1, seed=1))
+    [original] = (tmp_path / "trip" / "recordings").glob("*.mcap")
+    both, masks = tmp_path / "both", tmp_path / "masks"
+    both.mkdir()
+    for name in ("a", "b"):
+        shutil.copy(original, both / f"{name}.mcap")
+    shutil.copytree(tmp_path / "trip" / "annotations" / original.stem, masks / "b")
+    shutil.copytree(masks / "b", masks / "c")  # a third copy's: not applied, said
+    shutil.copy(original, both / "c.mcap")
+    storage = str(tmp_path / "storage")
+    args = ["ingest", str(both), "--annotations", str(masks), "--storage", storage, "--json"]
+    assert main(args) == 0
+    said = json.loads(capsys.readouterr().out)
+    by = {Path(r["file"]).name: r for r in said["recordings"]}
+    assert {n: r["status"] for n, r in by.items()} == {
+        "a.mcap": "duplicate",
+        "b.mcap": "ok",
+        "c.mcap": "duplicate",
+    }
+    assert "annotation folder" not in by["a.mcap"]["error"]
+    assert (
+        "its annotation folder" in by["c.mcap"]["error"]
+        and "is not applied" in by["c.mcap"]["error"]
+    )
+    rows = Storage(storage).read(FRAMES, columns=["recording", "labels"]).to_pylist()
+    assert {r["recording"] for r in rows} == {"b"}
+    assert all(r["labels"] is not None for r in rows)  # before: a, 0 labelled
+    record("same-bytes-annotated-name-wins", outcome="ok")
+
+
 @pytest.mark.parametrize("name", ["x-3f", "ducati-41f"])
 def test_a_cultivar_named_like_a_size_variant_is_refused(name, tmp_path):
     """Before: cultivar x-3f's model and cultivar x's 3-frame model were both colour-only-x-3f."""
