@@ -339,6 +339,43 @@ def build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dic
     return out
 
 
+def stale_build_notes(
+    storage: Storage, cfg: PipelineConfig, trip: str | None, what: str = "these figures are"
+) -> dict[str, str]:
+    """trip (`trip`, or every one) -> why its RoIs do not describe its frames and this
+    configuration as they are now (labels corrected and re-ingested, points built with other
+    settings, frames moved away, without a build since), for each trip whose build
+    `build_states` judges stale. `what`: whose RoIs they are (evaluate's figures, detect's
+    scores). Once unsaid by evaluate (labels corrected: sweep 9; frames gone: sweep 14, V7) and
+    by detect (other feature settings: sweep 15, W2)."""
+    out = {}
+    for t, state in build_states(storage, cfg, trip).items():
+        if state["state"] == STALE and (note := _stale_build(t, state, what)):
+            out[t] = note
+    return out
+
+
+def _stale_build(trip: str, state: dict, what: str) -> str | None:
+    why = []
+    if state["stale"]:
+        why.append(
+            f"{state['stale']} recording(s) of {state['parts']} changed since their RoIs were "
+            "built, or were built with other settings than this configuration's (labels "
+            "corrected, features.*, roi.*)"
+        )
+    if state.get("left_behind"):
+        why.append(
+            f"RoIs of {state['left_behind']} recording(s) whose frames are gone (moved to "
+            "another trip, or replaced)"
+        )
+    if not why:
+        return None
+    return (
+        f"trip {trip}: its build is stale ({'; '.join(why)}): {what} of the RoIs and points as "
+        "they were built; run build first"
+    )
+
+
 def _no_parts() -> dict:
     return {"parts": 0, "up_to_date": 0, "stale": 0, "missing": 0, "gone": set()}
 
@@ -353,7 +390,9 @@ def _to_detect(
     out: dict[str, set[str] | str] = {}
     for name in names:
         try:
-            out[name] = {p["recording_sha256"] for p in plan_detect(storage, name, cfg).todo}
+            out[name] = {
+                p["recording_sha256"] for p in plan_detect(storage, name, cfg, warn=False).todo
+            }
         except DetectError as exc:
             out[name] = str(exc)  # no RoIs, or a model that does not load
     return out

@@ -360,8 +360,11 @@ def plan_detect(
     *,
     cultivar: str | None = None,
     trip: str | None = None,
+    warn: bool = True,
 ) -> DetectPlan:
-    """Resolve the model and list the recordings whose detections are missing or stale."""
+    """Resolve the model and list the recordings whose detections are missing or stale.
+    `warn`: judge what its scores would be of (`DetectPlan.warnings`; the catalog, planning
+    every model, does without)."""
     model = load_model(storage, ref)
     name, version = model.manifest["name"], model.manifest["version"]
     thresholds = operating_thresholds(model, cfg)
@@ -401,7 +404,14 @@ def plan_detect(
         if done.get((k, name)) != detect_hash(version, thresholds, cfg, p["build_hash"])
     ]
     todo.sort(key=lambda p: (p["cultivar"], p["trip"], p["recording"]))
-    warnings = [w for w in (feature_mismatch(model, cfg),) if w]
+    warnings = []
+    if warn:
+        from .catalog import stale_build_notes  # the catalog imports this module
+
+        trips = {p["trip"] for p in parts.values()}
+        notes = stale_build_notes(storage, cfg, trip, "its scores are")
+        notes = [n for t, n in sorted(notes.items()) if t in trips]
+        warnings = [w for w in (feature_mismatch(model, cfg), *notes) if w]
     return DetectPlan(
         f"{name}@{version}", todo, len(parts) - len(todo), damaged, without_depth, warnings
     )

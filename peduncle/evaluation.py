@@ -818,34 +818,6 @@ def _detection_problems(
     return out
 
 
-def _build_stale(storage: Storage, cfg: PipelineConfig, trip: str) -> str | None:
-    """Why the trip's RoIs do not describe its frames as they are now (labels corrected and
-    re-ingested, without a build since: the figures were once of the old labels, unsaid), or
-    None; as `peduncle trips` judges its build."""
-    from .catalog import STALE, build_states
-
-    state = build_states(storage, cfg, trip).get(trip)
-    if state is None or state["state"] != STALE:
-        return None
-    why = []
-    if state["stale"]:
-        why.append(
-            f"{state['stale']} recording(s) of {state['parts']} changed since their RoIs were "
-            "built, e.g. labels corrected"
-        )
-    if state.get("left_behind"):  # once unsaid (sweep 14, V7)
-        why.append(
-            f"RoIs of {state['left_behind']} recording(s) whose frames are gone (moved to "
-            "another trip, or replaced)"
-        )
-    if not why:
-        return None
-    return (
-        f"trip {trip}: its build is stale ({'; '.join(why)}): these figures are of the old RoIs "
-        "and labels; run build, detect, then evaluate"
-    )
-
-
 def _pepper_by_cultivar(rois: list[dict], truth: dict, iou: float) -> dict[str, Counts | None]:
     """`pepper_counts` of every cultivar of the RoIs, and of all together."""
     out = {ALL: pepper_counts(rois, truth, iou)}
@@ -920,6 +892,8 @@ def evaluate(
     whole (all its cultivars); write their `metrics` and `pose_errors` parts; return the
     metrics rows. A cultivar with RoIs of the split but no detections of a model gets no row
     for it: `on_warning` hears of each."""
+    from .catalog import stale_build_notes  # the catalog imports this module
+
     if not storage.keys(DETECTIONS):
         raise EvaluationError(f"no detections in {storage.root}: run detect first")
     flt = None
@@ -998,7 +972,7 @@ def evaluate(
             if on_warning:
                 on_warning(problem)
         if trip_name not in truths:  # the same for every model of the trip: read once
-            if on_warning and (why := _build_stale(storage, cfg, trip_name)):
+            if on_warning and (why := stale_build_notes(storage, cfg, trip_name).get(trip_name)):
                 on_warning(why)
             truths[trip_name] = _current_truth(
                 storage, trip_name, frames_of.get(trip_name, set()), on_warning

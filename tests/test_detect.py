@@ -253,9 +253,23 @@ def test_other_feature_settings_than_the_models_are_said(trained):
     storage, cfg, refs = trained
     assert D.plan_detect(storage, refs["pfh-svm"], cfg).warnings == []
     other = PipelineConfig.load(None, [*TINY, "features.fpfh_radius_m=0.05"])
-    [said] = D.plan_detect(storage, refs["pfh-svm"], other).warnings
+    said, stale = D.plan_detect(storage, refs["pfh-svm"], other).warnings
     assert "fpfh_radius_m 0.025 vs 0.05" in said and "retrain" in said
-    assert D.plan_detect(storage, refs["miniinception"], other).warnings == []  # pixels
+    assert "its build is stale" in stale  # its points were built with the model's settings
+    # a model of pixels: no mismatch of features (the stale build alone)
+    assert D.plan_detect(storage, refs["miniinception"], other).warnings == [stale]
+
+
+def test_points_built_with_other_settings_than_detects_are_said(trained, tmp_path):
+    """Sweep 15, W2: points built with other feature settings were scored by detect unsaid
+    (and evaluate then blamed corrected labels)."""
+    import shutil
+
+    storage, cfg, refs = trained
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    B.build(copy, PipelineConfig.load(None, [*TINY, "features.fpfh_radius_m=0.05"]))
+    [said] = D.plan_detect(copy, refs["pfh-svm"], cfg).warnings
+    assert "its build is stale" in said and "features.*" in said and "run build first" in said
 
 
 def test_unknown_model_is_a_clear_error(trained):
