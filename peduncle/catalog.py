@@ -351,12 +351,33 @@ def _to_detect(
     if quick:
         return {}
     out: dict[str, set[str] | str] = {}
+    built: set[str] | None = None  # the cultivars with RoIs, read when a cultivar model asks
     for name in names:
+        cultivar = _cultivar(name)  # a cultivar model detects its cultivar's recordings only
+        if cultivar is not None:
+            if built is None:
+                built = set(storage.read(ROIS, columns=["cultivar"]).column("cultivar").to_pylist())
+            if built and cultivar not in built:  # none of its cultivar: nothing it would detect
+                out[name] = set()
+                continue
         try:
-            out[name] = {p["recording_sha256"] for p in plan_detect(storage, name, cfg).todo}
+            plan = plan_detect(storage, name, cfg, cultivar=cultivar)
+            out[name] = {p["recording_sha256"] for p in plan.todo}
         except DetectError as exc:
             out[name] = str(exc)  # no RoIs, or a model that does not load
     return out
+
+
+def _cultivar(name: str) -> str | None:
+    """The cultivar a model detects: its name's (``<kind>-<cultivar>``), None for a model of
+    every cultivar ("all") or a name that is no detector's. A cultivar model is judged on its
+    cultivar's recordings only: detect runs it on those (`reprocess-cultivar`), and the others'
+    were once "to (re)detect" with it for good (sweep 15, W3)."""
+    try:
+        cultivar = detectors.ModelName.parse(name).cultivar
+    except ValueError:
+        return None
+    return None if cultivar == detectors.ALL_CULTIVARS else cultivar
 
 
 def _needs_depth(name: str) -> bool:
@@ -452,7 +473,7 @@ def trips(
     sorted by name. `quick`: judge detections by model version and coverage only, without
     loading the models (`_to_detect`), so a changed filter or pose config is not seen."""
     frames = _frames(storage, trip)
-    rois = _read(storage, ROIS, ["trip", "recording_sha256", "pepper_points"], trip)
+    rois = _read(storage, ROIS, ["trip", "cultivar", "recording_sha256", "pepper_points"], trip)
     dets = _read(storage, DETECTIONS, ["trip", "model", "model_version", "recording_sha256"], trip)
     split = cfg.evaluation.split
     mets = [r for r in _read(storage, METRICS, None, trip) if r["split"] == split]
@@ -485,10 +506,7 @@ def trips(
     out = []
     for t in sorted(names):
         f = frames.get(t) or _no_frames()
-        roi_parts = {r["recording_sha256"] for r in rois if r["trip"] == t}
-        depth_parts = {
-            r["recording_sha256"] for r in rois if r["trip"] == t and r["pepper_points"] is not None
-        }
+        trip_rois = [r for r in rois if r["trip"] == t]
         mine = [d for d in dets if d["trip"] == t]
         reported, reported_rows = _report_versions(storage, t)
         rows_now = rows_sha256([r for r in mets if r["trip"] == t], MEASURED_COLUMNS)
@@ -499,6 +517,10 @@ def trips(
             # passes over it): once such a trip's steps were stale for good
             points_only = _needs_depth(m)
             rows = [d for d in mine if d["model"] == m]
+            cultivar = _cultivar(m)  # a cultivar model: only that cultivar's recordings
+            own = [r for r in trip_rois if cultivar in (None, r["cultivar"])]
+            roi_parts = {r["recording_sha256"] for r in own}
+            depth_parts = {r["recording_sha256"] for r in own if r["pepper_points"] is not None}
             if points_only and roi_parts and not depth_parts and not rows:
                 why = f"no recording with depth: {m} scores 3D points"
                 na = {"state": NOT_APPLICABLE, "versions": [], "detail": why}

@@ -288,3 +288,44 @@ def test_a_renamed_recording_counts_once_in_its_trips_splits(sim_trip, tmp_path)
     assert len(storage.read("splits").to_pylist()) == 2  # the old name's row stays (its split)
     (t,) = C.trips(storage, CFG)
     assert t.recordings == 1 and sum(t.splits.values()) == 1  # before: 2
+
+
+@pytest.mark.parametrize("quick", [False, True])
+def test_a_cultivar_model_is_judged_on_its_cultivars_recordings_only(tmp_path_factory, quick):
+    """Sweep 15, W3: `reprocess-cultivar --retrain` detects with ``<kind>-ducati`` on the ducati
+    recordings only; `trips` (and the report's stale warning) counted the mercuno ones as "to
+    (re)detect" with it, and its figures stale for good. A model of every cultivar detected on
+    one cultivar still has the others to detect."""
+    from peduncle import build as B
+    from peduncle import detect as D
+    from peduncle import train as T
+    from peduncle.evaluation import evaluate
+    from peduncle.ingest.recordings import IngestOptions, ingest_paths
+    from peduncle.sim.trip import TripSpec, write_trip
+    from peduncle.training_data import TrainRequest
+
+    folder = tmp_path_factory.getbasetemp() / "two-cultivars"
+    storage = Storage(folder / "st")
+    if not (folder / "st").exists():  # built once for both parametrizations
+        spec = TripSpec(("ducati", "mercuno"), recordings=1, frames_per_recording=2, seed=1)
+        write_trip(folder, spec)
+        opts = IngestOptions(annotations=str(folder / "annotations"))
+        ingest_paths([folder / "recordings"], storage, opts)
+        B.build(storage, CFG, fruit_labels=folder / "ground_truth", forced_split="train")
+        for cultivar in ("ducati", "all"):
+            r = T.train("colour-only", storage, CFG, TrainRequest(cultivar=cultivar))
+            D.detect(storage, r.name, CFG, cultivar="ducati")
+        evaluate(storage, CFG)
+    (t,) = C.trips(storage, CFG, quick=quick)
+    assert t.cultivars == ["ducati", "mercuno"] and t.recordings == 2
+    assert t.build["state"] == C.DONE
+    own = t.models["colour-only-ducati"]
+    assert [own[s]["state"] for s in ("detections", "metrics")] == [C.DONE] * 2
+    assert "detail" not in own["detections"] and own["detections"]["recordings"] == 1
+    every = t.models["colour-only-all"]  # the mercuno recording is still to detect with it
+    assert [every[s]["state"] for s in ("detections", "metrics")] == [C.STALE] * 2
+    assert every["detections"]["detail"] == "1 of 2 recordings to (re)detect"
+    from peduncle.report import stale_figures  # the report's warning reads `trips`
+
+    (why,) = stale_figures(storage, CFG, t.trip, {"colour-only-ducati", "colour-only-all"})
+    assert why.startswith("colour-only-all's figures are stale (1 of 2 recordings")
