@@ -89,7 +89,9 @@ def unread_annotations(
         held = "it holds no masks where they are read"
     better = _better_folder(root, stems)
     return (
-        f"--annotations {shown_path(root)}: no masks for any recording of this ingest, their "
-        f"frames are unlabelled: {held} (masks are read from {shown_path(root)}/{LAYOUT})"
+        # "unlabelled" was wrong for frames whose stored labels are kept (sweep 15, W6)
+        f"--annotations {shown_path(root)}: no masks for any recording of this ingest (their "
+        f"frames keep the labels already stored, if any): {held} (masks are read from "
+        f"{shown_path(root)}/{LAYOUT})"
         + (f"; {shown_path(better)} looks like the annotations folder" if better else "")
     )

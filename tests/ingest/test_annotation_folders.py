@@ -38,6 +38,8 @@ def test_an_annotations_folder_one_level_off_or_empty_is_said(sim_trip, tmp_path
         assert said["recordings"][0]["labelled"] == 0
         unread = said["annotations_unread"]
         assert unread.startswith(f"--annotations {folder}: no masks for any recording"), unread
+        # sweep 15, W6: "their frames are unlabelled" beside "3 labelled (3 kept)"
+        assert "keep the labels already stored" in unread and "unlabelled" not in unread
         assert held in unread and f"{folder}/<recording stem>/<stamp_ns>.png" in unread
         assert (f"{better} looks like the annotations folder" in unread) == (better is not None)
         assert unread in err
