@@ -53,6 +53,7 @@ from .data import (
     reported_trips,
     require,
     root_location,
+    split_frames,
     survivors,
     trip_dates,
     trip_metrics,
@@ -160,13 +161,15 @@ def _by_site(
     cultivar: str,
     models: list[dict],
     held_out: list[dict],
+    no_roi: list[dict],
     counts: list[dict],
     errors: list[dict],
 ) -> list[dict]:
     """A page's breakdown by site (`tables.site_rows`): each site's figures worked out as the
-    page's own are, over that site's frames only."""
-    sites = tables.site_of(held_out)
-    rows = tables.site_counts(held_out, cultivar)
+    page's own are, over that site's frames only, those without a RoI (`no_roi`: their missed
+    targets' false negatives and failed cuts) among them."""
+    sites = tables.site_of(held_out, no_roi)
+    rows = tables.site_counts(held_out, cultivar, no_roi, errors)
     figures = {
         r["site"]: _estimates(
             cfg,
@@ -282,8 +285,8 @@ def _not_held_out(model: str, manifest: dict, rois: list[dict], split: str) -> l
 
 def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPaths:
     split = cfg.evaluation.split
-    rows = trip_metrics(storage, trip, split)
-    scored = {r["evaluation_hash"] for r in rows if r.get("evaluation_hash")}
+    stored = trip_metrics(storage, trip, split)
+    scored = {r["evaluation_hash"] for r in stored if r.get("evaluation_hash")}
     if scored - {evaluation.evaluation_hash(cfg)}:  # the page would describe another cut test
         raise ReportError(
             f"report for trip {trip!r}: its metrics were scored with other evaluation settings "
@@ -298,6 +301,10 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     errors = pose_errors(storage, trip, split)
     rois = trip_rois(storage, trip)
     held_out = [r for r in rois if split == ALL_SPLITS or r["split"] == split]
+    # the frames without a RoI, which the metrics' counts (of RoIs) leave out: every frame of
+    # the split and every target fruit is counted (sweep 15, W5)
+    no_roi = tables.frames_without_rois(split_frames(storage, trip, split), held_out, errors)
+    rows = tables.full_counts(stored, no_roi, errors)
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
     pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
     hardness = read_hardness(storage)
@@ -315,13 +322,13 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         "trip": trip,
         "split": split,
         "storage": root_location(storage),
-        "sites": sorted({r["site"] or tables.NO_SITE for r in rois}),
+        "sites": sorted({r["site"] or tables.NO_SITE for r in [*rois, *no_roi]}),
         "dates": trip_dates(storage, trip),
         "previous_trip": previous,
         "published": PUBLISHED,
         # the metrics rows this report shows: `trips` calls it stale once they change (new
         # truth, a re-evaluation) though the model versions stay the same
-        "metrics_sha256": rows_sha256(rows, evaluation.MEASURED_COLUMNS),
+        "metrics_sha256": rows_sha256(stored, evaluation.MEASURED_COLUMNS),
         "cultivars": {},
     }
     stale = stale_figures(storage, cfg, trip, {r["model"] for r in rows})
@@ -353,7 +360,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             figures, comparisons = _estimates(
                 cfg, models, counts, errors, lambda r, c=cultivar: _on_page(r, c)
             )
-            by_site = _by_site(cfg, cultivar, models, held_out, counts, errors)
+            by_site = _by_site(cfg, cultivar, models, held_out, no_roi, counts, errors)
             ctx = {
                 "nav": index.trip_nav(pages, cultivar, trend=True),
                 "sites": by_site,

@@ -12,7 +12,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ..datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS, ROIS
+from ..datasets import DETECTIONS, FRAMES, GROUND_TRUTH, METRICS, POSE_ERRORS, ROIS, SPLITS
 from ..hashing import json_safe as clean
 from ..storage import REPORTS, Storage, check_partition_value
 
@@ -131,11 +131,14 @@ def survivors(storage: Storage, trip: str, split: str) -> list[dict]:
     return rows.to_pylist()
 
 
-def pose_errors(storage: Storage, trip: str, split: str) -> list[dict]:
-    """The trip's pose errors per target RoI and model (none when poses were not evaluated)."""
+def pose_errors(
+    storage: Storage, trip: str, split: str, columns: list[str] | None = None
+) -> list[dict]:
+    """The trip's pose errors per target RoI and model (none when poses were not evaluated);
+    `columns`: those only (default: every one)."""
     if not storage.keys(POSE_ERRORS):
         return []
-    rows = storage.read(POSE_ERRORS, filter=of_trip_and_split(trip, split))
+    rows = storage.read(POSE_ERRORS, columns=columns, filter=of_trip_and_split(trip, split))
     return clean(rows.to_pylist())
 
 
@@ -179,6 +182,31 @@ def trip_rois(storage: Storage, trip: str) -> list[dict]:
         return []
     cols = ["cultivar", "recording", "recording_sha256", "stamp_ns", "site", "is_target", "split"]
     return storage.read(ROIS, columns=cols, filter=eq("trip", trip)).to_pylist()
+
+
+def split_frames(storage: Storage, trip: str, split: str) -> list[dict]:
+    """Every frame of the trip in `split` (of every built recording for ``all``), with RoIs or
+    without (cultivar, recording, stamp_ns, site): a frame's split is its recording's, as its
+    RoIs store it or, for a recording without any RoI, the ``splits`` dataset. Frames of
+    recordings never built have no split and are left out; none without a frames dataset. A frame
+    in which the pepper detector found no fruit once dropped out of the report's frame counts and
+    its breakdown by site (sweep 15, W5)."""
+    if not storage.keys(FRAMES):
+        return []
+    split_of: dict[tuple[str, str], str] = {}
+    for name in (SPLITS, ROIS):  # the RoIs' split over the splits dataset's
+        if storage.keys(name):
+            cols = ["cultivar", "recording", "split"]
+            for r in storage.read(name, columns=cols, filter=eq("trip", trip)).to_pylist():
+                split_of[r["cultivar"], r["recording"]] = r["split"]
+    cols = ["cultivar", "recording", "stamp_ns", "site"]
+    rows = storage.read(FRAMES, columns=cols, filter=eq("trip", trip)).to_pylist()
+    return [
+        r
+        for r in rows
+        if (r["cultivar"], r["recording"]) in split_of
+        and split in (ALL_SPLITS, split_of[r["cultivar"], r["recording"]])
+    ]
 
 
 def trip_dates(storage: Storage, trip: str) -> list[str]:

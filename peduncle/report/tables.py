@@ -128,7 +128,7 @@ def pepper_row(models: list[dict]) -> dict | None:
         "detections": m["pepper_tp"] + m["pepper_fp"],
         "precision": m["pepper_precision"],
         "recall": m["pepper_recall"],
-        "targets_with_roi": m["targets"],
+        "targets_with_roi": m.get("targets_with_roi", m["targets"]),
         "truth_targets": m["truth_targets"],
     }
 
@@ -276,10 +276,15 @@ def headline_values(m: dict) -> dict:
     return {**m, "points_per_s": None} if m.get("point_rois") == 0 else m
 
 
+WITH_ROI = ("frames_with_roi", "targets_with_roi")  # `full_counts`
+
+
 def model_summary(m: dict) -> dict:
     """A model's entry in ``summary.json``: the headline columns and every pose error."""
     keep = [c for c in HEADLINE_COLUMNS if c not in ("trip", "cultivar", "model")]
     out = {c: headline_values(m).get(c) for c in keep}
+    # the metrics' own counts, of the RoIs (`frames`, `targets`: every frame and target fruit)
+    out.update({c: m.get(c, m[c.removesuffix("_with_roi")]) for c in WITH_ROI})
     out.update(
         {
             f"{who}_{q}_{s}": m[f"{who}_{q}_{s}"]
@@ -337,28 +342,113 @@ def csv_bytes(rows: list[dict]) -> bytes:
 NO_SITE = "no site recorded"  # RoIs of recordings whose metadata named no site
 
 
-def site_of(rois: list[dict]) -> dict[tuple, str]:
+FRAME_KEY = ("cultivar", "recording", "stamp_ns")
+
+
+def _frame(r: dict) -> tuple:
+    return (r["cultivar"], r["recording"], r["stamp_ns"])
+
+
+def missed_targets(errors: list[dict]) -> list[dict]:
+    """The pose-error rows of target fruit the pepper detector gave no RoI (evaluation counts
+    each as a failed cut, its labelled peduncle pixels as false negatives)."""
+    return [e for e in errors if e["pepper_index"] is None]
+
+
+def frames_without_rois(frames: list[dict], rois: list[dict], errors: list[dict]) -> list[dict]:
+    """The frames of the split without any RoI, which the metrics' counts (made from the RoIs)
+    leave out: those of `frames` (`data.split_frames`) and those of missed targets' pose
+    errors (their site unknown when the frames dataset does not name it), one row each, with
+    cultivar, recording, stamp_ns and site."""
+    with_roi = {_frame(r) for r in rois}
+    out: dict[tuple, dict] = {}
+    for f in [*frames, *({**e, "site": None} for e in missed_targets(errors))]:
+        if _frame(f) not in with_roi:
+            out.setdefault(_frame(f), {**{c: f[c] for c in FRAME_KEY}, "site": f["site"]})
+    return [out[k] for k in sorted(out)]
+
+
+def _covered(m: dict, rows: list[dict]) -> set[str] | None:
+    """The cultivars a metrics row covers (None: every one), as evaluation counts a model's
+    recordings without RoIs: a cultivar's row its own; the row across cultivars those the
+    model has rows of, and its own cultivar (every one for a model of every cultivar)."""
+    if m["cultivar"] != ALL_CULTIVARS:
+        return {m["cultivar"]}
+    try:
+        own = ModelName.parse(m["model"]).cultivar
+    except ValueError:
+        own = None
+    if own == ALL_CULTIVARS:
+        return None
+    theirs = {r["cultivar"] for r in rows if r["model"] == m["model"]} - {ALL_CULTIVARS}
+    return theirs | ({own} if own else set())
+
+
+def full_counts(rows: list[dict], no_roi: list[dict], errors: list[dict]) -> list[dict]:
+    """The metrics rows (of one trip and split) with `frames` and `targets` counting every
+    frame of the split and every target fruit: the metrics' own counts, which are of the RoIs,
+    plus the frames without any RoI (`frames_without_rois`) of the cultivars a row covers and
+    the target fruit the pepper detector missed (`missed_targets` of the pose errors, of the
+    row's model and cultivars). Those the metrics count stay in `frames_with_roi` and
+    `targets_with_roi`. A frame without fruit once dropped out of the counts (sweep 15, W5)."""
+    missed = missed_targets(errors)
+    out = []
+    for m in rows:
+        covered = _covered(m, rows)
+
+        def mine(r: dict, covered: set[str] | None = covered) -> bool:
+            return covered is None or r["cultivar"] in covered
+
+        out.append(
+            {
+                **m,
+                "frames_with_roi": m["frames"],
+                "targets_with_roi": m.get("targets_with_roi", m["targets"]),
+                "frames": m["frames"] + sum(mine(f) for f in no_roi),
+                "targets": m["targets"] + sum(e["model"] == m["model"] and mine(e) for e in missed),
+            }
+        )
+    return out
+
+
+def site_of(rois: list[dict], frames: list[dict] = ()) -> dict[tuple, str]:
     """Each frame's site, by (cultivar, recording, stamp_ns): how detections and pose errors
-    (which do not store the site) find theirs."""
-    return {(r["cultivar"], r["recording"], r["stamp_ns"]): r["site"] or NO_SITE for r in rois}
+    (which do not store the site) find theirs. `frames`: the frames without a RoI too
+    (`frames_without_rois`; a RoI's site wins), whose missed targets are counted at their site."""
+    out = {_frame(f): f["site"] or NO_SITE for f in frames}
+    out.update({_frame(r): r["site"] or NO_SITE for r in rois})
+    return out
 
 
 def frame_site(row: dict, sites: dict[tuple, str]) -> str:
     return sites.get((row["cultivar"], row["recording"], row["stamp_ns"]), NO_SITE)
 
 
-def site_counts(rois: list[dict], cultivar: str) -> list[dict]:
-    """Per site of the page's RoIs, by name: frames with a RoI, RoIs, target RoIs."""
-    mine = [r for r in rois if cultivar in (ALL_CULTIVARS, r["cultivar"])]
+def site_counts(
+    rois: list[dict], cultivar: str, frames: list[dict] = (), errors: list[dict] = ()
+) -> list[dict]:
+    """Per site of the page's frames, by name: frames, RoIs, target fruit. `frames`: the frames
+    without a RoI (`frames_without_rois`), counted too; `errors`: the pose errors, whose missed
+    targets (`missed_targets`) are target fruit too. A frame or target the pepper detector found
+    no fruit in once dropped out of its site (sweep 15, W5)."""
+
+    def on_page(r: dict) -> bool:
+        return cultivar in (ALL_CULTIVARS, r["cultivar"])
+
+    mine = [r for r in rois if on_page(r)]
+    sites = site_of(mine, [f for f in frames if on_page(f)])
+    missed = {_frame(e) for e in missed_targets(list(errors)) if on_page(e)}
+    site_at = {k: sites.get(k, NO_SITE) for k in set(sites) | missed}
     out = []
-    for site in sorted({r["site"] or NO_SITE for r in mine}):
+    for site in sorted(set(site_at.values())):
         at = [r for r in mine if (r["site"] or NO_SITE) == site]
+        here = {k for k, s in site_at.items() if s == site}
         out.append(
             {
                 "site": site,
-                "frames": len({(r["cultivar"], r["recording"], r["stamp_ns"]) for r in at}),
+                "frames": len(here),
                 "rois": len(at),
-                "targets": sum(bool(r["is_target"]) for r in at),
+                "targets": sum(bool(r["is_target"]) for r in at) + len(missed & here),
             }
         )
     return out

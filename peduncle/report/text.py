@@ -91,7 +91,7 @@ def _colour_only_sentences(who: str, trip: str, split: str, best: dict) -> list[
         f"This report covers {who} on trip {trip}, using {_frames_of(split, 'images')}: "
         f"{_count(best['frames'], 'colour image')} without depth "
         f"(colour-only), with {_count(best['fruit_seen'], 'fruit region')} of interest, "
-        f"{best['targets']} of them target fruit.",
+        f"{best.get('targets_with_roi', best['targets'])} of them target fruit.",
         "Without depth there are no 3D points: no peduncle was located in 3D, no cutting pose "
         'was estimated and no cut could be checked (see "What cannot be measured without '
         'depth" above).',
@@ -243,12 +243,22 @@ def summary_sentences(
 def _depth_sentences(who: str, trip: str, split: str, best: dict, coverage: dict) -> list[str]:
     """The summary of a page whose RoIs have depth (all, or some: a mixed page also says what
     the colour-only ones gave)."""
+    # `targets`: every target fruit, those the pepper detector missed too (`tables.full_counts`)
+    seen = best.get("targets_with_roi", best["targets"])
+    missed = best["targets"] - seen
     out = [
         f"This report covers {who} on trip {trip}, using {_frames_of(split, 'frames')}: "
         f"{best['frames']} camera close-ups in which the robot saw "
-        f"{best['fruit_seen']} fruit, {best['targets']} of them the fruit it was sent to pick.",
+        f"{best['fruit_seen']} fruit, {seen} of them the fruit it was sent to pick"
+        + (
+            f"; the pepper detector missed {missed} more such fruit (no region of interest: "
+            "no pose, a failed cut)."
+            if missed > 0
+            else "."
+        ),
         f"{_chosen(best)} located a peduncle (the stalk to cut) on "
-        f"{best['peduncles_found']} of those {best['targets']} fruit.",
+        f"{best['peduncles_found']} of "
+        + (f"the {best['targets']} target fruit." if missed > 0 else f"those {seen} fruit."),
     ]
     if coverage.get("kind") == "mixed":
         n, k = coverage["rois_without_depth"], coverage.get("targets_without_depth")

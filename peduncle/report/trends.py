@@ -6,7 +6,9 @@ previous trip"), as a table and a plot.
 The figures are the ones the trip pages lead with (section 2: at the operating thresholds chosen
 on validation): F1 before and after the filter, precision and recall after it, cut success
 beside the old rule's, the typical cut-point error, and for colour-only RoIs (no depth) the
-pixel-wise F1, precision and recall; all from the metrics dataset, so a trip that
+pixel-wise F1, precision and recall; the frames and target fruit counted as the trip pages count
+them (every frame of the split and every target fruit, those without a RoI too:
+`tables.full_counts`); all from the metrics dataset, so a trip that
 was evaluated but never reported is on the trend too. The metrics store no intervals: the 95%
 intervals are those each trip's own report computed (the bootstrap over that trip's frames, kept
 in its ``summary.json``), shown only where that report is of the same split and model version. A
@@ -22,8 +24,8 @@ from __future__ import annotations
 from ..datasets import METRICS
 from ..detectors import display_name
 from ..storage import Storage
-from .data import clean, eq, trip_order
-from .tables import versions_cell
+from .data import ALL_SPLITS, clean, eq, pose_errors, split_frames, trip_order, trip_rois
+from .tables import frames_without_rois, full_counts, versions_cell
 
 FIGURES = {  # metrics column: where its interval is in a trip's summary.json model entry
     "raw_f1_at_operating": "f1_raw_ci95",
@@ -57,6 +59,7 @@ def trend_rows(
     ]
     for r in rows:
         r.pop("evaluation_hash", None)
+    rows = _full_counts(storage, split, rows)
     out: dict[str, dict[str, list[dict]]] = {}
     order = trip_order(storage)
     for r in sorted(clean(rows), key=lambda r: (r["cultivar"], r["model"], order(r["trip"]))):
@@ -72,6 +75,21 @@ def trend_rows(
             r["model_version"] = versions_cell(entry["mixed_versions"])
         r["report"] = f"../{r['trip']}/{r['cultivar']}.html" if page else None
         out.setdefault(r["cultivar"], {}).setdefault(r["model"], []).append(r)
+    return out
+
+
+def _full_counts(storage: Storage, split: str, rows: list[dict]) -> list[dict]:
+    """The rows with frames and targets counting every frame of the split and every target
+    fruit, as the trip pages count them (`tables.full_counts`): a frame without any RoI once
+    dropped out of the trend's counts (sweep 15, W5)."""
+    out = []
+    for trip in sorted({r["trip"] for r in rows}):
+        errors = pose_errors(
+            storage, trip, split, ["model", "cultivar", "recording", "stamp_ns", "pepper_index"]
+        )
+        rois = [r for r in trip_rois(storage, trip) if split in (ALL_SPLITS, r["split"])]
+        no_roi = frames_without_rois(split_frames(storage, trip, split), rois, errors)
+        out += full_counts([r for r in rows if r["trip"] == trip], no_roi, errors)
     return out
 
 
