@@ -84,7 +84,7 @@ def _why_no_metrics(storage: Storage, trip: str, split: str) -> str | None:
     if not (dets := rows(DETECTIONS, ["split"], where)) or not dets.num_rows:
         return "it has no detections of that split: run detect, then evaluate"
     labelled = labels.num_rows > labels.column(0).null_count
-    truth = storage.keys(GROUND_TRUTH) and storage.read(GROUND_TRUTH, ["trip"], eq("trip", trip))
+    truth = rows(GROUND_TRUTH, ["trip"], eq("trip", trip))
     if not labelled and not (truth and truth.num_rows):
         return (
             "nothing to evaluate: none of its RoIs is labelled and no ground truth is stored for "
