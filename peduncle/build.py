@@ -249,13 +249,17 @@ def frame_parts(
     depth or calibration topic gives other frames), the calibration and size the points are
     back-projected with, annotations, fruit boxes, the camera pose (the rotation gives each RoI
     its up direction) and the site (in every RoI row: a re-ingest may correct it)."""
-    cols = [*FRAME_KEY, *_DIGESTED]
-    t = storage.read(FRAMES, columns=[*cols, "source"], filter=partition_filter(cultivar, trip))
+    cols = [*FRAME_KEY, *_DIGESTED, "source", "colour_sha256"]
+    t = storage.read(FRAMES, columns=cols, filter=partition_filter(cultivar, trip))
     seen: dict[str, dict] = {}
     inputs: dict[str, list] = {}
     images = set()  # every image has stamp 0: its stamps say nothing of what it is
     for r in t.to_pylist():
-        seen.setdefault(r["recording_sha256"], {k: r[k] for k in FRAME_KEY})
+        part = seen.setdefault(
+            r["recording_sha256"], {k: r[k] for k in FRAME_KEY} | {"colours": []}
+        )
+        if r["colour_sha256"]:
+            part["colours"].append(r["colour_sha256"])
         if r["source"] == "images":
             images.add(r["recording_sha256"])
         r["labels"] = bytes_sha256(r["labels"])[:16] if r["labels"] else None
@@ -296,24 +300,33 @@ def part_hash(build: str, part: dict) -> str:
 
 def update_splits(
     storage: Storage, parts: list[dict], cfg: PipelineConfig, forced: str | None = None
-) -> tuple[dict[str, str], dict[str, tuple[str, str]]]:
-    """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split, and
+) -> tuple[dict[str, str], dict[str, tuple[str, str]], dict[str, tuple[str, str]]]:
+    """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split;
     `split_key` -> (the stored split, the bytes' own) of the recordings whose splits row says
     another split than their bytes were built as (a row edited by hand to hold them out, bytes
-    moved or renamed onto a stored name): the bytes' own split stands.
+    moved or renamed onto a stored name): the bytes' own split stands; and `split_key` -> (split,
+    the `split_key` of a stored recording) of new recordings that took that recording's split
+    because they hold its colour frames (images written out from it).
 
     A recording whose bytes, or whose frames (their stamps: a re-export, a renamed or trimmed
-    copy), already hold a split under another trip, cultivar or name keeps it (a held-out
-    recording re-ingested elsewhere must not become training data), forced or not."""
+    copy; their colour pixels: frames written out as images), already hold a split under another
+    trip, cultivar or name keeps it (a held-out recording re-ingested elsewhere must not become
+    training data), forced or not."""
     stored = storage.read(SPLITS).to_pylist()
     built = _built_splits(storage)
     by_content = {r["recording_sha256"]: r["split"] for r in stored if r.get("recording_sha256")}
+    names = {
+        r["recording_sha256"]: split_key(r["cultivar"], r["trip"], r["recording"])
+        for r in stored
+        if r.get("recording_sha256")
+    }
+    by_colour = _colour_owners(storage)
     by_stamps = {r["stamps_sha256"]: r["split"] for r in stored if r.get("stamps_sha256")}
     by_stamp: dict[int, set[tuple[str, str | None]]] = {}
     for r in stored:
         for stamp in r.get("stamps") or ():
             by_stamp.setdefault(stamp, set()).add((r["split"], r.get("recording_sha256")))
-    result, restored = {}, {}
+    result, restored, shared = {}, {}, {}
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
         groups.setdefault((p["cultivar"], p["trip"]), []).append(p)
@@ -343,9 +356,19 @@ def update_splits(
             own = _most_held_out(
                 built.get(p["recording_sha256"], set()) | {by_content.get(p["recording_sha256"])}
             )
-            known = own or (
-                by_stamps.get(p["stamps_sha256"]) or _shared_frames_split(storage, p, by_stamp)
+            from_colour, holder = _shared_colour_split(p, by_colour, by_content, built)
+            known = own or _most_held_out(
+                {
+                    by_stamps.get(p["stamps_sha256"]),
+                    _shared_frames_split(storage, p, by_stamp),
+                    from_colour,
+                }
             )
+            if holder and not stored_row and known == from_colour:
+                shared[split_key(cultivar, trip, p["recording"])] = (
+                    known,
+                    names.get(holder, holder),
+                )
             if own and stored_row and own != existing[p["recording"]]:
                 # bytes with a split of their own under a stored name (moved or renamed onto
                 # it) keep theirs: held-out bytes never train (sweep 12, T3), and trained
@@ -376,7 +399,10 @@ def update_splits(
             ]
             storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
         result.update({split_key(cultivar, trip, r): s for r, s in assigned.items()})
-    return result, restored
+        for p in group:  # a later group's images may hold this group's frames
+            by_content[p["recording_sha256"]] = assigned[p["recording"]]
+            names[p["recording_sha256"]] = split_key(cultivar, trip, p["recording"])
+    return result, restored, shared
 
 
 _HELD_OUT = ("test", "validation")  # most held-out first
@@ -435,6 +461,37 @@ def _identity(row: dict) -> tuple:
     )
 
 
+def _colour_owners(storage: Storage) -> dict[str, set[str]]:
+    """colour_sha256 -> the recording_sha256 of every stored frames part holding that frame."""
+    t = storage.read(
+        FRAMES,
+        columns=["recording_sha256", "colour_sha256"],
+        filter=pc.field("colour_sha256").is_valid(),
+    )
+    owners: dict[str, set[str]] = {}
+    for r in t.to_pylist():
+        owners.setdefault(r["colour_sha256"], set()).add(r["recording_sha256"])
+    return owners
+
+
+def _shared_colour_split(
+    part: dict, by_colour: dict[str, set[str]], by_content: dict[str, str], built: dict
+) -> tuple[str | None, str | None]:
+    """(the most held-out split, the recording_sha256 holding it) of the other recordings that
+    hold one of this recording's colour frames, pixel for pixel: the frames of a test recording
+    written out as images and labelled must not be trained on (sweep 15, W1), nor a training
+    recording's frames be scored as held out."""
+    holders: dict[str, str] = {}
+    for colour in part["colours"]:
+        for sha in by_colour.get(colour, ()):
+            if sha != part["recording_sha256"]:
+                split = _most_held_out(built.get(sha, set()) | {by_content.get(sha)})
+                if split:
+                    holders.setdefault(split, sha)
+    split = _most_held_out(set(holders))
+    return split, holders.get(split)
+
+
 def _shared_frames_split(
     storage: Storage, part: dict, by_stamp: dict[int, set[tuple[str, str | None]]]
 ) -> str | None:
@@ -490,6 +547,9 @@ class BuildPlan:
     kept_splits: dict[str, str] = field(default_factory=dict)
     # split_key -> (stored split, built split) of splits rows edited by hand, put back
     restored_splits: dict[str, tuple[str, str]] = field(default_factory=dict)
+    # split_key -> (split, the stored recording's split_key) of new recordings (colour images)
+    # holding a stored recording's frames, which took its split
+    shared_splits: dict[str, tuple[str, str]] = field(default_factory=dict)
 
 
 def _has_fruit_polygons(storage: Storage) -> bool:
@@ -520,9 +580,9 @@ def plan_build(
             + (f" for cultivar={cultivar}" if cultivar else "")
             + (f" trip={trip}" if trip else "")
         )
-    splits, restored = update_splits(storage, parts, cfg, forced_split)
-    for p in parts:  # the plan stays small (a flow hands it to each task): stamps were for splits
-        del p["stamps"]
+    splits, restored, shared = update_splits(storage, parts, cfg, forced_split)
+    for p in parts:  # the plan stays small (a flow hands it to each task): these were for splits
+        del p["stamps"], p["colours"]
     # a stored split never changes (a recording cannot leave the test split by a later build,
     # nor by moving to another trip): say so when a forced split names recordings (a trip or
     # cultivar) that keep another one; a whole-storage build (the field-trip flow's) forces only
@@ -575,7 +635,16 @@ def plan_build(
     ]
     stale = stale_parts(storage, cultivar, trip)
     return BuildPlan(
-        version, bh, with_features, splits, todo, len(parts) - len(todo), stale, kept, restored
+        version,
+        bh,
+        with_features,
+        splits,
+        todo,
+        len(parts) - len(todo),
+        stale,
+        kept,
+        restored,
+        shared,
     )
 
 
@@ -747,6 +816,16 @@ def kept_splits_warning(plan: BuildPlan, forced_split: str | None) -> str:
     )
 
 
+def shared_splits_warning(plan: BuildPlan) -> str:
+    some = sorted(plan.shared_splits.items())
+    return (
+        f"{len(some)} new recording(s) or image(s) hold frames of stored recordings, pixel for "
+        "pixel, and take their split (frames written out from a recording stay in its split): "
+        + ", ".join(f"{k} takes {split} from {holder}" for k, (split, holder) in some[:5])
+        + ("; ..." if len(some) > 5 else "")
+    )
+
+
 def build(
     storage: Storage,
     cfg: PipelineConfig = PipelineConfig(),
@@ -777,6 +856,8 @@ def build(
         summary.warnings.append(kept_splits_warning(plan, forced_split))
     if plan.restored_splits:
         summary.warnings.append(restored_splits_warning(plan))
+    if plan.shared_splits:
+        summary.warnings.append(shared_splits_warning(plan))
     if stale_pepper := pepper_labels_warning(storage, plan):
         summary.warnings.append(stale_pepper)
     if on_start:

@@ -12,6 +12,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 
 def sha256_text(text: str, length: int | None = None) -> str:
     """The hex sha256 of a string's UTF-8 bytes, cut to `length` digits when given."""
@@ -55,6 +57,28 @@ def pixels_sha256(colour: bytes, depth: bytes | None) -> str:
     for data in (colour, depth or b""):
         h.update(len(data).to_bytes(8, "little"))
         h.update(data)
+    return h.hexdigest()[:16]
+
+
+def colour_sha256(image: np.ndarray) -> str | None:
+    """16 hex digits of the sha256 of a colour image's decoded pixels (frames' `colour_sha256`),
+    as 3-channel 8-bit BGR whatever it was stored as: the same frame ingested as a recording's
+    frame and as a colour image (written out as PNG by another encoder) has one digest, whose
+    bytes differ. None for an image of one colour (a lens cap, a camera starting up): such
+    frames of unrelated recordings are alike and say nothing of where they came from."""
+    if image.dtype == np.uint16:  # as cv2.IMREAD_COLOR reads a 16-bit image
+        image = (image >> 8).astype(np.uint8)
+    if image.ndim == 2 or image.shape[2] == 1:
+        image = np.repeat(image.reshape(image.shape[0], image.shape[1], 1), 3, axis=2)
+    elif image.shape[2] == 4:
+        image = image[:, :, :3]
+    image = np.ascontiguousarray(image)
+    flat = image.reshape(-1)
+    if np.array_equal(flat[3:], flat[:-3]):  # every pixel the one before it: one colour
+        return None
+    h = hashlib.sha256()
+    h.update(np.asarray(image.shape, "<i8").tobytes())
+    h.update(image.data)
     return h.hexdigest()[:16]
 
 

@@ -129,8 +129,8 @@ def test_splits_by_recording_are_disjoint_and_stable(built, trip):
     stored = {r["recording"]: r["split"] for r in storage.read("splits").to_pylist()}
     assert stored == {k: next(iter(v)) for k, v in per_recording.items()}
     parts = B.frame_parts(storage)
-    again, restored = B.update_splits(storage, parts, PipelineConfig())  # unchanged on rerun
-    assert restored == {}
+    again, restored, shared = B.update_splits(storage, parts, PipelineConfig())  # unchanged
+    assert restored == shared == {}
     assert again == {
         split_key(r["cultivar"], r["trip"], r["recording"]): r["split"]
         for r in storage.read("splits").to_pylist()
@@ -330,7 +330,7 @@ def test_each_part_is_read_alone_not_through_every_parts_footer(tmp_path, monkey
     from peduncle.export import export_trip
     from tests.colour_images import write_labelled_images
 
-    n = 6
+    n = 8  # above the wide reads a build makes once whatever the number of parts (6)
     folder = write_labelled_images(tmp_path / "img", n)
     storage = Storage(str(tmp_path / "st"))
     ingest_images(folder, folder / "labels.csv", storage, cultivar="c", trip="t")

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from ..codecs import CodecError, encode_png
-from ..hashing import pixels_sha256
+from ..hashing import colour_sha256, pixels_sha256
 from ..recording import decode as D
 from .plan import Job
 from .problems import Problem
@@ -69,7 +69,8 @@ def _encode_pixels(job: Job, level: int, max_pixels: int) -> tuple[dict | None, 
     try:
         c = job.colour
         if c.compressed:
-            fmt, width, height = D.decode_compressed(c, max_pixels)
+            fmt, arr = D.compressed_array(c, max_pixels)
+            height, width = arr.shape[:2]
             colour_bytes = c.data
             cal = job.calibration
             if cal.width and cal.height and (cal.width, cal.height) != (width, height):
@@ -112,6 +113,7 @@ def _encode_pixels(job: Job, level: int, max_pixels: int) -> tuple[dict | None, 
         "depth": depth_bytes,
         "depth_nonfinite_px": nonfinite,
         "pixels_sha256": pixels_sha256(colour_bytes, depth_bytes),
+        "colour_sha256": colour_sha256(arr),
         "labels": labels,
         "pepper_boxes": None,
         "world_frame": pose.world_frame if pose else None,

@@ -422,12 +422,18 @@ def compressed_format(img: ImageMsg) -> str:
 def decode_compressed(img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[str, int, int]:
     """(format, width, height) of a compressed colour image, decoding it to make sure it is
     whole (after checking the size its header claims)."""
+    fmt, arr = compressed_array(img, max_pixels)
+    return fmt, int(arr.shape[1]), int(arr.shape[0])
+
+
+def compressed_array(img: ImageMsg, max_pixels: int = MAX_IMAGE_PIXELS) -> tuple[str, np.ndarray]:
+    """(format, decoded pixels) of a compressed colour image, its claimed size checked first."""
     fmt = compressed_format(img)
     check_encoded(img.data, f"{fmt} data", max_pixels)
     arr = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise FrameError(f"{fmt} data ({len(img.data)} bytes) does not decode")
-    return fmt, int(arr.shape[1]), int(arr.shape[0])
+    return fmt, arr
 
 
 @dataclass(frozen=True)

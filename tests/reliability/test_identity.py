@@ -345,3 +345,50 @@ def test_ground_truth_follows_a_recording_moved_or_renamed(sim_trip, tmp_path, c
     assert {r["recording"] for r in labelled} == {"renamed_run"}
     assert all(r["labels"] is not None for r in labelled)
     record("moved-or-renamed-recording-truth", outcome="ok")
+
+
+def test_frames_written_out_as_images_keep_their_recordings_split(sim_trip, tmp_path, capsys):
+    """Sweep 15, W1: a held-out trip's frames written out as PNGs (other bytes: another
+    encoder), labelled and ingested with ingest-images into another trip, were split as new
+    recordings: some went to training, and the held-out report still said "held out"; a
+    training trip's frames drawn into test the same way."""
+    from tests.colour_images import HEADER, _csv_json
+
+    write_trip(tmp_path / "other", TripSpec(cultivars=("ducati",), recordings=1, seed=11))
+    store = str(tmp_path / "st")
+    storage = Storage(store)
+    for trip, folder, split in (
+        ("trained", tmp_path / "other", "train"),  # first: the pepper model trains on it
+        ("heldout", sim_trip, "test"),
+    ):
+        argv = ["ingest", str(folder / "recordings"), "--trip", trip]
+        assert main([*argv, "--annotations", str(folder / "annotations"), "--storage", store]) == 0
+        gt = ["--fruit-labels", str(folder / "ground_truth")]
+        assert main(["build", "--trip", trip, "--split", split, *gt, "--storage", store]) == 0
+    images = tmp_path / "images"
+    images.mkdir()
+    rows, split_of = [HEADER], {}
+    frames = storage.read(FRAMES, columns=["trip", "stamp_ns", "colour"]).to_pylist()
+    for r in frames:
+        name = f"{r['trip']}_{r['stamp_ns']}.png"
+        pixels = cv2.imdecode(np.frombuffer(r["colour"], np.uint8), cv2.IMREAD_COLOR)
+        cv2.imwrite(str(images / name), pixels, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        assert (images / name).read_bytes() != r["colour"]  # pixel for pixel, not byte for byte
+        box = {"name": "rect", "x": 200, "y": 150, "width": 120, "height": 120}
+        rows.append(f"{name},1,{{}},1,0,{_csv_json(box)},{_csv_json({'Type': 'fruit'})}\n")
+        split_of[Path(name).stem] = "test" if r["trip"] == "heldout" else "train"
+    (images / "labels.csv").write_text("".join(rows))
+    argv = ["ingest-images", str(images), "--labels", str(images / "labels.csv")]
+    assert main([*argv, "--cultivar", "ducati", "--trip", "labelled", "--storage", store]) == 0
+    capsys.readouterr()
+    assert main(["build", "--trip", "labelled", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert f"{len(frames)} new recording(s) or image(s) hold frames of stored recordings" in said
+    assert "takes test from ducati/heldout/" in said
+    got = {
+        r["recording"]: r["split"]
+        for r in storage.read(SPLITS).to_pylist()
+        if r["trip"] == "labelled"
+    }
+    assert got == split_of  # before: drawn afresh, some of the held-out frames into train
+    record("frames-written-out-as-images", outcome="ok")
