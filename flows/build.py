@@ -65,6 +65,8 @@ def build_flow(
         logger.warning(B.restored_splits_warning(the_plan))
     if the_plan.shared_splits:
         logger.warning(B.shared_splits_warning(the_plan))
+    if the_plan.joined_splits:
+        logger.warning(B.joined_splits_warning(the_plan))
     if stale_pepper := B.pepper_labels_warning(Storage(storage), the_plan):
         logger.warning(stale_pepper)
     parts = [

@@ -298,20 +298,40 @@ def part_hash(build: str, part: dict) -> str:
     return sha256_json({"build": build, **facts}, 16)
 
 
+@dataclass
+class SplitUpdate:
+    """What `update_splits` decided: each recording's split (`split_key` -> split) and what to
+    say about it, with the splits parts to write (written by `write_splits`)."""
+
+    splits: dict[str, str]
+    # split_key -> (the stored split, the bytes' own) of recordings whose splits row says another
+    # split than their bytes were built as (a row edited by hand to hold them out, bytes moved
+    # or renamed onto a stored name): the bytes' own split stands
+    restored: dict[str, tuple[str, str]]
+    # split_key -> (split, a stored recording's split_key) of new recordings that took that
+    # recording's split because they hold its colour frames (images written out from it)
+    shared: dict[str, tuple[str, str]]
+    # split_key -> split of new recordings of a trip whose stored recordings are all held out
+    joined: dict[str, str]
+    writes: list[tuple[str, str, str, list[dict]]]  # (part key, cultivar, trip, rows)
+
+
 def update_splits(
-    storage: Storage, parts: list[dict], cfg: PipelineConfig, forced: str | None = None
-) -> tuple[dict[str, str], dict[str, tuple[str, str]], dict[str, tuple[str, str]]]:
-    """Assign splits to new recordings, per (cultivar, trip); returns `split_key` -> split;
-    `split_key` -> (the stored split, the bytes' own) of the recordings whose splits row says
-    another split than their bytes were built as (a row edited by hand to hold them out, bytes
-    moved or renamed onto a stored name): the bytes' own split stands; and `split_key` -> (split,
-    the `split_key` of a stored recording) of new recordings that took that recording's split
-    because they hold its colour frames (images written out from it).
+    storage: Storage,
+    parts: list[dict],
+    cfg: PipelineConfig,
+    forced: str | None = None,
+    write: bool = True,
+) -> SplitUpdate:
+    """Assign splits to new recordings, per (cultivar, trip), and write them (unless not
+    `write`: `write_splits` then, once what needs them has worked).
 
     A recording whose bytes, or whose frames (their stamps: a re-export, a renamed or trimmed
     copy; their colour pixels: frames written out as images), already hold a split under another
     trip, cultivar or name keeps it (a held-out recording re-ingested elsewhere must not become
-    training data), forced or not."""
+    training data), forced or not. A new recording of a trip whose recordings are all test (or
+    all validation) joins them unless a split is forced: a late recording of a held-out trip was
+    drawn into training, unsaid (sweep 16, X3)."""
     stored = storage.read(SPLITS).to_pylist()
     built = _built_splits(storage)
     by_content = {r["recording_sha256"]: r["split"] for r in stored if r.get("recording_sha256")}
@@ -326,7 +346,10 @@ def update_splits(
     for r in stored:
         for stamp in r.get("stamps") or ():
             by_stamp.setdefault(stamp, set()).add((r["split"], r.get("recording_sha256")))
-    result, restored, shared = {}, {}, {}
+    trip_splits: dict[str, set[str]] = {}
+    for r in stored:
+        trip_splits.setdefault(r["trip"], set()).add(r["split"])
+    result, restored, shared, joined, writes = {}, {}, {}, {}, []
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
         groups.setdefault((p["cultivar"], p["trip"]), []).append(p)
@@ -380,12 +403,17 @@ def update_splits(
                 # other bytes (a re-export, a trimmed copy): the name's split unless their
                 # frames are held out elsewhere
                 inherited[p["recording"]] = known
+        held = trip_splits.get(trip, set())
+        if forced is None and len(held) == 1 and (held_as := next(iter(held))) in _HELD_OUT:
+            for p in group:
+                if p["recording"] not in existing and p["recording"] not in inherited:
+                    inherited[p["recording"]] = held_as
+                    joined[split_key(cultivar, trip, p["recording"])] = held_as
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
         )
         _refuse_leaving_held_out(storage, cultivar, trip, group, assigned, built)
         if assigned != existing or any(_identity(r) != content[r["recording"]] for r in mine):
-            key = sha256_text(f"{cultivar}/{trip}", 32)
             rows = [
                 {
                     "recording": r,
@@ -397,12 +425,20 @@ def update_splits(
                 }
                 for r, s in sorted(assigned.items())
             ]
-            storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
+            writes.append((sha256_text(f"{cultivar}/{trip}", 32), cultivar, trip, rows))
         result.update({split_key(cultivar, trip, r): s for r, s in assigned.items()})
         for p in group:  # a later group's images may hold this group's frames
             by_content[p["recording_sha256"]] = assigned[p["recording"]]
             names[p["recording_sha256"]] = split_key(cultivar, trip, p["recording"])
-    return result, restored, shared
+    update = SplitUpdate(result, restored, shared, joined, writes)
+    if write:
+        write_splits(storage, update)
+    return update
+
+
+def write_splits(storage: Storage, update: SplitUpdate) -> None:
+    for key, cultivar, trip, rows in update.writes:
+        storage.replace(SPLITS, key, rows, cultivar=cultivar, trip=trip)
 
 
 _HELD_OUT = ("test", "validation")  # most held-out first
@@ -550,6 +586,8 @@ class BuildPlan:
     # split_key -> (split, the stored recording's split_key) of new recordings (colour images)
     # holding a stored recording's frames, which took its split
     shared_splits: dict[str, tuple[str, str]] = field(default_factory=dict)
+    # split_key -> split of new recordings that joined a trip whose recordings are all held out
+    joined_splits: dict[str, str] = field(default_factory=dict)
 
 
 def _has_fruit_polygons(storage: Storage) -> bool:
@@ -580,7 +618,10 @@ def plan_build(
             + (f" for cultivar={cultivar}" if cultivar else "")
             + (f" trip={trip}" if trip else "")
         )
-    splits, restored, shared = update_splits(storage, parts, cfg, forced_split)
+    # written once the pepper model is there: a build that fails for want of one must not
+    # have drawn the splits (a retry with --split test could not hold the trip out: X4)
+    update = update_splits(storage, parts, cfg, forced_split, write=False)
+    splits = update.splits
     for p in parts:  # the plan stays small (a flow hands it to each task): these were for splits
         del p["stamps"], p["colours"]
     # a stored split never changes (a recording cannot leave the test split by a later build,
@@ -603,9 +644,10 @@ def plan_build(
                 "labelled images with fruit regions (ingest-images), to train one"
             )
         try:
-            loaded = train_pepper_model(storage, cfg, fruit_labels, cfg.split.seed)
+            loaded = train_pepper_model(storage, cfg, fruit_labels, cfg.split.seed, splits)
         except PepperModelError as exc:
             raise BuildError(str(exc)) from exc
+    write_splits(storage, update)
     version = loaded[1]
     bh = build_hash(cfg, version, with_features)
     done = {
@@ -643,8 +685,9 @@ def plan_build(
         len(parts) - len(todo),
         stale,
         kept,
-        restored,
-        shared,
+        update.restored,
+        update.shared,
+        update.joined,
     )
 
 
@@ -826,6 +869,18 @@ def shared_splits_warning(plan: BuildPlan) -> str:
     )
 
 
+def joined_splits_warning(plan: BuildPlan) -> str:
+    some = sorted(plan.joined_splits.items())
+    trips = sorted({k.split("/")[1] for k, _ in some})
+    return (
+        f"{len(some)} new recording(s) of trip(s) {', '.join(trips)}, whose recordings are all "
+        f"held out, are held out too: "
+        + ", ".join(f"{k} {split}" for k, split in some[:5])
+        + ("; ..." if len(some) > 5 else "")
+        + " (build --trip T --split train puts a trip's new recordings into training)"
+    )
+
+
 def build(
     storage: Storage,
     cfg: PipelineConfig = PipelineConfig(),
@@ -858,6 +913,8 @@ def build(
         summary.warnings.append(restored_splits_warning(plan))
     if plan.shared_splits:
         summary.warnings.append(shared_splits_warning(plan))
+    if plan.joined_splits:
+        summary.warnings.append(joined_splits_warning(plan))
     if stale_pepper := pepper_labels_warning(storage, plan):
         summary.warnings.append(stale_pepper)
     if on_start:

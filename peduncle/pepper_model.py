@@ -34,9 +34,14 @@ class PepperModelError(RuntimeError):
 
 
 def train_pepper_model(
-    storage: Storage, cfg: PipelineConfig, fruit_labels: str | Path | None = None, seed: int = 0
+    storage: Storage,
+    cfg: PipelineConfig,
+    fruit_labels: str | Path | None = None,
+    seed: int = 0,
+    splits: dict[str, str] | None = None,
 ) -> tuple[PepperModel, str]:
     """Fit the HSV naive Bayes on the training recordings' fruit pixels; held-out pixel P/R.
+    `splits` (`split_key` -> split), when given, are splits not yet stored, over the stored.
 
     A frame's fruit pixels are its own fruit polygons (the frames dataset's ``fruit`` column,
     from `ingest-images` labels), else the simulator's truth in `fruit_labels` (a trip's
@@ -53,7 +58,7 @@ def train_pepper_model(
         for r in storage.read(
             SPLITS, columns=["cultivar", "trip", "recording", "split"]
         ).to_pylist()
-    }
+    } | (splits or {})
     rng = np.random.default_rng(seed)
     train_x, train_y, held_out, used = [], [], Counts(0, 0, 0), set()
     held, labels_digest, polygons = [], hashlib.sha256(), []

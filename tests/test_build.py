@@ -129,13 +129,13 @@ def test_splits_by_recording_are_disjoint_and_stable(built, trip):
     stored = {r["recording"]: r["split"] for r in storage.read("splits").to_pylist()}
     assert stored == {k: next(iter(v)) for k, v in per_recording.items()}
     parts = B.frame_parts(storage)
-    again, restored, shared = B.update_splits(storage, parts, PipelineConfig())  # unchanged
-    assert restored == shared == {}
-    assert again == {
+    again = B.update_splits(storage, parts, PipelineConfig())  # unchanged on rerun
+    assert again.restored == again.shared == again.joined == {} and again.writes == []
+    assert again.splits == {
         split_key(r["cultivar"], r["trip"], r["recording"]): r["split"]
         for r in storage.read("splits").to_pylist()
     }
-    assert sorted(again.values()) == sorted(stored.values())
+    assert sorted(again.splits.values()) == sorted(stored.values())
 
 
 def test_incremental(built, trip):
@@ -557,3 +557,55 @@ def test_a_recording_without_any_roi_is_built_once_and_done(built, tmp_path):
     model = T.train("colour-only", copy, PipelineConfig()).name
     with pytest.raises(D.DetectError, match="built, and the pepper detector found no fruit"):
         D.plan_detect(copy, model, trip="bare")
+
+
+def _ingest_new_trip(storage, folder, seed, trip):
+    spec = TripSpec(
+        cultivars=("ducati",), recordings=1, frames_per_recording=2, seed=seed, trip=f"s{seed}"
+    )
+    write_trip(folder, spec)  # named by the seed: recordings of one trip, not one name twice
+    opts = IngestOptions(annotations=str(folder / "annotations"), trip=trip)
+    assert all(s.ok for s in ingest_paths([folder / "recordings"], storage, opts))
+
+
+def test_a_late_recording_of_a_held_out_trip_is_held_out_too(built, tmp_path):
+    """Sweep 16, X3: a recording ingested into a trip built with --split test was drawn into
+    training by the next build, unsaid; a retry with --split test could not move it."""
+    import shutil
+
+    storage, _ = built
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    _ingest_new_trip(copy, tmp_path / "first", 31, "held")
+    assert B.build(copy, trip="held", forced_split="test").warnings == []
+    _ingest_new_trip(copy, tmp_path / "late", 32, "held")
+    s = B.build(copy)
+    splits = {
+        r["recording"]: r["split"] for r in copy.read("splits").to_pylist() if r["trip"] == "held"
+    }
+    assert len(splits) == 2 and set(splits.values()) == {"test"}  # before: the late one train
+    [said] = [w for w in s.warnings if "held out too" in w]
+    assert "trip(s) held, whose recordings are all held out" in said
+    _ingest_new_trip(copy, tmp_path / "more", 33, "held")  # a split given still decides
+    B.build(copy, trip="held", forced_split="train")
+    splits = [r["split"] for r in copy.read("splits").to_pylist() if r["trip"] == "held"]
+    assert sorted(splits) == ["test", "test", "train"]
+
+
+def test_a_build_that_fails_for_want_of_a_pepper_model_draws_no_splits(tmp_path):
+    """Sweep 16, X4: the splits were drawn and stored before the missing pepper model stopped
+    the build: the retry with --split test could not hold the trip out ("already have a
+    split")."""
+    import shutil
+
+    storage = Storage(tmp_path / "st")
+    _ingest_new_trip(storage, tmp_path / "t1", 35, "t1")
+    B.build(storage, fruit_labels=tmp_path / "t1" / "ground_truth", with_features=False)
+    shutil.rmtree(storage.models_path(PEPPER_MODEL))
+    _ingest_new_trip(storage, tmp_path / "t3", 34, "t3")
+    with pytest.raises(B.BuildError, match="no pepper model"):
+        B.build(storage, trip="t3", with_features=False)
+    assert [r for r in storage.read("splits").to_pylist() if r["trip"] == "t3"] == []
+    labels = tmp_path / "t1" / "ground_truth"
+    s = B.build(storage, trip="t3", forced_split="test", fruit_labels=labels, with_features=False)
+    assert not any("never changes" in w for w in s.warnings)
+    assert {r["split"] for r in storage.read("splits").to_pylist() if r["trip"] == "t3"} == {"test"}
