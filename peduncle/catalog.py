@@ -6,8 +6,9 @@ the evaluated split (training data), else ``done`` (its output is there and woul
 to it were rerun now), ``stale`` (there, but a rerun would change it: a newer model version,
 another build configuration, or a step before it that is stale) or ``missing``. Build and
 detection are judged with the functions the steps themselves use (`build.frame_parts`,
-`build.part_hash`, `detect.plan_detect`); metrics and reports by the model versions they were
-computed from (they carry no hash of their inputs).
+`build.part_hash`, `detect.plan_detect`); metrics by the model versions and detections (their
+detect hashes) they were scored from and their pose errors and ground truth still being stored;
+reports by the model versions and the digest of the metrics rows they show.
 """
 
 from __future__ import annotations
@@ -25,9 +26,19 @@ import pyarrow.compute as pc
 from . import artefacts, detectors
 from .build import build_hash, built_without_rois, frame_parts, part_hash
 from .config import PipelineConfig
-from .datasets import ALL, DETECTIONS, FRAMES, METRICS, POINTS, ROIS, SPLITS
+from .datasets import (
+    ALL,
+    DETECTIONS,
+    FRAMES,
+    GROUND_TRUTH,
+    METRICS,
+    POINTS,
+    POSE_ERRORS,
+    ROIS,
+    SPLITS,
+)
 from .detect import DetectError, plan_detect
-from .evaluation import MEASURED_COLUMNS, evaluation_hash
+from .evaluation import MEASURED_COLUMNS, evaluation_hash, metrics_key
 from .hashing import rows_sha256
 from .pepper_model import PEPPER_MODEL, fruit_labels_changed
 from .schema import load_schema
@@ -297,6 +308,13 @@ def build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dic
         for name in (ROIS, POINTS)
     }
     stored = {name: {r["recording_sha256"]: r["build_hash"] for r in rows[name]} for name in rows}
+    # a RoI with depth has a points row: its points part lost, the recording is not built (as
+    # `plan_build` judges it; once "done", and the next detect failed: sweep 16, M2)
+    with_points = {
+        r["recording_sha256"]
+        for r in _read(storage, ROIS, ["recording_sha256", "pepper_points"], trip)
+        if r["pepper_points"] is not None
+    }
     for sha, h in built_without_rois(storage, parts).items():  # built: no RoI found
         stored[ROIS].setdefault(sha, h)
     out: dict[str, dict] = {}
@@ -312,7 +330,7 @@ def build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dic
         s = out.setdefault(p["trip"], _no_parts())
         s["parts"] += 1
         key = p["recording_sha256"]
-        if key not in stored[ROIS]:
+        if key not in stored[ROIS] or (key in with_points and key not in stored[POINTS]):
             s["missing"] += 1
             continue
         for wf, bh in hashes.items():
@@ -474,6 +492,33 @@ def _detections_state(
     return {**out, "state": STALE if redo else DONE}
 
 
+def _scored_inputs_gone(
+    storage: Storage,
+    trip: str,
+    model: str,
+    split: str,
+    scored: list[dict],
+    detect_hashes: set[str],
+    truth: set[tuple[str, int]],
+) -> str | None:
+    """Why metrics rows `scored` are not of the inputs stored now though made with the same
+    model version (None when they are): the detections were made again since (another filter or
+    pose config, rebuilt RoIs: other detect hashes), or the pose errors or the ground truth they
+    were scored with are gone. Versions alone once called them done (sweep 16, X1, X2)."""
+    if detect_hashes != {h for r in scored for h in r["detect_hashes"] or []}:
+        return "scored from other detections than those stored now: detected again since"
+    errors = storage.read_key(
+        POSE_ERRORS, metrics_key(trip, model, split), ["recording", "stamp_ns"]
+    )
+    targets = max(r["truth_targets"] for r in scored)  # the row of every cultivar's
+    if errors.num_rows != targets:
+        return f"{errors.num_rows} of their {targets} pose error rows are stored"
+    gone = {(r["recording"], r["stamp_ns"]) for r in errors.to_pylist()} - truth
+    if gone:
+        return f"the ground truth of {len(gone)} frame(s) they were scored against is gone"
+    return None
+
+
 def _follow(before: dict, versions: list[str]) -> dict[str, Any]:
     """A step computed from the one `before` (metrics from detections, the report from
     metrics): missing without output, done when it was made from the same versions and the step
@@ -511,7 +556,12 @@ def trips(
     loading the models (`_to_detect`), so a changed filter or pose config is not seen."""
     frames = _frames(storage, trip)
     rois = _read(storage, ROIS, ["trip", "cultivar", "recording_sha256", "pepper_points"], trip)
-    dets = _read(storage, DETECTIONS, ["trip", "model", "model_version", "recording_sha256"], trip)
+    dets = _read(
+        storage,
+        DETECTIONS,
+        ["trip", "model", "model_version", "recording_sha256", "split", "detect_hash"],
+        trip,
+    )
     split = cfg.evaluation.split
     mets = [r for r in _read(storage, METRICS, None, trip) if r["split"] == split]
     names = set(frames) | {r["trip"] for r in rois + dets + mets}
@@ -540,6 +590,9 @@ def trips(
     latest = {n: latest_version(storage, n) for n in stored}
     todo = _to_detect(storage, cfg, [n for n in stored if latest[n]], quick)
     evaluation_now = evaluation_hash(cfg)
+    truth = defaultdict(set)  # trip -> its frames with ground truth
+    for r in _read(storage, GROUND_TRUTH, ["trip", "recording", "stamp_ns"], trip):
+        truth[r["trip"]].add((r["recording"], r["stamp_ns"]))
     out = []
     for t in sorted(names):
         f = frames.get(t) or _no_frames()
@@ -577,6 +630,15 @@ def trips(
                 r.get("evaluation_hash") not in (None, evaluation_now) for r in scored
             ):
                 metrics.update(state=STALE, detail="scored with other evaluation settings")
+            if metrics["state"] == DONE:  # what evaluate scored: its split, the trip's bytes
+                hashes = {
+                    d["detect_hash"]
+                    for d in rows
+                    if split in ("all", d["split"]) and d["recording_sha256"] in f["recordings"]
+                }
+                why = _scored_inputs_gone(storage, t, m, split, scored, hashes, truth[t])
+                if why:
+                    metrics.update(state=STALE, detail=why)
             report = _follow(metrics, reported.get(m, []))
             if report["state"] == DONE and reported_rows not in (None, rows_now):
                 report.update(state=STALE, detail="its figures changed since the report")

@@ -858,6 +858,11 @@ def _recordings_without_rois(
     return out
 
 
+def metrics_key(trip: str, model: str, split: str) -> str:
+    """The key of a (trip, model, split)'s metrics part, and of its pose errors' part."""
+    return _key("metrics", trip, model, split)
+
+
 def _evaluated(storage: Storage, flt: Any) -> set[tuple[str, str, str]]:
     """The (trip, model, split) of every stored metrics part (matching `flt`)."""
     if not storage.keys(METRICS):
@@ -867,7 +872,7 @@ def _evaluated(storage: Storage, flt: Any) -> set[tuple[str, str, str]]:
 
 
 def _drop(storage: Storage, trip: str, model: str, split: str) -> None:
-    key = _key("metrics", trip, model, split)
+    key = metrics_key(trip, model, split)
     storage.delete_key(METRICS, key)  # metrics first: never metrics without their pose errors
     storage.delete_key(POSE_ERRORS, key)
 
@@ -956,7 +961,7 @@ def evaluate(
                     + "): not scored; a build of the whole storage removes them"
                 )
         dets = [d for d in dets if home.get(d["recording_sha256"]) == trip_name]
-        key = _key("metrics", trip_name, model_name, split)
+        key = metrics_key(trip_name, model_name, split)
         if not dets:
             # nothing of this split (any more): drop what an earlier evaluation wrote
             _drop(storage, trip_name, model_name, split)

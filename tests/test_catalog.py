@@ -329,3 +329,74 @@ def test_a_cultivar_model_is_judged_on_its_cultivars_recordings_only(tmp_path_fa
 
     (why,) = stale_figures(storage, CFG, t.trip, {"colour-only-ducati", "colour-only-all"})
     assert why.startswith("colour-only-all's figures are stale (1 of 2 recordings")
+
+
+def test_metrics_of_detections_made_again_since_are_stale(store, tmp_path):
+    """Sweep 16, X1: detect again with the same model version (another filter, or RoIs rebuilt
+    from corrected labels): `trips` called metrics and report done (versions alone), and the
+    report showed the old figures without a word."""
+    import shutil
+
+    from peduncle import detect as D
+    from peduncle.report import write_reports
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    other = PipelineConfig.load(None, [*SETTINGS, "filter.min_cluster_points=7"])
+    D.detect(copy, "colour-only-all", other)
+    (t,) = C.trips(copy, other)
+    steps = t.models["colour-only-all"]
+    assert steps["detections"]["state"] == C.DONE
+    assert steps["metrics"]["state"] == steps["report"]["state"] == C.STALE
+    assert "detected again since" in steps["metrics"]["detail"]
+    paths = write_reports(copy, other, TRIP)
+    assert any(
+        w.startswith("colour-only-all's figures are stale (scored from other detections")
+        and "evaluate" in w
+        for w in paths.warnings
+    ), paths.warnings
+
+
+def test_metrics_whose_pose_errors_or_truth_are_gone_are_stale(store, sim_trip, tmp_path):
+    """Sweep 16, X2: a lost pose_errors part, or the trip's ground truth deleted: `trips` said
+    done and the report kept the metrics' cut success without a word (the summary's blank)."""
+    import shutil
+
+    from peduncle.evaluation import evaluate, ingest_ground_truth
+    from peduncle.report import write_reports
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    ingest_ground_truth(copy, sim_trip / "ground_truth", CFG)
+    evaluate(copy, CFG)
+    write_reports(copy, CFG, TRIP)
+    (t,) = C.trips(copy, CFG, quick=True)
+    assert t.models["colour-only-all"]["metrics"]["state"] == C.DONE
+    datasets = Path(copy.root) / "datasets"
+    errors = list((datasets / "pose_errors").glob("*/model=colour-only-all/*.parquet"))
+    assert errors
+    for f in errors:
+        f.unlink()
+    (t,) = C.trips(copy, CFG, quick=True)
+    metrics = t.models["colour-only-all"]["metrics"]
+    assert metrics["state"] == C.STALE and "pose error rows are stored" in metrics["detail"]
+    paths = write_reports(copy, CFG, TRIP)
+    assert any(w.startswith("colour-only-all's figures are stale") for w in paths.warnings)
+    evaluate(copy, CFG)  # the pose errors back; now the truth goes
+    for f in (datasets / "ground_truth").rglob("*.parquet"):
+        f.unlink()
+    (t,) = C.trips(copy, CFG, quick=True)
+    metrics = t.models["colour-only-all"]["metrics"]
+    assert metrics["state"] == C.STALE and "ground truth of" in metrics["detail"]
+
+
+def test_a_recording_whose_points_part_is_lost_is_not_built(store, tmp_path):
+    """Sweep 16, M2: the points part of a recording with depth deleted: `trips` said the build
+    was done (build rebuilds it; the next detect failed)."""
+    import shutil
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    points = list((Path(copy.root) / "datasets" / "points").rglob("*.parquet"))
+    assert points
+    for f in points:
+        f.unlink()
+    (t,) = C.trips(copy, CFG, quick=True)
+    assert t.build["state"] == C.MISSING and t.build["missing"] == 1
