@@ -515,7 +515,10 @@ def _scored_inputs_gone(
         return f"{errors.num_rows} of their {targets} pose error rows are stored"
     gone = {(r["recording"], r["stamp_ns"]) for r in errors.to_pylist()} - truth
     if gone:
-        return f"the ground truth of {len(gone)} frame(s) they were scored against is gone"
+        return (
+            f"the ground truth of {len(gone)} frame(s) they were scored against is gone: "
+            "store it again with evaluate --ground-truth"
+        )
     return None
 
 

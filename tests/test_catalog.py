@@ -351,7 +351,7 @@ def test_metrics_of_detections_made_again_since_are_stale(store, tmp_path):
     paths = write_reports(copy, other, TRIP)
     assert any(
         w.startswith("colour-only-all's figures are stale (scored from other detections")
-        and "evaluate" in w
+        and "evaluate (`--model colour-only-all" in w
         for w in paths.warnings
     ), paths.warnings
 
