@@ -558,7 +558,9 @@ def trips(
     sorted by name. `quick`: judge detections by model version and coverage only, without
     loading the models (`_to_detect`), so a changed filter or pose config is not seen."""
     frames = _frames(storage, trip)
-    rois = _read(storage, ROIS, ["trip", "cultivar", "recording_sha256", "pepper_points"], trip)
+    rois = _read(
+        storage, ROIS, ["trip", "cultivar", "recording_sha256", "pepper_points", "split"], trip
+    )
     dets = _read(
         storage,
         DETECTIONS,
@@ -587,6 +589,9 @@ def trips(
         held = frames.get(r["trip"], _no_frames())["names"]
         if sha in held and ((r["trip"], sha) not in by_bytes or held[sha] == r["recording"]):
             by_bytes[r["trip"], sha] = r["split"]
+    for r in rois:  # no splits row (its part lost): the split build restores from these rows
+        if r["recording_sha256"] in frames.get(r["trip"], _no_frames())["recordings"]:
+            by_bytes.setdefault((r["trip"], r["recording_sha256"]), r["split"])
     for (t, _), s in by_bytes.items():
         splits[t][s] += 1
     stored = detector_names(storage)

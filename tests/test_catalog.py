@@ -288,6 +288,10 @@ def test_a_renamed_recording_counts_once_in_its_trips_splits(sim_trip, tmp_path)
     assert len(storage.read("splits").to_pylist()) == 2  # the old name's row stays (its split)
     (t,) = C.trips(storage, CFG)
     assert t.recordings == 1 and sum(t.splits.values()) == 1  # before: 2
+    for key in storage.keys("splits"):  # sweep 16, M3: a lost splits part, until build
+        storage.delete_key("splits", key)
+    (t,) = C.trips(storage, CFG)
+    assert t.splits == {"train": 1}  # before: {} ("no split") until the next build
 
 
 @pytest.mark.parametrize("quick", [False, True])
