@@ -403,10 +403,26 @@ def update_splits(
                 # other bytes (a re-export, a trimmed copy): the name's split unless their
                 # frames are held out elsewhere
                 inherited[p["recording"]] = known
+            elif (
+                known
+                and known != existing[p["recording"]]
+                and known
+                == _most_held_out(
+                    {from_colour, _shared_frames_split(storage, p, by_stamp, compared=True)}
+                )
+            ):
+                # other bytes under a held-out name whose frames, compared pixel for pixel (or
+                # depth for depth), are a less held-out recording's: a training recording's
+                # frames (a JPEG copy, an image's new pixels) were scored as test data (sweep
+                # 17, Y1, Y2). Never on stamps alone: test data must not become training data
+                inherited[p["recording"]] = known
+                key = split_key(cultivar, trip, p["recording"])
+                restored[key] = (existing[p["recording"]], known)
         held = trip_splits.get(trip, set())
         if forced is None and len(held) == 1 and (held_as := next(iter(held))) in _HELD_OUT:
-            for p in group:
-                if p["recording"] not in existing and p["recording"] not in inherited:
+            for p in group:  # unless their frames are more held out elsewhere
+                was = inherited.get(p["recording"])
+                if p["recording"] not in existing and (not was or _RANK[held_as] > _RANK[was]):
                     inherited[p["recording"]] = held_as
                     joined[split_key(cultivar, trip, p["recording"])] = held_as
         assigned = assign_splits(
@@ -529,7 +545,10 @@ def _shared_colour_split(
 
 
 def _shared_frames_split(
-    storage: Storage, part: dict, by_stamp: dict[int, set[tuple[str, str | None]]]
+    storage: Storage,
+    part: dict,
+    by_stamp: dict[int, set[tuple[str, str | None]]],
+    compared: bool = False,
 ) -> str | None:
     """The split a new recording takes from stored ones whose frames it holds (a renamed or
     trimmed copy): of those sharing frame stamps and, where both are still stored, the colour
@@ -543,15 +562,18 @@ def _shared_frames_split(
         split
         for (split, sha), stamps in shared.items()
         if sha != part["recording_sha256"]
-        and _same_frames(storage, part["recording_sha256"], sha, stamps[:3])
+        and _same_frames(storage, part["recording_sha256"], sha, stamps[:3], compared)
     }
     return next((s for s in ("test", "validation", "train") if s in splits), None)
 
 
-def _same_frames(storage: Storage, new: str, old: str | None, stamps: list[int]) -> bool:
+def _same_frames(
+    storage: Storage, new: str, old: str | None, stamps: list[int], compared: bool = False
+) -> bool:
     """Whether two recordings' frames at `stamps` are the same frames: the same colour bytes,
     or the same depth bytes (a copy whose colour was re-encoded, to JPEG say, keeps its
-    lossless depth); true when the old recording's frames are no longer stored."""
+    lossless depth); true when the old recording's frames are no longer stored, unless
+    `compared` (the frames must be there to compare)."""
 
     def frames(sha: str) -> dict[int, tuple[bytes, bytes | None]]:
         t = storage.read_key(FRAMES, sha, ["stamp_ns", "colour", "depth"]).to_pylist()
@@ -559,7 +581,7 @@ def _same_frames(storage: Storage, new: str, old: str | None, stamps: list[int])
 
     before = frames(old) if old else {}
     if not before:
-        return True
+        return not compared
     now = frames(new)
     return all(
         s in now
@@ -840,10 +862,11 @@ def pepper_labels_warning(storage: Storage, plan: BuildPlan) -> str | None:
 def restored_splits_warning(plan: BuildPlan) -> str:
     some = sorted(plan.restored_splits.items())
     return (
-        f"{len(some)} recording(s) keep the split their bytes were built as, not the one their "
-        "splits row or name says (a row edited by hand, or bytes moved onto a stored name): "
-        "a split never changes (models may have trained on them): "
-        + ", ".join(f"{k} says {was}, built as {built}" for k, (was, built) in some[:5])
+        f"{len(some)} recording(s) keep the split their bytes were built as, or their frames "
+        "hold elsewhere, not the one their splits row or name says (a row edited by hand, bytes "
+        "moved onto a stored name, new bytes holding another recording's frames): a split never "
+        "changes (models may have trained on them): "
+        + ", ".join(f"{k} says {was}, keeps {built}" for k, (was, built) in some[:5])
         + ("; ..." if len(some) > 5 else "")
         + " (to hold recordings out, ingest them into another trip and build it with --split)"
     )

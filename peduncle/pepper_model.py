@@ -41,7 +41,8 @@ def train_pepper_model(
     splits: dict[str, str] | None = None,
 ) -> tuple[PepperModel, str]:
     """Fit the HSV naive Bayes on the training recordings' fruit pixels; held-out pixel P/R.
-    `splits` (`split_key` -> split), when given, are splits not yet stored, over the stored.
+    `splits` (`split_key` -> split), when given, are splits not yet stored, over the stored;
+    frames of recordings with no split yet are left out.
 
     A frame's fruit pixels are its own fruit polygons (the frames dataset's ``fruit`` column,
     from `ingest-images` labels), else the simulator's truth in `fruit_labels` (a trip's
@@ -66,6 +67,11 @@ def train_pepper_model(
         *(frames.column(c).to_pylist() for c in columns), strict=True
     ):
         where = f"{cultivar}/{trip}/{rec} @ {ns}"
+        split = splits.get(split_key(cultivar, trip, rec))
+        if split is None:
+            # a recording no build has split yet (another trip, built later maybe as test):
+            # once taken as training data, and then held out (sweep 17, Y3)
+            continue
         if own is not None:
             png, fruit = own, decode_png(own, np.uint8, f"fruit polygons of {where}") > 0
         elif (png := masks.get((rec, ns))) is not None:
@@ -79,7 +85,7 @@ def train_pepper_model(
                 f"the frame is {rgb.shape[1]}x{rgb.shape[0]}"
             )
         hsv = rgb_to_hsv(rgb).reshape(-1, 3)
-        if splits.get(split_key(cultivar, trip, rec), TRAIN) == TRAIN:
+        if split == TRAIN:
             used.add(sha)
             if own is not None:
                 polygons.append(_polygons_entry(sha, ns, own))

@@ -1,5 +1,6 @@
 """Build: RoIs, crops, 3D boxes and labelled points from the frames dataset."""
 
+import shutil
 from pathlib import Path
 
 import cv2
@@ -409,7 +410,7 @@ def test_a_splits_row_edited_to_hold_out_a_built_recording_is_put_back_and_said(
     _set_split(copy, sha256_text(f"{r['cultivar']}/{r['trip']}", 32), r, "test")
     s = B.build(copy)
     [said] = [w for w in s.warnings if "edited by hand" in w]
-    assert f"{r['recording']} says test, built as train" in said
+    assert f"{r['recording']} says test, keeps train" in said
     now = {x["recording"]: x["split"] for x in copy.read("splits").to_pylist()}
     assert now[r["recording"]] == "train"
     assert B.build(copy).warnings == []  # put back: said once
@@ -517,7 +518,7 @@ def test_trained_bytes_moved_onto_a_held_out_name_stay_training_data(built, trip
     ingest_paths([onto], copy, IngestOptions(trip=held["trip"]))  # replaces the held-out bytes
     s = B.build(copy)
     [said] = [w for w in s.warnings if "keep the split their bytes were built as" in w]
-    assert f"{held['recording']} says test, built as train" in said
+    assert f"{held['recording']} says test, keeps train" in said
     now = {
         r["recording"]: r["split"]
         for r in copy.read("splits").to_pylist()
@@ -609,3 +610,21 @@ def test_a_build_that_fails_for_want_of_a_pepper_model_draws_no_splits(tmp_path)
     s = B.build(storage, trip="t3", forced_split="test", fruit_labels=labels, with_features=False)
     assert not any("never changes" in w for w in s.warnings)
     assert {r["split"] for r in storage.read("splits").to_pylist() if r["trip"] == "t3"} == {"test"}
+
+
+def test_the_pepper_model_trains_only_on_recordings_with_a_split(tmp_path):
+    """Sweep 17, Y3: `build --trip t1` trained the pepper model on t2's frames too (no split
+    yet: taken as training), then `build --split test --trip t2` held them out: the pepper
+    detector's held-out figures were of its own training frames (recall 0.647 -> 0.706)."""
+    storage = Storage(tmp_path / "st")
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    for seed, trip in ((35, "t1"), (36, "t2")):
+        _ingest_new_trip(storage, tmp_path / trip, seed, trip)
+        for f in (tmp_path / trip / "ground_truth").iterdir():
+            shutil.copy(f, labels / f.name)
+    s = B.build(storage, trip="t1", fruit_labels=labels, with_features=False)
+    path = artefacts.resolve(storage, PEPPER_MODEL, s.pepper_model)
+    manifest = artefacts.read_manifest(storage, path)
+    t1 = {p["recording_sha256"] for p in B.frame_parts(storage, trip="t1")}
+    assert set(manifest["trained_on"]["frames_parts"]) == t1  # before: t2's parts too

@@ -347,48 +347,143 @@ def test_ground_truth_follows_a_recording_moved_or_renamed(sim_trip, tmp_path, c
     record("moved-or-renamed-recording-truth", outcome="ok")
 
 
-def test_frames_written_out_as_images_keep_their_recordings_split(sim_trip, tmp_path, capsys):
-    """Sweep 15, W1: a held-out trip's frames written out as PNGs (other bytes: another
-    encoder), labelled and ingested with ingest-images into another trip, were split as new
-    recordings: some went to training, and the held-out report still said "held out"; a
-    training trip's frames drawn into test the same way."""
-    from tests.colour_images import HEADER, _csv_json
-
-    write_trip(tmp_path / "other", TripSpec(cultivars=("ducati",), recordings=1, seed=11))
-    store = str(tmp_path / "st")
-    storage = Storage(store)
+@pytest.fixture(scope="module")
+def trained_and_held_out(sim_trip, tmp_path_factory):
+    """A store of two trips: `trained` (seed 11, built as train) and `heldout` (`sim_trip`,
+    built as test); each test copies it."""
+    base = tmp_path_factory.mktemp("held-out-store")
+    write_trip(base / "other", TripSpec(cultivars=("ducati",), recordings=1, seed=11))
+    store = str(base / "st")
     for trip, folder, split in (
-        ("trained", tmp_path / "other", "train"),  # first: the pepper model trains on it
+        ("trained", base / "other", "train"),  # first: the pepper model trains on it
         ("heldout", sim_trip, "test"),
     ):
         argv = ["ingest", str(folder / "recordings"), "--trip", trip]
         assert main([*argv, "--annotations", str(folder / "annotations"), "--storage", store]) == 0
         gt = ["--fruit-labels", str(folder / "ground_truth")]
         assert main(["build", "--trip", trip, "--split", split, *gt, "--storage", store]) == 0
-    images = tmp_path / "images"
-    images.mkdir()
-    rows, split_of = [HEADER], {}
+    return base
+
+
+def _copy_store(base: Path, tmp_path: Path) -> tuple[str, Storage]:
+    store = shutil.copytree(base / "st", tmp_path / "st")
+    return str(store), Storage(store)
+
+
+def _write_images(folder: Path, frames: list[dict]) -> Path:
+    """Each of `frames` (rows with `name` and `colour`) written out as `<name>.png` by another
+    PNG encoder (other bytes, the same pixels), with a VIA labels file of one fruit box each."""
+    from tests.colour_images import HEADER, _csv_json
+
+    folder.mkdir(parents=True)
+    rows = [HEADER]
+    for r in frames:
+        pixels = cv2.imdecode(np.frombuffer(r["colour"], np.uint8), cv2.IMREAD_COLOR)
+        cv2.imwrite(str(folder / f"{r['name']}.png"), pixels, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        assert (folder / f"{r['name']}.png").read_bytes() != r["colour"]  # not byte for byte
+        box = {"name": "rect", "x": 200, "y": 150, "width": 120, "height": 120}
+        rows.append(f"{r['name']}.png,1,{{}},1,0,{_csv_json(box)},{_csv_json({'Type': 'fruit'})}\n")
+    (folder / "labels.csv").write_text("".join(rows))
+    return folder
+
+
+def _ingest_images(folder: Path, trip: str, store: str) -> None:
+    argv = ["ingest-images", str(folder), "--labels", str(folder / "labels.csv")]
+    assert main([*argv, "--cultivar", "ducati", "--trip", trip, "--storage", store]) == 0
+
+
+def _splits(storage: Storage, trip: str) -> dict[str, str]:
+    return {
+        r["recording"]: r["split"] for r in storage.read(SPLITS).to_pylist() if r["trip"] == trip
+    }
+
+
+def test_frames_written_out_as_images_keep_their_recordings_split(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 15, W1: a held-out trip's frames written out as PNGs (other bytes: another
+    encoder), labelled and ingested with ingest-images into another trip, were split as new
+    recordings: some went to training, and the held-out report still said "held out"; a
+    training trip's frames drawn into test the same way."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
     frames = storage.read(FRAMES, columns=["trip", "stamp_ns", "colour"]).to_pylist()
     for r in frames:
-        name = f"{r['trip']}_{r['stamp_ns']}.png"
-        pixels = cv2.imdecode(np.frombuffer(r["colour"], np.uint8), cv2.IMREAD_COLOR)
-        cv2.imwrite(str(images / name), pixels, [cv2.IMWRITE_PNG_COMPRESSION, 9])
-        assert (images / name).read_bytes() != r["colour"]  # pixel for pixel, not byte for byte
-        box = {"name": "rect", "x": 200, "y": 150, "width": 120, "height": 120}
-        rows.append(f"{name},1,{{}},1,0,{_csv_json(box)},{_csv_json({'Type': 'fruit'})}\n")
-        split_of[Path(name).stem] = "test" if r["trip"] == "heldout" else "train"
-    (images / "labels.csv").write_text("".join(rows))
-    argv = ["ingest-images", str(images), "--labels", str(images / "labels.csv")]
-    assert main([*argv, "--cultivar", "ducati", "--trip", "labelled", "--storage", store]) == 0
+        r["name"] = f"{r['trip']}_{r['stamp_ns']}"
+    _ingest_images(_write_images(tmp_path / "images", frames), "labelled", store)
     capsys.readouterr()
     assert main(["build", "--trip", "labelled", "--storage", store]) == 0
     said = " ".join(capsys.readouterr().err.split())
     assert f"{len(frames)} new recording(s) or image(s) hold frames of stored recordings" in said
     assert "takes test from ducati/heldout/" in said
-    got = {
-        r["recording"]: r["split"]
-        for r in storage.read(SPLITS).to_pylist()
-        if r["trip"] == "labelled"
-    }
-    assert got == split_of  # before: drawn afresh, some of the held-out frames into train
+    split_of = {r["name"]: "test" if r["trip"] == "heldout" else "train" for r in frames}
+    assert _splits(storage, "labelled") == split_of  # before: drawn afresh, some into train
     record("frames-written-out-as-images", outcome="ok")
+
+
+def test_a_held_out_name_given_a_training_frames_pixels_becomes_training_data(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 17, Y1: img_a, written out from a held-out frame, took test; re-exported under
+    the same name from a training frame (numbered exports of two trips), it stayed test, unsaid:
+    a frame the models learnt from was scored as held out."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    frames = storage.read(FRAMES, columns=["trip", "colour"]).to_pylist()
+    held = next(r for r in frames if r["trip"] == "heldout")
+    trained = next(r for r in frames if r["trip"] == "trained")
+    _ingest_images(_write_images(tmp_path / "a", [{**held, "name": "img_a"}]), "t3", store)
+    assert main(["build", "--trip", "t3", "--storage", store]) == 0
+    assert _splits(storage, "t3") == {"img_a": "test"}
+    _ingest_images(_write_images(tmp_path / "b", [{**trained, "name": "img_a"}]), "t3", store)
+    capsys.readouterr()
+    assert main(["build", "--trip", "t3", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "ducati/t3/img_a says test, keeps train" in said
+    assert _splits(storage, "t3") == {"img_a": "train"}  # before: test
+    record("held-out-name-given-training-pixels", outcome="ok")
+
+
+def test_a_jpeg_copy_of_a_training_recording_under_a_held_out_name_stays_training_data(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 17, Y2: a training recording re-exported with JPEG colour (its depth byte for
+    byte) and named as a held-out recording replaced it and was scored as test data (filtered
+    F1 0.305 -> 0.389), unsaid: the fourteenth sweep's V5 fix covered identical bytes only."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    spec = TripSpec(cultivars=("ducati",), recordings=1, seed=11, colour="jpeg")
+    write_trip(tmp_path / "jpeg", spec)
+    [copy] = (tmp_path / "jpeg" / "recordings").glob("*.mcap")
+    [held] = _splits(storage, "heldout")
+    (tmp_path / "late").mkdir()
+    shutil.copy(copy, tmp_path / "late" / f"{held}.mcap")
+    assert main(["ingest", str(tmp_path / "late"), "--trip", "heldout", "--storage", store]) == 0
+    capsys.readouterr()
+    assert main(["build", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert f"ducati/heldout/{held} says test, keeps train" in said
+    assert _splits(storage, "heldout") == {held: "train"}  # before: test
+    record("jpeg-copy-of-training-under-held-out-name", outcome="ok")
+
+
+def test_a_late_recording_of_a_held_out_trip_stays_held_out_when_an_image_of_it_trained(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 17, Y4: a frame of a recording written out as an image and drawn into training,
+    then the recording ingested into the all-test trip: it took the image's train split over
+    the trip's test (the sixteenth sweep's X3 rule lost to a random draw)."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    spec = TripSpec(cultivars=("ducati",), recordings=1, seed=13, trip="late")
+    write_trip(tmp_path / "late", spec)
+    scratch = Storage(tmp_path / "scratch")
+    ingest_paths([tmp_path / "late" / "recordings"], scratch, IngestOptions())
+    frame = scratch.read(FRAMES, columns=["colour"]).to_pylist()[0]
+    _ingest_images(_write_images(tmp_path / "img", [{**frame, "name": "frame_0001"}]), "t3", store)
+    assert main(["build", "--trip", "t3", "--storage", store]) == 0
+    assert _splits(storage, "t3") == {"frame_0001": "train"}  # one image: drawn train
+    argv = ["ingest", str(tmp_path / "late" / "recordings"), "--trip", "heldout"]
+    assert main([*argv, "--storage", store]) == 0
+    capsys.readouterr()
+    assert main(["build", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "are held out too" in said
+    assert set(_splits(storage, "heldout").values()) == {"test"}  # before: the late one train
+    record("late-recording-with-a-trained-image", outcome="ok")
