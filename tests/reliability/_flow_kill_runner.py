@@ -12,7 +12,10 @@ POINT is where the first time ends the process with SIGKILL:
   its temporary artefact directory, before its manifest and the rename into place;
 - ``export``: after the first model's detections were committed, half-way through writing its
   Foxglove MCAP (the second model not detected yet);
-- ``report``: when the first report file's bytes are in its temporary file, before the rename.
+- ``report``: when the first report file's bytes are in its temporary file, before the rename;
+- ``term-group``, ``kill-group``: in training, as MiniInception starts reading its crops, SIGTERM
+  or SIGKILL to the whole process group (as ``timeout``, a terminal or systemd send; start the
+  runner in a session of its own).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import time
 from contextlib import contextmanager
 
 
@@ -86,6 +90,19 @@ def main(argv: list[str]) -> int:
             die()
 
         S.Storage.write_bytes = write_bytes
+    elif point in ("term-group", "kill-group"):
+        from peduncle_flows import train as FT
+
+        original_stage = FT.LoggedProgress.stage
+        signum = signal.SIGTERM if point == "term-group" else signal.SIGKILL
+
+        def stage(self, text):
+            original_stage(self, text)
+            if self.kind == "miniinception" and text == "reading RoI crops":
+                print(f"signalled at {time.time():.3f}", file=sys.stderr, flush=True)
+                os.killpg(0, signum)
+
+        FT.LoggedProgress.stage = stage
     elif point != "none":
         raise SystemExit(f"unknown point {point!r}")
     from peduncle.cli import main as cli

@@ -11,11 +11,13 @@ reference run and the reruns run in this process.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -210,6 +212,54 @@ def test_same_trip_twice_at_once(sim_trip, reference, env, tmp_path):
     assert b"Traceback" not in ea + eb, (ea + eb).decode()[-6000:]  # no task failed and retried
     diff = differences(state(store), reference)
     assert not diff, diff
+
+
+def _servers_on(port: str) -> list[str]:
+    """The live processes serving the Prefect API on `port` (Linux: read from /proc)."""
+    found = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        with contextlib.suppress(OSError):
+            args = cmdline.read_bytes().split(b"\0")
+            if b"uvicorn" in args and port.encode() in args:
+                found.append(cmdline.parent.name)
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="reads /proc")
+@pytest.mark.parametrize(("point", "code"), [("term-group", 143), ("kill-group", -9)])
+def test_signal_to_the_process_group_with_the_embedded_server(sim_trip, tmp_path, point, code):
+    """SIGTERM (or SIGKILL) to the whole process group in training, with Prefect's embedded
+    server (no PREFECT_API_URL): SIGTERM exits 143 within seconds (once the server died with the
+    group and the run hung, retrying its API calls); after either, no server is left running."""
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PREFECT_SERVER_ANALYTICS_ENABLED="false")
+    p = subprocess.Popen(
+        [*RUNNER, point, "--", *_args(sim_trip, tmp_path / "storage")],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,  # its own process group: the signal reaches it, not pytest
+    )
+    try:
+        _, err = p.communicate(timeout=400)  # the hang: minutes (each API call retried)
+        ended = time.time()
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, 9)
+    text = err.decode()
+    assert p.returncode == code, text[-3000:]
+    signalled = re.search(r"signalled at ([\d.]+)", text)
+    assert signalled, text[-3000:]
+    if code == 143:
+        assert "error: terminated: what was written before is kept" in text, text[-3000:]
+        assert ended - float(signalled[1]) < 30, text[-3000:]  # ~3 s here
+    port = re.search(r"Starting temporary server on http://127\.0\.0\.1:(\d+)", text)
+    assert port, text[-3000:]
+    deadline = time.monotonic() + 15  # the server's own shutdown, after a SIGKILL
+    while _servers_on(port[1]) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _servers_on(port[1]), "the embedded server outlived the run"
 
 
 # ------------------------------------------------- the pieces, fast (no flow, no subprocess run)
