@@ -306,7 +306,7 @@ class SplitUpdate:
     splits: dict[str, str]
     # split_key -> (the stored split, the bytes' own) of recordings whose splits row says another
     # split than their bytes were built as (a row edited by hand to hold them out, bytes moved
-    # or renamed onto a stored name): the bytes' own split stands
+    # or renamed onto a stored name), or than the frames new bytes under it hold: theirs stands
     restored: dict[str, tuple[str, str]]
     # split_key -> (split, a stored recording's split_key) of new recordings that took that
     # recording's split because they hold its colour frames (images written out from it)
