@@ -59,16 +59,8 @@ def build_flow(
         "forced_split": split,
     }
     the_plan = plan(storage, cfg, options)
-    if the_plan.kept_splits:
-        logger.warning(B.kept_splits_warning(the_plan, split))
-    if the_plan.restored_splits:
-        logger.warning(B.restored_splits_warning(the_plan))
-    if the_plan.shared_splits:
-        logger.warning(B.shared_splits_warning(the_plan))
-    if the_plan.joined_splits:
-        logger.warning(B.joined_splits_warning(the_plan))
-    if stale_pepper := B.pepper_labels_warning(Storage(storage), the_plan):
-        logger.warning(stale_pepper)
+    for warning in B.plan_warnings(Storage(storage), the_plan, split):
+        logger.warning(warning)
     parts = [
         f.result()
         for f in build_one.map(unmapped(storage), unmapped(cfg), unmapped(the_plan), the_plan.todo)

@@ -904,6 +904,19 @@ def joined_splits_warning(plan: BuildPlan) -> str:
     )
 
 
+def plan_warnings(storage: Storage, plan: BuildPlan, forced_split: str | None) -> list[str]:
+    """What a build says before it starts: splits kept, restored, shared or joined, and a
+    pepper model trained on labels corrected since (the command and the flow alike)."""
+    said = [
+        kept_splits_warning(plan, forced_split) if plan.kept_splits else None,
+        restored_splits_warning(plan) if plan.restored_splits else None,
+        shared_splits_warning(plan) if plan.shared_splits else None,
+        joined_splits_warning(plan) if plan.joined_splits else None,
+        pepper_labels_warning(storage, plan),
+    ]
+    return [w for w in said if w]
+
+
 def build(
     storage: Storage,
     cfg: PipelineConfig = PipelineConfig(),
@@ -930,16 +943,7 @@ def build(
         retrain_pepper=retrain_pepper,
     )
     summary = BuildSummary(pepper_model=plan.pepper_model, parts_up_to_date=plan.up_to_date)
-    if plan.kept_splits:
-        summary.warnings.append(kept_splits_warning(plan, forced_split))
-    if plan.restored_splits:
-        summary.warnings.append(restored_splits_warning(plan))
-    if plan.shared_splits:
-        summary.warnings.append(shared_splits_warning(plan))
-    if plan.joined_splits:
-        summary.warnings.append(joined_splits_warning(plan))
-    if stale_pepper := pepper_labels_warning(storage, plan):
-        summary.warnings.append(stale_pepper)
+    summary.warnings += plan_warnings(storage, plan, forced_split)
     if on_start:
         keys = {p["recording_sha256"] for p in plan.todo}
         on_start(

@@ -303,18 +303,13 @@ def build_states(storage: Storage, cfg: PipelineConfig, trip: str | None) -> dic
     parts = frame_parts(storage, trip=trip)
     pepper = latest_version(storage, PEPPER_MODEL)
     hashes = {wf: build_hash(cfg, pepper, wf) for wf in (True, False)} if pepper else {}
-    rows = {
-        name: _read(storage, name, ["recording_sha256", "build_hash", "trip"], trip)
-        for name in (ROIS, POINTS)
-    }
+    cols = ["recording_sha256", "build_hash", "trip"]
+    rows = {ROIS: _read(storage, ROIS, [*cols, "pepper_points"], trip)}
+    rows[POINTS] = _read(storage, POINTS, cols, trip)
     stored = {name: {r["recording_sha256"]: r["build_hash"] for r in rows[name]} for name in rows}
     # a RoI with depth has a points row: its points part lost, the recording is not built (as
     # `plan_build` judges it; once "done", and the next detect failed: sweep 16, M2)
-    with_points = {
-        r["recording_sha256"]
-        for r in _read(storage, ROIS, ["recording_sha256", "pepper_points"], trip)
-        if r["pepper_points"] is not None
-    }
+    with_points = {r["recording_sha256"] for r in rows[ROIS] if r["pepper_points"] is not None}
     for sha, h in built_without_rois(storage, parts).items():  # built: no RoI found
         stored[ROIS].setdefault(sha, h)
     out: dict[str, dict] = {}
