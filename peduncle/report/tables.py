@@ -496,10 +496,16 @@ def depth_coverage(dets: list[dict], models: list[dict]) -> dict:
     with points was scored point-wise (filter, pose); a colour-only one (no points, no filtered
     counts) pixel-wise only. ``kind``: `COLOUR_ONLY` (no RoI with depth), `MIXED` or
     `WITH_DEPTH`. Without detections (metrics kept, detections gone), the metrics' counts of
-    point and pixel RoIs decide and the counts are the largest over the models."""
+    point and pixel RoIs decide and the counts are the largest over the models.
+    ``unlabelled_frames``: the frames with RoIs none of whose detections carries labels (raw
+    counts), which no F1 covers (a frame's labels are every model's; sweep 16, M1)."""
 
     def key(d: dict) -> tuple:
         return (d["cultivar"], d["recording"], d["stamp_ns"], d["pepper_index"])
+
+    labelled: dict[tuple, bool] = {}
+    for d in dets:
+        labelled[key(d)[:3]] = labelled.get(key(d)[:3], False) or d["raw_tp"] is not None
 
     if dets:
         depth = {key(d): bool(d["is_target"]) for d in dets if d["n_points"] > 0}
@@ -523,4 +529,5 @@ def depth_coverage(dets: list[dict], models: list[dict]) -> dict:
         "rois_with_depth": with_depth,
         "rois_without_depth": without,
         "targets_without_depth": targets_without,
+        "unlabelled_frames": sum(not v for v in labelled.values()),
     }

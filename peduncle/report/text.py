@@ -84,7 +84,18 @@ def _frames_of(split: str, noun: str) -> str:
     return f"the {noun} of the {split} split ({split_note(split)})"
 
 
-def _colour_only_sentences(who: str, trip: str, split: str, best: dict) -> list[str]:
+def _unlabelled(coverage: dict, noun: str) -> list[str]:
+    """What the F1 figures leave out: the page's frames with RoIs but no labels (sweep 16, M1:
+    the count of frames included them unsaid)."""
+    n = coverage.get("unlabelled_frames") or 0
+    if not n:
+        return []
+    return [f"{n} of these {noun} carry no peduncle labels, so no F1 figure covers them."]
+
+
+def _colour_only_sentences(
+    who: str, trip: str, split: str, best: dict, coverage: dict
+) -> list[str]:
     """The summary of a colour-only page: what was measured (pixels inside the RoIs), nothing
     about points, poses or cuts."""
     out = [
@@ -96,6 +107,7 @@ def _colour_only_sentences(who: str, trip: str, split: str, best: dict) -> list[
         'was estimated and no cut could be checked (see "What cannot be measured without '
         'depth" above).',
     ]
+    out += _unlabelled(coverage, "images")
     f1, oracle = best.get("pixel_f1_at_operating"), best.get("pixel_best_f1")
     p, r = best.get("pixel_precision_at_operating"), best.get("pixel_recall_at_operating")
     if f1 is None:
@@ -204,7 +216,7 @@ def summary_sentences(
     who = "all cultivars together" if cultivar == ALL_CULTIVARS else f"cultivar {cultivar}"
     kind = (coverage or {}).get("kind")
     if kind == "colour-only":
-        out = _colour_only_sentences(who, trip, split, best)
+        out = _colour_only_sentences(who, trip, split, best, coverage or {})
     else:
         out = _depth_sentences(who, trip, split, best, coverage or {})
     if previous is None:
@@ -260,6 +272,7 @@ def _depth_sentences(who: str, trip: str, split: str, best: dict, coverage: dict
         f"{best['peduncles_found']} of "
         + (f"the {best['targets']} target fruit." if missed > 0 else f"those {seen} fruit."),
     ]
+    out += _unlabelled(coverage, "close-ups")
     if coverage.get("kind") == "mixed":
         n, k = coverage["rois_without_depth"], coverage.get("targets_without_depth")
         targets = "" if not k else f", {k} of them target fruit (which could get no pose),"

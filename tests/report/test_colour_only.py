@@ -166,8 +166,8 @@ def test_index_and_trends_with_colour_only_trips(colour):
 
 def test_depth_coverage():
     det = {"cultivar": "c", "recording": "r", "stamp_ns": 1, "is_target": True}
-    point = {**det, "pepper_index": 0, "n_points": 10, "filtered_tp": [1]}
-    pixel = {**det, "pepper_index": 1, "n_points": 0, "filtered_tp": None}
+    point = {**det, "pepper_index": 0, "n_points": 10, "raw_tp": [1], "filtered_tp": [1]}
+    pixel = {**det, "pepper_index": 1, "n_points": 0, "raw_tp": [1], "filtered_tp": None}
     assert depth_coverage([point], [])["kind"] == WITH_DEPTH
     only = depth_coverage([pixel, {**pixel, "model": "other"}], [])  # two models, one RoI
     assert only["kind"] == COLOUR_ONLY and only["colour_only"] and not only["points"]

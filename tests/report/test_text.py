@@ -79,3 +79,24 @@ def test_detections_of_two_versions_on_a_page_are_said():
         "colour-only-all": {"v9": ["ducati", "mercuno"]},
         "pfh-svm-all": {"v1": ["ducati"], "v2": ["mercuno"]},
     }
+
+
+def test_frames_without_labels_are_said_not_to_be_covered_by_f1():
+    """Sweep 16, M1: "6 camera close-ups" counted frames without labels, which no F1 covers,
+    unsaid."""
+    from peduncle.report.tables import depth_coverage
+
+    def det(stamp: int, labelled: bool, model: str = "pfh-svm-all") -> dict:
+        tp = [1] if labelled else None
+        frame = {"cultivar": "ducati", "recording": "r", "stamp_ns": stamp, "pepper_index": 0}
+        return frame | {"model": model, "is_target": True, "n_points": 10, "raw_tp": tp}
+
+    # frame 3: labelled, its RoI's counts of one model only (the other's gone: still labelled)
+    dets = [det(1, True), det(2, False), det(2, False, "other"), det(3, False), det(3, True)]
+    coverage = depth_coverage(dets, [])
+    assert coverage["unlabelled_frames"] == 1
+    m = _model("pfh-svm-all", frames=6)
+    summary, _ = summary_sentences("ducati", TRIP, "test", [m], None, [], coverage)
+    assert "1 of these close-ups carry no peduncle labels, so no F1 figure covers them." in summary
+    summary, _ = summary_sentences("ducati", TRIP, "test", [m], None, [], depth_coverage([], [m]))
+    assert not any("no peduncle labels" in s for s in summary)
