@@ -333,6 +333,7 @@ def test_a_cultivar_model_is_judged_on_its_cultivars_recordings_only(tmp_path_fa
 
     (why,) = stale_figures(storage, CFG, t.trip, {"colour-only-ducati", "colour-only-all"})
     assert why.startswith("colour-only-all's figures are stale (1 of 2 recordings")
+    assert "run detect and evaluate (`--model colour-only-all" in why
 
 
 def test_metrics_of_detections_made_again_since_are_stale(store, tmp_path):
@@ -355,7 +356,7 @@ def test_metrics_of_detections_made_again_since_are_stale(store, tmp_path):
     paths = write_reports(copy, other, TRIP)
     assert any(
         w.startswith("colour-only-all's figures are stale (scored from other detections")
-        and "evaluate (`--model colour-only-all" in w
+        and ": run evaluate (`--model colour-only-all" in w  # detections are current
         for w in paths.warnings
     ), paths.warnings
 

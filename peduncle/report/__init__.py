@@ -258,9 +258,12 @@ def stale_figures(storage: Storage, cfg: PipelineConfig, trip: str, models: set[
     for m, steps in sorted(info.models.items()):
         if m in models and steps["metrics"]["state"] == STALE:
             why = steps["metrics"].get("detail") or steps["detections"].get("detail")
+            # detections up to date (made again since, truth or pose errors gone): evaluate
+            # alone; once every stale page said "run detect and evaluate"
+            run = "evaluate" if steps["detections"]["state"] == DONE else "detect and evaluate"
             out.append(
-                f"{m}'s figures are stale ({why or 'its detections changed'}): run detect and "
-                f"evaluate (`--model {m} --trip {trip}`), then report again."
+                f"{m}'s figures are stale ({why or 'its detections changed'}): run {run} "
+                f"(`--model {m} --trip {trip}`), then report again."
             )
     return out
 
