@@ -614,8 +614,13 @@ def trips(
             own = [r for r in trip_rois if cultivar in (None, r["cultivar"])]
             roi_parts = {r["recording_sha256"] for r in own}
             depth_parts = {r["recording_sha256"] for r in own if r["pepper_points"] is not None}
-            if points_only and roi_parts and not depth_parts and not rows:
+            why = None
+            if cultivar is not None and trip_rois and not own and not rows:
+                # detect passes over the trip: once "missing" for good
+                why = f"no {cultivar} recording: {m} scores {cultivar}'s"
+            elif points_only and roi_parts and not depth_parts and not rows:
                 why = f"no recording with depth: {m} scores 3D points"
+            if why:
                 na = {"state": NOT_APPLICABLE, "versions": [], "detail": why}
                 steps[m] = {"detections": na, "metrics": na, "report": na}
                 continue

@@ -336,6 +336,26 @@ def test_a_cultivar_model_is_judged_on_its_cultivars_recordings_only(tmp_path_fa
     assert "run detect and evaluate (`--model colour-only-all" in why
 
 
+def test_a_cultivar_model_of_a_trip_without_that_cultivar_is_not_applicable(store, tmp_path):
+    """A model of mercuno on a ducati-only trip: detect passes over the trip, yet `trips`
+    called its steps missing for good."""
+    import shutil
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    models = Path(copy.models_path())
+    shutil.copytree(models / "colour-only-all", models / "colour-only-mercuno")
+    (t,) = C.trips(copy, CFG, quick=True)
+    steps = t.models["colour-only-mercuno"]
+    assert [steps[s]["state"] for s in ("detections", "metrics", "report")] == [
+        C.NOT_APPLICABLE
+    ] * 3
+    assert (
+        steps["detections"]["detail"]
+        == "no mercuno recording: colour-only-mercuno scores mercuno's"
+    )
+    assert t.models["colour-only-all"]["detections"]["state"] == C.DONE
+
+
 def test_metrics_of_detections_made_again_since_are_stale(store, tmp_path):
     """Sweep 16, X1: detect again with the same model version (another filter, or RoIs rebuilt
     from corrected labels): `trips` called metrics and report done (versions alone), and the
