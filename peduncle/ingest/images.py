@@ -23,7 +23,7 @@ from ..hashing import bytes_sha256, colour_sha256, file_sha256, pixels_sha256
 from ..names import check_date, check_slug
 from ..recording.decode import MAX_IMAGE_PIXELS, FrameError, check_encoded
 from ..recording.reader import RecordingError
-from ..storage import Storage
+from ..storage import DATASETS, Storage
 from .plan import nfc
 from .problems import Problem, error_rows, strict_failure
 
@@ -60,6 +60,13 @@ class ImagesSummary:
 
 
 SHOWN_ERRORS = 5  # problems the summary names (all are in ingest_errors)
+
+
+def images_lock(cultivar: str, trip: str) -> str:
+    """The lock name of a cultivar's and trip's images (a digest: names may hold any
+    character), held by `ingest_images` from reading the stored images to its last commit."""
+    key = "\0".join((cultivar, trip)).encode()
+    return f"{FRAMES}-images-{bytes_sha256(key)[:32]}"
 
 
 def _image_format(data: bytes) -> str | None:
@@ -295,62 +302,67 @@ def ingest_images(
         stems.clear()
         if found:
             raise RecordingError(strict_failure(str(labels_file), found).args[0])
-    # an image is known by its name in its cultivar and trip, as a recording is: new bytes
-    # under a stored name (edited, re-saved) replace the earlier ones, never sit beside them
-    earlier: dict[str, set[str]] = {}
-    stored_as: dict[str, tuple[str, str, str]] = {}  # sha256 -> cultivar, trip, name stored
-    stored = storage.read(
-        FRAMES, columns=["cultivar", "trip", "recording", "recording_sha256", "source"]
-    )
-    for r in stored.to_pylist():
-        if r["source"] == "images":
-            stored_as[r["recording_sha256"]] = (r["cultivar"], r["trip"], r["recording"])
-            if (r["cultivar"], r["trip"]) == (cultivar, trip):
-                earlier.setdefault(nfc(r["recording"]), set()).add(r["recording_sha256"])
-    for n, path in enumerate(files, start=1):
-        row, sha, problems, tally = build(path)
-        if first[sha] != path:  # a duplicate: its problem goes with the labels file's
-            general += problems
-            continue
-        was = stored_as.get(sha)
-        if row is not None and was is not None:
-            if was[:2] == (cultivar, trip) and nfc(was[2]) != nfc(path.stem):
-                # a copy under another name (backup_00.png) once replaced the stored image and
-                # its labels: the first name wins, as within one call (the problem goes with the
-                # labels file's: the bytes' own key holds the stored image's)
-                general.append(
-                    Problem(
-                        "frame",
-                        f"{path}: the same bytes as the stored image {was[2]!r}: not ingested again",
-                    )
-                )
-                continue
-            elif was[:2] != (cultivar, trip):  # the bytes move here, as a recording's do: said
-                summary.moved.append(f"{path.stem} (from {was[0]}/{was[1]})")
-        if row is not None:
-            storage.replace(FRAMES, sha, [row], cultivar=cultivar, trip=trip)
-            summary.images += 1
-            # counted once written: an image refused above (a stored copy) once counted as labelled
-            for name in COUNTED:
-                setattr(summary, name, getattr(summary, name) + tally[name])
-            if tally["labels_kept"]:
-                summary.labels_kept.append(path.stem)
-            ignored.update({k[8:]: n for k, n in tally.items() if k.startswith("ignored:")})
-            old = earlier.get(nfc(path.stem), set()) - {sha}
-            for key in sorted(old):  # after the new part is in place
-                storage.delete_key(FRAMES, key)
-                storage.delete_key(INGEST_ERRORS, key)
-            if old:
-                summary.replaced.append(path.stem)
-        storage.replace(
-            INGEST_ERRORS,
-            sha,
-            error_rows(problems, str(path), path.stem, sha, {"cultivar": cultivar, "trip": trip}),
+    # read what is stored and commit under the trip's images lock: two runs of one name at
+    # once each read the other's image as absent and both were kept (two images of one name)
+    with storage.lock(DATASETS, images_lock(cultivar, trip)):
+        # an image is known by its name in its cultivar and trip, as a recording is: new bytes
+        # under a stored name (edited, re-saved) replace the earlier ones, never sit beside them
+        earlier: dict[str, set[str]] = {}
+        stored_as: dict[str, tuple[str, str, str]] = {}  # sha256 -> cultivar, trip, name stored
+        stored = storage.read(
+            FRAMES, columns=["cultivar", "trip", "recording", "recording_sha256", "source"]
         )
-        summary.errors += len(problems)
-        summary.error_reasons += [p.reason for p in problems]
-        if progress:
-            progress(n, len(files))
+        for r in stored.to_pylist():
+            if r["source"] == "images":
+                stored_as[r["recording_sha256"]] = (r["cultivar"], r["trip"], r["recording"])
+                if (r["cultivar"], r["trip"]) == (cultivar, trip):
+                    earlier.setdefault(nfc(r["recording"]), set()).add(r["recording_sha256"])
+        for n, path in enumerate(files, start=1):
+            row, sha, problems, tally = build(path)
+            if first[sha] != path:  # a duplicate: its problem goes with the labels file's
+                general += problems
+                continue
+            was = stored_as.get(sha)
+            if row is not None and was is not None:
+                if was[:2] == (cultivar, trip) and nfc(was[2]) != nfc(path.stem):
+                    # a copy under another name (backup_00.png) once replaced the stored image and
+                    # its labels: the first name wins, as within one call (the problem goes with the
+                    # labels file's: the bytes' own key holds the stored image's)
+                    general.append(
+                        Problem(
+                            "frame",
+                            f"{path}: the same bytes as the stored image {was[2]!r}: not ingested again",
+                        )
+                    )
+                    continue
+                elif was[:2] != (cultivar, trip):  # the bytes move here, as a recording's do: said
+                    summary.moved.append(f"{path.stem} (from {was[0]}/{was[1]})")
+            if row is not None:
+                storage.replace(FRAMES, sha, [row], cultivar=cultivar, trip=trip)
+                summary.images += 1
+                # counted once written: an image refused above (a stored copy) once counted as labelled
+                for name in COUNTED:
+                    setattr(summary, name, getattr(summary, name) + tally[name])
+                if tally["labels_kept"]:
+                    summary.labels_kept.append(path.stem)
+                ignored.update({k[8:]: n for k, n in tally.items() if k.startswith("ignored:")})
+                old = earlier.get(nfc(path.stem), set()) - {sha}
+                for key in sorted(old):  # after the new part is in place
+                    storage.delete_key(FRAMES, key)
+                    storage.delete_key(INGEST_ERRORS, key)
+                if old:
+                    summary.replaced.append(path.stem)
+            storage.replace(
+                INGEST_ERRORS,
+                sha,
+                error_rows(
+                    problems, str(path), path.stem, sha, {"cultivar": cultivar, "trip": trip}
+                ),
+            )
+            summary.errors += len(problems)
+            summary.error_reasons += [p.reason for p in problems]
+            if progress:
+                progress(n, len(files))
     storage.replace(
         INGEST_ERRORS,
         labels_sha,

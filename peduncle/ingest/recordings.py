@@ -31,9 +31,9 @@ import hashlib
 import os
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import AbstractContextManager
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePath
 from typing import Any
@@ -342,7 +342,7 @@ def ingest_recording(
     # Held from reading what is stored of these bytes to the commit of their part: a concurrent
     # ingest of them (one with annotations) must not commit in between, as its labels would be
     # replaced by this part's, read before (sweep 11: 0 labelled frames, both runs exit 0).
-    with recording_lock(storage, sha):
+    with recording_lock(storage, sha, facts, stem):
         # read even when relabelling: a mask that does not read keeps the frame's stored label
         stored = stored_frames(storage, sha, stem, facts)
         clash = sorted(k for k in stored.earlier if this_run and k in this_run)
@@ -559,13 +559,26 @@ def moved_note(was: tuple[str, str, str], here: tuple[str, str, str]) -> str:
     return " and ".join(what) + " (the same bytes are one recording; its splits and truth follow)"
 
 
-def recording_lock(storage: Storage, sha: str) -> AbstractContextManager[None]:
-    """The lock of one recording's bytes (`sha`: their sha256, the key of their frames part),
-    ``<root>/datasets/.locks/frames-<sha256>.lock``: an ingest of them holds it from reading their
-    stored labels to the commit of its part, so that two ingests of one file take turns (the
-    second keeps the first's labels) while those of other files go on in parallel. Taken before
-    the frames dataset's own commit lock, never while holding it."""
-    return storage.lock(DATASETS, f"{FRAMES}-{sha}")
+@contextmanager
+def recording_lock(storage: Storage, sha: str, facts: Mapping, stem: str) -> Iterator[None]:
+    """The locks of one recording: of its name in its cultivar and trip (`name_lock`), then of
+    its bytes (`sha`: their sha256, the key of their frames part),
+    ``<root>/datasets/.locks/frames-<sha256>.lock``. An ingest holds them from reading what is
+    stored to the commit of its part, so that two ingests of one file take turns (the second
+    keeps the first's labels), as do two files of one name (the second replaces the first: both
+    were once kept, two recordings of one name), while other files go on in parallel. Always
+    in that order (no two runs wait for each other), before the frames dataset's own commit
+    lock, never while holding it."""
+    with storage.lock(DATASETS, name_lock(facts["cultivar"], facts["trip"], stem)):
+        with storage.lock(DATASETS, f"{FRAMES}-{sha}"):
+            yield
+
+
+def name_lock(cultivar: str, trip: str, name: str) -> str:
+    """The lock name of a recording's or an image's name in its cultivar and trip (a digest:
+    names may hold any character)."""
+    key = "\0".join((cultivar, trip, nfc(name))).encode()
+    return f"{FRAMES}-name-{hashlib.sha256(key).hexdigest()[:32]}"
 
 
 def skipped_masks(
