@@ -313,6 +313,10 @@ class SplitUpdate:
     shared: dict[str, tuple[str, str]]
     # split_key -> split of new recordings of a trip whose stored recordings are all held out
     joined: dict[str, str]
+    # split_key -> (split, the split_keys of less held-out recordings) of new recordings that
+    # hold colour frames of recordings less held out (images trained on): models that learnt
+    # from those learnt these frames (evaluate and the report say so: `learnt_from`)
+    mixed: dict[str, tuple[str, list[str]]]
     writes: list[tuple[str, str, str, list[dict]]]  # (part key, cultivar, trip, rows)
 
 
@@ -349,7 +353,15 @@ def update_splits(
     trip_splits: dict[str, set[str]] = {}
     for r in stored:
         trip_splits.setdefault(r["trip"], set()).add(r["split"])
-    result, restored, shared, joined, writes = {}, {}, {}, {}, []
+    rows_of = {(r["cultivar"], r["trip"], r["recording"]) for r in stored}
+    for p in parts:  # a splits part lost: its recordings' built split counts for their trip
+        # (a late recording of an all-test trip whose splits part was deleted was drawn
+        # afresh: sweep 18, Z4)
+        if (p["cultivar"], p["trip"], p["recording"]) not in rows_of:
+            if was := _most_held_out(built.get(p["recording_sha256"], set())):
+                trip_splits.setdefault(p["trip"], set()).add(was)
+    result, restored, shared, joined, mixed, writes = {}, {}, {}, {}, {}, []
+    holders_of: dict[str, dict[str, str]] = {}
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
         groups.setdefault((p["cultivar"], p["trip"]), []).append(p)
@@ -379,7 +391,10 @@ def update_splits(
             own = _most_held_out(
                 built.get(p["recording_sha256"], set()) | {by_content.get(p["recording_sha256"])}
             )
-            from_colour, holder = _shared_colour_split(p, by_colour, by_content, built)
+            key = split_key(cultivar, trip, p["recording"])
+            holders = holders_of[key] = _colour_holders(p, by_colour, by_content, built)
+            from_colour = _most_held_out(set(holders))
+            holder = holders.get(from_colour)
             known = own or _most_held_out(
                 {
                     by_stamps.get(p["stamps_sha256"]),
@@ -387,17 +402,16 @@ def update_splits(
                     from_colour,
                 }
             )
-            if holder and not stored_row and known == from_colour:
-                shared[split_key(cultivar, trip, p["recording"])] = (
-                    known,
-                    names.get(holder, holder),
-                )
+            # a new recording that takes another's split: said, and never taken for one that
+            # "already has a split" (its own, built before, comes back unsaid)
+            if known and not stored_row and not (own and p["recording_sha256"] not in names):
+                source = holder if known == from_colour and not own else p["recording_sha256"]
+                shared[key] = (known, names.get(source, "a stored recording of the same frames"))
             if own and stored_row and own != existing[p["recording"]]:
                 # bytes with a split of their own under a stored name (moved or renamed onto
                 # it) keep theirs: held-out bytes never train (sweep 12, T3), and trained
                 # bytes under a held-out name were scored as test data (sweep 14, V5)
                 inherited[p["recording"]] = own
-                key = split_key(cultivar, trip, p["recording"])
                 restored[key] = (existing[p["recording"]], own)
             elif known and (not stored_row or _RANK[known] > _RANK[existing[p["recording"]]]):
                 # other bytes (a re-export, a trimmed copy): the name's split unless their
@@ -416,7 +430,6 @@ def update_splits(
                 # frames (a JPEG copy, an image's new pixels) were scored as test data (sweep
                 # 17, Y1, Y2). Never on stamps alone: test data must not become training data
                 inherited[p["recording"]] = known
-                key = split_key(cultivar, trip, p["recording"])
                 restored[key] = (existing[p["recording"]], known)
         held = trip_splits.get(trip, set())
         if forced is None and len(held) == 1 and (held_as := next(iter(held))) in _HELD_OUT:
@@ -425,9 +438,27 @@ def update_splits(
                 if p["recording"] not in existing and (not was or _RANK[held_as] > _RANK[was]):
                     inherited[p["recording"]] = held_as
                     joined[split_key(cultivar, trip, p["recording"])] = held_as
+                    shared.pop(split_key(cultivar, trip, p["recording"]), None)
+        for p in group:  # a forced split over a less held-out one taken from shared frames:
+            # `build --split test` of a new trip whose frames were also training images put it
+            # into training (sweep 18, Z1); the most held-out of the two stands
+            r = p["recording"]
+            if forced and r not in existing and r in inherited:
+                if _RANK[inherited[r]] < _RANK[forced]:
+                    del inherited[r]
+                    shared.pop(split_key(cultivar, trip, r), None)
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
         )
+        for p in group:  # new recordings more held out than recordings sharing their frames
+            key, split = split_key(cultivar, trip, p["recording"]), assigned[p["recording"]]
+            less = [
+                names.get(sha, sha[:12])
+                for held, sha in sorted(holders_of.get(key, {}).items())
+                if _RANK[held] < _RANK[split]
+            ]
+            if less and p["recording"] not in existing:
+                mixed[key] = (split, less)
         _refuse_leaving_held_out(storage, cultivar, trip, group, assigned, built)
         if assigned != existing or any(_identity(r) != content[r["recording"]] for r in mine):
             rows = [
@@ -446,7 +477,7 @@ def update_splits(
         for p in group:  # a later group's images may hold this group's frames
             by_content[p["recording_sha256"]] = assigned[p["recording"]]
             names[p["recording_sha256"]] = split_key(cultivar, trip, p["recording"])
-    update = SplitUpdate(result, restored, shared, joined, writes)
+    update = SplitUpdate(result, restored, shared, joined, mixed, writes)
     if write:
         write_splits(storage, update)
     return update
@@ -526,13 +557,13 @@ def _colour_owners(storage: Storage) -> dict[str, set[str]]:
     return owners
 
 
-def _shared_colour_split(
+def _colour_holders(
     part: dict, by_colour: dict[str, set[str]], by_content: dict[str, str], built: dict
-) -> tuple[str | None, str | None]:
-    """(the most held-out split, the recording_sha256 holding it) of the other recordings that
-    hold one of this recording's colour frames, pixel for pixel: the frames of a test recording
-    written out as images and labelled must not be trained on (sweep 15, W1), nor a training
-    recording's frames be scored as held out."""
+) -> dict[str, str]:
+    """split -> a recording_sha256 of that split (the first in the frames' order) of the other
+    recordings that hold one of this recording's colour frames, pixel for pixel: the frames of a
+    test recording written out as images and labelled must not be trained on (sweep 15, W1),
+    nor a training recording's frames be scored as held out."""
     holders: dict[str, str] = {}
     for colour in part["colours"]:
         for sha in by_colour.get(colour, ()):
@@ -540,8 +571,7 @@ def _shared_colour_split(
                 split = _most_held_out(built.get(sha, set()) | {by_content.get(sha)})
                 if split:
                     holders.setdefault(split, sha)
-    split = _most_held_out(set(holders))
-    return split, holders.get(split)
+    return holders
 
 
 def _shared_frames_split(
@@ -605,11 +635,13 @@ class BuildPlan:
     kept_splits: dict[str, str] = field(default_factory=dict)
     # split_key -> (stored split, built split) of splits rows edited by hand, put back
     restored_splits: dict[str, tuple[str, str]] = field(default_factory=dict)
-    # split_key -> (split, the stored recording's split_key) of new recordings (colour images)
-    # holding a stored recording's frames, which took its split
+    # split_key -> (split, the stored recording's split_key) of new recordings (colour images,
+    # copies) holding a stored recording's frames, which took its split
     shared_splits: dict[str, tuple[str, str]] = field(default_factory=dict)
     # split_key -> split of new recordings that joined a trip whose recordings are all held out
     joined_splits: dict[str, str] = field(default_factory=dict)
+    # split_key -> (split, split_keys) of new recordings holding frames of less held-out ones
+    mixed_splits: dict[str, tuple[str, list[str]]] = field(default_factory=dict)
 
 
 def _has_fruit_polygons(storage: Storage) -> bool:
@@ -656,6 +688,7 @@ def plan_build(
         for p in parts
         if named
         and (s := splits[k := split_key(p["cultivar"], p["trip"], p["recording"])]) != forced_split
+        and k not in update.shared  # new, with another's frames: said as such
     }
     loaded = None if retrain_pepper else load_pepper_model(storage)
     if loaded is None:
@@ -710,6 +743,7 @@ def plan_build(
         update.restored,
         update.shared,
         update.joined,
+        update.mixed,
     )
 
 
@@ -886,8 +920,23 @@ def shared_splits_warning(plan: BuildPlan) -> str:
     some = sorted(plan.shared_splits.items())
     return (
         f"{len(some)} new recording(s) or image(s) hold frames of stored recordings, pixel for "
-        "pixel, and take their split (frames written out from a recording stay in its split): "
+        "pixel, and take their split (frames written out from a recording, and copies of it, "
+        "stay in its split): "
         + ", ".join(f"{k} takes {split} from {holder}" for k, (split, holder) in some[:5])
+        + ("; ..." if len(some) > 5 else "")
+    )
+
+
+def mixed_splits_warning(plan: BuildPlan) -> str:
+    some = sorted(plan.mixed_splits.items())
+    return (
+        f"{len(some)} new recording(s) or image(s) hold frames of less held-out recordings, "
+        "pixel for pixel (frames written out as images and trained on, then their recording "
+        "held out): models trained on those learnt these frames, and evaluate and the report "
+        "say their figures are not held out: "
+        + ", ".join(
+            f"{k} ({split}) holds frames of {', '.join(of[:3])}" for k, (split, of) in some[:5]
+        )
         + ("; ..." if len(some) > 5 else "")
     )
 
@@ -912,6 +961,7 @@ def plan_warnings(storage: Storage, plan: BuildPlan, forced_split: str | None) -
         restored_splits_warning(plan) if plan.restored_splits else None,
         shared_splits_warning(plan) if plan.shared_splits else None,
         joined_splits_warning(plan) if plan.joined_splits else None,
+        mixed_splits_warning(plan) if plan.mixed_splits else None,
         pepper_labels_warning(storage, plan),
     ]
     return [w for w in said if w]

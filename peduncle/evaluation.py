@@ -54,7 +54,7 @@ from .pose import tool_frame
 from .sim.truth import TruthError, fruit_boxes, read_truth
 from .splits import TEST
 from .storage import Storage, partition_filter
-from .training_data import data_changed, training_recordings
+from .training_data import data_changed, learnt_from
 
 _log = logging.getLogger(__name__)
 
@@ -778,15 +778,18 @@ def _detection_problems(
     except ValueError as exc:  # ModelLoadError: files damaged or of another version
         out.append(f"trip {trip}, model {model}: version {version} does not load ({exc})")
         return out
-    if cfg.evaluation.split == TEST and (seen := training_recordings(manifest)):
-        # held-out figures of bytes the model learnt from (a trip renamed and re-ingested, a
-        # models folder shared between storages): the split says test, the model saw them
+    if cfg.evaluation.split == TEST:
+        # held-out figures of bytes or frames the model learnt from (a trip renamed and
+        # re-ingested, a models folder shared between storages, frames written out as images
+        # and trained on): the split says test, the model saw them
+        seen = learnt_from(storage, manifest, {d["recording_sha256"] for d in dets})
         overlap = sorted({d["recording"] for d in dets if d["recording_sha256"] in seen})
         if overlap:
             out.append(
                 f"trip {trip}, model {model}: {len(overlap)} of the "
                 f"{len({d['recording'] for d in dets})} test recording(s) were in this model's "
-                f"training or validation data (the same bytes: {', '.join(overlap[:3])}"
+                f"training or validation data (the same bytes or frames: "
+                f"{', '.join(overlap[:3])}"
                 + (", ..." if len(overlap) > 3 else "")
                 + "): these figures are not held out; train without them"
             )

@@ -14,7 +14,7 @@ callbacks, the result of a fit, and the facts a manifest records about the data.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +23,7 @@ import numpy as np
 import pyarrow.compute as pc
 
 from .codecs import decode_colour, decode_png
-from .datasets import ROIS
+from .datasets import FRAMES, ROIS
 from .detectors import ALL_CULTIVARS, parse_ref
 from .hashing import sha256_json
 from .splits import SPLITS, TRAIN, VALIDATION
@@ -244,6 +244,24 @@ def training_recordings(manifest: Mapping[str, Any]) -> set[str]:
             out.update(facts.get("parts") or ())
         manifest = (manifest.get("fine_tuning") or {}).get("parent") or {}
     return out
+
+
+def learnt_from(storage: Storage, manifest: Mapping[str, Any], shas: Iterable[str]) -> set[str]:
+    """Of the recordings `shas` (sha256), those the model learnt from: trained or validated on
+    them (the same bytes), or on a stored recording holding one of their frames pixel for pixel
+    (`colour_sha256`: a recording's frames written out as images, trained on, then the recording
+    ingested as test data: sweep 18, Z2, scored as held out)."""
+    seen, shas = training_recordings(manifest), set(shas)
+    out = shas & seen
+    if not seen or not shas - out or not storage.keys(FRAMES):
+        return out
+    rows = storage.read(
+        FRAMES,
+        columns=["recording_sha256", "colour_sha256"],
+        filter=pc.field("colour_sha256").is_valid(),
+    ).to_pylist()
+    learnt = {r["colour_sha256"] for r in rows if r["recording_sha256"] in seen}
+    return out | {r["recording_sha256"] for r in rows if r["colour_sha256"] in learnt} & shas
 
 
 def data_changed(storage: Storage, manifest: Mapping[str, Any]) -> list[str]:

@@ -40,7 +40,7 @@ from ..method import PUBLISHED
 from ..schema import SchemaError
 from ..splits import TEST
 from ..storage import DatasetError, Storage, check_partition_value
-from ..training_data import data_changed, training_recordings
+from ..training_data import data_changed, learnt_from
 from . import index, plots, tables, text, trends
 from .data import (
     ALL_SPLITS,
@@ -268,20 +268,22 @@ def stale_figures(storage: Storage, cfg: PipelineConfig, trip: str, models: set[
     return out
 
 
-def _not_held_out(model: str, manifest: dict, rois: list[dict], split: str) -> list[str]:
+def _not_held_out(
+    storage: Storage, model: str, manifest: dict, rois: list[dict], split: str
+) -> list[str]:
     """A sentence when test `rois` (of the split reported) are of recordings `model` was
-    trained or validated on (the same bytes): evaluate said so, the report once did not and
-    called the figures held out (sweep 14, V5)."""
+    trained or validated on (the same bytes, or frames: `learnt_from`): evaluate said so, the
+    report once did not and called the figures held out (sweep 14, V5; sweep 18, Z2)."""
     if split != TEST:
         return []
-    seen = training_recordings(manifest)
+    seen = learnt_from(storage, manifest, {r["recording_sha256"] for r in rois})
     names = {r["recording"] for r in rois}
     overlap = sorted({r["recording"] for r in rois if r["recording_sha256"] in seen})
     if not overlap:
         return []
     return [
         f"{model}'s figures are not held out: {len(overlap)} of the {len(names)} test "
-        f"recording(s) were in its training or validation data (the same bytes: "
+        f"recording(s) were in its training or validation data (the same bytes or frames: "
         f"{', '.join(overlap[:3])}{', ...' if len(overlap) > 3 else ''}); train it without them."
     ]
 
@@ -306,7 +308,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     held_out = [r for r in rois if split == ALL_SPLITS or r["split"] == split]
     # the frames without a RoI, which the metrics' counts (of RoIs) leave out: every frame of
     # the split and every target fruit is counted (sweep 15, W5)
-    no_roi = tables.frames_without_rois(split_frames(storage, trip, split), held_out, errors)
+    no_roi = tables.frames_without_rois(
+        split_frames(storage, trip, split), held_out, errors, counts
+    )
     rows = tables.full_counts(stored, no_roi, errors)
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
     pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
@@ -318,7 +322,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             stored_versions.add((model, version))
             manifest = artefacts.read_manifest(storage, path)
             changed[model, version] = len(data_changed(storage, manifest))
-            not_held_out += _not_held_out(model, manifest, held_out, split)
+            not_held_out += _not_held_out(storage, model, manifest, held_out, split)
     template = _environment().get_template("report.html.j2")
     config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
     summary: dict[str, Any] = {

@@ -155,6 +155,14 @@ def frame_detections(storage: Storage, trip: str, split: str) -> list[dict]:
     return rows.to_pylist()
 
 
+def detected_frames(storage: Storage, trip: str, split: str) -> list[dict]:
+    """The frames (cultivar, recording, stamp_ns) of the trip's detections in `split`."""
+    if not storage.keys(DETECTIONS):
+        return []
+    cols = ["cultivar", "recording", "stamp_ns"]
+    return storage.read(DETECTIONS, columns=cols, filter=of_trip_and_split(trip, split)).to_pylist()
+
+
 HARDNESS_FILE = "sim-hardness.json"  # `peduncle sim-hardness --out <storage>/reports/...`
 
 

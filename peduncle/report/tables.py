@@ -355,12 +355,16 @@ def missed_targets(errors: list[dict]) -> list[dict]:
     return [e for e in errors if e["pepper_index"] is None]
 
 
-def frames_without_rois(frames: list[dict], rois: list[dict], errors: list[dict]) -> list[dict]:
-    """The frames of the split without any RoI, which the metrics' counts (made from the RoIs)
-    leave out: those of `frames` (`data.split_frames`) and those of missed targets' pose
-    errors (their site unknown when the frames dataset does not name it), one row each, with
-    cultivar, recording, stamp_ns and site."""
-    with_roi = {_frame(r) for r in rois}
+def frames_without_rois(
+    frames: list[dict], rois: list[dict], errors: list[dict], detections: list[dict] = ()
+) -> list[dict]:
+    """The frames of the split without any RoI, which the metrics' counts (made from the RoIs'
+    detections) leave out: those of `frames` (`data.split_frames`) and those of missed targets'
+    pose errors (their site unknown when the frames dataset does not name it), one row each,
+    with cultivar, recording, stamp_ns and site. A frame with `detections` (rows with its key)
+    is counted by the metrics though its RoIs be lost (a rois part deleted: once counted twice,
+    sweep 18, Z3)."""
+    with_roi = {_frame(r) for r in [*rois, *detections]}
     out: dict[tuple, dict] = {}
     for f in [*frames, *({**e, "site": None} for e in missed_targets(errors))]:
         if _frame(f) not in with_roi:

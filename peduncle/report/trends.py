@@ -24,7 +24,16 @@ from __future__ import annotations
 from ..datasets import METRICS
 from ..detectors import display_name
 from ..storage import Storage
-from .data import ALL_SPLITS, clean, eq, pose_errors, split_frames, trip_order, trip_rois
+from .data import (
+    ALL_SPLITS,
+    clean,
+    detected_frames,
+    eq,
+    pose_errors,
+    split_frames,
+    trip_order,
+    trip_rois,
+)
 from .tables import frames_without_rois, full_counts, versions_cell
 
 FIGURES = {  # metrics column: where its interval is in a trip's summary.json model entry
@@ -88,7 +97,8 @@ def _full_counts(storage: Storage, split: str, rows: list[dict]) -> list[dict]:
             storage, trip, split, ["model", "cultivar", "recording", "stamp_ns", "pepper_index"]
         )
         rois = [r for r in trip_rois(storage, trip) if split in (ALL_SPLITS, r["split"])]
-        no_roi = frames_without_rois(split_frames(storage, trip, split), rois, errors)
+        dets = detected_frames(storage, trip, split)
+        no_roi = frames_without_rois(split_frames(storage, trip, split), rois, errors, dets)
         out += full_counts([r for r in rows if r["trip"] == trip], no_roi, errors)
     return out
 

@@ -487,3 +487,66 @@ def test_a_late_recording_of_a_held_out_trip_stays_held_out_when_an_image_of_it_
     assert "are held out too" in said
     assert set(_splits(storage, "heldout").values()) == {"test"}  # before: the late one train
     record("late-recording-with-a-trained-image", outcome="ok")
+
+
+def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_said(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 18, Z1: frames of a recording written out as images and drawn into training, then
+    the recording ingested into a new trip built with `--split test`: it went to train ("already
+    have a split ... ingest them into another trip"). Z2: held out instead, a model trained on
+    those images scored it as held out (`not_held_out: []`, evaluate silent)."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    spec = TripSpec(cultivars=("ducati",), recordings=1, frames_per_recording=3, seed=13)
+    write_trip(tmp_path / "late", spec)
+    scratch = Storage(tmp_path / "scratch")
+    ingest_paths([tmp_path / "late" / "recordings"], scratch, IngestOptions())
+    frames = scratch.read(FRAMES, columns=["colour"]).to_pylist()[:2]
+    images = [{**f, "name": f"frame_{i}"} for i, f in enumerate(frames)]
+    _ingest_images(_write_images(tmp_path / "img", images), "t3", store)
+    assert main(["build", "--trip", "t3", "--storage", store]) == 0
+    assert _splits(storage, "t3") == {"frame_0": "train", "frame_1": "train"}
+    late = ["--annotations", str(tmp_path / "late" / "annotations")]
+    argv = ["ingest", str(tmp_path / "late" / "recordings"), "--trip", "t4", *late]
+    assert main([*argv, "--storage", store]) == 0
+    capsys.readouterr()
+    assert main(["build", "--trip", "t4", "--split", "test", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert set(_splits(storage, "t4").values()) == {"test"}  # before: train
+    assert "already have a split" not in said
+    assert "1 new recording(s) or image(s) hold frames of less held-out recordings" in said
+    assert "(test) holds frames of ducati/t3/frame_0" in said
+    # a model trained on the images: its figures on t4 are not held out, and said
+    assert main(["train", "--model", "colour-only", "--storage", store]) == 0
+    assert main(["detect", "--model", "colour-only-all", "--trip", "t4", "--storage", store]) == 0
+    capsys.readouterr()
+    gt = ["--ground-truth", str(tmp_path / "late" / "ground_truth")]
+    assert main(["evaluate", "--trip", "t4", *gt, "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "were in this model's training or validation data (the same bytes or frames" in said
+    assert main(["report", "--trip", "t4", "--storage", store]) == 0
+    summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
+    [line] = summary["not_held_out"]
+    assert line.startswith("colour-only-all's figures are not held out: 1 of the 1 test")
+    record("held-out-trip-whose-frames-trained-as-images", outcome="ok")
+
+
+def test_a_late_recording_of_a_held_out_trip_whose_splits_part_is_lost_is_held_out(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 18, Z4: the splits part of an all-test trip deleted (as `trips` advises for a
+    damaged one), then a late recording ingested into it: drawn afresh (into validation or
+    train), unsaid; the stored recordings' split, restored from their rows, did not count."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    for f in (Path(store) / "datasets" / "splits").glob("*/trip=heldout/*.parquet"):
+        f.unlink()
+    spec = TripSpec(("ducati",), recordings=3, frames_per_recording=1, seed=17, trip="late")
+    write_trip(tmp_path / "late", spec)
+    argv = ["ingest", str(tmp_path / "late" / "recordings"), "--trip", "heldout"]
+    assert main([*argv, "--storage", store]) == 0
+    capsys.readouterr()
+    assert main(["build", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "are held out too" in said
+    assert set(_splits(storage, "heldout").values()) == {"test"}  # before: some drawn afresh
+    record("late-recording-of-a-held-out-trip-without-its-splits", outcome="ok")

@@ -103,17 +103,31 @@ def test_trips_are_ordered_by_their_date_not_their_name(tmp_path):
     assert sorted(["week10", "week9", "2026-03-05"], key=order) == ["week9", "2026-03-05", "week10"]
 
 
-def test_test_recordings_a_model_learnt_from_are_said_not_held_out():
-    """Sweep 14, V5: evaluate said so, the report called the figures held out."""
+def test_test_recordings_a_model_learnt_from_are_said_not_held_out(tmp_path):
+    """Sweep 14, V5: evaluate said so, the report called the figures held out. Sweep 18, Z2:
+    nor were recordings holding frames the model learnt from as images (`dd`, whose frame is
+    image `bb`'s pixels) said."""
     from peduncle.report import _not_held_out
+    from peduncle.storage import Storage
 
+    from .factory import _row
+
+    storage = Storage(tmp_path / "st")
+    frames = {"bb": ["c1"], "dd": ["c2", "c1"], "cc": [None]}  # colour_sha256 of each frame
+    for sha, colours in frames.items():
+        rows = [
+            _row("frames", recording=sha, recording_sha256=sha, stamp_ns=i, colour_sha256=c)
+            for i, c in enumerate(colours)
+        ]
+        storage.replace("frames", sha * 8, rows, cultivar="c", trip="t")
     manifest = {"datasets": {"points": {"parts": ["aa"]}, "val": {"parts": ["bb"]}}}
     rois = [
         {"recording": "r1", "recording_sha256": "aa"},
         {"recording": "r2", "recording_sha256": "cc"},
+        {"recording": "r4", "recording_sha256": "dd"},
     ]
-    [said] = _not_held_out("pfh-svm-all", manifest, rois, "test")
-    assert said.startswith("pfh-svm-all's figures are not held out: 1 of the 2 test recording")
-    assert "r1" in said and "r2" not in said
-    assert _not_held_out("pfh-svm-all", manifest, rois[1:], "test") == []
-    assert _not_held_out("pfh-svm-all", manifest, rois, "all") == []  # not claimed held out
+    [said] = _not_held_out(storage, "pfh-svm-all", manifest, rois, "test")
+    assert said.startswith("pfh-svm-all's figures are not held out: 2 of the 3 test recording")
+    assert "r1, r4" in said and "r2" not in said
+    assert _not_held_out(storage, "pfh-svm-all", manifest, rois[1:2], "test") == []
+    assert _not_held_out(storage, "pfh-svm-all", manifest, rois, "all") == []  # not claimed

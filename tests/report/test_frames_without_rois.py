@@ -123,3 +123,30 @@ def test_missed_frame_of_unknown_site_is_said():
         {"site": SITE, "frames": 1, "rois": 1, "targets": 1},
         {"site": NO_SITE, "frames": 1, "rois": 0, "targets": 1},
     ]
+
+
+def test_frames_whose_rois_are_lost_are_counted_once(tmp_path):
+    """Sweep 18, Z3: a rois part deleted: its frames, counted by the metrics (from their
+    detections), were counted again as frames without RoIs (15 frames for a 12-frame trip)."""
+    storage = _trip_with_an_empty_frame(tmp_path)
+    lost = CULTIVARS[1]
+    rois = [r for r in storage.read("rois").to_pylist() if r["cultivar"] == lost]
+    splits = [  # build's splits rows, which keep the frames in the test split
+        _row("splits", recording=name, split="test") for name in {r["recording"] for r in rois}
+    ]
+    storage.replace("splits", _key("s", TRIP, lost), splits, cultivar=lost, trip=TRIP)
+    files = list((Path(storage.root) / "datasets" / "rois").glob(f"cultivar={lost}/*/*.parquet"))
+    assert files
+    for f in files:
+        f.unlink()
+    paths = write_reports(storage, CFG, TRIP)
+    summary = json.loads(Path(paths.summary_json).read_text())
+    want = {"all": 2 * TARGETS + 1, CULTIVARS[0]: TARGETS + 1, CULTIVARS[1]: TARGETS}
+    for page, n in want.items():
+        for model, figures in summary["cultivars"][page]["models"].items():
+            assert figures["frames"] == n, (page, model)  # before: TARGETS more
+    rows = trends.trend_rows(storage, "test", {})
+    for page, n in want.items():
+        for model, trip_rows in rows[page].items():
+            (r,) = [r for r in trip_rows if r["trip"] == TRIP]
+            assert r["frames"] == n, (page, model)
