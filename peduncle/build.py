@@ -362,6 +362,7 @@ def update_splits(
                 trip_splits.setdefault(p["trip"], set()).add(was)
     result, restored, shared, joined, mixed, writes = {}, {}, {}, {}, {}, []
     holders_of: dict[str, dict[str, str]] = {}
+    images_only: set[str] = set()  # split keys whose frames are known from colour digests only
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
         groups.setdefault((p["cultivar"], p["trip"]), []).append(p)
@@ -395,13 +396,12 @@ def update_splits(
             holders = holders_of[key] = _colour_holders(p, by_colour, by_content, built)
             from_colour = _most_held_out(set(holders))
             holder = holders.get(from_colour)
-            known = own or _most_held_out(
-                {
-                    by_stamps.get(p["stamps_sha256"]),
-                    _shared_frames_split(storage, p, by_stamp),
-                    from_colour,
-                }
+            from_frames = _most_held_out(
+                {by_stamps.get(p["stamps_sha256"]), _shared_frames_split(storage, p, by_stamp)}
             )
+            known = own or _most_held_out({from_frames, from_colour})
+            if not own and not from_frames:  # a split from images only, if any
+                images_only.add(key)
             # a new recording that takes another's split: said, and never taken for one that
             # "already has a split" (its own, built before, comes back unsaid)
             if known and not stored_row and not (own and p["recording_sha256"] not in names):
@@ -439,14 +439,15 @@ def update_splits(
                     inherited[p["recording"]] = held_as
                     joined[split_key(cultivar, trip, p["recording"])] = held_as
                     shared.pop(split_key(cultivar, trip, p["recording"]), None)
-        for p in group:  # a forced split over a less held-out one taken from shared frames:
-            # `build --split test` of a new trip whose frames were also training images put it
-            # into training (sweep 18, Z1); the most held-out of the two stands
-            r = p["recording"]
-            if forced and r not in existing and r in inherited:
+        for p in group:  # a forced split over a less held-out one taken from images of its
+            # frames: `build --split test` of a new trip whose frames were training images put
+            # it into training (sweep 18, Z1); the most held-out of the two stands. (Its bytes,
+            # or a copy of it, keep theirs: the whole recording was trained on.)
+            r, key = p["recording"], split_key(cultivar, trip, p["recording"])
+            if forced and key in images_only and r not in existing and r in inherited:
                 if _RANK[inherited[r]] < _RANK[forced]:
                     del inherited[r]
-                    shared.pop(split_key(cultivar, trip, r), None)
+                    shared.pop(key, None)
         assigned = assign_splits(
             [p["recording"] for p in group], existing | inherited, cfg.split, forced
         )

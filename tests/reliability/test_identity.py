@@ -550,3 +550,23 @@ def test_a_late_recording_of_a_held_out_trip_whose_splits_part_is_lost_is_held_o
     assert "are held out too" in said
     assert set(_splits(storage, "heldout").values()) == {"test"}  # before: some drawn afresh
     record("late-recording-of-a-held-out-trip-without-its-splits", outcome="ok")
+
+
+def test_a_training_recording_copied_into_a_held_out_trip_stays_training_data(
+    trained_and_held_out, tmp_path, capsys
+):
+    """The bytes of a training recording under a new name in a new trip built with `--split
+    test`: the whole recording was trained on, so it keeps train (unlike a recording of which
+    only some frames were images, above), said as taking it from where it is stored."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    [name] = _splits(storage, "trained")
+    (tmp_path / "copy").mkdir()
+    src = next(Path(trained_and_held_out).glob("other/recordings/*.mcap"))
+    shutil.copy(src, tmp_path / "copy" / "renamed.mcap")
+    argv = ["ingest", str(tmp_path / "copy"), "--trip", "t9", "--storage", store]
+    assert main(argv) == 0  # the same bytes: moved and renamed
+    capsys.readouterr()
+    assert main(["build", "--trip", "t9", "--split", "test", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert _splits(storage, "t9") == {"renamed": "train"}
+    assert f"ducati/t9/renamed takes train from ducati/trained/{name}" in said
