@@ -350,18 +350,24 @@ def update_splits(
     for r in stored:
         for stamp in r.get("stamps") or ():
             by_stamp.setdefault(stamp, set()).add((r["split"], r.get("recording_sha256")))
-    trip_splits: dict[str, set[str]] = {}
+    # the splits of each trip's recordings, and of each cultivar's in it: a late recording
+    # joins its cultivar's, or, for a cultivar new to the trip, the trip's (a trip whose ducati
+    # recordings are test and mercuno's train once drew a late ducati one into train: sweep 19,
+    # A8)
+    trip_splits: dict[tuple[str, str | None], set[str]] = {}
     for r in stored:
-        trip_splits.setdefault(r["trip"], set()).add(r["split"])
+        for k in ((r["trip"], None), (r["trip"], r["cultivar"])):
+            trip_splits.setdefault(k, set()).add(r["split"])
     rows_of = {(r["cultivar"], r["trip"], r["recording"]) for r in stored}
     for p in parts:  # a splits part lost: its recordings' built split counts for their trip
         # (a late recording of an all-test trip whose splits part was deleted was drawn
         # afresh: sweep 18, Z4)
         if (p["cultivar"], p["trip"], p["recording"]) not in rows_of:
             if was := _most_held_out(built.get(p["recording_sha256"], set())):
-                trip_splits.setdefault(p["trip"], set()).add(was)
+                for k in ((p["trip"], None), (p["trip"], p["cultivar"])):
+                    trip_splits.setdefault(k, set()).add(was)
     result, restored, shared, joined, mixed, writes = {}, {}, {}, {}, {}, []
-    holders_of: dict[str, dict[str, str]] = {}
+    holders_of: dict[str, dict[str, list[str]]] = {}
     images_only: set[str] = set()  # split keys whose frames are known from colour digests only
     groups: dict[tuple[str, str], list[dict]] = {}
     for p in parts:
@@ -395,7 +401,7 @@ def update_splits(
             key = split_key(cultivar, trip, p["recording"])
             holders = holders_of[key] = _colour_holders(p, by_colour, by_content, built)
             from_colour = _most_held_out(set(holders))
-            holder = holders.get(from_colour)
+            holder = holders[from_colour][0] if from_colour else None
             from_frames = _most_held_out(
                 {by_stamps.get(p["stamps_sha256"]), _shared_frames_split(storage, p, by_stamp)}
             )
@@ -431,7 +437,7 @@ def update_splits(
                 # 17, Y1, Y2). Never on stamps alone: test data must not become training data
                 inherited[p["recording"]] = known
                 restored[key] = (existing[p["recording"]], known)
-        held = trip_splits.get(trip, set())
+        held = trip_splits.get((trip, cultivar)) or trip_splits.get((trip, None), set())
         if forced is None and len(held) == 1 and (held_as := next(iter(held))) in _HELD_OUT:
             for p in group:  # unless their frames are more held out elsewhere
                 was = inherited.get(p["recording"])
@@ -455,7 +461,8 @@ def update_splits(
             key, split = split_key(cultivar, trip, p["recording"]), assigned[p["recording"]]
             less = [
                 names.get(sha, sha[:12])
-                for held, sha in sorted(holders_of.get(key, {}).items())
+                for held, shas in sorted(holders_of.get(key, {}).items())
+                for sha in shas
                 if _RANK[held] < _RANK[split]
             ]
             if less and p["recording"] not in existing:
@@ -560,18 +567,18 @@ def _colour_owners(storage: Storage) -> dict[str, set[str]]:
 
 def _colour_holders(
     part: dict, by_colour: dict[str, set[str]], by_content: dict[str, str], built: dict
-) -> dict[str, str]:
-    """split -> a recording_sha256 of that split (the first in the frames' order) of the other
+) -> dict[str, list[str]]:
+    """split -> the recording_sha256s of that split (in the frames' order) of the other
     recordings that hold one of this recording's colour frames, pixel for pixel: the frames of a
     test recording written out as images and labelled must not be trained on (sweep 15, W1),
     nor a training recording's frames be scored as held out."""
-    holders: dict[str, str] = {}
+    holders: dict[str, list[str]] = {}
     for colour in part["colours"]:
-        for sha in by_colour.get(colour, ()):
+        for sha in sorted(by_colour.get(colour, ())):
             if sha != part["recording_sha256"]:
                 split = _most_held_out(built.get(sha, set()) | {by_content.get(sha)})
-                if split:
-                    holders.setdefault(split, sha)
+                if split and sha not in holders.setdefault(split, []):
+                    holders[split].append(sha)
     return holders
 
 
@@ -936,7 +943,9 @@ def mixed_splits_warning(plan: BuildPlan) -> str:
         "held out): models trained on those learnt these frames, and evaluate and the report "
         "say their figures are not held out: "
         + ", ".join(
-            f"{k} ({split}) holds frames of {', '.join(of[:3])}" for k, (split, of) in some[:5]
+            f"{k} ({split}) holds frames of {', '.join(of[:3])}"
+            + (f" and {len(of) - 3} more" if len(of) > 3 else "")
+            for k, (split, of) in some[:5]
         )
         + ("; ..." if len(some) > 5 else "")
     )

@@ -44,7 +44,7 @@ from .metrics import (
 from .pepper import rgb_to_hsv
 from .splits import TRAIN
 from .storage import Storage
-from .training_data import training_recordings
+from .training_data import learnt_from
 
 HSV_BINS = 32
 CHANNELS = ("hue", "saturation", "value")
@@ -184,7 +184,8 @@ def measure(
         per_frame[i] += [list(c) for c in cs]
     tp, fp, fn = per_frame.sum(axis=0).T
     positives = int(tp[0] + fn[0])
-    trained_parts = training_recordings(manifest)  # its fine-tuning parent's too
+    # its fine-tuning parent's too; by bytes or by frames (images of them: sweep 19, A2)
+    trained_parts = learnt_from(storage, manifest, {r["recording_sha256"] for r in rows})
     gap = DomainGap(
         model=name,
         trip=trip,

@@ -29,7 +29,7 @@ from .filtering import filter_curve
 from .metrics import pr_curve
 from .splits import VALIDATION
 from .storage import Storage
-from .training_data import TrainProgress, TrainRequest, and_, cultivar_filter
+from .training_data import TrainProgress, TrainRequest, and_, cultivar_filter, frame_colours
 
 
 @dataclass
@@ -82,11 +82,15 @@ def train(
         {"kind": kind, **fitted.version_facts, "code": package_version()}
     )
     seconds = time.perf_counter() - start
+    own = {sha for facts in fitted.manifest.get("datasets", {}).values() for sha in facts["parts"]}
     manifest = {
         "kind": kind,
         "cultivar": request.cultivar,
         "seed": request.seed,
         **fitted.manifest,
+        # the frames it learnt from, by their pixels: still known once their bytes are gone
+        # (images saved again: `learnt_from`)
+        "learnt_colours": frame_colours(storage, own),
         "validation": validation,
         "training_seconds": seconds,
         "trained_at": datetime.now(UTC).isoformat(timespec="seconds"),

@@ -246,21 +246,40 @@ def training_recordings(manifest: Mapping[str, Any]) -> set[str]:
     return out
 
 
-def learnt_from(storage: Storage, manifest: Mapping[str, Any], shas: Iterable[str]) -> set[str]:
-    """Of the recordings `shas` (sha256), those the model learnt from: trained or validated on
-    them (the same bytes), or on a stored recording holding one of their frames pixel for pixel
-    (`colour_sha256`: a recording's frames written out as images, trained on, then the recording
-    ingested as test data: sweep 18, Z2, scored as held out)."""
-    seen, shas = training_recordings(manifest), set(shas)
-    out = shas & seen
-    if not seen or not shas - out or not storage.keys(FRAMES):
-        return out
-    rows = storage.read(
+def frame_colours(storage: Storage, shas: Iterable[str]) -> list[str]:
+    """The colour digests (`frames.colour_sha256`) of the stored frames of the recordings
+    `shas`, sorted: what a manifest records of the frames a model learnt from."""
+    shas = set(shas)
+    if not shas or not storage.keys(FRAMES):
+        return []
+    rows = _frames_colours(storage)
+    return sorted({r["colour_sha256"] for r in rows if r["recording_sha256"] in shas})
+
+
+def _frames_colours(storage: Storage) -> list[dict]:
+    return storage.read(
         FRAMES,
         columns=["recording_sha256", "colour_sha256"],
         filter=pc.field("colour_sha256").is_valid(),
     ).to_pylist()
+
+
+def learnt_from(storage: Storage, manifest: Mapping[str, Any], shas: Iterable[str]) -> set[str]:
+    """Of the recordings `shas` (sha256), those the model learnt from: trained or validated on
+    them (the same bytes), or on frames one of theirs is pixel for pixel (`colour_sha256`: a
+    recording's frames written out as images, trained on, then the recording ingested as test
+    data: sweep 18, Z2, scored as held out). The frames' digests are those its manifest recorded
+    at training (`learnt_colours`, its fine-tuning parent's too) and those of its training
+    recordings stored now: images saved again since (other bytes) once hid them (sweep 19, A1)."""
+    seen, shas = training_recordings(manifest), set(shas)
+    out = shas & seen
+    if not seen or not shas - out or not storage.keys(FRAMES):
+        return out
+    rows = _frames_colours(storage)
     learnt = {r["colour_sha256"] for r in rows if r["recording_sha256"] in seen}
+    while manifest:
+        learnt.update(manifest.get("learnt_colours") or ())
+        manifest = (manifest.get("fine_tuning") or {}).get("parent") or {}
     return out | {r["recording_sha256"] for r in rows if r["colour_sha256"] in learnt} & shas
 
 

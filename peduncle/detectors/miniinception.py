@@ -119,6 +119,7 @@ class Parent:
             "cultivar": m.get("cultivar"),
             "seed": m.get("seed"),
             "datasets": m.get("datasets"),
+            "learnt_colours": m.get("learnt_colours"),
             "train_frames": m.get("train_frames"),
             "init_from": (m.get("fine_tuning") or {}).get("parent", {}).get("ref"),
         }

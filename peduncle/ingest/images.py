@@ -312,15 +312,29 @@ def ingest_images(
         stored = storage.read(
             FRAMES, columns=["cultivar", "trip", "recording", "recording_sha256", "source"]
         )
+        recordings = set()  # names of the cultivar's and trip's recordings
         for r in stored.to_pylist():
             if r["source"] == "images":
                 stored_as[r["recording_sha256"]] = (r["cultivar"], r["trip"], r["recording"])
                 if (r["cultivar"], r["trip"]) == (cultivar, trip):
                     earlier.setdefault(nfc(r["recording"]), set()).add(r["recording_sha256"])
+            elif (r["cultivar"], r["trip"]) == (cultivar, trip):
+                recordings.add(nfc(r["recording"] or ""))
         for n, path in enumerate(files, start=1):
             row, sha, problems, tally = build(path)
             if first[sha] != path:  # a duplicate: its problem goes with the labels file's
                 general += problems
+                continue
+            if row is not None and nfc(path.stem) in recordings:
+                # a split is known by the name: the two would share one (sweep 19, A3)
+                general.append(
+                    Problem(
+                        "frame",
+                        f"{path}: {path.stem!r} is the name of a recording stored in "
+                        f"{cultivar}/{trip}: not ingested (rename the image, or give another "
+                        "--trip)",
+                    )
+                )
                 continue
             was = stored_as.get(sha)
             if row is not None and was is not None:

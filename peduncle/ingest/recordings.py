@@ -346,11 +346,17 @@ def ingest_recording(
         # read even when relabelling: a mask that does not read keeps the frame's stored label
         stored = stored_frames(storage, sha, stem, facts)
         clash = sorted(k for k in stored.earlier if this_run and k in this_run)
-        if clash:  # two files of one run under one name (two robots' run_000): never replace
+        if clash or stored.image_named:  # two files of one run under one name (two robots'
+            # run_000): never replace; an image of the name: they would share one split
+            how = (
+                f"was ingested from {this_run[clash[0]]} in this run, with other bytes"
+                if clash
+                else "is the name of an image stored there by ingest-images"
+            )
             reason = (
-                f"{path}: recording {stem} of {facts['cultivar']}/{facts['trip']} was ingested "
-                f"from {this_run[clash[0]]} in this run, with other bytes: not ingested (a "
-                "recording is known by its name in its trip: rename one, or give it another --trip)"
+                f"{path}: recording {stem} of {facts['cultivar']}/{facts['trip']} {how}: not "
+                "ingested (a recording is known by its name in its trip: rename one, or give it "
+                "another --trip)"
             )
             if not opts.strict:
                 storage.replace(
@@ -621,6 +627,7 @@ class StoredFrames:
     earlier_labels: dict[int, tuple[bytes, bytes]] = field(default_factory=dict)
     problems: list[Problem] = field(default_factory=list)
     homes: set[tuple[str, str, str]] = field(default_factory=set)
+    image_named: bool = False  # an image of this name is stored in the cultivar and trip
 
     def labels_for(self, row: dict) -> bytes | None:
         stamp = row["stamp_ns"]
@@ -723,16 +730,19 @@ def stored_frames(storage: Storage, sha: str, stem: str, facts: dict) -> StoredF
             continue
         try:
             names = fragment.to_table(columns=["recording", "source"], schema=dataset.schema)
-            if not any(  # an image of ingest-images with the recording's stem is another thing
-                nfc(n or "") == want and src != "images"
-                for n, src in set(
-                    zip(
-                        names.column("recording").to_pylist(),
-                        names.column("source").to_pylist(),
-                        strict=True,
-                    )
+            named = {
+                src == "images"
+                for n, src in zip(
+                    names.column("recording").to_pylist(),
+                    names.column("source").to_pylist(),
+                    strict=True,
                 )
-            ):
+                if nfc(n or "") == want
+            }
+            # an image of ingest-images with the recording's stem is another thing, but a
+            # split is known by the name: the two would share one (sweep 19, A3)
+            out.image_named = out.image_named or True in named
+            if False not in named:
                 continue
             stamps = out.earlier.setdefault(key, set())
             for batch in fragment.to_batches(

@@ -269,16 +269,17 @@ def stale_figures(storage: Storage, cfg: PipelineConfig, trip: str, models: set[
 
 
 def _not_held_out(
-    storage: Storage, model: str, manifest: dict, rois: list[dict], split: str
+    storage: Storage, model: str, manifest: dict, scored: list[dict], split: str
 ) -> list[str]:
-    """A sentence when test `rois` (of the split reported) are of recordings `model` was
-    trained or validated on (the same bytes, or frames: `learnt_from`): evaluate said so, the
-    report once did not and called the figures held out (sweep 14, V5; sweep 18, Z2)."""
+    """A sentence when `model`'s test detections (`scored`: rows with recording and its
+    sha256) are of recordings it was trained or validated on (the same bytes, or frames:
+    `learnt_from`): evaluate said so, the report once did not and called the figures held out
+    (sweep 14, V5; sweep 18, Z2)."""
     if split != TEST:
         return []
-    seen = learnt_from(storage, manifest, {r["recording_sha256"] for r in rois})
-    names = {r["recording"] for r in rois}
-    overlap = sorted({r["recording"] for r in rois if r["recording_sha256"] in seen})
+    seen = learnt_from(storage, manifest, {r["recording_sha256"] for r in scored})
+    names = {r["recording"] for r in scored}
+    overlap = sorted({r["recording"] for r in scored if r["recording_sha256"] in seen})
     if not overlap:
         return []
     return [
@@ -322,7 +323,10 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             stored_versions.add((model, version))
             manifest = artefacts.read_manifest(storage, path)
             changed[model, version] = len(data_changed(storage, manifest))
-            not_held_out += _not_held_out(storage, model, manifest, held_out, split)
+            # of what the model scored (a depth-less image PFH-SVM passed over is not its
+            # figures: sweep 19, A6)
+            scored = [d for d in dets if d["model"] == model]
+            not_held_out += _not_held_out(storage, model, manifest, scored, split)
     template = _environment().get_template("report.html.j2")
     config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
     summary: dict[str, Any] = {

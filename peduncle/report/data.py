@@ -126,7 +126,7 @@ def previous_trip(
 def survivors(storage: Storage, trip: str, split: str) -> list[dict]:
     """Per detection: the points scored and those left after each filter step."""
     cols = ["cultivar", "model", "model_version", "recording", "n_points", "survivors", "config"]
-    cols.append("detect_hash")
+    cols += ["detect_hash", "recording_sha256"]
     rows = storage.read(DETECTIONS, columns=cols, filter=of_trip_and_split(trip, split))
     return rows.to_pylist()
 

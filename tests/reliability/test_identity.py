@@ -370,16 +370,17 @@ def _copy_store(base: Path, tmp_path: Path) -> tuple[str, Storage]:
     return str(store), Storage(store)
 
 
-def _write_images(folder: Path, frames: list[dict]) -> Path:
+def _write_images(folder: Path, frames: list[dict], level: int = 9) -> Path:
     """Each of `frames` (rows with `name` and `colour`) written out as `<name>.png` by another
-    PNG encoder (other bytes, the same pixels), with a VIA labels file of one fruit box each."""
+    PNG encoder (other bytes, the same pixels; `level`: its compression), with a VIA labels file
+    of one fruit box each."""
     from tests.colour_images import HEADER, _csv_json
 
     folder.mkdir(parents=True)
     rows = [HEADER]
     for r in frames:
         pixels = cv2.imdecode(np.frombuffer(r["colour"], np.uint8), cv2.IMREAD_COLOR)
-        cv2.imwrite(str(folder / f"{r['name']}.png"), pixels, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        cv2.imwrite(str(folder / f"{r['name']}.png"), pixels, [cv2.IMWRITE_PNG_COMPRESSION, level])
         assert (folder / f"{r['name']}.png").read_bytes() != r["colour"]  # not byte for byte
         box = {"name": "rect", "x": 200, "y": 150, "width": 120, "height": 120}
         rows.append(f"{r['name']}.png,1,{{}},1,0,{_csv_json(box)},{_csv_json({'Type': 'fruit'})}\n")
@@ -515,7 +516,8 @@ def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_sa
     assert set(_splits(storage, "t4").values()) == {"test"}  # before: train
     assert "already have a split" not in said
     assert "1 new recording(s) or image(s) hold frames of less held-out recordings" in said
-    assert "(test) holds frames of ducati/t3/frame_0" in said
+    # every image holding its frames (sweep 19, A5: the first only)
+    assert "(test) holds frames of ducati/t3/frame_0, ducati/t3/frame_1" in said
     # a model trained on the images: its figures on t4 are not held out, and said
     assert main(["train", "--model", "colour-only", "--storage", store]) == 0
     assert main(["detect", "--model", "colour-only-all", "--trip", "t4", "--storage", store]) == 0
@@ -528,6 +530,19 @@ def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_sa
     summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
     [line] = summary["not_held_out"]
     assert line.startswith("colour-only-all's figures are not held out: 1 of the 1 test")
+    # the images saved again (other bytes, the same pixels) and re-imported: the model still
+    # learnt those frames (sweep 19, A1: evaluate and the report said nothing once the bytes it
+    # trained on were gone)
+    again = _write_images(tmp_path / "again", images, level=1)
+    assert (again / "frame_0.png").read_bytes() != (tmp_path / "img" / "frame_0.png").read_bytes()
+    _ingest_images(again, "t3", store)
+    capsys.readouterr()
+    assert main(["evaluate", "--trip", "t4", *gt, "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "were in this model's training or validation data (the same bytes or frames" in said
+    assert main(["report", "--trip", "t4", "--storage", store]) == 0
+    summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
+    assert len(summary["not_held_out"]) == 1
     record("held-out-trip-whose-frames-trained-as-images", outcome="ok")
 
 
@@ -570,3 +585,110 @@ def test_a_training_recording_copied_into_a_held_out_trip_stays_training_data(
     said = " ".join(capsys.readouterr().err.split())
     assert _splits(storage, "t9") == {"renamed": "train"}
     assert f"ducati/t9/renamed takes train from ducati/trained/{name}" in said
+
+
+def test_an_image_and_a_recording_of_one_name_in_one_trip_are_refused(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 19, A3: an image named as a recording of its cultivar and trip was kept beside it,
+    and the two shared one splits row (a split is known by the name): build refused with a
+    false message, and after its advice the image took the recording's test split. Whichever
+    comes second is refused, naming the other."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    [held] = _splits(storage, "heldout")
+    frame = storage.read(FRAMES, columns=["colour"]).to_pylist()[0]
+    folder = _write_images(tmp_path / "img", [{**frame, "name": held}])
+    argv = ["ingest-images", str(folder), "--labels", str(folder / "labels.csv")]
+    capsys.readouterr()
+    main([*argv, "--cultivar", "ducati", "--trip", "heldout", "--storage", store])
+    said = " ".join(capsys.readouterr().err.split())
+    assert f"'{held}' is the name of a recording stored in ducati/heldout: not ingested" in said
+    names = [
+        r["recording"]
+        for r in storage.read(FRAMES, columns=["recording", "source"]).to_pylist()
+        if r["source"] == "images"
+    ]
+    assert names == []  # before: the image beside the recording
+    # the other way round: an image first, then a recording of its name
+    assert main([*argv, "--cultivar", "ducati", "--trip", "t7", "--storage", store]) == 0
+    (tmp_path / "rec").mkdir()
+    src = next(Path(trained_and_held_out).glob("other/recordings/*.mcap"))
+    shutil.copy(src, tmp_path / "rec" / f"{held}.mcap")
+    capsys.readouterr()
+    assert main(["ingest", str(tmp_path / "rec"), "--trip", "t7", "--storage", store]) != 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "is the name of an image stored there by ingest-images: not ingested" in said
+
+
+def test_a_late_recording_joins_its_cultivars_held_out_split_in_a_mixed_trip(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 19, A8: a trip whose ducati recordings are test and mercuno's train (built with
+    --cultivar and --split each): a late ducati recording was drawn into train, unsaid (the
+    trip's splits were mixed). It joins its cultivar's."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    write_trip(tmp_path / "m", TripSpec(cultivars=("mercuno",), recordings=1, seed=19))
+    assert (
+        main(
+            ["ingest", str(tmp_path / "m" / "recordings"), "--trip", "heldout", "--storage", store]
+        )
+        == 0
+    )
+    argv = ["build", "--trip", "heldout", "--cultivar", "mercuno", "--split", "train"]
+    assert main([*argv, "--storage", store]) == 0
+    spec = TripSpec(("ducati",), recordings=1, frames_per_recording=1, seed=23, trip="late")
+    write_trip(tmp_path / "late", spec)
+    argv = ["ingest", str(tmp_path / "late" / "recordings"), "--trip", "heldout"]
+    assert main([*argv, "--storage", store]) == 0
+    capsys.readouterr()
+    assert main(["build", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "are held out too" in said
+    splits = {
+        (r["cultivar"], r["split"])
+        for r in storage.read(SPLITS).to_pylist()
+        if r["trip"] == "heldout"
+    }
+    assert splits == {("ducati", "test"), ("mercuno", "train")}  # before: a ducati one train
+
+
+def test_a_model_is_not_said_to_have_learnt_what_it_did_not_score(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 19, A6: a frame of PFH-SVM's training recording written out as an image into a
+    test trip: PFH-SVM passes over images (no depth) and evaluate said nothing, but the report
+    called its figures not held out, naming the image (it checked every RoI of the split)."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    frame = next(
+        r
+        for r in storage.read(FRAMES, columns=["trip", "colour"]).to_pylist()
+        if r["trip"] == "trained"
+    )
+    _ingest_images(_write_images(tmp_path / "img", [{**frame, "name": "img_0"}]), "t4", store)
+    spec = TripSpec(("ducati",), recordings=1, frames_per_recording=2, seed=29, trip="late")
+    write_trip(tmp_path / "late", spec)
+    late = ["--annotations", str(tmp_path / "late" / "annotations")]
+    assert (
+        main(
+            [
+                "ingest",
+                str(tmp_path / "late" / "recordings"),
+                "--trip",
+                "t4",
+                *late,
+                "--storage",
+                store,
+            ]
+        )
+        == 0
+    )
+    assert main(["build", "--trip", "t4", "--split", "test", "--storage", store]) == 0
+    svm = ["--set", "svm.c_grid=[10.0]", "--set", "svm.gamma_grid=[0.1]"]
+    svm += ["--set", "svm.cv_sample_per_class=100", "--set", "svm.sample_per_class=300"]
+    assert main([*svm, "train", "--model", "pfh-svm", "--storage", store]) == 0
+    assert main([*svm, "detect", "--model", "pfh-svm-all", "--trip", "t4", "--storage", store]) == 0
+    gt = ["--ground-truth", str(tmp_path / "late" / "ground_truth")]
+    assert main([*svm, "evaluate", "--trip", "t4", *gt, "--storage", store]) == 0
+    assert main([*svm, "report", "--trip", "t4", "--storage", store]) == 0
+    summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
+    assert summary["not_held_out"] == []  # before: "... 1 of the 2 test recording(s) ... img_0"
