@@ -63,6 +63,8 @@ def train_one(
         TrainRequest(cultivar, train_frames, epochs, seed),
         LoggedProgress(kind),
     )
+    for w in result.warnings:
+        get_run_logger().warning("%s: %s", kind, w)
     return {**asdict(result), "ref": result.ref}
 
 

@@ -29,7 +29,14 @@ from .filtering import filter_curve
 from .metrics import pr_curve
 from .splits import VALIDATION
 from .storage import Storage
-from .training_data import TrainProgress, TrainRequest, and_, cultivar_filter, frame_colours
+from .training_data import (
+    TrainProgress,
+    TrainRequest,
+    and_,
+    cultivar_filter,
+    frame_colours,
+    held_out_copies,
+)
 
 
 @dataclass
@@ -44,6 +51,7 @@ class TrainResult:
     train_items: int  # RoIs, sampled points or pixels: see `items`
     items: str = "RoIs"
     details: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def ref(self) -> str:
@@ -108,6 +116,7 @@ def train(
         fitted.train_items,
         fitted.items,
         fitted.details,
+        [w for w in [held_out_copies(storage, manifest)] if w],
     )
 
 

@@ -264,6 +264,42 @@ def _frames_colours(storage: Storage) -> list[dict]:
     ).to_pylist()
 
 
+def held_out_copies(storage: Storage, manifest: Mapping[str, Any]) -> str | None:
+    """What a model about to be saved learnt from held-out frames, or None: its training
+    recordings' frames that are, pixel for pixel, frames of test or validation recordings
+    (images written out from a held-out recording, or the reverse: sweep 19, A7, A9, said only
+    by build before and evaluate after). Its figures on those recordings are not held out: its
+    validation F1 and thresholds too, when they are validation recordings."""
+    facts = manifest.get("datasets") or {}
+    own = {sha for f in facts.values() for sha in f.get("parts") or ()}
+    if not own or not storage.keys(ROIS) or not storage.keys(FRAMES):
+        return None
+    rois = storage.read(
+        ROIS, columns=["cultivar", "trip", "recording", "recording_sha256", "split"]
+    )
+    split_of = {r["recording_sha256"]: r for r in rois.to_pylist()}
+    colours: dict[str, set[str]] = {}
+    for r in _frames_colours(storage):
+        colours.setdefault(r["recording_sha256"], set()).add(r["colour_sha256"])
+    trained = set().union(
+        *(colours.get(sha, set()) for sha in own if split_of.get(sha, {}).get("split") == TRAIN)
+    )
+    held = sorted(
+        (r["split"], f"{r['cultivar']}/{r['trip']}/{r['recording']}")
+        for sha, r in split_of.items()
+        if r["split"] != TRAIN and colours.get(sha, set()) & trained
+    )
+    if not held:
+        return None
+    return (
+        f"{len(held)} held-out recording(s) hold frames this model trained on, pixel for pixel "
+        f"({', '.join(f'{name} ({split})' for split, name in held[:3])}"
+        + (", ..." if len(held) > 3 else "")
+        + "): its figures on them are not held out (its validation F1 and thresholds neither, "
+        "where they are validation recordings); remove the copies and train again"
+    )
+
+
 def learnt_from(storage: Storage, manifest: Mapping[str, Any], shas: Iterable[str]) -> set[str]:
     """Of the recordings `shas` (sha256), those the model learnt from: trained or validated on
     them (the same bytes), or on frames one of theirs is pixel for pixel (`colour_sha256`: a

@@ -93,6 +93,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         print_error(exc)
         return ExitCode.SOME_FAILED
     print_trained(r, time.perf_counter() - start)
+    for w in r.warnings:
+        console.print(f"[yellow]{plain(w)}", soft_wrap=True)
     emit(args, {"storage": storage.root, "ref": r.ref, **dataclasses.asdict(r)})
     return ExitCode.DONE
 

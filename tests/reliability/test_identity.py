@@ -518,8 +518,13 @@ def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_sa
     assert "1 new recording(s) or image(s) hold frames of less held-out recordings" in said
     # every image holding its frames (sweep 19, A5: the first only)
     assert "(test) holds frames of ducati/t3/frame_0, ducati/t3/frame_1" in said
-    # a model trained on the images: its figures on t4 are not held out, and said
+    # a model trained on the images: its figures on t4 are not held out, and said (by train
+    # too: sweep 19, A7)
+    capsys.readouterr()
     assert main(["train", "--model", "colour-only", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "1 held-out recording(s) hold frames this model trained on, pixel for pixel" in said
+    assert "ducati/t4/ducati_cleveland_2026-03-02_r00 (test)" in said
     assert main(["detect", "--model", "colour-only-all", "--trip", "t4", "--storage", store]) == 0
     capsys.readouterr()
     gt = ["--ground-truth", str(tmp_path / "late" / "ground_truth")]
