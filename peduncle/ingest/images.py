@@ -209,15 +209,17 @@ def ingest_images(
         if image is None:
             return None, sha, [Problem("frame", f"{path}: not a readable image")], tally
         # a frame is known by (cultivar, trip, recording = stem, stamp 0): a.png and a.jpg would
-        # be one frame twice; the first in sorted order keeps the name
-        if stems.setdefault(path.stem, path) != path:
+        # be one frame twice; the first in sorted order keeps the name. Names are one in NFC, as
+        # stored ones are: café in two Unicode forms were both kept, and the next import of the
+        # folder replaced one with the other (sweep 20, B1)
+        if stems.setdefault(nfc(path.stem), path) != path:
             return (
                 None,
                 sha,
                 [
                     Problem(
                         "frame",
-                        f"{path}: the same name {path.stem!r} as {stems[path.stem]} (an image is "
+                        f"{path}: the same name {path.stem!r} as {stems[nfc(path.stem)]} (an image is "
                         "known by its file name without the extension): not ingested; rename "
                         "one of them",
                     )

@@ -379,6 +379,28 @@ def test_two_images_with_one_stem_are_not_one_frame(tmp_path):
     record("images-one-stem-two-extensions", outcome="error")
 
 
+def test_two_images_of_one_name_in_two_unicode_forms_are_one_name(tmp_path):
+    """Sweep 20, B1: café.png in NFC and in NFD were both stored; importing the unchanged
+    folder again replaced one with the other, its labels gone, the summary saying 2 labelled."""
+    import unicodedata
+
+    d = tmp_path / "images"
+    d.mkdir()
+    rng = np.random.default_rng(2)
+    names = [unicodedata.normalize(form, "café") + ".png" for form in ("NFC", "NFD")]
+    for name in names:
+        cv2.imwrite(str(d / name), rng.integers(0, 256, (40, 50, 3), dtype=np.uint8))
+    labels = _via(tmp_path, names)
+    st = Storage(str(tmp_path / "st"))
+    s = ingest_images(d, labels, st, cultivar="ducati", trip="lab")
+    assert (s.images, s.errors) == (1, 1)  # before: 2 images, 0 errors
+    before = st.read("frames", columns=["recording", "colour"]).to_pylist()
+    assert len(before) == 1
+    ingest_images(d, labels, st, cultivar="ducati", trip="lab")
+    assert st.read("frames", columns=["recording", "colour"]).to_pylist() == before
+    record("images-one-name-two-unicode-forms", outcome="error")
+
+
 def test_regions_that_draw_no_pixel_are_not_counted(tmp_path):
     # once (F5): a 1x1 image given a frame's 16 regions counted as "with a peduncle", its mask
     # one pixel of 2 (surely not); regions are now counted when they draw pixels
