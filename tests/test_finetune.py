@@ -289,3 +289,26 @@ def test_cli_train_init_from(storage, parent, capsys):
     with pytest.raises(SystemExit) as exc:
         main([*common, "miniinception", *where, "--trip-weight", "2026-03-09"])
     assert exc.value.code == 2 and "give TRIP=W" in capsys.readouterr().err
+
+
+def test_a_fine_tune_of_a_fine_tune_records_its_whole_ancestry():
+    """Sweep 20, B2: a parent's own parent was recorded by its ref alone, so a fine-tune of a
+    fine-tune was scored as held out on its grandparent's training recordings."""
+    from peduncle.training_data import learnt_from, training_recordings
+
+    def parent(name, version, manifest):
+        return MI.Parent(name, version, f"/m/{name}/{version}", manifest, {})
+
+    grand = {"datasets": {"rois": {"parts": ["g"]}}, "learnt_colours": ["cg"]}
+    middle = {"datasets": {"rois": {"parts": ["p"]}}}
+    middle["fine_tuning"] = {"parent": parent("m", "v1", grand).facts()}
+    child = {"datasets": {"rois": {"parts": ["c"]}}}
+    child["fine_tuning"] = {"parent": parent("m", "v2", middle).facts()}
+    assert child["fine_tuning"]["parent"]["init_from"] == "m@v1"
+    assert training_recordings(child) == {"c", "p", "g"}  # before: no "g"
+
+    class NoFrames:  # learnt_from reads the recordings' digests only when there are frames
+        def keys(self, name):
+            return []
+
+    assert learnt_from(NoFrames(), child, {"g", "x"}) == {"g"}

@@ -109,8 +109,11 @@ class Parent:
 
     def facts(self) -> dict[str, Any]:
         """What the child's manifest records of its parent: which model, and what that model
-        was trained on (its own datasets, frames and, if it was a fine-tune, its parent)."""
+        was trained on (its own datasets, frames and, if it was a fine-tune, its parent's
+        facts in turn: with its ref alone, a fine-tune of a fine-tune was scored as held out on
+        its grandparent's training data, sweep 20, B2)."""
         m = self.manifest
+        ancestry = (m.get("fine_tuning") or {}).get("parent")
         return {
             "name": self.name,
             "version": self.version,
@@ -121,7 +124,8 @@ class Parent:
             "datasets": m.get("datasets"),
             "learnt_colours": m.get("learnt_colours"),
             "train_frames": m.get("train_frames"),
-            "init_from": (m.get("fine_tuning") or {}).get("parent", {}).get("ref"),
+            "init_from": (ancestry or {}).get("ref"),
+            **({"fine_tuning": {"parent": ancestry}} if ancestry else {}),
         }
 
 
