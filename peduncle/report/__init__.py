@@ -316,7 +316,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     cultivars = sorted({r["cultivar"] for r in rows} - {ALL_CULTIVARS})
     pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
     hardness = read_hardness(storage)
-    stored_versions, changed, not_held_out = set(), {}, []
+    stored_versions, changed, not_held_out, learnt = set(), {}, [], set()
     for model, version in sorted({(r["model"], r["model_version"]) for r in rows}):
         path = artefacts.resolve(storage, model, version)
         if path is not None:
@@ -326,7 +326,9 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             # of what the model scored (a depth-less image PFH-SVM passed over is not its
             # figures: sweep 19, A6)
             scored = [d for d in dets if d["model"] == model]
-            not_held_out += _not_held_out(storage, model, manifest, scored, split)
+            said = _not_held_out(storage, model, manifest, scored, split)
+            not_held_out += said
+            learnt |= {model} if said else set()
     template = _environment().get_template("report.html.j2")
     config_json = json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
     summary: dict[str, Any] = {
@@ -345,6 +347,8 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     stale = stale_figures(storage, cfg, trip, {r["model"] for r in rows})
     summary["stale"] = stale
     summary["not_held_out"] = not_held_out
+    # which: the index, the trends and headline.csv mark their figures (sweep 20, B3)
+    summary["not_held_out_models"] = sorted(learnt)
     html_paths, csv_rows = [], []
     with plots.pinned_style():
         for cultivar in pages:
@@ -465,6 +469,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                     "trip": trip,
                     **tables.headline_values(m),
                     "mixed_versions": tables.versions_cell(pooled.get(m["model"], {})) or None,
+                    "not_held_out": "yes" if m["model"] in learnt else None,
                 }
                 for m in models
             ]

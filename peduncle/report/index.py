@@ -86,6 +86,7 @@ def _best(summary: dict) -> dict | None:
     keep += ("f1_pixel", "f1_pixel_ci95")
     return {
         "model": page["best_model"],
+        "held_out": page["best_model"] not in summary.get("not_held_out_models", ()),
         "depth": page.get("depth", {}).get("kind", WITH_DEPTH),
         **{k: figures.get(k) for k in keep},
     }

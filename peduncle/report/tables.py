@@ -317,8 +317,9 @@ def csv_cell(column: str, value: object) -> str:
 
 
 # a row whose figures pool detections of several versions of its model says which, of which
-# cultivars ("v1: ducati; v2: mercuno"), as the page and summary.json do; empty otherwise
-CSV_COLUMNS = [*HEADLINE_COLUMNS, "mixed_versions"]
+# cultivars ("v1: ducati; v2: mercuno"), as the page and summary.json do; empty otherwise; and
+# "yes" under `not_held_out` when the model learnt from some of the test recordings
+CSV_COLUMNS = [*HEADLINE_COLUMNS, "mixed_versions", "not_held_out"]
 
 
 def versions_cell(versions: dict[str, list[str]]) -> str:

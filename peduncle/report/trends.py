@@ -80,6 +80,8 @@ def trend_rows(
         same = entry.get("model_version") == r["model_version"]
         for column, interval in FIGURES.items():
             r[f"{column}_ci95"] = entry.get(interval) if same else None
+        # the trip's report found the model had learnt from its test recordings
+        r["not_held_out"] = same and r["model"] in summary.get("not_held_out_models", ())
         if same and entry.get("mixed_versions"):  # its figures pool detections of several
             r["model_version"] = versions_cell(entry["mixed_versions"])
         r["report"] = f"../{r['trip']}/{r['cultivar']}.html" if page else None

@@ -535,6 +535,15 @@ def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_sa
     summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
     [line] = summary["not_held_out"]
     assert line.startswith("colour-only-all's figures are not held out: 1 of the 1 test")
+    # and marked beyond the trip's pages (sweep 20, B3: the index, trends, headline.csv)
+    assert summary["not_held_out_models"] == ["colour-only-all"]
+    reports = Path(store) / "reports"
+    headline = (reports / "t4" / "headline.csv").read_text().splitlines()
+    assert headline[0].endswith(",not_held_out")
+    assert all(r.endswith(",yes") for r in headline[1:] if ",colour-only-all," in r)
+    assert "colour-only-all (not held out: see its report)" in (reports / "index.html").read_text()
+    trend = (reports / "_trends" / "all.html").read_text()
+    assert "(not held out: it learnt from some of these frames)" in trend
     # the images saved again (other bytes, the same pixels) and re-imported: the model still
     # learnt those frames (sweep 19, A1: evaluate and the report said nothing once the bytes it
     # trained on were gone)

@@ -27,7 +27,7 @@ from .factory import CFG, CULTIVARS, MODELS, TRIP
 def test_headline_csv(reports):
     with open(reports.csv, newline="") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == [*HEADLINE_COLUMNS, "mixed_versions"]
+    assert rows[0] == [*HEADLINE_COLUMNS, "mixed_versions", "not_held_out"]
     body = [dict(zip(rows[0], r, strict=True)) for r in rows[1:]]
     assert sorted((r["cultivar"], r["model"]) for r in body) == sorted(
         (c, m) for c in ("all", *CULTIVARS) for m in MODELS
@@ -54,7 +54,7 @@ def test_csv_cells():
 
 def test_csv_missing_values_are_empty_cells():
     lines = csv_bytes([{"trip": TRIP, "model": "m", "raw_ap": None}]).decode().splitlines()
-    columns = [*HEADLINE_COLUMNS, "mixed_versions"]
+    columns = [*HEADLINE_COLUMNS, "mixed_versions", "not_held_out"]
     assert lines[0] == ",".join(columns)
     cells = dict(zip(columns, lines[1].split(","), strict=True))
     assert cells["trip"] == TRIP and cells["model"] == "m" and cells["raw_ap"] == ""
