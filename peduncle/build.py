@@ -28,7 +28,7 @@ from .detect import part_key
 from .features import roi_features
 from .geometry import Intrinsics, backproject, peduncle_box, up_direction
 from .hashing import bytes_sha256, sha256_json, sha256_text
-from .names import check_directory
+from .names import check_directory, nfc
 from .pepper import (
     PepperInstance,
     PepperModel,
@@ -358,11 +358,11 @@ def update_splits(
     for r in stored:
         for k in ((r["trip"], None), (r["trip"], r["cultivar"])):
             trip_splits.setdefault(k, set()).add(r["split"])
-    rows_of = {(r["cultivar"], r["trip"], r["recording"]) for r in stored}
+    rows_of = {(r["cultivar"], r["trip"], nfc(r["recording"])) for r in stored}
     for p in parts:  # a splits part lost: its recordings' built split counts for their trip
         # (a late recording of an all-test trip whose splits part was deleted was drawn
         # afresh: sweep 18, Z4)
-        if (p["cultivar"], p["trip"], p["recording"]) not in rows_of:
+        if (p["cultivar"], p["trip"], nfc(p["recording"])) not in rows_of:
             if was := _most_held_out(built.get(p["recording_sha256"], set())):
                 for k in ((p["trip"], None), (p["trip"], p["cultivar"])):
                     trip_splits.setdefault(k, set()).add(was)
@@ -373,7 +373,13 @@ def update_splits(
     for p in parts:
         groups.setdefault((p["cultivar"], p["trip"]), []).append(p)
     for (cultivar, trip), group in groups.items():
-        mine = [r for r in stored if (r["cultivar"], r["trip"]) == (cultivar, trip)]
+        # a stored row is the recording's whose name is one with its in NFC, as ingest knows
+        # it (it replaced "récolte1" in NFD by the NFC file: drawn afresh into train, the test
+        # row left behind, sweep 21, C1): it takes the part's spelling
+        spelt = {nfc(p["recording"]): p["recording"] for p in group}
+        before = [r for r in stored if (r["cultivar"], r["trip"]) == (cultivar, trip)]
+        mine = [{**r, "recording": spelt.get(nfc(r["recording"]), r["recording"])} for r in before]
+        respelt = any(a["recording"] != b["recording"] for a, b in zip(mine, before, strict=True))
         existing = {r["recording"]: r["split"] for r in mine}
         content = {r["recording"]: _identity(r) for r in mine}
         content_before = dict(content)
@@ -468,7 +474,11 @@ def update_splits(
             if less and p["recording"] not in existing:
                 mixed[key] = (split, less)
         _refuse_leaving_held_out(storage, cultivar, trip, group, assigned, built)
-        if assigned != existing or any(_identity(r) != content[r["recording"]] for r in mine):
+        if (
+            respelt
+            or assigned != existing
+            or any(_identity(r) != content[r["recording"]] for r in mine)
+        ):
             rows = [
                 {
                     "recording": r,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import re
+import unicodedata
 from pathlib import Path
 
 _SLUG = re.compile(r"[a-z0-9][a-z0-9_-]*")
@@ -91,3 +92,9 @@ def check_directory(path: str | os.PathLike[str], what: str) -> Path:
 
 def utf8_path(path: str | Path) -> bool:
     return shown_path(path) == str(path)
+
+
+def nfc(name: str) -> str:
+    """`name` in Unicode NFC: how recording names and annotation folders are compared (a folder
+    copied from macOS spells "é" as "e" and a combining accent, NFD)."""
+    return unicodedata.normalize("NFC", name)

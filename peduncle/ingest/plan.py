@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import os
 import re
-import unicodedata
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import IngestConfig
-from ..names import check_date, check_directory, check_slug
+from ..names import check_date, check_directory, check_slug, nfc
 from ..recording import decode as D
 from ..recording.pairing import CalibrationLookup, Pairing, TransformTree, pair_by_stamp
 from ..recording.reader import Decoders, RecordingError, Scan, walk
@@ -384,12 +383,6 @@ class RecordingAnnotations:
 
 
 _STAMP_NAME = re.compile(r"[0-9]+")
-
-
-def nfc(name: str) -> str:
-    """`name` in Unicode NFC: how recording names and annotation folders are compared (a folder
-    copied from macOS spells "é" as "e" and a combining accent, NFD)."""
-    return unicodedata.normalize("NFC", name)
 
 
 def check_annotations(

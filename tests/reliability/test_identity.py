@@ -706,3 +706,33 @@ def test_a_model_is_not_said_to_have_learnt_what_it_did_not_score(
     assert main([*svm, "report", "--trip", "t4", "--storage", store]) == 0
     summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
     assert summary["not_held_out"] == []  # before: "... 1 of the 2 test recording(s) ... img_0"
+
+
+def test_a_recording_replaced_under_its_name_in_another_unicode_form_keeps_its_split(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 21, C1: ingest knows `récolte` in NFD and in NFC as one recording (the NFC file
+    replaced the NFD one's frames), build compared names exactly: the replacement was drawn
+    afresh (into train in a trip of mixed splits) and the test row was left behind."""
+    import unicodedata
+
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    spec = TripSpec(("ducati",), recordings=1, frames_per_recording=1, seed=31, trip="late")
+    write_trip(tmp_path / "a", spec)
+    write_trip(
+        tmp_path / "b",
+        TripSpec(("ducati",), recordings=1, frames_per_recording=1, seed=37, trip="late"),
+    )
+    nfd, nfc_ = (unicodedata.normalize(f, "récolte") for f in ("NFD", "NFC"))
+    for folder, name in (("a", nfd), ("b", nfc_)):
+        [src] = (tmp_path / folder / "recordings").glob("*.mcap")
+        (tmp_path / f"in-{folder}").mkdir()
+        shutil.copy(src, tmp_path / f"in-{folder}" / f"{name}.mcap")
+    argv = ["ingest", str(tmp_path / "in-a"), "--trip", "t6", "--storage", store]
+    assert main(argv) == 0
+    assert main(["build", "--trip", "t6", "--split", "test", "--storage", store]) == 0
+    argv = ["ingest", str(tmp_path / "in-b"), "--trip", "t6", "--storage", store]
+    assert main(argv) == 0
+    capsys.readouterr()
+    assert main(["build", "--trip", "t6", "--storage", store]) == 0
+    assert _splits(storage, "t6") == {nfc_: "test"}  # before: the NFD row beside the NFC one
