@@ -91,11 +91,12 @@ COUNTED = (
 def by_image_name(labels: dict[str, ImageLabels], labels_file: Path) -> dict[str, ImageLabels]:
     """Labels keyed by the image's file name, which is how the images are found in their one
     folder: COCO's ``file_name`` often carries the annotator's folder (``images/a.png``), VIA's
-    a relative path (``../a.png``). Two labelled images with one file name are a LabelError
-    (which of them is this folder's is unknowable)."""
+    a relative path (``../a.png``); in NFC, as the folder's names are looked up (a labels file
+    written on macOS names café.png in NFD: "not in the folder", sweep 21, C3). Two labelled
+    images with one file name are a LabelError (which of them is this folder's is unknowable)."""
     out: dict[str, ImageLabels] = {}
     for name, item in labels.items():
-        base = PurePosixPath(name.replace("\\", "/")).name
+        base = nfc(PurePosixPath(name.replace("\\", "/")).name)
         if base in out:
             raise LabelError(
                 f"{labels_file}: two labelled images are named {base} "
@@ -175,8 +176,8 @@ def ingest_images(
     summary.subfolders_not_read = below
     # LabelError: the whole file is unusable
     labels = by_image_name(read_labels(labels_file, mapping), labels_file)
-    by_name = {p.name: p for p in files}
-    odd_names = {p.name for p in odd}
+    by_name = {nfc(p.name): p for p in files}
+    odd_names = {nfc(p.name) for p in odd}
     summary.missing_images = sorted(n for n in labels if n not in by_name and n not in odd_names)
     labels_sha = file_sha256(labels_file)
     general = [
@@ -229,7 +230,7 @@ def ingest_images(
         height, width = image.shape[:2]
         fmt = _image_format(data)
         colour = data if fmt else encode_png(image)
-        item = labels.get(path.name)
+        item = labels.get(nfc(path.name))
         problems: list[Problem] = []
         mask_bytes, boxes, fruit = None, None, None
         if item is not None:

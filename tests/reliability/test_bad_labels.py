@@ -390,7 +390,7 @@ def test_two_images_of_one_name_in_two_unicode_forms_are_one_name(tmp_path):
     names = [unicodedata.normalize(form, "café") + ".png" for form in ("NFC", "NFD")]
     for name in names:
         cv2.imwrite(str(d / name), rng.integers(0, 256, (40, 50, 3), dtype=np.uint8))
-    labels = _via(tmp_path, names)
+    labels = _via(tmp_path, names[:1])  # both named: one image twice, the whole file refused
     st = Storage(str(tmp_path / "st"))
     s = ingest_images(d, labels, st, cultivar="ducati", trip="lab")
     assert (s.images, s.errors) == (1, 1)  # before: 2 images, 0 errors
@@ -581,3 +581,18 @@ def test_a_labels_file_of_some_images_keeps_the_others_labels(tmp_path, capsys):
     assert "--type-attribute" in said and labelled() == ["im0", "im1", "im2", "im3"]
     record("labels-file-of-some-images", outcome="ok")
     record("labels-file-of-no-usable-type", outcome="error")
+
+
+def test_a_labels_file_naming_an_image_in_another_unicode_form_labels_it(tmp_path):
+    """Sweep 21, C3: labels written on macOS name café.png in NFD, the folder holds it in NFC:
+    "labels name café.png, which is not in the folder", the image stored unlabelled."""
+    import unicodedata
+
+    d = tmp_path / "images"
+    d.mkdir()
+    name = unicodedata.normalize("NFC", "café") + ".png"
+    cv2.imwrite(str(d / name), np.random.default_rng(3).integers(0, 256, (40, 50, 3), np.uint8))
+    labels = _via(tmp_path, [unicodedata.normalize("NFD", name)])
+    st = Storage(str(tmp_path / "st"))
+    s = ingest_images(d, labels, st, cultivar="ducati", trip="lab")
+    assert (s.images, s.labelled, s.errors, s.missing_images) == (1, 1, 0, [])
