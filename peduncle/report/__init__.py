@@ -317,8 +317,11 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     pages = [c for c in [*cultivars, ALL_CULTIVARS] if any(r["cultivar"] == c for r in rows)]
     hardness = read_hardness(storage)
     stored_versions, changed, not_held_out, learnt = set(), {}, [], set()
+    unknown = set()  # models no longer stored: whether they learnt from these is unknown (C4)
     for model, version in sorted({(r["model"], r["model_version"]) for r in rows}):
         path = artefacts.resolve(storage, model, version)
+        if path is None and split == TEST:
+            unknown.add(model)
         if path is not None:
             stored_versions.add((model, version))
             manifest = artefacts.read_manifest(storage, path)
@@ -349,6 +352,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     summary["not_held_out"] = not_held_out
     # which: the index, the trends and headline.csv mark their figures (sweep 20, B3)
     summary["not_held_out_models"] = sorted(learnt)
+    summary["held_out_unknown_models"] = sorted(unknown - learnt)
     html_paths, csv_rows = [], []
     with plots.pinned_style():
         for cultivar in pages:
@@ -469,7 +473,11 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                     "trip": trip,
                     **tables.headline_values(m),
                     "mixed_versions": tables.versions_cell(pooled.get(m["model"], {})) or None,
-                    "not_held_out": "yes" if m["model"] in learnt else None,
+                    "not_held_out": "yes"
+                    if m["model"] in learnt
+                    else "unknown"
+                    if m["model"] in unknown
+                    else None,
                 }
                 for m in models
             ]

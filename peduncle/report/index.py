@@ -86,7 +86,10 @@ def _best(summary: dict) -> dict | None:
     keep += ("f1_pixel", "f1_pixel_ci95")
     return {
         "model": page["best_model"],
-        "held_out": page["best_model"] not in summary.get("not_held_out_models", ()),
+        # False: it learnt from some of them; None: unknown (the model is no longer stored)
+        "held_out": None
+        if page["best_model"] in summary.get("held_out_unknown_models", ())
+        else page["best_model"] not in summary.get("not_held_out_models", ()),
         "depth": page.get("depth", {}).get("kind", WITH_DEPTH),
         **{k: figures.get(k) for k in keep},
     }

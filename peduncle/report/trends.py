@@ -21,14 +21,20 @@ removes those of cultivars no longer in the metrics.
 
 from __future__ import annotations
 
-from ..datasets import METRICS
+import pyarrow.compute as pc
+
+from .. import artefacts
+from ..datasets import DETECTIONS, METRICS
 from ..detectors import display_name
+from ..splits import TEST
 from ..storage import Storage
+from ..training_data import learnt_from
 from .data import (
     ALL_SPLITS,
     clean,
     detected_frames,
     eq,
+    of_trip_and_split,
     pose_errors,
     split_frames,
     trip_order,
@@ -80,13 +86,42 @@ def trend_rows(
         same = entry.get("model_version") == r["model_version"]
         for column, interval in FIGURES.items():
             r[f"{column}_ci95"] = entry.get(interval) if same else None
-        # the trip's report found the model had learnt from its test recordings
-        r["not_held_out"] = same and r["model"] in summary.get("not_held_out_models", ())
+        # whether the model learnt from the trip's test recordings: as its report found, or,
+        # the report older than these figures, found now (sweep 21, C2: a retrained model's
+        # row unmarked); None: unknown (the model no longer stored: C4)
+        if same:
+            r["not_held_out"] = (
+                None
+                if r["model"] in summary.get("held_out_unknown_models", ())
+                else r["model"] in summary.get("not_held_out_models", ())
+            )
+        else:
+            r["not_held_out"] = learnt_from_trip(
+                storage, r["trip"], split, r["model"], r["model_version"]
+            )
         if same and entry.get("mixed_versions"):  # its figures pool detections of several
             r["model_version"] = versions_cell(entry["mixed_versions"])
         r["report"] = f"../{r['trip']}/{r['cultivar']}.html" if page else None
         out.setdefault(r["cultivar"], {}).setdefault(r["model"], []).append(r)
     return out
+
+
+def learnt_from_trip(
+    storage: Storage, trip: str, split: str, model: str, version: str
+) -> bool | None:
+    """Whether `model@version` learnt from recordings of `trip` it scored in `split` (by bytes
+    or frames: `learnt_from`); False off the test split (nothing is claimed held out there);
+    None when the model is no longer stored (unknown)."""
+    if split != TEST:
+        return False
+    path = artefacts.resolve(storage, model, version)
+    if path is None:
+        return None
+    where = of_trip_and_split(trip, split) & (pc.field("model") == model)
+    shas = set(
+        storage.read(DETECTIONS, columns=["recording_sha256"], filter=where).column(0).to_pylist()
+    )
+    return bool(learnt_from(storage, artefacts.read_manifest(storage, path), shas))
 
 
 def _full_counts(storage: Storage, split: str, rows: list[dict]) -> list[dict]:

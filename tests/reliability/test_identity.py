@@ -544,6 +544,16 @@ def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_sa
     assert "colour-only-all (not held out: see its report)" in (reports / "index.html").read_text()
     trend = (reports / "_trends" / "all.html").read_text()
     assert "(not held out: it learnt from some of these frames)" in trend
+    # retrained (another version) and scored again, the trip not reported since: its trend row
+    # is still marked (sweep 21, C2: the mark came from the older report alone)
+    from peduncle.report.trends import trend_rows
+
+    assert main(["train", "--model", "colour-only", "--seed", "3", "--storage", store]) == 0
+    assert main(["detect", "--model", "colour-only-all", "--trip", "t4", "--storage", store]) == 0
+    assert main(["evaluate", "--trip", "t4", *gt, "--storage", store]) == 0
+    summaries = {"t4": summary}  # the report of the first version
+    [row] = [r for r in trend_rows(storage, "test", summaries)["all"]["colour-only-all"]]
+    assert row["not_held_out"] is True  # before: False, unmarked
     # the images saved again (other bytes, the same pixels) and re-imported: the model still
     # learnt those frames (sweep 19, A1: evaluate and the report said nothing once the bytes it
     # trained on were gone)
@@ -557,6 +567,17 @@ def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_sa
     assert main(["report", "--trip", "t4", "--storage", store]) == 0
     summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
     assert len(summary["not_held_out"]) == 1
+    # the model's folder gone: unknown, not held out (C4: shown as held out)
+    shutil.move(Path(store) / "models" / "colour-only-all", tmp_path / "gone")
+    [row] = [r for r in trend_rows(storage, "test", summaries)["all"]["colour-only-all"]]
+    assert row["not_held_out"] is None
+    assert main(["report", "--trip", "t4", "--storage", store]) == 0
+    summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
+    assert summary["held_out_unknown_models"] == ["colour-only-all"]
+    headline = (reports / "t4" / "headline.csv").read_text().splitlines()
+    assert all(r.endswith(",unknown") for r in headline[1:] if ",colour-only-all," in r)
+    index = (reports / "index.html").read_text()
+    assert "colour-only-all (held out: unknown, the model is no longer stored)" in index
     record("held-out-trip-whose-frames-trained-as-images", outcome="ok")
 
 
