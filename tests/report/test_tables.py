@@ -35,6 +35,7 @@ def test_headline_csv(reports):
     assert {r["trip"] for r in body} == {TRIP}
     # figures rounded to what they mean: no 17-digit floats
     text = {"trip", "cultivar", "model", "model_kind", "model_version", "split"}
+    text.add("not_held_out")  # "unknown" here: the factory's models are not stored
     numbers = [v for r in body for k, v in r.items() if k not in text and v]
     assert len(numbers) > 100 and all(re.fullmatch(r"\d+(\.\d{1,3})?", v) for v in numbers)
     row = next(r for r in body if r["model"] == "miniinception-all-74f" and r["cultivar"] == "all")
