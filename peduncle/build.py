@@ -28,7 +28,7 @@ from .detect import part_key
 from .features import roi_features
 from .geometry import Intrinsics, backproject, peduncle_box, up_direction
 from .hashing import bytes_sha256, sha256_json, sha256_text
-from .names import check_directory, nfc
+from .names import check_directory, listed, nfc
 from .pepper import (
     PepperInstance,
     PepperModel,
@@ -284,9 +284,7 @@ def _refuse_repeated_frames(storage: Storage, key: str, stamps: list[int]) -> No
         where = ", ".join(storage.location(f) for f in files) or f"frames part {key}"
         raise DatasetError(
             f"dataset frames: {where} holds {len(stamps) - len(set(stamps))} repeated frame(s) "
-            f"(recording_sha256 {key}, stamp_ns {repeated[0]}"
-            + (f" and {len(repeated) - 1} more" if len(repeated) > 1 else "")
-            + "): re-ingest the recording (its MCAP file) to write the part again, or delete it"
+            f"(recording_sha256 {key}, stamp_ns {listed([str(t) for t in repeated], 1)}): re-ingest the recording (its MCAP file) to write the part again, or delete it"
         )
 
 
@@ -905,9 +903,7 @@ def pepper_labels_warning(storage: Storage, plan: BuildPlan) -> str | None:
         return None
     return (
         f"the pepper model {plan.pepper_model} was trained on fruit polygons that have changed "
-        f"since ({len(changed)} recording(s): {', '.join(changed[:3])}"
-        + (", ..." if len(changed) > 3 else "")
-        + "): its RoIs follow the old labels; build --retrain-pepper trains it again"
+        f"since ({len(changed)} recording(s): {listed(changed)}): its RoIs follow the old labels; build --retrain-pepper trains it again"
     )
 
 
@@ -918,8 +914,7 @@ def restored_splits_warning(plan: BuildPlan) -> str:
         "hold elsewhere, not the one their splits row or name says (a row edited by hand, bytes "
         "moved onto a stored name, new bytes holding another recording's frames): a split never "
         "changes (models may have trained on them): "
-        + ", ".join(f"{k} says {was}, keeps {built}" for k, (was, built) in some[:5])
-        + ("; ..." if len(some) > 5 else "")
+        + listed([f"{k} says {was}, keeps {built}" for k, (was, built) in some], 5)
         + " (to hold recordings out, ingest them into another trip and build it with --split)"
     )
 
@@ -940,8 +935,7 @@ def shared_splits_warning(plan: BuildPlan) -> str:
         f"{len(some)} new recording(s) or image(s) hold frames of stored recordings, pixel for "
         "pixel, and take their split (frames written out from a recording, and copies of it, "
         "stay in its split): "
-        + ", ".join(f"{k} takes {split} from {holder}" for k, (split, holder) in some[:5])
-        + ("; ..." if len(some) > 5 else "")
+        + listed([f"{k} takes {split} from {holder}" for k, (split, holder) in some], 5)
     )
 
 
@@ -952,12 +946,9 @@ def mixed_splits_warning(plan: BuildPlan) -> str:
         "pixel for pixel (frames written out as images and trained on, then their recording "
         "held out): models trained on those learnt these frames, and evaluate and the report "
         "say their figures are not held out: "
-        + ", ".join(
-            f"{k} ({split}) holds frames of {', '.join(of[:3])}"
-            + (f" and {len(of) - 3} more" if len(of) > 3 else "")
-            for k, (split, of) in some[:5]
+        + listed(
+            [f"{k} ({split}) holds frames of {listed(of)}" for k, (split, of) in some], 5, "; "
         )
-        + ("; ..." if len(some) > 5 else "")
     )
 
 
@@ -967,8 +958,7 @@ def joined_splits_warning(plan: BuildPlan) -> str:
     return (
         f"{len(some)} new recording(s) of trip(s) {', '.join(trips)}, whose recordings are all "
         f"held out, are held out too: "
-        + ", ".join(f"{k} {split}" for k, split in some[:5])
-        + ("; ..." if len(some) > 5 else "")
+        + listed([f"{k} {split}" for k, split in some], 5)
         + " (build --trip T --split train puts a trip's new recordings into training)"
     )
 

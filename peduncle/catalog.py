@@ -403,7 +403,9 @@ def _to_detect(
     out: dict[str, set[str] | str] = {}
     built: set[str] | None = None  # the cultivars with RoIs, read when a cultivar model asks
     for name in names:
-        cultivar = _cultivar(name)  # a cultivar model detects its cultivar's recordings only
+        cultivar = detectors.model_cultivar(
+            name
+        )  # a cultivar model detects its cultivar's recordings only
         if cultivar is not None:
             if built is None:
                 built = set(storage.read(ROIS, columns=["cultivar"]).column("cultivar").to_pylist())
@@ -416,18 +418,6 @@ def _to_detect(
         except DetectError as exc:
             out[name] = str(exc)  # no RoIs, or a model that does not load
     return out
-
-
-def _cultivar(name: str) -> str | None:
-    """The cultivar a model detects: its name's (``<kind>-<cultivar>``), None for a model of
-    every cultivar ("all") or a name that is no detector's. A cultivar model is judged on its
-    cultivar's recordings only: detect runs it on those (`reprocess-cultivar`), and the others'
-    were once "to (re)detect" with it for good (sweep 15, W3)."""
-    try:
-        cultivar = detectors.ModelName.parse(name).cultivar
-    except ValueError:
-        return None
-    return None if cultivar == detectors.ALL_CULTIVARS else cultivar
 
 
 def _needs_depth(name: str) -> bool:
@@ -610,7 +600,9 @@ def trips(
             # passes over it): once such a trip's steps were stale for good
             points_only = _needs_depth(m)
             rows = [d for d in mine if d["model"] == m]
-            cultivar = _cultivar(m)  # a cultivar model: only that cultivar's recordings
+            cultivar = detectors.model_cultivar(
+                m
+            )  # a cultivar model: only that cultivar's recordings
             own = [r for r in trip_rois if cultivar in (None, r["cultivar"])]
             roi_parts = {r["recording_sha256"] for r in own}
             depth_parts = {r["recording_sha256"] for r in own if r["pepper_points"] is not None}

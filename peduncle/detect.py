@@ -368,6 +368,9 @@ def plan_detect(
     model = load_model(storage, ref)
     name, version = model.manifest["name"], model.manifest["version"]
     thresholds = operating_thresholds(model, cfg)
+    # a cultivar model scores its cultivar's recordings unless told otherwise (it once scored
+    # every cultivar's, its figures on the other cultivars' report pages)
+    cultivar = cultivar or detectors.model_cultivar(name)
     cols = ["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
     index = storage.read(
         ROIS, columns=[*cols, "pepper_points"], filter=partition_filter(cultivar, trip)
@@ -380,6 +383,18 @@ def plan_detect(
                 f"no RoIs to detect in {storage.root}"
                 + (f" (trip {trip})" if trip else "")
                 + ": its recordings are built, and the pepper detector found no fruit in them"
+            )
+        if (
+            cultivar
+            and storage.read(
+                FRAMES, columns=["cultivar"], filter=partition_filter(cultivar, trip)
+            ).num_rows
+            == 0
+        ):
+            raise DetectError(
+                f"no {cultivar} recording to detect in {storage.root}"
+                + (f" (trip {trip})" if trip else "")
+                + f": model {name} detects {cultivar}'s"
             )
         raise DetectError(f"no RoIs to detect in {storage.root}: run build first")
     parts, with_depth = {}, set()

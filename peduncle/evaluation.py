@@ -49,7 +49,7 @@ from .metrics import (
     point_to_polyline,
     pr_curve,
 )
-from .names import check_directory
+from .names import check_directory, listed
 from .pose import tool_frame
 from .sim.truth import TruthError, fruit_boxes, read_truth
 from .splits import TEST
@@ -248,16 +248,14 @@ def ingest_ground_truth(
     if skipped:
         warn(
             f"ground truth {directory}: {len(skipped)} frame(s) skipped, their truth unusable: "
-            + "; ".join(skipped[:5])
-            + ("; ..." if len(skipped) > 5 else "")
+            + listed(skipped, 5, "; ")
         )
     if written and unmatched and on_warning is not None:
         # once dropped unsaid while the other files matched (sweep 10, R10)
         on_warning(
             f"ground truth {directory}: {len(unmatched)} of {len(truth)} file(s) match no stored "
             + (f"frame of trip {trip}" if trip else "frame")
-            + f" (recordings not ingested, or another trip's), not used: {', '.join(unmatched[:5])}"
-            + (", ..." if len(unmatched) > 5 else "")
+            + f" (recordings not ingested, or another trip's), not used: {listed(unmatched, 5)}"
         )
     given = {r["recording"] for _, rows in truth for r in rows}
     changed |= _drop_orphan_truth(storage, homes, given, trip)  # the caller's trip, or all
@@ -789,16 +787,12 @@ def _detection_problems(
                 f"trip {trip}, model {model}: {len(overlap)} of the "
                 f"{len({d['recording'] for d in dets})} test recording(s) were in this model's "
                 f"training or validation data (the same bytes or frames: "
-                f"{', '.join(overlap[:3])}"
-                + (", ..." if len(overlap) > 3 else "")
-                + "): these figures are not held out; train without them"
+                f"{listed(overlap)}): these figures are not held out; train without them"
             )
     if changed := data_changed(storage, manifest):
         out.append(
             f"trip {trip}, model {model}: the model learnt from {len(changed)} recording(s) whose "
-            f"rows have changed since ({', '.join(changed[:3])}"
-            + (", ..." if len(changed) > 3 else "")
-            + "): train it again (then detect and evaluate) to score what the data says now"
+            f"rows have changed since ({listed(changed)}): train it again (then detect and evaluate) to score what the data says now"
         )
     built = {r["recording_sha256"]: r["build_hash"] for r in rois}
     stale = sorted(
@@ -814,9 +808,7 @@ def _detection_problems(
     if stale:
         out.append(
             f"trip {trip}, model {model}: {len(stale)} recording(s) were rebuilt (or the filter "
-            f"or pose config changed) since they were detected ({', '.join(stale[:3])}"
-            + (", ..." if len(stale) > 3 else "")
-            + "): these figures are of the old detections; run detect, then evaluate"
+            f"or pose config changed) since they were detected ({listed(stale)}): these figures are of the old detections; run detect, then evaluate"
         )
     return out
 
@@ -959,9 +951,7 @@ def evaluate(
             if gone and on_warning:
                 on_warning(
                     f"trip {trip_name}, model {model_name}: detections of {len(gone)} "
-                    f"recording(s) whose frames {what} ({', '.join(gone[:3])}"
-                    + (", ..." if len(gone) > 3 else "")
-                    + "): not scored; a build of the whole storage removes them"
+                    f"recording(s) whose frames {what} ({listed(gone)}): not scored; a build of the whole storage removes them"
                 )
         dets = [d for d in dets if home.get(d["recording_sha256"]) == trip_name]
         key = metrics_key(trip_name, model_name, split)

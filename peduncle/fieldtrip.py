@@ -28,7 +28,7 @@ from .ingest.recordings import (
     is_recording_name,
     recording_stem,
 )
-from .names import check_slug, shown_path, utf8_path
+from .names import check_slug, listed, shown_path, utf8_path
 from .recording.bags import recording_sha256
 from .recording.reader import RecordingError
 from .storage import Storage
@@ -196,7 +196,7 @@ def _scan_inbox(
         raise FileNotFoundError(f"inbox {root}: no such directory")
     # each subfolder's recordings listed once: whether it is a trip (a trip folder, or
     # recordings deeper down), then what the trip reads
-    listed = {
+    recordings_of = {
         p: _trip_recordings(p)
         for p in sorted(root.iterdir())
         if p.is_dir()
@@ -204,7 +204,7 @@ def _scan_inbox(
         and p.name not in TRIP_PARTS
         and not (p / ROSBAG2_METADATA).is_file()
     }
-    subs = [p for p, found in listed.items() if found or is_trip_folder(p)]
+    subs = [p for p, found in recordings_of.items() if found or is_trip_folder(p)]
     if not subs:
         if not is_trip_folder(root):
             return [], []
@@ -215,8 +215,7 @@ def _scan_inbox(
     if own:
         raise ValueError(
             f"inbox {root} holds recordings of its own ("
-            + ", ".join(shown_path(str(p)) for p in own[:3])
-            + (f" and {len(own) - 3} more" if len(own) > 3 else "")
+            + listed([shown_path(str(p)) for p in own])
             + f") and trip folders ({', '.join(p.name for p in subs[:3])}): move the "
             "recordings into a trip folder, or give one trip folder as the inbox"
         )
@@ -236,7 +235,7 @@ def _scan_inbox(
             notes.append(f"{sub}: a link to a folder that holds this inbox's trips: not read")
             continue
         check_slug("trip folder", sub.name)
-        trips.append(_trip(sub, sub.name, found=listed[sub]))
+        trips.append(_trip(sub, sub.name, found=recordings_of[sub]))
         notes += _misnamed_parts(sub)
     return trips, notes
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import re
 import unicodedata
+from collections.abc import Sequence
 from pathlib import Path
 
 _SLUG = re.compile(r"[a-z0-9][a-z0-9_-]*")
@@ -76,6 +77,13 @@ def shown_path(path: str | Path) -> str:
     """A path as text any encoder takes (Parquet, JSON, Prefect's API): bytes of the file name
     that are not UTF-8, which Python keeps as surrogates, as ``\\xNN`` escapes."""
     return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
+def listed(items: Sequence[str], shown: int = 3, sep: str = ", ") -> str:
+    """The first `shown` of `items` and how many more there are ("a, b, c and 2 more"): the
+    shape every message naming a few of many recordings, frames or files takes."""
+    more = len(items) - shown
+    return sep.join(items[:shown]) + (f" and {more} more" if more > 0 else "")
 
 
 def check_directory(path: str | os.PathLike[str], what: str) -> Path:

@@ -26,6 +26,7 @@ from .codecs import decode_colour, decode_png
 from .datasets import FRAMES, ROIS
 from .detectors import ALL_CULTIVARS, parse_ref
 from .hashing import sha256_json
+from .names import listed
 from .splits import SPLITS, TRAIN, VALIDATION
 from .storage import Storage
 
@@ -293,9 +294,7 @@ def held_out_copies(storage: Storage, manifest: Mapping[str, Any]) -> str | None
         return None
     return (
         f"{len(held)} held-out recording(s) hold frames this model trained on, pixel for pixel "
-        f"({', '.join(f'{name} ({split})' for split, name in held[:3])}"
-        + (", ..." if len(held) > 3 else "")
-        + "): its figures on them are not held out (its validation F1 and thresholds neither, "
+        f"({listed([f'{name} ({split})' for split, name in held])}): its figures on them are not held out (its validation F1 and thresholds neither, "
         "where they are validation recordings); remove the copies and train again"
     )
 

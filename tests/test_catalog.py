@@ -299,7 +299,9 @@ def test_a_cultivar_model_is_judged_on_its_cultivars_recordings_only(tmp_path_fa
     """Sweep 15, W3: `reprocess-cultivar --retrain` detects with ``<kind>-ducati`` on the ducati
     recordings only; `trips` (and the report's stale warning) counted the mercuno ones as "to
     (re)detect" with it, and its figures stale for good. A model of every cultivar detected on
-    one cultivar still has the others to detect."""
+    one cultivar still has the others to detect. `detect` of a cultivar model without
+    --cultivar scores its cultivar's recordings (it scored every cultivar's: its figures on the
+    others' pages, sweep 21)."""
     from peduncle import build as B
     from peduncle import detect as D
     from peduncle import train as T
@@ -318,7 +320,7 @@ def test_a_cultivar_model_is_judged_on_its_cultivars_recordings_only(tmp_path_fa
         B.build(storage, CFG, fruit_labels=folder / "ground_truth", forced_split="train")
         for cultivar in ("ducati", "all"):
             r = T.train("colour-only", storage, CFG, TrainRequest(cultivar=cultivar))
-            D.detect(storage, r.name, CFG, cultivar="ducati")
+            D.detect(storage, r.name, CFG, cultivar=None if cultivar == "ducati" else "ducati")
         evaluate(storage, CFG)
     (t,) = C.trips(storage, CFG, quick=quick)
     assert t.cultivars == ["ducati", "mercuno"] and t.recordings == 2
@@ -326,6 +328,10 @@ def test_a_cultivar_model_is_judged_on_its_cultivars_recordings_only(tmp_path_fa
     own = t.models["colour-only-ducati"]
     assert [own[s]["state"] for s in ("detections", "metrics")] == [C.DONE] * 2
     assert "detail" not in own["detections"] and own["detections"]["recordings"] == 1
+    dets = storage.read("detections", columns=["cultivar", "model"]).to_pylist()
+    assert {d["cultivar"] for d in dets if d["model"] == "colour-only-ducati"} == {"ducati"}
+    with pytest.raises(D.DetectError, match="no ducati recording to detect .* \\(trip t9\\)"):
+        D.detect(storage, "colour-only-ducati", CFG, trip="t9")
     every = t.models["colour-only-all"]  # the mercuno recording is still to detect with it
     assert [every[s]["state"] for s in ("detections", "metrics")] == [C.STALE] * 2
     assert every["detections"]["detail"] == "1 of 2 recordings to (re)detect"

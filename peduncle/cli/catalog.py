@@ -18,6 +18,7 @@ from rich.table import Table
 from rich.text import Text
 
 from .. import catalog
+from ..names import listed
 from . import options
 from .console import ExitCode, console, emit, plain, print_error, print_table
 
@@ -130,9 +131,7 @@ def cmd_models(args: argparse.Namespace) -> int:
                 console.print(
                     f"[yellow]{plain(m.name)}@{plain(v.version)} learnt from "
                     f"{len(v.data_changed)} recording(s) whose rows have changed since "
-                    f"({plain(', '.join(v.data_changed[:3]))}"
-                    + (", ..." if len(v.data_changed) > 3 else "")
-                    + "): its validation figures are of the old data; train it again",
+                    f"({plain(listed(v.data_changed))}): its validation figures are of the old data; train it again",
                     soft_wrap=True,
                 )
     return ExitCode.DONE

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from rich.table import Table
 
+from ..names import listed
 from . import options
 from .console import ExitCode, console, emit, out, plain, print_error, print_table
 
@@ -160,8 +161,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     emit(args, {"flow_run_id": str(run_id), **result})
     failed = result.get("failed") or []
     if failed:  # once exit 0 with recordings failed
-        shown = ", ".join(failed[:3]) + (f" and {len(failed) - 3} more" if len(failed) > 3 else "")
-        console.print(f"{len(failed)} recording(s) failed (see ingest_errors): {shown}")
+        console.print(f"{len(failed)} recording(s) failed (see ingest_errors): {listed(failed)}")
         return ExitCode.SOME_FAILED
     if result.get("nothing_new"):
         console.print(f"nothing new: no recordings in {args.inbox or args.paths}")

@@ -136,6 +136,17 @@ class ModelRefError(ValueError):
     """A model reference that is not `name` or `name@version` (the caller's input is at fault)."""
 
 
+def model_cultivar(name: str) -> str | None:
+    """The cultivar a model detects: its name's (``<kind>-<cultivar>``), None for a model of
+    every cultivar ("all") or a name that is no detector's. A cultivar model is judged on its
+    cultivar's recordings only (detect runs it on those, the catalog plans it so)."""
+    try:
+        cultivar = ModelName.parse(name).cultivar
+    except ValueError:
+        return None
+    return None if cultivar == ALL_CULTIVARS else cultivar
+
+
 def parse_ref(ref: str) -> tuple[str, str | None]:
     """'name' -> (name, None); 'name@version' -> (name, version). ModelRefError otherwise."""
     name, sep, version = ref.partition("@")

@@ -13,7 +13,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from ..names import shown_path
+from ..names import listed, shown_path
 from .plan import annotation_folder
 
 LAYOUT = "<recording stem>/<stamp_ns>.png"
@@ -76,12 +76,8 @@ def unread_annotations(
     folders = [sub for sub in _subfolders(root) if _has_masks(sub)]
     if folders:  # the masks are there, under other names (each also a stray folder)
         held = (
-            f"its {len(folders)} folder(s) of masks ({', '.join(f.name for f in folders[:3])}"
-            + (", ..." if len(folders) > 3 else "")
-            + ") are named after none of this ingest's recordings ("
-            + ", ".join(stems[:3])
-            + (", ..." if len(stems) > 3 else "")
-            + ")"
+            f"its {len(folders)} folder(s) of masks ({listed([f.name for f in folders])}) are "
+            f"named after none of this ingest's recordings ({listed(stems)})"
         )
     elif not _subfolders(root) and not any(root.iterdir()):
         held = "it is empty"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..names import listed
 from ..recording.reader import RecordingError
 
 
@@ -44,11 +45,9 @@ def error_rows(
 
 def strict_failure(path: str, problems: list[Problem]) -> RecordingError:
     """The error a --strict ingest raises: how many problems, the first five of them."""
-    head = "; ".join(
-        p.reason + (f" (stamp {p.stamp_ns})" if p.stamp_ns is not None else "")
-        for p in problems[:5]
-    )
-    more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
+    head = [
+        p.reason + (f" (stamp {p.stamp_ns})" if p.stamp_ns is not None else "") for p in problems
+    ]
     return RecordingError(
-        f"{path}: --strict: {len(problems)} problem(s), nothing written: {head}{more}"
+        f"{path}: --strict: {len(problems)} problem(s), nothing written: {listed(head, 5, '; ')}"
     )
