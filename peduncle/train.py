@@ -36,6 +36,7 @@ from .training_data import (
     cultivar_filter,
     frame_colours,
     held_out_copies,
+    unstored_parts,
 )
 
 
@@ -116,7 +117,7 @@ def train(
         fitted.train_items,
         fitted.items,
         fitted.details,
-        [w for w in [held_out_copies(storage, manifest)] if w],
+        [w for w in [unstored_parts(storage, manifest), held_out_copies(storage, manifest)] if w],
     )
 
 

@@ -447,3 +447,22 @@ def test_a_cultivar_whose_frames_are_all_held_out_says_so_not_build_first(tmp_pa
     assert "for cultivar 'ducati': its annotated frames are all held out" in err
     assert "train 0, validation 0, test 2 frame(s), in 1 recording(s)" in err
     assert "ingest and build another trip of ducati without --split test" in err
+
+
+def test_a_model_trained_on_rois_whose_frames_are_replaced_says_so(tmp_path):
+    """Sweep 21's note: images imported again with other pixels, then train without a build:
+    the model learnt the old RoIs and recorded none of their frames' digests, unsaid."""
+    from peduncle.ingest.images import ingest_images
+    from tests.colour_images import write_labelled_images
+
+    folder = write_labelled_images(tmp_path / "img", 6)
+    s = Storage(tmp_path / "root")
+    ingest_images(folder, folder / "labels.csv", s, cultivar="c", trip="t")
+    B.build(s, with_features=False)
+    assert T.train("colour-only", s, PipelineConfig()).warnings == []
+    write_labelled_images(folder, 6, seed=1)  # the same names, other pixels
+    ingest_images(folder, folder / "labels.csv", s, cultivar="c", trip="t")
+    (said,) = T.train("colour-only", s, PipelineConfig()).warnings
+    # its training and validation images (one is test)
+    assert said.startswith("5 of the 5 recording(s) this model learnt from are no longer stored")
+    assert "(c/t/im0, c/t/im1, c/t/im3 and 2 more: replaced" in said and "run build, then" in said
