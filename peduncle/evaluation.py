@@ -655,11 +655,13 @@ def metrics_row(
     split: str,
     model: dict[str, Any],
     pepper: Counts | None = None,
+    truth: Mapping[tuple[str, int], Any] | None = None,
 ) -> dict:
     """The `metrics` row of one group of detections (one trip, model, cultivar, split). Raw
     figures "at operating" are at the rows' raw threshold, filtered ones at the model's filtered
     threshold (both chosen on validation; the raw one when there is no filtered one). `model`:
-    the facts from its manifest (`_model_facts`)."""
+    the facts from its manifest (`_model_facts`); `truth`: the trip's, keyed by (recording,
+    stamp), which frames_with_truth counts (None: not known)."""
     first = dets[0]
     grid = np.asarray(first["grid"], np.float64)
     t = float(first["threshold"])
@@ -690,6 +692,11 @@ def metrics_row(
         **_curve_columns("filtered", grid, points, "filtered", tf, missed_fn(errors)),
         **_curve_columns("pixel", grid, pixels, "raw", t),
         "truth_targets": len(errors),
+        "frames_with_truth": None
+        if truth is None
+        else len(
+            {tuple(d[c] for c in FRAME) for d in dets if (d["recording"], d["stamp_ns"]) in truth}
+        ),
         # the pepper detector's fruit against the visible true fruit (the same for every model)
         "pepper_tp": None if pepper is None else pepper.tp,
         "pepper_fp": None if pepper is None else pepper.fp,
@@ -988,6 +995,20 @@ def evaluate(
                 f"{', '.join(sorted(with_truth))} only, not {', '.join(without)}: the pose "
                 "errors and cut success of every cultivar together are those of the first alone"
             )
+        # frames of a covered cultivar without truth (a late recording evaluated without its
+        # truth, a truth part lost) once left the cut figures unsaid (sweep 22, D1)
+        lacking = {
+            (d["recording"], d["stamp_ns"])
+            for d in dets
+            if (d["recording"], d["stamp_ns"]) not in truth and d["cultivar"] in with_truth
+        }
+        if lacking and on_warning:
+            n, lacking = len(lacking), sorted({r for r, _ in lacking})
+            on_warning(
+                f"trip {trip_name}, model {model_name}: {n} frame(s) of {len(lacking)} "
+                f"recording(s) have no ground truth ({listed(lacking)}): pose errors and cut "
+                "success leave them out; evaluate --ground-truth with their truth to count them"
+            )
         # a recording the pepper detector found no fruit in has no RoI and no detection: its
         # targets are missed too (once left out of the figures, sweep 12)
         model_cultivar = detectors.ModelName.parse(model_name).cultivar
@@ -1010,7 +1031,7 @@ def evaluate(
         positives = labelled_positives(storage, trip_name, missed, fruit)
         errors = pose_error_rows(dets, truth, cfg, positives, empty)
         facts = _model_facts(storage, model_name, dets[0]["model_version"])
-        rows = [metrics_row(dets, errors, ALL, split, facts, pepper.get(ALL))]
+        rows = [metrics_row(dets, errors, ALL, split, facts, pepper.get(ALL), truth)]
         detected = {d["cultivar"] for d in dets}
         unscored = Counter(r["cultivar"] for r in fruit if r["cultivar"] not in detected)
         for c, n in sorted(unscored.items()):
@@ -1023,7 +1044,7 @@ def evaluate(
         for c in sorted(detected):
             mine = [d for d in dets if d["cultivar"] == c]
             theirs = [e for e in errors if e["cultivar"] == c]
-            rows.append(metrics_row(mine, theirs, c, split, facts, pepper.get(c)))
+            rows.append(metrics_row(mine, theirs, c, split, facts, pepper.get(c), truth))
         # pose errors first: a metrics part (what `trips` and the report take as "evaluated")
         # is then never there without its pose errors, even after an interrupted run
         storage.replace(POSE_ERRORS, key, errors, trip=trip_name, model=model_name)

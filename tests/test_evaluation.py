@@ -617,6 +617,44 @@ def test_ground_truth_of_some_cultivars_only_is_said(evaluated, tmp_path):
     assert any("covers cultivar(s) ducati only, not mercuno" in h for h in heard), heard
 
 
+def test_frames_scored_without_truth_are_said_and_counted(evaluated, tmp_path):
+    """Sweep 22, D1: a late recording evaluated without its truth (or a truth part lost): its
+    frames counted in `frames`, its targets left out of cut success, nothing said."""
+    import shutil
+
+    from peduncle.storage import Storage
+
+    storage, cfg, _ = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    trip = "2026-03-09"
+    rows = [
+        r
+        for r in copy.read("ground_truth").to_pylist()
+        if (r["trip"], r["cultivar"]) == (trip, "ducati")
+    ]
+    first = min(r["stamp_ns"] for r in rows)  # the truth of its recording's first frame alone
+    key = E._key("truth", "ducati", trip, rows[0]["recording"])
+    copy.replace(
+        "ground_truth",
+        key,
+        [r for r in rows if r["stamp_ns"] == first],
+        cultivar="ducati",
+        trip=trip,
+    )
+    heard = []
+    out = E.evaluate(copy, cfg, trip=trip, on_warning=heard.append)
+    said = [h for h in heard if "have no ground truth" in h]
+    assert said == [
+        f"trip {trip}, model {out[0]['model']}: 1 frame(s) of 1 recording(s) have no ground truth "
+        f"({rows[0]['recording']}): pose errors and cut success leave them out; evaluate "
+        "--ground-truth with their truth to count them"
+    ], heard
+    by = {r["cultivar"]: r for r in out}
+    assert (by["ducati"]["frames"], by["ducati"]["frames_with_truth"]) == (2, 1)
+    assert (by["mercuno"]["frames"], by["mercuno"]["frames_with_truth"]) == (2, 2)
+    assert (by["all"]["frames"], by["all"]["frames_with_truth"]) == (4, 3)
+
+
 def test_test_figures_of_recordings_the_model_was_trained_on_are_said(evaluated, tmp_path):
     """Sweep 3, G13: a storage whose test trip holds the bytes a model was trained on (its models
     folder shared with the storage it was trained in, or the trip re-ingested there under another

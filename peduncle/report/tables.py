@@ -61,6 +61,7 @@ HEADLINE_COLUMNS = [
     "pose_axis_error_deg_median",
     "heuristic_axis_error_deg_median",
     "truth_targets",
+    "frames_with_truth",
     "pepper_precision",
     "pepper_recall",
 ]

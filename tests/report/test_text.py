@@ -43,6 +43,18 @@ def test_summary_without_truth_or_previous_trip():
     assert changes == ["The previous trip (2026-02-01) has no results for all cultivars together."]
 
 
+def test_cut_figures_over_some_frames_only_say_so():
+    """Sweep 22, D1: frames scored without ground truth leave the cut figures unsaid."""
+    m = _model("pfh-svm-all", frames=9, frames_with_truth=6)
+    summary, _ = summary_sentences("ducati", TRIP, "test", [m], None, [])
+    assert any(s.startswith("Only 6 of the 9 frames have that ground truth") for s in summary)
+    for known in (9, None):  # every frame, or a row scored before it was counted
+        summary, _ = summary_sentences(
+            "ducati", TRIP, "test", [{**m, "frames_with_truth": known}], None, []
+        )
+        assert not any("have that ground truth" in s for s in summary)
+
+
 def test_a_model_of_some_cultivars_is_said_on_the_all_cultivars_page():
     """Sweep 4, H2: a model trained on ducati alone had an "all" row of ducati's frames only,
     headlined on the all-cultivars page as the trip's result without a word."""
