@@ -171,6 +171,36 @@ def test_a_report_whose_figures_changed_since_is_stale(store, sim_trip, tmp_path
     assert report["state"] == C.STALE and "changed since the report" in report["detail"]
 
 
+def test_a_training_split_report_is_marked_and_leaves_the_test_trends(store, tmp_path):
+    """Sweep 22, D2: a report of the training split (the models' own training recordings)
+    was listed in the index as held out, and its trend pages replaced the test split's."""
+    import json
+    import shutil
+
+    from peduncle.report import write_reports
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    reports = Path(copy.root) / "reports"
+    test_trend = reports / "_trends" / "ducati.html"  # as a test split's report left it
+    test_trend.parent.mkdir()
+    test_trend.write_text("the test split's trend")
+    paths = write_reports(copy, CFG, TRIP)
+    assert test_trend.read_text() == "the test split's trend"
+    assert sorted(Path(p).relative_to(reports).as_posix() for p in paths.trends) == [
+        "_trends-train/all.html",
+        "_trends-train/ducati.html",
+    ]
+    summary = json.loads((reports / TRIP / "summary.json").read_text())
+    assert "colour-only-all" in summary["not_held_out_models"]
+    assert any("1 of the 1 recording(s) of the train split" in w for w in summary["not_held_out"])
+    index = (reports / "index.html").read_text()
+    assert "(not held out: see its report)" in index
+    assert 'href="_trends-train/ducati.html">ducati (train split)' in index
+    assert 'href="_trends/ducati.html">ducati<' in index
+    trip_page = (reports / TRIP / "ducati.html").read_text()
+    assert 'href="../_trends-train/ducati.html"' in trip_page
+
+
 def test_a_deleted_model_is_said_so_not_called_an_older_version(store, tmp_path):
     """Sweep 6, L6: after a model's folder was removed, `trips` printed "stale (older version)"
     and the report headlined its figures without a word."""

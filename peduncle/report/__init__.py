@@ -37,8 +37,8 @@ from ..datasets import DETECTIONS, ROIS
 from ..detectors import ALL_CULTIVARS, display_name
 from ..hashing import rows_sha256
 from ..method import PUBLISHED
+from ..names import listed
 from ..schema import SchemaError
-from ..splits import TEST
 from ..storage import DatasetError, Storage, check_partition_value
 from ..training_data import data_changed, learnt_from
 from . import index, plots, tables, text, trends
@@ -206,10 +206,10 @@ def _write_trends(
                 "nav": index.trend_nav(cultivars, cultivar),
                 "storage_root": root_location(storage),
             }
-            path = index.trend_path(storage, cultivar)
+            path = index.trend_path(storage, cultivar, split)
             storage.write_bytes(path, template.render(**ctx).encode())
             paths.append(path)
-    _drop_stale(storage, index.trend_path(storage), paths)
+    _drop_stale(storage, index.trend_path(storage, split=split), paths)
     return paths
 
 
@@ -275,17 +275,15 @@ def _not_held_out(
     sha256) are of recordings it was trained or validated on (the same bytes, or frames:
     `learnt_from`): evaluate said so, the report once did not and called the figures held out
     (sweep 14, V5; sweep 18, Z2)."""
-    if split != TEST:
-        return []
     seen = learnt_from(storage, manifest, {r["recording_sha256"] for r in scored})
     names = {r["recording"] for r in scored}
     overlap = sorted({r["recording"] for r in scored if r["recording_sha256"] in seen})
     if not overlap:
         return []
     return [
-        f"{model}'s figures are not held out: {len(overlap)} of the {len(names)} test "
-        f"recording(s) were in its training or validation data (the same bytes or frames: "
-        f"{', '.join(overlap[:3])}{', ...' if len(overlap) > 3 else ''}); train it without them."
+        f"{model}'s figures are not held out: {len(overlap)} of the {len(names)} recording(s) "
+        f"of the {split} split were in its training or validation data (the same bytes or frames: "
+        f"{listed(overlap)}); train it without them."
     ]
 
 
@@ -320,7 +318,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
     unknown = set()  # models no longer stored: whether they learnt from these is unknown (C4)
     for model, version in sorted({(r["model"], r["model_version"]) for r in rows}):
         path = artefacts.resolve(storage, model, version)
-        if path is None and split == TEST:
+        if path is None:
             unknown.add(model)
         if path is not None:
             stored_versions.add((model, version))
@@ -381,7 +379,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             )
             by_site = _by_site(cfg, cultivar, models, held_out, no_roi, counts, errors)
             ctx = {
-                "nav": index.trip_nav(pages, cultivar, trend=True),
+                "nav": index.trip_nav(pages, cultivar, trend=True, split=split),
                 "sites": by_site,
                 "trip": trip,
                 "cultivar": cultivar,

@@ -21,8 +21,9 @@ import pyarrow.compute as pc
 
 from ..datasets import FRAMES
 from ..detectors import ALL_CULTIVARS
+from ..splits import SPLITS, TEST
 from ..storage import REPORTS, Storage
-from .data import trip_order
+from .data import ALL_SPLITS, trip_order
 from .tables import WITH_DEPTH
 from .text import page_title
 
@@ -37,9 +38,17 @@ def index_path(storage: Storage) -> str:
     return storage.path(REPORTS, INDEX)
 
 
-def trend_path(storage: Storage, cultivar: str = "") -> str:
-    """``reports/_trends/[<cultivar>.html]``."""
-    return storage.path(REPORTS, TRENDS, *([f"{cultivar}.html"] if cultivar else []))
+def trends_folder(split: str = TEST) -> str:
+    """The trend pages' folder: ``_trends`` for the test split (held-out figures), beside it
+    ``_trends-<split>`` for another split's, so that a report of the training split never
+    replaces the test split's pages (it once did, its figures unmarked: sweep 22, D2)."""
+    return TRENDS if split == TEST else f"{TRENDS}-{split}"
+
+
+def trend_path(storage: Storage, cultivar: str = "", split: str = TEST) -> str:
+    """``reports/_trends[-<split>]/[<cultivar>.html]``."""
+    where = [f"{cultivar}.html"] if cultivar else []
+    return storage.path(REPORTS, trends_folder(split), *where)
 
 
 def page_order(cultivars: list[str] | set[str]) -> list[str]:
@@ -56,13 +65,14 @@ def index_nav() -> list[dict]:
     return [_link("all trips", None)]
 
 
-def trip_nav(pages: list[str], current: str, trend: bool) -> list[dict]:
-    """The bar atop a trip's page: the index, the trip's pages, this cultivar's trend page (a
-    labelled trip's cultivars always have one)."""
+def trip_nav(pages: list[str], current: str, trend: bool, split: str = TEST) -> list[dict]:
+    """The bar atop a trip's page: the index, the trip's pages, this cultivar's trend page of
+    the page's split (a labelled trip's cultivars always have one)."""
     nav = [_link("all trips", f"../{INDEX}")]
     nav += [_link(page_title(p), None if p == current else f"{p}.html") for p in pages]
     if trend:
-        nav.append(_link(f"trend: {page_title(current)}", f"../{TRENDS}/{current}.html"))
+        href = f"../{trends_folder(split)}/{current}.html"
+        nav.append(_link(f"trend: {page_title(current)}", href))
     return nav
 
 
@@ -131,14 +141,22 @@ def trip_entries(storage: Storage, summaries: dict[str, dict]) -> list[dict]:
     return out
 
 
-def trend_cultivars(storage: Storage) -> list[str]:
-    """The cultivars with a page in ``reports/_trends/`` (all cultivars last)."""
-    pages = storage.list_dir(trend_path(storage))
+def trend_cultivars(storage: Storage, split: str = TEST) -> list[str]:
+    """The cultivars with a trend page of `split` (all cultivars last)."""
+    pages = storage.list_dir(trend_path(storage, split=split))
     return page_order(
         [i.base_name[: -len(".html")] for i in pages if i.base_name.endswith(".html")]
     )
 
 
 def trend_entries(storage: Storage) -> list[dict]:
-    """The index's links to the trend pages."""
-    return [_link(page_title(c), f"{TRENDS}/{c}.html") for c in trend_cultivars(storage)]
+    """The index's links to the trend pages: the test split's, then any other split's, said
+    as not held out."""
+    out = []
+    for split in (TEST, *(s for s in (*SPLITS, ALL_SPLITS) if s != TEST)):
+        what = "" if split == TEST else f" ({split} split)"
+        out += [
+            _link(page_title(c) + what, f"{trends_folder(split)}/{c}.html")
+            for c in trend_cultivars(storage, split)
+        ]
+    return out

@@ -26,7 +26,6 @@ import pyarrow.compute as pc
 from .. import artefacts
 from ..datasets import DETECTIONS, METRICS
 from ..detectors import display_name
-from ..splits import TEST
 from ..storage import Storage
 from ..training_data import learnt_from
 from .data import (
@@ -110,10 +109,8 @@ def learnt_from_trip(
     storage: Storage, trip: str, split: str, model: str, version: str
 ) -> bool | None:
     """Whether `model@version` learnt from recordings of `trip` it scored in `split` (by bytes
-    or frames: `learnt_from`); False off the test split (nothing is claimed held out there);
-    None when the model is no longer stored (unknown)."""
-    if split != TEST:
-        return False
+    or frames: `learnt_from`), on any split (a training split's figures are its own training
+    data: sweep 22, D2); None when the model is no longer stored (unknown)."""
     path = artefacts.resolve(storage, model, version)
     if path is None:
         return None

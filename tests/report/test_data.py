@@ -127,7 +127,11 @@ def test_test_recordings_a_model_learnt_from_are_said_not_held_out(tmp_path):
         {"recording": "r4", "recording_sha256": "dd"},
     ]
     [said] = _not_held_out(storage, "pfh-svm-all", manifest, rois, "test")
-    assert said.startswith("pfh-svm-all's figures are not held out: 2 of the 3 test recording")
+    assert said.startswith(
+        "pfh-svm-all's figures are not held out: 2 of the 3 recording(s) of the test split"
+    )
     assert "r1, r4" in said and "r2" not in said
     assert _not_held_out(storage, "pfh-svm-all", manifest, rois[1:2], "test") == []
-    assert _not_held_out(storage, "pfh-svm-all", manifest, rois, "all") == []  # not claimed
+    # nor on another split (sweep 22, D2: a training split's report marked nothing)
+    [said] = _not_held_out(storage, "pfh-svm-all", manifest, rois, "train")
+    assert "2 of the 3 recording(s) of the train split" in said
