@@ -658,6 +658,8 @@ class BuildPlan:
     joined_splits: dict[str, str] = field(default_factory=dict)
     # split_key -> (split, split_keys) of new recordings holding frames of less held-out ones
     mixed_splits: dict[str, tuple[str, list[str]]] = field(default_factory=dict)
+    # split_keys of built recordings with no frames stored under their bytes or name any more
+    lost: list[str] = field(default_factory=list)
 
 
 def _has_fruit_polygons(storage: Storage) -> bool:
@@ -760,6 +762,27 @@ def plan_build(
         update.shared,
         update.joined,
         update.mixed,
+        lost_recordings(storage, stale[ROIS]),
+    )
+
+
+def lost_recordings(storage: Storage, stale_rois: list[str]) -> list[str]:
+    """Of the recordings whose rois parts are stale (`stale_parts`), those no frames are stored
+    under by name either: not replaced (a re-export under the name) nor moved, but lost (a
+    frames part deleted). Once their parts went unsaid, the trip a recording smaller (sweep
+    22, D4)."""
+    if not stale_rois:
+        return []
+    where = pc.field("recording_sha256").isin(stale_rois)
+    built = storage.read(ROIS, columns=["cultivar", "trip", "recording"], filter=where)
+    names = storage.read(FRAMES, columns=["cultivar", "trip", "recording"]).to_pylist()
+    held = {(r["cultivar"], r["trip"], nfc(r["recording"])) for r in names}
+    return sorted(
+        {
+            split_key(r["cultivar"], r["trip"], r["recording"])
+            for r in built.to_pylist()
+            if (r["cultivar"], r["trip"], nfc(r["recording"])) not in held
+        }
     )
 
 
@@ -963,6 +986,15 @@ def joined_splits_warning(plan: BuildPlan) -> str:
     )
 
 
+def lost_warning(plan: BuildPlan) -> str:
+    return (
+        f"{len(plan.lost)} recording(s) built before have no frames stored any more, under "
+        f"their bytes or their name ({listed(plan.lost)}: a frames part deleted or lost?): "
+        "their RoIs, points and detections are removed, their splits rows and ground truth "
+        "kept (ingest a recording again and it keeps its split)"
+    )
+
+
 def plan_warnings(storage: Storage, plan: BuildPlan, forced_split: str | None) -> list[str]:
     """What a build says before it starts: splits kept, restored, shared or joined, and a
     pepper model trained on labels corrected since (the command and the flow alike)."""
@@ -972,6 +1004,7 @@ def plan_warnings(storage: Storage, plan: BuildPlan, forced_split: str | None) -
         shared_splits_warning(plan) if plan.shared_splits else None,
         joined_splits_warning(plan) if plan.joined_splits else None,
         mixed_splits_warning(plan) if plan.mixed_splits else None,
+        lost_warning(plan) if plan.lost else None,
         pepper_labels_warning(storage, plan),
     ]
     return [w for w in said if w]

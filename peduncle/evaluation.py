@@ -385,6 +385,14 @@ def _current_truth(
                 "matches none of its frames now (its bytes were replaced since): not used; "
                 "evaluate --ground-truth with the truth of the new bytes"
             )
+    # truth of recordings the trip holds no frames of (a frames part deleted: sweep 22, D4)
+    lost = sorted({k[0] for k in truth if k[0] not in held})
+    if lost and on_warning:
+        on_warning(
+            f"trip {trip}: ground truth is stored for {len(lost)} recording(s) without frames in "
+            f"the trip ({listed(lost)}: a frames part deleted or lost?): not scored; ingest "
+            "them again to score them"
+        )
     return {k: t for k, t in truth.items() if k[0] not in stale or k in frames}
 
 

@@ -655,6 +655,43 @@ def test_frames_scored_without_truth_are_said_and_counted(evaluated, tmp_path):
     assert (by["all"]["frames"], by["all"]["frames_with_truth"]) == (4, 3)
 
 
+def test_a_recording_whose_frames_part_is_lost_is_said_by_build_and_evaluate(evaluated, tmp_path):
+    """Sweep 22, D4: a held-out recording's frames part deleted: build said "3 stale parts
+    removed", evaluate and the report scored a smaller trip, nothing named the recording."""
+    import shutil
+
+    from peduncle import build as B
+    from peduncle.storage import Storage
+
+    storage, cfg, _ = evaluated
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    trip = "2026-03-09"
+    (gone,) = [
+        r
+        for r in copy.read(
+            "frames", columns=["cultivar", "trip", "recording", "recording_sha256"]
+        ).to_pylist()
+        if (r["trip"], r["cultivar"]) == (trip, "ducati")
+    ][:1]
+    assert copy.delete_key("frames", gone["recording_sha256"]) == 1
+    plan = B.plan_build(copy, cfg)
+    name = f"ducati/{trip}/{gone['recording']}"
+    assert plan.lost == [name]
+    (said,) = [w for w in B.plan_warnings(copy, plan, None) if "no frames stored" in w]
+    assert said.startswith(
+        f"1 recording(s) built before have no frames stored any more, under their bytes or their name ({name}:"
+    )
+    B.build(copy, cfg)
+    assert B.plan_build(copy, cfg).lost == []  # said once: its parts are gone
+    heard = []
+    E.evaluate(copy, cfg, trip=trip, on_warning=heard.append)
+    assert any(
+        f"ground truth is stored for 1 recording(s) without frames in the trip ({gone['recording']}:"
+        in h
+        for h in heard
+    ), heard
+
+
 def test_test_figures_of_recordings_the_model_was_trained_on_are_said(evaluated, tmp_path):
     """Sweep 3, G13: a storage whose test trip holds the bytes a model was trained on (its models
     folder shared with the storage it was trained in, or the trip re-ingested there under another
