@@ -416,7 +416,10 @@ def update_splits(
             # "already has a split" (its own, built before, comes back unsaid)
             if known and not stored_row and not (own and p["recording_sha256"] not in names):
                 source = holder if known == from_colour and not own else p["recording_sha256"]
-                shared[key] = (known, names.get(source, "a stored recording of the same frames"))
+                holder = names.get(source, "a stored recording of the same frames")
+                if source == p["recording_sha256"]:  # its own bytes: one recording, not a copy
+                    holder += " (the same bytes, moved or renamed here)"
+                shared[key] = (known, holder)
             if own and stored_row and own != existing[p["recording"]]:
                 # bytes with a split of their own under a stored name (moved or renamed onto
                 # it) keep theirs: held-out bytes never train (sweep 12, T3), and trained

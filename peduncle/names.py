@@ -102,6 +102,13 @@ def utf8_path(path: str | Path) -> bool:
     return shown_path(path) == str(path)
 
 
+def unicode_form(name: str) -> str:
+    """ "NFC" or "NFD" (or "mixed"): how `name` spells its accented letters."""
+    if unicodedata.is_normalized("NFC", name):
+        return "NFC"
+    return "NFD" if unicodedata.is_normalized("NFD", name) else "mixed"
+
+
 def nfc(name: str) -> str:
     """`name` in Unicode NFC: how recording names and annotation folders are compared (a folder
     copied from macOS spells "é" as "e" and a combining accent, NFD)."""

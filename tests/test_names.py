@@ -2,7 +2,7 @@
 
 import pytest
 
-from peduncle.names import is_slug, listed, nfc, slugify
+from peduncle.names import is_slug, listed, nfc, slugify, unicode_form
 
 
 @pytest.mark.parametrize(
@@ -30,3 +30,8 @@ def test_slugify_gives_one_spelling_per_name():
 
 def test_nfc_makes_two_unicode_forms_one_name():
     assert nfc("cafe\u0301") == nfc("caf\u00e9") == "caf\u00e9"
+
+
+def test_unicode_form_says_how_a_name_spells_its_accents():
+    assert unicode_form("caf\u00e9") == "NFC" and unicode_form("cafe\u0301") == "NFD"
+    assert unicode_form("plain") == "NFC"

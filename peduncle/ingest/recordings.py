@@ -45,7 +45,7 @@ from ..codecs import PNG_COMPRESSION
 from ..config import IngestConfig
 from ..datasets import FRAMES, INGEST_ERRORS
 from ..evaluation import move_truth
-from ..names import shown_path
+from ..names import shown_path, unicode_form
 from ..recording import decode as D
 from ..recording.bags import ROSBAG2_METADATA, recording_format, recording_sha256, recording_size
 from ..recording.reader import Decoders, RecordingError, Scan, walk
@@ -562,6 +562,8 @@ def moved_note(was: tuple[str, str, str], here: tuple[str, str, str]) -> str:
         what.append(f"moved from {was[0]}/{was[1]} to {here[0]}/{here[1]}")
     if was[2] != here[2]:
         what.append(f"renamed from {was[2]} to {here[2]}")
+        if nfc(was[2]) == nfc(here[2]):  # they look the same (sweep 22, D5)
+            what[-1] += f" (one name in another Unicode form: {unicode_form(here[2])} now)"
     return " and ".join(what) + " (the same bytes are one recording; its splits and truth follow)"
 
 

@@ -248,3 +248,15 @@ def test_masks_of_frames_skipped_as_damaged_are_said_naming_mask_and_frame(
     problems = [Problem("frame", "does not encode", F.COLOUR, 5), Problem("labels", "x", None, 9)]
     masks = {5: "a/5.png", 9: "a/9.png", 7: "a/7.png"}
     assert skipped_masks(masks, {7}, problems, 1) == {"a/5.png"}
+
+
+def test_a_move_or_rename_is_said_as_one_recording():
+    from peduncle.ingest.recordings import moved_note
+
+    note = moved_note(("ducati", "t1", "r"), ("ducati", "t2", "r"))
+    assert note.startswith("moved from ducati/t1 to ducati/t2 (the same bytes are one recording")
+    # sweep 22, D5: "renamed from récolte1 to récolte1", the two forms looking alike
+    note = moved_note(("ducati", "t1", "re\u0301colte1"), ("ducati", "t1", "r\u00e9colte1"))
+    assert note.startswith(
+        "renamed from re\u0301colte1 to r\u00e9colte1 (one name in another Unicode form: NFC now)"
+    )

@@ -619,7 +619,10 @@ def test_a_training_recording_copied_into_a_held_out_trip_stays_training_data(
     assert main(["build", "--trip", "t9", "--split", "test", "--storage", store]) == 0
     said = " ".join(capsys.readouterr().err.split())
     assert _splits(storage, "t9") == {"renamed": "train"}
-    assert f"ducati/t9/renamed takes train from ducati/trained/{name}" in said
+    # one recording moved and renamed, not another's frames (sweep 22, D5)
+    assert (
+        f"ducati/t9/renamed takes train from ducati/trained/{name} (the same bytes, moved" in said
+    )
 
 
 def test_an_image_and_a_recording_of_one_name_in_one_trip_are_refused(
