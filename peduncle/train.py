@@ -34,8 +34,8 @@ from .training_data import (
     TrainRequest,
     and_,
     cultivar_filter,
-    frame_colours,
     held_out_copies,
+    learnt_frames,
     unstored_parts,
 )
 
@@ -99,7 +99,7 @@ def train(
         **fitted.manifest,
         # the frames it learnt from, by their pixels: still known once their bytes are gone
         # (images saved again: `learnt_from`)
-        "learnt_colours": frame_colours(storage, own),
+        **learnt_frames(storage, own),
         "validation": validation,
         "training_seconds": seconds,
         "trained_at": datetime.now(UTC).isoformat(timespec="seconds"),

@@ -25,7 +25,7 @@ import pyarrow.compute as pc
 from .codecs import decode_colour, decode_png
 from .datasets import FRAMES, ROIS
 from .detectors import ALL_CULTIVARS, parse_ref
-from .hashing import sha256_json
+from .hashing import near_phashes, sha256_json
 from .names import listed
 from .splits import SPLITS, TRAIN, VALIDATION
 from .storage import Storage
@@ -247,22 +247,37 @@ def training_recordings(manifest: Mapping[str, Any]) -> set[str]:
     return out
 
 
-def frame_colours(storage: Storage, shas: Iterable[str]) -> list[str]:
-    """The colour digests (`frames.colour_sha256`) of the stored frames of the recordings
-    `shas`, sorted: what a manifest records of the frames a model learnt from."""
+def learnt_frames(storage: Storage, shas: Iterable[str]) -> dict[str, list]:
+    """What a manifest records of the frames a model learnt from, the stored frames of the
+    recordings `shas`: their colour digests (`learnt_colours`, `frames.colour_sha256`) and
+    perceptual hashes (`learnt_phashes`, `frames.colour_phash`), sorted."""
     shas = set(shas)
-    if not shas or not storage.keys(FRAMES):
-        return []
-    rows = _frames_colours(storage)
-    return sorted({r["colour_sha256"] for r in rows if r["recording_sha256"] in shas})
+    rows = _frames_colours(storage) if shas and storage.keys(FRAMES) else []
+    mine = [r for r in rows if r["recording_sha256"] in shas]
+    return {
+        "learnt_colours": sorted({r["colour_sha256"] for r in mine}),
+        "learnt_phashes": sorted(
+            {r["colour_phash"] for r in mine if r["colour_phash"] is not None}
+        ),
+    }
 
 
 def _frames_colours(storage: Storage) -> list[dict]:
     return storage.read(
         FRAMES,
-        columns=["recording_sha256", "colour_sha256"],
+        columns=["recording_sha256", "colour_sha256", "colour_phash"],
         filter=pc.field("colour_sha256").is_valid(),
     ).to_pylist()
+
+
+def _copies(rows: list[dict], colours: set[str], phashes: set[int]) -> set[str]:
+    """The recordings (sha256) of `rows` (`_frames_colours`) holding a frame whose colour digest
+    is one of `colours`, or whose perceptual hash is near one of `phashes`: the frame itself
+    (written out as PNG, another encoder) or a lossy copy of it (saved as JPEG: sweep 22, D3)."""
+    out = {r["recording_sha256"] for r in rows if r["colour_sha256"] in colours}
+    rest = [r for r in rows if r["recording_sha256"] not in out and r["colour_phash"] is not None]
+    near = near_phashes([r["colour_phash"] for r in rest], sorted(phashes))
+    return out | {r["recording_sha256"] for r, close in zip(rest, near, strict=True) if close}
 
 
 def unstored_parts(storage: Storage, manifest: Mapping[str, Any]) -> str | None:
@@ -304,23 +319,31 @@ def held_out_copies(storage: Storage, manifest: Mapping[str, Any]) -> str | None
         ROIS, columns=["cultivar", "trip", "recording", "recording_sha256", "split"]
     )
     split_of = {r["recording_sha256"]: r for r in rois.to_pylist()}
-    colours: dict[str, set[str]] = {}
-    for r in _frames_colours(storage):
-        colours.setdefault(r["recording_sha256"], set()).add(r["colour_sha256"])
-    trained = set().union(
-        *(colours.get(sha, set()) for sha in own if split_of.get(sha, {}).get("split") == TRAIN)
+    rows = _frames_colours(storage)
+    split = {sha: r["split"] for sha, r in split_of.items()}
+    trained = [
+        r
+        for r in rows
+        if r["recording_sha256"] in own and split.get(r["recording_sha256"]) == TRAIN
+    ]
+    others = [r for r in rows if split.get(r["recording_sha256"], TRAIN) != TRAIN]
+    copies = _copies(
+        others,
+        {r["colour_sha256"] for r in trained},
+        {r["colour_phash"] for r in trained if r["colour_phash"] is not None},
     )
     held = sorted(
         (r["split"], f"{r['cultivar']}/{r['trip']}/{r['recording']}")
         for sha, r in split_of.items()
-        if r["split"] != TRAIN and colours.get(sha, set()) & trained
+        if sha in copies
     )
     if not held:
         return None
     return (
         f"{len(held)} held-out recording(s) hold frames this model trained on, pixel for pixel "
-        f"({listed([f'{name} ({split})' for split, name in held])}): its figures on them are not held out (its validation F1 and thresholds neither, "
-        "where they are validation recordings); remove the copies and train again"
+        f"or nearly (lossy copies) ({listed([f'{name} ({s})' for s, name in held])}): its "
+        "figures on them are not held out (its validation F1 and thresholds neither, where "
+        "they are validation recordings); remove the copies and train again"
     )
 
 
@@ -336,11 +359,15 @@ def learnt_from(storage: Storage, manifest: Mapping[str, Any], shas: Iterable[st
     if not seen or not shas - out or not storage.keys(FRAMES):
         return out
     rows = _frames_colours(storage)
-    learnt = {r["colour_sha256"] for r in rows if r["recording_sha256"] in seen}
+    mine = [r for r in rows if r["recording_sha256"] in seen]
+    learnt = {r["colour_sha256"] for r in mine}
+    near = {r["colour_phash"] for r in mine if r["colour_phash"] is not None}
     while manifest:
         learnt.update(manifest.get("learnt_colours") or ())
+        near.update(manifest.get("learnt_phashes") or ())
         manifest = (manifest.get("fine_tuning") or {}).get("parent") or {}
-    return out | {r["recording_sha256"] for r in rows if r["colour_sha256"] in learnt} & shas
+    scored = [r for r in rows if r["recording_sha256"] in shas - out]
+    return out | _copies(scored, learnt, near)
 
 
 def data_changed(storage: Storage, manifest: Mapping[str, Any]) -> list[str]:

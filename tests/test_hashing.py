@@ -40,3 +40,29 @@ def test_an_image_of_one_colour_has_no_digest():
     one = np.zeros((4, 5, 3), np.uint8)
     one[0, 0, 2] = 1
     assert colour_sha256(one) is not None
+
+
+def test_a_lossy_copy_keeps_its_perceptual_hash_and_other_frames_do_not():
+    from peduncle.hashing import PHASH_NEAR_BITS, colour_phash, near_phashes
+
+    rng = np.random.default_rng(0)
+    frames = [
+        cv2.GaussianBlur(rng.integers(0, 256, (120, 160, 3), np.uint8), (15, 15), 5)
+        for _ in range(20)
+    ]
+    hashes = [colour_phash(f) for f in frames]
+    for f, h in zip(frames, hashes, strict=True):
+        for quality in (60, 97):
+            jpeg = cv2.imdecode(cv2.imencode(".jpg", f, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], 1)
+            assert near_phashes([colour_phash(jpeg)], [h]) == [True]
+        half = cv2.resize(f, (80, 60), interpolation=cv2.INTER_AREA)
+        assert near_phashes([colour_phash(half)], [h]) == [True]
+    # distinct frames are far apart, in blocks as one
+    for i, h in enumerate(hashes):
+        others = hashes[:i] + hashes[i + 1 :]
+        assert near_phashes([h], others) == [False]
+        assert near_phashes([h], others, bits=64) == [True]
+    assert near_phashes(hashes, hashes) == [True] * len(hashes)
+    assert near_phashes([], hashes) == [] and near_phashes(hashes[:2], []) == [False, False]
+    assert colour_phash(np.full((8, 8, 3), 7, np.uint8)) is None  # one colour: says nothing
+    assert PHASH_NEAR_BITS < 8

@@ -123,6 +123,7 @@ class Parent:
             "seed": m.get("seed"),
             "datasets": m.get("datasets"),
             "learnt_colours": m.get("learnt_colours"),
+            "learnt_phashes": m.get("learnt_phashes"),
             "train_frames": m.get("train_frames"),
             "init_from": (ancestry or {}).get("ref"),
             **({"fine_tuning": {"parent": ancestry}} if ancestry else {}),

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from ..codecs import CodecError, encode_png
-from ..hashing import colour_sha256, pixels_sha256
+from ..hashing import colour_phash, colour_sha256, pixels_sha256
 from ..recording import decode as D
 from .plan import Job
 from .problems import Problem
@@ -114,6 +114,7 @@ def _encode_pixels(job: Job, level: int, max_pixels: int) -> tuple[dict | None, 
         "depth_nonfinite_px": nonfinite,
         "pixels_sha256": pixels_sha256(colour_bytes, depth_bytes),
         "colour_sha256": colour_sha256(arr),
+        "colour_phash": colour_phash(arr),
         "labels": labels,
         "pepper_boxes": None,
         "world_frame": pose.world_frame if pose else None,

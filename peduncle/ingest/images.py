@@ -19,7 +19,7 @@ from ..annotations import ImageLabels, LabelError, LabelMapping, rasterise, read
 from ..codecs import encode_png
 from ..config import AnnotationConfig
 from ..datasets import FRAMES, INGEST_ERRORS
-from ..hashing import bytes_sha256, colour_sha256, file_sha256, pixels_sha256
+from ..hashing import bytes_sha256, colour_phash, colour_sha256, file_sha256, pixels_sha256
 from ..names import check_date, check_slug
 from ..recording.decode import MAX_IMAGE_PIXELS, FrameError, check_encoded
 from ..recording.reader import RecordingError
@@ -288,6 +288,7 @@ def ingest_images(
             "depth_nonfinite_px": None,
             "pixels_sha256": pixels_sha256(colour, None),
             "colour_sha256": colour_sha256(image),
+            "colour_phash": colour_phash(image),
             "labels": mask_bytes,
             "pepper_boxes": boxes,
             "fruit": fruit,

@@ -370,20 +370,22 @@ def _copy_store(base: Path, tmp_path: Path) -> tuple[str, Storage]:
     return str(store), Storage(store)
 
 
-def _write_images(folder: Path, frames: list[dict], level: int = 9) -> Path:
+def _write_images(folder: Path, frames: list[dict], level: int = 9, jpeg: int = 0) -> Path:
     """Each of `frames` (rows with `name` and `colour`) written out as `<name>.png` by another
-    PNG encoder (other bytes, the same pixels; `level`: its compression), with a VIA labels file
-    of one fruit box each."""
+    PNG encoder (other bytes, the same pixels; `level`: its compression), or as `<name>.jpg` at
+    quality `jpeg` (other pixels too), with a VIA labels file of one fruit box each."""
     from tests.colour_images import HEADER, _csv_json
 
     folder.mkdir(parents=True)
     rows = [HEADER]
     for r in frames:
         pixels = cv2.imdecode(np.frombuffer(r["colour"], np.uint8), cv2.IMREAD_COLOR)
-        cv2.imwrite(str(folder / f"{r['name']}.png"), pixels, [cv2.IMWRITE_PNG_COMPRESSION, level])
-        assert (folder / f"{r['name']}.png").read_bytes() != r["colour"]  # not byte for byte
+        name = f"{r['name']}.jpg" if jpeg else f"{r['name']}.png"
+        options = [cv2.IMWRITE_JPEG_QUALITY, jpeg] if jpeg else [cv2.IMWRITE_PNG_COMPRESSION, level]
+        cv2.imwrite(str(folder / name), pixels, options)
+        assert (folder / name).read_bytes() != r["colour"]  # not byte for byte
         box = {"name": "rect", "x": 200, "y": 150, "width": 120, "height": 120}
-        rows.append(f"{r['name']}.png,1,{{}},1,0,{_csv_json(box)},{_csv_json({'Type': 'fruit'})}\n")
+        rows.append(f"{name},1,{{}},1,0,{_csv_json(box)},{_csv_json({'Type': 'fruit'})}\n")
     (folder / "labels.csv").write_text("".join(rows))
     return folder
 
@@ -441,6 +443,40 @@ def test_a_held_out_name_given_a_training_frames_pixels_becomes_training_data(
     assert "ducati/t3/img_a says test, keeps train" in said
     assert _splits(storage, "t3") == {"img_a": "train"}  # before: test
     record("held-out-name-given-training-pixels", outcome="ok")
+
+
+def test_a_held_out_recording_whose_frames_trained_as_jpeg_copies_is_said_not_held_out(
+    trained_and_held_out, tmp_path, capsys
+):
+    """Sweep 22, D3: frames of a recording saved as JPEG (quality 97, as labelling tools take
+    them), labelled and trained on, then the recording held out: its pixels are not the
+    copies', and everything called the figures held out. A perceptual hash of each frame
+    (`frames.colour_phash`) finds such copies."""
+    store, storage = _copy_store(trained_and_held_out, tmp_path)
+    spec = TripSpec(cultivars=("ducati",), recordings=1, frames_per_recording=3, seed=13)
+    write_trip(tmp_path / "late", spec)
+    scratch = Storage(tmp_path / "scratch")
+    ingest_paths([tmp_path / "late" / "recordings"], scratch, IngestOptions())
+    frames = scratch.read(FRAMES, columns=["colour"]).to_pylist()[:2]
+    images = [{**f, "name": f"frame_{i}"} for i, f in enumerate(frames)]
+    _ingest_images(_write_images(tmp_path / "img", images, jpeg=97), "t3", store)
+    assert main(["build", "--trip", "t3", "--split", "train", "--storage", store]) == 0
+    assert main(["train", "--model", "colour-only", "--storage", store]) == 0
+    late = ["--annotations", str(tmp_path / "late" / "annotations")]
+    argv = ["ingest", str(tmp_path / "late" / "recordings"), "--trip", "t4", *late]
+    assert main([*argv, "--storage", store]) == 0
+    assert main(["build", "--trip", "t4", "--split", "test", "--storage", store]) == 0
+    assert main(["detect", "--model", "colour-only-all", "--trip", "t4", "--storage", store]) == 0
+    capsys.readouterr()
+    gt = ["--ground-truth", str(tmp_path / "late" / "ground_truth")]
+    assert main(["evaluate", "--trip", "t4", *gt, "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "1 of the 1 test recording(s) were in this model's training or validation" in said
+    # trained again, now that the recording is stored: train says so too
+    assert main(["train", "--model", "colour-only", "--seed", "1", "--storage", store]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "hold frames this model trained on, pixel for pixel or nearly (lossy copies)" in said
+    record("jpeg-copies-of-held-out-frames-trained-on", outcome="ok")
 
 
 def test_a_jpeg_copy_of_a_training_recording_under_a_held_out_name_stays_training_data(
