@@ -368,9 +368,13 @@ def plan_detect(
     model = load_model(storage, ref)
     name, version = model.manifest["name"], model.manifest["version"]
     thresholds = operating_thresholds(model, cfg)
-    # a cultivar model scores its cultivar's recordings unless told otherwise (it once scored
-    # every cultivar's, its figures on the other cultivars' report pages)
-    cultivar = cultivar or detectors.model_cultivar(name)
+    # a cultivar model scores its cultivar's recordings where the trip has some, unless told
+    # otherwise (it once scored every cultivar's, its figures on the other cultivars' pages); on
+    # a trip without them it scores the trip (a simulation-trained model on real frames)
+    own = detectors.model_cultivar(name)
+    if cultivar is None and own:
+        if storage.read(ROIS, ["trip"], filter=partition_filter(own, trip)).num_rows:
+            cultivar = own
     cols = ["cultivar", "trip", "recording", "recording_sha256", "build_hash"]
     index = storage.read(
         ROIS, columns=[*cols, "pepper_points"], filter=partition_filter(cultivar, trip)
@@ -394,7 +398,6 @@ def plan_detect(
             raise DetectError(
                 f"no {cultivar} recording to detect in {storage.root}"
                 + (f" (trip {trip})" if trip else "")
-                + f": model {name} detects {cultivar}'s"
             )
         raise DetectError(f"no RoIs to detect in {storage.root}: run build first")
     parts, with_depth = {}, set()

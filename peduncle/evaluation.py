@@ -669,7 +669,7 @@ def metrics_row(
     figures "at operating" are at the rows' raw threshold, filtered ones at the model's filtered
     threshold (both chosen on validation; the raw one when there is no filtered one). `model`:
     the facts from its manifest (`_model_facts`); `truth`: the trip's, keyed by (recording,
-    stamp), which frames_with_truth counts (None: not known)."""
+    stamp), against which frames_without_truth is counted (None: not known)."""
     first = dets[0]
     grid = np.asarray(first["grid"], np.float64)
     t = float(first["threshold"])
@@ -700,10 +700,14 @@ def metrics_row(
         **_curve_columns("filtered", grid, points, "filtered", tf, missed_fn(errors)),
         **_curve_columns("pixel", grid, pixels, "raw", t),
         "truth_targets": len(errors),
-        "frames_with_truth": None
+        "frames_without_truth": None
         if truth is None
         else len(
-            {tuple(d[c] for c in FRAME) for d in dets if (d["recording"], d["stamp_ns"]) in truth}
+            {
+                tuple(d[c] for c in FRAME)
+                for d in dets
+                if (d["recording"], d["stamp_ns"]) not in truth
+            }
         ),
         # the pepper detector's fruit against the visible true fruit (the same for every model)
         "pepper_tp": None if pepper is None else pepper.tp,
@@ -1041,7 +1045,10 @@ def evaluate(
         facts = _model_facts(storage, model_name, dets[0]["model_version"])
         rows = [metrics_row(dets, errors, ALL, split, facts, pepper.get(ALL), truth)]
         detected = {d["cultivar"] for d in dets}
-        unscored = Counter(r["cultivar"] for r in fruit if r["cultivar"] not in detected)
+        # a cultivar model is not expected on the others' RoIs (said as "colour-only frames ...
+        # or detect not run", sweep 23, E6)
+        expected = [r for r in fruit if model_cultivar in (ALL, r["cultivar"])]
+        unscored = Counter(r["cultivar"] for r in expected if r["cultivar"] not in detected)
         for c, n in sorted(unscored.items()):
             if on_warning:
                 on_warning(

@@ -36,7 +36,6 @@ from .training_data import (
     cultivar_filter,
     held_out_copies,
     learnt_frames,
-    unstored_parts,
 )
 
 
@@ -117,8 +116,24 @@ def train(
         fitted.train_items,
         fitted.items,
         fitted.details,
-        [w for w in [unstored_parts(storage, manifest), held_out_copies(storage, manifest)] if w],
+        [
+            *stale_build(storage, cfg, own),
+            *([w] if (w := held_out_copies(storage, manifest)) else []),
+        ],
     )
+
+
+def stale_build(storage: Storage, cfg: PipelineConfig, parts: set[str]) -> list[str]:
+    """Why the RoIs a model just learnt from (of the recordings `parts`) are not its trips'
+    frames and labels as they are now (`catalog.stale_build_notes`: labels corrected and
+    re-ingested, frames replaced or moved, no build since): it learnt the old ones (once
+    unsaid: sweep 23, E1)."""
+    from .catalog import stale_build_notes  # the catalog imports the training modules
+
+    rois = storage.read(ROIS, columns=["trip", "recording_sha256"]).to_pylist()
+    trips = sorted({r["trip"] for r in rois if r["recording_sha256"] in parts})
+    notes = stale_build_notes(storage, cfg, None, "this model learnt the labels")
+    return [notes[t] for t in trips if t in notes]
 
 
 def fine_tunable_kinds() -> list[str]:

@@ -280,31 +280,6 @@ def _copies(rows: list[dict], colours: set[str], phashes: set[int]) -> set[str]:
     return out | {r["recording_sha256"] for r, close in zip(rest, near, strict=True) if close}
 
 
-def unstored_parts(storage: Storage, manifest: Mapping[str, Any]) -> str | None:
-    """What a model about to be saved learnt from RoIs whose frames are no longer stored (the
-    recording or images replaced or moved since their build), or None: it learnt the old RoIs,
-    and `learnt_colours` cannot know those frames by their pixels (once unsaid)."""
-    own = {sha for f in (manifest.get("datasets") or {}).values() for sha in f.get("parts") or ()}
-    if not own:
-        return None
-    gone = own - set(storage.keys(FRAMES))
-    if not gone:
-        return None
-    rois = storage.read(ROIS, columns=["cultivar", "trip", "recording", "recording_sha256"])
-    names = sorted(
-        {
-            f"{r['cultivar']}/{r['trip']}/{r['recording']}"
-            for r in rois.to_pylist()
-            if r["recording_sha256"] in gone
-        }
-    )
-    return (
-        f"{len(gone)} of the {len(own)} recording(s) this model learnt from are no longer stored "
-        f"as they were built ({listed(names)}: replaced or moved since): it learnt their old "
-        "RoIs; run build, then train again"
-    )
-
-
 def held_out_copies(storage: Storage, manifest: Mapping[str, Any]) -> str | None:
     """What a model about to be saved learnt from held-out frames, or None: its training
     recordings' frames that are, pixel for pixel, frames of test or validation recordings

@@ -199,6 +199,16 @@ def test_a_training_split_report_is_marked_and_leaves_the_test_trends(store, tmp
     assert 'href="_trends/ducati.html">ducati<' in index
     trip_page = (reports / TRIP / "ducati.html").read_text()
     assert 'href="../_trends-train/ducati.html"' in trip_page
+    assert f"{TRIP} (train split)" in index  # sweep 23, E4: the row read as held out
+    # a report of another split replaces the trip's (one folder per trip): said (E4)
+    from peduncle.evaluation import evaluate
+
+    every = PipelineConfig.load(None, [*SETTINGS[1:], "evaluation.split=all"])
+    evaluate(copy, every)
+    reports_of = write_reports(copy, every, TRIP)
+    assert reports_of.warnings[-1].startswith(
+        f"this report of the all split replaces trip {TRIP}'s report of the train split"
+    )
 
 
 def test_a_deleted_model_is_said_so_not_called_an_older_version(store, tmp_path):
@@ -360,8 +370,12 @@ def test_a_cultivar_model_is_judged_on_its_cultivars_recordings_only(tmp_path_fa
     assert "detail" not in own["detections"] and own["detections"]["recordings"] == 1
     dets = storage.read("detections", columns=["cultivar", "model"]).to_pylist()
     assert {d["cultivar"] for d in dets if d["model"] == "colour-only-ducati"} == {"ducati"}
+    heard = []  # sweep 23, E6: the ducati model's "no detections" of mercuno was a false lead
+    evaluate(storage, CFG, on_warning=heard.append)
+    unscored = [h for h in heard if "cultivar mercuno has" in h and "but no detections" in h]
+    assert [h.split(":")[0] for h in unscored] == ["trip 2026-03-02, model colour-only-all"], heard
     with pytest.raises(D.DetectError, match="no ducati recording to detect .* \\(trip t9\\)"):
-        D.detect(storage, "colour-only-ducati", CFG, trip="t9")
+        D.detect(storage, "colour-only-ducati", CFG, cultivar="ducati", trip="t9")
     every = t.models["colour-only-all"]  # the mercuno recording is still to detect with it
     assert [every[s]["state"] for s in ("detections", "metrics")] == [C.STALE] * 2
     assert every["detections"]["detail"] == "1 of 2 recordings to (re)detect"

@@ -650,9 +650,9 @@ def test_frames_scored_without_truth_are_said_and_counted(evaluated, tmp_path):
         "--ground-truth with their truth to count them"
     ], heard
     by = {r["cultivar"]: r for r in out}
-    assert (by["ducati"]["frames"], by["ducati"]["frames_with_truth"]) == (2, 1)
-    assert (by["mercuno"]["frames"], by["mercuno"]["frames_with_truth"]) == (2, 2)
-    assert (by["all"]["frames"], by["all"]["frames_with_truth"]) == (4, 3)
+    assert (by["ducati"]["frames"], by["ducati"]["frames_without_truth"]) == (2, 1)
+    assert (by["mercuno"]["frames"], by["mercuno"]["frames_without_truth"]) == (2, 0)
+    assert (by["all"]["frames"], by["all"]["frames_without_truth"]) == (4, 1)
 
 
 def test_a_recording_whose_frames_part_is_lost_is_said_by_build_and_evaluate(evaluated, tmp_path):

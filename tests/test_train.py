@@ -449,9 +449,10 @@ def test_a_cultivar_whose_frames_are_all_held_out_says_so_not_build_first(tmp_pa
     assert "ingest and build another trip of ducati without --split test" in err
 
 
-def test_a_model_trained_on_rois_whose_frames_are_replaced_says_so(tmp_path):
-    """Sweep 21's note: images imported again with other pixels, then train without a build:
-    the model learnt the old RoIs and recorded none of their frames' digests, unsaid."""
+def test_a_model_trained_on_a_stale_build_says_so(tmp_path):
+    """Sweep 21's note and sweep 23, E1: images imported again with other labels (the same
+    pixels) or other pixels, then train without a build: the model learnt the old RoIs and
+    labels, unsaid (the same version as before the labels changed)."""
     from peduncle.ingest.images import ingest_images
     from tests.colour_images import write_labelled_images
 
@@ -460,9 +461,13 @@ def test_a_model_trained_on_rois_whose_frames_are_replaced_says_so(tmp_path):
     ingest_images(folder, folder / "labels.csv", s, cultivar="c", trip="t")
     B.build(s, with_features=False)
     assert T.train("colour-only", s, PipelineConfig()).warnings == []
-    write_labelled_images(folder, 6, seed=1)  # the same names, other pixels
-    ingest_images(folder, folder / "labels.csv", s, cultivar="c", trip="t")
-    (said,) = T.train("colour-only", s, PipelineConfig()).warnings
-    # its training and validation images (one is test)
-    assert said.startswith("5 of the 5 recording(s) this model learnt from are no longer stored")
-    assert "(c/t/im0, c/t/im1, c/t/im3 and 2 more: replaced" in said and "run build, then" in said
+    for change in ({"shift": 6}, {"seed": 1}):  # other labels, then other pixels
+        write_labelled_images(folder, 6, **change)
+        ingest_images(folder, folder / "labels.csv", s, cultivar="c", trip="t")
+        (said,) = T.train("colour-only", s, PipelineConfig()).warnings
+        assert said.startswith("trip t: its build is stale (")
+        assert said.endswith(
+            "this model learnt the labels of the RoIs and points as they were built; run build first"
+        )
+        B.build(s, with_features=False)
+        assert T.train("colour-only", s, PipelineConfig()).warnings == []

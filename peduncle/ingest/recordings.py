@@ -562,7 +562,7 @@ def moved_note(was: tuple[str, str, str], here: tuple[str, str, str]) -> str:
         what.append(f"moved from {was[0]}/{was[1]} to {here[0]}/{here[1]}")
     if was[2] != here[2]:
         what.append(f"renamed from {was[2]} to {here[2]}")
-        if nfc(was[2]) == nfc(here[2]):  # they look the same (sweep 22, D5)
+        if isinstance(was[2], str) and nfc(was[2]) == nfc(here[2]):  # alike (sweep 22, D5)
             what[-1] += f" (one name in another Unicode form: {unicode_form(here[2])} now)"
     return " and ".join(what) + " (the same bytes are one recording; its splits and truth follow)"
 

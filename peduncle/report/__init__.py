@@ -480,6 +480,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
                 for m in models
             ]
     summary_path = storage.report_path(trip, "summary.json")
+    replaced = _replaced_split(storage, trip, split)
     data = json.dumps(clean(summary), indent=2, sort_keys=True, allow_nan=False) + "\n"
     storage.write_bytes(summary_path, data.encode())
     csv_path = storage.report_path(trip, "headline.csv")
@@ -496,8 +497,26 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
         csv=storage.location(csv_path),
         index=storage.location(_write_index(storage)),
         trends=[storage.location(p) for p in trend_paths],
-        warnings=stale + not_held_out,
+        warnings=stale + not_held_out + replaced,
     )
+
+
+def _replaced_split(storage: Storage, trip: str, split: str) -> list[str]:
+    """A sentence when this report replaces the trip's report of another split (a trip's
+    folder holds one: a training split's report once replaced the held-out one unsaid, sweep
+    23, E4); the index names a report's split when it is not test."""
+    path = storage.report_path(trip, "summary.json")
+    try:
+        old = json.loads(storage.read_bytes(path)).get("split") if storage.is_file(path) else None
+    except ValueError:  # a damaged summary: replaced, nothing to say of its split
+        old = None
+    if old is None or old == split:
+        return []
+    return [
+        f"this report of the {split} split replaces trip {trip}'s report of the {old} split "
+        f"(reports/{trip}/ holds one): report again with --set evaluation.split={old} to "
+        "bring that one back"
+    ]
 
 
 # ------------------------------------------------------------------------ trips without labels

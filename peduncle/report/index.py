@@ -129,6 +129,8 @@ def trip_entries(storage: Storage, summaries: dict[str, dict]) -> list[dict]:
         out.append(
             {
                 "trip": trip,
+                # a report of another split than test (not held out) says so in its row
+                "split": None if s.get("split", TEST) == TEST or "labelled" in s else s["split"],
                 "dates": s.get("dates") or [],
                 "labelled": s.get("labelled", True),  # only detections-only summaries say so
                 "cultivars": [c for c in pages if c != ALL_CULTIVARS],

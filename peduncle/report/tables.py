@@ -61,7 +61,7 @@ HEADLINE_COLUMNS = [
     "pose_axis_error_deg_median",
     "heuristic_axis_error_deg_median",
     "truth_targets",
-    "frames_with_truth",
+    "frames_without_truth",
     "pepper_precision",
     "pepper_recall",
 ]
@@ -300,7 +300,7 @@ def model_summary(m: dict) -> dict:
 # headline.csv's cells to what the figures mean (a spreadsheet shows what the page shows)
 COUNT_COLUMNS = {"train_frames", "frames", "fruit_seen", "targets", "peduncles_found"}
 COUNT_COLUMNS |= {"truth_targets", "points_per_s"}  # throughput: whole points per second
-COUNT_COLUMNS |= {"point_rois", "pixel_rois"}
+COUNT_COLUMNS |= {"point_rois", "pixel_rois", "frames_without_truth"}
 MEASURE_SUFFIXES = ("_mm_median", "_deg_median")  # millimetres and degrees: one decimal
 
 

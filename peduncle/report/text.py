@@ -295,12 +295,11 @@ def _depth_sentences(who: str, trip: str, split: str, best: dict, coverage: dict
             f"({round(cut * n)} of {n}), {compare} the robot's old rule of cutting straight "
             f"above the top of the pepper ({pct(old)})."
         )
-        known, frames = best.get("frames_with_truth"), best["frames"]
-        if known is not None and known < frames:  # once unsaid (sweep 22, D1)
+        if lacking := best.get("frames_without_truth"):  # once unsaid (sweep 22, D1)
             out.append(
-                f"Only {known} of the {frames} frames have that ground truth: the cut figures "
-                "leave out the target fruit of the others (a recording evaluated without its "
-                "truth; `peduncle evaluate --ground-truth` counts them)."
+                f"{lacking} of the frames scored have no such ground truth: the cut figures "
+                "leave out their target fruit (a recording evaluated without its truth; "
+                "`peduncle evaluate --ground-truth` counts them)."
             )
         err, old_err = (
             best["pose_cut_point_error_mm_median"],

@@ -570,7 +570,9 @@ def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_sa
     assert main(["report", "--trip", "t4", "--storage", store]) == 0
     summary = json.loads((Path(store) / "reports" / "t4" / "summary.json").read_text())
     [line] = summary["not_held_out"]
-    assert line.startswith("colour-only-all's figures are not held out: 1 of the 1 test")
+    assert line.startswith(
+        "colour-only-all's figures are not held out: 1 of the 1 recording(s) of the test split"
+    )
     # and marked beyond the trip's pages (sweep 20, B3: the index, trends, headline.csv)
     assert summary["not_held_out_models"] == ["colour-only-all"]
     reports = Path(store) / "reports"

@@ -50,6 +50,7 @@ def test_csv_cells():
     assert csv_cell("pose_cut_point_error_mm_median", 12.345678) == "12.3"
     assert csv_cell("heuristic_axis_error_deg_median", 7.06) == "7.1"
     assert csv_cell("points_per_s", 12345.678) == "12346" and csv_cell("targets", 4) == "4"
+    assert csv_cell("frames_without_truth", 6) == "6"  # a count (sweep 23, E7: "6.000")
     assert csv_cell("model", "pfh-svm-all") == "pfh-svm-all" and csv_cell("raw_ap", None) == ""
 
 

@@ -45,14 +45,14 @@ def test_summary_without_truth_or_previous_trip():
 
 def test_cut_figures_over_some_frames_only_say_so():
     """Sweep 22, D1: frames scored without ground truth leave the cut figures unsaid."""
-    m = _model("pfh-svm-all", frames=9, frames_with_truth=6)
+    m = _model("pfh-svm-all", frames=9, frames_without_truth=3)
     summary, _ = summary_sentences("ducati", TRIP, "test", [m], None, [])
-    assert any(s.startswith("Only 6 of the 9 frames have that ground truth") for s in summary)
-    for known in (9, None):  # every frame, or a row scored before it was counted
+    assert any(s.startswith("3 of the frames scored have no such ground truth") for s in summary)
+    for lacking in (0, None):  # none, or a row scored before they were counted
         summary, _ = summary_sentences(
-            "ducati", TRIP, "test", [{**m, "frames_with_truth": known}], None, []
+            "ducati", TRIP, "test", [{**m, "frames_without_truth": lacking}], None, []
         )
-        assert not any("have that ground truth" in s for s in summary)
+        assert not any("have no such ground truth" in s for s in summary)
 
 
 def test_a_model_of_some_cultivars_is_said_on_the_all_cultivars_page():
