@@ -363,6 +363,7 @@ def _write_reports(storage: Storage, cfg: PipelineConfig, trip: str) -> ReportPa
             )
             if cultivar == ALL_CULTIVARS:  # a model of some cultivars: its "all" is theirs
                 summary_text += text.partial_models(models, rows, cultivars)
+            summary_text += text.other_cultivar_models(models, rows)
             summary_text += text.deleted_models(models, stored_versions)
             summary_text += text.mixed_versions(mine, trip)
             pooled = {m: v for m, v in text.detection_versions(mine).items() if len(v) > 1}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from ..detectors import ALL_CULTIVARS, display_name
+from ..detectors import ALL_CULTIVARS, display_name, model_cultivar
 
 
 def num(value: Any, digits: int = 3) -> str:
@@ -147,6 +147,24 @@ def partial_models(models: list[dict], rows: list[dict], cultivars: list[str]) -
                 f"{', '.join(missing)}: its figures on this page are of "
                 f"{'that cultivar' if len(covered) == 1 else 'those cultivars'} alone, not of "
                 "all cultivars together."
+            )
+    return out
+
+
+def other_cultivar_models(models: list[dict], rows: list[dict]) -> list[str]:
+    """A sentence per cultivar model scored on recordings of another cultivar (detect asked
+    for it: `--cultivar`, or a trip without its own): its figures there are of a model that
+    never saw that cultivar, and its all-cultivars row mixes them (once unsaid: sweep 23, E5)."""
+    out = []
+    for m in models:  # the page's rows: on its own cultivar's page a model is in its place
+        own = model_cultivar(m["model"])
+        others = sorted(
+            {r["cultivar"] for r in rows if r["model"] == m["model"]} - {ALL_CULTIVARS, own}
+        )
+        if own and others and m["cultivar"] != own:
+            out.append(
+                f"{m['model']} was trained on {own} only: its figures on {', '.join(others)} "
+                "are of a model that never saw that cultivar."
             )
     return out
 

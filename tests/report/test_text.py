@@ -112,3 +112,21 @@ def test_frames_without_labels_are_said_not_to_be_covered_by_f1():
     assert "1 of these close-ups carry no peduncle labels, so no F1 figure covers them." in summary
     summary, _ = summary_sentences("ducati", TRIP, "test", [m], None, [], depth_coverage([], [m]))
     assert not any("no peduncle labels" in s for s in summary)
+
+
+def test_a_cultivar_model_scored_on_another_cultivar_is_said():
+    """Sweep 23, E5: `detect --model colour-only-ducati --cultivar mercuno` put the ducati
+    model's figures on mercuno's page, and mixed both in its all row, unsaid."""
+    from peduncle.report.text import other_cultivar_models
+
+    rows = [{"model": "colour-only-ducati", "cultivar": c} for c in ("all", "ducati", "mercuno")]
+    rows += [{"model": "colour-only-all", "cultivar": c} for c in ("all", "ducati", "mercuno")]
+    for page in ("mercuno", "all"):
+        models = [r for r in rows if r["cultivar"] == page]
+        [said] = other_cultivar_models(models, rows)
+        assert said.startswith(
+            "colour-only-ducati was trained on ducati only: its figures on mercuno"
+        )
+    assert other_cultivar_models([r for r in rows if r["cultivar"] == "ducati"], rows) == []
+    own = [r for r in rows if r["cultivar"] != "mercuno"]  # scored on ducati alone
+    assert other_cultivar_models([r for r in own if r["cultivar"] == "all"], own) == []
