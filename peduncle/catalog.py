@@ -381,6 +381,8 @@ def _stale_build(trip: str, state: dict, what: str) -> str | None:
             f"RoIs of {state['left_behind']} recording(s) whose frames are gone (moved to "
             "another trip, or replaced)"
         )
+    if state.get("missing"):  # ingested, never built: once left out of training unsaid (F1)
+        why.append(f"{state['missing']} recording(s) ingested since and not built yet")
     if not why:
         return None
     return (

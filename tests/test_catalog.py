@@ -211,6 +211,24 @@ def test_a_training_split_report_is_marked_and_leaves_the_test_trends(store, tmp
     )
 
 
+def test_recordings_ingested_since_and_not_built_are_said_as_such(store, tmp_path):
+    """Sweep 24, F2: the report said "0 of 6 recording(s) changed since their RoIs were built;
+    2 not built"; evaluate and train (the catalog's stale-build note) said nothing (F1)."""
+    import shutil
+
+    from peduncle.ingest.images import ingest_images
+    from peduncle.report import stale_figures
+    from tests.colour_images import write_labelled_images
+
+    copy = Storage(shutil.copytree(store[0].root, tmp_path / "copy"))
+    more = write_labelled_images(tmp_path / "more", 2, prefix="new")
+    ingest_images(more, more / "labels.csv", copy, cultivar="ducati", trip=TRIP)
+    (why,) = stale_figures(copy, CFG, TRIP, {"colour-only-all"})
+    assert why.startswith(f"These figures are stale: trip {TRIP}'s build is stale (2 not built);")
+    note = C.stale_build_notes(copy, CFG, TRIP)[TRIP]
+    assert "(2 recording(s) ingested since and not built yet)" in note
+
+
 def test_a_deleted_model_is_said_so_not_called_an_older_version(store, tmp_path):
     """Sweep 6, L6: after a model's folder was removed, `trips` printed "stale (older version)"
     and the report headlined its figures without a word."""

@@ -471,3 +471,8 @@ def test_a_model_trained_on_a_stale_build_says_so(tmp_path):
         )
         B.build(s, with_features=False)
         assert T.train("colour-only", s, PipelineConfig()).warnings == []
+    # images ingested since and never built: left out of training, once unsaid (sweep 24, F1)
+    more = write_labelled_images(tmp_path / "more", 2, prefix="new", seed=2)
+    ingest_images(more, more / "labels.csv", s, cultivar="c", trip="t")
+    (said,) = T.train("colour-only", s, PipelineConfig()).warnings
+    assert "(2 recording(s) ingested since and not built yet)" in said

@@ -246,6 +246,7 @@ def stale_figures(storage: Storage, cfg: PipelineConfig, trip: str, models: set[
     b = info.build
     if b["state"] != DONE:
         why = [f"{b['stale']} of {b['parts']} recording(s) changed since their RoIs were built"]
+        why = why if b["stale"] else []  # "0 of 6 changed" beside "2 not built" (sweep 24, F2)
         if b["missing"]:
             why.append(f"{b['missing']} not built")
         if b["left_behind"]:

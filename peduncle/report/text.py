@@ -41,13 +41,18 @@ def page_title(cultivar: str) -> str:
 def best_model(models: list[dict]) -> dict:
     """The model a grower would use, chosen on the validation split (never on the figures the
     report shows): the highest validation F1 after the filter, then the raw one, then by name;
-    models without validation figures (trained before they were stored) come last."""
+    models without validation figures (trained before they were stored) come last. On the
+    all-cultivars page, a model of every cultivar where there is one: a cultivar model's figures
+    there are of its cultivar alone (once the index's best for all cultivars: sweep 24, F3)."""
 
     def key(m: dict) -> tuple:
         vf, v = m.get("validation_filtered_f1"), m.get("validation_f1")
         return (-1.0 if vf is None else vf, -1.0 if v is None else v, m["model"])
 
-    return max(models, key=key)
+    every = [
+        m for m in models if m.get("cultivar") != ALL_CULTIVARS or not model_cultivar(m["model"])
+    ]
+    return max(every or models, key=key)
 
 
 def _count(n: int, noun: str) -> str:

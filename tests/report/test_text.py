@@ -29,6 +29,14 @@ def test_best_model_is_chosen_on_validation_not_on_the_reported_figures():
     assert best_model([a, b, c]) is c
     assert best_model([a, b]) is b
     assert best_model([a]) is a
+    # on the all-cultivars page, a model of every cultivar before a cultivar's (sweep 24, F3:
+    # pfh-svm-ducati, "ducati" after "all" by name, was the index's best for all cultivars)
+    one = {**_model("pfh-svm-all", validation_filtered_f1=0.9), "model": "pfh-svm-ducati"}
+    one, every = {**one, "cultivar": "all"}, {**_model("pfh-svm-all"), "cultivar": "all"}
+    assert best_model([one, every]) is every and best_model([one]) is one
+    assert best_model([{**one, "cultivar": "ducati"}, {**every, "cultivar": "ducati"}])[
+        "model"
+    ] == ("pfh-svm-ducati")
 
 
 def test_summary_without_truth_or_previous_trip():
