@@ -74,6 +74,9 @@ class DomainGap:
     baseline_f1: float | None = None  # every RoI pixel called peduncle
     trained_on_trip: bool = False  # the model saw some of these frames: not a held-out figure
     colour: dict = field(default_factory=dict)
+    # why the trip's RoIs are not its frames as they are now (`catalog.stale_build_notes`:
+    # images ingested or relabelled since its build were once left out unsaid: sweep 25, G1)
+    warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -209,7 +212,12 @@ def measure(
         gap.precision, gap.recall, gap.f1 = at_threshold(curve, threshold)
         idx = bootstrap_samples(len(frames), cfg.evaluation.bootstrap_samples, cfg.evaluation.seed)
         k = grid_index(grid, threshold)
+        if tp[k] + fp[k] == 0:  # nothing called peduncle: no precision (once "1.000": G2)
+            gap.precision = None
         gap.f1_ci95 = list(ci95(f1_of_counts(per_frame[:, k][idx].sum(axis=1))))
+    from .catalog import stale_build_notes  # the catalog imports the detection modules
+
+    gap.warnings = [w for t, w in stale_build_notes(storage, cfg, trip).items() if t == trip]
     reference = _training_rois(storage, manifest, cfg.evaluation.seed)
     if reference:
         ref_crops = [decode_colour(r["colour_crop"], "training RoI") for r in reference]

@@ -109,3 +109,28 @@ def test_a_fine_tune_whose_parent_learnt_the_trip_is_flagged(store, tmp_path):
     ).ref
     assert G.measure(storage, child, "sim", CFG).trained_on_trip  # the parent learnt "sim"
     assert not G.measure(storage, child, "real", CFG).trained_on_trip
+
+
+def test_a_stale_build_is_said_and_no_positive_has_no_precision(store, tmp_path, monkeypatch):
+    """Sweep 25: G1, images ingested into the trip since its build were left out of the
+    figures unsaid; G2, "precision 1.000" where no pixel was called peduncle."""
+    import shutil
+
+    import numpy as np
+
+    from peduncle.detectors.miniinception import MiniInceptionDetector
+
+    storage, model = store
+    copy = Storage(shutil.copytree(storage.root, tmp_path / "copy"))
+    assert G.measure(copy, model, "real", CFG).warnings == []
+    more = write_labelled_images(tmp_path / "more", 2, prefix="late", seed=4)
+    ingest_images(more, more / "labels.csv", copy, cultivar="greenhouse", trip="real")
+    (said,) = G.measure(copy, model, "real", CFG).warnings
+    assert said.startswith("trip real: its build is stale (2 recording(s) ingested since")
+    monkeypatch.setattr(
+        MiniInceptionDetector,
+        "score_crops",
+        lambda self, crops: [np.zeros(c.shape[:2], np.float32) for c in crops],
+    )
+    gap = G.measure(copy, model, "real", CFG)
+    assert gap.recall == 0.0 and gap.precision is None

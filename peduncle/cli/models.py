@@ -251,6 +251,8 @@ def cmd_domain_gap(args: argparse.Namespace) -> int:
         f"{plain(g.model)} on trip {plain(g.trip)}: {g.frames} frame(s), {g.rois} RoI(s), "
         f"{g.positives} labelled peduncle pixel(s)"
     )
+    for w in g.warnings:
+        console.print(f"[yellow]{plain(w)}", soft_wrap=True)
     if g.trained_on_trip:
         console.print(
             "[yellow]the model was trained on some of these frames: not a held-out figure"
