@@ -102,6 +102,15 @@ class LabelMapping:
     # drawn this wide (once filled as the polygon its clicks close, a triangle of leaf)
     line_width_px: int = 3
 
+    def __post_init__(self) -> None:
+        # a type named both ways was read as fruit, unsaid (sweep 26, H3)
+        both = {n.strip().lower() for n in self.fruit} & {n.strip().lower() for n in self.peduncle}
+        if both:
+            raise ValueError(
+                f"region type(s) {', '.join(sorted(both))} named both as fruit and as peduncle "
+                "(--fruit, --peduncle): give each type one meaning"
+            )
+
     def kind(self, label: str | None) -> str | None:
         if label is None:
             return None

@@ -97,6 +97,29 @@ def test_types_mapped_by_option_and_attribute(tmp_path):
         read_labels(path)
 
 
+def test_a_type_named_both_fruit_and_peduncle_is_refused(tmp_path, capsys):
+    """Sweep 26, H3: `--peduncle peduncle,fruit` counted the fruit regions as fruit, unsaid."""
+    from peduncle.cli import main
+
+    with pytest.raises(
+        ValueError, match="region type.s. fruit named both as fruit and as peduncle"
+    ):
+        LabelMapping(peduncle=("peduncle", " Fruit"))
+    argv = [
+        "ingest-images",
+        str(tmp_path),
+        "--labels",
+        str(tmp_path / "l.csv"),
+        "--peduncle",
+        "peduncle,fruit",
+    ]
+    assert (
+        main([*argv, "--cultivar", "ducati", "--trip", "t", "--storage", str(tmp_path / "st")]) == 2
+    )
+    assert "named both as fruit and as peduncle" in capsys.readouterr().err
+    assert not (tmp_path / "st").exists()
+
+
 def test_coco_polygons_and_uncompressed_rle(tmp_path):
     rle_mask = np.zeros((50, 60), np.uint8)
     rle_mask[5:15, 40:44] = 1

@@ -240,11 +240,15 @@ def cmd_ingest_images(args: argparse.Namespace) -> int:
         from ..config import AnnotationConfig
 
         annotation = AnnotationConfig(peduncle_margin_px=args.margin)
-    mapping = LabelMapping(
-        fruit=options.comma_list(args.fruit),
-        peduncle=options.comma_list(args.peduncle),
-        type_attribute=args.type_attribute,
-    )
+    try:
+        mapping = LabelMapping(
+            fruit=options.comma_list(args.fruit),
+            peduncle=options.comma_list(args.peduncle),
+            type_attribute=args.type_attribute,
+        )
+    except ValueError as exc:
+        print_error(exc)
+        return ExitCode.BAD_INPUT
     storage = options.storage(args)
     with progress() as bar:
         task = bar.add_task("images", total=None, rate="")
