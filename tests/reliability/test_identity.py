@@ -390,6 +390,17 @@ def _write_images(folder: Path, frames: list[dict], level: int = 9, jpeg: int = 
     return folder
 
 
+def _late_images(tmp_path: Path) -> list[dict]:
+    """A new recording simulated into `tmp_path/late` (3 frames, not stored) and its first two
+    frames as rows to write out as images `frame_0`, `frame_1`."""
+    spec = TripSpec(cultivars=("ducati",), recordings=1, frames_per_recording=3, seed=13)
+    write_trip(tmp_path / "late", spec)
+    scratch = Storage(tmp_path / "scratch")
+    ingest_paths([tmp_path / "late" / "recordings"], scratch, IngestOptions())
+    frames = scratch.read(FRAMES, columns=["colour"]).to_pylist()[:2]
+    return [{**f, "name": f"frame_{i}"} for i, f in enumerate(frames)]
+
+
 def _ingest_images(folder: Path, trip: str, store: str) -> None:
     argv = ["ingest-images", str(folder), "--labels", str(folder / "labels.csv")]
     assert main([*argv, "--cultivar", "ducati", "--trip", trip, "--storage", store]) == 0
@@ -453,12 +464,7 @@ def test_a_held_out_recording_whose_frames_trained_as_jpeg_copies_is_said_not_he
     copies', and everything called the figures held out. A perceptual hash of each frame
     (`frames.colour_phash`) finds such copies."""
     store, storage = _copy_store(trained_and_held_out, tmp_path)
-    spec = TripSpec(cultivars=("ducati",), recordings=1, frames_per_recording=3, seed=13)
-    write_trip(tmp_path / "late", spec)
-    scratch = Storage(tmp_path / "scratch")
-    ingest_paths([tmp_path / "late" / "recordings"], scratch, IngestOptions())
-    frames = scratch.read(FRAMES, columns=["colour"]).to_pylist()[:2]
-    images = [{**f, "name": f"frame_{i}"} for i, f in enumerate(frames)]
+    images = _late_images(tmp_path)
     _ingest_images(_write_images(tmp_path / "img", images, jpeg=97), "t3", store)
     assert main(["build", "--trip", "t3", "--split", "train", "--storage", store]) == 0
     assert main(["train", "--model", "colour-only", "--storage", store]) == 0
@@ -534,12 +540,7 @@ def test_a_held_out_trip_whose_frames_trained_as_images_stays_held_out_and_is_sa
     have a split ... ingest them into another trip"). Z2: held out instead, a model trained on
     those images scored it as held out (`not_held_out: []`, evaluate silent)."""
     store, storage = _copy_store(trained_and_held_out, tmp_path)
-    spec = TripSpec(cultivars=("ducati",), recordings=1, frames_per_recording=3, seed=13)
-    write_trip(tmp_path / "late", spec)
-    scratch = Storage(tmp_path / "scratch")
-    ingest_paths([tmp_path / "late" / "recordings"], scratch, IngestOptions())
-    frames = scratch.read(FRAMES, columns=["colour"]).to_pylist()[:2]
-    images = [{**f, "name": f"frame_{i}"} for i, f in enumerate(frames)]
+    images = _late_images(tmp_path)
     _ingest_images(_write_images(tmp_path / "img", images), "t3", store)
     assert main(["build", "--trip", "t3", "--storage", store]) == 0
     assert _splits(storage, "t3") == {"frame_0": "train", "frame_1": "train"}
